@@ -26,10 +26,10 @@ from mocap_calib.core.errors import (
     ObservationError,
 )
 from mocap_calib.core.gates import GateReport
-from mocap_calib.core.metrics import coverage_grid
+from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.optimize import RefineResult
-from mocap_calib.core.pipeline import PipelineConfig, refine_stage
+from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, refine_stage
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_calib import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
@@ -470,6 +470,59 @@ class CalibrationSession:
         else:
             self._fail(gates.summary())
         return result, gates
+
+    @property
+    def wand_length_mm(self) -> float:
+        """The calibration wand's length of this calibration (request, config or frame), mm."""
+        return self._pipeline.resolved_wand_length(self.obj)
+
+    def result(self) -> PipelineResult:
+        """The finished calibration, packaged as the offline pipeline returns it.
+
+        What ``errors.json`` and the report are written from: the refinement, its gates
+        and the collected wand samples, or the static stage alone (``static-only``). In
+        ``refine`` mode the static stage is the current calibration on its stored samples.
+        No validation takes (the live graph has none).
+
+        Raises:
+            CalibrationError: nothing is finished yet.
+        """
+        rig0 = self.initial_rig
+        if self.static_result is not None:
+            static = self.static_result
+        elif rig0 is not None and self.current is not None:
+            samples = self.current[1]
+            static = StaticCalibration(
+                rig=rig0,
+                samples=samples,
+                labelings=(None,) * len(self.camera_names),
+                errors=static_errors(rig0, samples, self.obj),
+            )
+        else:
+            raise CalibrationError(f'no calibration to report in state {self.state.name.lower()}')
+        if self.refined is not None:
+            return PipelineResult(
+                rig=self.refined.rig,
+                method=self.refined.method,
+                static=static,
+                wand=self.wand_samples(),
+                refined=self.refined,
+                gates=self.gates,
+                validation=(),
+                timings_s={'refinement': self.refined.time_s},
+            )
+        if self.mode != 'static-only' or self.static_result is None:
+            raise CalibrationError(f'no calibration to report in state {self.state.name.lower()}')
+        return PipelineResult(
+            rig=static.rig,
+            method='dlt',
+            static=static,
+            wand=None,
+            refined=None,
+            gates=None,
+            validation=(),
+            timings_s={},
+        )
 
     def mark_published(self) -> None:
         """The result has been published and written."""

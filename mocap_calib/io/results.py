@@ -21,7 +21,7 @@ from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.yamlfiles import write_calibration
 
-__all__ = ['result_summary', 'write_result']
+__all__ = ['result_summary', 'write_summary', 'write_result']
 
 
 def result_summary(result: PipelineResult) -> dict[str, Any]:
@@ -62,6 +62,13 @@ def result_summary(result: PipelineResult) -> dict[str, Any]:
     return out
 
 
+def write_summary(target_dir: Path, result: PipelineResult) -> Path:
+    """Write :func:`result_summary` as ``target_dir/errors.json`` atomically; returns its path."""
+    path = Path(target_dir) / 'errors.json'
+    atomic_write_text(path, json.dumps(result_summary(result), indent=2, default=float) + '\n')
+    return path
+
+
 def write_result(
     out_dir: Path,
     result: PipelineResult,
@@ -93,5 +100,5 @@ def write_result(
         'errors': summary.get('after', summary['static_stage']),
         'validation': summary.get('validation', []),
     }
-    atomic_write_text(target / 'errors.json', json.dumps(summary, indent=2, default=float) + '\n')
+    write_summary(target, result)
     return write_calibration(target, result.rig, extra=extra)

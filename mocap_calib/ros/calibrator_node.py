@@ -5,7 +5,10 @@ publishes ``/mocap/rig`` (RigCalibration), ``/mocap/<cam>/camera_info`` and
 ``/tf_static`` (all transient local) and ``/mocap/calibration/status``; serves
 ``~/calibrate`` (StartCalibration) and ``~/cancel`` (CancelCalibration). The previous
 calibration in ``output_dir`` is published at start and stays published until a new one
-passes the quality gates.
+passes the quality gates. Every finished calibration also gets its ``errors.json`` and
+HTML report (``report.html``, ``report_files/``, ``report_data.npz``), in ``output_dir``
+or, when the gates failed, in ``output_dir/candidate``, as ``mocap-calib calibrate``
+writes them.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io.atomic import remove_stale_temporaries
 from mocap_calib.io.export import archive_calibration
+from mocap_calib.io.report import write_report
+from mocap_calib.io.results import write_summary
 from mocap_calib.io.session_log import SessionLog, read_session_log
 from mocap_calib.io.yamlfiles import (
     load_static_object,
@@ -391,6 +396,7 @@ class CalibratorNode(Node):
                     write_calibration(
                         self.out_dir / 'candidate', result.rig, extra={'gates': gates.summary()}
                     )
+                    self._write_report()
         except MocapCalibError as err:
             self.get_logger().error(f'calibration failed: {err}')
         except Exception as err:  # a bug must not kill the node and its latched results
@@ -414,6 +420,7 @@ class CalibratorNode(Node):
             'gates': self.session.gates.summary() if self.session.gates else 'static only',
         }
         path = write_calibration(self.out_dir, rig, extra=extra)
+        self._write_report()
         try:
             archive_calibration(self.out_dir)
         except MocapCalibError as err:
@@ -428,6 +435,22 @@ class CalibratorNode(Node):
             self.log = None
             self.log_path.replace(self.log_path.with_suffix('.done'))
         self.get_logger().info(f'published {method} calibration -> {path}')
+
+    def _write_report(self) -> None:
+        """``errors.json`` and the HTML report beside the calibration just written (its
+        ``candidate/`` when the gates failed). A failure is logged: it never costs the
+        calibration."""
+        try:
+            result = self.session.result()
+            target = self.out_dir if result.published else self.out_dir / 'candidate'
+            write_summary(target, result)
+            report = write_report(self.out_dir, result,
+                                  wand_length_mm=self.session.wand_length_mm,
+                                  frame=self.session.obj)
+        except Exception as err:  # a report is no reason to lose the calibration
+            self.get_logger().warning(f'calibration report not written: {err}')
+            return
+        self.get_logger().info(f'report -> {report}')
 
     def _publish(self, rig: Any, *, gates_passed: bool, message: str) -> None:
         now = self.get_clock().now().nanoseconds

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +141,40 @@ def _feed(node: CalibratorNode, s: Any, make: Any, *, static: bool, wand: range)
         node._on_matched(make(int(i), w.uv_px[i], w.mask[i], s.wand.points_w_mm[i]))
 
 
+def _assert_report(out: Path, method: str, *, plots: int) -> None:
+    """errors.json and a self-contained report.html with ``plots`` non-empty PNGs in out;
+    ``mocap-calib report`` can draw the page again from the directory alone."""
+    from mocap_calib.io.report import write_report
+
+    summary = json.loads((out / 'errors.json').read_text())
+    assert summary['method'] == method
+    assert ('gates' in summary) == (method != 'dlt')
+    page = (out / 'report.html').read_text()
+    pngs = sorted((out / 'report_files').glob('*.png'))
+    assert len(pngs) == plots and all(p.stat().st_size > 1000 for p in pngs)
+    assert page.count('src="data:image/png;base64,') == plots
+    assert (out / 'report_data.npz').stat().st_size > 0
+    assert write_report(out).read_text().count('data:image/png;base64,') == plots
+
+
+def test_failed_gates_get_a_candidate_report(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    node = small_calibrator(ros_context, tmp_path, {'gates.max_reprojection_rms_px': 0.001})
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success
+    _feed(node, s, matched_msg, static=True, wand=range(0, 300))
+    node._on_work()
+    assert node.session.state.name == 'FAILED'
+    assert not (tmp_path / 'report.html').exists()
+    _assert_report(tmp_path / 'candidate', 'lm', plots=5)
+    assert 'FAILED' in (tmp_path / 'candidate' / 'report.html').read_text()
+    node.destroy_node()
+
+
 def test_resume_after_a_crash_gives_the_same_calibration(
     ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
 ) -> None:
@@ -189,6 +224,7 @@ def test_refine_and_static_only_modes(
     assert a.session.state.name == 'PUBLISHED'
     static_rig = load_yaml(tmp_path / 'calibration.yaml')
     assert static_rig['method'] == 'dlt'
+    _assert_report(tmp_path, 'dlt', plots=1)  # static only: the layout, no wand plots
     a.destroy_node()
     # A new node starts from the written calibration; refine needs no static frame and
     # keeps the world frame (the stored static samples).
@@ -203,6 +239,7 @@ def test_refine_and_static_only_modes(
     assert b.session.state.name == 'PUBLISHED', b.session.message
     refined = load_yaml(tmp_path / 'calibration.yaml')
     assert refined['method'] == 'lm'
+    _assert_report(tmp_path, 'lm', plots=5)
 
     def centre_error_mm(cams: list[dict[str, Any]]) -> float:
         return float(
