@@ -36,12 +36,14 @@ def detect_bag(
 ) -> Observations:
     """Run the detector over every image topic (or ``topics``) of a bag.
 
-    Frames are numbered from 0 in stamp order; images of different cameras with the same
-    header stamp get the same frame number. Reading streams: memory holds only centroids.
+    Frames are numbered from 0 in stamp order over every image read, with or without
+    blobs (an empty frame keeps its number, so the numbers stay those of the recording);
+    images of different cameras with the same header stamp get the same frame number.
+    Reading streams: memory holds only centroids.
 
     Raises:
-        BagError: no image topics, or a requested topic that is not an image topic; names
-            the bag and topic.
+        BagError: no image topics, a requested topic that is not an image topic, or two
+            topics that give the same camera name; names the bag and topics.
         ObservationError: an image that cannot be decoded, naming topic and stamp.
     """
     info = bag_info(path, allow_empty=False)
@@ -57,6 +59,13 @@ def detect_bag(
     if not image_topics:
         raise BagError(f'{path}: no {IMAGE_TYPE} topics')
     cameras = [camera_of_topic(t) for t in image_topics]
+    for i, name in enumerate(cameras):
+        if name in cameras[:i]:
+            raise BagError(
+                f'{path}: topics {image_topics[cameras.index(name)]!r} and {image_topics[i]!r}'
+                f' both give camera {name!r}; choose one with --topics'
+            )
+    frame_stamps: set[int] = set()
     stamps: list[int] = []
     cams: list[int] = []
     uvs: list[np.ndarray] = []
@@ -75,13 +84,15 @@ def detect_bag(
             )
         except MocapCalibError as err:
             raise ObservationError(f'{path}: {message.topic} at stamp {stamp} ns: {err}') from err
+        frame_stamps.add(stamp)
         c = image_topics.index(message.topic)
         stamps.extend([stamp] * det.uv_px.shape[0])
         cams.extend([c] * det.uv_px.shape[0])
         uvs.append(det.uv_px)
     if not stamps:
         return Observations.empty(cameras)
-    unique, frame = np.unique(np.array(stamps, dtype=np.int64), return_inverse=True)
+    ordered = np.array(sorted(frame_stamps), dtype=np.int64)
+    frame = np.searchsorted(ordered, np.array(stamps, dtype=np.int64))
     return Observations(
         tuple(cameras),
         frame.astype(np.int64),
