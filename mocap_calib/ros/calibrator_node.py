@@ -396,7 +396,7 @@ class CalibratorNode(Node):
                     write_calibration(
                         self.out_dir / 'candidate', result.rig, extra={'gates': gates.summary()}
                     )
-                    self._write_report()
+                    self._write_report(self._session_result())
         except MocapCalibError as err:
             self.get_logger().error(f'calibration failed: {err}')
         except Exception as err:  # a bug must not kill the node and its latched results
@@ -420,15 +420,18 @@ class CalibratorNode(Node):
             'gates': self.session.gates.summary() if self.session.gates else 'static only',
         }
         path = write_calibration(self.out_dir, rig, extra=extra)
-        self._write_report()
-        try:
-            archive_calibration(self.out_dir)
-        except MocapCalibError as err:
-            self.get_logger().warning(f'calibration not archived in the history: {err}')
+        result = self._session_result()
         self.session.current = (rig, static)
         self._previous = rig
         self._running = False
         self._publish(rig, gates_passed=True, message=f'{method} calibration, written to {path}')
+        # The report (seconds of plotting) after the rig is out, before the history entry
+        # (which copies it) and the 'published' status (which ends a demo).
+        self._write_report(result)
+        try:
+            archive_calibration(self.out_dir)
+        except MocapCalibError as err:
+            self.get_logger().warning(f'calibration not archived in the history: {err}')
         self.session.mark_published()
         if self.log:
             self.log.close()
@@ -436,12 +439,21 @@ class CalibratorNode(Node):
             self.log_path.replace(self.log_path.with_suffix('.done'))
         self.get_logger().info(f'published {method} calibration -> {path}')
 
-    def _write_report(self) -> None:
-        """``errors.json`` and the HTML report beside the calibration just written (its
-        ``candidate/`` when the gates failed). A failure is logged: it never costs the
-        calibration."""
+    def _session_result(self) -> Any:
+        """The session's PipelineResult, or None (logged) when it has none."""
         try:
-            result = self.session.result()
+            return self.session.result()
+        except MocapCalibError as err:
+            self.get_logger().warning(f'calibration report not written: {err}')
+            return None
+
+    def _write_report(self, result: Any) -> None:
+        """``errors.json`` and the HTML report of ``result`` (a PipelineResult, or None)
+        beside the calibration just written (its ``candidate/`` when the gates failed). A
+        failure is logged: it never costs the calibration."""
+        if result is None:
+            return
+        try:
             target = self.out_dir if result.published else self.out_dir / 'candidate'
             write_summary(target, result)
             report = write_report(self.out_dir, result,
