@@ -2,9 +2,10 @@
 
 Usage::
 
-    python bench/bench_detect.py [--frames N] [--seed S] [--repeat R]
+    python bench/bench_detect.py [--frames N] [--seed S] [--repeat R] [--sigmas 2,3,4,5]
+    python bench/bench_detect.py --accuracy-only --frames 200   # no timing: quick, any load
 
-For each noise level (sigma 2, 3, 5 DN) it renders ``N`` 1280x1024 mono8 frames with 2-10
+For each noise level (sigma 2, 3, 4, 5 DN) it renders ``N`` 1280x1024 mono8 frames with 2-10
 markers of radius 3-8 px (peak 120-230 DN over a 20 DN background, no two markers closer
 than 6 px rim to rim, at least 4 px from the image border) and runs, on one core
 (``cv2.setNumThreads(1)``):
@@ -21,7 +22,9 @@ timed),
 centroid RMS error (2-D, px, over matched markers), recall (markers with a detection
 within 1.5 px) and false blobs per frame (detections matching no marker). Then the
 fast/paper speed ratio of this run and the targets (RMS <= 0.03 px, recall >= 99.9 %,
-false <= 0.01 / frame, fast >= 2000 frames/s and >= 5x paper).
+false <= 0.01 / frame, fast >= 2000 frames/s and >= 5x paper), and the time the renderer
+took per frame. ``--accuracy-only`` runs each variant once per frame, prints no speed and
+checks only the accuracy targets (for a loaded machine, where times mean nothing).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from mocap_calib.core.detect import DetectorConfig, detect_markers  # noqa: E402
 from mocap_calib.core.render import render_frame  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 1024
-SIGMAS = (2.0, 3.0, 5.0)
+SIGMAS = (2.0, 3.0, 4.0, 5.0)
 MATCH_PX = 1.5
 VARIANTS: dict[str, DetectorConfig] = {
     'paper': DetectorConfig(mode='paper'),
@@ -118,18 +121,22 @@ def score(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
 
 
 def run_level(sigma: float, frames: int, repeat: int, rng: np.random.Generator
-              ) -> dict[str, Tally]:
+              ) -> tuple[dict[str, Tally], float]:
     """Render ``frames`` frames; time and score every variant on each one as it comes.
 
     A frame is detected right after it is rendered (in cache, as a frame just received
     from the driver is); each variant's time for it is the best of ``repeat`` runs.
+    Returns the tallies and the mean render time per frame, s.
     """
     tallies = {name: Tally() for name in VARIANTS}
+    render_s = 0.0
     for _ in range(frames):
         uv, radius = make_scene(rng)
         peak = rng.uniform(120.0, 230.0, size=len(radius))
+        start = time.perf_counter()
         image = render_frame(uv, radius, width=WIDTH, height=HEIGHT, rng=rng,
                              noise_sigma=sigma, background=20.0, peak=peak)
+        render_s += time.perf_counter() - start
         for name, config in VARIANTS.items():
             best = float('inf')
             for _ in range(repeat):
@@ -144,7 +151,17 @@ def run_level(sigma: float, frames: int, repeat: int, rng: np.random.Generator
             t.matched += hit
             t.false += extra
             t.squared_errors_px2 += sq
-    return tallies
+    return tallies, render_s / frames
+
+
+def _sigmas(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(x) for x in text.split(','))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected numbers like 2,3,4,5, got {text!r}') from None
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f'noise levels must be >= 0, got {text!r}')
+    return values
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,42 +170,60 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=0, help='seed of the rendered frames')
     parser.add_argument('--repeat', type=int, default=3,
                         help='timed runs per frame and variant (the best is kept)')
+    parser.add_argument('--sigmas', type=_sigmas, default=SIGMAS,
+                        help='sensor noise levels, DN (default 2,3,4,5)')
+    parser.add_argument('--accuracy-only', action='store_true',
+                        help='one run per frame, no speed figures or speed targets')
     args = parser.parse_args(argv)
+    if args.frames < 1 or args.repeat < 1:
+        parser.error('--frames and --repeat must be >= 1')
+    timed = not args.accuracy_only
+    repeat = args.repeat if timed else 1
     cv2.setNumThreads(1)
     rng = np.random.default_rng(args.seed)
+    runs = f'best of {repeat} runs per frame' if timed else 'accuracy only (not timed)'
     print(f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level, seed {args.seed}, '
-          f'best of {args.repeat} runs per frame, 1 thread, OpenCV {cv2.__version__}')
+          f'{runs}, 1 thread, OpenCV {cv2.__version__}')
     header = (f'{"variant":<14} {"sigma":>5} {"frames/s":>9} {"RMS px":>8} {"recall %":>9} '
               f'{"false/fr":>9}')
     print(header)
     print('-' * len(header))
     by: dict[tuple[str, float], Tally] = {}
-    for sigma in SIGMAS:
-        for name, t in run_level(sigma, args.frames, args.repeat, rng).items():
+    render_s: list[float] = []
+    for sigma in args.sigmas:
+        tallies, per_frame_s = run_level(sigma, args.frames, repeat, rng)
+        render_s.append(per_frame_s)
+        for name, t in tallies.items():
             by[name, sigma] = t
-            print(f'{name:<14} {sigma:>5.0f} {t.fps:>9.0f} {t.rms_px:>8.4f} '
+            fps = f'{t.fps:>9.0f}' if timed else f'{"-":>9}'
+            print(f'{name:<14} {sigma:>5g} {fps} {t.rms_px:>8.4f} '
                   f'{100 * t.recall:>9.3f} {t.false_per_frame:>9.3f}', flush=True)
         print()
 
     failures = []
-    for sigma in SIGMAS:
+    for sigma in args.sigmas:
         fast, paper = by['fast', sigma], by['paper', sigma]
-        ratio = fast.fps / paper.fps
-        print(f'sigma {sigma:.0f}: fast/paper speed ratio {ratio:.1f}x')
-        if ratio < 5.0:
-            failures.append(f'sigma {sigma:.0f}: fast/paper ratio {ratio:.1f}x < 5x')
-        if fast.fps < 2000.0:
-            failures.append(f'sigma {sigma:.0f}: fast {fast.fps:.0f} frames/s < 2000')
+        if timed:
+            ratio = fast.fps / paper.fps
+            print(f'sigma {sigma:g}: fast/paper speed ratio {ratio:.1f}x')
+            if ratio < 5.0:
+                failures.append(f'sigma {sigma:g}: fast/paper ratio {ratio:.1f}x < 5x')
+            if fast.fps < 2000.0:
+                failures.append(f'sigma {sigma:g}: fast {fast.fps:.0f} frames/s < 2000')
         for name, t in (('fast', fast), ('paper', paper)):
             if not t.rms_px <= 0.03:
-                failures.append(f'{name} sigma {sigma:.0f}: RMS {t.rms_px:.4f} > 0.03')
+                failures.append(f'{name} sigma {sigma:g}: RMS {t.rms_px:.4f} > 0.03')
             if t.recall < 0.999:
-                failures.append(f'{name} sigma {sigma:.0f}: recall '
+                failures.append(f'{name} sigma {sigma:g}: recall '
                                 f'{100 * t.recall:.3f} % < 99.9 %')
             if t.false_per_frame > 0.01:
-                failures.append(f'{name} sigma {sigma:.0f}: '
+                failures.append(f'{name} sigma {sigma:g}: '
                                 f'{t.false_per_frame:.3f} false/frame > 0.01')
-    print('targets: ' + ('all met' if not failures else 'MISSED'))
+    if timed:
+        print(f'render_frame: {1e3 * float(np.mean(render_s)):.1f} ms per frame (not in the '
+              'detector times)')
+    what = 'targets' if timed else 'accuracy targets'
+    print(f'{what}: ' + ('all met' if not failures else 'MISSED'))
     for line in failures:
         print('  ' + line)
     return 0 if not failures else 1

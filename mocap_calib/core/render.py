@@ -11,7 +11,7 @@ so two properties matter more than realism:
   returns ``uv_px[i]`` up to noise.
 * **Speed.** The noise background is drawn once per frame through a quantile table; the
   disc profile is evaluated only inside each disc's bounding box. A 1280x1024 frame with
-  ten markers takes about 3-4 ms on one core.
+  ten markers takes about 3-4 ms on one core (``bench/bench_detect.py`` prints it).
 
 Disc profile (per unit amplitude), with ``r`` the distance to the centre and ``R`` the
 radius: ``p(r) = erfc((r - R) / (sqrt(2) * edge_sigma_px)) / 2``, i.e. a flat disc blurred

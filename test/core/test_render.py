@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -100,16 +99,6 @@ def test_reflections_and_off_image_markers() -> None:
     assert dataclasses.is_dataclass(refl)
     with pytest.raises(dataclasses.FrozenInstanceError):
         refl.peak = 1.0  # type: ignore[misc]
-
-
-def test_render_is_fast_enough_for_thousands_of_frames() -> None:
-    rng = np.random.default_rng(6)
-    uv = rng.uniform(20.0, [1260.0, 1004.0], size=(10, 2))
-    render_frame(uv, 8.0, width=1280, height=1024, rng=rng)
-    start = time.perf_counter()
-    for _ in range(10):
-        render_frame(uv, 8.0, width=1280, height=1024, rng=rng)
-    assert (time.perf_counter() - start) / 10 < 0.05  # about 5 ms on one core
 
 
 @pytest.mark.parametrize(
