@@ -5,10 +5,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.camera import Camera, Rig, rotation_from_rvec, rvec_from_rotation
+from mocap_calib.core.camera import (
+    Camera,
+    Rig,
+    distort_normalized,
+    rotation_from_rvec,
+    rvec_from_rotation,
+)
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.simulate import make_rig
 from mocap_calib.core.triangulate import triangulate
@@ -42,6 +48,36 @@ def test_undistort_matches_opencv_iterative(rig: Rig) -> None:
         assert np.max(np.abs(ours - ref)) * cam.K[0, 0] < 1e-9
         pc = cam.to_camera_frame(X)
         assert np.max(np.abs(ours - pc[:, :2] / pc[:, 2:3])) * cam.K[0, 0] < 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-400, 900), min_size=3, max_size=3),
+    st.integers(0, 2**31 - 1),
+    st.booleans(),
+)
+def test_project_undistort_round_trip_and_opencv(xyz: list[float], seed: int, skew: bool) -> None:
+    """Any camera of a random rig, any point it sees: projection agrees with OpenCV, and
+    undistorting the projection gives back the point's ideal normalised coordinates."""
+    rig = make_rig('paper4', np.random.default_rng(seed), skew=skew)
+    X = np.array([xyz])
+    seen = 0
+    for cam in rig.cameras:
+        pc = cam.to_camera_frame(X)
+        uv = cam.project(X)
+        inside = (0 <= uv[0, 0] <= cam.width_px - 1) and (0 <= uv[0, 1] <= cam.height_px - 1)
+        if pc[0, 2] <= 0 or not inside:
+            continue
+        seen += 1
+        ideal = pc[:, :2] / pc[:, 2:3]
+        assert np.max(np.abs(cam.undistort_to_normalized(uv) - ideal)) * cam.K[0, 0] < 1e-9
+        again = cam.normalized_to_pixels(distort_normalized(ideal, cam.dist))
+        assert np.max(np.abs(again - uv)) < 1e-9
+        if not skew:  # cv2.projectPoints has no skew term
+            rvec, _ = cv2.Rodrigues(cam.R_cw)
+            uv_cv, _ = cv2.projectPoints(X, rvec, cam.t_cw_mm, cam.K, cam.dist)
+            assert np.max(np.abs(uv_cv[:, 0] - uv)) < 1e-9
+    assume(seen > 0)
 
 
 @settings(max_examples=40, deadline=None)

@@ -14,14 +14,11 @@ from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 FRAME = THREE_AXIS_FRAME
 
 
-def _rolled(cam: Camera, quarter_turns: int, mirror: bool = False) -> Camera:
+def _rolled(cam: Camera, quarter_turns: int) -> Camera:
     Rr = rotation_from_rvec(np.array([0.0, 0.0, quarter_turns * np.pi / 2]))
     K = np.array(
         [[cam.K[0, 0], 0, cam.width_px / 2], [0, cam.K[1, 1], cam.height_px / 2], [0, 0, 1]]
     )
-    if mirror:  # image flipped left-right: a mirror in the optical path
-        K = np.array([[-1.0, 0, cam.width_px], [0, 1, 0], [0, 0, 1]]) @ K
-        return cam.replace(R_cw=Rr @ cam.R_cw, t_cw_mm=Rr @ cam.t_cw_mm, K=np.abs(K))
     return cam.replace(R_cw=Rr @ cam.R_cw, t_cw_mm=Rr @ cam.t_cw_mm, K=K)
 
 
@@ -50,6 +47,23 @@ def test_labelling_mirrored_view() -> None:
         )
         lab = label_static_blobs(uv, mirrored, camera=cam.name)
         assert np.array_equal(lab.blob_of_marker, np.arange(7))
+
+
+@pytest.mark.parametrize('quarter_turns', [0, 1, 2, 3])
+@pytest.mark.parametrize('n_ghosts', [0, 1, 3])
+def test_labelling_mirrored_image_any_roll_with_ghosts(quarter_turns: int, n_ghosts: int) -> None:
+    """The real frame in a left-right flipped image (a mirror in the optical path, or the
+    layout as seen from the other side): no image handedness is assumed, at any roll."""
+    rng = np.random.default_rng(100 + 10 * quarter_turns + n_ghosts)
+    for cam in make_rig('ring8', rng).cameras:  # views from every side of the frame
+        c = _rolled(cam, quarter_turns)
+        uv = c.project(FRAME.markers_w_mm) + rng.normal(0.0, 0.15, (7, 2))
+        uv[:, 0] = c.width_px - 1 - uv[:, 0]
+        blobs = np.vstack([uv, rng.uniform([0, 0], [1280, 1024], (n_ghosts, 2))])
+        perm = rng.permutation(blobs.shape[0])
+        lab = label_static_blobs(blobs[perm], FRAME, camera=c.name)
+        assert np.array_equal(lab.blob_of_marker, np.argsort(perm)[:7])
+        assert lab.runner_up_rms_px > 2.0 * lab.rms_px
 
 
 def test_wrong_labelling_rejected_by_margin() -> None:
