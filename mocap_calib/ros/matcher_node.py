@@ -17,6 +17,12 @@ The streams are grouped into rig frames by :class:`~mocap_calib.core.sync.Stream
 gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 = first),
 its stamp is the group's first stamp. Until a rig arrives, observations are counted and
 dropped (logged once, and the count again when the rig arrives).
+
+Status: once a second on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one
+``mocap_calib: matcher`` entry (hardware id ``matcher``): WARN ``waiting for a rig on
+/mocap/rig`` until the first rig, then OK with the rig in use; its values are
+:attr:`MatcherNode.counts` (observations dropped before the rig, malformed, frames
+published, wand-valid frames, the synchroniser's counters).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from dataclasses import replace
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mocap_calib_msgs.msg import MarkerObservations, MatchedFrame, RigCalibration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -49,6 +56,8 @@ __all__ = ['MatcherNode', 'main']
 RIG_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _POLL_PERIOD_S = 0.01
+_STATUS_PERIOD_S = 1.0
+OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
 _PX, _MM, _BIG = (0.0, 1000.0), (0.0, 10000.0), 1e6
 _MATCHER_BOUNDS: dict[str, tuple[float, float]] = {
     'expected_markers': (1, 64), 'wand_length_mm': (0.0, 10000.0), 'wand_length_tol_mm': _MM,
@@ -82,6 +91,7 @@ class MatcherNode(Node):
         self._matcher: Matcher | None = None
         self._sync: StreamSynchronizer[Any] | None = None
         self._world_frame = ''
+        self._rig_text = ''
         self._frame = 0
         self._counts: Counter[str] = Counter()
         self._once = WarnOnce(self)
@@ -91,6 +101,8 @@ class MatcherNode(Node):
             self.create_subscription(MarkerObservations, f'/mocap/{cam}/markers',
                                      self._on_markers, 100)
         self.create_timer(_POLL_PERIOD_S, self._poll)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(_STATUS_PERIOD_S, self._publish_status)
         self.get_logger().info(f'matching {self._cameras} -> /mocap/matched; waiting for a '
                                'rig on /mocap/rig')
 
@@ -115,6 +127,24 @@ class MatcherNode(Node):
         sync = self._sync.counters.as_dict() if self._sync else {}
         return {**self._counts, **{f'sync_{k}': v for k, v in sync.items()}}
 
+    @property
+    def status(self) -> tuple[int, str]:
+        """(diagnostic level, message) of the ``mocap_calib: matcher`` status."""
+        if self._matcher is None:
+            return WARN, (f'waiting for a rig on /mocap/rig ({self._counts["before_rig"]} '
+                          'observations dropped)')
+        return OK, f'matching with {self._rig_text}'
+
+    def _publish_status(self) -> None:
+        level, message = self.status
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [DiagnosticStatus(
+            level=bytes([level]), name='mocap_calib: matcher', hardware_id='matcher',
+            message=message,
+            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())])]
+        self._diag_pub.publish(arr)
+
     def _on_rig(self, msg: Any) -> None:
         try:
             rig = conv.rig_from_msg(msg)
@@ -131,6 +161,7 @@ class MatcherNode(Node):
         first = self._matcher is None
         self._matcher = matcher
         self._world_frame = msg.header.frame_id
+        self._rig_text = f'rig {msg.calibration_id!r} ({msg.method}, {len(rig)} cameras)'
         self.get_logger().info(
             f'rig {msg.calibration_id!r} ({msg.method}, cameras {list(rig.names)}) in use'
             + (f'; {self._counts["before_rig"]} observations were dropped while waiting for it'

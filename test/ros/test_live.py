@@ -306,7 +306,12 @@ def test_live_replay_trigger_status_and_clean_shutdown(
     node.create_subscription(CalibrationStatus, '/mocap/calibration/status',
                              got['status'].append, 10)  # fmt: skip
     node.create_subscription(MarkerArray, '/mocap/markers_viz', got['viz'].append, 10)
-    node.create_subscription(DiagnosticArray, '/diagnostics', got['diag'].append, 10)
+
+    def on_diagnostics(msg: Any) -> None:  # the visualizer's camera entries, not the matcher's
+        if any(st.hardware_id != 'matcher' for st in msg.status):
+            got['diag'].append(msg)
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
 

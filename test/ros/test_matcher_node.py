@@ -103,16 +103,43 @@ def _check_positions(session: SimSession, matched: list[Any], base_ns: int) -> i
 def test_waits_for_rig_then_matches_the_take(
     harness: Harness, session: SimSession, spin_until: Callable[..., bool]
 ) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+
     h = harness
     take = session.wand
-    # Before any rig: counted, dropped, nothing published.
+    diag: list[Any] = []
+    h.peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
+    warnings: list[str] = []
+
+    class Logger:  # the node's logger, recording warnings
+        def __init__(self, real: Any) -> None:
+            self.real = real
+
+        def warning(self, text: str) -> None:
+            warnings.append(text)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.real, name)
+
+    logger = Logger(h.node.get_logger())
+    h.node.get_logger = lambda: logger  # type: ignore[method-assign]
+    # Before any rig: counted, dropped, nothing published; said once, and in the status.
     for f in range(3):
         h.publish_frame(take, f, T0_NS + f * PERIOD_NS)
     assert spin_until(h.ex, lambda: h.node.counts.get('before_rig', 0) == 12, 5.0)
     assert h.node.waiting_for_rig and h.matched == []
+    assert [w for w in warnings if 'no rig yet' in w] == [warnings[0]]
+    assert spin_until(h.ex, lambda: bool(diag) and diag[-1].status[0].message.endswith(
+        '(12 observations dropped)'), 5.0)
+    st = diag[-1].status[0]
+    assert (st.name, st.hardware_id, st.level) == ('mocap_calib: matcher', 'matcher', b'\x01')
+    assert st.message.startswith('waiting for a rig on /mocap/rig')
+    assert {kv.key: kv.value for kv in st.values}['before_rig'] == '12'
 
     h.publish_rig(session.rig, 'static')
     assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
+    assert spin_until(h.ex, lambda: diag[-1].status[0].level == b'\x00', 5.0)
+    assert diag[-1].status[0].message == "matching with rig 'static' (dlt, 4 cameras)"
     base = T0_NS + 10**9
     n = int(take.points_w_mm.shape[0])
     for f in range(n):
