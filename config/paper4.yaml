@@ -67,3 +67,4 @@ visualizer:
     window_frames: 120
     wand_length_mm: 0.0           # 0 = the frame's; the live wand is green within the tolerance
     wand_length_tol_mm: 5.0
+    volume_cell_mm: 100.0         # covered volume: cubes of this edge the wand has visited

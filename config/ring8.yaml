@@ -58,3 +58,4 @@ visualizer:
     window_frames: 120
     wand_length_mm: 0.0
     wand_length_tol_mm: 5.0
+    volume_cell_mm: 100.0

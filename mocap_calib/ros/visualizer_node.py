@@ -9,8 +9,11 @@ metres, in the rig's world frame): namespace ``frustums`` (one LINE_LIST per cam
 the image corners back-projected, distortion included, to ``frustum_depth_mm``; green
 for a calibration that passed its gates, yellow for the initial one, red for a camera in
 ERROR), ``camera_names`` (text), ``frame`` (the static object's markers and axes), and
-``wand`` (the latest matched markers and the wand between them, 0.5 s lifetime; green
-within ``wand_length_tol_mm`` of the nominal length, orange otherwise). At
+``wand`` (the latest matched markers and the wand between them, drawn for 0.5 s after
+the frame came; green within ``wand_length_tol_mm`` of the nominal length, orange
+otherwise), and ``volume`` (the covered volume: one translucent cube of
+``volume_cell_mm`` per cell the triangulated wand markers have visited while the
+calibrator collects the wand, kept until the next calibration starts). At
 ``diagnostics_rate_hz`` it publishes ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``),
 one status per camera (``mocap_calib: <cam>``, hardware id = camera name):
 
@@ -70,6 +73,7 @@ __all__ = [
     'frustum_segments_w_mm',
     'object_segments_w_mm',
     'camera_residuals_px',
+    'VolumeCoverage',
     'VisualizerNode',
     'main',
 ]
@@ -78,6 +82,12 @@ OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 RIG_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
+
+# Calibrator states of a run under way, in order: a move into them from another state, or
+# back to an earlier one, is a new run.
+_RUN_STATES = (State.CAPTURING_STATIC, State.STATIC_CALIBRATED, State.COLLECTING_WAND,
+               State.OPTIMISING)  # fmt: skip
+_WAND_SHOWN_S = 0.5  # the live wand is drawn this long after its matched frame, s
 
 # -- pure part -----------------------------------------------------------------------
 
@@ -133,6 +143,49 @@ def camera_residuals_px(rig: Rig, frame: conv.MatchedFrameObservation) -> dict[i
             err = float(np.linalg.norm(cam.project(m.position_w_mm[None, :])[0] - m.uv_px[j]))
             out.setdefault(c, []).append(err)
     return out
+
+
+class VolumeCoverage:
+    """The cells of a cubic grid (world mm) that wand markers have visited.
+
+    Args:
+        cell_mm: edge of a cell, mm.
+        max_cells: cells kept at most (points in new cells beyond it are not counted).
+    """
+
+    def __init__(self, cell_mm: float, max_cells: int = 100_000) -> None:
+        if not (math.isfinite(cell_mm) and cell_mm > 0):
+            raise ConfigError(f'volume cell must be > 0 mm, got {cell_mm}')
+        self.cell_mm = float(cell_mm)
+        self.max_cells = int(max_cells)
+        self._cells: set[tuple[int, int, int]] = set()
+
+    def add(self, points_w_mm: Array) -> None:
+        """Count the cells of (N, 3) points, mm (non-finite points are ignored)."""
+        pts = np.asarray(points_w_mm, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        for ijk in np.floor(pts / self.cell_mm).astype(np.int64):
+            if len(self._cells) >= self.max_cells:
+                return
+            self._cells.add((int(ijk[0]), int(ijk[1]), int(ijk[2])))
+
+    def clear(self) -> None:
+        """Forget every cell (a new calibration starts)."""
+        self._cells.clear()
+
+    def __len__(self) -> int:
+        return len(self._cells)
+
+    @property
+    def volume_m3(self) -> float:
+        """The covered volume, m^3."""
+        return len(self._cells) * (self.cell_mm / 1000.0) ** 3
+
+    def centers_w_mm(self) -> Array:
+        """(N, 3) centres of the visited cells, mm, in a fixed (sorted) order."""
+        if not self._cells:
+            return np.zeros((0, 3))
+        return (np.array(sorted(self._cells), dtype=np.float64) + 0.5) * self.cell_mm
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +294,8 @@ class VisualizerNode(Node):
                          bounds=(0.0, 1e4))  # fmt: skip
         self.wand_tol_mm = p('wand_length_tol_mm', 5.0, 'Wand drawn green within this, mm.',
                              bounds=(0.0, 1e4))  # fmt: skip
+        self.volume = VolumeCoverage(p('volume_cell_mm', 100.0, 'Edge of a covered-volume '
+                                       'cell, mm.', bounds=(1.0, 1e4)))  # fmt: skip
         self.health_config = HealthConfig(
             stale_after_s=p('stale_after_s', 2.0, 'No observations for this long: ERROR, s.',
                             bounds=(0.01, 3600.0)),
@@ -266,6 +321,7 @@ class VisualizerNode(Node):
         self.world = 'mocap_world'
         self.state = State.IDLE
         self.matched: conv.MatchedFrameObservation | None = None
+        self.matched_s = -math.inf  # when it came (node clock, s)
         self._once = WarnOnce(self)
         self.viz_pub = self.create_publisher(MarkerArray, '/mocap/markers_viz', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -297,9 +353,14 @@ class VisualizerNode(Node):
 
     def _on_status(self, msg: Any) -> None:
         try:
-            self.state = State(int(msg.state))
+            state = State(int(msg.state))
         except ValueError:
             self._once('state', f'unknown calibrator state {int(msg.state)}')
+            return
+        if state in _RUN_STATES and (self.state not in _RUN_STATES or _RUN_STATES.index(state)
+                                     < _RUN_STATES.index(self.state)):  # fmt: skip
+            self.volume.clear()  # a new calibration: its own covered volume
+        self.state = state
 
     def _on_markers(self, cam: str, msg: Any) -> None:
         self.health[cam].observe(self._now_s(), len(msg.u_px))
@@ -310,7 +371,10 @@ class VisualizerNode(Node):
         except MocapCalibError as err:
             self._once('matched', f'matched frame refused: {err}')
             return
-        self.matched = frame
+        self.matched, self.matched_s = frame, self._now_s()
+        if self.state == State.COLLECTING_WAND and frame.stats.wand_valid:
+            self.volume.add(np.array([m.position_w_mm for m in frame.markers
+                                      if m.position_valid]))  # fmt: skip
         if self.rig is None:
             return
         for c, errs in camera_residuals_px(self.rig, frame).items():
@@ -365,8 +429,13 @@ class VisualizerNode(Node):
             arr.markers.append(self._marker(stamp, 'frame', 1, 'LINE_LIST', (0.2, 0.6, 1.0),
                                             scale=0.004,
                                             segments=object_segments_w_mm(self.obj)))
+        if len(self.volume):
+            cube = self.volume.cell_mm
+            arr.markers.append(self._marker(stamp, 'volume', 0, 'CUBE_LIST', (0.3, 0.7, 1.0),
+                                            scale=cube / 1000.0, alpha=0.25,
+                                            points=self.volume.centers_w_mm()))
         frame = self.matched
-        if frame is not None:
+        if frame is not None and self._now_s() - self.matched_s <= _WAND_SHOWN_S:
             pts = np.array([m.position_w_mm for m in frame.markers if m.position_valid])
             pts = pts.reshape(-1, 3)
             good = False
@@ -376,11 +445,12 @@ class VisualizerNode(Node):
             color = (0.1, 0.9, 0.2) if good else (1.0, 0.5, 0.0)
             if len(pts):
                 arr.markers.append(self._marker(stamp, 'wand', 0, 'SPHERE_LIST', color,
-                                                scale=0.025, points=pts, lifetime_s=0.5))
+                                                scale=0.025, points=pts,
+                                                lifetime_s=_WAND_SHOWN_S))  # fmt: skip
             if frame.stats.wand_valid and len(pts) >= 2:
                 arr.markers.append(self._marker(stamp, 'wand', 1, 'LINE_LIST', color,
                                                 scale=0.006, segments=pts[None, :2],
-                                                lifetime_s=0.5))  # fmt: skip
+                                                lifetime_s=_WAND_SHOWN_S))  # fmt: skip
         if arr.markers:
             self.viz_pub.publish(arr)
 
@@ -396,6 +466,7 @@ class VisualizerNode(Node):
         points: Array | None = None,
         segments: Array | None = None,
         lifetime_s: float = 0.0,
+        alpha: float = 1.0,
     ) -> Any:
         """One Marker; positions converted from mm to m (REP 103)."""
         m = Marker()
@@ -406,7 +477,7 @@ class VisualizerNode(Node):
         m.action = Marker.ADD
         m.pose.orientation.w = 1.0
         m.scale.x = m.scale.y = m.scale.z = scale
-        m.color.r, m.color.g, m.color.b, m.color.a = (*color, 1.0)
+        m.color.r, m.color.g, m.color.b, m.color.a = (*color, alpha)
         xyz = points if points is not None else segments.reshape(-1, 3)  # type: ignore[union-attr]
         if kind == 'TEXT_VIEW_FACING':
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (

@@ -30,6 +30,7 @@ from mocap_calib.ros.visualizer_node import (  # noqa: E402
     CameraHealth,
     HealthConfig,
     VisualizerNode,
+    VolumeCoverage,
     camera_residuals_px,
     frustum_segments_w_mm,
     object_segments_w_mm,
@@ -116,6 +117,23 @@ def test_health_levels() -> None:
         HealthConfig(window_frames=0)
 
 
+def test_volume_coverage_counts_visited_cells() -> None:
+    vol = VolumeCoverage(100.0)
+    assert len(vol) == 0 and vol.centers_w_mm().shape == (0, 3)
+    vol.add(np.array([[10.0, 20.0, 30.0], [90.0, 99.0, 1.0], [-1.0, 0.0, 0.0],
+                      [np.nan, 0.0, 0.0]]))  # fmt: skip
+    assert len(vol) == 2  # the first two share a cell; NaN is ignored
+    np.testing.assert_array_equal(vol.centers_w_mm(), [[-50.0, 50.0, 50.0], [50.0, 50.0, 50.0]])
+    assert vol.volume_m3 == pytest.approx(2e-3)
+    vol.clear()
+    assert len(vol) == 0
+    capped = VolumeCoverage(1.0, max_cells=3)
+    capped.add(np.arange(30.0).reshape(10, 3))
+    assert len(capped) == 3
+    with pytest.raises(ConfigError, match='volume cell must be > 0 mm'):
+        VolumeCoverage(0.0)
+
+
 def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: Any,
                                                 rig: Rig) -> None:  # fmt: skip
     node = VisualizerNode(context=ros_context, parameter_overrides=[
@@ -182,6 +200,25 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
         np.testing.assert_allclose([p0.x, p0.y, p0.z], c0, atol=1e-12)  # metres
         wand = next(m for m in arr.markers if m.ns == 'wand' and m.type == m.LINE_LIST)
         assert wand.color.g > 0.5  # 250.03 mm: within the tolerance, green
+        # The covered volume: the wand's two cells (100 mm cubes), in metres.
+        volume = next(m for m in arr.markers if m.ns == 'volume')
+        assert volume.type == volume.CUBE_LIST and volume.scale.x == pytest.approx(0.1)
+        centres = sorted((round(q.x, 9), round(q.y, 9), round(q.z, 9)) for q in volume.points)
+        assert centres == [(0.35, 0.45, 0.55), (0.35, 0.45, 0.75)]
+        assert 0.0 < volume.color.a < 1.0
+        # No more matched frames: the wand is no longer drawn, the volume stays.
+        got['viz'].clear()
+        assert spin_until(executor, lambda: len(got['viz']) >= 2 and not any(
+            m.ns == 'wand' for m in got['viz'][-1].markers), 5.0)  # fmt: skip
+        assert any(m.ns == 'volume' for m in got['viz'][-1].markers)
+        # Published, the volume stays; a new calibration starts: its own covered volume.
+        status.state = int(State.PUBLISHED)
+        status_pub.publish(status)
+        assert spin_until(executor, lambda: node.state == State.PUBLISHED, 5.0)
+        assert len(node.volume) == 2
+        status.state = int(State.CAPTURING_STATIC)
+        status_pub.publish(status)
+        assert spin_until(executor, lambda: len(node.volume) == 0, 5.0)
     finally:
         executor.shutdown()
         node.destroy_node()
