@@ -150,6 +150,86 @@ def test_launch_file_compiles_and_explains_itself_without_launch() -> None:
         assert type(description).__name__ == 'LaunchDescription'
 
 
+def _fake_launch_modules() -> dict[str, Any]:
+    """Just enough of launch / launch_ros to run the launch file without them: every action
+    records its arguments; LaunchConfiguration reads the context's values."""
+    import types
+
+    def action(kind: str) -> type:
+        def init(self: Any, *args: Any, **kwargs: Any) -> None:
+            self.args, self.kwargs = args, kwargs
+
+        return type(kind, (), {'__init__': init})
+
+    class LaunchConfiguration:
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def perform(self, context: Any) -> str:
+            return str(context.launch_configurations[self.name])
+
+    contents = {
+        'launch': {'LaunchDescription': action('LaunchDescription')},
+        'launch.actions': {'DeclareLaunchArgument': action('DeclareLaunchArgument'),
+                           'OpaqueFunction': action('OpaqueFunction')},
+        'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration,
+                                 'PathJoinSubstitution': action('PathJoinSubstitution')},
+        'launch_ros': {},
+        'launch_ros.actions': {'Node': action('Node')},
+        'launch_ros.substitutions': {'FindPackageShare': action('FindPackageShare')},
+    }  # fmt: skip
+    modules = {}
+    for name, attrs in contents.items():
+        modules[name] = types.ModuleType(name)
+        for attr, value in attrs.items():
+            setattr(modules[name], attr, value)
+    return modules
+
+
+def test_launch_file_declares_its_arguments_and_starts_the_live_set(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """What ``ros2 launch mocap_calib calibration.launch.py`` starts, for each argument, is
+    what ``mocap-calib live`` starts: the same executables (console scripts of setup.py),
+    node names that the sections of config/paper4.yaml address, the same parameters."""
+    import types
+
+    for name, module in _fake_launch_modules().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    path = ROOT / 'launch' / 'calibration.launch.py'
+    namespace: dict[str, Any] = {'__name__': 'calibration_launch'}
+    exec(compile(path.read_text(encoding='utf-8'), str(path), 'exec'), namespace)
+    description = namespace['generate_launch_description']()
+    entities = description.args[0]
+    declared = {e.args[0]: e.kwargs for e in entities
+                if type(e).__name__ == 'DeclareLaunchArgument'}  # fmt: skip
+    assert sorted(declared) == ['cameras', 'params_file', 'use_detector', 'use_visualizer']
+    default = declared['params_file']['default_value']
+    assert default.args[0][1:] == ['config', 'paper4.yaml']
+    assert default.args[0][0].args == ('mocap_calib',)
+    (opaque,) = [e for e in entities if type(e).__name__ == 'OpaqueFunction']
+    nodes_of = opaque.kwargs['function']
+
+    def launched(**values: str) -> list[dict[str, Any]]:
+        config = {'params_file': '/p/paper4.yaml', 'cameras': '', 'use_detector': 'false',
+                  'use_visualizer': 'true', **values}  # fmt: skip
+        return [n.kwargs for n in nodes_of(types.SimpleNamespace(launch_configurations=config))]
+
+    setup_py = (ROOT / 'setup.py').read_text(encoding='utf-8')
+    sections = check_params_file(ROOT / 'config' / 'paper4.yaml')
+    default_set = launched()
+    assert [n['name'] for n in default_set] == [s.name for s in plan(LiveConfig())]
+    for n in default_set:
+        assert n['package'] == 'mocap_calib' and n['parameters'] == ['/p/paper4.yaml']
+        assert f"'{n['executable']} = mocap_calib.ros.{n['executable']}:main'" in setup_py
+        assert n['executable'] == n['name'] + '_node' and n['name'] in sections
+    full = launched(cameras='[a, b]', use_detector='true', use_visualizer='false')
+    assert [n['name'] for n in full] == ['calibrator', 'matcher', 'detector']
+    assert all(n['parameters'] == ['/p/paper4.yaml', {'cameras': ['a', 'b']}] for n in full)
+    with pytest.raises(ValueError, match='cameras must be a list of names like'):
+        launched(cameras='cam0')
+
+
 # -- supervisor ------------------------------------------------------------------------
 
 
@@ -336,19 +416,41 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         assert status.returncode == 0, s_out[-2000:] + s_err + log_path.read_text()[-3000:]
         assert 'calibrator: published (full)' in s_out and 'cam3' in s_out
         assert 'wand frames:' in s_out and 'live wand-length error:' in s_out
+        assert 'calibrator: collecting_wand (full)' in s_out  # a table per change, not a tty
+
+        # The status topic, as this process saw it: forward through the states to published,
+        # the wand frames counting up on the way.
+        assert spin_until(executor, lambda: got['status'][-1].state_name == 'published', 10.0)
+        run = [m for m in got['status'] if m.state_name != 'idle']
+        assert [m.state for m in run] == sorted(m.state for m in run), [
+            m.state_name for m in run]  # fmt: skip
+        wand_counts = [m.wand_frames for m in run if m.state_name == 'collecting_wand']
+        assert len(set(wand_counts)) >= 2 and wand_counts == sorted(wand_counts), wand_counts
+        assert run[-1].wand_frames >= 600 and run[-1].progress == 1.0
+        assert all(n > 0 for n in run[-1].wand_sample_counts)
 
         assert spin_until(executor, lambda: len(infos) == 4, 10.0), sorted(infos)
         assert all(infos[c].width == 1280 and infos[c].k[0] > 1000 for c in infos)
 
         def viz_complete() -> bool:
-            return any({m.ns for m in a.markers} >= {'frustums', 'frame', 'wand'}
+            return any({m.ns for m in a.markers} >= {'frustums', 'frame', 'wand', 'volume'}
                        for a in got['viz'])  # fmt: skip
 
         assert spin_until(executor, viz_complete, 10.0), [
             sorted({m.ns for m in a.markers}) for a in got['viz'][-3:]]  # fmt: skip
-        assert spin_until(executor, lambda: bool(got['diag']), 10.0)
+
+        def residuals_known() -> bool:  # the validation takes after the wand are matched
+            return bool(got['diag']) and all(
+                kv.value != 'n/a' for s in got['diag'][-1].status for kv in s.values
+                if kv.key == 'residual_rms_px')  # fmt: skip
+
+        assert spin_until(executor, residuals_known, 10.0)
         diag = {s.hardware_id: s for s in got['diag'][-1].status}
         assert sorted(diag) == ['cam0', 'cam1', 'cam2', 'cam3']
+        for cam, st in diag.items():  # every camera delivered, matched blobs near the rig
+            values = {kv.key: kv.value for kv in st.values}
+            assert st.name == f'mocap_calib: {cam}' and int(values['frames']) > 0, values
+            assert float(values['residual_rms_px']) < 2.0, (cam, st.message, values)
 
         once = _cli('status', '--once', '--timeout', '20')
         assert once.returncode == 0 and 'calibrator: published' in once.stdout, once.stderr
