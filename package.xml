@@ -24,6 +24,10 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>mocap_calib_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- launch/calibration.launch.py and `ros2 launch` -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
@@ -34,6 +38,8 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- setup.cfg's `timeout` (a hung DDS test fails instead of blocking) -->
+  <test_depend>python3-pytest-timeout</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -122,17 +122,72 @@ def test_versions_agree() -> None:
     assert len(set(versions.values())) == 1, f'versions differ: {versions}'
 
 
-def test_package_xml_declares_runtime_dependencies() -> None:
+#: rosdep keys of the Python libraries imported under another name.
+_PYTHON_KEYS = {
+    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'cv2': 'python3-opencv',
+    'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib', 'pytest': 'python3-pytest',
+    'hypothesis': 'python3-hypothesis',
+}  # fmt: skip
+#: Without a rosdep key: pip-installed (package.xml says so), pinned in runtime.txt.
+_PIP_ONLY = {'rosbags': 'rosbags', 'mcap': 'mcap', 'tomli_w': 'tomli-w'}
+
+
+def third_party_imports(source: str) -> set[str]:
+    """Top-level modules ``source`` imports, less the standard library and mocap_calib."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split('.')[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            found.add(node.module.split('.')[0])
+    return {m for m in found if m not in sys.stdlib_module_names and m != 'mocap_calib'}
+
+
+def _imports_under(*folders: str) -> dict[str, str]:
+    """{module: first file importing it} over the .py files of ``folders``."""
+    first: dict[str, str] = {}
+    for folder in folders:
+        for path in sorted((ROOT / folder).rglob('*.py')):
+            for module in third_party_imports(path.read_text(encoding='utf-8')):
+                first.setdefault(module, str(path.relative_to(ROOT)))
+    return first
+
+
+def test_third_party_imports_negative_control() -> None:
+    source = (
+        'import os\nimport numpy.linalg\nfrom launch_ros.actions import Node\n'
+        'from . import x\nfrom mocap_calib.core import camera\n'
+    )
+    assert third_party_imports(source) == {'numpy', 'launch_ros'}
+
+
+def test_package_xml_declares_every_imported_dependency() -> None:
+    """What the package and its launch file import is an exec_depend; what the tests
+    import (and the pytest-timeout plugin setup.cfg uses) is an exec_ or test_depend."""
     root = _package_xml(ROOT / 'package.xml')
     assert root.findtext('name') == 'mocap_calib'
     assert root.findtext('export/build_type') == 'ament_python'
-    declared = {e.text for e in root if e.tag in ('depend', 'exec_depend')}
-    needed = {
-        'rclpy', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'std_srvs',
-        'visualization_msgs', 'diagnostic_msgs', 'tf2_msgs', 'mocap_calib_msgs',
-        'python3-numpy', 'python3-scipy', 'python3-opencv', 'python3-yaml',
-    }  # fmt: skip
-    assert needed <= declared, f'package.xml lacks exec_depend {sorted(needed - declared)}'
+    run = {e.text for e in root if e.tag in ('depend', 'exec_depend')}
+    test = run | {e.text for e in root if e.tag == 'test_depend'}
+    pinned = (ROOT / 'requirements' / 'runtime.txt').read_text(encoding='utf-8')
+
+    def missing(imports: dict[str, str], declared: set[str | None]) -> list[str]:
+        out = []
+        for module, where in sorted(imports.items()):
+            if module in _PIP_ONLY:
+                if f'{_PIP_ONLY[module]}==' not in pinned:
+                    out.append(f'{module} ({where}): not pinned in requirements/runtime.txt')
+            elif _PYTHON_KEYS.get(module, module) not in declared:
+                out.append(f'{_PYTHON_KEYS.get(module, module)} ({where})')
+        return out
+
+    gaps = missing(_imports_under('mocap_calib', 'launch'), run)
+    assert not gaps, f'package.xml lacks exec_depend: {gaps}'
+    used = _imports_under('test')
+    if re.search(r'^timeout\s*=', (ROOT / 'setup.cfg').read_text(encoding='utf-8'), re.M):
+        used['python3-pytest-timeout'] = 'setup.cfg'
+    gaps = missing({m: w for m, w in used.items() if m != 'conftest'}, test)
+    assert not gaps, f'package.xml lacks test_depend: {gaps}'
 
 
 def test_interface_package_lists_every_definition() -> None:
