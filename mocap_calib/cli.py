@@ -835,6 +835,7 @@ def _validation_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         help='validation blobs, CSV frame,camera,u,v (needs --wand-length)',
     )
     src.add_argument('--bag', type=Path, help="session bag: every take named 'val...'")
+    src.add_argument('bag_arg', type=Path, nargs='?', metavar='BAG', help='the same as --bag')
     p.add_argument(
         '--wand-length',
         type=float,
@@ -920,6 +921,7 @@ def _validate(args: argparse.Namespace) -> int:
         raise ConfigError(f'--wand-length must be in (0, 10000) mm, got {args.wand_length}')
     rig = read_calibration(args.rig)
     results = []
+    bag = args.bag or args.bag_arg
     if args.observations is not None:
         from mocap_calib.io.csvfiles import read_observations
 
@@ -932,8 +934,8 @@ def _validate(args: argparse.Namespace) -> int:
             validate_observations(rig, obs, args.wand_length, name=args.observations.stem)
         )
     else:
-        source = str(args.bag)
-        for name, obs, length, count in _bag_validation_takes(args.bag, rig, args.wand_length):
+        source = str(bag)
+        for name, obs, length, count in _bag_validation_takes(bag, rig, args.wand_length):
             results.append(validate_observations(rig, obs, length, name=name, frame_count=count))
     summary = summarize_validation(results)
     if summary.pooled.count == 0:

@@ -68,6 +68,12 @@ def test_validate_bag_takes_lengths_from_the_records(
     assert [t['wand_length_mm'] for t in doc['takes']] == [390.0, 500.0]
     assert doc['frames'] == 2000
     assert doc['mean_mm'] < 1.5
+    # BAG as a positional argument, as `calibrate BAG`: the same figures
+    positional = tmp_path / 'p.json'
+    assert main(['validate', '--rig', str(BAG / 'truth' / 'calibration.yaml'), str(BAG),
+                 '--json', str(positional)]) == 0
+    assert {k: v for k, v in json.loads(positional.read_text()).items() if k != 'source'} == {
+        k: v for k, v in doc.items() if k != 'source'}
 
 
 @pytest.mark.parametrize(
