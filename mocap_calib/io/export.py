@@ -32,13 +32,16 @@ take. Rotations are world -> camera (``x_cam = R X + t``) throughout.
 published calibration in ``<output_dir>/history/<UTC timestamp>/``: its
 ``calibration.yaml``, the camera_info files, ``errors.json`` and the figures beside it
 (``*.png``, ``*.svg``, ``*.pdf``, ``*.html`` and ``report_data.npz``, as
-``mocap-calib report`` writes them). The copy is made in a temporary folder and renamed
-into place, so a listed entry is always complete. :func:`list_history` reads them back;
+``mocap-calib report`` writes them) unless they are older than the calibration (an
+earlier run's, see :data:`FIGURES_STALE_S`). The copy is made in a temporary folder and
+renamed into place, so a listed entry is always complete. :func:`list_history` reads them back;
 :func:`mocap_calib.core.history.compare_rigs` says how far cameras moved.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 import tempfile
@@ -64,6 +67,7 @@ __all__ = [
     'dlt_csv_text',
     'export_rig',
     'HISTORY_DIR',
+    'FIGURES_STALE_S',
     'HistoryEntry',
     'archive_calibration',
     'list_history',
@@ -187,6 +191,9 @@ def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str = 'opencv') -> Path
 
 HISTORY_DIR = 'history'
 _FIGURES = ('*.png', '*.svg', '*.pdf', '*.html', 'report_data.npz')
+#: errors.json and figures written this long before calibration.yaml still belong to it, s
+#: (``mocap-calib calibrate`` writes errors.json just before it, the node after it).
+FIGURES_STALE_S = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,6 +208,12 @@ class HistoryEntry:
         summary: gates summary, or '' when not recorded.
         wand_error_mm: mean wand-length error of the refinement, mm (NaN if unknown).
         files: the archived file names.
+        created: when the calibration was made (ISO 8601 UTC), '' when not recorded.
+        inputs: what it was made from (``key=value`` of the provenance: bag, CSV files,
+            ...), '' when not recorded.
+
+    The figures come from ``calibration.yaml`` and, where it lacks them, from the
+    ``errors.json`` archived beside it.
     """
 
     id: str
@@ -210,6 +223,8 @@ class HistoryEntry:
     summary: str
     wand_error_mm: float
     files: tuple[str, ...]
+    created: str = ''
+    inputs: str = ''
 
 
 def _camera_names(data: Any) -> list[str]:
@@ -241,10 +256,16 @@ def archive_calibration(out_dir: Path, *, now_s: float | None = None) -> Path:
     for cam in _camera_names(load_yaml(src)):
         if (out_dir / f'{cam}.yaml').is_file():
             names.append(f'{cam}.yaml')
-    if (out_dir / 'errors.json').is_file():
-        names.append('errors.json')
-    for pattern in _FIGURES:
-        names.extend(sorted(p.name for p in out_dir.glob(pattern) if p.is_file()))
+    # The figures of this calibration only: one older than calibration.yaml by more than
+    # FIGURES_STALE_S is an earlier run's (a static-only run writes no report, a failed
+    # report leaves the last one), and is left out.
+    written_s = src.stat().st_mtime
+    figures = [out_dir / 'errors.json'] + sorted(
+        p for pattern in _FIGURES for p in out_dir.glob(pattern)
+    )
+    names.extend(
+        p.name for p in figures if p.is_file() and p.stat().st_mtime >= written_s - FIGURES_STALE_S
+    )
     history = out_dir / HISTORY_DIR
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(time.time() if now_s is None else now_s))
     try:
@@ -276,26 +297,54 @@ def history_entry(path: Path) -> HistoryEntry:
     """Read one history folder (or a folder / file holding a ``calibration.yaml``).
 
     Raises:
-        InputError, ConfigError: no readable calibration there.
+        InputError, ConfigError: no readable calibration there, or an ``errors.json``
+            beside it that is not JSON.
     """
     path = Path(path)
     file = path if path.is_file() else path / 'calibration.yaml'
     data = load_yaml(file)
     rig = rig_from_mapping(data, source=str(file))
-    errors = data.get('errors') if isinstance(data.get('errors'), dict) else {}
-    wand = errors.get('wand_length_mm') if isinstance(errors, dict) else None
-    gates = data.get('gates', '')
     folder = file.parent
+    figures = _errors_json(folder / 'errors.json')
+    errors = data.get('errors') if isinstance(data.get('errors'), dict) else {}
+    wand = _mean(errors.get('wand_length_mm'))
+    if not math.isfinite(wand) and isinstance(figures.get('after'), dict):
+        wand = _mean(figures['after'].get('wand_length_mm'))
+    gates = data.get('gates', '')
+    summary = str(gates if isinstance(gates, str) else gates.get('summary', ''))
+    if not summary and isinstance(figures.get('gates'), dict):
+        summary = str(figures['gates'].get('summary', ''))
+    provenance = data.get('provenance') if isinstance(data.get('provenance'), dict) else {}
+    inputs = ' '.join(f'{k}={v}' for k, v in provenance.items() if k not in ('version', 'frame'))
     return HistoryEntry(
         id=folder.name,
         path=folder,
         rig=rig,
         method=str(data.get('method', '')),
-        summary=str(gates if isinstance(gates, str) else gates.get('summary', '')),
-        wand_error_mm=float(wand['mean']) if isinstance(wand, dict) and 'mean' in wand
-        else float('nan'),
+        summary=summary,
+        wand_error_mm=wand,
         files=tuple(sorted(p.name for p in folder.iterdir() if p.is_file())),
+        created=str(data.get('created', '')),
+        inputs=inputs,
     )
+
+
+def _mean(stat: Any) -> float:
+    """The ``mean`` of an error statistic mapping, NaN when there is none."""
+    if isinstance(stat, dict) and isinstance(stat.get('mean'), (int, float)):
+        return float(stat['mean'])
+    return float('nan')
+
+
+def _errors_json(path: Path) -> dict[str, Any]:
+    """The figures of ``errors.json`` ({} without the file)."""
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise InputError(f'{path}: not a readable errors.json: {err}') from err
+    return data if isinstance(data, dict) else {}
 
 
 def list_history(directory: Path) -> list[HistoryEntry]:

@@ -6,9 +6,12 @@ calibrations (the frame put down elsewhere); a pure world-frame change must name
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +137,51 @@ def test_archive_keeps_every_published_calibration(ring: Rig, tmp_path: Path) ->
     assert entries[1].wand_error_mm == 0.25 and 'gates passed' in entries[1].summary
     assert list_history(tmp_path / 'history')[0].id == first.name
     assert not [p for p in (tmp_path / 'history').iterdir() if p.name.startswith('.')]
+
+
+def test_history_figures_come_from_errors_json_where_the_yaml_lacks_them(
+    ring: Rig, tmp_path: Path
+) -> None:
+    """``mocap-calib calibrate`` keeps the gates summary in errors.json only, the calibrator
+    node its wand error: the listing shows both for either."""
+    offline, live = tmp_path / 'offline', tmp_path / 'live'
+    write_calibration(offline, ring, extra={
+        'method': 'airls', 'created': '2025-10-09T08:53:20Z', 'gates_passed': True,
+        'provenance': {'version': '0.1.0', 'frame': 'three_axis_frame',
+                       'bag': 'bags/paper4_session', 'source': 'auto'},
+        'errors': {'wand_length_mm': {'mean': 0.5}}})  # fmt: skip
+    atomic_write_text(offline / 'errors.json', json.dumps(
+        {'gates': {'passed': True, 'summary': 'all 21 quality gates passed'}}))  # fmt: skip
+    (o,) = list_history(archive_calibration(offline).parent)
+    assert o.summary == 'all 21 quality gates passed' and o.wand_error_mm == 0.5
+    assert o.inputs == 'bag=bags/paper4_session source=auto'
+    assert o.created == '2025-10-09T08:53:20Z'
+    write_calibration(live, ring, extra={'method': 'airls',
+                                         'gates': 'all 21 quality gates passed'})  # fmt: skip
+    atomic_write_text(live / 'errors.json', json.dumps(
+        {'after': {'wand_length_mm': {'mean': 0.125, 'sd': 0.3}}}))  # fmt: skip
+    (e,) = list_history(archive_calibration(live).parent)
+    assert e.wand_error_mm == 0.125 and e.summary == 'all 21 quality gates passed'
+    assert e.inputs == '' and e.created == ''
+    atomic_write_text(e.path / 'errors.json', '{not json')
+    with pytest.raises(InputError, match=r'errors.json: not a readable errors.json'):
+        list_history(live)
+
+
+def test_archive_leaves_out_an_earlier_runs_figures(ring: Rig, tmp_path: Path) -> None:
+    """A run that wrote no errors.json or report (static-only) must not be archived with
+    the previous run's."""
+    atomic_write_text(tmp_path / 'errors.json', '{}\n')
+    atomic_write_text(tmp_path / 'report.html', '<html></html>\n')
+    hour_ago = time.time() - 3600
+    for name in ('errors.json', 'report.html'):
+        os.utime(tmp_path / name, (hour_ago, hour_ago))
+    write_calibration(tmp_path, ring, extra={'method': 'dlt', 'gates': 'static only'})
+    entry = archive_calibration(tmp_path)
+    assert sorted(p.name for p in entry.iterdir()) == sorted(
+        ['calibration.yaml', *(f'{n}.yaml' for n in ring.names)])  # fmt: skip
+    atomic_write_text(tmp_path / 'errors.json', '{}\n')  # this run's: kept
+    assert 'errors.json' in {p.name for p in archive_calibration(tmp_path).iterdir()}
 
 
 def test_archive_without_a_calibration_fails(tmp_path: Path) -> None:
