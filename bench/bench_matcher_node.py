@@ -2,14 +2,19 @@
 
 Publishes a simulated wand take's MarkerObservations at the camera rate into the matcher
 node (after a latched RigCalibration), and prints the groups published as MatchedFrame,
-how many had a valid wand, and the synchroniser's counters (late, dropped, incomplete).
+how many had a valid wand, the synchroniser's counters (late, dropped, incomplete) and
+the resident memory of the process (node, publisher and subscriber in one) when the
+replay starts (after 10 s of warm-up, or a tenth of a shorter run) and at its end. A run
+longer than ``--take-frames`` replays the simulated take again with increasing stamps.
 
     ./run python bench/bench_matcher_node.py [--seconds 10] [--preset paper4]
+    ./run python bench/bench_matcher_node.py --seconds 1800   # 30 min: memory stays flat
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import mocap_calib_msgs.msg as msgs
 import numpy as np
@@ -28,16 +33,27 @@ LATCHED = QoSProfile(
 )
 
 
+def rss_mib() -> float:
+    """Resident set size of this process, MiB (VmRSS of /proc/self/status)."""
+    for line in Path('/proc/self/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024.0
+    return float('nan')
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rate-hz', type=float, default=120.0)
     parser.add_argument('--preset', default='paper4')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--take-frames', type=int, default=12_000,
+                        help='frames simulated; a longer run replays them again')
     args = parser.parse_args()
     n_frames = int(args.seconds * args.rate_hz)
+    n_take = max(1, min(n_frames, args.take_frames))
     session = simulate_session(
-        SimConfig(preset=args.preset, wand_frames=n_frames, validation_frames=1, static_frames=1),
+        SimConfig(preset=args.preset, wand_frames=n_take, validation_frames=1, static_frames=1),
         np.random.default_rng(args.seed),
     )
     rig = session.rig
@@ -69,11 +85,18 @@ def main() -> int:
         msgs.MatchedFrame, '/mocap/matched', lambda m: matched.append(bool(m.wand_valid)), 1000
     )
     period_ns = int(1e9 / args.rate_hz)
-    rows = [np.flatnonzero(obs.frame == f) for f in range(n_frames)]
+    order = np.argsort(obs.frame, kind='stable')
+    starts = np.searchsorted(obs.frame[order], np.arange(n_take + 1))
+    rows = [order[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    rss: dict[str, float] = {}
+    warm = min(int(10 * args.rate_hz), n_frames // 10)
 
     def publish(i: int) -> None:
+        if i == warm:
+            rss['start'] = rss_mib()
+        take_rows = rows[i % n_take]
         for c, pub in enumerate(pubs):
-            sel = rows[i][obs.cam_idx[rows[i]] == c]
+            sel = take_rows[obs.cam_idx[take_rows] == c]
             fo = conv.FrameObservation(
                 rig.names[c],
                 i,
@@ -100,6 +123,10 @@ def main() -> int:
         f'wand valid {sum(matched)}'
     )
     print(f'  node counters: {node.counts}')
+    end = rss_mib()
+    start = rss.get('start', float('nan'))
+    print(f'  RSS at frame {warm}: {start:.1f} MiB, at the end: {end:.1f} MiB '
+          f'(change {end - start:+.1f} MiB)')
     node.destroy_node()
     peer.destroy_node()
     ctx.try_shutdown()
