@@ -80,9 +80,14 @@ def main() -> int:
         peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
         for c in rig.names
     ]
-    matched: list[bool] = []
+    matched = [0, 0]  # MatchedFrame received, of them wand-valid (counts: no growing list)
+
+    def on_matched(msg: msgs.MatchedFrame) -> None:
+        matched[0] += 1
+        matched[1] += int(msg.wand_valid)
+
     peer.create_subscription(
-        msgs.MatchedFrame, '/mocap/matched', lambda m: matched.append(bool(m.wand_valid)), 1000
+        msgs.MatchedFrame, '/mocap/matched', on_matched, 1000
     )
     period_ns = int(1e9 / args.rate_hz)
     order = np.argsort(obs.frame, kind='stable')
@@ -115,12 +120,12 @@ def main() -> int:
         publish=publish,
         n_frames=n_frames,
         rate_hz=args.rate_hz,
-        done=lambda: len(matched) >= n_frames,
+        done=lambda: matched[0] >= n_frames,
     )
     print(f'{len(rig)} cameras x {args.rate_hz:g} Hz, {n_frames} frames in {elapsed:.2f} s')
     print(
-        f'  MatchedFrame published: {len(matched)} ({100.0 * len(matched) / n_frames:.2f} %), '
-        f'wand valid {sum(matched)}'
+        f'  MatchedFrame published: {matched[0]} ({100.0 * matched[0] / n_frames:.2f} %), '
+        f'wand valid {matched[1]}'
     )
     print(f'  node counters: {node.counts}')
     end = rss_mib()
@@ -130,7 +135,7 @@ def main() -> int:
     node.destroy_node()
     peer.destroy_node()
     ctx.try_shutdown()
-    return 0 if len(matched) == n_frames else 1
+    return 0 if matched[0] == n_frames else 1
 
 
 if __name__ == '__main__':
