@@ -183,6 +183,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     p.add_argument('--images', action='store_true', help='also write mono8 image topics')
     p.add_argument('--image-noise', type=float, default=0.0, help='image sensor noise, DN (0)')
+    p.add_argument(
+        '--saturated',
+        type=float,
+        default=0.0,
+        help='share of the imaged blobs rendered over-exposed, 0-1 (0)',
+    )
+    p.add_argument('--reflections', type=int, default=0, help='static reflections per camera')
     p.add_argument('--static-frames', type=int, default=30)
     p.add_argument('--wand-frames', type=int, default=1000)
     p.add_argument('--validation-frames', type=int, default=1000)
@@ -528,6 +535,7 @@ def _make_bag(args: argparse.Namespace) -> int:
         static_frames=args.static_frames,
         wand_frames=args.wand_frames,
         validation_frames=args.validation_frames,
+        reflections=args.reflections,
     )
     session = simulate_session(cfg, np.random.default_rng(args.seed))
     provenance = f'mocap-calib make-bag --preset {args.preset} --seed {args.seed}'
@@ -537,6 +545,7 @@ def _make_bag(args: argparse.Namespace) -> int:
         images=args.images,
         rate_hz=args.rate,
         image_noise_sigma=args.image_noise,
+        image_saturated_fraction=args.saturated,
         rng=np.random.default_rng(args.seed + 1),
         custom_data={'mocap_calib/provenance': provenance},
     )

@@ -104,6 +104,7 @@ INFINITE_DURATION = (9223372036, 854775807)
 
 MARKERS_TYPE = 'mocap_calib_msgs/msg/MarkerObservations'
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
+_IMAGE_PEAK_DN = 200.0  # plateau grey level of a rendered blob (render_frame's default)
 TAKES_TYPE = 'std_msgs/msg/String'
 TAKES_TOPIC = '/mocap/session/takes'
 TAKE_FORMAT = 'mocap_calib/take/1'
@@ -1178,6 +1179,7 @@ def write_session_bag(
     rate_hz: float = 120.0,
     start_ns: int = SESSION_START_NS,
     image_noise_sigma: float = 0.0,
+    image_saturated_fraction: float = 0.0,
     rng: np.random.Generator | None = None,
     compression: str = 'zstd',
     chunk_size: int = 256 * 1024,
@@ -1203,7 +1205,11 @@ def write_session_bag(
         start_ns: stamp of frame 0, ns.
         image_noise_sigma: sensor noise of the rendered images, DN (0 keeps bags small:
             noisy 1280x1024 frames compress to ~0.5 MB each).
-        rng: random source of the image noise (default seeded 0: reproducible).
+        image_saturated_fraction: share of the rendered blobs, drawn at random, that are
+            over-exposed (plateau driven past 255 and clipped, as a marker near the
+            camera or a bright reflection shows); the others peak at 200 DN.
+        rng: random source of the image noise and of the saturated blobs (default
+            seeded 0: reproducible).
         compression: chunk compression (see :class:`BagWriter`).
         chunk_size: uncompressed bytes per chunk. Smaller than rosbag2's 1 MiB because a
             reader parses a chunk in one go (~3 us per message): 256 KiB of marker
@@ -1219,6 +1225,10 @@ def write_session_bag(
     """
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
         raise BagError(f'{path}: rate_hz must be > 0, got {rate_hz}')
+    if not 0.0 <= image_saturated_fraction <= 1.0:
+        raise BagError(
+            f'{path}: image_saturated_fraction must be in [0, 1], got {image_saturated_fraction}'
+        )
     if not (images or markers):
         raise BagError(f'{path}: nothing to write (images=False and markers=False)')
     rng = np.random.default_rng(0) if rng is None else rng
@@ -1313,6 +1323,10 @@ def write_session_bag(
                 if render is not None:
                     for c, cam in enumerate(cams):
                         r = rows[c]
+                        peak: float | npt.NDArray[np.float64] = _IMAGE_PEAK_DN
+                        if image_saturated_fraction > 0.0:
+                            over = rng.random(r.stop - r.start) < image_saturated_fraction
+                            peak = np.where(over, 2.0 * 255.0, _IMAGE_PEAK_DN)
                         img = render(
                             uv[r],
                             np.maximum(size[r] / 2.0, 0.5),
@@ -1320,6 +1334,7 @@ def write_session_bag(
                             height=int(cam.height_px),
                             rng=rng,
                             noise_sigma=image_noise_sigma,
+                            peak=peak,
                         )
                         msg = Image(
                             header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=cam.name),

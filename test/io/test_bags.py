@@ -475,6 +475,39 @@ def test_image_session_and_detector_hook(tmp_path: Path) -> None:
             assert np.min(np.linalg.norm(same - uv, axis=1)) < 0.5
 
 
+def test_image_session_with_saturated_blobs_and_reflections(tmp_path: Path) -> None:
+    """Over-exposed blobs clip to 255 and the detector flags them; static reflections are
+    imaged in every frame; without the option no pixel saturates."""
+    from mocap_calib.core.detect import DetectorConfig, detect_markers
+    from mocap_calib.ros.conversions import image_from_msg
+
+    kw: dict[str, Any] = dict(static_frames=2, wand_frames=0, validation_frames=0,
+                              validation_lengths_mm=(), ghost_rate=0.0, reflections=1)
+    session = small_session(**kw)
+    refl_truth = session.static.observations.take(session.static.truth_marker < 0)
+    assert len(refl_truth) == 2 * 4  # one reflection per camera and frame
+    for fraction, name in ((0.0, 'plain'), (0.5, 'sat')):
+        bags.write_session_bag(tmp_path / name, session, images=True, markers=False,
+                               image_noise_sigma=3.0, image_saturated_fraction=fraction)
+    counts = {}
+    for name in ('plain', 'sat'):
+        full = flagged = blobs = 0
+        for m in bags.iter_messages(tmp_path / name):
+            if m.topic.endswith('/image_raw'):
+                image = image_from_msg(m.message)
+                full += int((image == 255).sum())
+                det = detect_markers(image, DetectorConfig())
+                flagged += int(det.saturated.sum())
+                blobs += len(det)
+        counts[name] = (full, flagged, blobs)
+    assert counts['plain'][:2] == (0, 0)
+    assert counts['sat'][0] > 0 and 0 < counts['sat'][1] < counts['sat'][2]
+    assert counts['sat'][2] == counts['plain'][2] >= len(session.static.observations) - 4
+    with pytest.raises(BagError, match=r'image_saturated_fraction must be in \[0, 1\], got 1.5'):
+        bags.write_session_bag(tmp_path / 'x', session, images=True,
+                               image_saturated_fraction=1.5)
+
+
 def test_session_writer_refuses_and_leaves_nothing(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r'rate_hz must be > 0'):
         bags.write_session_bag(tmp_path / 'x', small_session(), rate_hz=0.0)
