@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import tempfile
+import stat
 from pathlib import Path
 
 from mocap_calib.core.errors import InputError
@@ -20,6 +21,40 @@ def backup_path(path: Path) -> Path:
 def _temporary(path: Path) -> tuple[str, str]:
     """(prefix, suffix) of the temporary files that stand in for ``path`` while written."""
     return f'.{path.name}.', '.tmp'
+
+
+def _create_temporary(path: Path, mode: int | None) -> tuple[int, str]:
+    """Open a new temporary file beside ``path``: (fd, name).
+
+    Permissions are those a plain ``open(path, 'w')`` would give: ``mode`` (the file being
+    replaced keeps its own) or else ``0o666`` less the umask, which the kernel applies. A
+    ``tempfile.mkstemp`` file is private (``0o600``), so a result written through it could
+    not be read by another user (a camera driver's ``camera_info_url``, a web server).
+    """
+    prefix, suffix = _temporary(path)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
+    while True:
+        tmp = str(path.parent / f'{prefix}{secrets.token_hex(6)}{suffix}')
+        try:
+            fd = os.open(tmp, flags, 0o666 if mode is None else mode)
+        except FileExistsError:
+            continue
+        if mode is not None:
+            try:
+                os.fchmod(fd, mode)  # exactly the replaced file's bits, whatever the umask
+            except BaseException:
+                os.close(fd)
+                Path(tmp).unlink(missing_ok=True)
+                raise
+        return fd, tmp
+
+
+def _mode_of(path: Path) -> int | None:
+    """Permission bits of an existing file, or None."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        return None
 
 
 def remove_stale_temporaries(directory: Path) -> list[str]:
@@ -62,7 +97,8 @@ def atomic_write_bytes(path: Path, data: bytes, *, keep_previous: bool = True) -
 
     When ``path`` exists and ``keep_previous`` is set, its current content is first
     copied (atomically too) to :func:`backup_path`, so the previous result survives; at
-    no moment is ``path`` missing or partly written.
+    no moment is ``path`` missing or partly written. A new file gets ``0o666`` less the
+    umask, as with ``open()``; a replaced file (and its backup) keeps its permissions.
 
     Raises:
         InputError: the directory cannot be written; the message names the path.
@@ -71,10 +107,10 @@ def atomic_write_bytes(path: Path, data: bytes, *, keep_previous: bool = True) -
     directory = path.parent if str(path.parent) else Path('.')
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        if keep_previous and path.exists():
-            _copy_atomic(path, backup_path(path))
-        prefix, suffix = _temporary(path)
-        fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=directory)
+        mode = _mode_of(path)
+        if keep_previous and mode is not None:
+            _copy_atomic(path, backup_path(path), mode)
+        fd, tmp = _create_temporary(directory / path.name, mode)
         try:
             with os.fdopen(fd, 'wb') as fh:
                 fh.write(data)
@@ -89,9 +125,8 @@ def atomic_write_bytes(path: Path, data: bytes, *, keep_previous: bool = True) -
         raise InputError(f'{path}: cannot write: {err.strerror or err}') from err
 
 
-def _copy_atomic(src: Path, dst: Path) -> None:
-    prefix, suffix = _temporary(dst)
-    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=dst.parent)
+def _copy_atomic(src: Path, dst: Path, mode: int) -> None:
+    fd, tmp = _create_temporary(dst, mode)
     os.close(fd)
     try:
         shutil.copyfile(src, tmp)

@@ -64,6 +64,27 @@ def test_previous_calibration_is_kept(tmp_path: Path) -> None:
     assert not [p for p in os.listdir(tmp_path) if p.endswith('.tmp')]
 
 
+def test_atomic_writes_get_open_permissions(tmp_path: Path) -> None:
+    """A new file gets 0o666 less the umask, as open() gives (mkstemp's 0o600 would hide a
+    camera_info file from a driver running as another user); a replaced one keeps its mode."""
+    old_umask = os.umask(0o022)
+    try:
+        write_calibration(tmp_path, make_rig('paper4', np.random.default_rng(1)))
+        target = tmp_path / 'calibration.yaml'
+        assert target.stat().st_mode & 0o777 == 0o644
+        assert (tmp_path / 'cam0.yaml').stat().st_mode & 0o777 == 0o644
+        os.chmod(target, 0o640)
+        os.umask(0o077)
+        write_calibration(tmp_path, make_rig('paper4', np.random.default_rng(2)))
+        assert target.stat().st_mode & 0o777 == 0o640  # kept, whatever the umask
+        assert (tmp_path / 'calibration.yaml.prev').stat().st_mode & 0o777 == 0o640
+        atomic.atomic_write_text(tmp_path / 'new.txt', 'x\n')
+        assert (tmp_path / 'new.txt').stat().st_mode & 0o777 == 0o600  # umask 077
+    finally:
+        os.umask(old_umask)
+    assert not [p for p in os.listdir(tmp_path) if p.endswith('.tmp')]
+
+
 def test_failed_write_leaves_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     target = tmp_path / 'calibration.yaml'
     target.write_text('old\n')
