@@ -65,7 +65,9 @@ MESSAGES = {
         'header': 'std_msgs/Header', 'state': 'uint8', 'state_name': 'string',
         'mode': 'string', 'camera_names': 'sequence<string>',
         'static_marker_counts': 'sequence<uint32>', 'wand_sample_counts': 'sequence<uint32>',
-        'coverage_fraction': 'sequence<float>', 'wand_frames': 'uint32',
+        'coverage_fraction': 'sequence<float>', 'coverage_cols': 'uint16',
+        'coverage_rows': 'uint16', 'coverage_cells': 'sequence<uint32>',
+        'min_samples_per_camera': 'uint32', 'min_coverage': 'float', 'wand_frames': 'uint32',
         'wand_frames_target': 'uint32', 'progress': 'float',
         'live_wand_length_error_mm': 'double',
         'last_errors': 'sequence<mocap_calib_msgs/ErrorStatistic>', 'message': 'string',
@@ -83,7 +85,7 @@ SERVICES = {
 
 TYPE_HASHES = {
     'mocap_calib_msgs/msg/CalibrationStatus':
-        'RIHS01_91836319228edf695635f1e84f82e9934518af7a5bcedb89605e53dc909fb9ec',
+        'RIHS01_a048bc7eca1af9466413855a865dbf44dbc92f5d4df71bfb3f30b5012e37a406',
     'mocap_calib_msgs/msg/CameraCalibration':
         'RIHS01_5a50e21f1d9ee3ca0829c7d375e0f45a642aed90bda58bf44cc0596d5b270f4c',
     'mocap_calib_msgs/msg/ErrorStatistic':

@@ -88,7 +88,12 @@ class SessionConfig:
 
 @dataclass(frozen=True, slots=True)
 class StatusSnapshot:
-    """What the status topic shows (CalibrationStatus fields)."""
+    """What the status topic shows (CalibrationStatus fields).
+
+    ``coverage_cells`` holds, per camera in rig order, the ``coverage_rows`` x
+    ``coverage_cols`` wand-observation counts of the image cells (row-major, top row
+    first) that ``coverage_fraction`` and the ``min_coverage`` gate count.
+    """
 
     state: State
     mode: str
@@ -101,6 +106,11 @@ class StatusSnapshot:
     progress: float
     live_wand_length_error_mm: float
     message: str
+    coverage_cols: int = 0
+    coverage_rows: int = 0
+    coverage_cells: tuple[int, ...] = ()
+    min_samples_per_camera: int = 0
+    min_coverage: float = 0.0
 
 
 class _Rows:
@@ -542,15 +552,16 @@ class CalibrationSession:
         f = len(self._wand_frame)
         counts: list[int] = [0] * c
         coverage: list[float] = [0.0] * c
+        gates = self._pipeline.gates
+        cols, rows = gates.coverage_cells
+        grids = np.zeros((c, rows, cols), dtype=np.int64)
         if f:
             samples = self.wand_samples()
-            cells = self._pipeline.gates.coverage_cells
             for i, (w, h) in enumerate(self.image_sizes_px):
                 m = samples.mask[:, :, i]
                 counts[i] = int(m.sum())
-                coverage[i] = float(
-                    np.mean(coverage_grid(samples.uv_px[:, :, i][m], w, h, cells) > 0)
-                )
+                grids[i] = coverage_grid(samples.uv_px[:, :, i][m], w, h, (cols, rows))
+                coverage[i] = float(np.mean(grids[i] > 0))
         if self.state == State.CAPTURING_STATIC:
             progress = min(1.0, min(static_counts) / self.config.static_frames) if c else 0.0
         elif self.state == State.COLLECTING_WAND:
@@ -572,4 +583,9 @@ class CalibrationSession:
             progress=progress,
             live_wand_length_error_mm=live,
             message=self.message,
+            coverage_cols=cols,
+            coverage_rows=rows,
+            coverage_cells=tuple(int(n) for n in grids.ravel()),
+            min_samples_per_camera=int(gates.min_samples_per_camera),
+            min_coverage=float(gates.min_coverage),
         )

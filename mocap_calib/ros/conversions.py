@@ -379,6 +379,11 @@ def status_msg(snap: StatusSnapshot, *, stamp_ns: int) -> Any:
     msg.static_marker_counts = [int(x) for x in snap.static_marker_counts]
     msg.wand_sample_counts = [int(x) for x in snap.wand_sample_counts]
     msg.coverage_fraction = [float(x) for x in snap.coverage_fraction]
+    msg.coverage_cols = int(snap.coverage_cols)
+    msg.coverage_rows = int(snap.coverage_rows)
+    msg.coverage_cells = [int(x) for x in snap.coverage_cells]
+    msg.min_samples_per_camera = int(snap.min_samples_per_camera)
+    msg.min_coverage = float(snap.min_coverage)
     msg.wand_frames = int(snap.wand_frames)
     msg.wand_frames_target = int(snap.wand_frames_target)
     msg.progress = float(snap.progress)

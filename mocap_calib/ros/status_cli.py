@@ -2,10 +2,12 @@
 
 ``status`` subscribes ``/mocap/calibration/status`` (``CalibrationStatus``, published at
 2 Hz by the calibrator) and shows it as a table: the state, per camera the static-frame
-count and the wand samples with a progress bar, the image coverage, and the live
-wand-length error. On a terminal the table is redrawn in place; otherwise a new table is
-printed whenever it changes. ``trigger`` and ``cancel`` call ``/calibrator/calibrate``
-(``StartCalibration``) and ``/calibrator/cancel`` from a process of their own.
+count and the wand samples with a progress bar, the image coverage and whether the
+camera has what its gates ask for (``short`` / ``done``), the live wand-length error, and
+each camera's image-coverage grid. On a terminal the table is redrawn in place; otherwise
+a new table is printed whenever it changes. ``trigger`` and ``cancel`` call
+``/calibrator/calibrate`` (``StartCalibration``) and ``/calibrator/cancel`` from a
+process of their own.
 
 :func:`render_status` is pure: it formats anything with the ``CalibrationStatus`` field
 names (the message itself, or a :class:`~mocap_calib.core.session.StatusSnapshot`).
@@ -29,6 +31,8 @@ __all__ = [
     'CANCEL_SERVICE',
     'bar',
     'render_status',
+    'GRID_CHARS',
+    'coverage_grids',
     'TriggerRequest',
     'call_trigger',
     'call_cancel',
@@ -62,7 +66,10 @@ def render_status(status: Any, *, width: int = 20) -> str:
     Per-camera bars: while capturing the static frame, frames of the still frame against
     the target (``progress`` is the slowest camera's share of it); while collecting the
     wand, wand samples against two per target frame (both wand markers seen). Coverage is
-    the fraction of the image cells the wand has visited (the gate quantity).
+    the fraction of the image cells the wand has visited (the gate quantity); the
+    ``gates`` column turns from ``short`` to ``done`` once the camera has the samples and
+    the coverage its quality gates ask for. Below the table, each camera's coverage grid
+    (:func:`coverage_grids`).
     """
     state = _state_name(status)
     names = list(status.camera_names)
@@ -71,6 +78,8 @@ def render_status(status: Any, *, width: int = 20) -> str:
     cover = list(status.coverage_fraction)
     target = int(status.wand_frames_target)
     progress = float(status.progress)
+    min_samples = int(getattr(status, 'min_samples_per_camera', 0))
+    min_cover = float(getattr(status, 'min_coverage', 0.0))
     mode = f' ({status.mode})' if status.mode else ''
     lines = [
         f'calibrator: {state}{mode}   {bar(progress, width)} {100 * progress:5.1f} %',
@@ -80,7 +89,8 @@ def render_status(status: Any, *, width: int = 20) -> str:
     if state == 'capturing_static' and progress > 0 and static:
         static_target = min(static) / progress
     name_w = max([6, *(len(n) for n in names)])
-    lines.append(f'{"camera":<{name_w}}  static  wand samples{"":{width - 2}}  coverage')
+    lines.append(f'{"camera":<{name_w}}  static  wand samples{"":{width - 2}}  coverage  '
+                 f'gates (>= {min_samples} samples, >= {100 * min_cover:.0f} %)')  # fmt: skip
     for i, name in enumerate(names):
         s = static[i] if i < len(static) else 0
         w = wand[i] if i < len(wand) else 0
@@ -89,7 +99,11 @@ def render_status(status: Any, *, width: int = 20) -> str:
             share = s / static_target if static_target > 0 else 0.0
         else:
             share = w / (2 * target) if target else 0.0
-        lines.append(f'{name:<{name_w}}  {s:6d}  {w:6d} {bar(share, width)}  {100 * c:6.1f} %')
+        short = [what for what, ok in (('samples', w >= max(1, min_samples)),
+                                       ('coverage', c >= min_cover)) if not ok]  # fmt: skip
+        gate = 'done' if not short else 'short: ' + ', '.join(short)
+        lines.append(f'{name:<{name_w}}  {s:6d}  {w:6d} {bar(share, width)}  {100 * c:6.1f} %  '
+                     f'{gate}')  # fmt: skip
     err = float(status.live_wand_length_error_mm)
     lines.append(
         'live wand-length error: ' + (f'{err:.3f} mm' if math.isfinite(err) else 'n/a')
@@ -99,8 +113,45 @@ def render_status(status: Any, *, width: int = 20) -> str:
             f'  {e.name}: mean {e.mean:.3f} {e.unit}, sd {e.sd:.3f}, max {e.max:.3f} '
             f'({e.count})'
         )
+    grids = coverage_grids(status)
+    if grids:
+        lines.append(grids)
     if status.message:
         lines.append(f'message: {status.message}')
+    return '\n'.join(lines)
+
+
+#: Characters of a coverage-grid cell by wand observations: none, 1-9, 10 or more.
+GRID_CHARS = ('.', '+', '#')
+
+
+def coverage_grids(status: Any, *, line_width: int = 80) -> str:
+    """Each camera's image-coverage grid as text, side by side ('' without grids).
+
+    One character per image cell, as the camera sees the image (top row first): ``.`` no
+    wand observation, ``+`` 1-9, ``#`` 10 or more; the share of visited cells is the
+    coverage of the table. Cameras wrap onto further blocks beyond ``line_width``.
+    """
+    cols = int(getattr(status, 'coverage_cols', 0))
+    rows = int(getattr(status, 'coverage_rows', 0))
+    cells = list(getattr(status, 'coverage_cells', []))
+    names = list(status.camera_names)
+    if not (cols and rows and names) or len(cells) != cols * rows * len(names):
+        return ''
+    cell_w = max([cols, *(len(n) for n in names)]) + 2
+    per_block = max(1, line_width // cell_w)
+    lines = [f'coverage ({cols} x {rows} image cells; wand observations: '
+             f'{GRID_CHARS[0]} none, {GRID_CHARS[1]} 1-9, {GRID_CHARS[2]} 10+)']  # fmt: skip
+    for first in range(0, len(names), per_block):
+        block = range(first, min(first + per_block, len(names)))
+        lines.append(''.join(f'{names[i]:<{cell_w}}' for i in block).rstrip())
+        for r in range(rows):
+            row = []
+            for i in block:
+                counts = cells[(i * rows + r) * cols:(i * rows + r + 1) * cols]
+                row.append(''.join(GRID_CHARS[0 if n == 0 else 1 if n < 10 else 2]
+                                   for n in counts).ljust(cell_w))  # fmt: skip
+            lines.append(''.join(row).rstrip())
     return '\n'.join(lines)
 
 

@@ -35,6 +35,19 @@ uint32[] wand_sample_counts
 # Per camera: fraction of the image area covered by wand samples, 0..1.
 float32[] coverage_fraction
 
+# Per camera: the image-coverage grid behind coverage_fraction. coverage_rows x
+# coverage_cols cells per camera, row-major from the top-left cell, the cameras one after
+# another in rig order: wand observations in each cell (count). The fraction is the share
+# of cells with at least one.
+uint16 coverage_cols
+uint16 coverage_rows
+uint32[] coverage_cells
+
+# The quality gates a camera's wand samples must pass: wand observations (count) and
+# coverage_fraction (0..1). A camera is done collecting when it has both.
+uint32 min_samples_per_camera
+float32 min_coverage
+
 # Good wand frames collected so far, and the target (counts).
 uint32 wand_frames
 uint32 wand_frames_target
