@@ -20,6 +20,18 @@ method              what it does
 ``dlt``             no refinement: the initial (normalised DLT) rig.
 ==================  =====================================================================
 
+Final maximum-likelihood step of ``airls`` (``RefineConfig.polish``, on by default): the
+comprehensive cost adds errors in px, mm and degrees with unit weights, and AIRLS's
+weights ``1 / (|e| + tol)`` make it a sum of error norms (an L1 cost, robust but, for
+Gaussian centroid noise, less efficient than least squares). Once AIRLS has converged,
+the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
+wand frames, mismatches) are dropped, every other residual is divided by its term's
+noise level (the RMS of the term's kept errors per component) and LM minimises that
+weighted sum of squares from the AIRLS solution, without the ridge: the maximum
+likelihood under Gaussian noise of the observations AIRLS accepted. Measured with
+``bench/bench_optimize.py`` (5 seeds, 1000 wand frames one in 8): the validation error
+drops by 0.1-1 % against AIRLS alone and against ``lm``.
+
 Start: the camera-model methods begin from :func:`condition_initial_rig` (principal point
 at the image centre, zero skew when it is fixed, pose by PnP on the frame): from the raw
 DLT principal point (tens of px off from seven markers) LM settles in a wrong local
@@ -48,7 +60,7 @@ from dataclasses import dataclass, field, fields, replace
 import cv2
 import numpy as np
 
-from mocap_calib.core.airls import AIRLSConfig, AIRLSIteration, airls
+from mocap_calib.core.airls import AIRLSConfig, AIRLSIteration, airls, errors_from_residual
 from mocap_calib.core.airls_projection import (
     projections_from_rig,
     refine_projections,
@@ -74,6 +86,7 @@ from mocap_calib.core.cost import (
     residuals,
     rig_from_params,
     static_points,
+    term_layout,
     term_statistics,
 )
 from mocap_calib.core.errors import CalibrationError, ConfigError
@@ -96,6 +109,7 @@ __all__ = [
     'camera_bounds',
     'ridge_scales',
     'condition_initial_rig',
+    'noise_weights',
 ]
 
 _log = logging.getLogger(__name__)
@@ -276,6 +290,10 @@ class RefineConfig:
         condition_start: start the camera-model methods from
             :func:`condition_initial_rig` (principal point at the image centre, zero
             skew if fixed, PnP pose) instead of the raw DLT rig.
+        polish: ``airls`` ends with the maximum-likelihood step of the module docstring
+            (False = the paper's AIRLS result as it converged).
+        outlier_factor: in that step, an error above this many times its term's median
+            is left out (6: a Gaussian 1D error beyond ~4 sigma, a 2D one beyond ~5).
     """
 
     terms: CostTerms | None = None
@@ -287,6 +305,8 @@ class RefineConfig:
     projection_bound: float = 10.0
     min_wand_frames: int = 20
     condition_start: bool = True
+    polish: bool = True
+    outlier_factor: float = 6.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ridge) and self.ridge >= 0):
@@ -295,6 +315,9 @@ class RefineConfig:
             raise ConfigError(
                 f'refine.projection_bound must be > 0, got {self.projection_bound}'
             )
+        f = self.outlier_factor
+        if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
+            raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
         if self.min_wand_frames < 1:
             raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
         if self.terms is not None and not self.terms:
@@ -307,7 +330,8 @@ class RefineConfig:
         Keys: ``terms`` (list of names, e.g. ``[three_d, wand_length, wand_reprojection]``),
         ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
         (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
-        ``lm``, ``projection_bound``, ``min_wand_frames``.
+        ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
+        ``polish``, ``outlier_factor``.
         """
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - allowed)
@@ -334,17 +358,18 @@ class RefineConfig:
                     raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
                 sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
             kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
-        for key in ('ridge', 'projection_bound'):
+        for key in ('ridge', 'projection_bound', 'outlier_factor'):
             if key in data:
                 try:
                     kwargs[key] = float(data[key])  # type: ignore[arg-type]
                 except (TypeError, ValueError) as err:
                     raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}') from err
-        if 'condition_start' in data:
-            v = data['condition_start']
-            if not isinstance(v, bool):
-                raise ConfigError(f'refine.condition_start must be true or false, got {v!r}')
-            kwargs['condition_start'] = v
+        for key in ('condition_start', 'polish'):
+            if key in data:
+                v = data[key]
+                if not isinstance(v, bool):
+                    raise ConfigError(f'refine.{key} must be true or false, got {v!r}')
+                kwargs[key] = v
         if 'min_wand_frames' in data:
             v = data['min_wand_frames']
             if not isinstance(v, int) or isinstance(v, bool):
@@ -419,6 +444,44 @@ def _schur_linearizer(
     return ridge_res, linearize, residual
 
 
+def noise_weights(
+    problem: CostProblem, r: Array, *, outlier_factor: float
+) -> tuple[Array, str]:
+    """Row weights of the maximum-likelihood step (module docstring) at residual ``r``.
+
+    Per cost term (eq. 10-15 and the wand reprojection), with ``e`` its error norms
+    (:func:`mocap_calib.core.airls.errors_from_residual`, k components each): an error
+    ``e > outlier_factor * median(e)`` gets weight 0, the others ``1 / sigma`` with
+    ``sigma = sqrt(mean(e_kept^2) / k)``, the term's noise per component.
+
+    Args:
+        problem: the cost problem.
+        r: (M,) unweighted residual of :func:`mocap_calib.core.cost.residuals`.
+        outlier_factor: > 1.
+
+    Returns:
+        (M,) sqrt-weights per residual component, and a summary naming every term's
+        sigma and how many of its errors were left out.
+    """
+    comp, dyn = error_groups(problem)
+    e = errors_from_residual(r, comp, int(dyn.size))
+    w = np.zeros(e.size)
+    parts: list[str] = []
+    offset = 0
+    for term, (sl, k) in term_layout(problem).items():
+        n = (sl.stop - sl.start) // k
+        et = e[offset:offset + n]
+        kept = et <= outlier_factor * float(np.median(et))
+        # noiseless data (a test, a golden case) has sigma 0: any common sigma will do
+        sigma = max(float(np.sqrt(np.mean(et[kept] ** 2) / k)) if np.any(kept) else 0.0,
+                    1e-9)
+        w[offset:offset + n] = kept / sigma
+        n_out = n - int(np.count_nonzero(kept))
+        parts.append(f'{str(term.name).lower()} {sigma:.3g} ({n_out} out)')
+        offset += n
+    return w[comp], 'sigma ' + ', '.join(parts)
+
+
 def _run_airls(
     problem: CostProblem, x0: Array, cfg: RefineConfig
 ) -> tuple[Array, float, str, str, tuple[AIRLSIteration, ...], int]:
@@ -431,7 +494,18 @@ def _run_airls(
     lo, hi = camera_bounds(problem, cfg.bounds)
     out = airls(x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi,
                 config=airls_cfg)
-    return out.x, out.cost, out.status, out.message, out.history, out.iterations
+    if not cfg.polish:
+        return out.x, out.cost, out.status, out.message, out.history, out.iterations
+    sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
+    _, ml_linearize, _ = _schur_linearizer(problem, np.zeros(problem.n_camera_params), x0)
+
+    def lin(x: Array) -> tuple[Array, NormalSystem]:
+        return ml_linearize(x, sw)
+
+    ml = levenberg_marquardt(out.x, lin, lower=lo, upper=hi, config=cfg.lm)
+    message = (f'{out.message}; maximum-likelihood step: {ml.status} after '
+               f'{ml.iterations} LM iterations, {summary}')
+    return ml.x, ml.cost, out.status, message, out.history, out.iterations
 
 
 def _run_lm(

@@ -20,7 +20,7 @@ from mocap_calib.core.cost import (
 )
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.lm import SchurSystem
-from mocap_calib.core.optimize import METHODS, RefineConfig, refine
+from mocap_calib.core.optimize import METHODS, RefineConfig, noise_weights, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.simulate import (
     SimConfig,
@@ -202,6 +202,49 @@ def test_refine_is_deterministic(
     assert a.history == b.history
 
 
+def test_noise_weights_scale_each_term_by_its_noise_and_drop_far_errors(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """The maximum-likelihood step's weights, by hand on the wand-length term: the errors
+    are |r| (one component each), one far error gets weight 0, the rest 1 / RMS(rest)."""
+    session, ss, ws, rig0 = data
+    problem, x0 = build_problem(rig0, ss, ws.take(np.arange(40)), FRAME, L_MM,
+                                terms=CostTerms.WAND_LENGTH | CostTerms.THREE_D)
+    r = residuals(x0, problem)
+    n3 = 3 * int(np.count_nonzero(problem.marker_used))
+    wand = np.random.default_rng(3).normal(0.0, 0.4, problem.n_frames)
+    wand[7] = 50.0  # corrupted: far beyond 6 x the median of |r|
+    r = np.concatenate([r[:n3], wand])
+    sw, summary = noise_weights(problem, r, outlier_factor=6.0)
+    kept = np.ones(problem.n_frames, bool)
+    kept[7] = False
+    sigma = np.sqrt(np.mean(wand[kept] ** 2))
+    np.testing.assert_allclose(sw[n3:][kept], 1.0 / sigma, rtol=1e-12)
+    assert sw[n3 + 7] == 0.0
+    # the 3D term: its error norms over 3 components, none far out here
+    e3 = np.linalg.norm(r[:n3].reshape(-1, 3), axis=1)
+    np.testing.assert_allclose(sw[:n3], 1.0 / np.sqrt(np.mean(e3 ** 2) / 3), rtol=1e-12)
+    assert 'wand_length' in summary and '(1 out)' in summary and 'three_d' in summary
+
+
+def test_polish_false_is_the_airls_loop_as_it_converged(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """``polish: false`` returns the paper's AIRLS result; the default adds the
+    maximum-likelihood step from it, which changes the rig and says so."""
+    session, ss, ws, rig0 = data
+    sub = ws.take(np.arange(150))
+    plain = refine(rig0, ss, sub, FRAME, L_MM, config=RefineConfig(polish=False))
+    ml = refine(rig0, ss, sub, FRAME, L_MM)
+    assert plain.history == ml.history and plain.status == ml.status
+    assert 'maximum-likelihood step' in ml.message
+    assert 'maximum-likelihood step' not in plain.message
+    assert not np.array_equal(plain.x, ml.x)
+    # both at the noise floor of this small take, within a few per cent of each other
+    v_plain, v_ml = _validation_mm(plain.rig, session), _validation_mm(ml.rig, session)
+    assert v_ml < 1.05 * v_plain
+
+
 def test_weights_and_balancing_factor() -> None:
     np.testing.assert_allclose(airls_weights(np.array([0.0, 1.0, -3.0]), 1.0), [1.0, 0.5, 0.25])
     e = np.array([1.0, 3.0, 4.0, 8.0])
@@ -239,6 +282,10 @@ def test_error_paths(data: tuple[SimSession, StaticSamples, WandSamples, Rig]) -
         RefineConfig.from_mapping({'airls': {'inner_max_iterations': -1}})
     with pytest.raises(ConfigError, match="cost term 'static' is unknown|refine.terms"):
         RefineConfig.from_mapping({'terms': 'static'})
+    with pytest.raises(ConfigError, match="refine.polish must be true or false, got 'yes'"):
+        RefineConfig.from_mapping({'polish': 'yes'})
+    with pytest.raises(ConfigError, match='refine.outlier_factor must be a number > 1, got 0.5'):
+        RefineConfig.from_mapping({'outlier_factor': 0.5})
 
 
 def test_config_from_mapping_round_trip() -> None:
@@ -249,7 +296,10 @@ def test_config_from_mapping_round_trip() -> None:
         'ridge': 0.5,
         'airls': {'tol': 1e-5, 'inner_max_iterations': 2, 'lm': {'max_iterations': 20}},
         'min_wand_frames': 50,
+        'polish': False,
+        'outlier_factor': 4,
     })
+    assert cfg.polish is False and cfg.outlier_factor == 4.0
     assert cfg.terms == CostTerms.THREE_D_WAND
     assert cfg.camera_model.free_index.size == 12
     assert cfg.bounds.rotation_rad == 0.2 and cfg.ridge == 0.5
