@@ -530,6 +530,10 @@ def _make_bag(args: argparse.Namespace) -> int:
     from mocap_calib.io.bags import write_session_bag
     from mocap_calib.io.yamlfiles import write_calibration
 
+    image_only = [f'--{n}' for n, v in (('image-noise', args.image_noise),
+                                        ('saturated', args.saturated)) if v]
+    if image_only and not args.images:
+        raise ConfigError(f'{" and ".join(image_only)} shape the rendered images: add --images')
     cfg = SimConfig(
         preset=args.preset,
         static_frames=args.static_frames,

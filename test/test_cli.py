@@ -206,3 +206,13 @@ def test_internal_error_is_one_line(
     assert len(err) == 1 and 'internal error: ValueError: boom' in err[0] and '-v' in err[0]
     with pytest.raises(ValueError, match='boom'):
         main(['-v', 'simulate', '--out', 'x'])
+
+
+def test_make_bag_refuses_image_options_without_images(tmp_path: Path) -> None:
+    out = _run('make-bag', str(tmp_path / 'bag'), '--saturated', '0.1', '--image-noise', '3')
+    assert out.returncode == 1
+    assert out.stderr.strip() == (
+        'mocap-calib make-bag: error: --image-noise and --saturated shape the rendered '
+        'images: add --images'
+    )
+    assert not (tmp_path / 'bag').exists()
