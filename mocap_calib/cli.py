@@ -805,6 +805,8 @@ def _history(args: argparse.Namespace) -> int:
         for e in entries:
             err = f'{e.wand_error_mm:6.3f} mm' if np.isfinite(e.wand_error_mm) else '     n/a '
             print(f'{e.id:<20} {e.method or "?":<16} {len(e.rig):7d}  {err}  {e.summary[:60]}')
+            if e.inputs:
+                print(f'{"":<20} inputs: {e.inputs}')
         return 0
     a = _history_pick(args.dir, args.compare[0])
     b = _history_pick(args.dir, args.compare[1])

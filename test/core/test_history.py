@@ -156,6 +156,9 @@ def test_history_figures_come_from_errors_json_where_the_yaml_lacks_them(
     assert o.summary == 'all 21 quality gates passed' and o.wand_error_mm == 0.5
     assert o.inputs == 'bag=bags/paper4_session source=auto'
     assert o.created == '2025-10-09T08:53:20Z'
+    listed = _cli('history', str(offline)).stdout.splitlines()
+    assert '0.500 mm  all 21 quality gates passed' in listed[1]
+    assert listed[2].split() == ['inputs:', 'bag=bags/paper4_session', 'source=auto']
     write_calibration(live, ring, extra={'method': 'airls',
                                          'gates': 'all 21 quality gates passed'})  # fmt: skip
     atomic_write_text(live / 'errors.json', json.dumps(
