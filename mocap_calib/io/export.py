@@ -232,7 +232,9 @@ def _camera_names(data: Any) -> list[str]:
     return [str(c.get('name')) for c in cams or [] if isinstance(c, dict) and c.get('name')]
 
 
-def archive_calibration(out_dir: Path, *, now_s: float | None = None) -> Path:
+def archive_calibration(
+    out_dir: Path, *, now_s: float | None = None, inputs: tuple[str, ...] = ()
+) -> Path:
     """Copy the calibration just written to ``out_dir`` into ``out_dir/history/<stamp>/``.
 
     Call it after each successful (published) write of ``out_dir/calibration.yaml``.
@@ -240,6 +242,8 @@ def archive_calibration(out_dir: Path, *, now_s: float | None = None) -> Path:
     Args:
         out_dir: the output directory holding ``calibration.yaml``.
         now_s: the time to name the entry by (default: now), s since the epoch.
+        inputs: names of further files in ``out_dir`` this calibration was made from, to
+            keep with it (the calibrator node's session file: every observation it used).
 
     Returns:
         The new history folder.
@@ -266,6 +270,10 @@ def archive_calibration(out_dir: Path, *, now_s: float | None = None) -> Path:
     names.extend(
         p.name for p in figures if p.is_file() and p.stat().st_mtime >= written_s - FIGURES_STALE_S
     )
+    for name in inputs:
+        if Path(name).name != name or not (out_dir / name).is_file():
+            raise InputError(f'{out_dir / name}: no input file to archive')
+        names.append(name)
     history = out_dir / HISTORY_DIR
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(time.time() if now_s is None else now_s))
     try:

@@ -29,6 +29,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from mocap_calib import __version__
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
@@ -413,11 +414,20 @@ class CalibratorNode(Node):
             if self.session.static_result
             else self.session.current[1]
         )  # type: ignore[index]
+        s = self.session
         extra = {
             'method': method,
             'calibration_id': getattr(self, '_calibration_id', ''),
+            'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+            'gates_passed': True,
+            # What it was made from (the session file itself goes into the history entry).
+            'provenance': {
+                'version': __version__, 'frame': s.obj.name, 'source': 'live',
+                'mode': s.mode, 'wand_frames': s.snapshot().wand_frames,
+                'session': str(self.log_path.relative_to(self.out_dir.resolve())),
+            },  # fmt: skip
             'static_samples': {'uv_px': static.uv_px.tolist(), 'mask': static.mask.tolist()},
-            'gates': self.session.gates.summary() if self.session.gates else 'static only',
+            'gates': s.gates.summary() if s.gates else 'static only',
         }
         path = write_calibration(self.out_dir, rig, extra=extra)
         result = self._session_result()
@@ -429,7 +439,8 @@ class CalibratorNode(Node):
         # (which copies it) and the 'published' status (which ends a demo).
         self._write_report(result)
         try:
-            archive_calibration(self.out_dir)
+            beside = self.log_path.parent == self.out_dir.resolve() and self.log_path.is_file()
+            archive_calibration(self.out_dir, inputs=(self.log_path.name,) if beside else ())
         except MocapCalibError as err:
             self.get_logger().warning(f'calibration not archived in the history: {err}')
         self.session.mark_published()

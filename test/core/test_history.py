@@ -185,6 +185,11 @@ def test_archive_leaves_out_an_earlier_runs_figures(ring: Rig, tmp_path: Path) -
         ['calibration.yaml', *(f'{n}.yaml' for n in ring.names)])  # fmt: skip
     atomic_write_text(tmp_path / 'errors.json', '{}\n')  # this run's: kept
     assert 'errors.json' in {p.name for p in archive_calibration(tmp_path).iterdir()}
+    atomic_write_text(tmp_path / 'session.log', '# mocap_calib/session/1 {}\n')
+    kept = archive_calibration(tmp_path, inputs=('session.log',))  # what it was made from
+    assert (kept / 'session.log').read_text() == '# mocap_calib/session/1 {}\n'
+    with pytest.raises(InputError, match='session.gone: no input file to archive'):
+        archive_calibration(tmp_path, inputs=('session.gone',))
 
 
 def test_archive_without_a_calibration_fails(tmp_path: Path) -> None:

@@ -271,3 +271,13 @@ def test_published_calibrations_are_archived(
     a.destroy_node()
     entries = sorted((tmp_path / 'history').iterdir())
     assert len(entries) == 1 and (entries[0] / 'calibration.yaml').exists()
+    # With its inputs: the session file (every observation used) and the provenance.
+    from mocap_calib.io.export import history_entry
+    from mocap_calib.io.session_log import read_session_log
+
+    kept = read_session_log(entries[0] / 'session.log', 4)
+    assert kept.header['mode'] == 'static-only'
+    assert len(kept.static) == 4 * a.session.config.static_frames  # every frame it took
+    entry = history_entry(entries[0])
+    assert 'source=live' in entry.inputs and 'mode=static-only' in entry.inputs
+    assert 'session=session.log' in entry.inputs and entry.created
