@@ -36,6 +36,7 @@ import selectors
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -202,39 +203,68 @@ def _bag_topics(bag: Path) -> list[str]:
     return [t.name for t in bag_info(bag).topics]
 
 
-def _ros_args(config: LiveConfig) -> list[str]:
-    args = ['--ros-args']
-    for path in config.params_files:
-        args += ['--params-file', str(path)]
-    if config.cameras is not None:
-        args += ['-p', 'cameras:=[' + ','.join(config.cameras) + ']']
-    return args
 
 
-#: How long a frame's group waits for its late cameras when a recording is replayed, ns.
-RECORDING_SYNC_TIMEOUT_NS = 2_000_000_000
-#: Frames the matcher holds open meanwhile (2 s at 120 Hz).
-RECORDING_SYNC_MAX_PENDING = 240
+#: How long a frame's group waits for its late cameras when a recording is replayed, ns
+#: (the matcher's upper bound).
+RECORDING_SYNC_TIMEOUT_NS = 10_000_000_000
+#: Frames the matcher holds open meanwhile (10 s at 120 Hz).
+RECORDING_SYNC_MAX_PENDING = 1200
 
-#: Parameters (``-p``, after every parameters file) of the nodes fed by a replayed
-#: recording, so that they lose none of it. The detector takes every image, queued while it
-#: is busy (``image_reliable``). The matcher waits 2 s instead of the live 50 ms for a
-#: frame's late cameras, and holds up to 240 frames open instead of 16: a node that lags
+#: Parameters of the nodes fed by a replayed recording (``ros__parameters`` per node), so
+#: that they lose none of it. The detector takes every image, queued while it is busy
+#: (``image_reliable``). The matcher waits up to 10 s instead of the live 50 ms for a
+#: frame's late cameras, and holds up to 1200 frames open instead of 16: a node that lags
 #: the replay (one detector for every camera, a loaded machine) handles a frame's messages
 #: far apart in its own time although they were recorded together, and with the live
-#: values their groups went out before the last cameras (measured on the image bag: 109 of
-#: 197 frames a wand sample with 50 ms, 191 with 2 s; 145 of 150 with 2 s and 16 frames).
-RECORDING_PARAMS: Mapping[str, tuple[str, ...]] = MappingProxyType({
-    'matcher': (f'sync.timeout_ns:={RECORDING_SYNC_TIMEOUT_NS}',
-                f'sync.max_pending:={RECORDING_SYNC_MAX_PENDING}'),
-    'detector': ('image_reliable:=true',),
+#: values their groups go out before the last cameras (the image bag on a loaded machine,
+#: target 120 wand frames: 24 of 178 groups complete and 108 wand frames with 50 ms).
+RECORDING_PARAMS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    'matcher': {'sync': {'timeout_ns': RECORDING_SYNC_TIMEOUT_NS,
+                         'max_pending': RECORDING_SYNC_MAX_PENDING}},
+    'detector': {'image_reliable': True},
 })  # fmt: skip
 
 
-def plan(config: LiveConfig) -> tuple[ProcessSpec, ...]:
+def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
+    """What ``live`` sets over every ``--params`` file, as a parameters-file document.
+
+    ``--cameras`` for every node, and :data:`RECORDING_PARAMS` when a bag is replayed. They
+    go to the nodes as one more ``--params-file``, given last: rcl lets a parameters file
+    win over a ``-p`` override whatever their order on the command line (measured on
+    Jazzy: ``--params-file config/paper4.yaml -p sync.timeout_ns:=...`` kept the file's
+    50 ms), and among files the last one wins.
+
+    Returns:
+        Section -> ``{'ros__parameters': ...}``; empty when there is nothing to set.
+    """
+    doc: dict[str, dict[str, Any]] = {}
+    if config.cameras is not None:
+        doc['/**'] = {'ros__parameters': {'cameras': list(config.cameras)}}
+    if config.replay_bag is not None:
+        for node, params in RECORDING_PARAMS.items():
+            doc[node] = {'ros__parameters': dict(params)}
+    return doc
+
+
+def write_overrides(path: Path, config: LiveConfig) -> None:
+    """Write :func:`overrides` of ``config`` to ``path`` (YAML, atomically)."""
+    import yaml
+
+    from mocap_calib.io.atomic import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(overrides(config), sort_keys=False),
+                      keep_previous=False)
+
+
+def plan(config: LiveConfig, overrides_file: Path | None = None) -> tuple[ProcessSpec, ...]:
     """The child processes for ``config``, in start order (validated, nothing started).
 
-    With a replayed bag the nodes also get :data:`RECORDING_PARAMS`.
+    Args:
+        config: what to start.
+        overrides_file: where :func:`write_overrides` puts :func:`overrides` before the
+            children start; every node gets it as its last ``--params-file``. Needed when
+            ``config`` has cameras or a bag to replay.
 
     Raises:
         ConfigError: a parameters file with a bad layout, a missing bag, or a detector
@@ -273,20 +303,21 @@ def plan(config: LiveConfig) -> tuple[ProcessSpec, ...]:
         if _TAKES_TOPIC in topics:
             argv.append(_TAKES_TOPIC)
         replay = ProcessSpec('replay', tuple(argv), may_finish=True)
-    ros_args = _ros_args(config)
+    ros_args = ['--ros-args']
+    for path in config.params_files:
+        ros_args += ['--params-file', str(path)]
+    if overrides(config):
+        if overrides_file is None:
+            raise ValueError('plan: this configuration sets parameters; give overrides_file')
+        ros_args += ['--params-file', str(overrides_file)]
     names = ['calibrator', 'matcher']
     if detector:
         names.append('detector')
     if config.visualizer:
         names.append('visualizer')
 
-    def node_args(name: str) -> list[str]:
-        if replay is None:
-            return ros_args
-        return ros_args + [a for p in RECORDING_PARAMS.get(name, ()) for a in ('-p', p)]
-
     specs = [
-        ProcessSpec(name, (config.python, '-m', _MODULE, 'node', name, *node_args(name)))
+        ProcessSpec(name, (config.python, '-m', _MODULE, 'node', name, *ros_args))
         for name in names
     ]
     if replay is not None:
@@ -504,7 +535,14 @@ class Supervisor:
 
 def run_live(config: LiveConfig, *, out: TextIO | None = None) -> int:
     """Plan, then supervise (the ``mocap-calib live`` command); returns the exit status."""
-    specs = plan(config)
+    with tempfile.TemporaryDirectory(prefix='mocap_calib_live_') as tmp:
+        overrides_file = Path(tmp) / 'live_overrides.yaml'
+        specs = plan(config, overrides_file)
+        write_overrides(overrides_file, config)
+        return _supervise(config, specs, out)
+
+
+def _supervise(config: LiveConfig, specs: tuple[ProcessSpec, ...], out: TextIO | None) -> int:
     sup = Supervisor(
         specs,
         stop_timeout_s=config.stop_timeout_s,

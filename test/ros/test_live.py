@@ -28,6 +28,7 @@ from mocap_calib.ros.live import (
     Supervisor,
     check_params_file,
     plan,
+    write_overrides,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,35 +48,49 @@ except pytest.fail.Exception:
 # -- plan ------------------------------------------------------------------------------
 
 
-def test_plan_starts_the_nodes_with_every_params_file() -> None:
-    specs = plan(LiveConfig(params_files=(ROOT / 'config/paper4.yaml', ROOT / 'config/ring8.yaml'),
-                            cameras=('a', 'b')))  # fmt: skip
+def test_plan_starts_the_nodes_with_every_params_file(tmp_path: Path) -> None:
+    config = LiveConfig(params_files=(ROOT / 'config/paper4.yaml', ROOT / 'config/ring8.yaml'),
+                        cameras=('a', 'b'))  # fmt: skip
+    ov = tmp_path / 'ov.yaml'
+    specs = plan(config, ov)
     assert [s.name for s in specs] == ['calibrator', 'matcher', 'visualizer']
     for s in specs:
         assert s.argv[:4] == (PY, '-m', 'mocap_calib.ros.live', 'node')
         args = list(s.argv)
         assert args[args.index('--ros-args') + 1:] == [
             '--params-file', str(ROOT / 'config/paper4.yaml'),
-            '--params-file', str(ROOT / 'config/ring8.yaml'), '-p', 'cameras:=[a,b]']  # fmt: skip
+            '--params-file', str(ROOT / 'config/ring8.yaml'),
+            '--params-file', str(ov)]  # fmt: skip
         assert not s.may_finish
+    # --cameras goes in the last file (a -p override loses to any params file in rcl)
+    write_overrides(ov, config)
+    assert check_params_file(ov) == {'/**': {'cameras': ['a', 'b']}}
+    assert plan(LiveConfig(params_files=(ROOT / 'config/paper4.yaml',)))[0].argv[-2:] == (
+        '--params-file', str(ROOT / 'config/paper4.yaml'))  # nothing to set: no extra file
+    with pytest.raises(ValueError, match='give overrides_file'):
+        plan(config)
 
 
-def test_plan_replays_markers_or_images_with_the_detector() -> None:
-    specs = plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session', replay_rate=2.0))
+def test_plan_replays_markers_or_images_with_the_detector(tmp_path: Path) -> None:
+    ov = tmp_path / 'ov.yaml'
+    specs = plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session', replay_rate=2.0), ov)
     assert [s.name for s in specs] == ['calibrator', 'matcher', 'visualizer', 'replay']
     replay = specs[-1]
     assert replay.may_finish and '--start' in replay.argv and 'trigger' in replay.argv
     assert '/mocap/cam0/markers' in replay.argv and '/mocap/session/takes' in replay.argv
-    images = plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_images', visualizer=False,
-                             replay_start='now'))  # fmt: skip
+    image_config = LiveConfig(replay_bag=ROOT / 'bags/paper4_images', visualizer=False,
+                              replay_start='now')  # fmt: skip
+    images = plan(image_config, ov)
     assert [s.name for s in images] == ['calibrator', 'matcher', 'detector', 'replay']
     for spec in images[:3]:  # a replayed recording: nothing of it may be lost
-        extra = [a for p in RECORDING_PARAMS.get(spec.name, ()) for a in ('-p', p)]
-        assert list(spec.argv[len(spec.argv) - len(extra):]) == extra
-    assert 'sync.max_pending:=240' in images[1].argv and 'image_reliable:=true' in images[2].argv
+        assert spec.argv[-2:] == ('--params-file', str(ov))
+    write_overrides(ov, image_config)
+    assert check_params_file(ov) == {name: dict(p) for name, p in RECORDING_PARAMS.items()}
+    assert RECORDING_PARAMS['matcher']['sync']['max_pending'] == 1200
+    assert RECORDING_PARAMS['detector']['image_reliable'] is True
     rate = images[-1].argv[images[-1].argv.index('--rate') + 1]
     assert rate == '0.0'  # the detector is fed: as fast as it acknowledges
-    markers = plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session'))[-1].argv
+    markers = plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session'), ov)[-1].argv
     assert markers[markers.index('--rate') + 1] == '1.0'  # recorded timing
     argv = images[-1].argv
     assert '/mocap/cam0/image_raw' in argv and '/mocap/cam0/markers' not in argv
@@ -99,9 +114,46 @@ def test_plan_refuses_what_would_fail_later(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r'alias.yaml, line 6: YAML alias \*s: the ROS'):
         check_params_file(alias)
     with pytest.raises(ConfigError, match=r'no /mocap/\*/image_raw topics for the detector'):
-        plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session', detector=True))
+        plan(LiveConfig(replay_bag=ROOT / 'bags/paper4_session', detector=True), tmp_path / 'o')
     with pytest.raises(ConfigError, match='cameras must be unique'):
         LiveConfig(cameras=('a', 'a'))
+
+
+@MULTIPROCESS
+def test_a_replayed_matcher_gets_the_recording_sync_over_the_params_file(
+    tmp_path: Path, ros_context: Any, spin_until: Any
+) -> None:
+    """The node as `live` starts it for a replay: config/paper4.yaml sets the live 50 ms
+    timeout and the overrides file must win (a -p override did not)."""
+    pytest.importorskip('mocap_calib_msgs.msg')
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+
+    config = LiveConfig(params_files=(ROOT / 'config/paper4.yaml',),
+                        replay_bag=ROOT / 'bags/paper4_session', cameras=('cam0', 'cam1'))
+    ov = tmp_path / 'ov.yaml'
+    write_overrides(ov, config)
+    (spec,) = [s for s in plan(config, ov) if s.name == 'matcher']
+    proc = subprocess.Popen(spec.argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    node = rclpy.create_node('param_probe', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(GetParameters, '/matcher/get_parameters')
+        assert spin_until(executor, client.service_is_ready, 30.0)
+        future = client.call_async(GetParameters.Request(
+            names=['sync.timeout_ns', 'sync.max_pending', 'cameras']))  # fmt: skip
+        assert spin_until(executor, future.done, 10.0)
+        timeout, pending, cameras = future.result().values
+        assert timeout.integer_value == RECORDING_PARAMS['matcher']['sync']['timeout_ns']
+        assert pending.integer_value == RECORDING_PARAMS['matcher']['sync']['max_pending']
+        assert list(cameras.string_array_value) == ['cam0', 'cam1']
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize('name', ['paper4.yaml', 'ring8.yaml'])
