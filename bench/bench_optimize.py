@@ -5,12 +5,13 @@ Usage::
 
     python bench/bench_optimize.py [--quick] [--seed S] [--methods airls,lm,...]
                                    [--presets paper4,ring8,room16] [--json out.json]
-                                   [--skip-large] [--skip-trf]
+                                   [--noise-px 0.15] [--wand-strides 1,8]
+                                   [--skip-large] [--skip-trf] [--skip-speed]
 
-Accuracy: per rig preset (0.15 px noise, 3 % dropout, realistic distortion) the initial
-rig is what the static stage gives (per-camera normalised DLT on the frame's mean
-centroids, distortion zero), wand samples are matched by the simulator's truth. Every
-method refines the same data; the 390 mm and 500 mm validation takes are triangulated
+Accuracy: per rig preset (0.15 px noise or ``--noise-px``, 3 % dropout, realistic
+distortion) the initial rig is what the static stage gives (per-camera normalised DLT on
+the frame's mean centroids, distortion zero), wand samples are matched by the simulator's
+truth. Every method refines the same data; the 390 mm and 500 mm validation takes are triangulated
 with the calibrated rig and with the TRUE rig (the noise floor), and the wand-length error
 (mean / SD / min / max) and the ratio of means to the floor are reported. Twice by
 default (``--wand-strides 1,8``): with 1000 consecutive wand frames (8.3 s at 120 Hz, the
@@ -82,8 +83,8 @@ def validation(rig: Rig, session: SimSession) -> dict[str, dict[str, float]]:
 
 
 def make_data(preset: str, wand_frames: int, val_frames: int, seed: int,  # type: ignore[no-untyped-def]
-              stride: int = 1):
-    cfg = SimConfig(preset=preset, noise_px=0.15, dropout=0.03, wand_frames=wand_frames,
+              stride: int = 1, noise_px: float = 0.15):
+    cfg = SimConfig(preset=preset, noise_px=noise_px, dropout=0.03, wand_frames=wand_frames,
                     wand_stride=stride, validation_frames=val_frames, distortion=True)
     session = simulate_session(cfg, np.random.default_rng(seed))
     ss = truth_static_samples(session)
@@ -91,10 +92,10 @@ def make_data(preset: str, wand_frames: int, val_frames: int, seed: int,  # type
 
 
 def accuracy(presets: list[str], methods: list[str], frames: int, val_frames: int,
-             seed: int, stride: int = 1) -> dict[str, object]:
+             seed: int, stride: int = 1, noise_px: float = 0.15) -> dict[str, object]:
     results: dict[str, object] = {}
     for preset in presets:
-        session, ss, ws, rig0 = make_data(preset, frames, val_frames, seed, stride)
+        session, ss, ws, rig0 = make_data(preset, frames, val_frames, seed, stride, noise_px)
         floor = validation(session.rig, session)
         rows = {}
         for method in methods:
@@ -114,7 +115,8 @@ def accuracy(presets: list[str], methods: list[str], frames: int, val_frames: in
                   f't={res.time_s:7.2f}s  390: {val["390"]["mean"]:.4f} ({r["390"]:.3f}x)  '
                   f'500: {val["500"]["mean"]:.4f} ({r["500"]:.3f}x)', flush=True)
         results[preset] = {'floor': floor, 'methods': rows, 'wand_frames': frames,
-                           'wand_stride': stride, 'cameras': len(session.rig)}
+                           'wand_stride': stride, 'cameras': len(session.rig),
+                           'noise_px': noise_px}
     return results
 
 
@@ -195,6 +197,9 @@ def main() -> int:
     ap.add_argument('--wand-strides', default='1,8',
                     help='accuracy with the wand frames one in k of a longer take: 1 = '
                     'consecutive (8.3 s of wanding), 8 = spread over 67 s (default 1,8)')
+    ap.add_argument('--noise-px', type=float, default=0.15,
+                    help='centroid noise of the accuracy runs, px (default 0.15)')
+    ap.add_argument('--skip-speed', action='store_true', help='accuracy only')
     ap.add_argument('--large-child', type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.large_child:
@@ -211,11 +216,13 @@ def main() -> int:
         for stride in (int(k) for k in args.wand_strides.split(',')):
             span = frames * stride / 120.0
             print(f'accuracy ({frames} wand frames, one in {stride} of a {span:.1f} s take at '
-                  '120 Hz; 0.15 px, 3 % dropout, distortion):', flush=True)
+                  f'120 Hz; {args.noise_px:g} px, 3 % dropout, distortion):', flush=True)
             report[f'accuracy_stride{stride}'] = accuracy(
                 args.presets.split(','), args.methods.split(','), frames, frames, args.seed,
-                stride)
+                stride, args.noise_px)
             save()
+    if args.skip_speed:
+        return 0
     print('speed, 4 cameras x 1000 frames:', flush=True)
     report['speed_small'] = speed_small(args.seed, args.skip_trf, args.trf_max_nfev)
     save()
