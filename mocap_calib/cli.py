@@ -820,7 +820,9 @@ def _history(args: argparse.Namespace) -> int:
         print(f'{c.name:<10} {c.shift_mm:9.3f} mm {c.rotation_deg:7.4f} deg | {rel} | '
               f'{c.focal_change_px:+6.2f} px {c.principal_shift_px:5.2f} px{flag}')  # fmt: skip
     if np.isfinite(cmp.common_rotation_deg):
-        print(f'common motion (world frame change) fitted on {", ".join(cmp.aligned_on)}: '
+        on = (', '.join(cmp.aligned_on) if cmp.aligned_on
+              else 'the best 3 cameras (no camera agrees within the tolerances)')
+        print(f'common motion (world frame change) fitted on {on}: '
               f'{cmp.common_rotation_deg:.4f} deg, rig centroid moved '
               f'{cmp.common_shift_mm:.3f} mm')  # fmt: skip
     else:

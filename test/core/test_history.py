@@ -220,3 +220,17 @@ def test_history_cli_lists_and_names_the_bumped_camera(ring: Rig, tmp_path: Path
     assert r.returncode == 0 and 'MOVED' in r.stdout  # current = the bumped one
     r = _cli('history', str(tmp_path), '--compare', a.name, '2025')
     assert r.returncode == 1 and 'several history entries match' in r.stderr
+
+
+def test_history_cli_says_when_no_camera_agrees(ring: Rig, tmp_path: Path) -> None:
+    moved = ring
+    for i, name in enumerate(ring.names):  # every camera bumped its own way
+        moved = _bump(moved, name, 10.0 * (i + 1) * (-1) ** i, 0.5 * (i + 1))
+    assert compare_rigs(ring, moved).aligned_on == ()
+    t = 1_760_000_000.0
+    a = _publish(tmp_path, ring, 'airls', t)
+    b = _publish(tmp_path, moved, 'airls', t + 3600)
+    r = _cli('history', str(tmp_path), '--compare', a.name, b.name)
+    assert r.returncode == 0, r.stderr
+    assert 'fitted on the best 3 cameras (no camera agrees within the tolerances)' in r.stdout
+    assert f'moved: {", ".join(ring.names)}' in r.stdout
