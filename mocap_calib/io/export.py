@@ -43,8 +43,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import secrets
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,6 +232,18 @@ def _camera_names(data: Any) -> list[str]:
     return [str(c.get('name')) for c in cams or [] if isinstance(c, dict) and c.get('name')]
 
 
+def _new_directory(parent: Path, prefix: str, suffix: str) -> Path:
+    """A new, uniquely named directory in ``parent`` with the permissions ``mkdir`` gives
+    (``0o777`` less the umask; ``tempfile.mkdtemp`` makes it private, ``0o700``)."""
+    while True:
+        path = parent / f'{prefix}{secrets.token_hex(6)}{suffix}'
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+
+
 def archive_calibration(
     out_dir: Path, *, now_s: float | None = None, inputs: tuple[str, ...] = ()
 ) -> Path:
@@ -278,7 +290,7 @@ def archive_calibration(
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(time.time() if now_s is None else now_s))
     try:
         history.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f'.{stamp}.', suffix='.tmp', dir=history))
+        tmp = _new_directory(history, f'.{stamp}.', '.tmp')
         try:
             for name in names:
                 shutil.copy2(out_dir / name, tmp / name)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import subprocess
 import sys
 import time
@@ -137,6 +138,9 @@ def test_archive_keeps_every_published_calibration(ring: Rig, tmp_path: Path) ->
     assert entries[1].wand_error_mm == 0.25 and 'gates passed' in entries[1].summary
     assert list_history(tmp_path / 'history')[0].id == first.name
     assert not [p for p in (tmp_path / 'history').iterdir() if p.name.startswith('.')]
+    # an entry is as readable as the directory mkdir makes (mkdtemp's would be 0o700)
+    (tmp_path / 'plain').mkdir()
+    assert stat.S_IMODE(first.stat().st_mode) == stat.S_IMODE((tmp_path / 'plain').stat().st_mode)
 
 
 def test_history_figures_come_from_errors_json_where_the_yaml_lacks_them(
