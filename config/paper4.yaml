@@ -35,6 +35,11 @@ calibrator:
       max_reprojection_rms_px: 1.0
       max_frame_scale_error: 1.0e-4  # static frame's size in the refined rig vs true:
                                      #   a wrong wand_length_mm shows here
+    refine:                       # the optimiser (method airls)
+      polish: true                # end with the maximum-likelihood step (false = the paper's
+                                  #   AIRLS result as it converged)
+      outlier_factor: 6.0         # that step leaves out errors > this x their term's median
+      ridge: 1.0                  # Tikhonov weight toward the initial (static) rig
 
 matcher:
   ros__parameters:

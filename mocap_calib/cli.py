@@ -109,6 +109,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument('--wand-length', type=float, help="wand length, mm (default: the frame's)")
     p.add_argument(
+        '--refine',
+        type=Path,
+        metavar='YAML',
+        help='refinement settings, e.g. "polish: false" for the paper\'s AIRLS as it converged'
+        ' (keys of RefineConfig: terms, camera_model, ridge, airls, lm, polish, ...)',
+    )
+    p.add_argument(
         '--image-size',
         type=_image_size,
         default=(1280, 1024),
@@ -291,11 +298,18 @@ def _run_pipeline(
     inputs: dict[str, Any],
 ) -> Any:
     """Run, write (result, report, history) and summarise a calibration."""
+    from mocap_calib.core.optimize import RefineConfig
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.io.results import write_result
+    from mocap_calib.io.yamlfiles import load_refine_config
 
     obj = _load_frame(getattr(args, 'frame', None))
-    config = PipelineConfig(method=method, wand_length_mm=getattr(args, 'wand_length', None))
+    refine_file = getattr(args, 'refine', None)
+    config = PipelineConfig(
+        method=method,
+        wand_length_mm=getattr(args, 'wand_length', None),
+        refine=load_refine_config(refine_file) if refine_file else RefineConfig(),
+    )
     t0 = time.perf_counter()
 
     def progress(msg: str) -> None:

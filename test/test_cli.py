@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -216,3 +217,23 @@ def test_make_bag_refuses_image_options_without_images(tmp_path: Path) -> None:
         'images: add --images'
     )
     assert not (tmp_path / 'bag').exists()
+
+
+def test_calibrate_with_refine_settings(sim: Path, tmp_path: Path) -> None:
+    """--refine YAML reaches the optimiser (polish: false = the paper's AIRLS as it
+    converged, so no maximum-likelihood step in the message); bad settings name the file."""
+    common = ['calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv')]
+    plain = tmp_path / 'plain.yaml'
+    plain.write_text('polish: false\n')
+    # 50 wand frames: too few for the coverage gates, so the result is a candidate (exit 3)
+    assert main([*common, '--out', str(tmp_path / 'a'), '--refine', str(plain)]) == 3
+    assert main([*common, '--out', str(tmp_path / 'b')]) == 3
+    a, b = (json.loads((tmp_path / d / 'candidate' / 'errors.json').read_text()) for d in 'ab')
+    assert 'maximum-likelihood step' not in a['optimizer']['message']
+    assert 'maximum-likelihood step' in b['optimizer']['message']
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('polish: maybe\n')
+    r = _run(*common, '--out', str(tmp_path / 'c'), '--refine', str(bad))
+    assert r.returncode == 1
+    assert r.stderr.strip() == (f'mocap-calib calibrate: error: {bad}: refine.polish must be '
+                                "true or false, got 'maybe'")

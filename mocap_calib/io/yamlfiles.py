@@ -16,6 +16,7 @@ import yaml
 
 from mocap_calib.core.camera import Camera, Rig
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
+from mocap_calib.core.optimize import RefineConfig
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
 
@@ -30,6 +31,7 @@ __all__ = [
     'camera_info_mapping',
     'camera_from_camera_info',
     'load_static_object',
+    'load_refine_config',
 ]
 
 RIG_FORMAT = 'mocap_calib/rig/1'
@@ -52,6 +54,26 @@ def load_yaml(path: Path) -> Any:
         raise InputError(f'{path}{where}: not valid YAML: {getattr(err, "problem", err)}') from err
     except RecursionError as err:
         raise InputError(f'{path}: not valid YAML: nested too deeply') from err
+
+
+def load_refine_config(path: Path) -> RefineConfig:
+    """The refinement settings of a YAML file (the keys of
+    :meth:`mocap_calib.core.optimize.RefineConfig.from_mapping`, e.g. ``polish: false``,
+    ``airls: {tol: 1.0e-6}``, ``camera_model: {fixed: [skew, k3]}``).
+
+    Raises:
+        InputError: the file cannot be read or is not YAML.
+        ConfigError: not a mapping, or a key or value the config refuses; names the file.
+    """
+    data = load_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping of refinement settings, got {data!r}')
+    try:
+        return RefineConfig.from_mapping(data)
+    except ConfigError as err:
+        raise ConfigError(f'{path}: {err}') from err
 
 
 def _floats(values: Any, n: int, where: str) -> list[float]:

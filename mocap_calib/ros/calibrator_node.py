@@ -32,6 +32,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from mocap_calib import __version__
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.gates import GateConfig
+from mocap_calib.core.optimize import RefineConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
@@ -153,12 +154,23 @@ class CalibratorNode(Node):
                 _float(1e-6, 1.0, "static frame's size in the refined rig, relative"),
             ).value,
         )
+        refine = RefineConfig(
+            ridge=p('refine.ridge', 1.0, _float(0.0, 1e6, 'AIRLS Tikhonov weight toward the '
+                                                 'initial rig (0 = none)')).value,
+            polish=p('refine.polish', True, ParameterDescriptor(
+                description='airls ends with the maximum-likelihood step (false = the '
+                            "paper's AIRLS as it converged)")).value,
+            outlier_factor=p('refine.outlier_factor', 6.0, _float(
+                1.0, 1e3, 'that step leaves out errors above this many times their '
+                          "term's median")).value,
+        )  # fmt: skip
         obj = load_static_object(Path(frame_file)) if frame_file else THREE_AXIS_FRAME
         config = SessionConfig(
             static_frames=static_frames,
             wand_frames_target=target,
             wand_frame_stride=stride,
-            pipeline=PipelineConfig(method=method, wand_length_mm=wand or None, gates=gates),
+            pipeline=PipelineConfig(method=method, wand_length_mm=wand or None, gates=gates,
+                                    refine=refine),
         )
         current, previous = self._load_current()
         self._fresh_session = lambda: CalibrationSession(

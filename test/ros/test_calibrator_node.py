@@ -281,3 +281,20 @@ def test_published_calibrations_are_archived(
     entry = history_entry(entries[0])
     assert 'source=live' in entry.inputs and 'mode=static-only' in entry.inputs
     assert 'session=session.log' in entry.inputs and entry.created
+
+
+def test_refine_parameters_reach_the_optimiser(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    default = small_calibrator(ros_context, tmp_path / 'a')
+    assert default.session.config.pipeline.refine.polish is True
+    node = small_calibrator(ros_context, tmp_path / 'b', {
+        'refine.polish': False, 'refine.outlier_factor': 4.0, 'refine.ridge': 0.5})  # fmt: skip
+    refine = node.session.config.pipeline.refine
+    assert (refine.polish, refine.outlier_factor, refine.ridge) == (False, 4.0, 0.5)
+    default.destroy_node()
+    node.destroy_node()
+    from mocap_calib.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match='refine.outlier_factor must be a number > 1, got 1.0'):
+        small_calibrator(ros_context, tmp_path / 'c', {'refine.outlier_factor': 1.0})
