@@ -571,6 +571,9 @@ class CalibrationSession:
         else:
             progress = 0.0
         live = float(np.mean(self._live_err)) if self._live_err else float('nan')
+        if self.state in (State.VALIDATED, State.PUBLISHED) and self.refined is not None:
+            # the collected frames under the refined rig, not the rig they were matched with
+            live = float(self.refined.after.wand_length_mm.mean)
         return StatusSnapshot(
             state=self.state,
             mode=self.mode,
