@@ -114,7 +114,8 @@ def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> Non
     assert statuses[-1].progress == pytest.approx(1.0) and statuses[-1].wand_frames >= 300
     # once refined, the wand-length error is the refined rig's on the collected frames
     # (these matched frames carry no length, so it was unknown while they were collected)
-    during = [st.live_wand_length_error_mm for st in statuses if st.state_name == 'collecting_wand']
+    during = [st.live_wand_length_error_mm for st in statuses
+              if st.state_name == 'collecting_wand']  # fmt: skip
     refined = node.session.refined.after.wand_length_mm.mean
     assert np.isnan(during[-1]) and 0.0 < refined < 1.0
     assert statuses[-1].live_wand_length_error_mm == pytest.approx(refined, rel=1e-12)
