@@ -203,8 +203,6 @@ def _bag_topics(bag: Path) -> list[str]:
     return [t.name for t in bag_info(bag).topics]
 
 
-
-
 #: How long a frame's group waits for its late cameras when a recording is replayed, ns
 #: (the matcher's upper bound).
 RECORDING_SYNC_TIMEOUT_NS = 10_000_000_000
