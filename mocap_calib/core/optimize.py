@@ -497,22 +497,20 @@ def _run_airls(
     if not cfg.polish:
         return out.x, out.cost, out.status, out.message, out.history, out.iterations
     sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
-    _, ml_linearize, _ = _schur_linearizer(problem, np.zeros(problem.n_camera_params), x0)
-
-    def lin(x: Array) -> tuple[Array, NormalSystem]:
-        return ml_linearize(x, sw)
-
-    ml = levenberg_marquardt(out.x, lin, lower=lo, upper=hi, config=cfg.lm)
-    message = (f'{out.message}; maximum-likelihood step: {ml.status} after '
-               f'{ml.iterations} LM iterations, {summary}')
-    return ml.x, ml.cost, out.status, message, out.history, out.iterations
+    x, cost, ml_status, _, _, ml_iterations = _run_lm(problem, out.x, cfg, ridge=0.0,
+                                                      sqrt_w=sw)
+    message = (f'{out.message}; maximum-likelihood step: {ml_status} after '
+               f'{ml_iterations} LM iterations, {summary}')
+    return x, cost, out.status, message, out.history, out.iterations
 
 
 def _run_lm(
-    problem: CostProblem, x0: Array, cfg: RefineConfig, *, ridge: float
+    problem: CostProblem, x0: Array, cfg: RefineConfig, *, ridge: float,
+    sqrt_w: Array | None = None,
 ) -> tuple[Array, float, str, str, tuple[LMIteration, ...], int]:
-    m = residuals(x0, problem).size
-    sw = np.ones(m)
+    """LM from ``x0`` on the residual rows scaled by ``sqrt_w`` (None: unweighted), with
+    the Tikhonov rows of weight ``ridge`` toward ``x0``."""
+    sw = np.ones(residuals(x0, problem).size) if sqrt_w is None else sqrt_w
     ridge_sqrt = np.sqrt(ridge) / ridge_scales(problem)
     _, linearize, _ = _schur_linearizer(problem, ridge_sqrt, x0)
     lo, hi = camera_bounds(problem, cfg.bounds)
