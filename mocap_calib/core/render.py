@@ -38,7 +38,10 @@ from scipy.special import erfc, ndtri
 
 from mocap_calib.core.errors import ConfigError, InputError
 
-__all__ = ['Reflection', 'render_frame']
+__all__ = ['PEAK_DN', 'Reflection', 'render_frame']
+
+#: Default plateau grey level of a rendered marker, DN (background included).
+PEAK_DN: Final = 200.0
 
 FloatArray = npt.NDArray[np.float64]
 Image = npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
@@ -87,7 +90,7 @@ def render_frame(
     rng: np.random.Generator,
     noise_sigma: float = 3.0,
     background: float = 20.0,
-    peak: float | npt.ArrayLike = 200.0,
+    peak: float | npt.ArrayLike = PEAK_DN,
     saturate: bool = False,
     reflections: Sequence[Reflection] = (),
     edge_sigma_px: float = 0.5,

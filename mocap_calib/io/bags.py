@@ -104,7 +104,6 @@ INFINITE_DURATION = (9223372036, 854775807)
 
 MARKERS_TYPE = 'mocap_calib_msgs/msg/MarkerObservations'
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
-_IMAGE_PEAK_DN = 200.0  # plateau grey level of a rendered blob (render_frame's default)
 TAKES_TYPE = 'std_msgs/msg/String'
 TAKES_TOPIC = '/mocap/session/takes'
 TAKE_FORMAT = 'mocap_calib/take/1'
@@ -1245,7 +1244,7 @@ def write_session_bag(
     take_qos = (QosSpec(durability='transient_local', depth=10),)
     render: Callable[..., npt.NDArray[Any]] | None = None
     if images:
-        from mocap_calib.core.render import render_frame
+        from mocap_calib.core.render import PEAK_DN, render_frame
 
         render = render_frame
 
@@ -1323,10 +1322,10 @@ def write_session_bag(
                 if render is not None:
                     for c, cam in enumerate(cams):
                         r = rows[c]
-                        peak: float | npt.NDArray[np.float64] = _IMAGE_PEAK_DN
+                        peak: float | npt.NDArray[np.float64] = PEAK_DN
                         if image_saturated_fraction > 0.0:
                             over = rng.random(r.stop - r.start) < image_saturated_fraction
-                            peak = np.where(over, 2.0 * 255.0, _IMAGE_PEAK_DN)
+                            peak = np.where(over, 2.0 * 255.0, PEAK_DN)
                         img = render(
                             uv[r],
                             np.maximum(size[r] / 2.0, 0.5),
