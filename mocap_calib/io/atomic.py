@@ -6,11 +6,21 @@ import os
 import secrets
 import shutil
 import stat
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from mocap_calib.core.errors import InputError
 
-__all__ = ['atomic_write_bytes', 'atomic_write_text', 'backup_path', 'remove_stale_temporaries']
+T = TypeVar('T')
+
+__all__ = [
+    'atomic_write_bytes',
+    'atomic_write_text',
+    'backup_path',
+    'new_directory',
+    'remove_stale_temporaries',
+]
 
 
 def backup_path(path: Path) -> Path:
@@ -23,6 +33,27 @@ def _temporary(path: Path) -> tuple[str, str]:
     return f'.{path.name}.', '.tmp'
 
 
+def _unique(parent: Path, prefix: str, suffix: str, create: Callable[[Path], T]) -> T:
+    """``create(path)`` for the first random ``parent/<prefix><token><suffix>`` that does
+    not exist yet (``create`` raises FileExistsError for one that does)."""
+    while True:
+        try:
+            return create(parent / f'{prefix}{secrets.token_hex(6)}{suffix}')
+        except FileExistsError:
+            continue
+
+
+def new_directory(parent: Path, prefix: str, suffix: str) -> Path:
+    """A new, uniquely named directory in ``parent`` with the permissions ``mkdir`` gives
+    (``0o777`` less the umask; ``tempfile.mkdtemp`` makes it private, ``0o700``)."""
+
+    def make(path: Path) -> Path:
+        path.mkdir()
+        return path
+
+    return _unique(parent, prefix, suffix, make)
+
+
 def _create_temporary(path: Path, mode: int | None) -> tuple[int, str]:
     """Open a new temporary file beside ``path``: (fd, name).
 
@@ -33,20 +64,19 @@ def _create_temporary(path: Path, mode: int | None) -> tuple[int, str]:
     """
     prefix, suffix = _temporary(path)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
-    while True:
-        tmp = str(path.parent / f'{prefix}{secrets.token_hex(6)}{suffix}')
+
+    def open_new(candidate: Path) -> tuple[int, str]:
+        return os.open(candidate, flags, 0o666 if mode is None else mode), str(candidate)
+
+    fd, tmp = _unique(path.parent, prefix, suffix, open_new)
+    if mode is not None:
         try:
-            fd = os.open(tmp, flags, 0o666 if mode is None else mode)
-        except FileExistsError:
-            continue
-        if mode is not None:
-            try:
-                os.fchmod(fd, mode)  # exactly the replaced file's bits, whatever the umask
-            except BaseException:
-                os.close(fd)
-                Path(tmp).unlink(missing_ok=True)
-                raise
-        return fd, tmp
+            os.fchmod(fd, mode)  # exactly the replaced file's bits, whatever the umask
+        except BaseException:
+            os.close(fd)
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    return fd, tmp
 
 
 def _mode_of(path: Path) -> int | None:

@@ -43,7 +43,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import secrets
 import shutil
 import time
 from dataclasses import dataclass
@@ -54,7 +53,7 @@ import numpy as np
 
 from mocap_calib.core.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
-from mocap_calib.io.atomic import atomic_write_text
+from mocap_calib.io.atomic import atomic_write_text, new_directory
 from mocap_calib.io.wide_csv import PIXEL_ORIGINS, pixel_transform
 from mocap_calib.io.yamlfiles import load_yaml, rig_from_mapping
 
@@ -232,18 +231,6 @@ def _camera_names(data: Any) -> list[str]:
     return [str(c.get('name')) for c in cams or [] if isinstance(c, dict) and c.get('name')]
 
 
-def _new_directory(parent: Path, prefix: str, suffix: str) -> Path:
-    """A new, uniquely named directory in ``parent`` with the permissions ``mkdir`` gives
-    (``0o777`` less the umask; ``tempfile.mkdtemp`` makes it private, ``0o700``)."""
-    while True:
-        path = parent / f'{prefix}{secrets.token_hex(6)}{suffix}'
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        return path
-
-
 def archive_calibration(
     out_dir: Path, *, now_s: float | None = None, inputs: tuple[str, ...] = ()
 ) -> Path:
@@ -290,7 +277,7 @@ def archive_calibration(
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(time.time() if now_s is None else now_s))
     try:
         history.mkdir(parents=True, exist_ok=True)
-        tmp = _new_directory(history, f'.{stamp}.', '.tmp')
+        tmp = new_directory(history, f'.{stamp}.', '.tmp')
         try:
             for name in names:
                 shutil.copy2(out_dir / name, tmp / name)
