@@ -41,16 +41,18 @@ import numpy.typing as npt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.detect import DetectorConfig, detect_markers  # noqa: E402
-from mocap_calib.core.render import render_frame  # noqa: E402
+from mocap_calib.core.detection.config import DetectorConfig
+from mocap_calib.core.detection.detector import detect_markers  # noqa: E402
+from mocap_calib.lab.render import render_frame  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 1024
 SIGMAS = (2.0, 3.0, 4.0, 5.0)
 MATCH_PX = 1.5
 VARIANTS: dict[str, DetectorConfig] = {
     'paper': DetectorConfig(mode='paper'),
-    'paper-literal': DetectorConfig(mode='paper', refine='cornersubpix',
-                                    paper_threshold_floor=False),
+    'paper-literal': DetectorConfig(
+        mode='paper', refine='cornersubpix', paper_threshold_floor=False
+    ),
     'paper-moments': DetectorConfig(mode='paper', refine='none'),
     'fast': DetectorConfig(mode='fast'),
 }
@@ -84,8 +86,9 @@ class Tally:
         return self.false / self.frames
 
 
-def make_scene(rng: np.random.Generator) -> tuple[npt.NDArray[np.float64],
-                                                  npt.NDArray[np.float64]]:
+def make_scene(
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """2-10 non-touching markers of radius 3-8 px: ``(uv_px (N, 2), radius_px (N,))``."""
     n = int(rng.integers(2, 11))
     centres: list[npt.NDArray[np.float64]] = []
@@ -99,8 +102,9 @@ def make_scene(rng: np.random.Generator) -> tuple[npt.NDArray[np.float64],
     return np.array(centres), np.array(radii)
 
 
-def score(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
-          ) -> tuple[float, int, int]:
+def score(
+    found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
+) -> tuple[float, int, int]:
     """Greedy unique nearest matching: (sum of squared errors, matched, false blobs)."""
     if len(found) == 0:
         return 0.0, 0, 0
@@ -120,8 +124,9 @@ def score(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
     return sq, len(used_t), len(found) - len(used_f)
 
 
-def run_level(sigma: float, frames: int, repeat: int, rng: np.random.Generator
-              ) -> tuple[dict[str, Tally], float]:
+def run_level(
+    sigma: float, frames: int, repeat: int, rng: np.random.Generator
+) -> tuple[dict[str, Tally], float]:
     """Render ``frames`` frames; time and score every variant on each one as it comes.
 
     A frame is detected right after it is rendered (in cache, as a frame just received
@@ -134,8 +139,16 @@ def run_level(sigma: float, frames: int, repeat: int, rng: np.random.Generator
         uv, radius = make_scene(rng)
         peak = rng.uniform(120.0, 230.0, size=len(radius))
         start = time.perf_counter()
-        image = render_frame(uv, radius, width=WIDTH, height=HEIGHT, rng=rng,
-                             noise_sigma=sigma, background=20.0, peak=peak)
+        image = render_frame(
+            uv,
+            radius,
+            width=WIDTH,
+            height=HEIGHT,
+            rng=rng,
+            noise_sigma=sigma,
+            background=20.0,
+            peak=peak,
+        )
         render_s += time.perf_counter() - start
         for name, config in VARIANTS.items():
             best = float('inf')
@@ -168,12 +181,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--frames', type=int, default=500, help='frames per noise level')
     parser.add_argument('--seed', type=int, default=0, help='seed of the rendered frames')
-    parser.add_argument('--repeat', type=int, default=3,
-                        help='timed runs per frame and variant (the best is kept)')
-    parser.add_argument('--sigmas', type=_sigmas, default=SIGMAS,
-                        help='sensor noise levels, DN (default 2,3,4,5)')
-    parser.add_argument('--accuracy-only', action='store_true',
-                        help='one run per frame, no speed figures or speed targets')
+    parser.add_argument(
+        '--repeat', type=int, default=3, help='timed runs per frame and variant (the best is kept)'
+    )
+    parser.add_argument(
+        '--sigmas', type=_sigmas, default=SIGMAS, help='sensor noise levels, DN (default 2,3,4,5)'
+    )
+    parser.add_argument(
+        '--accuracy-only',
+        action='store_true',
+        help='one run per frame, no speed figures or speed targets',
+    )
     args = parser.parse_args(argv)
     if args.frames < 1 or args.repeat < 1:
         parser.error('--frames and --repeat must be >= 1')
@@ -182,10 +200,14 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(args.seed)
     runs = f'best of {repeat} runs per frame' if timed else 'accuracy only (not timed)'
-    print(f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level, seed {args.seed}, '
-          f'{runs}, 1 thread, OpenCV {cv2.__version__}')
-    header = (f'{"variant":<14} {"sigma":>5} {"frames/s":>9} {"RMS px":>8} {"recall %":>9} '
-              f'{"false/fr":>9}')
+    print(
+        f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level, seed {args.seed}, '
+        f'{runs}, 1 thread, OpenCV {cv2.__version__}'
+    )
+    header = (
+        f'{"variant":<14} {"sigma":>5} {"frames/s":>9} {"RMS px":>8} {"recall %":>9} '
+        f'{"false/fr":>9}'
+    )
     print(header)
     print('-' * len(header))
     by: dict[tuple[str, float], Tally] = {}
@@ -196,8 +218,11 @@ def main(argv: list[str] | None = None) -> int:
         for name, t in tallies.items():
             by[name, sigma] = t
             fps = f'{t.fps:>9.0f}' if timed else f'{"-":>9}'
-            print(f'{name:<14} {sigma:>5g} {fps} {t.rms_px:>8.4f} '
-                  f'{100 * t.recall:>9.3f} {t.false_per_frame:>9.3f}', flush=True)
+            print(
+                f'{name:<14} {sigma:>5g} {fps} {t.rms_px:>8.4f} '
+                f'{100 * t.recall:>9.3f} {t.false_per_frame:>9.3f}',
+                flush=True,
+            )
         print()
 
     failures = []
@@ -214,14 +239,16 @@ def main(argv: list[str] | None = None) -> int:
             if not t.rms_px <= 0.03:
                 failures.append(f'{name} sigma {sigma:g}: RMS {t.rms_px:.4f} > 0.03')
             if t.recall < 0.999:
-                failures.append(f'{name} sigma {sigma:g}: recall '
-                                f'{100 * t.recall:.3f} % < 99.9 %')
+                failures.append(f'{name} sigma {sigma:g}: recall {100 * t.recall:.3f} % < 99.9 %')
             if t.false_per_frame > 0.01:
-                failures.append(f'{name} sigma {sigma:g}: '
-                                f'{t.false_per_frame:.3f} false/frame > 0.01')
+                failures.append(
+                    f'{name} sigma {sigma:g}: {t.false_per_frame:.3f} false/frame > 0.01'
+                )
     if timed:
-        print(f'render_frame: {1e3 * float(np.mean(render_s)):.1f} ms per frame (not in the '
-              'detector times)')
+        print(
+            f'render_frame: {1e3 * float(np.mean(render_s)):.1f} ms per frame (not in the '
+            'detector times)'
+        )
     what = 'targets' if timed else 'accuracy targets'
     print(f'{what}: ' + ('all met' if not failures else 'MISSED'))
     for line in failures:

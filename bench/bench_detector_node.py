@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from mocap_calib.core.render import render_frame
+from mocap_calib.lab.render import render_frame
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.detector_node import DetectorNode
 

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_optimize import FRAME, L_MM, make_data  # noqa: E402
 
 from mocap_calib.core.history import compare_rigs  # noqa: E402
-from mocap_calib.core.optimize import refine  # noqa: E402
+from mocap_calib.core.refine.optimize import refine  # noqa: E402
 
 
 def main() -> int:
@@ -40,8 +40,10 @@ def main() -> int:
             cmp = compare_rigs(a, b)
             shift = max(c.relative_shift_mm for c in cmp.cameras)
             rot = max(c.relative_rotation_deg for c in cmp.cameras)
-            print(f'{preset:7s} {seed:4d}  {shift:12.2f}  {rot:16.3f}  {", ".join(cmp.moved)}',
-                  flush=True)
+            print(
+                f'{preset:7s} {seed:4d}  {shift:12.2f}  {rot:16.3f}  {", ".join(cmp.moved)}',
+                flush=True,
+            )
     return 0
 
 

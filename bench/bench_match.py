@@ -38,18 +38,20 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.camera import Rig  # noqa: E402
-from mocap_calib.core.dlt import camera_from_projection, dlt_resection  # noqa: E402
-from mocap_calib.core.matching import Matcher, MatcherConfig, MatchResult, match_take  # noqa: E402
+from mocap_calib.core.geometry.camera import Rig  # noqa: E402
+from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection  # noqa: E402
+from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
+from mocap_calib.core.matching.results import MatchResult  # noqa: E402
+from mocap_calib.core.matching.streaming import Matcher, match_take  # noqa: E402
 from mocap_calib.core.observations import Observations  # noqa: E402
-from mocap_calib.core.simulate import (  # noqa: E402
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME  # noqa: E402
+from mocap_calib.lab.simulate import (  # noqa: E402
     SimConfig,
     SimSession,
     SimTake,
     simulate_session,
     truth_wand_samples,
 )
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME  # noqa: E402
 
 
 def rss_kib() -> int:
@@ -66,11 +68,18 @@ def dlt_rig(session: SimSession) -> Rig:
     obs = take.observations
     cams = []
     for c, cam in enumerate(session.rig.cameras):
-        uv = np.array([obs.uv_px[(obs.cam_idx == c) & (take.truth_marker == m)].mean(axis=0)
-                       for m in range(THREE_AXIS_FRAME.n_markers)])
+        uv = np.array(
+            [
+                obs.uv_px[(obs.cam_idx == c) & (take.truth_marker == m)].mean(axis=0)
+                for m in range(THREE_AXIS_FRAME.n_markers)
+            ]
+        )
         P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
-        cams.append(camera_from_projection(P, name=cam.name, width_px=cam.width_px,
-                                           height_px=cam.height_px))
+        cams.append(
+            camera_from_projection(
+                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
+            )
+        )
     return Rig(tuple(cams))
 
 
@@ -97,12 +106,18 @@ def score(res: MatchResult, take: SimTake) -> tuple[float, float, int]:
 def per_frame(obs: Observations) -> list[tuple[np.ndarray, np.ndarray]]:
     """(cam_idx, uv_px) of every frame 0..F-1."""
     starts = np.searchsorted(obs.frame, np.arange(int(obs.frame.max()) + 2))
-    return [(obs.cam_idx[a:b], obs.uv_px[a:b]) for a, b in zip(starts[:-1], starts[1:],
-                                                                  strict=True)]
+    return [
+        (obs.cam_idx[a:b], obs.uv_px[a:b]) for a, b in zip(starts[:-1], starts[1:], strict=True)
+    ]
 
 
-def push_all(matcher: Matcher, names: tuple[str, ...],
-             frames: list[tuple[np.ndarray, np.ndarray]], first: int, count: int) -> None:
+def push_all(
+    matcher: Matcher,
+    names: tuple[str, ...],
+    frames: list[tuple[np.ndarray, np.ndarray]],
+    first: int,
+    count: int,
+) -> None:
     n = len(frames)
     for i in range(count):
         cam, uv = frames[i % n]
@@ -115,25 +130,43 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--frames', type=int, default=2000, help='wand frames per preset')
-    parser.add_argument('--long-frames', type=int, default=216_000,
-                        help='frames of the incremental long run (0 = skip)')
-    parser.add_argument('--pin', action='store_true',
-                        help='pin the process to one CPU (frames/s are CPU time either way)')
+    parser.add_argument(
+        '--long-frames',
+        type=int,
+        default=216_000,
+        help='frames of the incremental long run (0 = skip)',
+    )
+    parser.add_argument(
+        '--pin',
+        action='store_true',
+        help='pin the process to one CPU (frames/s are CPU time either way)',
+    )
     args = parser.parse_args()
     if args.pin and hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     config = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM)
-    print(f'seed {args.seed}, {args.frames} wand frames per preset, 0.15 px noise, '
-          '3 % dropout, 1 % ghosts per camera-frame, DLT rig from the static frame')
-    header = (f'{"preset":8} {"cams":>4} {"blobs":>7} {"correct %":>10} {"recovered %":>12} '
-              f'{"take fps":>9} {"push fps":>9}')
+    print(
+        f'seed {args.seed}, {args.frames} wand frames per preset, 0.15 px noise, '
+        '3 % dropout, 1 % ghosts per camera-frame, DLT rig from the static frame'
+    )
+    header = (
+        f'{"preset":8} {"cams":>4} {"blobs":>7} {"correct %":>10} {"recovered %":>12} '
+        f'{"take fps":>9} {"push fps":>9}'
+    )
     print(header)
     print('-' * len(header))
     paper4: tuple[Rig, SimSession] | None = None
     for preset in ('paper4', 'ring8', 'room16'):
         rng = np.random.default_rng(args.seed)
-        sim = SimConfig(preset=preset, noise_px=0.15, dropout=0.03, ghost_rate=0.01,
-                        wand_frames=args.frames, validation_frames=0, validation_lengths_mm=())
+        sim = SimConfig(
+            preset=preset,
+            noise_px=0.15,
+            dropout=0.03,
+            ghost_rate=0.01,
+            wand_frames=args.frames,
+            validation_frames=0,
+            validation_lengths_mm=(),
+        )
         session = simulate_session(sim, rng)
         rig = dlt_rig(session)
         obs = session.wand.observations
@@ -147,8 +180,11 @@ def main() -> int:
         t0 = time.process_time()
         push_all(matcher, rig.names, frames, 0, n_push)
         push_fps = n_push / (time.process_time() - t0)
-        print(f'{preset:8} {len(rig):4d} {len(obs):7d} {correct:10.3f} {recovered:12.2f} '
-              f'{take_fps:9.0f} {push_fps:9.0f}', flush=True)
+        print(
+            f'{preset:8} {len(rig):4d} {len(obs):7d} {correct:10.3f} {recovered:12.2f} '
+            f'{take_fps:9.0f} {push_fps:9.0f}',
+            flush=True,
+        )
         if preset == 'paper4':
             paper4 = (rig, session)
 
@@ -163,22 +199,29 @@ def main() -> int:
         t0 = time.perf_counter()
         step = max(1, args.long_frames // 10)
         done = 0
-        print(f'long run: {args.long_frames} frames through Matcher.push (paper4, replaying '
-              f'{len(frames)} simulated frames)')
+        print(
+            f'long run: {args.long_frames} frames through Matcher.push (paper4, replaying '
+            f'{len(frames)} simulated frames)'
+        )
         print(f'  RSS at start: {start / 1024:.1f} MiB', flush=True)
         while done < args.long_frames:
             n = min(step, args.long_frames - done)
             push_all(matcher, rig.names, frames, 10_000 + done, n)
             done += n
-            print(f'  {done:7d} frames  RSS {rss_kib() / 1024:.1f} MiB  '
-                  f'{done / (time.perf_counter() - t0):.0f} frames/s', file=sys.stderr,
-                  flush=True)
+            print(
+                f'  {done:7d} frames  RSS {rss_kib() / 1024:.1f} MiB  '
+                f'{done / (time.perf_counter() - t0):.0f} frames/s',
+                file=sys.stderr,
+                flush=True,
+            )
         end = rss_kib()
         valid = matcher.totals['wand_valid'] - valid0
         cpu = time.process_time() - cpu0
         print(f'  RSS at end:   {end / 1024:.1f} MiB  (change {(end - start) / 1024:+.1f} MiB)')
-        print(f'  {done} frames in {cpu:.0f} s CPU ({done / cpu:.0f} frames/s), wand valid in '
-              f'{100.0 * valid / done:.1f} % of them')
+        print(
+            f'  {done} frames in {cpu:.0f} s CPU ({done / cpu:.0f} frames/s), wand valid in '
+            f'{100.0 * valid / done:.1f} % of them'
+        )
     return 0
 
 

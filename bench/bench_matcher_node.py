@@ -24,7 +24,8 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from mocap_calib.core.simulate import SimConfig, simulate_session
+from mocap_calib.io import messages
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.matcher_node import MatcherNode
 
@@ -47,8 +48,12 @@ def main() -> int:
     parser.add_argument('--rate-hz', type=float, default=120.0)
     parser.add_argument('--preset', default='paper4')
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--take-frames', type=int, default=12_000,
-                        help='frames simulated; a longer run replays them again')
+    parser.add_argument(
+        '--take-frames',
+        type=int,
+        default=12_000,
+        help='frames simulated; a longer run replays them again',
+    )
     args = parser.parse_args()
     n_frames = int(args.seconds * args.rate_hz)
     n_take = max(1, min(n_frames, args.take_frames))
@@ -86,9 +91,7 @@ def main() -> int:
         matched[0] += 1
         matched[1] += int(msg.wand_valid)
 
-    peer.create_subscription(
-        msgs.MatchedFrame, '/mocap/matched', on_matched, 1000
-    )
+    peer.create_subscription(msgs.MatchedFrame, '/mocap/matched', on_matched, 1000)
     period_ns = int(1e9 / args.rate_hz)
     order = np.argsort(obs.frame, kind='stable')
     starts = np.searchsorted(obs.frame[order], np.arange(n_take + 1))
@@ -102,7 +105,7 @@ def main() -> int:
         take_rows = rows[i % n_take]
         for c, pub in enumerate(pubs):
             sel = take_rows[obs.cam_idx[take_rows] == c]
-            fo = conv.FrameObservation(
+            fo = messages.FrameObservation(
                 rig.names[c],
                 i,
                 10**9 + i * period_ns,
@@ -130,8 +133,10 @@ def main() -> int:
     print(f'  node counters: {node.counts}')
     end = rss_mib()
     start = rss.get('start', float('nan'))
-    print(f'  RSS at frame {warm}: {start:.1f} MiB, at the end: {end:.1f} MiB '
-          f'(change {end - start:+.1f} MiB)')
+    print(
+        f'  RSS at frame {warm}: {start:.1f} MiB, at the end: {end:.1f} MiB '
+        f'(change {end - start:+.1f} MiB)'
+    )
     node.destroy_node()
     peer.destroy_node()
     ctx.try_shutdown()

@@ -73,8 +73,8 @@ Target = Callable[[Path], object]
 def _targets(work: Path) -> dict[str, tuple[bytes, str, Target]]:
     """name -> (seed input, file name, reader of a file holding a mutant)."""
     from mocap_calib.core.gates import GateConfig
-    from mocap_calib.core.simulate import SimConfig, simulate_session
-    from mocap_calib.io.bags import bag_info, read_session_bag, write_session_bag
+    from mocap_calib.io.bags.reader import bag_info
+    from mocap_calib.io.bags.session import read_session_bag
     from mocap_calib.io.csvfiles import format_rows, read_observations
     from mocap_calib.io.session_log import SessionLog, read_session_log
     from mocap_calib.io.yamlfiles import (
@@ -83,6 +83,8 @@ def _targets(work: Path) -> dict[str, tuple[bytes, str, Target]]:
         read_calibration,
         write_calibration,
     )
+    from mocap_calib.lab.session_bag import write_session_bag
+    from mocap_calib.lab.simulate import SimConfig, simulate_session
 
     s = simulate_session(
         SimConfig(static_frames=3, wand_frames=8, validation_frames=0, validation_lengths_mm=()),
@@ -100,6 +102,7 @@ def _targets(work: Path) -> dict[str, tuple[bytes, str, Target]]:
     log.close()
     session = (work / 'seed.log').read_bytes()
     write_session_bag(work / 'bag', s, rng=np.random.default_rng(1))
+
     def session_bag(p: Path) -> object:
         return read_session_bag(p), bag_info(p)
 

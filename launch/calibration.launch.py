@@ -48,8 +48,14 @@ def _nodes(context, *args, **kwargs):  # type: ignore[no-untyped-def]
     if LaunchConfiguration('use_visualizer').perform(context).lower() in truthy:
         executables.append('visualizer_node')
     return [
-        Node(package=PACKAGE, executable=exe, name=exe[: -len('_node')], output='screen',
-             emulate_tty=True, parameters=params)
+        Node(
+            package=PACKAGE,
+            executable=exe,
+            name=exe[: -len('_node')],
+            output='screen',
+            emulate_tty=True,
+            parameters=params,
+        )
         for exe in executables
     ]
 
@@ -61,15 +67,29 @@ def generate_launch_description():  # type: ignore[no-untyped-def]
             'in the venv run: mocap-calib live --params config/paper4.yaml'
         )
     default_params = PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', 'paper4.yaml'])
-    return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value=default_params,
-                              description='ros__parameters YAML for every node'),
-        DeclareLaunchArgument('cameras', default_value='',
-                              description="camera list overriding the file's, e.g. "
-                                          "'[cam0, cam1, cam2, cam3]' ('' = the file's)"),
-        DeclareLaunchArgument('use_detector', default_value='false',
-                              description='start detector_node (image streams)'),
-        DeclareLaunchArgument('use_visualizer', default_value='true',
-                              description='start visualizer_node (RViz markers, /diagnostics)'),
-        OpaqueFunction(function=_nodes),
-    ])
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                'params_file',
+                default_value=default_params,
+                description='ros__parameters YAML for every node',
+            ),
+            DeclareLaunchArgument(
+                'cameras',
+                default_value='',
+                description="camera list overriding the file's, e.g. "
+                "'[cam0, cam1, cam2, cam3]' ('' = the file's)",
+            ),
+            DeclareLaunchArgument(
+                'use_detector',
+                default_value='false',
+                description='start detector_node (image streams)',
+            ),
+            DeclareLaunchArgument(
+                'use_visualizer',
+                default_value='true',
+                description='start visualizer_node (RViz markers, /diagnostics)',
+            ),
+            OpaqueFunction(function=_nodes),
+        ]
+    )

@@ -132,6 +132,7 @@ def static_marker_msgs():  # type: ignore[no-untyped-def]
     frame and camera (rig order), stamped at 120 Hz (frame f at f * 8_333_333 ns).
     """
     pytest.importorskip('mocap_calib_msgs.msg')
+    from mocap_calib.io import messages
     from mocap_calib.ros import conversions as conv
 
     def make(sim: object, frames: range = range(10)) -> list[object]:
@@ -140,7 +141,7 @@ def static_marker_msgs():  # type: ignore[no-untyped-def]
         for f in frames:
             for ci, c in enumerate(obs.camera_names):
                 rows = (obs.frame == f) & (obs.cam_idx == ci)
-                fo = conv.FrameObservation(
+                fo = messages.FrameObservation(
                     c, f, f * 8_333_333, obs.uv_px[rows], np.full(int(rows.sum()), np.nan),
                     1280, 1024,
                 )  # fmt: skip

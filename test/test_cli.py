@@ -196,12 +196,12 @@ def test_calibrate_session_bag(tmp_path: Path) -> None:
 def test_internal_error_is_one_line(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import mocap_calib.cli as cli
+    from mocap_calib.cli import app
 
     def broken(args: object) -> int:
         raise ValueError('boom')
 
-    monkeypatch.setitem(cli._COMMANDS, 'simulate', broken)
+    monkeypatch.setitem(app.COMMANDS, 'simulate', broken)
     assert main(['simulate', '--out', 'x']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'internal error: ValueError: boom' in err[0] and '-v' in err[0]
@@ -235,5 +235,6 @@ def test_calibrate_with_refine_settings(sim: Path, tmp_path: Path) -> None:
     bad.write_text('polish: maybe\n')
     r = _run(*common, '--out', str(tmp_path / 'c'), '--refine', str(bad))
     assert r.returncode == 1
-    assert r.stderr.strip() == (f'mocap-calib calibrate: error: {bad}: refine.polish must be '
-                                "true or false, got 'maybe'")
+    assert r.stderr.strip() == (
+        f"mocap-calib calibrate: error: {bad}: refine.polish must be true or false, got 'maybe'"
+    )

@@ -21,8 +21,19 @@ SEED = 5  # named seed of the simulated CSV session
 @pytest.fixture(scope='module')
 def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp('sim')
-    args = ['simulate', '--out', str(out), '--seed', str(SEED), '--static-frames', '5',
-            '--wand-frames', '120', '--validation-frames', '60']
+    args = [
+        'simulate',
+        '--out',
+        str(out),
+        '--seed',
+        str(SEED),
+        '--static-frames',
+        '5',
+        '--wand-frames',
+        '120',
+        '--validation-frames',
+        '60',
+    ]
     assert main(args) == 0
     return out
 
@@ -36,12 +47,22 @@ def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], *needle
     return err[0]
 
 
-def test_validate_csv_happy_path(sim: Path, tmp_path: Path,
-                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_validate_csv_happy_path(
+    sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / 'v.json'
     rig = sim / 'truth' / 'calibration.yaml'
-    argv = ['validate', '--rig', str(rig), '--observations', str(sim / 'val390.csv'),
-            '--wand-length', '390', '--json', str(out)]
+    argv = [
+        'validate',
+        '--rig',
+        str(rig),
+        '--observations',
+        str(sim / 'val390.csv'),
+        '--wand-length',
+        '390',
+        '--json',
+        str(out),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert 'val390' in text and 'reprojection RMS per camera' in text
@@ -59,8 +80,15 @@ def test_validate_bag_takes_lengths_from_the_records(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / 'v.json'
-    argv = ['validate', '--rig', str(BAG / 'truth' / 'calibration.yaml'), '--bag', str(BAG),
-            '--json', str(out)]
+    argv = [
+        'validate',
+        '--rig',
+        str(BAG / 'truth' / 'calibration.yaml'),
+        '--bag',
+        str(BAG),
+        '--json',
+        str(out),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert 'val390' in text and 'val500' in text and 'all takes' in text
@@ -70,10 +98,22 @@ def test_validate_bag_takes_lengths_from_the_records(
     assert doc['mean_mm'] < 1.5
     # BAG as a positional argument, as `calibrate BAG`: the same figures
     positional = tmp_path / 'p.json'
-    assert main(['validate', '--rig', str(BAG / 'truth' / 'calibration.yaml'), str(BAG),
-                 '--json', str(positional)]) == 0
+    assert (
+        main(
+            [
+                'validate',
+                '--rig',
+                str(BAG / 'truth' / 'calibration.yaml'),
+                str(BAG),
+                '--json',
+                str(positional),
+            ]
+        )
+        == 0
+    )
     assert {k: v for k, v in json.loads(positional.read_text()).items() if k != 'source'} == {
-        k: v for k, v in doc.items() if k != 'source'}
+        k: v for k, v in doc.items() if k != 'source'
+    }
 
 
 @pytest.mark.parametrize(
@@ -83,54 +123,122 @@ def test_validate_bag_takes_lengths_from_the_records(
         ([], ('--observations needs --wand-length',)),
     ],
 )
-def test_validate_bad_options(sim: Path, capsys: pytest.CaptureFixture[str],
-                              extra: list[str], needles: tuple[str, ...]) -> None:
-    argv = ['validate', '--rig', str(sim / 'truth' / 'calibration.yaml'), '--observations',
-            str(sim / 'val390.csv'), *extra]
+def test_validate_bad_options(
+    sim: Path, capsys: pytest.CaptureFixture[str], extra: list[str], needles: tuple[str, ...]
+) -> None:
+    argv = [
+        'validate',
+        '--rig',
+        str(sim / 'truth' / 'calibration.yaml'),
+        '--observations',
+        str(sim / 'val390.csv'),
+        *extra,
+    ]
     _one_line_error(capsys, argv, 'mocap-calib validate: error:', *needles)
 
 
-def test_validate_missing_rig_and_csv(sim: Path, tmp_path: Path,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_validate_missing_rig_and_csv(
+    sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     missing = tmp_path / 'nope.yaml'
-    _one_line_error(capsys, ['validate', '--rig', str(missing), '--observations',
-                             str(sim / 'val390.csv'), '--wand-length', '390'],
-                    str(missing), 'cannot read')
+    _one_line_error(
+        capsys,
+        [
+            'validate',
+            '--rig',
+            str(missing),
+            '--observations',
+            str(sim / 'val390.csv'),
+            '--wand-length',
+            '390',
+        ],
+        str(missing),
+        'cannot read',
+    )
     missing_csv = tmp_path / 'nope.csv'
-    _one_line_error(capsys, ['validate', '--rig', str(sim / 'truth' / 'calibration.yaml'),
-                             '--observations', str(missing_csv), '--wand-length', '390'],
-                    str(missing_csv))
+    _one_line_error(
+        capsys,
+        [
+            'validate',
+            '--rig',
+            str(sim / 'truth' / 'calibration.yaml'),
+            '--observations',
+            str(missing_csv),
+            '--wand-length',
+            '390',
+        ],
+        str(missing_csv),
+    )
 
 
-def test_validate_camera_not_in_the_rig(sim: Path, tmp_path: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_validate_camera_not_in_the_rig(
+    sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     data = yaml.safe_load((sim / 'truth' / 'calibration.yaml').read_text())
     data['cameras'][3]['name'] = 'side'
     rig = tmp_path / 'calibration.yaml'
     rig.write_text(yaml.safe_dump(data))
-    line = _one_line_error(capsys, ['validate', '--rig', str(rig), '--observations',
-                                    str(sim / 'val390.csv'), '--wand-length', '390'],
-                           str(sim / 'val390.csv'), 'cam3')
+    line = _one_line_error(
+        capsys,
+        [
+            'validate',
+            '--rig',
+            str(rig),
+            '--observations',
+            str(sim / 'val390.csv'),
+            '--wand-length',
+            '390',
+        ],
+        str(sim / 'val390.csv'),
+        'cam3',
+    )
     assert 'Traceback' not in line
     # a bag whose cameras are not the rig's: names the bag and the take
-    _one_line_error(capsys, ['validate', '--rig', str(rig), '--bag', str(BAG)],
-                    str(BAG), "take 'val390'", "'side'")
+    _one_line_error(
+        capsys,
+        ['validate', '--rig', str(rig), '--bag', str(BAG)],
+        str(BAG),
+        "take 'val390'",
+        "'side'",
+    )
 
 
 def test_validate_bag_without_validation_takes(capsys: pytest.CaptureFixture[str]) -> None:
-    _one_line_error(capsys, ['validate', '--rig', str(IMAGE_BAG / 'truth' / 'calibration.yaml'),
-                             '--bag', str(IMAGE_BAG)],
-                    str(IMAGE_BAG), 'no validation take', "'static'")
+    _one_line_error(
+        capsys,
+        [
+            'validate',
+            '--rig',
+            str(IMAGE_BAG / 'truth' / 'calibration.yaml'),
+            '--bag',
+            str(IMAGE_BAG),
+        ],
+        str(IMAGE_BAG),
+        'no validation take',
+        "'static'",
+    )
 
 
 def test_validate_error_is_one_line_without_traceback(sim: Path, tmp_path: Path) -> None:
     bad = tmp_path / 'val.csv'
     bad.write_text('frame,camera,u\n0,cam0,1\n')
     r = subprocess.run(
-        [sys.executable, '-m', 'mocap_calib.cli', 'validate', '--rig',
-         str(sim / 'truth' / 'calibration.yaml'), '--observations', str(bad), '--wand-length',
-         '390'],
-        capture_output=True, text=True, timeout=120, check=False,
+        [
+            sys.executable,
+            '-m',
+            'mocap_calib.cli',
+            'validate',
+            '--rig',
+            str(sim / 'truth' / 'calibration.yaml'),
+            '--observations',
+            str(bad),
+            '--wand-length',
+            '390',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
@@ -140,9 +248,19 @@ def test_validate_error_is_one_line_without_traceback(sim: Path, tmp_path: Path)
 
 def test_report_command(sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'cal'
-    code = main(['calibrate', '--static', str(sim / 'static.csv'), '--wand',
-                 str(sim / 'wand.csv'), '--validate', f'{sim / "val390.csv"}:390',
-                 '--out', str(out)])
+    code = main(
+        [
+            'calibrate',
+            '--static',
+            str(sim / 'static.csv'),
+            '--wand',
+            str(sim / 'wand.csv'),
+            '--validate',
+            f'{sim / "val390.csv"}:390',
+            '--out',
+            str(out),
+        ]
+    )
     assert code in (0, 3)  # a short wave may fail the coverage gate: then candidate/
     target = out if code == 0 else out / 'candidate'
     capsys.readouterr()
@@ -158,8 +276,15 @@ def test_experiments_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     out = tmp_path / 'exp'
     assert main(['experiments', '--quick', '--out', str(out), '--seed', '3']) == 0
     text = capsys.readouterr().out
-    for heading in ('## Table 1', '## Table 2', '## Table 3', '## Figure 4', 'ANOVA',
-                    'post-hoc', 'paper'):
+    for heading in (
+        '## Table 1',
+        '## Table 2',
+        '## Table 3',
+        '## Figure 4',
+        'ANOVA',
+        'post-hoc',
+        'paper',
+    ):
         assert heading in text
     assert 'seeds 3, 4' in text
     for name in ('experiments.md', 'experiments.json', 'sensitivity.png'):

@@ -22,7 +22,6 @@ from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
-from mocap_calib.core.simulate import SimConfig, SimSession, simulate_session
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.io.csvfiles import format_rows, read_observations, write_observations
 from mocap_calib.io.session_log import SessionLog, read_session_log
@@ -32,6 +31,7 @@ from mocap_calib.io.yamlfiles import (
     rig_to_mapping,
     write_calibration,
 )
+from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session
 
 FUZZ = settings(
     max_examples=60,
@@ -239,7 +239,7 @@ def test_session_log_mutations(small: SimSession, tmp_path: Path, edits: list[Ed
 
 @pytest.fixture(scope='module')
 def bag_dir(small: SimSession, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from mocap_calib.io.bags import write_session_bag
+    from mocap_calib.lab.session_bag import write_session_bag
 
     out = tmp_path_factory.mktemp('bag') / 'b'
     write_session_bag(out, small, rng=np.random.default_rng(1))
@@ -254,7 +254,8 @@ def bag_bytes(bag_dir: Path) -> bytes:
 @settings(FUZZ, max_examples=40)
 @given(edits=EDITS)
 def test_bag_reader_mutations(bag_bytes: bytes, tmp_path: Path, edits: list[Edit]) -> None:
-    from mocap_calib.io.bags import bag_info, read_session_bag
+    from mocap_calib.io.bags.reader import bag_info
+    from mocap_calib.io.bags.session import read_session_bag
 
     path = tmp_path / 'm.mcap'
     path.write_bytes(mutate(bag_bytes, edits))
@@ -272,7 +273,7 @@ def test_bag_metadata_mutations(
 ) -> None:
     import shutil
 
-    from mocap_calib.io.bags import read_session_bag
+    from mocap_calib.io.bags.session import read_session_bag
 
     case = tmp_path / 'case'
     shutil.rmtree(case, ignore_errors=True)
@@ -288,7 +289,7 @@ def test_bag_metadata_mutations(
 def test_metadata_not_utf8_is_a_bag_error(bag_dir: Path, tmp_path: Path) -> None:
     import shutil
 
-    from mocap_calib.io.bags import bag_info
+    from mocap_calib.io.bags.reader import bag_info
 
     shutil.copytree(bag_dir, tmp_path / 'b')
     (tmp_path / 'b' / 'metadata.yaml').write_bytes(b'\xff\xfe')
@@ -296,7 +297,7 @@ def test_metadata_not_utf8_is_a_bag_error(bag_dir: Path, tmp_path: Path) -> None
 
 
 def test_damaged_qos_profile_is_a_bag_error(bag_bytes: bytes, tmp_path: Path) -> None:
-    from mocap_calib.io.bags import bag_info
+    from mocap_calib.io.bags.reader import bag_info
 
     marker = b'nsec: 854775807'
     assert marker in bag_bytes
@@ -329,7 +330,7 @@ class _Msg:
 def test_marker_messages_and_the_session(
     u: list[float], v: list[float], size: list[float], w: int, h: int, name: str
 ) -> None:
-    from mocap_calib.ros.conversions import observation_from_msg
+    from mocap_calib.io.messages import observation_from_msg
 
     stamp = _Msg(sec=1, nanosec=2)
     msg = _Msg(header=_Msg(stamp=stamp), camera_name=name, frame_index=3, u_px=u, v_px=v,
@@ -362,7 +363,7 @@ def test_marker_messages_and_the_session(
     names=st.lists(st.sampled_from(['cam0', 'cam1', 'cam2', 'camX']), max_size=4),
 )
 def test_matched_frames_and_the_session(markers: list[Any], names: list[str]) -> None:
-    from mocap_calib.ros.conversions import wand_sample_from_matched
+    from mocap_calib.io.messages import wand_sample_from_matched
 
     msg = _Msg(frame_index=1, camera_names=names, markers=[
         _Msg(track_id=k, camera_indices=c, u_px=u, v_px=v, filled=f, position_valid=ok,

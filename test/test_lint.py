@@ -1,4 +1,4 @@
-"""Lint as tests: ruff over the repository and ``mypy --strict`` over mocap_calib/core.
+"""Lint as tests: ruff check and ruff format over the repository, ``mypy --strict`` over core.
 
 Configuration lives in ruff.toml and mypy.ini at the repository root. A tool that is not
 installed is skipped (as on a colcon build without them), never silently passed.
@@ -34,6 +34,15 @@ def _run(cmd: list[str]) -> subprocess.CompletedProcess[str]:
 def test_ruff_check() -> None:
     result = _run([*_tool('ruff'), 'check', '--no-fix', '--output-format=concise', '.'])
     assert result.returncode == 0, f'ruff check found problems:\n{result.stdout}{result.stderr}'
+
+
+def test_ruff_format() -> None:
+    """Every file is as ``ruff format`` writes it (ruff.toml: single quotes, line 99)."""
+    result = _run([*_tool('ruff'), 'format', '--check', '.'])
+    assert result.returncode == 0, (
+        'ruff format would reformat these files (run ./run ruff format):\n'
+        f'{result.stdout}{result.stderr}'
+    )
 
 
 @pytest.mark.skipif(

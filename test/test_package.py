@@ -83,6 +83,155 @@ def test_core_imports_only_numpy_scipy_cv2_stdlib() -> None:
     )
 
 
+IO = ROOT / 'mocap_calib' / 'io'
+IO_FORBIDDEN = ('mocap_calib.ros', 'mocap_calib.cli', 'mocap_calib.lab', 'rclpy')
+PRODUCT_FORBIDDEN = ('mocap_calib.lab', 'mocap_calib.cli')
+
+
+def imported_modules(source: str, module: str) -> list[tuple[int, str]]:
+    """(line, absolute module name) of every import in ``source`` (module ``module``).
+
+    Relative imports are resolved against ``module``'s package; imports under
+    ``if TYPE_CHECKING:`` and inside functions count too.
+    """
+    package = module.split('.')[:-1]
+    found: list[tuple[int, str]] = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                found.append(
+                    (node.lineno, '.'.join([*base, *([node.module] if node.module else [])]))
+                )
+            else:
+                found.append((node.lineno, node.module or ''))
+    return sorted(found)
+
+
+def _under(name: str, prefixes: tuple[str, ...]) -> bool:
+    return any(name == p or name.startswith(p + '.') for p in prefixes)
+
+
+def _module_of(path: Path) -> str:
+    return '.'.join(path.relative_to(ROOT).with_suffix('').parts)
+
+
+def layering_problems(
+    files: list[Path], forbidden: tuple[str, ...], sources: dict[Path, str] | None = None
+) -> list[str]:
+    """``file:line: imports 'name'`` for every import of a ``forbidden`` module (or below)."""
+    problems = []
+    for path in files:
+        source = (sources or {}).get(path) or path.read_text(encoding='utf-8')
+        for line, name in imported_modules(source, _module_of(path)):
+            if _under(name, forbidden):
+                problems.append(f'{path.relative_to(ROOT)}:{line}: imports {name!r}')
+    return problems
+
+
+def test_io_layering_negative_control() -> None:
+    fake = IO / 'fake.py'
+    source = (
+        'import os\nfrom mocap_calib.core.errors import BagError\nimport rclpy.node\n'
+        'from mocap_calib.ros import conversions\nfrom ..lab import simulate\n'
+        'def f():\n    from mocap_calib.cli import main\n'
+    )
+    assert layering_problems([fake], IO_FORBIDDEN, {fake: source}) == [
+        "mocap_calib/io/fake.py:3: imports 'rclpy.node'",
+        "mocap_calib/io/fake.py:4: imports 'mocap_calib.ros'",
+        "mocap_calib/io/fake.py:5: imports 'mocap_calib.lab'",
+        "mocap_calib/io/fake.py:7: imports 'mocap_calib.cli'",
+    ]
+
+
+def test_io_imports_no_ros_cli_or_lab() -> None:
+    """io reads and writes files and bags without ROS (rosbags, not rclpy)."""
+    problems = layering_problems(sorted(IO.rglob('*.py')), IO_FORBIDDEN)
+    assert not problems, 'mocap_calib/io must not import ROS, cli or lab:\n' + '\n'.join(problems)
+
+
+def test_product_does_not_import_lab() -> None:
+    """core, io and ros run without the simulator, renderer, statistics or experiments."""
+    files = [
+        p for d in ('core', 'io', 'ros') for p in sorted((ROOT / 'mocap_calib' / d).rglob('*.py'))
+    ]
+    problems = layering_problems(files, PRODUCT_FORBIDDEN)
+    assert not problems, 'the product must not import mocap_calib.lab or cli:\n' + '\n'.join(
+        problems
+    )
+
+
+CORE_LAYERS: tuple[tuple[str, ...], ...] = (
+    ('errors',),
+    ('geometry',),
+    ('observations', 'static_object'),
+    ('samples',),
+    ('detection', 'matching', 'refine', 'history'),
+    ('metrics',),
+    ('static', 'gates'),
+    ('pipeline',),
+    ('validation', 'session'),
+)
+"""The rooms of mocap_calib.core along the data path, lowest first: a module imports only
+from its own room or from rooms of a lower layer (so no cycle between rooms)."""
+
+
+def _core_unit(module: str) -> str | None:
+    parts = module.split('.')
+    return parts[2] if len(parts) > 2 and parts[:2] == ['mocap_calib', 'core'] else None
+
+
+def upward_imports(source: str, module: str) -> list[str]:
+    """Imports of ``source`` (a core module) from its own layer's other rooms or above."""
+    rank = {unit: i for i, layer in enumerate(CORE_LAYERS) for unit in layer}
+    own = _core_unit(module)
+    if own is None or own not in rank:
+        return [f'{module}: in no layer of CORE_LAYERS']
+    bad = []
+    for line, name in imported_modules(source, module):
+        unit = _core_unit(name)
+        if unit is None or unit == own:
+            continue
+        if unit not in rank or rank[unit] >= rank[own]:
+            bad.append(f'{line}: {name}')
+    return bad
+
+
+def test_core_layers_negative_control() -> None:
+    source = (
+        'from mocap_calib.core.errors import ConfigError\n'
+        'from mocap_calib.core.geometry.camera import Rig\n'
+        'from mocap_calib.core.refine.cost import residuals\n'
+        'from mocap_calib.core.matching.config import MatcherConfig\n'
+        'from .dlt import dlt_resection\nfrom ..pipeline import calibrate_offline\n'
+    )
+    assert upward_imports(source, 'mocap_calib.core.geometry.camera') == [
+        '3: mocap_calib.core.refine.cost',
+        '4: mocap_calib.core.matching.config',
+        '6: mocap_calib.core.pipeline',
+    ]
+    # from the top everything is downward, but .dlt resolves to a room that does not exist
+    assert upward_imports(source, 'mocap_calib.core.session') == ['5: mocap_calib.core.dlt']
+    assert upward_imports('', 'mocap_calib.core.newroom') == [
+        'mocap_calib.core.newroom: in no layer of CORE_LAYERS'
+    ]
+
+
+def test_core_rooms_import_only_downward() -> None:
+    problems = []
+    for path in _core_files():
+        module = _module_of(path)
+        if module in ('mocap_calib.core.__init__',):
+            continue
+        for bad in upward_imports(path.read_text(encoding='utf-8'), module):
+            problems.append(f'{path.relative_to(ROOT)}: {bad}')
+    assert not problems, 'core rooms import only from lower layers (CORE_LAYERS):\n' + '\n'.join(
+        problems
+    )
+
+
 def test_every_init_declares_all() -> None:
     missing = []
     for path in sorted((ROOT / 'mocap_calib').rglob('__init__.py')):

@@ -12,8 +12,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.triangulate import reprojection_px
 from mocap_calib.core.metrics import (
     coverage_grid,
     static_frame_scale,
@@ -22,7 +23,6 @@ from mocap_calib.core.metrics import (
 )
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
-from mocap_calib.core.triangulate import reprojection_px
 
 __all__ = ['GateConfig', 'GateResult', 'GateReport', 'evaluate_gates', 'check_wand_scale']
 

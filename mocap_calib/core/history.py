@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Camera, Rig, rvec_from_rotation
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Array, Camera, Rig, rvec_from_rotation
 
 __all__ = ['CameraMotion', 'RigComparison', 'compare_rigs', 'rigid_fit', 'rotation_angle_deg']
 
@@ -157,9 +157,7 @@ def compare_rigs(
     names_b = set(b.names)
     common = [n for n in a.names if n in names_b]
     if not common:
-        raise ConfigError(
-            f'no camera in common: {list(a.names)} and {list(b.names)}'
-        )
+        raise ConfigError(f'no camera in common: {list(a.names)} and {list(b.names)}')
     cams_a = [a.cameras[a.index(n)] for n in common]
     cams_b = [b.cameras[b.index(n)] for n in common]
     alignment = _robust_alignment(cams_a, cams_b, tol_mm, tol_deg, rng)

@@ -12,12 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig
-from mocap_calib.core.cost import static_errors as errors_of_rig
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.observations import IntArray
+from mocap_calib.core.refine.cost_stats import static_errors as errors_of_rig
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
-from mocap_calib.core.triangulate import reprojection_px, triangulate
 
 __all__ = [
     'ErrorStats',
@@ -114,7 +114,7 @@ def static_errors(rig: Rig, samples: StaticSamples, obj: StaticObject) -> dict[s
     """The static error terms of the paper for a rig (eq. 10-14), as named statistics.
 
     The frame markers are triangulated from every camera that saw them (the one
-    computation is :func:`mocap_calib.core.cost.static_errors`); then ``static_3d`` =
+    computation is :func:`mocap_calib.core.refine.cost_stats.static_errors`); then ``static_3d`` =
     |X_true - X_rec| (eq. 10, mm), ``static_distance`` over all marker pairs (eq. 11, mm),
     ``static_angle`` between the axes (eq. 12-13, degrees), ``static_reprojection``
     (eq. 14, px) and ``reprojection/<camera>`` per camera.

@@ -15,15 +15,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.gates import GateConfig, GateReport, check_wand_scale, evaluate_gates
-from mocap_calib.core.matching import MatcherConfig, match_take
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.metrics import ErrorStats, summarize_lengths, wand_length_errors
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.optimize import METHODS, RefineConfig, RefineResult, refine
+from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.static_calib import StaticCalibration, StaticConfig, calibrate_static
+from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = [

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.camera import Array
 from mocap_calib.core.errors import ObservationError
+from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.observations import IntArray
 
 __all__ = ['BoolArray', 'StaticSamples', 'WandSamples']

@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig
 from mocap_calib.core.errors import (
     CalibrationError,
     CancelledError,
@@ -26,12 +25,13 @@ from mocap_calib.core.errors import (
     ObservationError,
 )
 from mocap_calib.core.gates import GateReport
+from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.optimize import RefineResult
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, refine_stage
+from mocap_calib.core.refine.optimize import RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.static_calib import StaticCalibration, calibrate_static
+from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = ['State', 'MODES', 'SessionConfig', 'StatusSnapshot', 'CalibrationSession']

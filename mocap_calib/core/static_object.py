@@ -14,8 +14,8 @@ from itertools import combinations
 
 import numpy as np
 
-from mocap_calib.core.camera import Array
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Array
 
 __all__ = ['StaticObject', 'THREE_AXIS_FRAME', 'PAPER_WAND_LENGTH_MM']
 

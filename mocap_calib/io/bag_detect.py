@@ -7,25 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap_calib.core.detect import DetectorConfig, detect_image
+from mocap_calib.core.detection.config import DetectorConfig
+from mocap_calib.core.detection.detector import detect_image
 from mocap_calib.core.errors import BagError, MocapCalibError, ObservationError
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.io.bags import bag_info, iter_messages
+from mocap_calib.io.bags.reader import bag_info, iter_messages
+from mocap_calib.io.messages import camera_of_topic, stamp_to_ns
 
-__all__ = ['IMAGE_TYPE', 'camera_of_topic', 'detect_bag']
+__all__ = ['IMAGE_TYPE', 'detect_bag']
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
-
-
-def camera_of_topic(topic: str) -> str:
-    """Camera name of an image topic: the namespace segment before the last name.
-
-    ``/cam0/image_raw`` -> ``cam0``; ``/mocap/cam0/image_raw`` -> ``cam0``.
-    """
-    parts = [p for p in topic.split('/') if p]
-    if len(parts) < 2:
-        raise BagError(f'topic {topic!r}: no namespace to take a camera name from')
-    return parts[-2]
 
 
 def detect_bag(
@@ -71,7 +62,7 @@ def detect_bag(
     uvs: list[np.ndarray] = []
     for message in iter_messages(path, image_topics):
         msg = message.message
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = stamp_to_ns(msg.header.stamp)
         try:
             det = detect_image(
                 np.frombuffer(bytes(msg.data), dtype=np.uint8),

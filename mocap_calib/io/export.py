@@ -51,8 +51,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
+from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.io.atomic import atomic_write_text, new_directory
 from mocap_calib.io.wide_csv import PIXEL_ORIGINS, pixel_transform
 from mocap_calib.io.yamlfiles import load_yaml, rig_from_mapping

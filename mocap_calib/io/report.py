@@ -19,7 +19,7 @@ result)`` right after :func:`~mocap_calib.io.results.write_result`) it also writ
 ``mocap-calib report DIR`` can render the same page later.
 
 :func:`write_experiments` writes ``experiments.md``, ``experiments.json`` and a
-sensitivity-analysis figure for :func:`~mocap_calib.core.experiments.run_experiments`.
+sensitivity-analysis figure for :func:`~mocap_calib.lab.experiments.run_experiments`.
 """
 
 from __future__ import annotations
@@ -36,14 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig
 from mocap_calib.core.errors import InputError
-from mocap_calib.core.experiments import ExperimentResults, format_experiments
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.metrics import coverage_grid, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
-from mocap_calib.core.triangulate import triangulate
 from mocap_calib.io.atomic import atomic_write_bytes, atomic_write_text
 from mocap_calib.io.results import result_summary
 from mocap_calib.io.yamlfiles import load_yaml, read_calibration
@@ -58,8 +57,8 @@ __all__ = [
     'write_report_data',
     'write_report',
     'write_json',
-    'write_experiments',
 ]
+
 
 REPORT_HTML = 'report.html'
 REPORT_DATA = 'report_data.npz'
@@ -261,11 +260,9 @@ def _plot_layout(data: ReportData) -> bytes:
     for cam, c in zip(data.rig.cameras, centres, strict=True):
         z = cam.R_cw[2] * axis_len
         ax.scatter([c[0]], [c[1]], [c[2]], s=30, c='tab:orange')
-        ax.plot([c[0], c[0] + z[0]], [c[1], c[1] + z[1]], [c[2], c[2] + z[2]],
-                color='tab:orange')
+        ax.plot([c[0], c[0] + z[0]], [c[1], c[1] + z[1]], [c[2], c[2] + z[2]], color='tab:orange')
         ax.text(c[0], c[1], c[2], f' {cam.name}')
-    allp = np.vstack([centres, np.zeros((1, 3))] + ([pts] if pts is not None and pts.size
-                                                     else []))
+    allp = np.vstack([centres, np.zeros((1, 3))] + ([pts] if pts is not None and pts.size else []))
     mid = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
     half = 0.5 * float(np.max(np.ptp(allp, axis=0))) or 1000.0
     ax.set_xlim(mid[0] - half, mid[0] + half)
@@ -289,10 +286,10 @@ def _plot_coverage(rig: Rig, wand: WandSamples) -> bytes:
     for c, cam in enumerate(cams):
         ax = axes[c // cols][c % cols]
         m = wand.mask[:, :, c]
-        grid = coverage_grid(wand.uv_px[:, :, c][m], cam.width_px, cam.height_px,
-                             _COVERAGE_CELLS)
-        im = ax.imshow(grid, extent=(0, cam.width_px, cam.height_px, 0), cmap='viridis',
-                       aspect='auto')
+        grid = coverage_grid(wand.uv_px[:, :, c][m], cam.width_px, cam.height_px, _COVERAGE_CELLS)
+        im = ax.imshow(
+            grid, extent=(0, cam.width_px, cam.height_px, 0), cmap='viridis', aspect='auto'
+        )
         frac = float(np.mean(grid > 0))
         ax.set_title(f'{cam.name}: {int(m.sum())} obs, {100 * frac:.0f} % cells', fontsize=9)
         ax.set_xlabel('u (px)', fontsize=8)
@@ -354,8 +351,11 @@ def _reprojection(data: ReportData) -> tuple[list[float], list[Array] | None]:
             e = rep[:, :, c]
             per.append(e[np.isfinite(e)])
         return [float(np.sqrt(np.mean(e * e))) if e.size else math.nan for e in per], per
-    rms = {g.get('camera'): float(g.get('value', math.nan))
-           for g in _gates(data) if g.get('name') == 'max_reprojection_rms_px'}
+    rms = {
+        g.get('camera'): float(g.get('value', math.nan))
+        for g in _gates(data)
+        if g.get('name') == 'max_reprojection_rms_px'
+    }
     return [rms.get(n, math.nan) for n in names], None
 
 
@@ -366,8 +366,9 @@ def _plot_reprojection(data: ReportData) -> bytes:
     ax = fig.add_subplot()
     x = np.arange(len(names))
     if per is not None and any(e.size for e in per):
-        ax.boxplot([e if e.size else np.zeros(1) for e in per], positions=x, widths=0.5,
-                   showfliers=False)
+        ax.boxplot(
+            [e if e.size else np.zeros(1) for e in per], positions=x, widths=0.5, showfliers=False
+        )
     ax.plot(x, rms, 'o', color='tab:red', label='RMS')
     ax.set_xticks(x, names)
     ax.set_ylabel('reprojection error (px)')
@@ -396,8 +397,9 @@ def _num(v: Any, digits: int = 3) -> str:
     return '-' if math.isnan(f) else f'{f:.{digits}f}'
 
 
-def _html_table(header: Sequence[str], rows: Sequence[Sequence[str]],
-                classes: Sequence[str] | None = None) -> str:
+def _html_table(
+    header: Sequence[str], rows: Sequence[Sequence[str]], classes: Sequence[str] | None = None
+) -> str:
     out = ['<table><tr>' + ''.join(f'<th>{html.escape(h)}</th>' for h in header) + '</tr>']
     for i, r in enumerate(rows):
         cls = f' class="{classes[i]}"' if classes and classes[i] else ''
@@ -414,15 +416,34 @@ def _errors_table(data: ReportData) -> str:
         rows = []
         for term, a in after.items():
             b = before.get(term, {}) if isinstance(before, Mapping) else {}
-            rows.append([html.escape(term), html.escape(str(a.get('unit', ''))),
-                         _num(b.get('mean')), _num(a.get('mean')), _num(a.get('sd')),
-                         _num(a.get('min')), _num(a.get('max')), str(a.get('n', ''))])
-        return _html_table(['term', 'unit', 'mean before', 'mean after', 'SD', 'min', 'max',
-                            'n'], rows)
+            rows.append(
+                [
+                    html.escape(term),
+                    html.escape(str(a.get('unit', ''))),
+                    _num(b.get('mean')),
+                    _num(a.get('mean')),
+                    _num(a.get('sd')),
+                    _num(a.get('min')),
+                    _num(a.get('max')),
+                    str(a.get('n', '')),
+                ]
+            )
+        return _html_table(
+            ['term', 'unit', 'mean before', 'mean after', 'SD', 'min', 'max', 'n'], rows
+        )
     if isinstance(static, Mapping):
-        rows = [[html.escape(k), html.escape(str(v.get('unit', ''))), _num(v.get('mean')),
-                 _num(v.get('sd')), _num(v.get('min')), _num(v.get('max'))]
-                for k, v in static.items() if isinstance(v, Mapping)]
+        rows = [
+            [
+                html.escape(k),
+                html.escape(str(v.get('unit', ''))),
+                _num(v.get('mean')),
+                _num(v.get('sd')),
+                _num(v.get('min')),
+                _num(v.get('max')),
+            ]
+            for k, v in static.items()
+            if isinstance(v, Mapping)
+        ]
         return _html_table(['term', 'unit', 'mean', 'SD', 'min', 'max'], rows)
     return '<p>no error statistics in errors.json</p>'
 
@@ -437,11 +458,21 @@ def _validation_table(data: ReportData) -> str:
             continue
         frames = int(v.get('frames', 0))
         rej = int(v.get('rejected_frames', 0))
-        rows.append([html.escape(str(v.get('name', ''))), _num(v.get('wand_length_mm'), 1),
-                     _num(v.get('mean_mm')), _num(v.get('sd_mm')), _num(v.get('min_mm')),
-                     _num(v.get('max_mm')), str(frames), f'{rej} ({_pct(rej, frames)})'])
-    return _html_table(['take', 'wand (mm)', 'mean (mm)', 'SD', 'min', 'max', 'frames',
-                        'rejected'], rows)
+        rows.append(
+            [
+                html.escape(str(v.get('name', ''))),
+                _num(v.get('wand_length_mm'), 1),
+                _num(v.get('mean_mm')),
+                _num(v.get('sd_mm')),
+                _num(v.get('min_mm')),
+                _num(v.get('max_mm')),
+                str(frames),
+                f'{rej} ({_pct(rej, frames)})',
+            ]
+        )
+    return _html_table(
+        ['take', 'wand (mm)', 'mean (mm)', 'SD', 'min', 'max', 'frames', 'rejected'], rows
+    )
 
 
 def _pct(part: int, whole: int) -> str:
@@ -457,14 +488,22 @@ def _gates_table(data: ReportData) -> str:
     classes = []
     for r in results:
         ok = bool(r.get('passed'))
-        rows.append([html.escape(str(r.get('name', ''))),
-                     html.escape(str(r.get('camera', '')) or 'rig'),
-                     _num(r.get('value')), _num(r.get('limit')), 'passed' if ok else 'FAILED'])
+        rows.append(
+            [
+                html.escape(str(r.get('name', ''))),
+                html.escape(str(r.get('camera', '')) or 'rig'),
+                _num(r.get('value')),
+                _num(r.get('limit')),
+                'passed' if ok else 'FAILED',
+            ]
+        )
         classes.append('pass' if ok else 'fail')
     head = ''
     if isinstance(g, Mapping):
-        head = f'<p class="{"pass" if g.get("passed") else "fail"}">' \
-               f'{html.escape(str(g.get("summary", "")))}</p>'
+        head = (
+            f'<p class="{"pass" if g.get("passed") else "fail"}">'
+            f'{html.escape(str(g.get("summary", "")))}</p>'
+        )
     return head + _html_table(['gate', 'camera', 'value', 'limit', 'verdict'], rows, classes)
 
 
@@ -472,12 +511,37 @@ def _cameras_table(data: ReportData) -> str:
     rows = []
     for cam in data.rig.cameras:
         K, d, c = cam.K, cam.dist, cam.center_w_mm
-        rows.append([html.escape(cam.name), f'{cam.width_px}x{cam.height_px}',
-                     _num(K[0, 0], 2), _num(K[1, 1], 2), _num(K[0, 1], 2), _num(K[0, 2], 2),
-                     _num(K[1, 2], 2)] + [_num(v, 5) for v in d]
-                    + [f'({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f})'])
-    return _html_table(['camera', 'size', 'fx', 'fy', 's', 'u0', 'v0', 'k1', 'k2', 'p1', 'p2',
-                        'k3', 'centre (mm)'], rows)
+        rows.append(
+            [
+                html.escape(cam.name),
+                f'{cam.width_px}x{cam.height_px}',
+                _num(K[0, 0], 2),
+                _num(K[1, 1], 2),
+                _num(K[0, 1], 2),
+                _num(K[0, 2], 2),
+                _num(K[1, 2], 2),
+            ]
+            + [_num(v, 5) for v in d]
+            + [f'({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f})']
+        )
+    return _html_table(
+        [
+            'camera',
+            'size',
+            'fx',
+            'fy',
+            's',
+            'u0',
+            'v0',
+            'k1',
+            'k2',
+            'p1',
+            'p2',
+            'k3',
+            'centre (mm)',
+        ],
+        rows,
+    )
 
 
 _CSS = """
@@ -522,8 +586,12 @@ def write_report(
     out_dir = Path(out_dir)
     if result is not None:
         target = out_dir if result.published else out_dir / 'candidate'
-        data = report_data_from_result(result, wand_length_mm=wand_length_mm, frame=frame,
-                                       source=f'{result.method} calibration in {target}')
+        data = report_data_from_result(
+            result,
+            wand_length_mm=wand_length_mm,
+            frame=frame,
+            source=f'{result.method} calibration in {target}',
+        )
         write_report_data(target, data)
     else:
         target = out_dir
@@ -533,26 +601,51 @@ def write_report(
     if data.wand is not None and len(data.wand):
         plots.append(('coverage.png', 'Image coverage', _plot_coverage(data.rig, data.wand), ''))
     else:
-        plots.append(('coverage.png', 'Image coverage', None,
-                      f'The wand samples are not stored ({REPORT_DATA} missing): no heatmaps. '
-                      'Per-camera coverage fractions are in the gates table.'))
+        plots.append(
+            (
+                'coverage.png',
+                'Image coverage',
+                None,
+                f'The wand samples are not stored ({REPORT_DATA} missing): no heatmaps. '
+                'Per-camera coverage fractions are in the gates table.',
+            )
+        )
     kind, series = _length_series(data)
     if series:
-        plots.append(('wand_length_hist.png', 'Wand-length error histogram',
-                      _plot_length_hist(kind, series), ''))
-        plots.append(('wand_length_time.png', 'Wand-length error over time',
-                      _plot_length_time(kind, series), ''))
+        plots.append(
+            (
+                'wand_length_hist.png',
+                'Wand-length error histogram',
+                _plot_length_hist(kind, series),
+                '',
+            )
+        )
+        plots.append(
+            (
+                'wand_length_time.png',
+                'Wand-length error over time',
+                _plot_length_time(kind, series),
+                '',
+            )
+        )
     else:
         msg = f'No wand-length errors stored ({REPORT_DATA} missing); see the tables.'
         plots.append(('wand_length_hist.png', 'Wand-length error histogram', None, msg))
         plots.append(('wand_length_time.png', 'Wand-length error over time', None, msg))
     rms, _ = _reprojection(data)
     if any(not math.isnan(v) for v in rms):
-        plots.append(('reprojection.png', 'Reprojection error per camera',
-                      _plot_reprojection(data), ''))
+        plots.append(
+            ('reprojection.png', 'Reprojection error per camera', _plot_reprojection(data), '')
+        )
     else:
-        plots.append(('reprojection.png', 'Reprojection error per camera', None,
-                      'No wand reprojection figures (static-only calibration).'))
+        plots.append(
+            (
+                'reprojection.png',
+                'Reprojection error per camera',
+                None,
+                'No wand reprojection figures (static-only calibration).',
+            )
+        )
     files = target / REPORT_FILES
     sections = []
     for name, title, png, note in plots:
@@ -568,21 +661,28 @@ def write_report(
     if isinstance(gates, Mapping):
         verdict = 'quality gates passed' if gates.get('passed') else 'quality gates FAILED'
     title = f'mocap_calib report: {data.source}'
-    page = '\n'.join([
-        '<!DOCTYPE html>',
-        '<html lang="en"><head><meta charset="utf-8">',
-        f'<title>{html.escape(title)}</title>',
-        f'<style>{_CSS}</style></head><body>',
-        f'<h1>{html.escape(title)}</h1>',
-        f'<p>{len(data.rig)} cameras; method {html.escape(str(data.summary.get("method", "?")))}'
-        f'{"; " + verdict if verdict else ""}.</p>',
-        '<h2>Quality gates</h2>', _gates_table(data),
-        '<h2>Errors on the calibration data (paper Table 1 / S2)</h2>', _errors_table(data),
-        '<h2>Validation (paper Table 3)</h2>', _validation_table(data),
-        '<h2>Cameras</h2>', _cameras_table(data),
-        *sections,
-        '</body></html>',
-    ])
+    page = '\n'.join(
+        [
+            '<!DOCTYPE html>',
+            '<html lang="en"><head><meta charset="utf-8">',
+            f'<title>{html.escape(title)}</title>',
+            f'<style>{_CSS}</style></head><body>',
+            f'<h1>{html.escape(title)}</h1>',
+            f'<p>{len(data.rig)} cameras; method '
+            f'{html.escape(str(data.summary.get("method", "?")))}'
+            f'{"; " + verdict if verdict else ""}.</p>',
+            '<h2>Quality gates</h2>',
+            _gates_table(data),
+            '<h2>Errors on the calibration data (paper Table 1 / S2)</h2>',
+            _errors_table(data),
+            '<h2>Validation (paper Table 3)</h2>',
+            _validation_table(data),
+            '<h2>Cameras</h2>',
+            _cameras_table(data),
+            *sections,
+            '</body></html>',
+        ]
+    )
     path = target / REPORT_HTML
     atomic_write_text(path, page + '\n', keep_previous=False)
     return path
@@ -612,62 +712,3 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return _jsonable(v.tolist())
     return v
-
-
-def _plot_sensitivity(results: ExperimentResults) -> bytes | None:
-    from matplotlib.ticker import NullFormatter
-
-    rows = list(results.sensitivity)
-    if not rows:
-        return None
-    fig = _figure(10.0, 1.2 + 0.28 * len(rows))
-    axes = fig.subplots(1, 3, sharey=True)
-    labels = [r.label for r in rows]
-    y = np.arange(len(rows))
-    for ax, group, title in zip(axes, ('static', 'dynamic', 'total'),
-                                ('(a) static', '(b) dynamic', '(c) total'), strict=True):
-        s = [getattr(r.errors, group) for r in rows]
-        ax.barh(y, [x.mean for x in s], xerr=[[0.0] * len(s), [x.sd for x in s]],
-                color='tab:blue', alpha=0.8, label='ours (mean, + SD)')
-        px, py = [], []
-        for i, r in enumerate(rows):
-            p = (r.paper() or {}).get(group)
-            if p is not None and p[0] is not None:
-                px.append(p[0])
-                py.append(i)
-        if py:
-            ax.plot(px, py, 'D', color='tab:red', label='paper (mean)')
-        ax.set_xscale('log')
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_title(f'{title} error (mm)')
-        ax.legend(fontsize=7)
-    axes[0].set_yticks(y, labels, fontsize=7)
-    axes[0].invert_yaxis()
-    fig.suptitle('sensitivity analysis (Figure 4 with / Figure S1 without the dynamic term)')
-    return _png(fig)
-
-
-def write_experiments(out_dir: Path, results: ExperimentResults) -> dict[str, Path]:
-    """Write ``experiments.md``, ``experiments.json`` and ``sensitivity.png``.
-
-    Args:
-        out_dir: output directory (created).
-        results: an :class:`~mocap_calib.core.experiments.ExperimentResults`.
-
-    Returns:
-        ``{'markdown': ..., 'json': ..., 'figure': ...}`` (no figure without a
-        sensitivity analysis).
-    """
-    out_dir = Path(out_dir)
-    out: dict[str, Path] = {}
-    png = _plot_sensitivity(results)
-    text = format_experiments(results)
-    if png is not None:
-        atomic_write_bytes(out_dir / 'sensitivity.png', png, keep_previous=False)
-        out['figure'] = out_dir / 'sensitivity.png'
-        text += '\n![sensitivity analysis](sensitivity.png)\n'
-    md = out_dir / 'experiments.md'
-    atomic_write_text(md, text, keep_previous=False)
-    out['markdown'] = md
-    out['json'] = write_json(out_dir / 'experiments.json', results.as_dict())
-    return out

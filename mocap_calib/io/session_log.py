@@ -23,8 +23,8 @@ from typing import Any, TextIO
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.camera import Array
 from mocap_calib.core.errors import InputError
+from mocap_calib.core.geometry.camera import Array
 
 __all__ = ['SessionLog', 'SessionRecords', 'read_session_log']
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap_calib.core.camera import Array
 from mocap_calib.core.errors import ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.io.atomic import atomic_write_text
 

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mocap_calib.core.camera import Camera, Rig
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
-from mocap_calib.core.optimize import RefineConfig
+from mocap_calib.core.geometry.camera import Camera, Rig
+from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
 
@@ -58,7 +58,7 @@ def load_yaml(path: Path) -> Any:
 
 def load_refine_config(path: Path) -> RefineConfig:
     """The refinement settings of a YAML file (the keys of
-    :meth:`mocap_calib.core.optimize.RefineConfig.from_mapping`, e.g. ``polish: false``,
+    :meth:`mocap_calib.core.refine.optimize.RefineConfig.from_mapping`, e.g. ``polish: false``,
     ``airls: {tol: 1.0e-6}``, ``camera_model: {fixed: [skew, k3]}``).
 
     Raises:

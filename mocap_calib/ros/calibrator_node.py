@@ -32,10 +32,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from mocap_calib import __version__
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.gates import GateConfig
-from mocap_calib.core.optimize import RefineConfig
 from mocap_calib.core.pipeline import PipelineConfig
+from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.io import messages
 from mocap_calib.io.atomic import remove_stale_temporaries
 from mocap_calib.io.export import archive_calibration
 from mocap_calib.io.report import write_report
@@ -169,8 +170,9 @@ class CalibratorNode(Node):
             static_frames=static_frames,
             wand_frames_target=target,
             wand_frame_stride=stride,
-            pipeline=PipelineConfig(method=method, wand_length_mm=wand or None, gates=gates,
-                                    refine=refine),
+            pipeline=PipelineConfig(
+                method=method, wand_length_mm=wand or None, gates=gates, refine=refine
+            ),
         )
         current, previous = self._load_current()
         self._fresh_session = lambda: CalibrationSession(
@@ -282,7 +284,7 @@ class CalibratorNode(Node):
         if self.session.state != State.CAPTURING_STATIC:
             return
         try:
-            obs = conv.observation_from_msg(msg, topic=f'/mocap/{msg.camera_name}/markers')
+            obs = messages.observation_from_msg(msg, topic=f'/mocap/{msg.camera_name}/markers')
         except MocapCalibError as err:
             self._once(f'markers:{msg.camera_name}', f'dropped observations: {err}')
             return
@@ -316,7 +318,7 @@ class CalibratorNode(Node):
         if self.session.state != State.COLLECTING_WAND or not msg.wand_valid:
             return
         try:
-            uv, mask, length = conv.wand_sample_from_matched(msg, self.session.camera_names)
+            uv, mask, length = messages.wand_sample_from_matched(msg, self.session.camera_names)
         except MocapCalibError as err:
             self._once('matched', f'dropped matched frame: {err}')
             return
@@ -434,8 +436,11 @@ class CalibratorNode(Node):
             'gates_passed': True,
             # What it was made from (the session file itself goes into the history entry).
             'provenance': {
-                'version': __version__, 'frame': s.obj.name, 'source': 'live',
-                'mode': s.mode, 'wand_frames': s.snapshot().wand_frames,
+                'version': __version__,
+                'frame': s.obj.name,
+                'source': 'live',
+                'mode': s.mode,
+                'wand_frames': s.snapshot().wand_frames,
                 'session': str(self.log_path.relative_to(self.out_dir.resolve())),
             },  # fmt: skip
             'static_samples': {'uv_px': static.uv_px.tolist(), 'mask': static.mask.tolist()},
@@ -479,9 +484,12 @@ class CalibratorNode(Node):
         try:
             target = self.out_dir if result.published else self.out_dir / 'candidate'
             write_summary(target, result)
-            report = write_report(self.out_dir, result,
-                                  wand_length_mm=self.session.wand_length_mm,
-                                  frame=self.session.obj)
+            report = write_report(
+                self.out_dir,
+                result,
+                wand_length_mm=self.session.wand_length_mm,
+                frame=self.session.obj,
+            )
         except Exception as err:  # a report is no reason to lose the calibration
             self.get_logger().warning(f'calibration report not written: {err}')
             return

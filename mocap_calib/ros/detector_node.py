@@ -12,7 +12,8 @@ Per camera ``<cam>`` of the ``cameras`` parameter:
 (0 = the first), so a gap in it shows a refused image. It is *not* shared across
 cameras: the matcher pairs the cameras' observations by header stamp.
 
-The detector parameters are the fields of :class:`~mocap_calib.core.detect.DetectorConfig`
+The detector parameters are the fields of
+:class:`~mocap_calib.core.detection.config.DetectorConfig`
 (declared with ranges; an update is refused unless the whole config stays valid).
 Encodings other than mono8, mono16, bgr8, rgb8 and malformed images are counted and
 logged once per cause; a change of image size or encoding is logged once and restarts
@@ -35,14 +36,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from mocap_calib.core.detect import (
-    ENCODINGS,
-    DetectorConfig,
-    RejectCounts,
-    detect_image,
-    learn_reflection_mask,
-)
+from mocap_calib.core.detection.config import ENCODINGS, DetectorConfig
+from mocap_calib.core.detection.detector import detect_image, learn_reflection_mask
+from mocap_calib.core.detection.results import RejectCounts
 from mocap_calib.core.errors import ConfigError, MocapCalibError
+from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
 from mocap_calib.ros.spin import spin_until_shutdown
@@ -191,7 +189,7 @@ class DetectorNode(Node):
             cam.geometry, cam.mask, cam.learning = geometry, None, []
         config = self._params.config
         try:
-            image = conv.image_from_msg(msg)
+            image = messages.image_from_msg(msg)
             if self._mask_frames and cam.mask is None:
                 self._learn(cam, image, msg.encoding, config)
             det = detect_image(image, msg.encoding, config, mask=cam.mask)
@@ -200,10 +198,10 @@ class DetectorNode(Node):
             self._once(f'{cam.name} malformed {geometry}', f'{cam.name}: image refused: {err}')
             return
         cam.rejected = cam.rejected + det.rejected
-        obs = conv.FrameObservation(
+        obs = messages.FrameObservation(
             camera_name=cam.name,
             frame_index=index,
-            stamp_ns=conv.stamp_to_ns(msg.header.stamp),
+            stamp_ns=messages.stamp_to_ns(msg.header.stamp),
             uv_px=det.uv_px,
             size_px=det.size_px,
             width_px=geometry[0],

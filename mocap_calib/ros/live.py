@@ -173,9 +173,7 @@ def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for key, section in data.items():
         name = str(key)
-        if not isinstance(section, dict) or not isinstance(
-            section.get('ros__parameters'), dict
-        ):
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
             raise ConfigError(f'{path}: section {name!r} has no ros__parameters mapping')
         extra = sorted(set(section) - {'ros__parameters'})
         if extra:
@@ -198,7 +196,7 @@ def _section_matches(section: str, node: str) -> bool:
 
 
 def _bag_topics(bag: Path) -> list[str]:
-    from mocap_calib.io.bags import bag_info
+    from mocap_calib.io.bags.reader import bag_info
 
     return [t.name for t in bag_info(bag).topics]
 
@@ -251,8 +249,9 @@ def write_overrides(path: Path, config: LiveConfig) -> None:
 
     from mocap_calib.io.atomic import atomic_write_text
 
-    atomic_write_text(path, yaml.safe_dump(overrides(config), sort_keys=False),
-                      keep_previous=False)
+    atomic_write_text(
+        path, yaml.safe_dump(overrides(config), sort_keys=False), keep_previous=False
+    )
 
 
 def plan(config: LiveConfig, overrides_file: Path | None = None) -> tuple[ProcessSpec, ...]:
@@ -618,7 +617,8 @@ def _replay_main(argv: list[str]) -> int:
         if args.start == 'trigger':
             from mocap_calib_msgs.msg import CalibrationStatus
 
-            from mocap_calib.io.bags import BagReader, take_records
+            from mocap_calib.io.bags.reader import BagReader
+            from mocap_calib.io.bags.session import take_records
 
             states: list[tuple[int, str]] = []  # the latest (state, 'name (mode)')
 

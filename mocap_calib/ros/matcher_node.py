@@ -9,11 +9,12 @@ Topics:
 * publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 100): camera order of
   the rig, positions in mm in the rig's world frame, ``filled`` flags, blob counters.
 
-The streams are grouped into rig frames by :class:`~mocap_calib.core.sync.StreamSynchronizer`
+The streams are grouped into rig frames by
+:class:`~mocap_calib.core.matching.sync.StreamSynchronizer`
 (parameters ``sync.*``, read-only); incomplete groups are released after
 ``sync.timeout_ns`` by a ROS timer. Each group goes through the incremental
-:class:`~mocap_calib.core.matching.Matcher` (parameters = the fields of
-:class:`~mocap_calib.core.matching.MatcherConfig`; ``wand_length_mm`` <= 0 = no length
+:class:`~mocap_calib.core.matching.streaming.Matcher` (parameters = the fields of
+:class:`~mocap_calib.core.matching.config.MatcherConfig`; ``wand_length_mm`` <= 0 = no length
 gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 = first),
 its stamp is the group's first stamp. Until a rig arrives, observations are counted and
 dropped (logged once, and the count again when the rig arrives).
@@ -37,15 +38,17 @@ from mocap_calib_msgs.msg import MarkerObservations, MatchedFrame, RigCalibratio
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError, MocapCalibError
-from mocap_calib.core.matching import Matcher, MatcherConfig
-from mocap_calib.core.sync import (
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.streaming import Matcher
+from mocap_calib.core.matching.sync import (
     StreamSynchronizer,
     SyncConfig,
     SyncGroup,
     observations_from_group,
 )
+from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
 from mocap_calib.ros.spin import spin_until_shutdown
@@ -53,22 +56,38 @@ from mocap_calib.ros.warn_once import WarnOnce
 
 __all__ = ['MatcherNode', 'main']
 
-RIG_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RIG_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 _POLL_PERIOD_S = 0.01
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
 _PX, _MM, _BIG = (0.0, 1000.0), (0.0, 10000.0), 1e6
 _MATCHER_BOUNDS: dict[str, tuple[float, float]] = {
-    'expected_markers': (1, 64), 'wand_length_mm': (0.0, 10000.0), 'wand_length_tol_mm': _MM,
-    'epipolar_gate_px': _PX, 'image_weight': (0.0, 100.0), 'reprojection_gate_px': _PX,
-    'merge_separation_px': _PX, 'duplicate_radius_mm': _MM, 'min_depth_mm': (0.0, _BIG),
-    'max_blobs_per_camera': (1, 1000), 'extra_candidates': (0, 100), 'min_views_birth': (2, 64),
-    'track_gate_mm': _MM, 'track_gate_growth_mm': _MM, 'max_gap_frames': (0, 1000),
-    'fallback_gate_px': _PX, 'track_alpha': (0.0, 1.0), 'track_beta': (0.0, 1.0),
+    'expected_markers': (1, 64),
+    'wand_length_mm': (0.0, 10000.0),
+    'wand_length_tol_mm': _MM,
+    'epipolar_gate_px': _PX,
+    'image_weight': (0.0, 100.0),
+    'reprojection_gate_px': _PX,
+    'merge_separation_px': _PX,
+    'duplicate_radius_mm': _MM,
+    'min_depth_mm': (0.0, _BIG),
+    'max_blobs_per_camera': (1, 1000),
+    'extra_candidates': (0, 100),
+    'min_views_birth': (2, 64),
+    'track_gate_mm': _MM,
+    'track_gate_growth_mm': _MM,
+    'max_gap_frames': (0, 1000),
+    'fallback_gate_px': _PX,
+    'track_alpha': (0.0, 1.0),
+    'track_beta': (0.0, 1.0),
 }
 _SYNC_BOUNDS: dict[str, tuple[float, float]] = {
-    'tolerance_ns': (0, 10**9), 'timeout_ns': (1, 10 * 10**9), 'max_pending': (1, 10000)}
+    'tolerance_ns': (0, 10**9),
+    'timeout_ns': (1, 10 * 10**9),
+    'max_pending': (1, 10000),
+}
 
 
 class MatcherNode(Node):
@@ -77,17 +96,29 @@ class MatcherNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('matcher', **kwargs)
         cameras = declare_node_parameter(
-            self, 'cameras', ['cam0', 'cam1', 'cam2', 'cam3'], 'Cameras whose '
-            '/mocap/<cam>/markers are matched (the rig may hold more or fewer).')
+            self,
+            'cameras',
+            ['cam0', 'cam1', 'cam2', 'cam3'],
+            'Cameras whose /mocap/<cam>/markers are matched (the rig may hold more or fewer).',
+        )
         if not cameras or len(set(cameras)) != len(cameras):
             raise ConfigError(f'matcher: cameras must be unique and non-empty, got {cameras}')
         self._cameras = list(cameras)
-        self._params = ConfigParameters(self, MatcherConfig, bounds=_MATCHER_BOUNDS,
-                                        none_values={'wand_length_mm': 0.0},
-                                        on_change=self._on_config)
+        self._params = ConfigParameters(
+            self,
+            MatcherConfig,
+            bounds=_MATCHER_BOUNDS,
+            none_values={'wand_length_mm': 0.0},
+            on_change=self._on_config,
+        )
         self._sync_params = ConfigParameters(
-            self, SyncConfig, prefix='sync.', fixed={'camera_names': tuple(cameras)},
-            bounds=_SYNC_BOUNDS, read_only=['key', 'tolerance_ns', 'timeout_ns', 'max_pending'])
+            self,
+            SyncConfig,
+            prefix='sync.',
+            fixed={'camera_names': tuple(cameras)},
+            bounds=_SYNC_BOUNDS,
+            read_only=['key', 'tolerance_ns', 'timeout_ns', 'max_pending'],
+        )
         self._matcher: Matcher | None = None
         self._sync: StreamSynchronizer[Any] | None = None
         self._world_frame = ''
@@ -98,13 +129,15 @@ class MatcherNode(Node):
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
         for cam in self._cameras:
-            self.create_subscription(MarkerObservations, f'/mocap/{cam}/markers',
-                                     self._on_markers, 100)
+            self.create_subscription(
+                MarkerObservations, f'/mocap/{cam}/markers', self._on_markers, 100
+            )
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(_STATUS_PERIOD_S, self._publish_status)
-        self.get_logger().info(f'matching {self._cameras} -> /mocap/matched; waiting for a '
-                               'rig on /mocap/rig')
+        self.get_logger().info(
+            f'matching {self._cameras} -> /mocap/matched; waiting for a rig on /mocap/rig'
+        )
 
     @property
     def waiting_for_rig(self) -> bool:
@@ -131,29 +164,40 @@ class MatcherNode(Node):
     def status(self) -> tuple[int, str]:
         """(diagnostic level, message) of the ``mocap_calib: matcher`` status."""
         if self._matcher is None:
-            return WARN, (f'waiting for a rig on /mocap/rig ({self._counts["before_rig"]} '
-                          'observations dropped)')
+            return WARN, (
+                f'waiting for a rig on /mocap/rig ({self._counts["before_rig"]} '
+                'observations dropped)'
+            )
         return OK, f'matching with {self._rig_text}'
 
     def _publish_status(self) -> None:
         level, message = self.status
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [DiagnosticStatus(
-            level=bytes([level]), name='mocap_calib: matcher', hardware_id='matcher',
-            message=message,
-            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())])]
+        arr.status = [
+            DiagnosticStatus(
+                level=bytes([level]),
+                name='mocap_calib: matcher',
+                hardware_id='matcher',
+                message=message,
+                values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())],
+            )
+        ]
         self._diag_pub.publish(arr)
 
     def _on_rig(self, msg: Any) -> None:
         try:
-            rig = conv.rig_from_msg(msg)
+            rig = messages.rig_from_msg(msg)
             matcher = Matcher(rig, self._params.config)
-            sync_cfg = replace(self._sync_params.config,
-                               camera_names=tuple(n for n in rig.names if n in self._cameras))
+            sync_cfg = replace(
+                self._sync_params.config,
+                camera_names=tuple(n for n in rig.names if n in self._cameras),
+            )
         except MocapCalibError as err:
-            self.get_logger().error(f'/mocap/rig {msg.calibration_id!r} refused (subscribed '
-                                    f'cameras {self._cameras}), keeping the previous rig: {err}')
+            self.get_logger().error(
+                f'/mocap/rig {msg.calibration_id!r} refused (subscribed '
+                f'cameras {self._cameras}), keeping the previous rig: {err}'
+            )
             return
         if self._sync is None or self._sync.config != sync_cfg:
             self._flush()
@@ -164,14 +208,23 @@ class MatcherNode(Node):
         self._rig_text = f'rig {msg.calibration_id!r} ({msg.method}, {len(rig)} cameras)'
         self.get_logger().info(
             f'rig {msg.calibration_id!r} ({msg.method}, cameras {list(rig.names)}) in use'
-            + (f'; {self._counts["before_rig"]} observations were dropped while waiting for it'
-               if first else ', replacing the previous rig (tracks restart)'))
+            + (
+                f'; {self._counts["before_rig"]} observations were dropped while waiting for it'
+                if first
+                else ', replacing the previous rig (tracks restart)'
+            )
+        )
         for extra in sorted(set(rig.names) - set(self._cameras)):
-            self._once(f'unsubscribed {extra}', f'rig camera {extra!r} is not in the cameras '
-                       'parameter: its blobs are not matched')
+            self._once(
+                f'unsubscribed {extra}',
+                f'rig camera {extra!r} is not in the cameras parameter: its blobs are not matched',
+            )
         for extra in sorted(set(self._cameras) - set(rig.names)):
-            self._once(f'not in rig {extra}', f'camera {extra!r} is not in the rig: its '
-                       'observations are counted (sync_unknown_camera) and ignored')
+            self._once(
+                f'not in rig {extra}',
+                f'camera {extra!r} is not in the rig: its '
+                'observations are counted (sync_unknown_camera) and ignored',
+            )
 
     def _on_config(self, config: MatcherConfig) -> None:
         if self._matcher is not None:
@@ -179,19 +232,23 @@ class MatcherNode(Node):
 
     def _on_markers(self, msg: Any) -> None:
         try:
-            obs = conv.observation_from_msg(msg)
+            obs = messages.observation_from_msg(msg)
         except MocapCalibError as err:
             self._counts['malformed'] += 1
             self._once(f'malformed {msg.camera_name}', f'observation refused: {err}')
             return
         if self._sync is None:
             self._counts['before_rig'] += 1
-            self._once('no rig', 'no rig yet (waiting on /mocap/rig): observations are '
-                       'counted and dropped until it arrives')
+            self._once(
+                'no rig',
+                'no rig yet (waiting on /mocap/rig): observations are '
+                'counted and dropped until it arrives',
+            )
             return
         now = self.get_clock().now().nanoseconds
-        self._match(self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index,
-                                    obs.uv_px, now))
+        self._match(
+            self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
+        )
 
     def _poll(self) -> None:
         if self._sync is not None:
@@ -215,8 +272,11 @@ class MatcherNode(Node):
                 continue
             finally:
                 self._frame += 1
-            self._pub.publish(conv.matched_frame_msg(result, stamp_ns=group.stamp_ns,
-                                                     world_frame=self._world_frame))
+            self._pub.publish(
+                conv.matched_frame_msg(
+                    result, stamp_ns=group.stamp_ns, world_frame=self._world_frame
+                )
+            )
             self._counts['published'] += 1
             self._counts['wand_valid'] += int(result.stats.wand_valid)
 

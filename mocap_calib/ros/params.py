@@ -53,8 +53,11 @@ def field_descriptions(cls: type) -> dict[str, str]:
             continue
         if line and not line.startswith(' '):
             break  # next section
-        match = _ENTRY.match(line.strip()) if line.startswith('    ') and not line.startswith(
-            '     ') else None
+        match = (
+            _ENTRY.match(line.strip())
+            if line.startswith('    ') and not line.startswith('     ')
+            else None
+        )
         if match:
             current = match.group(1)
             out[current] = match.group(2)
@@ -69,8 +72,11 @@ def _range(kind: type, bounds: tuple[float, float] | None) -> dict[str, Any]:
     low, high = bounds
     if kind is int:
         return {'integer_range': [IntegerRange(from_value=int(low), to_value=int(high), step=1)]}
-    return {'floating_point_range': [FloatingPointRange(from_value=float(low),
-                                                        to_value=float(high), step=0.0)]}
+    return {
+        'floating_point_range': [
+            FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)
+        ]
+    }
 
 
 def declare_node_parameter(
@@ -95,8 +101,11 @@ def declare_node_parameter(
         constraints: free-text constraints shown by ``ros2 param describe``.
     """
     descriptor = ParameterDescriptor(
-        description=description, read_only=read_only, additional_constraints=constraints,
-        **_range(type(default), bounds))
+        description=description,
+        read_only=read_only,
+        additional_constraints=constraints,
+        **_range(type(default), bounds),
+    )
     return node.declare_parameter(name, default, descriptor).value
 
 
@@ -145,15 +154,24 @@ class ConfigParameters(Generic[C]):
             if f.name in self._fixed:
                 continue
             if f.default is None and f.name not in none_values:
-                raise ConfigError(f'{config_cls.__name__}.{f.name}: default None needs a '
-                                  'none_values entry')
+                raise ConfigError(
+                    f'{config_cls.__name__}.{f.name}: default None needs a none_values entry'
+                )
             default = none_values[f.name] if f.default is None else f.default
-            choices = [a for a in get_args(hints[f.name]) if isinstance(a, str)] \
-                if get_origin(hints[f.name]) is Literal else []
+            choices = (
+                [a for a in get_args(hints[f.name]) if isinstance(a, str)]
+                if get_origin(hints[f.name]) is Literal
+                else []
+            )
             declare_node_parameter(
-                node, prefix + f.name, default, docs.get(f.name, ''),
-                read_only=f.name in read_only, bounds=bounds.pop(f.name, None),
-                constraints=f'one of: {", ".join(choices)}' if choices else '')
+                node,
+                prefix + f.name,
+                default,
+                docs.get(f.name, ''),
+                read_only=f.name in read_only,
+                bounds=bounds.pop(f.name, None),
+                constraints=f'one of: {", ".join(choices)}' if choices else '',
+            )
             self._names.append(f.name)
         if bounds:
             raise ConfigError(f'{config_cls.__name__}: bounds for unknown fields {sorted(bounds)}')
@@ -175,8 +193,11 @@ class ConfigParameters(Generic[C]):
     def _mine(self, params: Sequence[Parameter]) -> dict[str, Any]:
         """Field name -> new value, for the parameters of this config."""
         n = len(self._prefix)
-        return {p.name[n:]: p.value for p in params
-                if p.name.startswith(self._prefix) and p.name[n:] in self._names}
+        return {
+            p.name[n:]: p.value
+            for p in params
+            if p.name.startswith(self._prefix) and p.name[n:] in self._names
+        }
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         updates = self._mine(params)

@@ -10,7 +10,7 @@ the offers are recorded in the bag.
 
 The bag is written in place (not atomically) and flushed every ``flush_interval_s``: a
 recording stopped by SIGINT / SIGTERM closes the bag properly; one killed hard keeps
-every flushed chunk (:func:`mocap_calib.io.bags.recover_bag` completes the file).
+every flushed chunk (:func:`mocap_calib.io.bags.writer.recover_bag` completes the file).
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from mocap_calib.core.errors import BagError, ConfigError
-from mocap_calib.io.bags import BagInfo, BagWriter, QosSpec
+from mocap_calib.io.bags.format import BagInfo, QosSpec
+from mocap_calib.io.bags.writer import BagWriter
+from mocap_calib.io.messages import ns_to_stamp_fields
 from mocap_calib.io.typestore import register_installed
 from mocap_calib.ros.replay import message_class
 
@@ -81,8 +83,7 @@ class RecordConfig:
 
 
 def _duration_pair(duration: Any) -> tuple[int, int]:
-    ns = int(duration.nanoseconds)
-    return ns // 1_000_000_000, ns % 1_000_000_000
+    return ns_to_stamp_fields(int(duration.nanoseconds))
 
 
 def qos_spec(profile: Any) -> QosSpec:

@@ -26,7 +26,8 @@ from types import MappingProxyType
 from typing import Any
 
 from mocap_calib.core.errors import BagError, ConfigError, MocapCalibError
-from mocap_calib.io.bags import BagReader, QosSpec
+from mocap_calib.io.bags.format import QosSpec
+from mocap_calib.io.bags.reader import BagReader
 
 __all__ = [
     'ReplayConfig',

@@ -105,13 +105,10 @@ def render_status(status: Any, *, width: int = 20) -> str:
         lines.append(f'{name:<{name_w}}  {s:6d}  {w:6d} {bar(share, width)}  {100 * c:6.1f} %  '
                      f'{gate}')  # fmt: skip
     err = float(status.live_wand_length_error_mm)
-    lines.append(
-        'live wand-length error: ' + (f'{err:.3f} mm' if math.isfinite(err) else 'n/a')
-    )
+    lines.append('live wand-length error: ' + (f'{err:.3f} mm' if math.isfinite(err) else 'n/a'))
     for e in getattr(status, 'last_errors', []) or []:
         lines.append(
-            f'  {e.name}: mean {e.mean:.3f} {e.unit}, sd {e.sd:.3f}, max {e.max:.3f} '
-            f'({e.count})'
+            f'  {e.name}: mean {e.mean:.3f} {e.unit}, sd {e.sd:.3f}, max {e.max:.3f} ({e.count})'
         )
     grids = coverage_grids(status)
     if grids:
@@ -148,7 +145,7 @@ def coverage_grids(status: Any, *, line_width: int = 80) -> str:
         for r in range(rows):
             row = []
             for i in block:
-                counts = cells[(i * rows + r) * cols:(i * rows + r + 1) * cols]
+                counts = cells[(i * rows + r) * cols : (i * rows + r + 1) * cols]
                 row.append(''.join(GRID_CHARS[0 if n == 0 else 1 if n < 10 else 2]
                                    for n in counts).ljust(cell_w))  # fmt: skip
             lines.append(''.join(row).rstrip())
@@ -180,8 +177,7 @@ class TriggerRequest:
             )
         if self.target_wand_frames and not 20 <= self.target_wand_frames <= 1_000_000:
             raise ConfigError(
-                f'target wand frames must be in [20, 1000000] or 0, got '
-                f'{self.target_wand_frames}'
+                f'target wand frames must be in [20, 1000000] or 0, got {self.target_wand_frames}'
             )
 
 

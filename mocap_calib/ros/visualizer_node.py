@@ -55,11 +55,11 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mocap_calib.core.camera import Array, Camera, Rig
 from mocap_calib.core.errors import ConfigError, MocapCalibError
+from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.session import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
-from mocap_calib.ros import conversions as conv
+from mocap_calib.io import messages
 from mocap_calib.ros.params import declare_node_parameter
 from mocap_calib.ros.spin import spin_until_shutdown
 from mocap_calib.ros.warn_once import WarnOnce
@@ -120,7 +120,9 @@ def object_segments_w_mm(obj: StaticObject) -> Array:
     return np.array(segs, dtype=np.float64).reshape(-1, 2, 3)
 
 
-def camera_residuals_px(rig: Rig, frame: conv.MatchedFrameObservation) -> dict[int, list[float]]:
+def camera_residuals_px(
+    rig: Rig, frame: messages.MatchedFrameObservation
+) -> dict[int, list[float]]:
     """Reprojection distance of every measured blob of a matched frame, px, per rig camera.
 
     Only markers with a triangulated position count; gap-filled samples are skipped;
@@ -320,7 +322,7 @@ class VisualizerNode(Node):
         self.rig_ok = False
         self.world = 'mocap_world'
         self.state = State.IDLE
-        self.matched: conv.MatchedFrameObservation | None = None
+        self.matched: messages.MatchedFrameObservation | None = None
         self.matched_s = -math.inf  # when it came (node clock, s)
         self._once = WarnOnce(self)
         self.viz_pub = self.create_publisher(MarkerArray, '/mocap/markers_viz', 10)
@@ -342,7 +344,7 @@ class VisualizerNode(Node):
 
     def _on_rig(self, msg: Any) -> None:
         try:
-            self.rig = conv.rig_from_msg(msg)
+            self.rig = messages.rig_from_msg(msg)
         except MocapCalibError as err:
             self.get_logger().error(f'/mocap/rig refused: {err}')
             return
@@ -367,7 +369,7 @@ class VisualizerNode(Node):
 
     def _on_matched(self, msg: Any) -> None:
         try:
-            frame = conv.matched_frame_from_msg(msg, topic='/mocap/matched')
+            frame = messages.matched_frame_from_msg(msg, topic='/mocap/matched')
         except MocapCalibError as err:
             self._once('matched', f'matched frame refused: {err}')
             return
@@ -424,24 +426,51 @@ class VisualizerNode(Node):
                                     scale=0.06, points=cam.center_w_mm[None, :])  # fmt: skip
                 text.text = cam.name
                 arr.markers.append(text)
-            arr.markers.append(self._marker(stamp, 'frame', 0, 'SPHERE_LIST', (0.2, 0.6, 1.0),
-                                            scale=0.02, points=self.obj.markers_w_mm))
-            arr.markers.append(self._marker(stamp, 'frame', 1, 'LINE_LIST', (0.2, 0.6, 1.0),
-                                            scale=0.004,
-                                            segments=object_segments_w_mm(self.obj)))
+            arr.markers.append(
+                self._marker(
+                    stamp,
+                    'frame',
+                    0,
+                    'SPHERE_LIST',
+                    (0.2, 0.6, 1.0),
+                    scale=0.02,
+                    points=self.obj.markers_w_mm,
+                )
+            )
+            arr.markers.append(
+                self._marker(
+                    stamp,
+                    'frame',
+                    1,
+                    'LINE_LIST',
+                    (0.2, 0.6, 1.0),
+                    scale=0.004,
+                    segments=object_segments_w_mm(self.obj),
+                )
+            )
         if len(self.volume):
             cube = self.volume.cell_mm
-            arr.markers.append(self._marker(stamp, 'volume', 0, 'CUBE_LIST', (0.3, 0.7, 1.0),
-                                            scale=cube / 1000.0, alpha=0.25,
-                                            points=self.volume.centers_w_mm()))
+            arr.markers.append(
+                self._marker(
+                    stamp,
+                    'volume',
+                    0,
+                    'CUBE_LIST',
+                    (0.3, 0.7, 1.0),
+                    scale=cube / 1000.0,
+                    alpha=0.25,
+                    points=self.volume.centers_w_mm(),
+                )
+            )
         frame = self.matched
         if frame is not None and self._now_s() - self.matched_s <= _WAND_SHOWN_S:
             pts = np.array([m.position_w_mm for m in frame.markers if m.position_valid])
             pts = pts.reshape(-1, 3)
             good = False
             if frame.stats.wand_valid and len(pts) >= 2 and self.wand_mm:
-                good = abs(float(np.linalg.norm(pts[0] - pts[1])) - self.wand_mm) <= \
-                    self.wand_tol_mm
+                good = (
+                    abs(float(np.linalg.norm(pts[0] - pts[1])) - self.wand_mm) <= self.wand_tol_mm
+                )
             color = (0.1, 0.9, 0.2) if good else (1.0, 0.5, 0.0)
             if len(pts):
                 arr.markers.append(self._marker(stamp, 'wand', 0, 'SPHERE_LIST', color,

@@ -8,16 +8,16 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.camera import (
+from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import (
     Camera,
     Rig,
     distort_normalized,
     rotation_from_rvec,
     rvec_from_rotation,
 )
-from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.simulate import make_rig
-from mocap_calib.core.triangulate import triangulate
+from mocap_calib.core.geometry.triangulate import triangulate
+from mocap_calib.lab.simulate import make_rig
 
 
 @pytest.fixture(scope='module')

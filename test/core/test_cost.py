@@ -5,29 +5,30 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Camera, Rig
-from mocap_calib.core.cost import (
-    CAMERA_PARAMS,
-    CameraModel,
-    CostTerms,
-    ErrorStats,
-    axis_angles,
-    build_problem,
-    camera_params_from_rig,
+from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Camera, Rig
+from mocap_calib.core.refine.cost import (
     jac_sparsity,
     jacobian,
     jacobian_matrix,
     jmul,
-    project_points,
     residuals,
-    rig_from_params,
     term_errors,
     term_layout,
-    term_statistics,
 )
-from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
+from mocap_calib.core.refine.cost_stats import ErrorStats, term_statistics
+from mocap_calib.core.refine.parameters import (
+    CAMERA_PARAMS,
+    CameraModel,
+    CostTerms,
+    camera_params_from_rig,
+    rig_from_params,
+)
+from mocap_calib.core.refine.problem import build_problem
+from mocap_calib.core.refine.projection import axis_angles, project_points
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
     SimConfig,
     SimSession,
     dlt_rig,
@@ -35,7 +36,6 @@ from mocap_calib.core.simulate import (
     truth_static_samples,
     truth_wand_samples,
 )
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
 
 FRAME = THREE_AXIS_FRAME
 L_MM = 250.03
@@ -60,8 +60,14 @@ def session() -> SimSession:
 
 @pytest.fixture(scope='module')
 def clean_session() -> SimSession:
-    cfg = SimConfig(preset='paper4', wand_frames=30, validation_frames=0, noise_px=0.0,
-                    dropout=0.0, ghost_rate=0.0)
+    cfg = SimConfig(
+        preset='paper4',
+        wand_frames=30,
+        validation_frames=0,
+        noise_px=0.0,
+        dropout=0.0,
+        ghost_rate=0.0,
+    )
     return simulate_session(cfg, np.random.default_rng(3))
 
 
@@ -87,10 +93,11 @@ def test_projection_gather_and_per_camera_paths_agree(session: SimSession) -> No
     X = rng.normal(0.0, 300.0, (n, 3)) + np.array([0.0, 0.0, 2500.0])
     many = project_points(cp, cam, X)
     assert np.all(np.isfinite(many[1]))
-    few = [project_points(cp, cam[i:i + 50], X[i:i + 50]) for i in range(0, n, 50)]
+    few = [project_points(cp, cam[i : i + 50], X[i : i + 50]) for i in range(0, n, 50)]
     for k in range(3):
-        np.testing.assert_allclose(many[k], np.concatenate([f[k] for f in few]),
-                                   rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            many[k], np.concatenate([f[k] for f in few]), rtol=1e-12, atol=1e-9
+        )
     uv, _, _ = project_points(cp, cam, X, with_jacobian=False)
     np.testing.assert_array_equal(uv, many[0])
 
@@ -123,15 +130,14 @@ def test_static_terms_hand_computed_shift(clean_session: SimSession) -> None:
 def test_wand_terms_hand_computed(clean_session: SimSession) -> None:
     ss = _static_samples(clean_session)
     ws = truth_wand_samples(clean_session.wand)
-    problem, x0 = build_problem(clean_session.rig, ss, ws, FRAME, L_MM,
-                                terms=CostTerms.DYNAMIC)
+    problem, x0 = build_problem(clean_session.rig, ss, ws, FRAME, L_MM, terms=CostTerms.DYNAMIC)
     lay = term_layout(problem)
     r = residuals(x0, problem)
     # noise-free data through the true rig: both wand terms vanish
     np.testing.assert_allclose(r, 0.0, atol=1e-6)
     # stretch frame 0 by 0.5 mm along the wand: eq. 15 residual 0.5
     x = x0.copy()
-    pts = x[problem.n_camera_params:].reshape(-1, 2, 3)
+    pts = x[problem.n_camera_params :].reshape(-1, 2, 3)
     d = pts[0, 1] - pts[0, 0]
     pts[0, 1] += 0.5 * d / np.linalg.norm(d)
     r = residuals(x, problem)
@@ -154,25 +160,39 @@ def _fd_jacobian(x: np.ndarray, problem: object, cols: np.ndarray) -> np.ndarray
     return np.stack(out, axis=1)
 
 
-@pytest.mark.parametrize('term', [
-    CostTerms.THREE_D, CostTerms.DISTANCE, CostTerms.ANGLE, CostTerms.STATIC_REPROJECTION,
-    CostTerms.WAND_LENGTH, CostTerms.WAND_REPROJECTION,
-])
+@pytest.mark.parametrize(
+    'term',
+    [
+        CostTerms.THREE_D,
+        CostTerms.DISTANCE,
+        CostTerms.ANGLE,
+        CostTerms.STATIC_REPROJECTION,
+        CostTerms.WAND_LENGTH,
+        CostTerms.WAND_REPROJECTION,
+    ],
+)
 def test_jacobian_matches_finite_differences(session: SimSession, term: CostTerms) -> None:
     """Each term alone, at a DLT start with perturbed distortion (static reprojection
     residuals of ~1 px); every camera parameter free (incl. skew and k3)."""
     ss = _static_samples(session)
     rig0 = dlt_rig(session, ss)
-    rig0 = rig_from_params(camera_params_from_rig(rig0) + np.r_[
-        np.zeros(5), 0.02, -0.01, 1e-4, -1e-4, 0.001, np.zeros(6)], rig0)
+    rig0 = rig_from_params(
+        camera_params_from_rig(rig0)
+        + np.r_[np.zeros(5), 0.02, -0.01, 1e-4, -1e-4, 0.001, np.zeros(6)],
+        rig0,
+    )
     ws = truth_wand_samples(session.wand)
-    problem, x0 = build_problem(rig0, ss, ws, FRAME, L_MM, terms=term, camera_model=ALL_FREE,
-                                min_wand_frames=5)
+    problem, x0 = build_problem(
+        rig0, ss, ws, FRAME, L_MM, terms=term, camera_model=ALL_FREE, min_wand_frames=5
+    )
     J = jacobian_matrix(x0, problem).toarray()
     rng = np.random.default_rng(0)
-    cols = np.concatenate([np.arange(problem.n_camera_params),
-                           problem.n_camera_params + rng.choice(6 * problem.n_frames, 12,
-                                                                replace=False)])
+    cols = np.concatenate(
+        [
+            np.arange(problem.n_camera_params),
+            problem.n_camera_params + rng.choice(6 * problem.n_frames, 12, replace=False),
+        ]
+    )
     Jn = _fd_jacobian(x0, problem, cols)
     # static terms: the implicit derivative of the reconstructed markers is exact (its
     # second-order parts are central differences of an analytic gradient)
@@ -191,8 +211,9 @@ def test_jacobian_matches_finite_differences(session: SimSession, term: CostTerm
 def test_static_jacobian_exact_at_zero_residual(clean_session: SimSession) -> None:
     ss = _static_samples(clean_session)
     ws = truth_wand_samples(clean_session.wand)
-    problem, x0 = build_problem(clean_session.rig, ss, ws, FRAME, L_MM, terms=CostTerms.STATIC,
-                                camera_model=ALL_FREE)
+    problem, x0 = build_problem(
+        clean_session.rig, ss, ws, FRAME, L_MM, terms=CostTerms.STATIC, camera_model=ALL_FREE
+    )
     cols = np.arange(problem.n_camera_params)
     J = jacobian_matrix(x0, problem).toarray()[:, cols]
     Jn = _fd_jacobian(x0, problem, cols)
@@ -219,7 +240,8 @@ def test_error_stats_hand_computed() -> None:
 
 def test_terms_and_camera_model_config_errors() -> None:
     assert CostTerms.from_names(['three_d', 'WAND_LENGTH']) == (
-        CostTerms.THREE_D | CostTerms.WAND_LENGTH)
+        CostTerms.THREE_D | CostTerms.WAND_LENGTH
+    )
     with pytest.raises(ConfigError, match="cost term 'bogus' is unknown"):
         CostTerms.from_names(['bogus'])
     with pytest.raises(ConfigError, match='at least one term'):

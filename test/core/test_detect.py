@@ -1,4 +1,4 @@
-"""Tests of mocap_calib.core.detect on rendered frames with known marker centres.
+"""Tests of mocap_calib.core.detection.detector on rendered frames with known marker centres.
 
 Accuracy margins follow bench/bench_detect.py: the weighted centroid reaches 0.01-0.02 px
 RMS at noise sigma 2-5 DN, the paper's raw moment centroid about 0.1 px, its literal
@@ -15,25 +15,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.detect import (
-    Detections,
-    DetectorConfig,
-    RejectCounts,
-    detect_image,
-    detect_markers,
-    image_from_buffer,
-    learn_reflection_mask,
-)
+from mocap_calib.core.detection.config import DetectorConfig
+from mocap_calib.core.detection.detector import detect_image, detect_markers, learn_reflection_mask
+from mocap_calib.core.detection.images import image_from_buffer
+from mocap_calib.core.detection.results import Detections, RejectCounts
 from mocap_calib.core.errors import ConfigError, InputError, ObservationError
-from mocap_calib.core.render import Reflection, render_frame
+from mocap_calib.lab.render import Reflection, render_frame
 
 MODES = ('paper', 'fast')
 W, H = 640, 512
 
 
-def _scene(rng: np.random.Generator, n: int, width: int = W, height: int = H,
-           r_range: tuple[float, float] = (3.0, 8.0)
-           ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def _scene(
+    rng: np.random.Generator,
+    n: int,
+    width: int = W,
+    height: int = H,
+    r_range: tuple[float, float] = (3.0, 8.0),
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """``n`` markers, rims at least 6 px apart and 4 px from the border."""
     uv: list[npt.NDArray[np.float64]] = []
     radii: list[float] = []
@@ -50,21 +49,30 @@ def _errors(det: Detections, truth: npt.NDArray[np.float64]) -> npt.NDArray[np.f
     """Distance from each true centre to its nearest detection, ``(N,)`` px."""
     if len(det) == 0:
         return np.full(len(truth), np.inf)
-    d = np.hypot(det.uv_px[None, :, 0] - truth[:, None, 0],
-                 det.uv_px[None, :, 1] - truth[:, None, 1])
+    d = np.hypot(
+        det.uv_px[None, :, 0] - truth[:, None, 0], det.uv_px[None, :, 1] - truth[:, None, 1]
+    )
     return d.min(axis=1)
 
 
-def _accuracy(config: DetectorConfig, sigma: float, frames: int, seed: int
-              ) -> tuple[float, float, int]:
+def _accuracy(
+    config: DetectorConfig, sigma: float, frames: int, seed: int
+) -> tuple[float, float, int]:
     """(RMS error of found markers px, recall, false blobs) over rendered frames."""
     rng = np.random.default_rng(seed)
     found: list[float] = []
     total = false = 0
     for _ in range(frames):
         uv, radius = _scene(rng, int(rng.integers(2, 8)))
-        image = render_frame(uv, radius, width=W, height=H, rng=rng, noise_sigma=sigma,
-                             peak=rng.uniform(120.0, 230.0, len(radius)))
+        image = render_frame(
+            uv,
+            radius,
+            width=W,
+            height=H,
+            rng=rng,
+            noise_sigma=sigma,
+            peak=rng.uniform(120.0, 230.0, len(radius)),
+        )
         det = detect_markers(image, config)
         err = _errors(det, uv)
         found += err[err < 1.5].tolist()
@@ -88,23 +96,34 @@ def test_centroid_accuracy_recall_and_no_false_blobs(mode: str, sigma: float) ->
 def test_negative_control_raw_moments_and_cornersubpix_are_worse() -> None:
     """The paper's unrefined moment centroid and its literal refiner lose by a margin."""
     weighted, _, _ = _accuracy(DetectorConfig(mode='paper'), 3.0, frames=10, seed=11)
-    raw, raw_recall, _ = _accuracy(DetectorConfig(mode='paper', refine='none'), 3.0,
-                                   frames=10, seed=11)
+    raw, raw_recall, _ = _accuracy(
+        DetectorConfig(mode='paper', refine='none'), 3.0, frames=10, seed=11
+    )
     corner, corner_recall, _ = _accuracy(
         DetectorConfig(mode='paper', refine='cornersubpix', paper_threshold_floor=False),
-        3.0, frames=10, seed=11)
+        3.0,
+        frames=10,
+        seed=11,
+    )
     assert weighted < 0.02
     assert raw > 0.05 and raw > 3.0 * weighted and raw_recall == 1.0
     assert corner > 5.0 * weighted and corner_recall < 0.95
 
 
 @settings(max_examples=25)
-@given(u=st.floats(20.0, 140.0), v=st.floats(20.0, 100.0), radius=st.floats(3.0, 8.0),
-       seed=st.integers(0, 2**32 - 1), mode=st.sampled_from(MODES))
-def test_single_marker_anywhere_subpixel(u: float, v: float, radius: float, seed: int,
-                                        mode: str) -> None:
-    image = render_frame([[u, v]], [radius], width=160, height=120,
-                         rng=np.random.default_rng(seed), noise_sigma=3.0)
+@given(
+    u=st.floats(20.0, 140.0),
+    v=st.floats(20.0, 100.0),
+    radius=st.floats(3.0, 8.0),
+    seed=st.integers(0, 2**32 - 1),
+    mode=st.sampled_from(MODES),
+)
+def test_single_marker_anywhere_subpixel(
+    u: float, v: float, radius: float, seed: int, mode: str
+) -> None:
+    image = render_frame(
+        [[u, v]], [radius], width=160, height=120, rng=np.random.default_rng(seed), noise_sigma=3.0
+    )
     det = detect_markers(image, DetectorConfig(mode=mode))
     assert len(det) == 1
     assert np.hypot(det.uv_px[0, 0] - u, det.uv_px[0, 1] - v) < 0.06
@@ -113,8 +132,14 @@ def test_single_marker_anywhere_subpixel(u: float, v: float, radius: float, seed
 
 
 def test_pixel_convention_and_determinism() -> None:
-    image = render_frame([[100.0, 50.0]], [4.0], width=200, height=100,
-                         rng=np.random.default_rng(1), noise_sigma=2.0)
+    image = render_frame(
+        [[100.0, 50.0]],
+        [4.0],
+        width=200,
+        height=100,
+        rng=np.random.default_rng(1),
+        noise_sigma=2.0,
+    )
     for mode in MODES:
         a = detect_markers(image, DetectorConfig(mode=mode))
         b = detect_markers(image, DetectorConfig(mode=mode))
@@ -158,8 +183,9 @@ def test_close_but_separate_discs_are_split_and_accurate(mode: str) -> None:
     """Fast mode's strided samples join them; the half-maximum split separates them."""
     uv = np.array([[200.0, 150.0], [213.0, 151.5], [300.0, 300.0], [306.0, 310.5]])
     radius = np.array([5.0, 5.0, 4.0, 4.0])
-    image = render_frame(uv, radius, width=W, height=H, rng=np.random.default_rng(4),
-                         noise_sigma=3.0)
+    image = render_frame(
+        uv, radius, width=W, height=H, rng=np.random.default_rng(4), noise_sigma=3.0
+    )
     det = detect_markers(image, DetectorConfig(mode=mode))
     assert len(det) == 4 and det.rejected.total == 0
     assert np.all(_errors(det, uv) < 0.05)
@@ -171,8 +197,9 @@ def test_saturated_blobs_are_flagged_and_centred(mode: str) -> None:
     errors: dict[str, list[float]] = {'weighted': [], 'plateau': []}
     for _ in range(6):
         uv, radius = _scene(rng, 4)
-        image = render_frame(uv, radius, width=W, height=H, rng=rng, noise_sigma=3.0,
-                             saturate=True)
+        image = render_frame(
+            uv, radius, width=W, height=H, rng=rng, noise_sigma=3.0, saturate=True
+        )
         for policy, errs in errors.items():
             det = detect_markers(image, DetectorConfig(mode=mode, saturation=policy))
             assert len(det) == 4 and det.saturated.all()
@@ -190,9 +217,18 @@ def test_saturated_blobs_are_flagged_and_centred(mode: str) -> None:
 
 def test_saturation_level_of_a_12_bit_camera_in_mono16() -> None:
     uv = np.array([[100.3, 80.6], [200.7, 150.2]])
-    image = render_frame(uv, 5.0, width=320, height=240, rng=np.random.default_rng(6),
-                         dtype=np.uint16, full_scale=4095, background=320.0,
-                         noise_sigma=48.0, saturate=True)
+    image = render_frame(
+        uv,
+        5.0,
+        width=320,
+        height=240,
+        rng=np.random.default_rng(6),
+        dtype=np.uint16,
+        full_scale=4095,
+        background=320.0,
+        noise_sigma=48.0,
+        saturate=True,
+    )
     plain = detect_markers(image, DetectorConfig())
     assert len(plain) == 2 and not plain.saturated.any()  # 65535 is never reached
     twelve = detect_markers(image, DetectorConfig(saturation_level_dn=4095.0))
@@ -212,18 +248,21 @@ def test_size_shape_contrast_and_border_filters(mode: str) -> None:
     assert det.rejected.too_large == 1
     assert det.rejected.border == 1
     # A ring (an annulus, like a reflection off a lens rim) is not circular.
-    ring = render_frame(np.zeros((0, 2)), np.zeros(0), width=200, height=200, rng=rng,
-                        noise_sigma=2.0)
+    ring = render_frame(
+        np.zeros((0, 2)), np.zeros(0), width=200, height=200, rng=rng, noise_sigma=2.0
+    )
     ys, xs = np.mgrid[:200, :200]
     rr = np.hypot(xs - 100.2, ys - 99.7)
     ring[(rr > 5.0) & (rr < 9.0)] = 200
     det = detect_markers(ring, DetectorConfig(mode=mode))
     assert len(det) == 0 and det.rejected.not_circular == 1
     # A blob above a fixed threshold but with little contrast over its surroundings.
-    faint = render_frame([[100.0, 100.0]], [5.0], width=200, height=200, rng=rng,
-                         noise_sigma=1.0, peak=40.0)
-    config = DetectorConfig(mode=mode, threshold_mode='fixed', threshold_dn=30.0,
-                            paper_threshold_floor=False)
+    faint = render_frame(
+        [[100.0, 100.0]], [5.0], width=200, height=200, rng=rng, noise_sigma=1.0, peak=40.0
+    )
+    config = DetectorConfig(
+        mode=mode, threshold_mode='fixed', threshold_dn=30.0, paper_threshold_floor=False
+    )
     det = detect_markers(faint, config)
     assert len(det) == 0 and det.rejected.faint == 1
 
@@ -245,8 +284,9 @@ def test_too_many_candidates_are_capped_and_counted() -> None:
 def test_empty_frames_give_no_detections(mode: str, sigma: float) -> None:
     rng = np.random.default_rng(9)
     for _ in range(3):
-        image = render_frame(np.zeros((0, 2)), np.zeros(0), width=W, height=H, rng=rng,
-                             noise_sigma=sigma)
+        image = render_frame(
+            np.zeros((0, 2)), np.zeros(0), width=W, height=H, rng=rng, noise_sigma=sigma
+        )
         det = detect_markers(image, DetectorConfig(mode=mode))
         assert len(det) == 0 and det.rejected.total == 0
     black = np.zeros((H, W), dtype=np.uint8)
@@ -255,8 +295,14 @@ def test_empty_frames_give_no_detections(mode: str, sigma: float) -> None:
 
 def test_literal_otsu_on_an_empty_frame_splits_the_noise_without_crashing() -> None:
     """Why the paper mode floors Otsu's threshold: literally, noise becomes foreground."""
-    image = render_frame(np.zeros((0, 2)), np.zeros(0), width=W, height=H,
-                         rng=np.random.default_rng(10), noise_sigma=3.0)
+    image = render_frame(
+        np.zeros((0, 2)),
+        np.zeros(0),
+        width=W,
+        height=H,
+        rng=np.random.default_rng(10),
+        noise_sigma=3.0,
+    )
     literal = detect_markers(image, DetectorConfig(mode='paper', paper_threshold_floor=False))
     assert len(literal) == 0
     assert literal.rejected.overexposed == 1 and literal.threshold_dn < 25.0
@@ -280,8 +326,17 @@ def test_all_white_frame_is_refused_as_overexposed(mode: str, threshold_mode: st
 def test_mono16_input(mode: str) -> None:
     rng = np.random.default_rng(12)
     uv, radius = _scene(rng, 5)
-    image = render_frame(uv, radius, width=W, height=H, rng=rng, dtype=np.uint16,
-                         background=20.0 * 257, peak=200.0 * 257, noise_sigma=3.0 * 257)
+    image = render_frame(
+        uv,
+        radius,
+        width=W,
+        height=H,
+        rng=rng,
+        dtype=np.uint16,
+        background=20.0 * 257,
+        peak=200.0 * 257,
+        noise_sigma=3.0 * 257,
+    )
     det = detect_image(image, 'mono16', DetectorConfig(mode=mode))
     assert len(det) == 5
     assert np.sqrt(np.mean(np.square(_errors(det, uv)))) < 0.03
@@ -302,8 +357,9 @@ def test_bgr8_and_rgb8_inputs(mode: str) -> None:
     # The channel order matters: markers drawn in channel 0 only are 0.299 as bright as
     # grey under rgb8 (red) and 0.114 as bright under bgr8 (blue: 23 DN, below 25 DN).
     red = np.zeros((H, W, 3), dtype=np.uint8)
-    red[..., 0] = render_frame(uv, radius, width=W, height=H, rng=rng, noise_sigma=0.0,
-                               background=0.0, peak=200.0)
+    red[..., 0] = render_frame(
+        uv, radius, width=W, height=H, rng=rng, noise_sigma=0.0, background=0.0, peak=200.0
+    )
     assert len(detect_image(red, 'rgb8', config)) == 4
     assert len(detect_image(red, 'bgr8', config)) == 0
 
@@ -328,23 +384,41 @@ def test_arrays_that_do_not_match_their_encoding_are_refused() -> None:
     with pytest.raises(ObservationError, match='image must be a numpy array'):
         detect_markers([[0, 1], [2, 3]], config)  # type: ignore[arg-type]
     with pytest.raises(ObservationError, match=r'mask must be a bool array of shape \(10, 10\)'):
-        detect_markers(np.zeros((10, 10), dtype=np.uint8), config,
-                       mask=np.zeros((10, 11), dtype=bool))
+        detect_markers(
+            np.zeros((10, 10), dtype=np.uint8), config, mask=np.zeros((10, 11), dtype=bool)
+        )
     with pytest.raises(ConfigError, match='config must be a DetectorConfig'):
         detect_markers(np.zeros((10, 10), dtype=np.uint8), {'mode': 'fast'})  # type: ignore[arg-type]
 
 
 def test_raw_buffers_with_row_padding_and_byte_order() -> None:
     rng = np.random.default_rng(14)
-    image = render_frame([[40.3, 30.8]], [4.0], width=80, height=60, rng=rng,
-                         dtype=np.uint16, background=2000.0, peak=40000.0, noise_sigma=300.0)
+    image = render_frame(
+        [[40.3, 30.8]],
+        [4.0],
+        width=80,
+        height=60,
+        rng=rng,
+        dtype=np.uint16,
+        background=2000.0,
+        peak=40000.0,
+        noise_sigma=300.0,
+    )
     padded = np.zeros((60, 80 * 2 + 6), dtype=np.uint8)
     padded[:, :160] = image.astype('>u2').view(np.uint8).reshape(60, 160)
-    view = image_from_buffer(padded.tobytes(), encoding='mono16', width=80, height=60,
-                             step=166, is_bigendian=True)
+    view = image_from_buffer(
+        padded.tobytes(), encoding='mono16', width=80, height=60, step=166, is_bigendian=True
+    )
     np.testing.assert_array_equal(view, image)
-    det = detect_image(padded.tobytes(), 'mono16', DetectorConfig(), width=80, height=60,
-                       step=166, is_bigendian=True)
+    det = detect_image(
+        padded.tobytes(),
+        'mono16',
+        DetectorConfig(),
+        width=80,
+        height=60,
+        step=166,
+        is_bigendian=True,
+    )
     np.testing.assert_allclose(det.uv_px, [[40.3, 30.8]], atol=0.05)
     with pytest.raises(ObservationError, match='9599 bytes, need 9600'):
         image_from_buffer(b'\0' * 9599, encoding='mono16', width=80, height=60)
@@ -361,18 +435,31 @@ def test_raw_buffers_with_row_padding_and_byte_order() -> None:
 def test_reflection_mask_suppresses_static_reflection_not_moving_marker(mode: str) -> None:
     rng = np.random.default_rng(15)
     config = DetectorConfig(mode=mode)
-    reflections = [Reflection(uv_px=(320.0, 256.0), radius_px=4.0, peak=230.0),
-                   Reflection(uv_px=(500.0, 100.0), radius_px=9.0, peak=255.0)]
-    empty = [render_frame(np.zeros((0, 2)), np.zeros(0), width=W, height=H, rng=rng,
-                          noise_sigma=3.0, reflections=reflections) for _ in range(4)]
+    reflections = [
+        Reflection(uv_px=(320.0, 256.0), radius_px=4.0, peak=230.0),
+        Reflection(uv_px=(500.0, 100.0), radius_px=9.0, peak=255.0),
+    ]
+    empty = [
+        render_frame(
+            np.zeros((0, 2)),
+            np.zeros(0),
+            width=W,
+            height=H,
+            rng=rng,
+            noise_sigma=3.0,
+            reflections=reflections,
+        )
+        for _ in range(4)
+    ]
     mask = learn_reflection_mask(empty, config)
     assert mask.shape == (H, W) and mask.dtype == np.bool_
     assert mask[256, 320] and mask[100, 500] and not mask[400, 100]
     assert mask.sum() < 1000
     for step in range(8):
         marker = np.array([[60.0 + 70.3 * step, 250.0 + 3.1 * step]])  # crosses the frame
-        image = render_frame(marker, [4.0], width=W, height=H, rng=rng, noise_sigma=3.0,
-                             reflections=reflections)
+        image = render_frame(
+            marker, [4.0], width=W, height=H, rng=rng, noise_sigma=3.0, reflections=reflections
+        )
         near_reflection = abs(marker[0, 0] - 320.0) < 15.0
         det = detect_markers(image, config, mask=mask)
         if near_reflection:
@@ -407,7 +494,8 @@ def test_config_defaults_and_from_mapping() -> None:
     default = DetectorConfig()
     assert default.mode == 'fast' and default.refine == 'weighted'
     config = DetectorConfig.from_mapping(
-        {'mode': 'paper', 'threshold_dn': 50, 'stride': 2, 'saturation_level_dn': -1})
+        {'mode': 'paper', 'threshold_dn': 50, 'stride': 2, 'saturation_level_dn': -1}
+    )
     assert config.mode == 'paper' and config.threshold_dn == 50.0
     assert isinstance(config.threshold_dn, float) and config.saturation_level_dn is None
     assert DetectorConfig.from_mapping({}) == default
@@ -447,8 +535,9 @@ def test_config_defaults_and_from_mapping() -> None:
         ({'paper_threshold_floor': 1}, r"'paper_threshold_floor': expected a bool, got 1"),
     ],
 )
-def test_config_validation_names_parameter_and_value(kwargs: dict[str, object],
-                                                     match: str) -> None:
+def test_config_validation_names_parameter_and_value(
+    kwargs: dict[str, object], match: str
+) -> None:
     with pytest.raises(ConfigError, match=match):
         DetectorConfig(**kwargs)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=match):

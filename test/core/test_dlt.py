@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.dlt import (
+from mocap_calib.core.errors import CalibrationError
+from mocap_calib.core.geometry.dlt import (
     camera_from_projection,
     decompose_projection,
     dlt_resection,
     estimate_distortion,
 )
-from mocap_calib.core.errors import CalibrationError
-from mocap_calib.core.simulate import make_rig
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import make_rig
 
 
 def test_dlt_recovers_noiseless_camera() -> None:

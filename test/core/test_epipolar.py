@@ -8,8 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.camera import Camera, Rig
-from mocap_calib.core.epipolar import (
+from mocap_calib.core.errors import ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Camera, Rig
+from mocap_calib.core.geometry.epipolar import (
     RigGeometry,
     assign_gated,
     epipolar_distance_px,
@@ -19,9 +20,8 @@ from mocap_calib.core.epipolar import (
     match_pair,
     pair_cost_px,
 )
-from mocap_calib.core.errors import ConfigError, ObservationError
-from mocap_calib.core.simulate import make_rig
-from mocap_calib.core.triangulate import triangulate, undistort_views
+from mocap_calib.core.geometry.triangulate import triangulate, undistort_views
+from mocap_calib.lab.simulate import make_rig
 
 
 @pytest.fixture(scope='module')
@@ -88,8 +88,9 @@ def test_epipolar_distance_is_a_point_line_distance(rig: Rig) -> None:
     np.testing.assert_allclose(r / np.linalg.norm(line[:, :2], axis=1), 3.0, rtol=1e-9)
     assert np.all(d > 0.5) and np.all(np.isfinite(d))
     # Symmetric in the two cameras.
-    np.testing.assert_allclose(epipolar_distance_px(F.T, u2, u1),
-                               epipolar_distance_px(F, u1, u2).T, atol=1e-9)
+    np.testing.assert_allclose(
+        epipolar_distance_px(F.T, u2, u1), epipolar_distance_px(F, u1, u2).T, atol=1e-9
+    )
 
 
 def test_image_terms() -> None:
@@ -129,8 +130,9 @@ def test_match_pair_noiseless_and_with_a_ghost(rig: Rig) -> None:
     # A blob far from every epipolar line stays unmatched instead of being forced.
     ghost = np.array([[5.0, 5.0]])
     line = np.column_stack([u1, np.ones(6)]) @ F.T
-    assert np.all(np.abs(line @ np.array([5.0, 5.0, 1.0])) / np.hypot(line[:, 0], line[:, 1])
-                  > 4.0)
+    assert np.all(
+        np.abs(line @ np.array([5.0, 5.0, 1.0])) / np.hypot(line[:, 0], line[:, 1]) > 4.0
+    )
     i1, i2 = match_pair(F, u1[:3], np.vstack([ghost, u2[:3]]), gate_px=2.0)
     assert i1.tolist() == [0, 1, 2] and i2.tolist() == [1, 2, 3]
     with pytest.raises(ObservationError, match='non-finite'):
@@ -144,8 +146,9 @@ def test_geometry_helpers_match_the_camera_model(rig: Rig) -> None:
     uv = np.stack([c.project(X) for c in rig.cameras], axis=1)  # (N, C, 2)
     cam = np.repeat(np.arange(len(rig))[None], 300, axis=0).ravel()
     xy = geo.undistort(cam, uv.reshape(-1, 2))
-    ref = np.stack([c.undistort_to_normalized(uv[:, i]) for i, c in enumerate(rig.cameras)],
-                   axis=1)
+    ref = np.stack(
+        [c.undistort_to_normalized(uv[:, i]) for i, c in enumerate(rig.cameras)], axis=1
+    )
     np.testing.assert_allclose(xy, ref.reshape(-1, 2), atol=1e-12)
     np.testing.assert_allclose(geo.to_pixels(cam, xy), uv.reshape(-1, 2), atol=1e-6)
     pc = geo.to_cameras(X)
@@ -170,7 +173,14 @@ def test_geometry_triangulation_matches_core(rig: Rig, seed: int, iterations: in
 
 
 def test_geometry_refuses_a_single_camera() -> None:
-    cam = Camera('c', 100, 100, np.diag([100.0, 100.0, 1.0]), np.zeros(5), np.eye(3),
-                 np.array([0.0, 0.0, 1000.0]))
+    cam = Camera(
+        'c',
+        100,
+        100,
+        np.diag([100.0, 100.0, 1.0]),
+        np.zeros(5),
+        np.eye(3),
+        np.array([0.0, 0.0, 1000.0]),
+    )
     with pytest.raises(ConfigError, match='matching needs >= 2 cameras, the rig has 1'):
         RigGeometry.from_rig(Rig((cam,)))

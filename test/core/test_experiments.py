@@ -8,28 +8,25 @@ import math
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.experiments import (
-    PAPER_TABLE1,
-    PAPER_TABLE3,
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.pipeline import validate_take
+from mocap_calib.core.samples import StaticSamples
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.validation import (
     REJECT_REASONS,
-    ExperimentConfig,
-    ExperimentResults,
-    align_rig_to_frame,
-    calibration_errors,
-    format_experiments,
     format_validation,
-    run_experiments,
-    sensitivity_combinations,
     summarize_validation,
     validate_observations,
 )
-from mocap_calib.core.matching import MatcherConfig
-from mocap_calib.core.pipeline import validate_take
-from mocap_calib.core.samples import StaticSamples
-from mocap_calib.core.simulate import SimConfig, SimSession, simulate_session, truth_wand_samples
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.experiment_config import ExperimentConfig
+from mocap_calib.lab.experiment_results import ExperimentResults, sensitivity_combinations
+from mocap_calib.lab.experiments import run_experiments
+from mocap_calib.lab.experiments_text import format_experiments
+from mocap_calib.lab.paper_tables import PAPER_TABLE1, PAPER_TABLE3
+from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session, truth_wand_samples
+from mocap_calib.lab.truth import align_rig_to_frame, calibration_errors
 
 SEED = 7  # named seed of this module's simulated session
 
@@ -54,8 +51,9 @@ def test_validation_matches_validate_take_and_explains_rejections(session: SimSe
     take = session.validation[0]
     assert take.wand_length_mm == 390.0
     v = validate_observations(session.rig, take.observations, 390.0, name=take.name)
-    ref = validate_take(session.rig, take.observations, 390.0, name=take.name,
-                        matcher=MatcherConfig())
+    ref = validate_take(
+        session.rig, take.observations, 390.0, name=take.name, matcher=MatcherConfig()
+    )
     assert v.result.stats == ref.stats
     assert (v.result.frames, v.result.rejected_frames) == (ref.frames, ref.rejected_frames)
     assert sum(v.rejected.values()) == v.result.rejected_frames
@@ -66,8 +64,9 @@ def test_validation_matches_validate_take_and_explains_rejections(session: SimSe
     assert all(0.05 < r < 0.5 for r in v.reprojection_rms_px)
     assert all(n > 50 for n in v.reprojection_count)
     # frames without any blob count as rejected when the take's length is known
-    more = validate_observations(session.rig, take.observations, 390.0, name=take.name,
-                                 frame_count=v.result.frames + 5)
+    more = validate_observations(
+        session.rig, take.observations, 390.0, name=take.name, frame_count=v.result.frames + 5
+    )
     assert more.result.frames == v.result.frames + 5
     assert more.rejected.get('no_blobs', 0) == 5 + v.rejected.get('no_blobs', 0)
     assert more.result.stats == v.result.stats
@@ -76,8 +75,9 @@ def test_validation_matches_validate_take_and_explains_rejections(session: SimSe
 def test_validation_negative_control_wrong_focal_length(session: SimSession) -> None:
     take = session.validation[1]
     good = validate_observations(session.rig, take.observations, 500.0, name=take.name)
-    bad = validate_observations(_perturbed(session.rig, 1.03), take.observations, 500.0,
-                                name=take.name)
+    bad = validate_observations(
+        _perturbed(session.rig, 1.03), take.observations, 500.0, name=take.name
+    )
     assert bad.result.stats.mean > 5 * good.result.stats.mean
     assert max(bad.reprojection_rms_px) > 2 * max(good.reprojection_rms_px)
 
@@ -91,16 +91,18 @@ def test_validation_errors(session: SimSession) -> None:
     with pytest.raises(ConfigError, match='wand length must be > 0'):
         validate_observations(session.rig, obs, -1.0, name='val390')
     with pytest.raises(ConfigError, match='expect 2 markers'):
-        validate_observations(session.rig, obs, 390.0, name='val390',
-                              matcher=MatcherConfig(expected_markers=3))
+        validate_observations(
+            session.rig, obs, 390.0, name='val390', matcher=MatcherConfig(expected_markers=3)
+        )
     with pytest.raises(ConfigError, match='no take'):
         summarize_validation([])
 
 
 def test_summary_pools_takes(session: SimSession) -> None:
     takes = [
-        validate_observations(session.rig, t.observations, float(t.wand_length_mm or 0),
-                              name=t.name)
+        validate_observations(
+            session.rig, t.observations, float(t.wand_length_mm or 0), name=t.name
+        )
         for t in session.validation
     ]
     s = summarize_validation(takes)
@@ -122,8 +124,9 @@ def test_summary_pools_takes(session: SimSession) -> None:
 def _true_static_samples(rig: Rig) -> StaticSamples:
     uv = np.stack([cam.project(THREE_AXIS_FRAME.markers_w_mm) for cam in rig.cameras])
     c, m = uv.shape[:2]
-    return StaticSamples(rig.names, uv, np.ones((c, m), bool), np.zeros((c, m)),
-                         np.ones(c, dtype=np.int64))
+    return StaticSamples(
+        rig.names, uv, np.ones((c, m), bool), np.zeros((c, m)), np.ones(c, dtype=np.int64)
+    )
 
 
 def test_align_rig_to_frame_undoes_a_gauge_change(session: SimSession) -> None:
@@ -131,14 +134,17 @@ def test_align_rig_to_frame_undoes_a_gauge_change(session: SimSession) -> None:
     samples = _true_static_samples(rig)
     # move the world by X' = s R X + T: cameras R' = R_c R^T, t' = s t_c - R' T
     ang = 0.3
-    R = np.array([[np.cos(ang), -np.sin(ang), 0.0], [np.sin(ang), np.cos(ang), 0.0],
-                  [0.0, 0.0, 1.0]])
+    R = np.array(
+        [[np.cos(ang), -np.sin(ang), 0.0], [np.sin(ang), np.cos(ang), 0.0], [0.0, 0.0, 1.0]]
+    )
     T = np.array([120.0, -40.0, 30.0])
     s = 1.07
-    moved = Rig(tuple(
-        cam.replace(R_cw=cam.R_cw @ R.T, t_cw_mm=s * cam.t_cw_mm - (cam.R_cw @ R.T) @ T)
-        for cam in rig.cameras
-    ))
+    moved = Rig(
+        tuple(
+            cam.replace(R_cw=cam.R_cw @ R.T, t_cw_mm=s * cam.t_cw_mm - (cam.R_cw @ R.T) @ T)
+            for cam in rig.cameras
+        )
+    )
     assert np.linalg.norm(moved.cameras[0].center_w_mm - rig.cameras[0].center_w_mm) > 50
     back = align_rig_to_frame(moved, samples, THREE_AXIS_FRAME, with_scale=True)
     for a, b in zip(back.cameras, rig.cameras, strict=True):
@@ -184,15 +190,15 @@ def test_experiment_config_is_validated(changes: dict[str, object], match: str) 
 
 @pytest.fixture(scope='module')
 def quick() -> ExperimentResults:
-    cfg = dataclasses.replace(ExperimentConfig.quick_config(seed=SEED), wand_frames=40,
-                              validation_frames=40)
+    cfg = dataclasses.replace(
+        ExperimentConfig.quick_config(seed=SEED), wand_frames=40, validation_frames=40
+    )
     return run_experiments(cfg)
 
 
 def test_quick_experiments_have_every_table(quick: ExperimentResults) -> None:
     assert [r.method for r in quick.table1] == ['initial', 'sba', 'lm', 'airls']
-    assert all(set(PAPER_TABLE1[r.method]) == {'static', 'dynamic', 'total'}
-               for r in quick.table1)
+    assert all(set(PAPER_TABLE1[r.method]) == {'static', 'dynamic', 'total'} for r in quick.table1)
     # refinement brings the calibration wand down from the DLT rig's
     init, airls = quick.table1[0].errors, quick.table1[-1].errors
     assert airls.dynamic.mean < init.dynamic.mean
@@ -224,8 +230,16 @@ def test_quick_experiments_have_every_table(quick: ExperimentResults) -> None:
 
 def test_quick_experiments_text_and_json(quick: ExperimentResults) -> None:
     text = format_experiments(quick)
-    for heading in ('## Table 1', '### Table S2', '## Table 2', '## Table 3', '### 390 mm',
-                    '### 500 mm', '## Figure 4', 'QUICK'):
+    for heading in (
+        '## Table 1',
+        '### Table S2',
+        '## Table 2',
+        '## Table 3',
+        '### 390 mm',
+        '### 500 mm',
+        '## Figure 4',
+        'QUICK',
+    ):
         assert heading in text
     assert text.count('| paper') >= 8 + 8
     assert 'F = 31.98, p = 0.00' in text and '(1) > (2) > (3) > (4)' in text

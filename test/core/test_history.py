@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Rig, rotation_from_rvec
 from mocap_calib.core.errors import ConfigError, InputError
+from mocap_calib.core.geometry.camera import Rig, rotation_from_rvec
 from mocap_calib.core.history import compare_rigs, rigid_fit, rotation_angle_deg
-from mocap_calib.core.simulate import make_rig
 from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.export import archive_calibration, list_history
 from mocap_calib.io.yamlfiles import write_calibration
+from mocap_calib.lab.simulate import make_rig
 
 
 @pytest.fixture(scope='module')
@@ -115,8 +115,15 @@ def test_rigid_fit_recovers_a_transform_and_angle() -> None:
 
 
 def _publish(out: Path, rig: Rig, method: str, now_s: float) -> Path:
-    write_calibration(out, rig, extra={'method': method, 'gates': 'all 14 quality gates passed',
-                                       'errors': {'wand_length_mm': {'mean': 0.25}}})
+    write_calibration(
+        out,
+        rig,
+        extra={
+            'method': method,
+            'gates': 'all 14 quality gates passed',
+            'errors': {'wand_length_mm': {'mean': 0.25}},
+        },
+    )
     atomic_write_text(out / 'errors.json', '{}\n')
     atomic_write_text(out / 'coverage.png', 'not really a png')
     return archive_calibration(out, now_s=now_s)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Camera, rotation_from_rvec
 from mocap_calib.core.errors import ConfigError, LabelingError
-from mocap_calib.core.labelling import LabelingConfig, batched_dlt_rms, label_static_blobs
-from mocap_calib.core.simulate import make_rig
+from mocap_calib.core.geometry.camera import Camera, rotation_from_rvec
+from mocap_calib.core.static.labelling import LabelingConfig, batched_dlt_rms, label_static_blobs
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
+from mocap_calib.lab.simulate import make_rig
 
 FRAME = THREE_AXIS_FRAME
 

@@ -14,21 +14,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.camera import Array, Rig
-from mocap_calib.core.dlt import camera_from_projection, dlt_resection
 from mocap_calib.core.errors import ConfigError, ObservationError
-from mocap_calib.core.matching import (
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
+from mocap_calib.core.matching.config import (
     BLOB_GHOST,
     BLOB_MERGED,
     BLOB_UNMATCHED,
     BLOB_USED,
-    Matcher,
     MatcherConfig,
-    MatchResult,
-    match_take,
 )
+from mocap_calib.core.matching.results import MatchResult
+from mocap_calib.core.matching.streaming import Matcher, match_take
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
     MERGED,
     SimConfig,
     SimSession,
@@ -37,7 +37,6 @@ from mocap_calib.core.simulate import (
     simulate_session,
     truth_wand_samples,
 )
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
 
 WAND = PAPER_WAND_LENGTH_MM
 CONFIG = MatcherConfig(wand_length_mm=WAND)
@@ -55,27 +54,40 @@ def dlt_rig(session: SimSession) -> Rig:
             uv[m] = obs.uv_px[sel].mean(axis=0)
         P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
         cams.append(
-            camera_from_projection(P, name=cam.name, width_px=cam.width_px,
-                                   height_px=cam.height_px)
+            camera_from_projection(
+                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
+            )
         )
     return Rig(tuple(cams))
 
 
-def session(preset: str = 'paper4', *, seed: int = 11, frames: int = 400,
-            **kw: float) -> SimSession:
-    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0,
-                    validation_lengths_mm=(), **kw)  # type: ignore[arg-type]
+def session(
+    preset: str = 'paper4', *, seed: int = 11, frames: int = 400, **kw: float
+) -> SimSession:
+    cfg = SimConfig(
+        preset=preset, wand_frames=frames, validation_frames=0, validation_lengths_mm=(), **kw
+    )  # type: ignore[arg-type]
     return simulate_session(cfg, np.random.default_rng(seed))
 
 
-def with_rows(take: SimTake, keep: np.ndarray, extra_uv: Array | None = None,
-              extra_frame: int = 0, extra_cam: int = 0) -> tuple[Observations, np.ndarray]:
+def with_rows(
+    take: SimTake,
+    keep: np.ndarray,
+    extra_uv: Array | None = None,
+    extra_frame: int = 0,
+    extra_cam: int = 0,
+) -> tuple[Observations, np.ndarray]:
     """The take's observations restricted to ``keep`` plus optionally one extra blob."""
     obs = take.observations.take(keep)
     truth = take.truth_marker[keep]
     if extra_uv is not None:
-        extra = Observations(obs.camera_names, np.array([extra_frame]), np.array([extra_cam]),
-                             extra_uv.reshape(1, 2), np.array([-1]))
+        extra = Observations(
+            obs.camera_names,
+            np.array([extra_frame]),
+            np.array([extra_cam]),
+            extra_uv.reshape(1, 2),
+            np.array([-1]),
+        )
         obs = Observations.concatenate([obs, extra])
         truth = np.append(truth, -1)
     return obs, truth
@@ -308,8 +320,9 @@ def test_track_through_occlusion(sess4: SimSession, rig4: Rig, gap: int) -> None
         assert np.all(res.point_filled[inside, s1])
         assert not np.any(res.point_measured[inside, s1])
         assert np.all(res.filled[inside, s1].sum(axis=1) >= 2)  # filled views, flagged
-        err = np.linalg.norm(res.points_w_mm[inside, s1] - take.points_w_mm[f0:f0 + gap, 1],
-                             axis=1)
+        err = np.linalg.norm(
+            res.points_w_mm[inside, s1] - take.points_w_mm[f0 : f0 + gap, 1], axis=1
+        )
         assert err.max() < 100.0
     else:
         assert before != after  # the track ended after max_gap_frames; a new one began
@@ -324,8 +337,9 @@ def test_single_camera_fallback_keeps_identity(sess4: SimSession, rig4: Rig) -> 
     take = sess4.wand
     obs = take.observations
     f0, n = 250, 8
-    hidden = ((obs.frame >= f0) & (obs.frame < f0 + n) & (take.truth_marker == 1)
-              & (obs.cam_idx != 2))
+    hidden = (
+        (obs.frame >= f0) & (obs.frame < f0 + n) & (take.truth_marker == 1) & (obs.cam_idx != 2)
+    )
     new, truth = with_rows(take, ~hidden)
     res = match_take(rig4, new, CONFIG)
     s1 = slot_of_marker(res, truth, 1)
@@ -346,7 +360,8 @@ def test_merged_blob_is_dropped_and_counted(sess4: SimSession, rig4: Rig) -> Non
     n = 60
     t = np.arange(n) / 120.0
     centre = np.array([250.0, 300.0, 500.0]) + np.stack(
-        [200 * np.sin(2 * t), 150 * np.cos(3 * t), 100 * np.sin(t)], axis=1)
+        [200 * np.sin(2 * t), 150 * np.cos(3 * t), 100 * np.sin(t)], axis=1
+    )
     towards = cam0.center_w_mm - centre
     towards /= np.linalg.norm(towards, axis=1, keepdims=True)
     side = np.cross(towards, [0.0, 0.0, 1.0])
@@ -354,8 +369,16 @@ def test_merged_blob_is_dropped_and_counted(sess4: SimSession, rig4: Rig) -> Non
     angle = np.where((t > 0.15) & (t < 0.3), 0.01, 0.6)[:, None]  # along the ray mid-take
     d = np.cos(angle) * towards + np.sin(angle) * side
     pts = np.stack([centre - 0.5 * WAND * d, centre + 0.5 * WAND * d], axis=1)
-    take = observe(rig, pts, np.random.default_rng(3), name='wand', noise_px=0.15,
-                   dropout=0.0, ghost_rate=0.0, wand_length_mm=WAND)
+    take = observe(
+        rig,
+        pts,
+        np.random.default_rng(3),
+        name='wand',
+        noise_px=0.15,
+        dropout=0.0,
+        ghost_rate=0.0,
+        wand_length_mm=WAND,
+    )
     truth = take.truth_marker
     assert np.any(truth == MERGED)
     res = match_take(rig4, take.observations, CONFIG)
@@ -375,8 +398,7 @@ def test_three_markers_generic() -> None:
     rng = np.random.default_rng(4)
     third = s.wand.points_w_mm.mean(axis=1) + np.array([0.0, 0.0, 180.0])
     pts = np.concatenate([s.wand.points_w_mm, third[:, None]], axis=1)
-    take = observe(s.rig, pts, rng, name='three', noise_px=0.15, dropout=0.03,
-                   ghost_rate=0.01)
+    take = observe(s.rig, pts, rng, name='three', noise_px=0.15, dropout=0.03, ghost_rate=0.01)
     res = match_take(dlt_rig(s), take.observations, MatcherConfig(expected_markers=3))
     assert res.wand is None
     assert res.track_id.shape[1] == 3
@@ -389,8 +411,9 @@ def test_two_camera_rig_uses_pairwise_hungarian() -> None:
     rig2 = Rig(s.rig.cameras[:2])
     obs = s.wand.observations
     keep = obs.cam_idx < 2
-    new = Observations(rig2.names, obs.frame[keep], obs.cam_idx[keep], obs.uv_px[keep],
-                       obs.label[keep])
+    new = Observations(
+        rig2.names, obs.frame[keep], obs.cam_idx[keep], obs.uv_px[keep], obs.label[keep]
+    )
     for cfg in (CONFIG, replace(CONFIG, image_term='centered', image_weight=0.2)):
         res = match_take(rig2, new, cfg)
         assert accuracy(res, s.wand.truth_marker[keep]) >= 0.99
@@ -423,8 +446,9 @@ def test_blob_and_camera_order_do_not_matter(
     obs_perm = rng.permutation(len(rig4))
     names = tuple(obs.camera_names[i] for i in obs_perm)
     inv = np.argsort(obs_perm)
-    shuffled = Observations(names, obs.frame[rows], inv[obs.cam_idx[rows]], obs.uv_px[rows],
-                            obs.label[rows])
+    shuffled = Observations(
+        names, obs.frame[rows], inv[obs.cam_idx[rows]], obs.uv_px[rows], obs.label[rows]
+    )
     res = match_take(rig_p, shuffled, CONFIG)
     np.testing.assert_array_equal(res.row_track_id, base.row_track_id[rows])
     np.testing.assert_array_equal(res.row_reason, base.row_reason[rows])
@@ -441,13 +465,19 @@ def test_blob_and_camera_order_do_not_matter(
 
 def test_nan_centroid_is_refused() -> None:
     with pytest.raises(ObservationError, match='non-finite centroid'):
-        Observations(('cam0',), np.array([0]), np.array([0]), np.array([[np.nan, 1.0]]),
-                     np.array([-1]))
+        Observations(
+            ('cam0',), np.array([0]), np.array([0]), np.array([[np.nan, 1.0]]), np.array([-1])
+        )
 
 
 def test_camera_not_in_rig(rig4: Rig) -> None:
-    obs = Observations(('cam0', 'camX'), np.array([0, 0]), np.array([0, 1]),
-                       np.array([[10.0, 10.0], [20.0, 20.0]]), np.array([-1, -1]))
+    obs = Observations(
+        ('cam0', 'camX'),
+        np.array([0, 0]),
+        np.array([0, 1]),
+        np.array([[10.0, 10.0], [20.0, 20.0]]),
+        np.array([-1, -1]),
+    )
     with pytest.raises(ObservationError, match="camera 'camX': not a camera of the rig"):
         match_take(rig4, obs, CONFIG)
     with pytest.raises(ObservationError, match="camera 'camX'"):
@@ -509,8 +539,13 @@ def test_too_many_blobs_per_camera_are_counted(sess4: SimSession, rig4: Rig) -> 
     f = 20
     keep = obs.frame <= f
     rng = np.random.default_rng(0)
-    extra = Observations(obs.camera_names, np.full(30, f), np.zeros(30, dtype=np.int64),
-                         rng.uniform(0, 1000, (30, 2)), np.full(30, -1))
+    extra = Observations(
+        obs.camera_names,
+        np.full(30, f),
+        np.zeros(30, dtype=np.int64),
+        rng.uniform(0, 1000, (30, 2)),
+        np.full(30, -1),
+    )
     new = Observations.concatenate([obs.take(keep), extra])
     cfg = replace(CONFIG, max_blobs_per_camera=8)
     res = match_take(rig4, new, cfg)

@@ -8,21 +8,18 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from mocap_calib.core.airls import AIRLSConfig, airls_weights, balancing_factor
-from mocap_calib.core.camera import Rig
-from mocap_calib.core.cost import (
-    CostTerms,
-    build_problem,
-    camera_params_from_rig,
-    jacobian,
-    jacobian_matrix,
-    residuals,
-)
 from mocap_calib.core.errors import CalibrationError, ConfigError
-from mocap_calib.core.lm import SchurSystem
-from mocap_calib.core.optimize import METHODS, RefineConfig, noise_weights, refine
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.triangulate import triangulate
+from mocap_calib.core.refine.airls import AIRLSConfig, airls_weights, balancing_factor
+from mocap_calib.core.refine.cost import jacobian, jacobian_matrix, residuals
+from mocap_calib.core.refine.lm import SchurSystem
+from mocap_calib.core.refine.optimize import METHODS, RefineConfig, noise_weights, refine
+from mocap_calib.core.refine.parameters import CostTerms, camera_params_from_rig
+from mocap_calib.core.refine.problem import build_problem
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
     SimConfig,
     SimSession,
     dlt_rig,
@@ -30,8 +27,6 @@ from mocap_calib.core.simulate import (
     truth_static_samples,
     truth_wand_samples,
 )
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
-from mocap_calib.core.triangulate import triangulate
 
 FRAME = THREE_AXIS_FRAME
 L_MM = 250.03
@@ -44,8 +39,9 @@ def _validation_mm(rig: Rig, session: SimSession) -> float:
     for take in session.validation:
         w = truth_wand_samples(take)
         w = w.take(w.valid)
-        X, _ = triangulate(rig.cameras, w.uv_px.reshape(-1, len(rig), 2),
-                           w.mask.reshape(-1, len(rig)))
+        X, _ = triangulate(
+            rig.cameras, w.uv_px.reshape(-1, len(rig), 2), w.mask.reshape(-1, len(rig))
+        )
         X = X.reshape(-1, 2, 3)
         errs.append(np.abs(np.linalg.norm(X[:, 1] - X[:, 0], axis=1) - take.wand_length_mm))
     return float(np.mean(np.concatenate(errs)))
@@ -103,12 +99,21 @@ def test_lm_reaches_the_scipy_trf_optimum(
     """Same problem, same cost: the Schur LM and scipy's trf with the sparse Jacobian."""
     session, ss, ws, rig0 = data
     sub = ws.take(np.arange(20))
-    res = refine(rig0, ss, sub, FRAME, L_MM, method='lm',
-                 config=RefineConfig(condition_start=False))  # the same start as below
+    res = refine(
+        rig0, ss, sub, FRAME, L_MM, method='lm', config=RefineConfig(condition_start=False)
+    )  # the same start as below
     problem, x0 = build_problem(rig0, ss, sub, FRAME, L_MM)
     ref = scipy.optimize.least_squares(
-        lambda x: residuals(x, problem), x0, jac=lambda x: jacobian_matrix(x, problem),
-        method='trf', x_scale='jac', ftol=1e-9, xtol=1e-12, gtol=1e-12, max_nfev=100)
+        lambda x: residuals(x, problem),
+        x0,
+        jac=lambda x: jacobian_matrix(x, problem),
+        method='trf',
+        x_scale='jac',
+        ftol=1e-9,
+        xtol=1e-12,
+        gtol=1e-12,
+        max_nfev=100,
+    )
     assert res.cost <= ref.cost * (1 + 1e-4)
     assert res.cost == pytest.approx(ref.cost, rel=1e-2)
 
@@ -120,10 +125,16 @@ def test_airls_balances_static_and_dynamic(
     res = refine(rig0, ss, ws, FRAME, L_MM, method='airls')
     assert res.status == 'converged', res.message
     last = res.history[-1]
-    _log.info('AIRLS after %d iterations: static mean %.4f, dynamic mean %.4f, b = %.3f; '
-              'static %.4f mm, wand length %.4f mm', res.iterations, last.static_mean,
-              last.dynamic_mean, last.balancing_factor, res.after.static_mm.mean,
-              res.after.wand_length_mm.mean)
+    _log.info(
+        'AIRLS after %d iterations: static mean %.4f, dynamic mean %.4f, b = %.3f; '
+        'static %.4f mm, wand length %.4f mm',
+        res.iterations,
+        last.static_mean,
+        last.dynamic_mean,
+        last.balancing_factor,
+        res.after.static_mm.mean,
+        res.after.wand_length_mm.mean,
+    )
     # after the first weighted solve, one warm-started LM step per reweighting (the
     # default inner_max_iterations of the camera model)
     assert all(h.lm_iterations <= 1 for h in res.history[1:])
@@ -150,8 +161,14 @@ def test_plain_lm_overfits_the_dynamic_term_airls_does_not(
     lm = refine(rig0, ss, bad, FRAME, L_MM, method='lm')
     ai = refine(rig0, ss, bad, FRAME, L_MM, method='airls')
     v_clean, v_lm, v_ai = (_validation_mm(r.rig, session) for r in (clean, lm, ai))
-    _log.info('validation: clean %.4f, LM %.4f, AIRLS %.4f mm; static LM %.4f, AIRLS %.4f mm',
-              v_clean, v_lm, v_ai, lm.after.static_mm.mean, ai.after.static_mm.mean)
+    _log.info(
+        'validation: clean %.4f, LM %.4f, AIRLS %.4f mm; static LM %.4f, AIRLS %.4f mm',
+        v_clean,
+        v_lm,
+        v_ai,
+        lm.after.static_mm.mean,
+        ai.after.static_mm.mean,
+    )
     assert v_ai < 0.75 * v_lm
     assert v_ai < 1.25 * v_clean
     assert ai.after.static_mm.mean < lm.after.static_mm.mean
@@ -159,7 +176,8 @@ def test_plain_lm_overfits_the_dynamic_term_airls_does_not(
 
 @pytest.mark.parametrize('method', ['sba', 'reproj-wand', '3d-wand', 'airls-projection'])
 def test_baselines_run_and_improve_on_dlt(
-    data: tuple[SimSession, StaticSamples, WandSamples, Rig], method: str,
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+    method: str,
 ) -> None:
     session, ss, ws, rig0 = data
     sub = ws.take(np.arange(150))
@@ -208,8 +226,14 @@ def test_noise_weights_scale_each_term_by_its_noise_and_drop_far_errors(
     """The maximum-likelihood step's weights, by hand on the wand-length term: the errors
     are |r| (one component each), one far error gets weight 0, the rest 1 / RMS(rest)."""
     session, ss, ws, rig0 = data
-    problem, x0 = build_problem(rig0, ss, ws.take(np.arange(40)), FRAME, L_MM,
-                                terms=CostTerms.WAND_LENGTH | CostTerms.THREE_D)
+    problem, x0 = build_problem(
+        rig0,
+        ss,
+        ws.take(np.arange(40)),
+        FRAME,
+        L_MM,
+        terms=CostTerms.WAND_LENGTH | CostTerms.THREE_D,
+    )
     r = residuals(x0, problem)
     n3 = 3 * int(np.count_nonzero(problem.marker_used))
     wand = np.random.default_rng(3).normal(0.0, 0.4, problem.n_frames)
@@ -223,7 +247,7 @@ def test_noise_weights_scale_each_term_by_its_noise_and_drop_far_errors(
     assert sw[n3 + 7] == 0.0
     # the 3D term: its error norms over 3 components, none far out here
     e3 = np.linalg.norm(r[:n3].reshape(-1, 3), axis=1)
-    np.testing.assert_allclose(sw[:n3], 1.0 / np.sqrt(np.mean(e3 ** 2) / 3), rtol=1e-12)
+    np.testing.assert_allclose(sw[:n3], 1.0 / np.sqrt(np.mean(e3**2) / 3), rtol=1e-12)
     assert 'wand_length' in summary and '(1 out)' in summary and 'three_d' in summary
 
 
@@ -262,8 +286,13 @@ def test_error_paths(data: tuple[SimSession, StaticSamples, WandSamples, Rig]) -
     smask = np.array(ss.mask)
     smask[1] = False
     with pytest.raises(CalibrationError, match="camera 'cam1' has no observations"):
-        refine(rig0, StaticSamples(ss.camera_names, ss.uv_px, smask, ss.spread_px, ss.n_frames),
-               WandSamples(ws.camera_names, ws.frame, ws.uv_px, mask), FRAME, L_MM)
+        refine(
+            rig0,
+            StaticSamples(ss.camera_names, ss.uv_px, smask, ss.spread_px, ss.n_frames),
+            WandSamples(ws.camera_names, ws.frame, ws.uv_px, mask),
+            FRAME,
+            L_MM,
+        )
     with pytest.raises(ConfigError, match="unknown method 'levenberg'"):
         refine(rig0, ss, ws, FRAME, L_MM, method='levenberg')
     with pytest.raises(ConfigError, match=r"refine: unknown keys \['ridg'\]"):
@@ -289,16 +318,18 @@ def test_error_paths(data: tuple[SimSession, StaticSamples, WandSamples, Rig]) -
 
 
 def test_config_from_mapping_round_trip() -> None:
-    cfg = RefineConfig.from_mapping({
-        'terms': ['three_d', 'wand_length', 'wand_reprojection'],
-        'camera_model': {'fixed': ['skew', 'k3', 'p1', 'p2']},
-        'bounds': {'rotation_rad': 0.2},
-        'ridge': 0.5,
-        'airls': {'tol': 1e-5, 'inner_max_iterations': 2, 'lm': {'max_iterations': 20}},
-        'min_wand_frames': 50,
-        'polish': False,
-        'outlier_factor': 4,
-    })
+    cfg = RefineConfig.from_mapping(
+        {
+            'terms': ['three_d', 'wand_length', 'wand_reprojection'],
+            'camera_model': {'fixed': ['skew', 'k3', 'p1', 'p2']},
+            'bounds': {'rotation_rad': 0.2},
+            'ridge': 0.5,
+            'airls': {'tol': 1e-5, 'inner_max_iterations': 2, 'lm': {'max_iterations': 20}},
+            'min_wand_frames': 50,
+            'polish': False,
+            'outlier_factor': 4,
+        }
+    )
     assert cfg.polish is False and cfg.outlier_factor == 4.0
     assert cfg.terms == CostTerms.THREE_D_WAND
     assert cfg.camera_model.free_index.size == 12

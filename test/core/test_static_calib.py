@@ -7,9 +7,9 @@ import pytest
 
 from mocap_calib.core.errors import CalibrationError, ConfigError, LabelingError, ObservationError
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.simulate import GHOST, SimConfig, simulate_session
-from mocap_calib.core.static_calib import calibrate_static
+from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
+from mocap_calib.lab.simulate import GHOST, SimConfig, simulate_session
 
 
 def _session(**kw: object):  # type: ignore[no-untyped-def]

@@ -9,7 +9,7 @@ import pytest
 import scipy.stats
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.stats import mean_sd, one_way_anova, posthoc_order, tukey_hsd
+from mocap_calib.lab.stats import mean_sd, one_way_anova, posthoc_order, tukey_hsd
 
 # Three groups of three, by hand: means 2, 5, 8, grand mean 5;
 # SS_between = 3 * (9 + 0 + 9) = 54 (df 2, MS 27), SS_within = 3 * 2 = 6 (df 6, MS 1);

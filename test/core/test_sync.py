@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError, ObservationError
-from mocap_calib.core.sync import (
+from mocap_calib.core.matching.sync import (
     StreamSynchronizer,
     SyncConfig,
     SyncGroup,
@@ -64,7 +64,9 @@ def test_newer_complete_group_supersedes_older_ones() -> None:
     for c in range(3):
         out += s.push(CAMS[c], stamp(1, c), 1, 'b', now_ns=1)
     assert [(g.frame_index, g.complete, g.reason) for g in out] == [
-        (0, False, 'superseded'), (1, True, 'complete')]
+        (0, False, 'superseded'),
+        (1, True, 'complete'),
+    ]
     assert out[0].missing(CAMS) == ('cam1', 'cam2')
     assert s.counters.incomplete == 1
 
@@ -127,8 +129,8 @@ def test_config() -> None:
 
 def test_observations_from_group() -> None:
     group: SyncGroup[np.ndarray] = SyncGroup(
-        0, 9, (np.array([[1.0, 2.0]]), None, np.array([[3.0, 4.0], [5.0, 6.0]])), False,
-        'timeout')
+        0, 9, (np.array([[1.0, 2.0]]), None, np.array([[3.0, 4.0], [5.0, 6.0]])), False, 'timeout'
+    )
     obs = observations_from_group(group, CAMS, frame=9)
     assert obs.camera_names == CAMS
     assert obs.cam_idx.tolist() == [0, 2, 2] and obs.frame.tolist() == [9, 9, 9]
@@ -136,6 +138,7 @@ def test_observations_from_group() -> None:
     with pytest.raises(ObservationError, match=r"camera 'cam0': blobs must be \(n, 2\)"):
         observations_from_group(bad, CAMS, frame=9)
     nan: SyncGroup[np.ndarray] = SyncGroup(
-        0, 9, (np.array([[np.nan, 0.0]]), None, None), False, 'timeout')
+        0, 9, (np.array([[np.nan, 0.0]]), None, None), False, 'timeout'
+    )
     with pytest.raises(ObservationError, match='non-finite'):
         observations_from_group(nan, CAMS, frame=9)

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.epipolar import RigGeometry
 from mocap_calib.core.errors import ConfigError, ObservationError
-from mocap_calib.core.simulate import make_rig
-from mocap_calib.core.tracking import Tracker, TrackStep, constant_velocity_predict
+from mocap_calib.core.geometry.epipolar import RigGeometry
+from mocap_calib.core.matching.tracking import Tracker, TrackStep, constant_velocity_predict
+from mocap_calib.lab.simulate import make_rig
 
 WAND = 250.0
 
@@ -21,9 +21,16 @@ def geo() -> RigGeometry:
 
 def tracker(geo: RigGeometry, **kw: object) -> Tracker:
     args: dict[str, object] = dict(
-        n_slots=2, gate_mm=100.0, gate_growth_mm=10.0, max_gap_frames=10, min_views_birth=3,
-        birth_separation_mm=100.0, wand_length_mm=WAND, wand_length_tol_mm=50.0,
-        fallback_gate_px=20.0, reprojection_gate_px=20.0,
+        n_slots=2,
+        gate_mm=100.0,
+        gate_growth_mm=10.0,
+        max_gap_frames=10,
+        min_views_birth=3,
+        birth_separation_mm=100.0,
+        wand_length_mm=WAND,
+        wand_length_tol_mm=50.0,
+        fallback_gate_px=20.0,
+        reprojection_gate_px=20.0,
     )
     args.update(kw)
     return Tracker(geo, **args)  # type: ignore[arg-type]
@@ -37,22 +44,32 @@ def wand(t: float) -> np.ndarray:
     return np.stack([c - 0.5 * WAND * d, c + 0.5 * WAND * d])
 
 
-def step(tr: Tracker, frame: int, pts: np.ndarray, views: int = 4,
-         order: list[int] | None = None) -> TrackStep:
+def step(
+    tr: Tracker, frame: int, pts: np.ndarray, views: int = 4, order: list[int] | None = None
+) -> TrackStep:
     k = pts.shape[0]
     order = list(range(k)) if order is None else order
     pts = pts[order]
     rows = np.full((k, 4), -1, dtype=np.int64)
     rows[:, :views] = np.arange(k * views).reshape(k, views)
-    return tr.step(frame, pts, np.ones(k, dtype=bool), rows, np.ones(k), np.zeros(0, np.int64),
-                   np.zeros((0, 2)), np.zeros(0, dtype=bool))
+    return tr.step(
+        frame,
+        pts,
+        np.ones(k, dtype=bool),
+        rows,
+        np.ones(k),
+        np.zeros(0, np.int64),
+        np.zeros((0, 2)),
+        np.zeros(0, dtype=bool),
+    )
 
 
 def test_constant_velocity_prediction() -> None:
     X = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
     v = np.array([[1.0, 2.0, 3.0], [0.0, 0.0, -1.0]])
-    np.testing.assert_allclose(constant_velocity_predict(X, v, np.array([2, 5])),
-                               [[2.0, 4.0, 6.0], [10.0, 0.0, -5.0]])
+    np.testing.assert_allclose(
+        constant_velocity_predict(X, v, np.array([2, 5])), [[2.0, 4.0, 6.0], [10.0, 0.0, -5.0]]
+    )
 
 
 def test_identities_kept_whatever_the_candidate_order(geo: RigGeometry) -> None:
@@ -60,8 +77,10 @@ def test_identities_kept_whatever_the_candidate_order(geo: RigGeometry) -> None:
     first = step(tr, 0, wand(0))
     ids = first.track_id.copy()
     assert sorted(ids.tolist()) == [0, 1] and first.born.all()
-    slot_of = {i: int(np.flatnonzero(np.all(first.points_w_mm == wand(0)[i], axis=1))[0])
-               for i in range(2)}
+    slot_of = {
+        i: int(np.flatnonzero(np.all(first.points_w_mm == wand(0)[i], axis=1))[0])
+        for i in range(2)
+    }
     rng = np.random.default_rng(1)
     for f in range(1, 60):
         out = step(tr, f, wand(f), order=rng.permutation(2).tolist())
@@ -133,16 +152,36 @@ def test_two_dimensional_fallback(geo: RigGeometry) -> None:
     blob_cam = np.array([2, 3], dtype=np.int64)
     blob_xy = np.stack([xy[2], xy[3] + 0.2])  # the second is 0.2 normalised off: >> gate
     rows = np.full((1, 4), -1, dtype=np.int64)
-    out = tr.step(10, X[:1], np.ones(1, dtype=bool), rows, np.ones(1), blob_cam, blob_xy,
-                  np.ones(2, dtype=bool))
+    out = tr.step(
+        10,
+        X[:1],
+        np.ones(1, dtype=bool),
+        rows,
+        np.ones(1),
+        blob_cam,
+        blob_xy,
+        np.ones(2, dtype=bool),
+    )
     lost = int(np.flatnonzero(out.rows.max(axis=1) == 0)[0])
     assert out.rows[lost].tolist() == [-1, -1, 0, -1]
     assert out.point_filled[lost]
     # Two consistent views triangulate: the marker is measured again.
     blob_xy = np.stack([xy[2], xy[3]])
-    out = tr.step(11, wand(11)[:1], np.ones(1, dtype=bool), rows, np.ones(1), blob_cam,
-                  np.stack([geo.to_cameras(wand(11)[1])[c, :2] / geo.to_cameras(wand(11)[1])[c, 2]
-                            for c in (2, 3)]), np.ones(2, dtype=bool))
+    out = tr.step(
+        11,
+        wand(11)[:1],
+        np.ones(1, dtype=bool),
+        rows,
+        np.ones(1),
+        blob_cam,
+        np.stack(
+            [
+                geo.to_cameras(wand(11)[1])[c, :2] / geo.to_cameras(wand(11)[1])[c, 2]
+                for c in (2, 3)
+            ]
+        ),
+        np.ones(2, dtype=bool),
+    )
     assert out.point_measured.sum() == 2
     assert np.linalg.norm(out.points_w_mm[lost] - wand(11)[1]) < 1e-6
     del blob_xy

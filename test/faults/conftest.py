@@ -1,6 +1,6 @@
 """Shared fixtures of the fault-injection suite (simulated sessions as tables and CSV).
 
-Every fault is simulated from :mod:`mocap_calib.core.simulate`; the session is made once
+Every fault is simulated from :mod:`mocap_calib.lab.simulate`; the session is made once
 per test session so that the cases stay cheap.
 """
 
@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap_calib.core.simulate import SimConfig, SimSession, simulate_session
 from mocap_calib.io.csvfiles import write_observations
+from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session
 
 
 @pytest.fixture(scope='session')

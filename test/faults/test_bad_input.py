@@ -22,7 +22,7 @@ import yaml
 from mocap_calib.cli import main
 from mocap_calib.core.errors import ConfigError, InputError
 from mocap_calib.core.gates import GateConfig
-from mocap_calib.core.matching import MatcherConfig
+from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.session import SessionConfig
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io.session_log import read_session_log
@@ -347,7 +347,7 @@ def _meta(tmp_path: Path) -> Path:
 
 
 def _empty(tmp_path: Path) -> Path:
-    from mocap_calib.io.bags import BagWriter
+    from mocap_calib.io.bags.writer import BagWriter
 
     with BagWriter(tmp_path / 'empty') as bag:
         bag.add_topic('/mocap/cam0/markers', 'mocap_calib_msgs/msg/MarkerObservations')
@@ -355,7 +355,7 @@ def _empty(tmp_path: Path) -> Path:
 
 
 def _wrong_type(tmp_path: Path) -> Path:
-    from mocap_calib.io.bags import BagWriter
+    from mocap_calib.io.bags.writer import BagWriter
     from mocap_calib.io.typestore import make_typestore
 
     store = make_typestore()

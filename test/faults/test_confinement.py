@@ -75,7 +75,7 @@ def test_camera_names_must_be_plain(ros_context: Any, tmp_path: Path) -> None:
 def test_calibration_files_refuse_path_like_camera_names(
     sim: Any, tmp_path: Path, name: str
 ) -> None:
-    from mocap_calib.core.camera import Rig
+    from mocap_calib.core.geometry.camera import Rig
 
     cams = list(sim.rig.cameras)
     cams[1] = cams[1].replace(name=name)
@@ -139,7 +139,7 @@ def test_yaml_python_tags_are_refused(tmp_path: Path) -> None:
             'storage_identifier: mcap', f'storage_identifier: {EVIL.format(flag=flag)}'
         )
     )
-    from mocap_calib.io.bags import bag_info
+    from mocap_calib.io.bags.reader import bag_info
 
     with pytest.raises(BagError, match=r'metadata\.yaml:\d+: not valid YAML'):
         bag_info(bag)
@@ -147,7 +147,7 @@ def test_yaml_python_tags_are_refused(tmp_path: Path) -> None:
 
 
 def test_take_records_of_a_bag_are_loaded_safely(tmp_path: Path) -> None:
-    from mocap_calib.io.bags import TakeRecord
+    from mocap_calib.io.bags.session import TakeRecord
 
     flag = tmp_path / 'pwned'
     with pytest.raises(BagError, match=r'b: malformed take record'):

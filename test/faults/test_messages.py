@@ -19,9 +19,9 @@ msgs = pytest.importorskip('mocap_calib_msgs.msg')
 from mocap_calib_msgs.srv import StartCalibration  # noqa: E402
 
 from mocap_calib.core.errors import ObservationError  # noqa: E402
-from mocap_calib.core.simulate import SimSession, truth_wand_samples  # noqa: E402
-from mocap_calib.core.sync import StreamSynchronizer, SyncConfig  # noqa: E402
-from mocap_calib.ros import conversions as conv  # noqa: E402
+from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.lab.simulate import SimSession, truth_wand_samples  # noqa: E402
 
 CAMS = ['cam0', 'cam1', 'cam2', 'cam3']
 
@@ -34,7 +34,7 @@ def _markers(cam: str = 'cam0', frame: int = 0, u: Any = (10.0,), v: Any = (20.0
     m.v_px = [float(x) for x in v]
     m.image_width = kw.pop('width', 1280)
     m.image_height = kw.pop('height', 1024)
-    sec, nsec = conv.ns_to_stamp_fields(kw.pop('stamp_ns', frame * 8_333_333))
+    sec, nsec = messages.ns_to_stamp_fields(kw.pop('stamp_ns', frame * 8_333_333))
     m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
     return m
 
@@ -56,11 +56,11 @@ MARKER_CASES = [
 )
 def test_bad_marker_message(kw: dict[str, Any], match: str) -> None:
     with pytest.raises(ObservationError, match=match):
-        conv.observation_from_msg(_markers(**kw), topic='/mocap/cam0/markers')
+        messages.observation_from_msg(_markers(**kw), topic='/mocap/cam0/markers')
 
 
 def test_empty_marker_arrays_are_a_camera_that_sees_nothing() -> None:
-    obs = conv.observation_from_msg(_markers(u=(), v=()))
+    obs = messages.observation_from_msg(_markers(u=(), v=()))
     assert obs.uv_px.shape == (0, 2)
 
 
@@ -103,7 +103,7 @@ MATCHED_CASES = [
 @pytest.mark.parametrize('kind, match', MATCHED_CASES, ids=[c[0] for c in MATCHED_CASES])
 def test_bad_matched_frame(good_matched: Any, kind: str, match: str) -> None:
     with pytest.raises(ObservationError, match=match):
-        conv.wand_sample_from_matched(_break(kind, good_matched()), CAMS)
+        messages.wand_sample_from_matched(_break(kind, good_matched()), CAMS)
 
 
 def test_bad_image_messages() -> None:
@@ -111,10 +111,10 @@ def test_bad_image_messages() -> None:
 
     img = Image(width=4, height=2, encoding='yuv422', step=8, data=bytes(16))
     with pytest.raises(ObservationError, match=r"'yuv422'"):
-        conv.image_from_msg(img)
+        messages.image_from_msg(img)
     img = Image(width=4, height=2, encoding='mono8', step=4, data=bytes(5))
     with pytest.raises(ObservationError, match=r'mono8'):
-        conv.image_from_msg(img)
+        messages.image_from_msg(img)
 
 
 # ---------------------------------------------------------------- calibrator node
@@ -195,7 +195,7 @@ def test_stamps_in_the_future_or_backwards_do_not_matter_to_the_calibrator(
     good = static_marker_msgs(sim)
     stamps = [2**62, 5, 0, 10**18]  # the far future, backwards, zero
     for i, m in enumerate(good):
-        sec, nsec = conv.ns_to_stamp_fields(stamps[i % len(stamps)])
+        sec, nsec = messages.ns_to_stamp_fields(stamps[i % len(stamps)])
         m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
         n._on_markers(m)
     assert n.session.snapshot().static_marker_counts == (10, 10, 10, 10)

@@ -19,8 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from mocap_calib.core.camera import Rig
-from mocap_calib.core.simulate import SimSession, truth_wand_samples
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.io.atomic import remove_stale_temporaries
 from mocap_calib.io.yamlfiles import (
     camera_info_mapping,
@@ -29,6 +28,7 @@ from mocap_calib.io.yamlfiles import (
     sync_camera_files,
     write_calibration,
 )
+from mocap_calib.lab.simulate import SimSession, truth_wand_samples
 
 CHILD = r"""
 import sys
@@ -128,6 +128,7 @@ def test_previous_calibration_stays_published_until_a_new_one_passes(
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CameraInfo
 
+    from mocap_calib.io import messages
     from mocap_calib.ros import conversions as conv
     from mocap_calib.ros.calibrator_node import LATCHED
 
@@ -162,7 +163,7 @@ def test_previous_calibration_stays_published_until_a_new_one_passes(
                 rows = (obs.frame == f) & (obs.cam_idx == ci)
                 node._on_markers(
                     conv.markers_msg(
-                        conv.FrameObservation(
+                        messages.FrameObservation(
                             c, f, f, obs.uv_px[rows], np.full(int(rows.sum()), np.nan), 1280, 1024
                         )
                     )
@@ -182,7 +183,7 @@ def test_previous_calibration_stays_published_until_a_new_one_passes(
         assert rigs[-1].gates_passed and rigs[-1].message.startswith(
             'previous calibration (the new one failed: quality gates failed'
         )
-        assert conv.rig_from_msg(rigs[-1]).cameras[2].t_cw_mm.tolist() == (
+        assert messages.rig_from_msg(rigs[-1]).cameras[2].t_cw_mm.tolist() == (
             previous.cameras[2].t_cw_mm.tolist()
         )
         assert list(infos[-1].k) == list(previous.cameras[0].K.ravel())

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import CalibrationError, LabelingError, ObservationError
 from mocap_calib.core.gates import GateConfig
-from mocap_calib.core.matching import MatcherConfig
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.pipeline import (
     PipelineConfig,
@@ -25,7 +25,8 @@ from mocap_calib.core.pipeline import (
     calibrate_offline,
     validate_take,
 )
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
     SimConfig,
     SimSession,
     capture_volume,
@@ -33,7 +34,6 @@ from mocap_calib.core.simulate import (
     simulate_session,
     wand_trajectory,
 )
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
 
 SIZES = [(1280, 1024)] * 4
 GATES = GateConfig(min_coverage=0.05)  # 800 frames of the paper4 volume cover ~10 %
@@ -137,7 +137,7 @@ MOVED = [
 def test_static_frame_moved_during_its_capture(
     sim: SimSession, at: int, by_mm: float, match: str | None
 ) -> None:
-    from mocap_calib.core.static_calib import calibrate_static
+    from mocap_calib.core.static.calibrate import calibrate_static
 
     pts = np.repeat(THREE_AXIS_FRAME.markers_w_mm[None], 30, axis=0)
     pts[at:] += np.array([by_mm, 0.0, 0.0])  # knocked part-way through the capture

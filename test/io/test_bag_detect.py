@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap_calib.core.detect import DetectorConfig
+from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.errors import BagError
-from mocap_calib.io.bag_detect import camera_of_topic, detect_bag
-from mocap_calib.io.bags import read_session_bag
+from mocap_calib.io.bag_detect import detect_bag
+from mocap_calib.io.bags.session import read_session_bag
+from mocap_calib.io.messages import camera_of_topic
 
 BAG = Path(__file__).resolve().parents[2] / 'bags' / 'paper4_images'
 
@@ -45,7 +46,7 @@ def test_camera_names_and_errors(tmp_path: Path) -> None:
 
 def _image_bag(path: Path, images: list[tuple[str, int, np.ndarray]]) -> None:
     """A bag of mono8 ``sensor_msgs/Image`` messages: (topic, header stamp ns, image)."""
-    from mocap_calib.io.bags import BagWriter
+    from mocap_calib.io.bags.writer import BagWriter
 
     with BagWriter(path) as bag:
         store = bag.typestore
@@ -71,8 +72,8 @@ def _image_bag(path: Path, images: list[tuple[str, int, np.ndarray]]) -> None:
 
 def test_frames_numbered_by_stamp_including_empty_frames(tmp_path: Path) -> None:
     """Every image stamp is a frame, blobs or not; numbers follow the stamps, not the log."""
-    from mocap_calib.core.render import render_frame
     from mocap_calib.io.csvfiles import read_observations, write_observations
+    from mocap_calib.lab.render import render_frame
 
     rng = np.random.default_rng(0)
     spots = {'cam0': (50.3, 40.7), 'cam1': (101.6, 70.2)}

@@ -18,10 +18,13 @@ import pytest
 import yaml
 
 from mocap_calib.core.errors import BagError, ConfigError
-from mocap_calib.core.simulate import SimConfig, simulate_session
 from mocap_calib.io import bags
-from mocap_calib.io.bags import BagReader, BagWriter, QosSpec
+from mocap_calib.io.bags.format import QosSpec
+from mocap_calib.io.bags.reader import BagReader
+from mocap_calib.io.bags.writer import BagWriter
 from mocap_calib.io.typestore import MSG_PACKAGE, find_msg_dir, make_typestore, msg_dir_candidates
+from mocap_calib.lab.session_bag import write_session_bag
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 ROOT = Path(__file__).resolve().parents[2]
 PROJECT_TYPES = [
@@ -255,7 +258,7 @@ def test_streaming_keeps_memory_bounded(tmp_path: Path) -> None:
 
 
 def test_topic_filters_and_patterns(tmp_path: Path) -> None:
-    info = bags.write_session_bag(tmp_path / 's', small_session(), compression='lz4')
+    info = write_session_bag(tmp_path / 's', small_session(), compression='lz4')
     names = [t.name for t in info.topics]
     assert names[0] == bags.TAKES_TOPIC
     got = {m.topic for m in bags.iter_messages(tmp_path / 's', ['/mocap/cam[01]/markers'])}
@@ -409,7 +412,7 @@ def test_recover_a_recording_killed_hard(tmp_path: Path) -> None:
 
 def test_session_bag_round_trip(tmp_path: Path) -> None:
     session = small_session()
-    info = bags.write_session_bag(tmp_path / 'sess', session, rate_hz=120.0)
+    info = write_session_bag(tmp_path / 'sess', session, rate_hz=120.0)
     takes = [session.static, session.wand, *session.validation]
     n_frames = sum(t.points_w_mm.shape[0] for t in takes)
     assert info.topic('/mocap/cam0/markers').message_count == n_frames
@@ -449,7 +452,7 @@ def test_image_session_and_detector_hook(tmp_path: Path) -> None:
 
     session = small_session(static_frames=1, wand_frames=2, validation_frames=0,
                             validation_lengths_mm=(), ghost_rate=0.0)  # fmt: skip
-    bags.write_session_bag(tmp_path / 'img', session, images=True, markers=False)
+    write_session_bag(tmp_path / 'img', session, images=True, markers=False)
     info = bags.bag_info(tmp_path / 'img')
     image_topic = info.topic('/mocap/cam0/image_raw')
     assert image_topic.msgtype == 'sensor_msgs/msg/Image' and image_topic.message_count == 3
@@ -478,17 +481,30 @@ def test_image_session_and_detector_hook(tmp_path: Path) -> None:
 def test_image_session_with_saturated_blobs_and_reflections(tmp_path: Path) -> None:
     """Over-exposed blobs clip to 255 and the detector flags them; static reflections are
     imaged in every frame; without the option no pixel saturates."""
-    from mocap_calib.core.detect import DetectorConfig, detect_markers
-    from mocap_calib.ros.conversions import image_from_msg
+    from mocap_calib.core.detection.config import DetectorConfig
+    from mocap_calib.core.detection.detector import detect_markers
+    from mocap_calib.io.messages import image_from_msg
 
-    kw: dict[str, Any] = dict(static_frames=2, wand_frames=0, validation_frames=0,
-                              validation_lengths_mm=(), ghost_rate=0.0, reflections=1)
+    kw: dict[str, Any] = dict(
+        static_frames=2,
+        wand_frames=0,
+        validation_frames=0,
+        validation_lengths_mm=(),
+        ghost_rate=0.0,
+        reflections=1,
+    )
     session = small_session(**kw)
     refl_truth = session.static.observations.take(session.static.truth_marker < 0)
     assert len(refl_truth) == 2 * 4  # one reflection per camera and frame
     for fraction, name in ((0.0, 'plain'), (0.5, 'sat')):
-        bags.write_session_bag(tmp_path / name, session, images=True, markers=False,
-                               image_noise_sigma=3.0, image_saturated_fraction=fraction)
+        write_session_bag(
+            tmp_path / name,
+            session,
+            images=True,
+            markers=False,
+            image_noise_sigma=3.0,
+            image_saturated_fraction=fraction,
+        )
     counts = {}
     for name in ('plain', 'sat'):
         full = flagged = blobs = 0
@@ -504,13 +520,12 @@ def test_image_session_with_saturated_blobs_and_reflections(tmp_path: Path) -> N
     assert counts['sat'][0] > 0 and 0 < counts['sat'][1] < counts['sat'][2]
     assert counts['sat'][2] == counts['plain'][2] >= len(session.static.observations) - 4
     with pytest.raises(BagError, match=r'image_saturated_fraction must be in \[0, 1\], got 1.5'):
-        bags.write_session_bag(tmp_path / 'x', session, images=True,
-                               image_saturated_fraction=1.5)
+        write_session_bag(tmp_path / 'x', session, images=True, image_saturated_fraction=1.5)
 
 
 def test_session_writer_refuses_and_leaves_nothing(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r'rate_hz must be > 0'):
-        bags.write_session_bag(tmp_path / 'x', small_session(), rate_hz=0.0)
+        write_session_bag(tmp_path / 'x', small_session(), rate_hz=0.0)
     with pytest.raises(BagError, match=r'nothing to write'):
-        bags.write_session_bag(tmp_path / 'x', small_session(), markers=False)
+        write_session_bag(tmp_path / 'x', small_session(), markers=False)
     assert not os.listdir(tmp_path)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ObservationError
-from mocap_calib.core.simulate import SimConfig, simulate_session
 from mocap_calib.io.csvfiles import read_observations, write_observations
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 
 def test_round_trip(tmp_path: Path) -> None:

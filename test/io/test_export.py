@@ -20,10 +20,9 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     tomllib = pytest.importorskip('tomli')
 
-from mocap_calib.core.camera import Camera, Rig, rotation_from_rvec
 from mocap_calib.core.errors import ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Camera, Rig, rotation_from_rvec
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.simulate import make_rig
 from mocap_calib.io.csvfiles import read_observations
 from mocap_calib.io.export import (
     anipose_toml_text,
@@ -39,6 +38,7 @@ from mocap_calib.io.wide_csv import (
     write_wide_csv,
 )
 from mocap_calib.io.yamlfiles import write_calibration
+from mocap_calib.lab.simulate import make_rig
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,7 +13,6 @@ import pytest
 from mocap_calib.core.errors import ConfigError, InputError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, calibrate_offline
-from mocap_calib.core.simulate import SimConfig, simulate_session
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io.report import (
     REPORT_DATA,
@@ -23,10 +22,16 @@ from mocap_calib.io.report import (
     write_report,
 )
 from mocap_calib.io.results import write_result
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 SEED = 11  # named seed of the report's simulated run
-PLOTS = ('camera_layout.png', 'coverage.png', 'wand_length_hist.png', 'wand_length_time.png',
-         'reprojection.png')
+PLOTS = (
+    'camera_layout.png',
+    'coverage.png',
+    'wand_length_hist.png',
+    'wand_length_time.png',
+    'reprojection.png',
+)
 
 
 @pytest.fixture(scope='module')
@@ -37,9 +42,12 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, PipelineResult]
     # a short wave covers little of the images: relax that gate so the run is published
     config = PipelineConfig(method='airls', gates=GateConfig(min_coverage=0.01))
     result = calibrate_offline(
-        s.static.observations, s.wand.observations, THREE_AXIS_FRAME, sizes, config,
-        validation={t.name: (t.observations, float(t.wand_length_mm or 0))
-                    for t in s.validation},
+        s.static.observations,
+        s.wand.observations,
+        THREE_AXIS_FRAME,
+        sizes,
+        config,
+        validation={t.name: (t.observations, float(t.wand_length_mm or 0)) for t in s.validation},
     )
     assert result.published
     out = tmp_path_factory.mktemp('cal')
@@ -101,8 +109,11 @@ def test_failed_gates_go_to_candidate(run: tuple[Path, PipelineResult], tmp_path
     failed = PipelineResult(**{f: getattr(result, f) for f in result.__dataclass_fields__})
     gates = result.gates
     assert gates is not None
-    bad = type(gates)(tuple(type(g)(g.name, g.camera, g.value, g.limit, False)
-                            for g in gates.results), gates.coverage, gates.samples)
+    bad = type(gates)(
+        tuple(type(g)(g.name, g.camera, g.value, g.limit, False) for g in gates.results),
+        gates.coverage,
+        gates.samples,
+    )
     object.__setattr__(failed, 'gates', bad)
     write_result(tmp_path, failed, inputs={}, frame=THREE_AXIS_FRAME)
     path = write_report(tmp_path, failed)

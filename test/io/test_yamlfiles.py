@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from mocap_calib.core.errors import ConfigError, InputError
-from mocap_calib.core.simulate import make_rig
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io import atomic
 from mocap_calib.io.yamlfiles import (
@@ -19,6 +18,7 @@ from mocap_calib.io.yamlfiles import (
     rig_to_mapping,
     write_calibration,
 )
+from mocap_calib.lab.simulate import make_rig
 
 REPO = Path(__file__).resolve().parents[2]
 

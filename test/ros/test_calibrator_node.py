@@ -17,8 +17,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import CameraInfo  # noqa: E402
 
-from mocap_calib.core.simulate import SimConfig, simulate_session, truth_wand_samples  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
 from mocap_calib.io.yamlfiles import load_yaml  # noqa: E402
+from mocap_calib.lab.simulate import SimConfig, simulate_session, truth_wand_samples  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.calibrator_node import CalibratorNode  # noqa: E402
 
@@ -89,7 +90,7 @@ def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> Non
     for f in range(12):
         for ci, c in enumerate(CAMS):
             rows = (obs.frame == f) & (obs.cam_idx == ci)
-            fo = conv.FrameObservation(
+            fo = messages.FrameObservation(
                 c, f, f * 8_333_333, obs.uv_px[rows], np.full(int(rows.sum()), np.nan), 1280, 1024
             )
             marker_pubs[c].publish(conv.markers_msg(fo))
@@ -137,7 +138,7 @@ def _feed(node: CalibratorNode, s: Any, make: Any, *, static: bool, wand: range)
         for f in range(10):
             for ci, c in enumerate(CAMS):
                 rows = (obs.frame == f) & (obs.cam_idx == ci)
-                fo = conv.FrameObservation(
+                fo = messages.FrameObservation(
                     c, f, f, obs.uv_px[rows], np.full(int(rows.sum()), np.nan), 1280, 1024
                 )
                 node._on_markers(conv.markers_msg(fo))
@@ -171,8 +172,9 @@ def test_failed_gates_get_a_candidate_report(
         SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
     )
     node = small_calibrator(ros_context, tmp_path, {'gates.max_reprojection_rms_px': 0.001})
-    assert node._on_calibrate(StartCalibration.Request(mode='full'),
-                              StartCalibration.Response()).success
+    assert node._on_calibrate(
+        StartCalibration.Request(mode='full'), StartCalibration.Response()
+    ).success
     _feed(node, s, matched_msg, static=True, wand=range(0, 300))
     node._on_work()
     assert node.session.state.name == 'FAILED'

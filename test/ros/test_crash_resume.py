@@ -28,9 +28,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import CameraInfo  # noqa: E402
 
-from mocap_calib.core.camera import Rig  # noqa: E402
-from mocap_calib.core.simulate import SimConfig, simulate_session, truth_wand_samples  # noqa: E402
+from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.io.yamlfiles import load_yaml, write_calibration  # noqa: E402
+from mocap_calib.lab.simulate import SimConfig, simulate_session, truth_wand_samples  # noqa: E402
 from mocap_calib.ros.calibrator_node import LATCHED, CalibratorNode  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]

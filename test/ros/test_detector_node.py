@@ -18,7 +18,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from mocap_calib.core.render import render_frame  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.lab.render import render_frame  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.detector_node import DetectorNode  # noqa: E402
 
@@ -30,22 +31,28 @@ class Harness:
     """The detector under test, a peer publishing images and collecting observations."""
 
     def __init__(self, context: Any, overrides: list[Parameter] | None = None) -> None:
-        self.node = DetectorNode(context=context, parameter_overrides=[
-            Parameter('cameras', value=CAMS), *(overrides or [])])
+        self.node = DetectorNode(
+            context=context,
+            parameter_overrides=[Parameter('cameras', value=CAMS), *(overrides or [])],
+        )
         self.peer = rclpy.create_node('peer', context=context)
-        self.pubs = {c: self.peer.create_publisher(Image, f'/mocap/{c}/image_raw',
-                                                   qos_profile_sensor_data) for c in CAMS}
+        self.pubs = {
+            c: self.peer.create_publisher(Image, f'/mocap/{c}/image_raw', qos_profile_sensor_data)
+            for c in CAMS
+        }
         self.received: dict[str, list[Any]] = {c: [] for c in CAMS}
         for c in CAMS:
-            self.peer.create_subscription(msgs.MarkerObservations, f'/mocap/{c}/markers',
-                                          self.received[c].append, 1000)
+            self.peer.create_subscription(
+                msgs.MarkerObservations, f'/mocap/{c}/markers', self.received[c].append, 1000
+            )
         self.ex = SingleThreadedExecutor(context=context)
         self.ex.add_node(self.node)
         self.ex.add_node(self.peer)
 
     def connected(self) -> bool:
         return all(p.get_subscription_count() > 0 for p in self.pubs.values()) and all(
-            self.peer.count_publishers(f'/mocap/{c}/markers') > 0 for c in CAMS)
+            self.peer.count_publishers(f'/mocap/{c}/markers') > 0 for c in CAMS
+        )
 
     def close(self) -> None:
         self.ex.shutdown()
@@ -61,14 +68,30 @@ def rig(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harness]:
     r.close()
 
 
-def _frame(rng: np.random.Generator, *, width: int = 640, height: int = 480,
-           n: int = 3, dtype: type = np.uint8) -> tuple[np.ndarray, np.ndarray]:
+def _frame(
+    rng: np.random.Generator,
+    *,
+    width: int = 640,
+    height: int = 480,
+    n: int = 3,
+    dtype: type = np.uint8,
+) -> tuple[np.ndarray, np.ndarray]:
     """A rendered frame with ``n`` discs at random, well separated centres."""
-    uv = np.column_stack([np.linspace(60, width - 60, n) + rng.uniform(-5, 5, n),
-                          rng.uniform(40, height - 40, n)])
+    uv = np.column_stack(
+        [np.linspace(60, width - 60, n) + rng.uniform(-5, 5, n), rng.uniform(40, height - 40, n)]
+    )
     peak = 200.0 if dtype == np.uint8 else 3000.0
-    image = render_frame(uv, 4.0, width=width, height=height, rng=rng, noise_sigma=2.0,
-                         peak=peak, dtype=dtype, background=20.0)
+    image = render_frame(
+        uv,
+        4.0,
+        width=width,
+        height=height,
+        rng=rng,
+        noise_sigma=2.0,
+        peak=peak,
+        dtype=dtype,
+        background=20.0,
+    )
     return uv, image
 
 
@@ -82,19 +105,24 @@ def _uv(msg: Any) -> np.ndarray:
 
 def test_centroids_of_rendered_discs(rig: Harness, spin_until: Callable[..., bool]) -> None:
     rng = np.random.default_rng(1)
-    cases = [('cam0', 'mono8', np.uint8), ('cam1', 'mono16', np.uint16),
-             ('cam0', 'bgr8', np.uint8), ('cam1', 'rgb8', np.uint8)]
+    cases = [
+        ('cam0', 'mono8', np.uint8),
+        ('cam1', 'mono16', np.uint16),
+        ('cam0', 'bgr8', np.uint8),
+        ('cam1', 'rgb8', np.uint8),
+    ]
     for i, (cam, encoding, dtype) in enumerate(cases):
         truth, image = _frame(rng, dtype=dtype)
         if encoding in ('bgr8', 'rgb8'):
             image = np.repeat(image[..., None], 3, axis=2)
         before = len(rig.received[cam])
         stamp = 1_000_000_000 + i * PERIOD_NS
-        rig.pubs[cam].publish(conv.image_msg(image, encoding=encoding, stamp_ns=stamp,
-                                             frame_id=f'{cam}_optical'))
+        rig.pubs[cam].publish(
+            conv.image_msg(image, encoding=encoding, stamp_ns=stamp, frame_id=f'{cam}_optical')
+        )
         assert spin_until(rig.ex, lambda c=cam, b=before: len(rig.received[c]) > b, 5.0)
         msg = rig.received[cam][-1]
-        obs = conv.observation_from_msg(msg)
+        obs = messages.observation_from_msg(msg)
         assert obs.camera_name == cam and obs.stamp_ns == stamp
         assert msg.header.frame_id == f'{cam}_optical'
         assert (obs.width_px, obs.height_px) == (640, 480)
@@ -128,8 +156,9 @@ def test_wrong_encoding_and_size_change_keep_running(
     # Still working, and a new image size is handled.
     for i, (w, h) in enumerate([(640, 480), (320, 240), (640, 480)]):
         truth, image = _frame(rng, width=w, height=h, n=2)
-        rig.pubs['cam0'].publish(conv.image_msg(image, encoding='mono8', stamp_ns=10 + i,
-                                                frame_id='cam0'))
+        rig.pubs['cam0'].publish(
+            conv.image_msg(image, encoding='mono8', stamp_ns=10 + i, frame_id='cam0')
+        )
         assert spin_until(rig.ex, lambda n=i + 1: len(rig.received['cam0']) == n, 5.0)
         last = rig.received['cam0'][-1]
         assert (last.image_width, last.image_height) == (w, h)
@@ -151,8 +180,9 @@ def test_parameters_are_validated(rig: Harness) -> None:
     (res,) = node.set_parameters([Parameter('cameras', value=['x'])])
     assert not res.successful and 'read-only' in res.reason
     assert node.get_parameter('min_area_px').value == 7.0
-    res = node.set_parameters_atomically([Parameter('min_area_px', value=20.0),
-                                          Parameter('max_area_px', value=30.0)])
+    res = node.set_parameters_atomically(
+        [Parameter('min_area_px', value=20.0), Parameter('max_area_px', value=30.0)]
+    )
     assert res.successful
     assert node.describe_parameter('mode').additional_constraints == 'one of: paper, fast'
     assert node.describe_parameter('min_area_px').description
@@ -160,12 +190,13 @@ def test_parameters_are_validated(rig: Harness) -> None:
 
 def test_bad_params_file_value_fails_at_start(ros_context: Any) -> None:
     with pytest.raises(Exception, match='min_circularity'):
-        DetectorNode(context=ros_context,
-                     parameter_overrides=[Parameter('min_circularity', value=1.5)])
+        DetectorNode(
+            context=ros_context, parameter_overrides=[Parameter('min_circularity', value=1.5)]
+        )
 
 
 def test_reflection_mask_is_learned(ros_context: Any, spin_until: Callable[..., bool]) -> None:
-    from mocap_calib.core.render import Reflection
+    from mocap_calib.lab.render import Reflection
 
     r = Harness(ros_context, [Parameter('reflection_mask_frames', value=3)])
     try:
@@ -175,10 +206,12 @@ def test_reflection_mask_is_learned(ros_context: Any, spin_until: Callable[..., 
         marker = np.array([[200.0, 300.0]])
         for i in range(5):
             uv = np.zeros((0, 2)) if i < 3 else marker
-            image = render_frame(uv, 4.0, width=640, height=480, rng=rng, noise_sigma=2.0,
-                                 reflections=[spot])
-            r.pubs['cam0'].publish(conv.image_msg(image, encoding='mono8', stamp_ns=i,
-                                                  frame_id='cam0'))
+            image = render_frame(
+                uv, 4.0, width=640, height=480, rng=rng, noise_sigma=2.0, reflections=[spot]
+            )
+            r.pubs['cam0'].publish(
+                conv.image_msg(image, encoding='mono8', stamp_ns=i, frame_id='cam0')
+            )
             assert spin_until(r.ex, lambda n=i + 1: len(r.received['cam0']) == n, 5.0)
         first, last = _uv(r.received['cam0'][0]), _uv(r.received['cam0'][-1])
         assert np.abs(first - [500.0, 100.0]).max() < 0.1  # unmasked while learning
@@ -198,8 +231,12 @@ def test_throughput_two_cameras_1280x1024(rig: Harness, spin_until: Callable[...
     n_frames = 120
 
     def image(i: int, cam: str, base_ns: int) -> Any:
-        return conv.image_msg(frames[i % len(frames)][1], encoding='mono8',
-                              stamp_ns=base_ns + i * PERIOD_NS, frame_id=cam)
+        return conv.image_msg(
+            frames[i % len(frames)][1],
+            encoding='mono8',
+            stamp_ns=base_ns + i * PERIOD_NS,
+            frame_id=cam,
+        )
 
     # Free-running: publish as fast as possible while another thread spins.
     messages = [(cam, image(i, cam, 10**9)) for i in range(n_frames) for cam in CAMS]
@@ -239,8 +276,10 @@ def test_throughput_two_cameras_1280x1024(rig: Harness, spin_until: Callable[...
         ex.shutdown()
     free_in = sum(c['received'] for c in rig.node.counts.values())
     free_out = sum(len(v) for v in rig.received.values())
-    print(f'\nfree-running: published {len(messages)} images in {t_pub:.2f} s, node received '
-          f'{free_in}, observations received {free_out}')
+    print(
+        f'\nfree-running: published {len(messages)} images in {t_pub:.2f} s, node received '
+        f'{free_in}, observations received {free_out}'
+    )
     assert free_out == free_in  # whatever reaches the node is published
     rig.ex.add_node(rig.node)
     rig.ex.add_node(rig.peer)
@@ -254,7 +293,8 @@ def test_throughput_two_cameras_1280x1024(rig: Harness, spin_until: Callable[...
         for cam in CAMS:
             rig.pubs[cam].publish(image(i, cam, 10**10))
             assert spin_until(rig.ex, lambda c=cam, n=i + 1: len(rig.received[c]) == n, 5.0), (
-                f'{cam} frame {i}: no observation')
+                f'{cam} frame {i}: no observation'
+            )
     dt = time.monotonic() - t0
     for c in CAMS:
         got = rig.received[c]
@@ -262,15 +302,17 @@ def test_throughput_two_cameras_1280x1024(rig: Harness, spin_until: Callable[...
         for i, m in enumerate(got):
             truth = frames[i % len(frames)][0]
             assert np.abs(_sorted(_uv(m)) - _sorted(truth)).max() < 0.1
-    print(f'lock-step: {2 * n_frames} images in {dt:.2f} s ({2 * n_frames / dt:.0f} images/s), '
-          'none dropped')
+    print(
+        f'lock-step: {2 * n_frames} images in {dt:.2f} s ({2 * n_frames / dt:.0f} images/s), '
+        'none dropped'
+    )
 
 
 def test_params_file_is_the_default_config(ros_context: Any) -> None:
     from dataclasses import fields
     from pathlib import Path
 
-    from mocap_calib.core.detect import DetectorConfig
+    from mocap_calib.core.detection.config import DetectorConfig
 
     path = Path(__file__).resolve().parents[2] / 'config' / 'detector.yaml'
     node = DetectorNode(context=ros_context, cli_args=['--ros-args', '--params-file', str(path)])
@@ -278,8 +320,7 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
         declared = set(node.list_parameters([], 0).names)
         in_file = set(rclpy.parameter.parameter_dict_from_yaml_file(str(path), True))
         assert in_file <= declared  # a typo would be ignored silently by rclpy
-        expected = {f.name for f in fields(DetectorConfig)} | {'cameras',
-                                                               'reflection_mask_frames'}
+        expected = {f.name for f in fields(DetectorConfig)} | {'cameras', 'reflection_mask_frames'}
         assert expected <= in_file  # every parameter documented (image_topics: a comment)
         assert node.config == DetectorConfig()
     finally:

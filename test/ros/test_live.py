@@ -66,7 +66,9 @@ def test_plan_starts_the_nodes_with_every_params_file(tmp_path: Path) -> None:
     write_overrides(ov, config)
     assert check_params_file(ov) == {'/**': {'cameras': ['a', 'b']}}
     assert plan(LiveConfig(params_files=(ROOT / 'config/paper4.yaml',)))[0].argv[-2:] == (
-        '--params-file', str(ROOT / 'config/paper4.yaml'))  # nothing to set: no extra file
+        '--params-file',
+        str(ROOT / 'config/paper4.yaml'),
+    )  # nothing to set: no extra file
     with pytest.raises(ValueError, match='give overrides_file'):
         plan(config)
 
@@ -130,8 +132,11 @@ def test_a_replayed_matcher_gets_the_recording_sync_over_the_params_file(
     from rcl_interfaces.srv import GetParameters
     from rclpy.executors import SingleThreadedExecutor
 
-    config = LiveConfig(params_files=(ROOT / 'config/paper4.yaml',),
-                        replay_bag=ROOT / 'bags/paper4_session', cameras=('cam0', 'cam1'))
+    config = LiveConfig(
+        params_files=(ROOT / 'config/paper4.yaml',),
+        replay_bag=ROOT / 'bags/paper4_session',
+        cameras=('cam0', 'cam1'),
+    )
     ov = tmp_path / 'ov.yaml'
     write_overrides(ov, config)
     (spec,) = [s for s in plan(config, ov) if s.name == 'matcher']
@@ -331,9 +336,12 @@ def test_stubborn_children_get_sigterm_then_sigkill(tmp_path: Path) -> None:
     waits = (f'import os, time\nwhile not os.path.exists({str(ready)!r}):\n'
              '    time.sleep(0.01)\nraise SystemExit(2)\n')  # fmt: skip
     out = _Lines()
-    sup = Supervisor([ProcessSpec('stubborn', (PY, '-c', stubborn)),
-                      ProcessSpec('failer', (PY, '-c', waits))],
-                     stop_timeout_s=0.5, kill_timeout_s=0.5, out=out)  # type: ignore[arg-type]
+    sup = Supervisor(
+        [ProcessSpec('stubborn', (PY, '-c', stubborn)), ProcessSpec('failer', (PY, '-c', waits))],
+        stop_timeout_s=0.5,
+        kill_timeout_s=0.5,
+        out=out,
+    )  # type: ignore[arg-type]
     assert sup.run() == 1
     assert 'SIGTERM to stubborn' in out.text and 'SIGKILL to stubborn' in out.text
     assert sup.children[0].returncode == -signal.SIGKILL

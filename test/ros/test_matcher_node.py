@@ -15,8 +15,9 @@ msgs = pytest.importorskip('mocap_calib_msgs.msg')
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from mocap_calib.core.camera import Rig  # noqa: E402
-from mocap_calib.core.simulate import SimConfig, SimSession, simulate_session  # noqa: E402
+from mocap_calib.core.geometry.camera import Rig  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.matcher_node import RIG_QOS, MatcherNode  # noqa: E402
 
@@ -40,39 +41,66 @@ class Harness:
         for cam in cams:
             c = obs.camera_names.index(cam)
             sel = (obs.frame == f) & (obs.cam_idx == c)
-            fo = conv.FrameObservation(cam, f, stamp_ns, obs.uv_px[sel],
-                                       np.full(int(sel.sum()), np.nan), 1280, 1024)
+            fo = messages.FrameObservation(
+                cam, f, stamp_ns, obs.uv_px[sel], np.full(int(sel.sum()), np.nan), 1280, 1024
+            )
             self.pubs[cam].publish(conv.markers_msg(fo))
 
     def publish_rig(self, rig: Rig, calibration_id: str) -> None:
-        self.rig_pub.publish(conv.rig_msg(rig, stamp_ns=T0_NS, world_frame='frame',
-                                          calibration_id=calibration_id, method='dlt',
-                                          gates_passed=True, message=''))
+        self.rig_pub.publish(
+            conv.rig_msg(
+                rig,
+                stamp_ns=T0_NS,
+                world_frame='frame',
+                calibration_id=calibration_id,
+                method='dlt',
+                gates_passed=True,
+                message='',
+            )
+        )
 
 
 @pytest.fixture(scope='module')
 def session() -> SimSession:
-    return simulate_session(SimConfig(wand_frames=60, validation_frames=5),
-                            np.random.default_rng(7))
+    return simulate_session(
+        SimConfig(wand_frames=60, validation_frames=5), np.random.default_rng(7)
+    )
 
 
 @pytest.fixture
 def harness(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harness]:
-    node = MatcherNode(context=ros_context, parameter_overrides=[
-        Parameter('cameras', value=CAMS), Parameter('sync.timeout_ns', value=100_000_000)])
+    node = MatcherNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter('cameras', value=CAMS),
+            Parameter('sync.timeout_ns', value=100_000_000),
+        ],
+    )
     peer = rclpy.create_node('peer', context=ros_context)
     matched: list[Any] = []
     peer.create_subscription(msgs.MatchedFrame, '/mocap/matched', matched.append, 1000)
     h = Harness(
-        node, peer, SingleThreadedExecutor(context=ros_context),
+        node,
+        peer,
+        SingleThreadedExecutor(context=ros_context),
         peer.create_publisher(msgs.RigCalibration, '/mocap/rig', RIG_QOS),
-        {c: peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
-         for c in CAMS}, matched)
+        {
+            c: peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
+            for c in CAMS
+        },
+        matched,
+    )
     h.ex.add_node(node)
     h.ex.add_node(peer)
-    assert spin_until(h.ex, lambda: all(p.get_subscription_count() > 0 for p in h.pubs.values())
-                      and h.rig_pub.get_subscription_count() > 0
-                      and peer.count_publishers('/mocap/matched') > 0, 10.0)
+    assert spin_until(
+        h.ex,
+        lambda: (
+            all(p.get_subscription_count() > 0 for p in h.pubs.values())
+            and h.rig_pub.get_subscription_count() > 0
+            and peer.count_publishers('/mocap/matched') > 0
+        ),
+        10.0,
+    )
     yield h
     h.ex.shutdown()
     node.destroy_node()
@@ -83,7 +111,7 @@ def _check_positions(session: SimSession, matched: list[Any], base_ns: int) -> i
     """Assert the triangulated wand positions; return the number of wand-valid frames."""
     valid = 0
     for msg in matched:
-        m = conv.matched_frame_from_msg(msg)
+        m = messages.matched_frame_from_msg(msg)
         f = round((m.stamp_ns - base_ns) / PERIOD_NS)
         truth = session.wand.points_w_mm[f]  # (2, 3)
         pts = [mk.position_w_mm for mk in m.markers if mk.position_valid]
@@ -95,8 +123,12 @@ def _check_positions(session: SimSession, matched: list[Any], base_ns: int) -> i
             assert len(pts) == 2
             assert abs(np.linalg.norm(pts[0] - pts[1]) - 250.03) < 5.0
         s = m.stats
-        assert s.blobs_total == (s.blobs_used + s.blobs_dropped_ghost + s.blobs_dropped_merged
-                                 + s.blobs_dropped_unmatched)
+        assert s.blobs_total == (
+            s.blobs_used
+            + s.blobs_dropped_ghost
+            + s.blobs_dropped_merged
+            + s.blobs_dropped_unmatched
+        )
     return valid
 
 
@@ -129,8 +161,11 @@ def test_waits_for_rig_then_matches_the_take(
     assert spin_until(h.ex, lambda: h.node.counts.get('before_rig', 0) == 12, 5.0)
     assert h.node.waiting_for_rig and h.matched == []
     assert [w for w in warnings if 'no rig yet' in w] == [warnings[0]]
-    assert spin_until(h.ex, lambda: bool(diag) and diag[-1].status[0].message.endswith(
-        '(12 observations dropped)'), 5.0)
+    assert spin_until(
+        h.ex,
+        lambda: bool(diag) and diag[-1].status[0].message.endswith('(12 observations dropped)'),
+        5.0,
+    )
     st = diag[-1].status[0]
     assert (st.name, st.hardware_id, st.level) == ('mocap_calib: matcher', 'matcher', b'\x01')
     assert st.message.startswith('waiting for a rig on /mocap/rig')
@@ -149,8 +184,9 @@ def test_waits_for_rig_then_matches_the_take(
     assert list(msg.camera_names) == list(session.rig.names)
     assert msg.header.frame_id == 'frame'
     assert [m.frame_index for m in h.matched] == list(range(n))
-    assert all(all(len(mk.filled) == len(mk.camera_indices) for mk in m.markers)
-               for m in h.matched)
+    assert all(
+        all(len(mk.filled) == len(mk.camera_indices) for mk in m.markers) for m in h.matched
+    )
     valid = _check_positions(session, h.matched, base)
     print(f'\nwand_valid in {valid}/{n} frames')
     assert valid >= 0.95 * n
@@ -173,8 +209,9 @@ def test_new_rig_replaces_the_old_and_timeout_releases(
     # The refined rig (here: the same cameras in another order) replaces the first one.
     reordered = Rig(tuple(reversed(session.rig.cameras)))
     h.publish_rig(reordered, 'refined')
-    assert spin_until(h.ex, lambda: h.node.rig is not None
-                      and h.node.rig.names == reordered.names, 5.0)
+    assert spin_until(
+        h.ex, lambda: h.node.rig is not None and h.node.rig.names == reordered.names, 5.0
+    )
     for f in range(10, 30):
         h.publish_frame(take, f, T0_NS + f * PERIOD_NS)
     assert spin_until(h.ex, lambda: len(h.matched) == 30, 5.0)
@@ -186,8 +223,12 @@ def test_new_rig_replaces_the_old_and_timeout_releases(
     h.publish_frame(take, 30, T0_NS + 30 * PERIOD_NS, cams=['cam0', 'cam1', 'cam2'])
     assert spin_until(h.ex, lambda: len(h.matched) == 31, 5.0)
     last = h.matched[-1]
-    seen = {int(c) for mk in last.markers for c, f in zip(mk.camera_indices, mk.filled,
-                                                             strict=True) if not f}
+    seen = {
+        int(c)
+        for mk in last.markers
+        for c, f in zip(mk.camera_indices, mk.filled, strict=True)
+        if not f
+    }
     assert list(last.camera_names).index('cam3') not in seen
     assert h.node.counts['sync_incomplete'] == 1
 
@@ -211,8 +252,8 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
     from dataclasses import fields
     from pathlib import Path
 
-    from mocap_calib.core.matching import MatcherConfig
-    from mocap_calib.core.sync import SyncConfig
+    from mocap_calib.core.matching.config import MatcherConfig
+    from mocap_calib.core.matching.sync import SyncConfig
 
     path = Path(__file__).resolve().parents[2] / 'config' / 'matcher.yaml'
     node = MatcherNode(context=ros_context, cli_args=['--ros-args', '--params-file', str(path)])
@@ -221,10 +262,13 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
         in_file = set(rclpy.parameter.parameter_dict_from_yaml_file(str(path), True))
         assert in_file <= declared  # a typo would be ignored silently by rclpy
         expected = {f.name for f in fields(MatcherConfig)} | {
-            f'sync.{f.name}' for f in fields(SyncConfig) if f.name != 'camera_names'}
+            f'sync.{f.name}' for f in fields(SyncConfig) if f.name != 'camera_names'
+        }
         assert expected | {'cameras'} <= in_file  # every parameter documented
         assert node.config == MatcherConfig()
-        assert node.get_parameter('sync.timeout_ns').value == SyncConfig(
-            camera_names=('x',)).timeout_ns
+        assert (
+            node.get_parameter('sync.timeout_ns').value
+            == SyncConfig(camera_names=('x',)).timeout_ns
+        )
     finally:
         node.destroy_node()

@@ -18,7 +18,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from mocap_calib.core.gates import GateConfig  # noqa: E402
 from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline  # noqa: E402
 from mocap_calib.core.static_object import THREE_AXIS_FRAME  # noqa: E402
-from mocap_calib.io.bags import read_session_bag  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.io.bags.session import read_session_bag  # noqa: E402
 from mocap_calib.io.yamlfiles import read_calibration  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.calibrator_node import CalibratorNode  # noqa: E402
@@ -36,7 +37,7 @@ def _frames(obs: Any, names: tuple[str, ...], first_index: int) -> list[list[Any
         for ci, name in enumerate(names):
             rows = (obs.frame == f) & (obs.cam_idx == ci)
             idx = first_index + int(f)
-            fo = conv.FrameObservation(
+            fo = messages.FrameObservation(
                 name,
                 idx,
                 idx * PERIOD_NS,

@@ -32,7 +32,7 @@ from std_msgs.msg import String  # noqa: E402
 
 from mocap_calib.core.errors import MocapCalibError  # noqa: E402
 from mocap_calib.io import bags  # noqa: E402
-from mocap_calib.io.bags import BagWriter  # noqa: E402
+from mocap_calib.io.bags.writer import BagWriter  # noqa: E402
 from mocap_calib.io.typestore import make_typestore  # noqa: E402
 from mocap_calib.ros.record import BagRecorder, RecordConfig  # noqa: E402
 from mocap_calib.ros.replay import BagReplayer, ReplayConfig, message_class  # noqa: E402

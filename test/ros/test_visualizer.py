@@ -17,11 +17,12 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from mocap_calib.core.camera import Rig  # noqa: E402
 from mocap_calib.core.errors import ConfigError  # noqa: E402
+from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.core.session import State  # noqa: E402
-from mocap_calib.core.simulate import make_rig  # noqa: E402
 from mocap_calib.core.static_object import THREE_AXIS_FRAME  # noqa: E402
+from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.lab.simulate import make_rig  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.visualizer_node import (  # noqa: E402
     ERROR,
@@ -88,7 +89,7 @@ def _matched_msg(rig: Rig, points: np.ndarray, offset_px: dict[int, float]) -> A
 
 
 def test_residuals_are_zero_for_consistent_blobs_and_show_an_offset(rig: Rig) -> None:
-    frame = conv.matched_frame_from_msg(_matched_msg(rig, WAND, {2: 3.0}))
+    frame = messages.matched_frame_from_msg(_matched_msg(rig, WAND, {2: 3.0}))
     res = camera_residuals_px(rig, frame)
     assert sorted(res) == [0, 1, 2, 3]
     assert max(max(res[c]) for c in (0, 1, 3)) < 1e-9
@@ -180,7 +181,8 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
 
         assert spin_until(executor, feed, 15.0), (
             [(s.hardware_id, s.level, s.message) for s in got['diag'][-1].status]
-            if got['diag'] else 'no diagnostics'
+            if got['diag']
+            else 'no diagnostics'
         )
         diag = {s.hardware_id: s for s in got['diag'][-1].status}
         assert sorted(diag) == list(rig.names)

@@ -1,0 +1,101 @@
+"""The ``mocap-calib`` command: thin verbs over ``mocap_calib.core`` and ``mocap_calib.io``.
+
+Every verb parses its options, reads files through ``io``, calls the core, writes
+results through ``io`` and prints a short summary. A :class:`MocapCalibError` ends the
+command with one line on stderr and exit status 1; no traceback. The verbs live in one
+module per group of commands (``calibrate``, ``live``, ``bags``, ``formats``, ``history``,
+``validate``, ``lab``), each with its own arguments, as ros2cli's verbs are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from mocap_calib import __version__
+from mocap_calib.cli import bags, calibrate, formats, history, lab, live, validate
+from mocap_calib.cli.common import Handler, Verb
+from mocap_calib.core.errors import MocapCalibError
+
+__all__ = ['COMMANDS', 'build_parser', 'main']
+
+ORDER: tuple[str, ...] = (
+    'simulate',
+    'calibrate',
+    'match',
+    'detect',
+    'demo',
+    'replay',
+    'record',
+    'make-bag',
+    'live',
+    'status',
+    'trigger',
+    'cancel',
+    'export',
+    'import-wide',
+    'history',
+    'validate',
+    'experiments',
+    'report',
+)
+"""The commands in the order ``mocap-calib --help`` lists them."""
+
+_VERBS: dict[str, Verb] = {
+    **lab.VERBS,
+    **calibrate.VERBS,
+    **bags.VERBS,
+    **live.VERBS,
+    **formats.VERBS,
+    **history.VERBS,
+    **validate.VERBS,
+}
+
+COMMANDS: dict[str, Handler] = {name: _VERBS[name][1] for name in ORDER}
+"""Command name -> the function that runs it (returns the exit status)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command."""
+    parser = argparse.ArgumentParser(
+        prog='mocap-calib',
+        description='Calibrate a multi-camera motion-capture rig (3-axis frame + wand, AIRLS).',
+    )
+    parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
+    parser.add_argument('-v', '--verbose', action='store_true', help='log progress details')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    for name in ORDER:
+        _VERBS[name][0](sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the process exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format='%(levelname)s %(name)s: %(message)s',
+    )
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return COMMANDS[args.command](args)
+    except MocapCalibError as err:
+        print(f'mocap-calib {args.command}: error: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'mocap-calib {args.command}: interrupted', file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug, not bad input: one line, the traceback on request
+        if args.verbose:
+            raise
+        print(
+            f'mocap-calib {args.command}: internal error: {type(err).__name__}: {err} '
+            '(run again with -v for the traceback, and please report it)',
+            file=sys.stderr,
+        )
+        return 2

@@ -1,0 +1,259 @@
+"""Calibration commands: calibrate, match, detect and the bundled demo."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap_calib.cli.common import (
+    Subparsers,
+    Verb,
+    _bag_takes,
+    _image_size,
+    _print_rig,
+    _print_validation,
+    _run_pipeline,
+    _validation_arg,
+)
+from mocap_calib.core.errors import ConfigError
+
+__all__ = ['VERBS']
+
+
+def add_calibrate(sub: Subparsers) -> None:
+    p = sub.add_parser('calibrate', help='calibrate from a session bag or CSV observations')
+    p.add_argument(
+        'bag',
+        type=Path,
+        nargs='?',
+        help='session bag (markers, or images: detected first); or give --static/--wand CSVs',
+    )
+    p.add_argument(
+        '--source',
+        default='auto',
+        choices=('auto', 'markers', 'images'),
+        help='with a BAG: marker topics, image topics (run the detector), or auto',
+    )
+    p.add_argument('--static', type=Path, help='static-frame observations CSV')
+    p.add_argument('--wand', type=Path, help='wand observations CSV (omit for static-only)')
+    p.add_argument('--out', type=Path, required=True, help='output directory')
+    p.add_argument('--frame', type=Path, help='static object YAML (default: the paper frame)')
+    p.add_argument(
+        '--method',
+        help='dlt (static frame only) | airls | lm | sba | airls-projection | reproj-wand'
+        ' | 3d-wand (default: airls with --wand, dlt without)',
+    )
+    p.add_argument(
+        '--validate',
+        type=_validation_arg,
+        action='append',
+        metavar='CSV:LENGTH_MM',
+        help='a validation take and its wand length, e.g. val390.csv:390 (repeatable)',
+    )
+    p.add_argument('--wand-length', type=float, help="wand length, mm (default: the frame's)")
+    p.add_argument(
+        '--refine',
+        type=Path,
+        metavar='YAML',
+        help='refinement settings, e.g. "polish: false" for the paper\'s AIRLS as it converged'
+        ' (keys of RefineConfig: terms, camera_model, ridge, airls, lm, polish, ...)',
+    )
+    p.add_argument(
+        '--image-size',
+        type=_image_size,
+        default=(1280, 1024),
+        help="WIDTHxHEIGHT of every camera, px (default 1280x1024, the paper's cameras)",
+    )
+
+
+def add_match(sub: Subparsers) -> None:
+    p = sub.add_parser('match', help='match and track blobs across cameras (epipolar + Hungarian)')
+    p.add_argument('--rig', type=Path, required=True, help='calibration.yaml of the rig')
+    p.add_argument('--observations', type=Path, required=True, help='unlabelled blobs CSV')
+    p.add_argument('--out', type=Path, required=True, help='matched CSV (frame,camera,u,v,marker)')
+    p.add_argument('--markers', type=int, default=2, help='markers per frame (2 = a wand)')
+    p.add_argument('--wand-length', type=float, help='wand length gate, mm (default: none)')
+
+
+def add_detect(sub: Subparsers) -> None:
+    p = sub.add_parser('detect', help='detect marker centroids in the image topics of a bag')
+    p.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    p.add_argument('--out', type=Path, required=True, help='observations CSV (frame,camera,u,v)')
+    p.add_argument('--topics', nargs='+', help='image topics (default: every sensor_msgs/Image)')
+    p.add_argument('--mode', default='fast', help='detector mode: fast | paper (default fast)')
+
+
+def add_demo(sub: Subparsers) -> None:
+    p = sub.add_parser('demo', help='the main job: calibrate the bundled sample recording')
+    p.add_argument('--bag', type=Path, default=Path('bags/paper4_session'), help='session bag')
+    p.add_argument('--out', type=Path, default=Path('out/demo'), help='output directory')
+    p.add_argument('--method', default='airls', help='refinement method (default airls)')
+    p.add_argument(
+        '--offline',
+        action='store_true',
+        help='run the pipeline in this process instead of the nodes over DDS',
+    )
+    p.add_argument(
+        '--params',
+        type=Path,
+        action='append',
+        help='ros__parameters file(s) of the live nodes, later ones override '
+        '(default config/paper4.yaml)',
+    )
+    p.add_argument(
+        '--replay-rate',
+        type=float,
+        help='replay speed (default 1; 0 = as fast as the nodes acknowledge, the default for '
+        'a bag of images, which one detector process cannot take at 120 Hz x 4 cameras)',
+    )
+    p.add_argument(
+        '--target',
+        type=int,
+        default=0,
+        help='good wand frames to collect live (default: 90 %% of the wand take)',
+    )
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    from mocap_calib.io.csvfiles import read_observations
+
+    if (args.bag is None) == (args.static is None):
+        raise ConfigError('give either a session BAG or --static (and --wand) CSV files')
+    if args.bag is not None:
+        static_obs, wand_obs, validation = _bag_takes(args.bag, args.source)
+        inputs: dict[str, Any] = {'bag': str(args.bag), 'source': args.source}
+        method = args.method or 'airls'
+    else:
+        method = args.method or ('airls' if args.wand else 'dlt')
+        if args.wand is None and method != 'dlt':
+            raise ConfigError(f'--method {method} needs --wand observations; use --method dlt')
+        names = read_observations(args.static).camera_names
+        sizes = [args.image_size] * len(names)
+        static_obs = read_observations(args.static, camera_names=names, image_sizes_px=sizes)
+        wand_obs = (
+            read_observations(args.wand, camera_names=names, image_sizes_px=sizes)
+            if args.wand
+            else None
+        )
+        validation = {
+            path.stem: (read_observations(path, camera_names=names, image_sizes_px=sizes), length)
+            for path, length in (args.validate or [])
+        }
+        inputs = {'static': str(args.static), 'wand': str(args.wand) if args.wand else None}
+    sizes = [args.image_size] * len(static_obs.camera_names)
+    result = _run_pipeline(args, static_obs, wand_obs, validation, sizes, method, inputs)
+    _print_validation(result.validation)
+    return 0 if result.published else 3
+
+
+def run_match(args: argparse.Namespace) -> int:
+    from mocap_calib.core.matching.config import MatcherConfig
+    from mocap_calib.core.matching.streaming import match_take
+    from mocap_calib.core.observations import Observations
+    from mocap_calib.io.csvfiles import read_observations, write_observations
+    from mocap_calib.io.yamlfiles import read_calibration
+
+    rig = read_calibration(args.rig)
+    sizes = [(c.width_px, c.height_px) for c in rig.cameras]
+    obs = read_observations(args.observations, camera_names=rig.names, image_sizes_px=sizes)
+    config = MatcherConfig(expected_markers=args.markers, wand_length_mm=args.wand_length)
+    result = match_take(rig, obs, config)
+    f_idx, slot, cam = np.nonzero(result.measured | result.filled)
+    rows = Observations(
+        rig.names,
+        result.frame[f_idx],
+        cam,
+        result.uv_px[f_idx, slot, cam],
+        result.track_id[f_idx, slot],
+    )
+    filled = result.filled[f_idx, slot, cam].astype(int).tolist()
+    write_observations(args.out, rows, extra={'filled': filled}, label_name='marker')
+    used = int(result.row_used.sum())
+    print(
+        f'{args.observations}: {len(obs)} blobs in {len(result)} frames; {used} matched into '
+        f'{int(np.unique(result.track_id[result.track_id >= 0]).size)} tracks, '
+        f'{int(result.filled.sum())} gap-filled samples -> {args.out}'
+    )
+    return 0
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    from mocap_calib.core.detection.config import DetectorConfig
+    from mocap_calib.io.bag_detect import detect_bag
+    from mocap_calib.io.csvfiles import write_observations
+
+    t0 = time.perf_counter()
+    obs = detect_bag(args.bag, DetectorConfig(mode=args.mode), topics=args.topics)
+    write_observations(args.out, obs)
+    frames = int(np.unique(obs.frame).size)
+    print(
+        f'{args.bag}: {len(obs)} blobs in {frames} frames of {len(obs.camera_names)} cameras '
+        f'{list(obs.camera_names)} in {time.perf_counter() - t0:.2f} s -> {args.out}'
+    )
+    return 0
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from mocap_calib.core.pipeline import PipelineConfig, validate_take
+    from mocap_calib.io.yamlfiles import read_calibration
+
+    t0 = time.perf_counter()
+    static_obs, wand_obs, validation = _bag_takes(args.bag)
+    truth_path = args.bag / 'truth' / 'calibration.yaml'
+    truth = read_calibration(truth_path) if truth_path.exists() else None
+    n_wand = int(np.unique(wand_obs.frame).size)
+    print(
+        f'{args.bag}: {len(static_obs.camera_names)} cameras; static '
+        f'{int(np.unique(static_obs.frame).size)} frames, wand {n_wand} frames, validation '
+        + ', '.join(
+            f'{k} ({int(np.unique(v[0].frame).size)} frames)' for k, v in validation.items()
+        )
+    )
+    if args.offline:
+        sizes = (
+            [(c.width_px, c.height_px) for c in truth.cameras]
+            if truth
+            else [(1280, 1024)] * len(static_obs.camera_names)
+        )
+        result = _run_pipeline(
+            args, static_obs, wand_obs, validation, sizes, args.method, {'bag': str(args.bag)}
+        )
+        rig, vals, published = result.rig, result.validation, result.published
+    else:
+        from mocap_calib.ros.demo import run_live_demo
+
+        # The replay holds the wand take until the calibrator asks for the wand, but some
+        # frames have a marker in fewer than two cameras: collect 90 % of the wand take
+        # (950 of the bundled bag's 1000 passed in a test run). The matcher's wand-length
+        # gate keeps the validation takes' longer wands, replayed next, out of it.
+        path = run_live_demo(
+            args.bag.resolve(),
+            args.out,
+            params=[p.resolve() for p in args.params or [Path('config/paper4.yaml')]],
+            replay_rate=args.replay_rate,
+            wand_frames_target=args.target or int(0.9 * n_wand),
+            method=args.method,
+        )
+        rig = read_calibration(path)
+        print(f'live calibration in {time.perf_counter() - t0:.2f} s -> {path}')
+        matcher = PipelineConfig().matcher
+        vals = tuple(
+            validate_take(rig, obs, length, name=name, matcher=matcher)
+            for name, (obs, length) in validation.items()
+        )
+        published = True
+    _print_rig(rig, truth)
+    _print_validation(vals)
+    return 0 if published else 3
+
+
+VERBS: dict[str, Verb] = {
+    'calibrate': (add_calibrate, run_calibrate),
+    'match': (add_match, run_match),
+    'detect': (add_detect, run_detect),
+    'demo': (add_demo, run_demo),
+}

@@ -1,0 +1,179 @@
+"""What the command groups share: argument types, the pipeline run, summaries."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap_calib.core.errors import ConfigError
+
+__all__ = [
+    '_image_size',
+    '_validation_arg',
+    '_load_frame',
+    '_print_errors',
+    '_report_and_archive',
+    '_bag_takes',
+    '_run_pipeline',
+    '_print_rig',
+    '_print_validation',
+    'Subparsers',
+    'Handler',
+    'Verb',
+]
+
+Subparsers = argparse._SubParsersAction  # argparse has no public name for it
+Handler = Callable[[argparse.Namespace], int]
+Verb = tuple[Callable[[Any], None], Handler]
+"""(add the subparser and its arguments, run the command)."""
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split('x'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'expected WIDTHxHEIGHT, e.g. 1280x1024, got {text!r}'
+        ) from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f'image size must be positive, got {text!r}')
+    return w, h
+
+
+def _validation_arg(text: str) -> tuple[Path, float]:
+    path, sep, length = text.rpartition(':')
+    try:
+        if not sep:
+            raise ValueError
+        return Path(path), float(length)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected FILE.csv:LENGTH_MM, got {text!r}') from None
+
+
+def _load_frame(path: Path | None):  # type: ignore[no-untyped-def]
+    from mocap_calib.core.static_object import THREE_AXIS_FRAME
+    from mocap_calib.io.yamlfiles import load_static_object
+
+    if path is None:
+        return THREE_AXIS_FRAME
+    return load_static_object(path)
+
+
+def _print_errors(errors: dict[str, dict[str, object]]) -> None:
+    for name, e in errors.items():
+        mean, sd, worst = (float(e[k]) for k in ('mean', 'sd', 'max'))  # type: ignore[arg-type]
+        print(f'  {name:<24} mean {mean:.3f} {e["unit"]}  sd {sd:.3f}  max {worst:.3f}')
+
+
+def _report_and_archive(out: Path, result: Any, wand_length_mm: float, obj: Any) -> None:
+    """Write the HTML report beside the result; archive a published one in the history."""
+    from mocap_calib.io.export import archive_calibration
+    from mocap_calib.io.report import write_report
+
+    report = write_report(out, result, wand_length_mm=wand_length_mm, frame=obj)
+    print(f'  report: {report}')
+    if result.published:
+        archive_calibration(out)
+
+
+def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any]]:
+    """(static, wand, {validation take: (observations, length mm)}) of a session bag."""
+    from mocap_calib.core.detection.config import DetectorConfig
+    from mocap_calib.core.detection.detector import detect_markers
+    from mocap_calib.io.bags.session import read_session_bag
+
+    detector = DetectorConfig()
+    takes = read_session_bag(
+        bag, detector=lambda image, _cam: detect_markers(image, detector).uv_px
+    )
+    for need in ('static', 'wand'):
+        if need not in takes:
+            raise ConfigError(f'{bag}: no {need!r} take; takes are {list(takes)}')
+    validation = {
+        name: (obs, float(name[3:]))
+        for name, obs in takes.items()
+        if name.startswith('val') and name[3:].replace('.', '', 1).isdigit()
+    }
+    return takes['static'], takes['wand'], validation
+
+
+def _run_pipeline(
+    args: argparse.Namespace,
+    static_obs: Any,
+    wand_obs: Any,
+    validation: dict[str, Any],
+    sizes: list[tuple[int, int]],
+    method: str,
+    inputs: dict[str, Any],
+) -> Any:
+    """Run, write (result, report, history) and summarise a calibration."""
+    from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
+    from mocap_calib.core.refine.optimize import RefineConfig
+    from mocap_calib.io.results import write_result
+    from mocap_calib.io.yamlfiles import load_refine_config
+
+    obj = _load_frame(getattr(args, 'frame', None))
+    refine_file = getattr(args, 'refine', None)
+    config = PipelineConfig(
+        method=method,
+        wand_length_mm=getattr(args, 'wand_length', None),
+        refine=load_refine_config(refine_file) if refine_file else RefineConfig(),
+    )
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        if args.verbose or sys.stderr.isatty():
+            print(f'[{time.perf_counter() - t0:6.2f} s] {msg}', file=sys.stderr)
+
+    result = calibrate_offline(
+        static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress
+    )
+    path = write_result(args.out, result, inputs=inputs, frame=obj)
+    _report_and_archive(args.out, result, config.resolved_wand_length(obj), obj)
+    print(
+        f'{result.method} calibration of {len(result.rig)} cameras in '
+        f'{result.timings_s["total"]:.2f} s -> {path}'
+    )
+    if result.refined is not None:
+        _print_errors(result.refined.after.as_dict())
+    else:
+        _print_errors({k: v.as_dict() for k, v in result.static.errors.items()})
+    if result.gates is not None:
+        print(f'  {result.gates.summary()}')
+    if not result.published:
+        print(f'not published: kept as a candidate in {args.out / "candidate"}', file=sys.stderr)
+    return result
+
+
+def _print_rig(rig: Any, truth: Any) -> None:
+    print(
+        '  camera      fx        fy        cx       cy      k1       k2     centre (mm)'
+        + ('   centre err' if truth else '')
+    )
+    for i, cam in enumerate(rig.cameras):
+        c = cam.center_w_mm
+        line = (
+            f'  {cam.name:<6} {cam.K[0, 0]:8.2f}  {cam.K[1, 1]:8.2f}  {cam.K[0, 2]:7.2f}  '
+            f'{cam.K[1, 2]:7.2f}  {cam.dist[0]:+.4f}  {cam.dist[1]:+.4f}  '
+            f'({c[0]:7.1f}, {c[1]:7.1f}, {c[2]:7.1f})'
+        )
+        if truth:
+            line += f'   {np.linalg.norm(c - truth.cameras[i].center_w_mm):6.3f} mm'
+        print(line)
+
+
+def _print_validation(results: Sequence[Any]) -> None:
+    if not results:
+        return
+    print('  validation (paper Table 3):   mean     SD      min      max    frames')
+    for v in results:
+        print(
+            f'  {v.name:<8} {v.wand_length_mm:6.1f} mm      {v.stats.mean:.3f}  {v.stats.sd:.3f}  '
+            f'{v.stats.min:.3f}  {v.stats.max:.3f}  {v.frames - v.rejected_frames}/{v.frames}'
+        )

@@ -1,0 +1,135 @@
+"""Validation commands: score a rig with a validation wand, write a report."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mocap_calib.cli.common import Subparsers, Verb
+from mocap_calib.core.errors import ConfigError
+
+__all__ = ['VERBS']
+
+
+def add_validate(sub: Subparsers) -> None:
+    p = sub.add_parser('validate', help='score a calibration with a validation wand (Table 3)')
+    p.add_argument('--rig', type=Path, required=True, help='calibration.yaml to score')
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        '--observations',
+        type=Path,
+        metavar='VAL.csv',
+        help='validation blobs, CSV frame,camera,u,v (needs --wand-length)',
+    )
+    src.add_argument('--bag', type=Path, help="session bag: every take named 'val...'")
+    src.add_argument('bag_arg', type=Path, nargs='?', metavar='BAG', help='the same as --bag')
+    p.add_argument(
+        '--wand-length',
+        type=float,
+        metavar='MM',
+        help='validation wand length, mm (with --bag default: take record / name)',
+    )
+    p.add_argument('--json', type=Path, metavar='OUT', help='also write the figures as JSON')
+
+
+def add_report(sub: Subparsers) -> None:
+    p = sub.add_parser('report', help='write DIR/report.html for a calibration output directory')
+    p.add_argument('dir', type=Path, metavar='DIR', help='has calibration.yaml and errors.json')
+
+
+def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type: ignore[no-untyped-def]
+    """(take name, observations, wand length, frame count) of every 'val...' take."""
+    from mocap_calib.io.bags.format import TAKES_TOPIC
+    from mocap_calib.io.bags.reader import BagReader
+    from mocap_calib.io.bags.session import TakeRecord, read_session_bag
+
+    takes = read_session_bag(bag)
+    records: dict[str, TakeRecord] = {}
+    with BagReader(bag) as reader:
+        if TAKES_TOPIC in [t.name for t in reader.info.topics]:
+            for m in reader.messages([TAKES_TOPIC]):
+                r = TakeRecord.from_yaml(m.message.data, source=f'{bag}: {m.topic}')
+                records[r.name] = r
+    out = []
+    for name, obs in takes.items():
+        if not name.startswith('val'):
+            continue
+        if obs.camera_names != rig.names:
+            raise ConfigError(
+                f'{bag}: take {name!r} has cameras {list(obs.camera_names)}, the rig has '
+                f'{list(rig.names)}'
+            )
+        rec = records.get(name)
+        length = wand_length_mm
+        if length is None and rec is not None:
+            length = rec.wand_length_mm
+        if length is None and name[3:].replace('.', '', 1).isdigit():
+            length = float(name[3:])
+        if length is None:
+            raise ConfigError(
+                f'{bag}: take {name!r}: no wand length in its take record or name; '
+                'give --wand-length'
+            )
+        out.append((name, obs, float(length), rec.frame_count if rec is not None else None))
+    if not out:
+        raise ConfigError(f"{bag}: no validation take (named 'val...'); takes are {list(takes)}")
+    return out
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from mocap_calib.core.errors import CalibrationError
+    from mocap_calib.core.validation import (
+        format_validation,
+        summarize_validation,
+        validate_observations,
+    )
+    from mocap_calib.io.report import write_json
+    from mocap_calib.io.yamlfiles import read_calibration
+
+    if args.wand_length is not None and not 0 < args.wand_length < 10_000:
+        raise ConfigError(f'--wand-length must be in (0, 10000) mm, got {args.wand_length}')
+    rig = read_calibration(args.rig)
+    results = []
+    bag = args.bag or args.bag_arg
+    if args.observations is not None:
+        from mocap_calib.io.csvfiles import read_observations
+
+        if args.wand_length is None:
+            raise ConfigError('--observations needs --wand-length MM (the validation wand)')
+        sizes = [(c.width_px, c.height_px) for c in rig.cameras]
+        obs = read_observations(args.observations, camera_names=rig.names, image_sizes_px=sizes)
+        source = str(args.observations)
+        results.append(
+            validate_observations(rig, obs, args.wand_length, name=args.observations.stem)
+        )
+    else:
+        source = str(bag)
+        for name, obs, length, count in _bag_validation_takes(bag, rig, args.wand_length):
+            results.append(validate_observations(rig, obs, length, name=name, frame_count=count))
+    summary = summarize_validation(results)
+    if summary.pooled.count == 0:
+        raise CalibrationError(
+            f'{source}: no validation frame gave a wand length with {args.rig} '
+            f'({summary.rejected_frames} of {summary.frames} frames rejected: '
+            + ', '.join(f'{k} {v}' for k, v in summary.rejected.items())
+            + ')'
+        )
+    print(f'validation of {args.rig} ({len(rig)} cameras) on {source}')
+    print(format_validation(summary))
+    if args.json is not None:
+        doc = {'rig': str(args.rig), 'source': source, **summary.as_dict()}
+        print(f'-> {write_json(args.json, doc)}')
+    return 0
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from mocap_calib.io.report import write_report
+
+    print(f'report -> {write_report(args.dir)}')
+    return 0
+
+
+VERBS: dict[str, Verb] = {
+    'validate': (add_validate, run_validate),
+    'report': (add_report, run_report),
+}

@@ -1,0 +1,143 @@
+"""Multi-view triangulation: linear DLT on undistorted points (paper eq. 6) + Gauss-Newton.
+
+Vectorised over points: every point has one observation slot per camera and a boolean
+visibility mask, so N points in C cameras are solved as one batched SVD.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from mocap_calib.core.geometry.camera import Array, Camera
+
+__all__ = ['undistort_views', 'triangulate', 'triangulate_normalized', 'reprojection_px']
+
+BoolArray = npt.NDArray[np.bool_]
+
+_WORLD_SCALE_MM = 1000.0
+
+
+def undistort_views(cameras: Sequence[Camera], uv_px: Array, mask: BoolArray) -> Array:
+    """Ideal normalised coordinates of every visible observation.
+
+    Args:
+        cameras: C cameras.
+        uv_px: (N, C, 2) observed pixels (any value where ``mask`` is False).
+        mask: (N, C) visibility.
+
+    Returns:
+        (N, C, 2) undistorted normalised coordinates (0 where not visible).
+    """
+    xy = np.zeros_like(uv_px, dtype=np.float64)
+    for c, cam in enumerate(cameras):
+        rows = mask[:, c]
+        if np.any(rows):
+            xy[rows, c] = cam.undistort_to_normalized(uv_px[rows, c])
+    return xy
+
+
+def triangulate_normalized(
+    cameras: Sequence[Camera],
+    xy_n: Array,
+    mask: BoolArray,
+    *,
+    refine_iterations: int = 3,
+) -> tuple[Array, BoolArray]:
+    """Triangulate from ideal normalised coordinates (see :func:`triangulate`)."""
+    n, c_count = mask.shape
+    Rt = np.stack([np.hstack([c.R_cw, c.t_cw_mm[:, None]]) for c in cameras])  # (C, 3, 4)
+    Rt = Rt.copy()
+    Rt[:, :, :3] *= _WORLD_SCALE_MM
+    A = np.zeros((n, 2 * c_count, 4))
+    A[:, 0::2] = xy_n[:, :, 0:1] * Rt[None, :, 2] - Rt[None, :, 0]
+    A[:, 1::2] = xy_n[:, :, 1:2] * Rt[None, :, 2] - Rt[None, :, 1]
+    A[:, 0::2] *= mask[:, :, None]
+    A[:, 1::2] *= mask[:, :, None]
+    valid = mask.sum(axis=1) >= 2
+    points = np.full((n, 3), np.nan)
+    if not np.any(valid):
+        return points, valid
+    _, _, vt = np.linalg.svd(A[valid])
+    Xh = vt[:, -1, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        X = Xh[:, :3] / Xh[:, 3:4] * _WORLD_SCALE_MM
+    good = np.all(np.isfinite(X), axis=1)
+    idx = np.flatnonzero(valid)
+    valid[idx[~good]] = False
+    points[idx[good]] = X[good]
+    if refine_iterations > 0:
+        points[valid] = _gauss_newton(
+            cameras, xy_n[valid], mask[valid], points[valid], refine_iterations
+        )
+    return points, valid
+
+
+def _gauss_newton(
+    cameras: Sequence[Camera], xy_n: Array, mask: BoolArray, X: Array, iterations: int
+) -> Array:
+    """Refine points on focal-length-weighted normalised reprojection error (~px)."""
+    R = np.stack([c.R_cw for c in cameras])  # (C, 3, 3)
+    t = np.stack([c.t_cw_mm for c in cameras])  # (C, 3)
+    f = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in cameras])  # (C,)
+    w = mask * f[None, :]
+    for _ in range(iterations):
+        pc = np.einsum('cij,nj->nci', R, X) + t[None]  # (N, C, 3)
+        z = pc[:, :, 2]
+        z = np.where(np.abs(z) < 1e-9, 1e-9, z)
+        x = pc[:, :, 0] / z
+        y = pc[:, :, 1] / z
+        rx = (x - xy_n[:, :, 0]) * w
+        ry = (y - xy_n[:, :, 1]) * w
+        # d(x, y)/d pc, then times R.
+        jx = (R[None, :, 0, :] - x[:, :, None] * R[None, :, 2, :]) / z[:, :, None]
+        jy = (R[None, :, 1, :] - y[:, :, None] * R[None, :, 2, :]) / z[:, :, None]
+        jx *= w[:, :, None]
+        jy *= w[:, :, None]
+        H = np.einsum('nci,ncj->nij', jx, jx) + np.einsum('nci,ncj->nij', jy, jy)
+        g = np.einsum('nci,nc->ni', jx, rx) + np.einsum('nci,nc->ni', jy, ry)
+        H += np.eye(3)[None] * 1e-12 * np.trace(H, axis1=1, axis2=2)[:, None, None]
+        step = np.linalg.solve(H, g[:, :, None])[:, :, 0]
+        X = X - step
+    return X
+
+
+def triangulate(
+    cameras: Sequence[Camera],
+    uv_px: Array,
+    mask: BoolArray,
+    *,
+    refine_iterations: int = 3,
+) -> tuple[Array, BoolArray]:
+    """Triangulate N points each seen by a subset of C cameras (paper eq. 6).
+
+    Observations are undistorted first (CONVENTIONS 13), the homogeneous DLT system of
+    eq. 6 is solved per point in normalised camera coordinates, and ``refine_iterations``
+    Gauss-Newton steps then minimise the focal-weighted reprojection error.
+
+    Args:
+        cameras: the C cameras, in the order of the second axis of ``uv_px``.
+        uv_px: (N, C, 2) observed pixels.
+        mask: (N, C) bool, True where the camera observed the point.
+        refine_iterations: Gauss-Newton iterations after the linear solution (0 = none).
+
+    Returns:
+        points_w_mm (N, 3) (NaN where not valid) and valid (N,) = seen by >= 2 cameras.
+    """
+    xy_n = undistort_views(cameras, uv_px, mask)
+    return triangulate_normalized(cameras, xy_n, mask, refine_iterations=refine_iterations)
+
+
+def reprojection_px(
+    cameras: Sequence[Camera], points_w_mm: Array, uv_px: Array, mask: BoolArray
+) -> Array:
+    """(N, C) reprojection distance, px, of each visible observation (NaN elsewhere)."""
+    n, c_count = mask.shape
+    err = np.full((n, c_count), np.nan)
+    for c, cam in enumerate(cameras):
+        rows = mask[:, c] & np.all(np.isfinite(points_w_mm), axis=1)
+        if np.any(rows):
+            err[rows, c] = np.linalg.norm(cam.project(points_w_mm[rows]) - uv_px[rows, c], axis=1)
+    return err

@@ -1,0 +1,474 @@
+"""Levenberg-Marquardt with a Schur complement over the wand points (numpy only).
+
+The normal equations of the calibration cost (:mod:`mocap_calib.core.refine.cost`) have the
+bundle-adjustment arrow structure (Triggs et al., *Bundle Adjustment -- A Modern
+Synthesis*, 2000, section 6.1; Lourakis & Argyros' SBA, the paper's ref. 20)::
+
+    [ U   W ] [dc]   [-g_c]      U: (C n, C n) cameras, dense (static rows couple them)
+    [ W^T V ] [dp] = [-g_p]      V: F blocks of 6 x 6 (both markers of a wand frame,
+                                    coupled by the wand length, eq. 15)
+
+The points are eliminated frame by frame, ``S = U - W V^-1 W^T``, ``S dc = -g_c + W V^-1
+g_p``, then ``dp = -V^-1 (g_p + W^T dc)``. Assembly is vectorised: per-observation blocks by
+batched ``matmul`` / ``einsum``, per-point sums by ``np.bincount``, per-camera sums by one
+GEMM per camera, and ``W V^-1 W^T`` by batched GEMMs over chunks of frames, whose
+per-observation blocks ``J_p^T J_c`` are formed chunk by chunk (bounded memory: no
+(W, 3, n) array). No Python loop runs over points.
+
+The LM loop (:func:`levenberg_marquardt`) is generic over a linearisation object and
+handles bounds by projecting each trial step onto the box and scoring it with the model
+reduction of the projected step (a projected LM; bounds are rarely active here).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg
+
+from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Array
+from mocap_calib.core.refine.cost import Jacobian, jmul
+from mocap_calib.core.refine.parameters import CostProblem
+
+__all__ = [
+    'LMConfig',
+    'LMIteration',
+    'LMResult',
+    'NormalSystem',
+    'SchurSystem',
+    'DenseSystem',
+    'levenberg_marquardt',
+]
+
+_log = logging.getLogger(__name__)
+_CHUNK_FRAMES = 1024
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LMConfig:
+    """Levenberg-Marquardt settings, validated once.
+
+    Attributes:
+        max_iterations: linearisations at most.
+        ftol: stop when a successful step lowers the cost by less than ``ftol * cost``.
+        xtol: stop when ``||dx|| <= xtol * (||x|| + xtol)``.
+        gtol: stop when ``max |J^T r| <= gtol`` (weighted cost units).
+        initial_damping: mu of the first iteration, relative to diag(J^T J) (Marquardt).
+        max_rejections: consecutive rejected steps (mu raised each time) before giving up.
+    """
+
+    max_iterations: int = 100
+    ftol: float = 1e-6
+    xtol: float = 1e-10
+    gtol: float = 1e-12
+    initial_damping: float = 1e-4
+    max_rejections: int = 12
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1:
+            raise ConfigError(f'lm.max_iterations must be >= 1, got {self.max_iterations}')
+        for name in ('ftol', 'xtol', 'gtol', 'initial_damping'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f'lm.{name} must be finite and >= 0, got {v}')
+        if self.max_rejections < 1:
+            raise ConfigError(f'lm.max_rejections must be >= 1, got {self.max_rejections}')
+
+
+@dataclass(frozen=True, slots=True)
+class LMIteration:
+    """One LM iteration: cost after it, damping, accepted or not."""
+
+    iteration: int
+    cost: float
+    damping: float
+    accepted: bool
+
+
+@dataclass(frozen=True, slots=True)
+class LMResult:
+    """Outcome of :func:`levenberg_marquardt`.
+
+    Attributes:
+        x: (n,) final parameters.
+        cost: ``0.5 ||r(x)||^2`` (weighted).
+        status: ``ftol``, ``xtol``, ``gtol``, ``max_iterations`` or ``stalled``.
+        message: human-readable reason.
+        history: one entry per iteration.
+        iterations: linearisations done.
+        evaluations: residual evaluations (incl. rejected trial steps).
+    """
+
+    x: Array
+    cost: float
+    status: str
+    message: str
+    history: tuple[LMIteration, ...]
+    iterations: int
+    evaluations: int
+
+
+class NormalSystem(Protocol):
+    """The Gauss-Newton model at a point: what the LM loop needs from a linearisation."""
+
+    @property
+    def gradient(self) -> Array:
+        """(n,) ``J^T r``."""
+
+    def solve(self, mu: float) -> Array | None:
+        """Step of ``(J^T J + mu D) dx = -J^T r`` (D = Marquardt's diagonal); None if singular."""
+
+    def jv(self, v: Array) -> Array:
+        """``J v`` (all rows, same order as the residual)."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Assembled:
+    """The weighted normal equations of a :class:`SchurSystem` (built on first use).
+
+    Attributes:
+        U: (C n, C n) camera block incl. the Tikhonov diagonal; gc: (C n,) its gradient.
+        V: (F, 6, 6) point blocks; gp: (F, 6) their gradient.
+        DU: (C n,), DV: (F, 6) Marquardt's diagonal (floored).
+        Jc: (W, 2, n), Jp: (W, 2, 3) the weighted wand reprojection blocks.
+    """
+
+    U: Array
+    gc: Array
+    V: Array
+    gp: Array
+    DU: Array
+    DV: Array
+    Jc: Array
+    Jp: Array
+
+
+class SchurSystem:
+    """Weighted normal equations of a :class:`CostProblem`, reduced by a Schur complement.
+
+    Rows are weighted by ``sqrt_w`` (the residual components' square-root weights) and a
+    diagonal Tikhonov block ``ridge_sqrt`` on the camera parameters is appended (its
+    residual is part of ``r`` given by the caller).
+
+    The assembly is lazy: it runs on the first :attr:`gradient` or :meth:`solve`. A trial
+    point whose acceptance ends the LM loop (converged, or the iteration cap of an AIRLS
+    reweighting) is never assembled; :meth:`jv` needs no assembly.
+
+    Args:
+        problem: index arrays.
+        jac: the unweighted Jacobian blocks at x.
+        sqrt_w: (M,) square-root weights of the residual rows.
+        ridge_sqrt: (C n,) square roots of the Tikhonov weights (zeros = none).
+        r_weighted: (M + C n,) weighted residual incl. the Tikhonov rows.
+    """
+
+    def __init__(
+        self,
+        problem: CostProblem,
+        jac: Jacobian,
+        sqrt_w: Array,
+        ridge_sqrt: Array,
+        r_weighted: Array,
+    ) -> None:
+        self._p = problem
+        self._jac = jac
+        self._sqrt_w = sqrt_w
+        self._ridge_sqrt = ridge_sqrt
+        self._r = r_weighted
+        self._nc = problem.n_camera_params
+        self._built: _Assembled | None = None
+        # frame chunk boundaries in the (frame-sorted) observation list
+        f_count = problem.n_frames
+        edges = np.arange(0, f_count + _CHUNK_FRAMES, _CHUNK_FRAMES)
+        self._frame_edges = np.unique(np.minimum(edges, f_count))
+        self._obs_edges = np.searchsorted(problem.w_pt_idx // 2, self._frame_edges)
+
+    def _assemble(self) -> _Assembled:
+        if self._built is not None:
+            return self._built
+        problem, jac, sqrt_w, r_weighted = self._p, self._jac, self._sqrt_w, self._r
+        nc = self._nc
+        nf = problem.n_free
+        c_count = problem.n_cameras
+        f_count = problem.n_frames
+        m_s = jac.static.shape[0]
+        m_l = jac.wand_length.shape[0]
+        m_w = jac.wand_reproj_cam.shape[0]
+        o_l, o_w = m_s, m_s + m_l
+        o_r = o_w + 2 * m_w
+        sw_w = sqrt_w[o_w:o_r].reshape(m_w, 2, 1)
+        r_w = r_weighted[o_w:o_r].reshape(m_w, 2)
+        # --- camera block U and gradient g_c: static rows (dense), Tikhonov, then one
+        # GEMM per camera over its wand observations
+        Js = jac.static * sqrt_w[:m_s, None]
+        U = Js.T @ Js if m_s else np.zeros((nc, nc))
+        g_c = Js.T @ r_weighted[:m_s] if m_s else np.zeros(nc)
+        g_c += self._ridge_sqrt * r_weighted[o_r:]
+        U[np.diag_indices(nc)] += self._ridge_sqrt**2
+        Jc = jac.wand_reproj_cam * sw_w
+        Jp = jac.wand_reproj_pt * sw_w
+        if m_w:
+            cam = problem.w_cam_idx
+            order = np.argsort(cam, kind='stable')
+            bounds = np.searchsorted(cam[order], np.arange(c_count + 1))
+            for c in range(c_count):
+                sel = order[bounds[c] : bounds[c + 1]]
+                A = Jc[sel].reshape(-1, nf)
+                blk = slice(c * nf, (c + 1) * nf)
+                U[blk, blk] += A.T @ A
+                g_c[blk] += A.T @ r_w[sel].reshape(-1)
+        # --- point blocks V (F, 6, 6) and gradient g_p (F, 6)
+        V = np.zeros((f_count, 6, 6))
+        g_p = np.zeros((f_count, 6))
+        if m_l:
+            Jl = jac.wand_length * sqrt_w[o_l:o_w, None]
+            V += Jl[:, :, None] * Jl[:, None, :]
+            g_p += Jl * r_weighted[o_l:o_w, None]
+        if m_w:
+            pt = problem.w_pt_idx
+            n_pts = 2 * f_count
+            JtJ = np.matmul(Jp.transpose(0, 2, 1), Jp).reshape(m_w, 9)
+            Jtr = np.einsum('wki,wk->wi', Jp, r_w)
+            V3 = np.empty((n_pts, 9))
+            for k in range(9):
+                V3[:, k] = np.bincount(pt, JtJ[:, k], n_pts)
+            g3 = np.empty((n_pts, 3))
+            for k in range(3):
+                g3[:, k] = np.bincount(pt, Jtr[:, k], n_pts)
+            V3r = V3.reshape(f_count, 2, 3, 3)
+            V[:, 0:3, 0:3] += V3r[:, 0]
+            V[:, 3:6, 3:6] += V3r[:, 1]
+            g_p += g3.reshape(f_count, 6)
+        du = np.diag(U)
+        DU = np.maximum(du, 1e-12 * max(float(np.max(du, initial=0)), 1e-30))
+        dv = np.einsum('fii->fi', V)
+        DV = np.maximum(dv, 1e-12 * max(float(np.max(dv, initial=0)), 1e-30))
+        self._built = _Assembled(U=U, gc=g_c, V=V, gp=g_p, DU=DU, DV=DV, Jc=Jc, Jp=Jp)
+        return self._built
+
+    @property
+    def gradient(self) -> Array:
+        """(n,) ``J^T r`` (cameras then points)."""
+        a = self._assemble()
+        return np.concatenate([a.gc, a.gp.reshape(-1)])
+
+    def solve(self, mu: float) -> Array | None:
+        """LM step for damping ``mu`` by the Schur complement on the cameras."""
+        a = self._assemble()
+        p = self._p
+        nc, nf, c_count = self._nc, p.n_free, p.n_cameras
+        S = a.U.copy()
+        S[np.diag_indices(nc)] += mu * a.DU
+        rhs = -a.gc
+        Vd = a.V.copy()
+        f_count = Vd.shape[0]
+        idx6 = np.arange(6)
+        Vd[:, idx6, idx6] += mu * a.DV
+        try:
+            Vinv = np.linalg.inv(Vd)
+            Lv = np.linalg.cholesky(0.5 * (Vinv + np.transpose(Vinv, (0, 2, 1))))
+        except np.linalg.LinAlgError:
+            return None
+        pt = p.w_pt_idx
+        cam = p.w_cam_idx
+        Vg = np.einsum('fij,fj->fi', Vinv, a.gp)  # V^-1 g_p, (F, 6)
+        widths = np.diff(self._frame_edges)
+        W6_buf = np.empty((int(widths.max(initial=0)), 2, 3, c_count, nf))
+        for ci in range(self._frame_edges.size - 1):
+            f0, f1 = int(self._frame_edges[ci]), int(self._frame_edges[ci + 1])
+            o0, o1 = int(self._obs_edges[ci]), int(self._obs_edges[ci + 1])
+            if o1 <= o0:
+                continue
+            n = f1 - f0
+            # W^T of the chunk, rows (frame, marker, xyz), columns (camera, param):
+            # contiguous, so W^T V^-1 W is one BLAS GEMM without strided copies. The
+            # per-observation blocks J_p^T J_c (3, n) are formed here, chunk by chunk.
+            W6 = W6_buf[:n]
+            W6.fill(0.0)
+            ptc = pt[o0:o1]
+            W6[ptc // 2 - f0, ptc % 2, :, cam[o0:o1], :] = np.matmul(
+                a.Jp[o0:o1].transpose(0, 2, 1), a.Jc[o0:o1]
+            )
+            Wt = W6.reshape(n, 6, c_count * nf)
+            # W V^-1 W^T = (L^T W^T)^T (L^T W^T) with V^-1 = L L^T (numpy takes Y^T Y
+            # as one SYRK, symmetric result)
+            Lt = np.transpose(Lv[f0:f1], (0, 2, 1))
+            Y = np.matmul(Lt, Wt).reshape(6 * n, c_count * nf)
+            S -= Y.T @ Y
+            rhs += Wt.reshape(6 * n, -1).T @ Vg[f0:f1].reshape(-1)
+        try:
+            dc = scipy.linalg.cho_solve(
+                scipy.linalg.cho_factor(S, check_finite=False), rhs, check_finite=False
+            )
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        if not np.all(np.isfinite(dc)):
+            return None
+        # back-substitution: dp_f = -V_f^-1 (g_f + W_f^T dc)
+        t = np.zeros((f_count, 6))
+        if a.Jc.shape[0]:
+            dcc = dc.reshape(c_count, nf)
+            jdc = np.einsum('wki,wi->wk', a.Jc, dcc[cam])  # J_c dc, (W, 2)
+            wt = np.einsum('wki,wk->wi', a.Jp, jdc)  # J_p^T J_c dc, (W, 3)
+            n_pts = 2 * f_count
+            t3 = np.empty((n_pts, 3))
+            for k in range(3):
+                t3[:, k] = np.bincount(pt, wt[:, k], n_pts)
+            t = t3.reshape(f_count, 6)
+        dp = -np.einsum('fij,fj->fi', Vinv, a.gp + t)
+        return np.concatenate([dc, dp.reshape(-1)])
+
+    def jv(self, v: Array) -> Array:
+        """Weighted ``J v`` including the Tikhonov rows (no assembly needed)."""
+        data = self._sqrt_w * jmul(self._jac, v, self._p)
+        return np.concatenate([data, self._ridge_sqrt * v[: self._nc]])
+
+
+class DenseSystem:
+    """Normal equations of a small dense Jacobian (e.g. the projection-matrix variant)."""
+
+    def __init__(self, J: Array, r: Array) -> None:
+        self._J = J
+        self._H = J.T @ J
+        self._g = J.T @ r
+        d = np.diag(self._H)
+        self._D = np.maximum(d, 1e-12 * max(float(np.max(d, initial=0)), 1e-30))
+
+    @property
+    def gradient(self) -> Array:
+        """(n,) ``J^T r``."""
+        return self._g
+
+    def solve(self, mu: float) -> Array | None:
+        """LM step for damping ``mu``."""
+        H = self._H.copy()
+        H[np.diag_indices(H.shape[0])] += mu * self._D
+        try:
+            dx = scipy.linalg.cho_solve(
+                scipy.linalg.cho_factor(H, check_finite=False), -self._g, check_finite=False
+            )
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        return dx if np.all(np.isfinite(dx)) else None
+
+    def jv(self, v: Array) -> Array:
+        """``J v``."""
+        return self._J @ v
+
+
+def levenberg_marquardt(
+    x0: Array,
+    linearize: Callable[[Array], tuple[Array, NormalSystem]],
+    *,
+    lower: Array | None = None,
+    upper: Array | None = None,
+    config: LMConfig | None = None,
+) -> LMResult:
+    """Minimise ``0.5 ||r(x)||^2`` by Levenberg-Marquardt (Marquardt scaling, Nielsen's
+    damping update; Madsen, Nielsen & Tingleff, *Methods for Non-Linear Least Squares
+    Problems*, 2004, section 3.2), projected onto the box ``[lower, upper]``.
+
+    Args:
+        x0: (n,) start (clipped into the box).
+        linearize: ``x -> (r, system)`` -- pure; the system gives gradient, steps and ``J v``.
+            Trial points are linearised directly (an accepted step needs no second call).
+        lower, upper: (n,) bounds (``-inf`` / ``inf`` for none).
+        config: settings.
+
+    Returns:
+        The result (x, cost, status, message, history).
+    """
+    cfg = config if config is not None else LMConfig()
+    n = x0.size
+    lo = np.full(n, -np.inf) if lower is None else lower
+    hi = np.full(n, np.inf) if upper is None else upper
+    x = np.clip(x0, lo, hi)
+    r, system = linearize(x)
+    cost = 0.5 * float(r @ r)
+    mu = cfg.initial_damping
+    nu = 2.0
+    history: list[LMIteration] = []
+    evaluations = 1
+    status, message = 'max_iterations', f'reached {cfg.max_iterations} iterations'
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):
+        g = system.gradient
+        if float(np.max(np.abs(g), initial=0.0)) <= cfg.gtol:
+            status, message = 'gtol', f'gradient below {cfg.gtol:g}'
+            it -= 1
+            break
+        accepted = False
+        rejections = 0
+        while not accepted:
+            dx = system.solve(mu)
+            if dx is None:
+                mu *= nu
+                nu *= 2.0
+                rejections += 1
+                if rejections >= cfg.max_rejections:
+                    break
+                continue
+            x_new = np.clip(x + dx, lo, hi)
+            step = x_new - x
+            Jv = system.jv(step)
+            predicted = -float(r @ Jv) - 0.5 * float(Jv @ Jv)
+            if 0 <= predicted <= 1e-3 * cfg.ftol * cost and rejections == 0:
+                status = 'ftol'
+                message = f'predicted decrease {predicted:.2e} below ftol * cost'
+                accepted = True
+                history.append(LMIteration(it, cost, mu, False))
+                break
+            # The trial point is linearised at once: steps are rarely rejected, and an
+            # accepted one then needs no second evaluation.
+            r_new, system_new = linearize(x_new)
+            evaluations += 1
+            cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
+            actual = cost - cost_new
+            rho = actual / predicted if predicted > 0 else -1.0
+            if rho > 0 and math.isfinite(cost_new):
+                accepted = True
+                step_norm = float(np.linalg.norm(step))
+                x_norm = float(np.linalg.norm(x))
+                x = x_new
+                old_cost = cost
+                r, system = r_new, system_new
+                cost = cost_new
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                history.append(LMIteration(it, cost, mu, True))
+                if old_cost - cost <= cfg.ftol * old_cost:
+                    status = 'ftol'
+                    message = f'relative cost decrease {(old_cost - cost) / old_cost:.2e} <= ftol'
+                elif step_norm <= cfg.xtol * (x_norm + cfg.xtol):
+                    status, message = 'xtol', f'step {step_norm:.2e} <= xtol'
+            else:
+                mu *= nu
+                nu *= 2.0
+                rejections += 1
+                history.append(LMIteration(it, cost, mu, False))
+                if rejections >= cfg.max_rejections:
+                    break
+        if status == 'ftol':
+            break
+        if not accepted:
+            status = 'stalled'
+            message = f'no cost decrease after {rejections} damping increases (mu={mu:.3g})'
+            break
+        if status in ('ftol', 'xtol'):
+            break
+    _log.debug('LM: %s after %d iterations, cost %.6g', status, it, cost)
+    return LMResult(
+        x=x,
+        cost=cost,
+        status=status,
+        message=message,
+        history=tuple(history),
+        iterations=it,
+        evaluations=evaluations,
+    )

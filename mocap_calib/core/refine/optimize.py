@@ -1,0 +1,690 @@
+"""Refinement of an initial rig on the static frame and the wand (paper section 2.3.2, 3.2).
+
+One entry point, :func:`refine`, for the paper's method and its baselines on the same data:
+
+==================  =====================================================================
+method              what it does
+==================  =====================================================================
+``airls``           AIRLS (eq. 17-21) on the comprehensive cost (eq. 10-16 + the wand
+                    reprojection) over the full camera model (intrinsics, plumb_bob,
+                    extrinsics) and the wand points; Schur-complement LM inside.
+``airls-projection`` the paper's own variant: AIRLS over the flattened 3x4 P's, points
+                    re-triangulated by DLT inside the residual, bounds +-10
+                    (:mod:`mocap_calib.core.refine.airls_projection`).
+``lm``              Levenberg-Marquardt on the comprehensive cost, no reweighting.
+``sba``             sparse bundle adjustment: reprojection only (static + wand), then the
+                    scale from the wand length and the gauge from the frame (similarity).
+``reproj-wand``     sensitivity-analysis cost: static reprojection + wand length (LM;
+                    rigid gauge from the frame afterwards, the cost leaves it free).
+``3d-wand``         sensitivity-analysis cost: 3D coordinate + wand length (LM).
+``dlt``             no refinement: the initial (normalised DLT) rig.
+==================  =====================================================================
+
+Final maximum-likelihood step of ``airls`` (``RefineConfig.polish``, on by default): the
+comprehensive cost adds errors in px, mm and degrees with unit weights, and AIRLS's
+weights ``1 / (|e| + tol)`` make it a sum of error norms (an L1 cost, robust but, for
+Gaussian centroid noise, less efficient than least squares). Once AIRLS has converged,
+the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
+wand frames, mismatches) are dropped, every other residual is divided by its term's
+noise level (the RMS of the term's kept errors per component) and LM minimises that
+weighted sum of squares from the AIRLS solution, without the ridge: the maximum
+likelihood under Gaussian noise of the observations AIRLS accepted. Measured with
+``bench/bench_optimize.py`` (5 seeds, 1000 wand frames one in 8): the validation error
+drops by 0.1-1 % against AIRLS alone and against ``lm``.
+
+Start: the camera-model methods begin from :func:`condition_initial_rig` (principal point
+at the image centre, zero skew when it is fixed, pose by PnP on the frame): from the raw
+DLT principal point (tens of px off from seven markers) LM settles in a wrong local
+minimum on strongly distorted rigs (room16: 1.8x the noise floor instead of 1.05x).
+
+``sba`` has no metric term: on a narrow-baseline rig (paper4) its cost is flat along a
+depth-focal / distortion ambiguity and it drifts by millimetres even when started at the
+true rig; on a rig that surrounds the volume (room16) it is well posed.
+
+Bounds of the camera model (projected LM, documented in :class:`CameraBounds`): focal
+lengths within a factor of the initial, the principal point within a fraction of the
+image, radial coefficients within +-1, tangential within +-0.05, the rotation vector
+within +-0.5 rad and the translation within +-500 mm of the initial values. They only
+keep a wild step from leaving the region where the model is valid; on good data none is
+active at the solution.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
+
+import cv2
+import numpy as np
+
+from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.geometry.camera import (
+    Array,
+    Camera,
+    Rig,
+    rotation_from_rvec,
+    rvec_from_rotation,
+)
+from mocap_calib.core.refine.airls import AIRLSConfig, AIRLSIteration, airls, errors_from_residual
+from mocap_calib.core.refine.airls_projection import (
+    projections_from_rig,
+    refine_projections,
+    rig_from_projections,
+)
+from mocap_calib.core.refine.cost import Jacobian, error_groups, jacobian, residuals, term_layout
+from mocap_calib.core.refine.cost_stats import TermStatistics, term_statistics
+from mocap_calib.core.refine.lm import (
+    LMConfig,
+    LMIteration,
+    NormalSystem,
+    SchurSystem,
+    levenberg_marquardt,
+)
+from mocap_calib.core.refine.parameters import (
+    CameraModel,
+    CostProblem,
+    CostTerms,
+    full_camera_params,
+    rig_from_params,
+)
+from mocap_calib.core.refine.problem import build_problem
+from mocap_calib.core.refine.projection import static_points
+from mocap_calib.core.samples import StaticSamples, WandSamples
+from mocap_calib.core.static_object import StaticObject
+
+__all__ = [
+    'METHODS',
+    'CameraBounds',
+    'RefineConfig',
+    'RefineResult',
+    'refine',
+    'camera_bounds',
+    'ridge_scales',
+    'condition_initial_rig',
+    'noise_weights',
+]
+
+_log = logging.getLogger(__name__)
+
+METHODS: tuple[str, ...] = (
+    'airls',
+    'airls-projection',
+    'lm',
+    'sba',
+    'reproj-wand',
+    '3d-wand',
+    'dlt',
+)
+# LM steps per AIRLS reweighting after the first (AIRLSConfig.inner_max_iterations None):
+# on the camera model each weighted problem is nearly linear around the previous solution,
+# one warm-started step suffices (paper4, ring8, room16 need about as many reweightings
+# as with every weighted problem solved to ftol, and reach the same accuracy).
+_AIRLS_INNER_ITERATIONS = 1
+_DEFAULT_TERMS = {
+    'airls': CostTerms.COMPREHENSIVE,
+    'airls-projection': CostTerms.STATIC | CostTerms.WAND_LENGTH,
+    'lm': CostTerms.COMPREHENSIVE,
+    'sba': CostTerms.BUNDLE,
+    'reproj-wand': CostTerms.REPROJECTION_WAND,
+    '3d-wand': CostTerms.THREE_D_WAND,
+    'dlt': CostTerms.COMPREHENSIVE,
+}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraBounds:
+    """Box bounds of the camera model around the initial estimate.
+
+    Attributes:
+        focal_factor: fx, fy within ``[f0 / k, f0 * k]``.
+        principal_fraction: cx (cy) within ``+- fraction * width (height)`` of the initial.
+        skew_fraction: skew within ``+- fraction * f0``.
+        radial: k1, k2, k3 within ``+- radial``.
+        tangential: p1, p2 within ``+- tangential``.
+        rotation_rad: each rotation-vector component within ``+-`` of the initial.
+        translation_mm: each translation component within ``+-`` of the initial.
+    """
+
+    focal_factor: float = 2.0
+    principal_fraction: float = 0.25
+    skew_fraction: float = 0.05
+    radial: float = 1.0
+    tangential: float = 0.05
+    rotation_rad: float = 0.5
+    translation_mm: float = 500.0
+
+    def __post_init__(self) -> None:
+        if not self.focal_factor > 1.0:
+            raise ConfigError(f'bounds.focal_factor must be > 1, got {self.focal_factor}')
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f'bounds.{f.name} must be finite and > 0, got {v}')
+
+
+def camera_bounds(problem: CostProblem, bounds: CameraBounds) -> tuple[Array, Array]:
+    """(n_params,) lower and upper bounds of ``x`` (points unbounded)."""
+    p0 = problem.cam_params0
+    lo = np.empty_like(p0)
+    hi = np.empty_like(p0)
+    f0 = p0[:, 0:2]
+    lo[:, 0:2] = f0 / bounds.focal_factor
+    hi[:, 0:2] = f0 * bounds.focal_factor
+    size = problem.image_size_px.astype(np.float64)
+    lo[:, 2:4] = p0[:, 2:4] - bounds.principal_fraction * size
+    hi[:, 2:4] = p0[:, 2:4] + bounds.principal_fraction * size
+    fs = bounds.skew_fraction * p0[:, 0]
+    lo[:, 4] = p0[:, 4] - fs
+    hi[:, 4] = p0[:, 4] + fs
+    for k in (5, 6, 9):
+        lo[:, k] = -bounds.radial
+        hi[:, k] = bounds.radial
+    for k in (7, 8):
+        lo[:, k] = -bounds.tangential
+        hi[:, k] = bounds.tangential
+    lo[:, 10:13] = p0[:, 10:13] - bounds.rotation_rad
+    hi[:, 10:13] = p0[:, 10:13] + bounds.rotation_rad
+    lo[:, 13:16] = p0[:, 13:16] - bounds.translation_mm
+    hi[:, 13:16] = p0[:, 13:16] + bounds.translation_mm
+    # the initial value must be inside (e.g. a strong initial distortion)
+    lo = np.minimum(lo, p0)
+    hi = np.maximum(hi, p0)
+    n_pts = problem.n_params - problem.n_camera_params
+    free = problem.free
+    return (
+        np.concatenate([lo[:, free].reshape(-1), np.full(n_pts, -np.inf)]),
+        np.concatenate([hi[:, free].reshape(-1), np.full(n_pts, np.inf)]),
+    )
+
+
+def ridge_scales(problem: CostProblem) -> Array:
+    """(C n_free,) natural scale of each free camera parameter for the Tikhonov rows.
+
+    Intrinsics (px) scale with the initial focal length (a relative change), distortion
+    coefficients and rotation-vector components are dimensionless (1), translations
+    scale with the camera's distance from the world origin.
+    """
+    p0 = problem.cam_params0
+    s = np.ones_like(p0)
+    s[:, 0:5] = p0[:, 0:1]
+    s[:, 13:16] = np.linalg.norm(p0[:, 13:16], axis=1, keepdims=True)
+    return np.asarray(s[:, problem.free].reshape(-1))
+
+
+def condition_initial_rig(
+    rig: Rig, static_samples: StaticSamples, static_object: StaticObject, *, zero_skew: bool
+) -> Rig:
+    """Start for the camera-model refinement: principal point at the image centre.
+
+    A normalised DLT from the frame's seven markers determines the principal point only to
+    tens of pixels and gives a skew of a few pixels (noise). Started from them, LM on a rig
+    with strong distortion settles in a wrong local minimum (room16: validation 1.8x the
+    noise floor; from the image centre it reaches the truth's basin). So the principal
+    point goes to the image centre (the usual start, as in Zhang's method / OpenCV), the
+    skew to 0 when it is held fixed, the focal lengths stay, distortion stays, and each
+    camera's pose is re-solved on the frame by PnP (iterative, from the DLT pose). A
+    camera that sees fewer than 4 frame markers is left as it is (the problem set-up then
+    reports what it lacks).
+
+    Raises:
+        CalibrationError: PnP fails for a camera.
+    """
+    cams = []
+    for c, cam in enumerate(rig.cameras):
+        seen = static_samples.mask[c]
+        if np.count_nonzero(seen) < 4:
+            cams.append(cam)
+            continue
+        K = np.array(cam.K)
+        K[0, 2] = (cam.width_px - 1) / 2.0
+        K[1, 2] = (cam.height_px - 1) / 2.0
+        if zero_skew:
+            K[0, 1] = 0.0
+        rvec0 = rvec_from_rotation(cam.R_cw).reshape(3, 1)
+        tvec0 = np.array(cam.t_cw_mm, dtype=np.float64).reshape(3, 1)
+        ok, rvec, tvec = cv2.solvePnP(
+            np.ascontiguousarray(static_object.markers_w_mm[seen]),
+            np.ascontiguousarray(static_samples.uv_px[c][seen]),
+            K,
+            np.array(cam.dist),
+            rvec=rvec0,
+            tvec=tvec0,
+            useExtrinsicGuess=True,
+            flags=cv2.SOLVEPNP_ITERATIVE,
+        )
+        if not ok:
+            raise CalibrationError(f'camera {cam.name!r}: PnP on the frame markers failed')
+        cams.append(
+            Camera(
+                cam.name,
+                cam.width_px,
+                cam.height_px,
+                K,
+                cam.dist,
+                rotation_from_rvec(np.asarray(rvec, dtype=np.float64).ravel()),
+                np.asarray(tvec, dtype=np.float64).ravel(),
+            )
+        )
+    return Rig(tuple(cams))
+
+
+def _section(data: Mapping[str, object], key: str) -> Mapping[str, object]:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'refine.{key} must be a mapping, got {value!r}')
+    return value
+
+
+def _from_section(cls: type, data: Mapping[str, object], prefix: str) -> object:
+    allowed = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f'{prefix}: unknown keys {unknown}; allowed: {sorted(allowed)}')
+    try:
+        return cls(**data)
+    except TypeError as err:
+        raise ConfigError(f'{prefix}: {err}') from err
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RefineConfig:
+    """Settings of :func:`refine`, validated once.
+
+    Attributes:
+        terms: cost terms; None = the method's own (see the module table).
+        camera_model: which camera parameters are free.
+        bounds: the camera model's box.
+        ridge: Tikhonov weight toward the initial estimate, on the relative change of each
+            camera parameter (:func:`ridge_scales`); 0 disables it. AIRLS methods only.
+        airls: the reweighting loop (paper: tol 1e-6 on the total error).
+        lm: Levenberg-Marquardt of the non-reweighted methods.
+        projection_bound: +- bound on the P entries of ``airls-projection`` (paper: 10).
+        min_wand_frames: fewer usable wand frames are refused (CalibrationError).
+        condition_start: start the camera-model methods from
+            :func:`condition_initial_rig` (principal point at the image centre, zero
+            skew if fixed, PnP pose) instead of the raw DLT rig.
+        polish: ``airls`` ends with the maximum-likelihood step of the module docstring
+            (False = the paper's AIRLS result as it converged).
+        outlier_factor: in that step, an error above this many times its term's median
+            is left out (6: a Gaussian 1D error beyond ~4 sigma, a 2D one beyond ~5).
+    """
+
+    terms: CostTerms | None = None
+    camera_model: CameraModel = field(default_factory=CameraModel)
+    bounds: CameraBounds = field(default_factory=CameraBounds)
+    ridge: float = 1.0
+    airls: AIRLSConfig = field(default_factory=AIRLSConfig)
+    lm: LMConfig = field(default_factory=lambda: LMConfig(max_iterations=100, ftol=1e-8))
+    projection_bound: float = 10.0
+    min_wand_frames: int = 20
+    condition_start: bool = True
+    polish: bool = True
+    outlier_factor: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ridge) and self.ridge >= 0):
+            raise ConfigError(f'refine.ridge must be finite and >= 0, got {self.ridge}')
+        if not (math.isfinite(self.projection_bound) and self.projection_bound > 0):
+            raise ConfigError(f'refine.projection_bound must be > 0, got {self.projection_bound}')
+        f = self.outlier_factor
+        if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
+            raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
+        if self.min_wand_frames < 1:
+            raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
+        if self.terms is not None and not self.terms:
+            raise ConfigError('refine.terms: at least one term is needed')
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object]) -> RefineConfig:
+        """From a parsed YAML mapping; unknown keys at any level raise ConfigError.
+
+        Keys: ``terms`` (list of names, e.g. ``[three_d, wand_length, wand_reprojection]``),
+        ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
+        (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
+        ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
+        ``polish``, ``outlier_factor``.
+        """
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ConfigError(f'refine: unknown keys {unknown}; allowed: {sorted(allowed)}')
+        kwargs: dict[str, object] = {}
+        if 'terms' in data and data['terms'] is not None:
+            raw = data['terms']
+            if isinstance(raw, str) or not isinstance(raw, (list, tuple)):
+                raise ConfigError(f'refine.terms must be a list of term names, got {raw!r}')
+            kwargs['terms'] = CostTerms.from_names(str(t) for t in raw)
+        if 'camera_model' in data:
+            kwargs['camera_model'] = CameraModel.from_mapping(_section(data, 'camera_model'))
+        if 'bounds' in data:
+            kwargs['bounds'] = _from_section(
+                CameraBounds, _section(data, 'bounds'), 'refine.bounds'
+            )
+        if 'lm' in data:
+            kwargs['lm'] = _from_section(LMConfig, _section(data, 'lm'), 'refine.lm')
+        if 'airls' in data:
+            sec = dict(_section(data, 'airls'))
+            if 'lm' in sec:
+                inner = sec['lm']
+                if not isinstance(inner, Mapping):
+                    raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
+                sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
+            kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
+        for key in ('ridge', 'projection_bound', 'outlier_factor'):
+            if key in data:
+                try:
+                    kwargs[key] = float(data[key])  # type: ignore[arg-type]
+                except (TypeError, ValueError) as err:
+                    raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}') from err
+        for key in ('condition_start', 'polish'):
+            if key in data:
+                v = data[key]
+                if not isinstance(v, bool):
+                    raise ConfigError(f'refine.{key} must be true or false, got {v!r}')
+                kwargs[key] = v
+        if 'min_wand_frames' in data:
+            v = data['min_wand_frames']
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ConfigError(f'refine.min_wand_frames must be an integer, got {v!r}')
+            kwargs['min_wand_frames'] = v
+        return cls(**kwargs)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, slots=True)
+class RefineResult:
+    """Outcome of :func:`refine`.
+
+    Attributes:
+        method: the method run.
+        rig: the refined rig (same names and order as the initial one).
+        before, after: per-term statistics of the initial and refined rig on the
+            calibration data (re-triangulated with each rig).
+        history: AIRLS iterations (reweighting methods) or LM iterations.
+        status, message: why the optimiser stopped (``converged``/``ftol``/... ).
+        iterations: AIRLS reweightings or LM iterations.
+        time_s: wall time of the refinement proper (problem set-up + optimisation,
+            without the before/after statistics).
+        x: final parameter vector; cost: its weighted least-squares cost.
+    """
+
+    method: str
+    rig: Rig
+    before: TermStatistics
+    after: TermStatistics
+    history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
+    status: str
+    message: str
+    iterations: int
+    time_s: float
+    x: Array
+    cost: float
+
+
+def _schur_linearizer(
+    problem: CostProblem, ridge_sqrt: Array, x_ref: Array
+) -> tuple[
+    Callable[[Array], Array],
+    Callable[[Array, Array], tuple[Array, NormalSystem]],
+    Callable[[Array], Array],
+]:
+    """The Tikhonov rows, the weighted Schur linearisation and the unweighted residual of
+    ``problem``, sharing a one-entry memo of the Jacobian."""
+    nc = problem.n_camera_params
+
+    def ridge_res(x: Array) -> Array:
+        return np.asarray(ridge_sqrt * (x[:nc] - x_ref[:nc]))
+
+    memo: dict[bytes, tuple[Array, Jacobian]] = {}
+
+    def linearize(x: Array, sqrt_w: Array) -> tuple[Array, NormalSystem]:
+        # One-entry memo of the unweighted Jacobian: AIRLS relinearises the last point
+        # of one reweighting with the next weights (pure: keyed by the bytes of x).
+        key = x.tobytes()
+        if key not in memo:
+            memo.clear()
+            memo[key] = jacobian(x, problem)
+        r, jac = memo[key]
+        rw = np.concatenate([sqrt_w * r, ridge_res(x)])
+        return rw, SchurSystem(problem, jac, sqrt_w, ridge_sqrt, rw)
+
+    def residual(x: Array) -> Array:
+        # the unweighted residual, from the memo when x was just linearised (AIRLS takes
+        # the errors of the point its inner solve ended at)
+        hit = memo.get(x.tobytes())
+        return hit[0] if hit is not None else residuals(x, problem)
+
+    return ridge_res, linearize, residual
+
+
+def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> tuple[Array, str]:
+    """Row weights of the maximum-likelihood step (module docstring) at residual ``r``.
+
+    Per cost term (eq. 10-15 and the wand reprojection), with ``e`` its error norms
+    (:func:`mocap_calib.core.refine.airls.errors_from_residual`, k components each): an error
+    ``e > outlier_factor * median(e)`` gets weight 0, the others ``1 / sigma`` with
+    ``sigma = sqrt(mean(e_kept^2) / k)``, the term's noise per component.
+
+    Args:
+        problem: the cost problem.
+        r: (M,) unweighted residual of :func:`mocap_calib.core.refine.cost.residuals`.
+        outlier_factor: > 1.
+
+    Returns:
+        (M,) sqrt-weights per residual component, and a summary naming every term's
+        sigma and how many of its errors were left out.
+    """
+    comp, dyn = error_groups(problem)
+    e = errors_from_residual(r, comp, int(dyn.size))
+    w = np.zeros(e.size)
+    parts: list[str] = []
+    offset = 0
+    for term, (sl, k) in term_layout(problem).items():
+        n = (sl.stop - sl.start) // k
+        et = e[offset : offset + n]
+        kept = et <= outlier_factor * float(np.median(et))
+        # noiseless data (a test, a golden case) has sigma 0: any common sigma will do
+        sigma = max(float(np.sqrt(np.mean(et[kept] ** 2) / k)) if np.any(kept) else 0.0, 1e-9)
+        w[offset : offset + n] = kept / sigma
+        n_out = n - int(np.count_nonzero(kept))
+        parts.append(f'{str(term.name).lower()} {sigma:.3g} ({n_out} out)')
+        offset += n
+    return w[comp], 'sigma ' + ', '.join(parts)
+
+
+def _run_airls(
+    problem: CostProblem, x0: Array, cfg: RefineConfig
+) -> tuple[Array, float, str, str, tuple[AIRLSIteration, ...], int]:
+    ridge_sqrt = np.sqrt(cfg.ridge) / ridge_scales(problem)
+    airls_cfg = cfg.airls
+    if airls_cfg.inner_max_iterations is None:
+        airls_cfg = replace(airls_cfg, inner_max_iterations=_AIRLS_INNER_ITERATIONS)
+    ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0)
+    comp, dyn = error_groups(problem)
+    lo, hi = camera_bounds(problem, cfg.bounds)
+    out = airls(
+        x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg
+    )
+    if not cfg.polish:
+        return out.x, out.cost, out.status, out.message, out.history, out.iterations
+    sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
+    x, cost, ml_status, _, _, ml_iterations = _run_lm(problem, out.x, cfg, ridge=0.0, sqrt_w=sw)
+    message = (
+        f'{out.message}; maximum-likelihood step: {ml_status} after '
+        f'{ml_iterations} LM iterations, {summary}'
+    )
+    return x, cost, out.status, message, out.history, out.iterations
+
+
+def _run_lm(
+    problem: CostProblem,
+    x0: Array,
+    cfg: RefineConfig,
+    *,
+    ridge: float,
+    sqrt_w: Array | None = None,
+) -> tuple[Array, float, str, str, tuple[LMIteration, ...], int]:
+    """LM from ``x0`` on the residual rows scaled by ``sqrt_w`` (None: unweighted), with
+    the Tikhonov rows of weight ``ridge`` toward ``x0``."""
+    sw = np.ones(residuals(x0, problem).size) if sqrt_w is None else sqrt_w
+    ridge_sqrt = np.sqrt(ridge) / ridge_scales(problem)
+    _, linearize, _ = _schur_linearizer(problem, ridge_sqrt, x0)
+    lo, hi = camera_bounds(problem, cfg.bounds)
+
+    def lin(x: Array) -> tuple[Array, NormalSystem]:
+        return linearize(x, sw)
+
+    out = levenberg_marquardt(x0, lin, lower=lo, upper=hi, config=cfg.lm)
+    return out.x, out.cost, out.status, out.message, out.history, out.iterations
+
+
+def _kabsch(src: Array, dst: Array) -> tuple[Array, Array]:
+    """Rotation R and translation T minimising ``sum ||R src + T - dst||^2`` (Umeyama)."""
+    cs = src.mean(axis=0)
+    cd = dst.mean(axis=0)
+    H = (src - cs).T @ (dst - cd)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))])
+    R = Vt.T @ D @ U.T
+    return R, cd - R @ cs
+
+
+def _align_gauge(cp: Array, problem: CostProblem, x: Array, *, scale_from_wand: bool) -> Array:
+    """Move the cameras by the similarity ``X' = s R X + T`` that puts the reconstructed
+    frame on its true markers (and, if asked, the wand at its length): the gauge of a cost
+    that does not fix it (``sba``, ``reproj-wand``)."""
+    s = 1.0
+    if scale_from_wand:
+        Xw = x[problem.n_camera_params :].reshape(-1, 2, 3)
+        s = problem.wand_length_mm / float(np.mean(np.linalg.norm(Xw[:, 1] - Xw[:, 0], axis=1)))
+    X = static_points(x, problem)
+    used = problem.marker_used
+    if np.count_nonzero(used) < 3:
+        raise CalibrationError(
+            f'only {int(np.count_nonzero(used))} frame markers are seen by >= 2 cameras; the '
+            'world frame cannot be fixed'
+        )
+    R, T = _kabsch(s * X[used], problem.markers_true_w_mm[used])
+    out = cp.copy()
+    for c in range(cp.shape[0]):
+        Rc = rotation_from_rvec(cp[c, 10:13])
+        Rn = Rc @ R.T
+        out[c, 10:13] = rvec_from_rotation(Rn)
+        out[c, 13:16] = s * cp[c, 13:16] - Rn @ T
+    return out
+
+
+def refine(
+    initial_rig: Rig,
+    static_samples: StaticSamples,
+    wand_samples: WandSamples,
+    static_object: StaticObject,
+    wand_length_mm: float,
+    *,
+    method: str = 'airls',
+    config: RefineConfig | None = None,
+) -> RefineResult:
+    """Refine an initial rig on the static frame and the wand (paper section 2.3.2).
+
+    Args:
+        initial_rig: the static stage's rig (normalised DLT, eq. 1-3).
+        static_samples: mean centroids of the frame markers, rig camera order.
+        wand_samples: matched wand frames, rig camera order.
+        static_object: the three-axis frame.
+        wand_length_mm: the wand's centre distance (eq. 15).
+        method: one of :data:`METHODS`.
+        config: settings (defaults: :class:`RefineConfig`).
+
+    Returns:
+        The refined rig with before/after statistics, history, status and timing.
+
+    Raises:
+        ConfigError: unknown method or invalid settings.
+        ObservationError: samples that do not match the rig.
+        CalibrationError: too few wand frames, a camera without observations, or a
+            refined camera that is not a valid camera.
+    """
+    if method not in METHODS:
+        raise ConfigError(f'refine: unknown method {method!r}; choose one of {list(METHODS)}')
+    cfg = config if config is not None else RefineConfig()
+    terms = cfg.terms if cfg.terms is not None else _DEFAULT_TERMS[method]
+    if method == 'airls-projection':
+        terms = terms & (CostTerms.STATIC | CostTerms.WAND_LENGTH)
+        if not terms:
+            raise ConfigError(
+                'airls-projection: the terms must include a static term or '
+                'wand_length (it has no wand reprojection)'
+            )
+    t0 = time.perf_counter()
+    start_rig = initial_rig
+    if cfg.condition_start and method not in ('dlt', 'airls-projection'):
+        start_rig = condition_initial_rig(
+            initial_rig, static_samples, static_object, zero_skew='skew' in cfg.camera_model.fixed
+        )
+    problem, x0 = build_problem(
+        start_rig,
+        static_samples,
+        wand_samples,
+        static_object,
+        wand_length_mm,
+        terms=terms,
+        camera_model=cfg.camera_model,
+        min_wand_frames=cfg.min_wand_frames,
+    )
+    history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
+    if method == 'dlt':
+        rig = initial_rig
+        x, cost_v, history, iters = x0, math.nan, (), 0
+        status, message = 'initial', 'no refinement'
+    elif method == 'airls-projection':
+        xp0 = projections_from_rig(initial_rig)
+        out = refine_projections(
+            xp0, problem, bound=cfg.projection_bound, ridge=cfg.ridge, config=cfg.airls
+        )
+        rig = rig_from_projections(out.x, initial_rig)
+        x, cost_v, status, message = out.x, out.cost, out.status, out.message
+        history, iters = out.history, out.iterations
+    else:
+        if method == 'airls':
+            x, cost_v, status, message, history, iters = _run_airls(problem, x0, cfg)
+        else:
+            # plain LM has no regularisation, except reprojection-only BA: its cost leaves
+            # the 7-dof gauge free, which the weak Tikhonov prior pins (the similarity
+            # below then moves the result into the frame's gauge)
+            ridge = cfg.ridge if method == 'sba' else 0.0
+            x, cost_v, status, message, history, iters = _run_lm(problem, x0, cfg, ridge=ridge)
+        cp = full_camera_params(x, problem)
+        if method in ('sba', 'reproj-wand'):
+            cp = _align_gauge(cp, problem, x, scale_from_wand=(method == 'sba'))
+        rig = rig_from_params(cp, initial_rig)
+    elapsed = time.perf_counter() - t0
+    before = term_statistics(
+        initial_rig, static_samples, wand_samples, static_object, wand_length_mm
+    )
+    after = term_statistics(rig, static_samples, wand_samples, static_object, wand_length_mm)
+    _log.info(
+        'refine %s: %s (%s) in %.3f s; wand length %.4f -> %.4f mm, static %.4f -> %.4f mm',
+        method,
+        status,
+        message,
+        elapsed,
+        before.wand_length_mm.mean,
+        after.wand_length_mm.mean,
+        before.static_mm.mean,
+        after.static_mm.mean,
+    )
+    return RefineResult(
+        method=method,
+        rig=rig,
+        before=before,
+        after=after,
+        history=history,
+        status=status,
+        message=message,
+        iterations=iters,
+        time_s=elapsed,
+        x=x,
+        cost=cost_v,
+    )

@@ -1,0 +1,309 @@
+"""ROS-free readers of messages: observations, images, rigs and matched frames to core types.
+
+Readers use attribute access only, so they accept rclpy messages from live topics and the
+message objects ``rosbags`` deserialises from a bag alike. No rclpy and no message package
+is imported here; the writers are in :mod:`mocap_calib.ros.conversions`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from mocap_calib.core.detection.images import image_from_buffer
+from mocap_calib.core.errors import BagError, MocapCalibError, ObservationError
+from mocap_calib.core.geometry.camera import Array, Camera, Rig
+from mocap_calib.core.matching.results import FrameStats, MatchedMarker
+
+__all__ = [
+    'FrameObservation',
+    'stamp_to_ns',
+    'ns_to_stamp_fields',
+    'camera_of_topic',
+    'observation_from_msg',
+    'rig_from_msg',
+    'wand_sample_from_matched',
+    'image_from_msg',
+    'MatchedFrameObservation',
+    'matched_frame_from_msg',
+]
+
+
+@dataclass(frozen=True, slots=True)
+class FrameObservation:
+    """One camera's blobs in one exposure (MarkerObservations in core form).
+
+    Attributes:
+        camera_name: camera.
+        frame_index: exposure counter.
+        stamp_ns: exposure time, ns.
+        uv_px: (N, 2) centroids.
+        size_px: (N,) blob diameters (NaN where not given).
+        width_px, height_px: image size (0 = unknown).
+    """
+
+    camera_name: str
+    frame_index: int
+    stamp_ns: int
+    uv_px: Array
+    size_px: Array
+    width_px: int
+    height_px: int
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """``builtin_interfaces/Time`` (``sec``, ``nanosec``) -> integer ns."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp_fields(stamp_ns: int) -> tuple[int, int]:
+    """Integer ns -> (sec, nanosec)."""
+    return int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000)
+
+
+_MARKER_FIELDS = (
+    'header',
+    'camera_name',
+    'frame_index',
+    'u_px',
+    'v_px',
+    'size_px',
+    'image_width',
+    'image_height',
+)
+
+
+def observation_from_msg(msg: Any, *, topic: str = '') -> FrameObservation:
+    """MarkerObservations (rclpy or rosbags object) -> :class:`FrameObservation`.
+
+    Raises:
+        ObservationError: not a MarkerObservations (e.g. another type recorded on a markers
+            topic), u/v of different lengths, non-finite or negative pixels, an empty
+            camera name; the message names the topic, camera and frame.
+    """
+    missing = [f for f in _MARKER_FIELDS if not hasattr(msg, f)]
+    if missing:
+        kind = getattr(msg, '__msgtype__', type(msg).__name__)
+        raise ObservationError(
+            f'{topic or "markers"}: a {kind} message is not a MarkerObservations '
+            f'(no {", ".join(missing)})'
+        )
+    where = f'{topic or "markers"}: camera {msg.camera_name!r} frame {int(msg.frame_index)}'
+    if not msg.camera_name:
+        raise ObservationError(f'{topic or "markers"}: message without camera_name')
+    u = np.asarray(msg.u_px, dtype=np.float64)
+    v = np.asarray(msg.v_px, dtype=np.float64)
+    if u.shape != v.shape:
+        raise ObservationError(f'{where}: {u.size} u_px but {v.size} v_px values')
+    uv = np.column_stack([u, v]) if u.size else np.zeros((0, 2))
+    if not np.all(np.isfinite(uv)):
+        raise ObservationError(f'{where}: non-finite centroid')
+    w = int(msg.image_width)
+    h = int(msg.image_height)
+    if uv.size and (
+        uv.min() < -0.5 or (w and uv[:, 0].max() > w - 0.5) or (h and uv[:, 1].max() > h - 0.5)
+    ):
+        raise ObservationError(f'{where}: centroid outside the {w}x{h} image')
+    size = np.asarray(msg.size_px, dtype=np.float64)
+    if size.size != u.size:
+        size = np.full(u.size, np.nan)
+    return FrameObservation(
+        camera_name=str(msg.camera_name),
+        frame_index=int(msg.frame_index),
+        stamp_ns=stamp_to_ns(msg.header.stamp),
+        uv_px=uv,
+        size_px=size,
+        width_px=w,
+        height_px=h,
+    )
+
+
+def rig_from_msg(msg: Any) -> Rig:
+    """``RigCalibration`` (rclpy or rosbags) -> Rig; ObservationError on malformed content."""
+    cams = []
+    try:
+        for c in msg.cameras:
+            cams.append(
+                Camera(
+                    name=str(c.name),
+                    width_px=int(c.image_width),
+                    height_px=int(c.image_height),
+                    K=np.asarray(c.camera_matrix, dtype=np.float64).reshape(3, 3),
+                    dist=(list(c.distortion_coefficients) + [0.0] * 5)[:5],  # type: ignore[arg-type]
+                    R_cw=np.asarray(c.rotation_cw, dtype=np.float64).reshape(3, 3),
+                    t_cw_mm=np.asarray(c.translation_cw_mm, dtype=np.float64),
+                )
+            )
+        return Rig(tuple(cams))
+    except (ValueError, TypeError) as err:
+        raise ObservationError(f'rig message {msg.calibration_id!r}: {err}') from err
+    except MocapCalibError as err:
+        raise ObservationError(f'rig message {msg.calibration_id!r}: {err}') from err
+
+
+def wand_sample_from_matched(
+    msg: Any, camera_names: Sequence[str]
+) -> tuple[Array, npt.NDArray[np.bool_], float | None]:
+    """A MatchedFrame with a valid wand -> ((2, C, 2) px, (2, C) measured mask, length mm).
+
+    Gap-filled observations are left out of the mask (never calibration observations).
+    Cameras are mapped by name onto ``camera_names``.
+
+    Raises:
+        ObservationError: not two markers, parallel arrays of different lengths, a camera
+            index outside the message's cameras, a camera unknown to the rig, a camera
+            twice in one marker, or a non-finite measured centroid; the message names the
+            frame and track.
+    """
+    index = {name: i for i, name in enumerate(camera_names)}
+    frame = int(msg.frame_index)
+    markers = [m for m in msg.markers if m.position_valid][:2]
+    if len(markers) != 2:
+        raise ObservationError(
+            f'/mocap/matched frame {frame}: {len(markers)} valid markers, a wand has 2'
+        )
+    names = [str(n) for n in msg.camera_names]
+    c_count = len(camera_names)
+    uv = np.zeros((2, c_count, 2))
+    mask = np.zeros((2, c_count), dtype=bool)
+    for k, m in enumerate(markers):
+        where = f'/mocap/matched frame {frame} track {int(m.track_id)}'
+        cams = [int(ci) for ci in m.camera_indices]
+        filled = [bool(f) for f in m.filled] or [False] * len(cams)
+        if not len(cams) == len(m.u_px) == len(m.v_px) == len(filled):
+            raise ObservationError(
+                f'{where}: {len(cams)} camera_indices, {len(m.u_px)} u_px, {len(m.v_px)} v_px, '
+                f'{len(filled)} filled'
+            )
+        for j, ci in enumerate(cams):
+            if not 0 <= ci < len(names):
+                raise ObservationError(
+                    f'{where}: camera index {ci} outside the {len(names)} cameras {names}'
+                )
+            name = names[ci]
+            if name not in index:
+                raise ObservationError(f'{where}: camera {name!r} is not in the rig')
+            if filled[j]:
+                continue
+            c = index[name]
+            if mask[k, c]:
+                raise ObservationError(f'{where}: camera {name!r} appears twice')
+            u, v = float(m.u_px[j]), float(m.v_px[j])
+            if not (np.isfinite(u) and np.isfinite(v)):
+                raise ObservationError(f'{where}: camera {name!r}: non-finite centroid')
+            uv[k, c] = (u, v)
+            mask[k, c] = True
+    p = [np.array([m.position_mm.x, m.position_mm.y, m.position_mm.z]) for m in markers]
+    return uv, mask, float(np.linalg.norm(p[0] - p[1]))
+
+
+def image_from_msg(msg: Any) -> npt.NDArray[Any]:
+    """``sensor_msgs/Image`` (rclpy or rosbags) -> ``(H, W)`` or ``(H, W, 3)`` array.
+
+    A view of the message's buffer where possible (a copy only for padded rows or
+    byte-swapped mono16).
+
+    Raises:
+        ObservationError: an encoding other than mono8, mono16, bgr8, rgb8, or a buffer
+            that does not fit the declared geometry; the message names both.
+    """
+    return image_from_buffer(
+        msg.data,
+        encoding=str(msg.encoding),
+        width=int(msg.width),
+        height=int(msg.height),
+        step=int(msg.step) or None,
+        is_bigendian=bool(msg.is_bigendian),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class MatchedFrameObservation:
+    """A MatchedFrame in core form.
+
+    Attributes:
+        frame_index: rig frame counter.
+        stamp_ns: exposure time, ns.
+        camera_names: cameras in rig order (``markers[i].camera_indices`` index them).
+        markers: in message order; ``slot`` is that order, ``position_filled`` is False
+            (the message carries no predictions), ``reference_camera`` the first camera
+            with a measured (not filled) sample, -1 if none.
+        stats: blob bookkeeping and ``wand_valid``.
+    """
+
+    frame_index: int
+    stamp_ns: int
+    camera_names: tuple[str, ...]
+    markers: tuple[MatchedMarker, ...]
+    stats: FrameStats
+
+
+def matched_frame_from_msg(msg: Any, *, topic: str = '') -> MatchedFrameObservation:
+    """``MatchedFrame`` (rclpy or rosbags) -> :class:`MatchedFrameObservation`.
+
+    Raises:
+        ObservationError: parallel arrays of different lengths, or a camera index outside
+            ``camera_names``; the message names the topic, frame and track.
+    """
+    frame = int(msg.frame_index)
+    names = tuple(str(n) for n in msg.camera_names)
+    markers = []
+    for slot, m in enumerate(msg.markers):
+        where = f'{topic or "matched"}: frame {frame} track {int(m.track_id)}'
+        cams = np.asarray(m.camera_indices, dtype=np.int64)
+        u = np.asarray(m.u_px, dtype=np.float64)
+        v = np.asarray(m.v_px, dtype=np.float64)
+        filled = np.asarray(m.filled, dtype=bool)
+        if not (cams.size == u.size == v.size == filled.size):
+            raise ObservationError(
+                f'{where}: {cams.size} camera_indices, {u.size} u_px, '
+                f'{v.size} v_px, {filled.size} filled'
+            )
+        if cams.size and (cams.min() < 0 or cams.max() >= len(names)):
+            raise ObservationError(
+                f'{where}: camera index {int(cams.max())} outside the '
+                f'{len(names)} cameras {list(names)}'
+            )
+        measured = np.flatnonzero(~filled)
+        p = m.position_mm
+        markers.append(
+            MatchedMarker(
+                track_id=int(m.track_id),
+                slot=slot,
+                camera_indices=cams,
+                uv_px=np.column_stack([u, v]) if u.size else np.zeros((0, 2)),
+                filled=filled,
+                position_w_mm=np.array([float(p.x), float(p.y), float(p.z)]),
+                position_valid=bool(m.position_valid),
+                position_filled=False,
+                reprojection_rms_px=float(m.reprojection_rms_px),
+                reference_camera=int(cams[measured[0]]) if measured.size else -1,
+            )
+        )
+    stats = FrameStats(
+        frame=frame,
+        blobs_total=int(msg.blobs_total),
+        blobs_used=int(msg.blobs_used),
+        blobs_dropped_ghost=int(msg.blobs_dropped_ghost),
+        blobs_dropped_merged=int(msg.blobs_dropped_merged),
+        blobs_dropped_unmatched=int(msg.blobs_dropped_unmatched),
+        wand_valid=bool(msg.wand_valid),
+    )
+    return MatchedFrameObservation(
+        frame, stamp_to_ns(msg.header.stamp), names, tuple(markers), stats
+    )
+
+
+def camera_of_topic(topic: str) -> str:
+    """Camera name of an image topic: the namespace segment before the last name.
+
+    ``/cam0/image_raw`` -> ``cam0``; ``/mocap/cam0/image_raw`` -> ``cam0``.
+    """
+    parts = [p for p in topic.split('/') if p]
+    if len(parts) < 2:
+        raise BagError(f'topic {topic!r}: no namespace to take a camera name from')
+    return parts[-2]
