@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px
@@ -120,10 +121,6 @@ def _is_number(value: object) -> bool:
     return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
         value, bool
     )
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, slots=True)

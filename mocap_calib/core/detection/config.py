@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Final, Literal, cast, get_args
@@ -11,6 +10,9 @@ from typing import Any, Final, Literal, cast, get_args
 import numpy as np
 import numpy.typing as npt
 
+from mocap_calib.core.checks import ParameterChecks
+from mocap_calib.core.checks import is_int as _is_int
+from mocap_calib.core.checks import is_real as _is_real
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['ENCODINGS', 'DetectorConfig']
@@ -52,14 +54,9 @@ _STATS_SMALL_ROW_STEP: Final = 4
 _STATS_QUANTILES: Final = np.array([0.1587, 0.5])
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool
-    )
+_CHECKS = ParameterChecks('detector parameter')
+_check_real = _CHECKS.real
+_check_int = _CHECKS.int
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -249,28 +246,3 @@ class DetectorConfig:
             if _is_int(value) and isinstance(defaults[key], float):
                 values[key] = float(value)
         return cls(**values)
-
-
-def _check_real(
-    name: str,
-    value: object,
-    *,
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-) -> None:
-    if not _is_real(value) or not math.isfinite(cast(float, value)):
-        raise ConfigError(f'detector parameter {name!r}: expected a finite number, got {value!r}')
-    number = float(cast(float, value))
-    if low is not None and (number < low or (low_open and number == low)):
-        bound = '>' if low_open else '>='
-        raise ConfigError(f'detector parameter {name!r}: must be {bound} {low}, got {value!r}')
-    if high is not None and number > high:
-        raise ConfigError(f'detector parameter {name!r}: must be <= {high}, got {value!r}')
-
-
-def _check_int(name: str, value: object, *, low: int) -> None:
-    if not _is_int(value):
-        raise ConfigError(f'detector parameter {name!r}: expected an integer, got {value!r}')
-    if cast(int, value) < low:
-        raise ConfigError(f'detector parameter {name!r}: must be >= {low}, got {value!r}')

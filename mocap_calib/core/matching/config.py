@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Final, cast, get_args
@@ -11,6 +10,9 @@ from typing import Any, Final, cast, get_args
 import numpy as np
 import numpy.typing as npt
 
+from mocap_calib.core.checks import ParameterChecks
+from mocap_calib.core.checks import is_int as _is_int
+from mocap_calib.core.checks import is_real as _is_real
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.epipolar import (
     IMAGE_TERMS,
@@ -49,30 +51,9 @@ _RIDGE: Final = 1e-12
 _KEY_SCALE: Final = 1e6
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool
-    )
-
-
-def _check_real(name: str, value: object, *, low: float, low_open: bool = True) -> None:
-    if not _is_real(value) or not math.isfinite(float(cast(float, value))):
-        raise ConfigError(f'matcher parameter {name!r}: expected a finite number, got {value!r}')
-    number = float(cast(float, value))
-    if number < low or (low_open and number == low):
-        bound = '>' if low_open else '>='
-        raise ConfigError(f'matcher parameter {name!r}: must be {bound} {low}, got {value!r}')
-
-
-def _check_int(name: str, value: object, *, low: int) -> None:
-    if not _is_int(value):
-        raise ConfigError(f'matcher parameter {name!r}: expected an integer, got {value!r}')
-    if int(cast(int, value)) < low:
-        raise ConfigError(f'matcher parameter {name!r}: must be >= {low}, got {value!r}')
+_CHECKS = ParameterChecks('matcher parameter')
+_check_real = _CHECKS.real
+_check_int = _CHECKS.int
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -141,13 +122,13 @@ class MatcherConfig:
     def __post_init__(self) -> None:
         _check_int('expected_markers', self.expected_markers, low=1)
         if self.wand_length_mm is not None:
-            _check_real('wand_length_mm', self.wand_length_mm, low=0.0)
+            _check_real('wand_length_mm', self.wand_length_mm, low=0.0, low_open=True)
             if self.expected_markers != 2:
                 raise ConfigError(
                     "matcher parameter 'wand_length_mm': a wand has 2 markers, but "
                     f'expected_markers is {self.expected_markers}'
                 )
-        _check_real('wand_length_tol_mm', self.wand_length_tol_mm, low=0.0)
+        _check_real('wand_length_tol_mm', self.wand_length_tol_mm, low=0.0, low_open=True)
         for name in (
             'epipolar_gate_px',
             'reprojection_gate_px',
@@ -157,7 +138,7 @@ class MatcherConfig:
             'track_gate_mm',
             'fallback_gate_px',
         ):
-            _check_real(name, getattr(self, name), low=0.0)
+            _check_real(name, getattr(self, name), low=0.0, low_open=True)
         _check_real('image_weight', self.image_weight, low=0.0, low_open=False)
         _check_real('track_gate_growth_mm', self.track_gate_growth_mm, low=0.0, low_open=False)
         if self.image_term not in get_args(ImageTerm):
@@ -171,7 +152,7 @@ class MatcherConfig:
         _check_int('max_gap_frames', self.max_gap_frames, low=0)
         for name in ('track_alpha', 'track_beta'):
             value = getattr(self, name)
-            _check_real(name, value, low=0.0)
+            _check_real(name, value, low=0.0, low_open=True)
             if value > 1.0:
                 raise ConfigError(f'matcher parameter {name!r}: must be <= 1, got {value!r}')
 

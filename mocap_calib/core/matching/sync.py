@@ -29,6 +29,7 @@ from typing import Any, Generic, Literal, TypeVar, get_args
 
 import numpy as np
 
+from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.observations import UNLABELLED, Observations
@@ -47,10 +48,6 @@ T = TypeVar('T')
 
 SyncKey = Literal['stamp', 'frame_index']
 ReleaseReason = Literal['complete', 'superseded', 'timeout', 'overflow', 'flush']
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
