@@ -84,6 +84,9 @@ from mocap_calib.core.refine.lm import (
     levenberg_marquardt,
 )
 from mocap_calib.core.refine.parameters import (
+    INTRINSICS,
+    ROTATION,
+    TRANSLATION,
     CameraModel,
     CostProblem,
     CostTerms,
@@ -185,10 +188,10 @@ def camera_bounds(problem: CostProblem, bounds: CameraBounds) -> tuple[Array, Ar
     for k in (7, 8):
         lo[:, k] = -bounds.tangential
         hi[:, k] = bounds.tangential
-    lo[:, 10:13] = p0[:, 10:13] - bounds.rotation_rad
-    hi[:, 10:13] = p0[:, 10:13] + bounds.rotation_rad
-    lo[:, 13:16] = p0[:, 13:16] - bounds.translation_mm
-    hi[:, 13:16] = p0[:, 13:16] + bounds.translation_mm
+    lo[:, ROTATION] = p0[:, ROTATION] - bounds.rotation_rad
+    hi[:, ROTATION] = p0[:, ROTATION] + bounds.rotation_rad
+    lo[:, TRANSLATION] = p0[:, TRANSLATION] - bounds.translation_mm
+    hi[:, TRANSLATION] = p0[:, TRANSLATION] + bounds.translation_mm
     # the initial value must be inside (e.g. a strong initial distortion)
     lo = np.minimum(lo, p0)
     hi = np.maximum(hi, p0)
@@ -209,8 +212,8 @@ def ridge_scales(problem: CostProblem) -> Array:
     """
     p0 = problem.cam_params0
     s = np.ones_like(p0)
-    s[:, 0:5] = p0[:, 0:1]
-    s[:, 13:16] = np.linalg.norm(p0[:, 13:16], axis=1, keepdims=True)
+    s[:, INTRINSICS] = p0[:, 0:1]
+    s[:, TRANSLATION] = np.linalg.norm(p0[:, TRANSLATION], axis=1, keepdims=True)
     return np.asarray(s[:, problem.free].reshape(-1))
 
 
@@ -569,10 +572,10 @@ def _align_gauge(cp: Array, problem: CostProblem, x: Array, *, scale_from_wand: 
     R, T = _kabsch(s * X[used], problem.markers_true_w_mm[used])
     out = cp.copy()
     for c in range(cp.shape[0]):
-        Rc = rotation_from_rvec(cp[c, 10:13])
+        Rc = rotation_from_rvec(cp[c, ROTATION])
         Rn = Rc @ R.T
-        out[c, 10:13] = rvec_from_rotation(Rn)
-        out[c, 13:16] = s * cp[c, 13:16] - Rn @ T
+        out[c, ROTATION] = rvec_from_rotation(Rn)
+        out[c, TRANSLATION] = s * cp[c, TRANSLATION] - Rn @ T
     return out
 
 

@@ -21,6 +21,11 @@ from mocap_calib.core.geometry.camera import (
 
 __all__ = [
     'CAMERA_PARAMS',
+    'INTRINSICS',
+    'DISTORTION',
+    'ROTATION',
+    'TRANSLATION',
+    'LENS',
     'TERM_ORDER',
     'CostTerms',
     'CameraModel',
@@ -55,10 +60,22 @@ CAMERA_PARAMS: tuple[str, ...] = (
 )
 """The 16 per-camera model parameters, in parameter-vector order."""
 _N_CAM = len(CAMERA_PARAMS)
-_STATIC_GN_MAX_ITER = 30
-_STATIC_GN_TOL_MM = 1e-11
-_FD_X_MM = 1e-3  # central-difference steps of the implicit derivative (see
-_FD_REL = 1e-6  # _implicit_derivative): truncation error ~(step / scale)^2 ~ 1e-12
+
+
+def _block(first: str, last: str) -> slice:
+    return slice(CAMERA_PARAMS.index(first), CAMERA_PARAMS.index(last) + 1)
+
+
+INTRINSICS = _block('fx', 'skew')
+"""Slice of a camera's parameters: fx, fy, cx, cy, skew (px), the entries of K."""
+DISTORTION = _block('k1', 'k3')
+"""Slice of a camera's parameters: k1, k2, p1, p2, k3 (OpenCV order, dimensionless)."""
+ROTATION = _block('rx', 'rz')
+"""Slice of a camera's parameters: the rotation vector of R_cw (Rodrigues, rad)."""
+TRANSLATION = _block('tx', 'tz')
+"""Slice of a camera's parameters: t_cw_mm, world origin in camera coordinates."""
+LENS = slice(INTRINSICS.start, DISTORTION.stop)
+"""Slice of a camera's parameters: intrinsics and distortion (everything but the pose)."""
 
 
 class CostTerms(enum.Flag):
@@ -271,10 +288,10 @@ def camera_params_from_rig(rig: Rig) -> Array:
     out = np.zeros((len(rig), _N_CAM))
     for c, cam in enumerate(rig.cameras):
         K = cam.K
-        out[c, 0:5] = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]]
-        out[c, 5:10] = cam.dist
-        out[c, 10:13] = rvec_from_rotation(cam.R_cw)
-        out[c, 13:16] = cam.t_cw_mm
+        out[c, INTRINSICS] = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]]
+        out[c, DISTORTION] = cam.dist
+        out[c, ROTATION] = rvec_from_rotation(cam.R_cw)
+        out[c, TRANSLATION] = cam.t_cw_mm
     return out
 
 
@@ -295,9 +312,9 @@ def rig_from_params(cam_params: Array, template: Rig) -> Rig:
                     tmpl.width_px,
                     tmpl.height_px,
                     K,
-                    p[5:10],
-                    rotation_from_rvec(p[10:13]),
-                    p[13:16],
+                    p[DISTORTION],
+                    rotation_from_rvec(p[ROTATION]),
+                    p[TRANSLATION],
                 )
             )
         except ConfigError as err:

@@ -9,17 +9,21 @@ from mocap_calib.core.geometry.camera import (
     undistort_normalized,
 )
 from mocap_calib.core.refine.parameters import (
-    _FD_REL,
-    _FD_X_MM,
     _N_CAM,
-    _STATIC_GN_MAX_ITER,
-    _STATIC_GN_TOL_MM,
+    LENS,
+    ROTATION,
+    TRANSLATION,
     CostProblem,
     IntArray,
     full_camera_params,
 )
 
 __all__ = ['static_points', 'axis_angles', 'project_points']
+
+_STATIC_GN_MAX_ITER = 30
+_STATIC_GN_TOL_MM = 1e-11
+_FD_X_MM = 1e-3  # central-difference steps of the implicit derivative (see
+_FD_REL = 1e-6  # _implicit_derivative): truncation error ~(step / scale)^2 ~ 1e-12
 
 
 # ---------------------------------------------------------------------------------------
@@ -90,7 +94,7 @@ def project_points(
     Returns:
         uv_px (N, 2), d uv / d camera params (N, 2, 16), d uv / d X (N, 2, 3).
     """
-    R, dR = rotations if rotations is not None else _rotations(cam_params[:, 10:13])
+    R, dR = rotations if rotations is not None else _rotations(cam_params[:, ROTATION])
     X = points_w_mm
     n = X.shape[0]
     c_count = cam_params.shape[0]
@@ -99,7 +103,7 @@ def project_points(
     # pc = R X + t (N, 3) and dRX = d(R X)/dr (N, 3 (i), 3 (row))
     if gather:
         Rn = R[cam_idx]
-        pc = np.einsum('nij,nj->ni', Rn, X) + cam_params[cam_idx, 13:16]
+        pc = np.einsum('nij,nj->ni', Rn, X) + cam_params[cam_idx, TRANSLATION]
         dRX = np.einsum('nkij,nj->nki', dR[cam_idx], X) if with_jacobian else np.empty((0, 3, 3))
     else:
         # Per camera: one GEMM of its points with [R^T | dR_0^T dR_1^T dR_2^T] (3, 12)
@@ -115,9 +119,9 @@ def project_points(
             rows = sel[c]
             if rows.size:
                 RX[rows] = X[rows] @ M[c, :, :k]
-        pc = RX[:, :3] + cam_params[cam_idx, 13:16]
+        pc = RX[:, :3] + cam_params[cam_idx, TRANSLATION]
         dRX = RX[:, 3:].reshape(n, 3, 3) if with_jacobian else np.empty((0, 3, 3))
-    p = cam_params[:, :10].T[:, cam_idx]  # (10, N): contiguous rows per parameter
+    p = cam_params[:, LENS].T[:, cam_idx]  # (10, N): contiguous rows per parameter
     z = pc[:, 2]
     x = pc[:, 0] / z
     y = pc[:, 1] / z
@@ -169,8 +173,8 @@ def project_points(
         Jc[:, 0, 5 + j] = fx * gx[j] + s * gy[j]
         Jc[:, 1, 5 + j] = fy * gy[j]
     # rotation: d uv / d pc (2, 3) times d pc / dr = dRX^T (3, 3), batched
-    Jc[:, :, 10:13] = np.matmul(Jpc, np.transpose(dRX, (0, 2, 1)))
-    Jc[:, :, 13:16] = Jpc
+    Jc[:, :, ROTATION] = np.matmul(Jpc, np.transpose(dRX, (0, 2, 1)))
+    Jc[:, :, TRANSLATION] = Jpc
     if gather:
         JX = np.einsum('nki,nij->nkj', Jpc, Rn)
     else:
@@ -199,7 +203,7 @@ def _static_triangulation(
     c_count = problem.n_cameras
     cam, pt, uv_obs = problem.s_cam_idx, problem.s_pt_idx, problem.s_uv_px
     # --- linear initial solution in normalised coordinates
-    rot = _rotations(cp[:, 10:13])
+    rot = _rotations(cp[:, ROTATION])
     R = rot[0]
     xy = np.zeros((cam.size, 2))
     for c in range(c_count):
@@ -210,7 +214,7 @@ def _static_triangulation(
         yn = (uv_obs[rows, 1] - p[3]) / p[1]
         xn = (uv_obs[rows, 0] - p[2] - p[4] * yn) / p[0]
         xy[rows] = undistort_normalized(np.stack([xn, yn], axis=1), p[5:10])
-    Rt = np.concatenate([R, cp[:, 13:16, None]], axis=2)[cam]  # (S, 3, 4)
+    Rt = np.concatenate([R, cp[:, TRANSLATION, None]], axis=2)[cam]  # (S, 3, 4)
     rows_u = xy[:, 0:1] * Rt[:, 2] - Rt[:, 0]
     rows_v = xy[:, 1:2] * Rt[:, 2] - Rt[:, 1]
     A = np.zeros((m, 4, 4))
@@ -268,7 +272,7 @@ def _implicit_derivative(
     s_count = cam.size
     scale = np.ones((c_count, _N_CAM))
     scale[:, 0:5] = np.abs(cp[:, 0:1])
-    scale[:, 13:16] = np.linalg.norm(cp[:, 13:16], axis=1, keepdims=True)
+    scale[:, TRANSLATION] = np.linalg.norm(cp[:, TRANSLATION], axis=1, keepdims=True)
     h = _FD_REL * scale  # (C, 16)
     n_var = 2 * (3 + _N_CAM)
     # virtual camera blocks: 6 for +-X_a (unperturbed cameras), then 32 for +-theta_k
