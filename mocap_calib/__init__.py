@@ -1,6 +1,6 @@
 """mocap_calib: calibration of multi-camera motion-capture rigs (ROS 2 Jazzy).
 
-Layers (see CONVENTIONS.md): ``mocap_calib.core`` is pure numpy/scipy/cv2,
+Layers (see ARCHITECTURE.md): ``mocap_calib.core`` is pure numpy/scipy/cv2,
 ``mocap_calib.io`` reads and writes files and bags, ``mocap_calib.ros`` holds the rclpy
 nodes, and ``mocap_calib.cli`` the ``mocap-calib`` command. Importing this package
 imports none of them.

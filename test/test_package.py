@@ -396,3 +396,12 @@ def test_fast_dds_profile_loads_without_errors() -> None:
     output = result.stdout + result.stderr
     assert result.returncode == 0, output
     assert 'XMLPARSER' not in output, f'{profile} does not parse:\n{output}'
+
+
+def test_architecture_names_modules_that_exist() -> None:
+    """Every module path ARCHITECTURE.md names (``core/x.py``, ``io/bags/``) exists."""
+    text = (ROOT / 'ARCHITECTURE.md').read_text(encoding='utf-8')
+    paths = set(re.findall(r'`((?:core|io|ros|cli|lab)/[\w/]*(?:\.py)?)`', text))
+    assert len(paths) > 30
+    missing = sorted(p for p in paths if not (ROOT / 'mocap_calib' / p).exists())
+    assert not missing, f'ARCHITECTURE.md names modules that do not exist: {missing}'

@@ -1,9 +1,9 @@
 """Shared checks of configuration values: one wording for every component's config.
 
-Each frozen config dataclass validates itself once, on construction (CONVENTIONS 10);
-these helpers give them one definition of "an integer" and "a finite number" (bool is
-neither; numpy scalars are both) and one message shape that names the parameter and the
-value seen: ``detector parameter 'stride': must be >= 1, got 0``.
+Each frozen config dataclass validates itself once, on construction (ARCHITECTURE.md,
+"Conventions"); these helpers give them one definition of "an integer" and "a finite
+number" (bool is neither; numpy scalars are both) and one message shape that names the
+parameter and the value seen: ``detector parameter 'stride': must be >= 1, got 0``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""2D observations as a long, columnar table: one row per blob (DESIGN.md CSV contract)."""
+"""2D observations as a long, columnar table: one row per blob (ARCHITECTURE.md file contracts)."""
 
 from __future__ import annotations
 

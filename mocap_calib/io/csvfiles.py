@@ -1,4 +1,4 @@
-"""CSV observations (DESIGN.md contract): ``frame,camera,u,v`` (+ optional ``label``).
+"""CSV observations (ARCHITECTURE.md file contracts): ``frame,camera,u,v`` (+ ``label``).
 
 One row per blob, header required; ``camera`` is a name or a 0-based integer index;
 pixel origin at the centre of the top-left pixel (OpenCV convention). Matched output adds

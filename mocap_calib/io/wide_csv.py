@@ -4,7 +4,7 @@ A wide file has one row per frame and, for every point and camera, an x and a y 
 ``pt1_cam1_X, pt1_cam1_Y, pt1_cam2_X, pt1_cam2_Y, ..., pt2_cam1_X, ...`` (point-major,
 1-based numbers; argus writes the wand's paired points this way, DLTdv its ``xypts``).
 An empty cell or ``NaN`` means "not seen". :func:`read_wide_csv` turns such a file into
-the long observation table (``frame,camera,u,v``, DESIGN.md), in OpenCV pixels.
+the long observation table (``frame,camera,u,v``, ARCHITECTURE.md), in OpenCV pixels.
 
 The tools differ in where pixel (0, 0) is, so the convention is always named
 (:data:`PIXEL_ORIGINS`), never guessed:

@@ -1,6 +1,6 @@
 """YAML files: the calibration contract, camera_info files, and the static object.
 
-``calibration.yaml`` (DESIGN.md, "File contracts") holds the rig in millimetres in the
+``calibration.yaml`` (ARCHITECTURE.md, "File contracts") holds the rig in millimetres in the
 static frame's world; one ``<camera>.yaml`` per camera is written beside it in the format
 camera_calibration_parsers reads (``sensor_msgs/CameraInfo`` fields).
 """

@@ -1,4 +1,4 @@
-"""Node parameters backed by a frozen core config dataclass (CONVENTIONS 10).
+"""Node parameters backed by a frozen core config dataclass (ARCHITECTURE.md, "Conventions").
 
 :class:`ConfigParameters` declares one ROS parameter per field of a config dataclass
 (``DetectorConfig``, ``MatcherConfig``, ...) with a descriptor: the type of the field's

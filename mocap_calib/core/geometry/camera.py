@@ -1,6 +1,6 @@
 """Pinhole camera with skew and plumb_bob distortion, and the rig (an ordered camera list).
 
-Conventions (DESIGN.md, "File contracts"):
+Conventions (ARCHITECTURE.md, "File contracts"):
 - world frame = the static three-axis frame, millimetres;
 - ``x_cam = R_cw @ X_w + t_cw_mm`` (world -> camera), camera looks along +z;
 - normalised coordinates ``x = x_cam / z``; distortion is OpenCV's plumb_bob

@@ -113,9 +113,10 @@ def triangulate(
 ) -> tuple[Array, BoolArray]:
     """Triangulate N points each seen by a subset of C cameras (paper eq. 6).
 
-    Observations are undistorted first (CONVENTIONS 13), the homogeneous DLT system of
-    eq. 6 is solved per point in normalised camera coordinates, and ``refine_iterations``
-    Gauss-Newton steps then minimise the focal-weighted reprojection error.
+    Observations are undistorted first (ARCHITECTURE.md, "Conventions"), the homogeneous
+    DLT system of eq. 6 is solved per point in normalised camera coordinates, and
+    ``refine_iterations`` Gauss-Newton steps then minimise the focal-weighted reprojection
+    error.
 
     Args:
         cameras: the C cameras, in the order of the second axis of ``uv_px``.
