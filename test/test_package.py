@@ -165,7 +165,7 @@ def test_product_does_not_import_lab() -> None:
 
 CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
-    ('checks',),
+    ('checks', 'error_stats'),
     ('geometry',),
     ('observations', 'static_object'),
     ('samples',),

@@ -8,20 +8,18 @@ SD, min and max per term.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats, error_stats
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.observations import IntArray
-from mocap_calib.core.refine.cost_stats import static_errors as errors_of_rig
+from mocap_calib.core.refine.cost_stats import static_error_values
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = [
-    'ErrorStats',
-    'error_stats',
     'static_errors',
     'static_frame_scale',
     'wand_length_errors',
@@ -30,43 +28,6 @@ __all__ = [
     'coverage_grid',
     'wand_reprojection_px',
 ]
-
-
-@dataclass(frozen=True, slots=True)
-class ErrorStats:
-    """Summary of one error term (paper Tables 1 and 3: mean, SD, min, max)."""
-
-    name: str
-    unit: str
-    mean: float
-    sd: float
-    min: float
-    max: float
-    count: int
-
-    def as_dict(self) -> dict[str, object]:
-        """Plain mapping for JSON / YAML output."""
-        return {
-            'name': self.name,
-            'unit': self.unit,
-            'mean': self.mean,
-            'sd': self.sd,
-            'min': self.min,
-            'max': self.max,
-            'count': self.count,
-        }
-
-
-def error_stats(name: str, unit: str, values: Array) -> ErrorStats:
-    """Mean, SD (population, ddof=0), min and max of the finite ``values`` (any shape)."""
-    v = np.asarray(values, dtype=np.float64).reshape(-1)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        nan = float('nan')
-        return ErrorStats(name, unit, nan, nan, nan, nan, 0)
-    return ErrorStats(
-        name, unit, float(v.mean()), float(v.std()), float(v.min()), float(v.max()), int(v.size)
-    )
 
 
 def axis_angles_deg(points_w_mm: Array, obj: StaticObject) -> Array:
@@ -114,17 +75,17 @@ def static_errors(rig: Rig, samples: StaticSamples, obj: StaticObject) -> dict[s
     """The static error terms of the paper for a rig (eq. 10-14), as named statistics.
 
     The frame markers are triangulated from every camera that saw them (the one
-    computation is :func:`mocap_calib.core.refine.cost_stats.static_errors`); then ``static_3d`` =
-    |X_true - X_rec| (eq. 10, mm), ``static_distance`` over all marker pairs (eq. 11, mm),
-    ``static_angle`` between the axes (eq. 12-13, degrees), ``static_reprojection``
-    (eq. 14, px) and ``reprojection/<camera>`` per camera.
+    computation is :func:`mocap_calib.core.refine.cost_stats.static_error_values`); then
+    ``static_3d`` = |X_true - X_rec| (eq. 10, mm), ``static_distance`` over all marker
+    pairs (eq. 11, mm), ``static_angle`` between the axes (eq. 12-13, degrees),
+    ``static_reprojection`` (eq. 14, px) and ``reprojection/<camera>`` per camera.
 
     Args:
         rig: cameras in the order of ``samples``.
         samples: mean static-frame centroids (C, M, 2) with mask (C, M).
         obj: the static object (true marker positions).
     """
-    e = errors_of_rig(rig, samples, obj)
+    e = static_error_values(rig, samples, obj)
     out = {
         'static_3d': error_stats('static_3d', 'mm', e['three_d_mm']),
         'static_distance': error_stats('static_distance', 'mm', e['distance_mm']),

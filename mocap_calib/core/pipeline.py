@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.gates import GateConfig, GateReport, check_wand_scale, evaluate_gates
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
-from mocap_calib.core.metrics import ErrorStats, summarize_lengths, wand_length_errors
+from mocap_calib.core.metrics import summarize_lengths, wand_length_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples

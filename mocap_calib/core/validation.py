@@ -8,16 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
-from mocap_calib.core.metrics import (
-    ErrorStats,
-    summarize_lengths,
-    wand_length_errors,
-    wand_reprojection_px,
-)
+from mocap_calib.core.metrics import summarize_lengths, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.pipeline import ValidationResult
 

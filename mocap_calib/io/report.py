@@ -425,7 +425,7 @@ def _errors_table(data: ReportData) -> str:
                     _num(a.get('sd')),
                     _num(a.get('min')),
                     _num(a.get('max')),
-                    str(a.get('n', '')),
+                    str(a.get('count', a.get('n', ''))),  # 'n' in errors.json before 0.1
                 ]
             )
         return _html_table(

@@ -8,11 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Camera
-from mocap_calib.core.metrics import (
-    ErrorStats,
-)
 from mocap_calib.lab.experiment_config import ExperimentConfig
 from mocap_calib.lab.paper_tables import (
     PAPER_SENSITIVITY,

@@ -45,12 +45,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.metrics import (
-    ErrorStats,
-)
 from mocap_calib.core.pipeline import ValidationResult, match_wand, validate_take
 from mocap_calib.core.refine.airls import airls
 from mocap_calib.core.refine.cost import error_groups, jacobian_matrix, residuals

@@ -5,9 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from mocap_calib.core.metrics import (
-    ErrorStats,
-)
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.lab.experiment_results import _PARAMS, ExperimentResults
 from mocap_calib.lab.experiments import _stat
 from mocap_calib.lab.paper_tables import (

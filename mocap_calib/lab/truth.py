@@ -6,15 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats, error_stats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Camera, Rig
 from mocap_calib.core.geometry.triangulate import triangulate
-from mocap_calib.core.metrics import (
-    ErrorStats,
-    error_stats,
-    wand_length_errors,
-)
-from mocap_calib.core.refine.cost_stats import static_errors as cost_static_errors
+from mocap_calib.core.metrics import wand_length_errors
+from mocap_calib.core.refine.cost_stats import static_error_values as cost_static_errors
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 

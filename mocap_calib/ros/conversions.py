@@ -15,9 +15,9 @@ import numpy as np
 import numpy.typing as npt
 
 from mocap_calib.core.detection.images import to_gray
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.matching.results import MatchedFrameResult
-from mocap_calib.core.metrics import ErrorStats
 from mocap_calib.core.session import StatusSnapshot
 from mocap_calib.io.messages import FrameObservation, ns_to_stamp_fields
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mocap_calib.core.error_stats import error_stats
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Camera, Rig
 from mocap_calib.core.refine.cost import (
@@ -16,7 +17,7 @@ from mocap_calib.core.refine.cost import (
     term_errors,
     term_layout,
 )
-from mocap_calib.core.refine.cost_stats import ErrorStats, term_statistics
+from mocap_calib.core.refine.cost_stats import term_statistics
 from mocap_calib.core.refine.parameters import (
     CAMERA_PARAMS,
     CameraModel,
@@ -224,18 +225,20 @@ def test_term_statistics_zero_at_truth(clean_session: SimSession) -> None:
     ss = _static_samples(clean_session)
     ws = truth_wand_samples(clean_session.wand)
     st = term_statistics(clean_session.rig, ss, ws, FRAME, L_MM)
-    assert st.three_d_mm.n == 7 and st.distance_mm.n == 21 and st.angle_deg.n == 3
+    assert st.three_d_mm.count == 7 and st.distance_mm.count == 21 and st.angle_deg.count == 3
     for stat in (st.three_d_mm, st.distance_mm, st.wand_length_mm, st.static_mm):
         assert stat.max < 1e-6
     assert st.angle_deg.max < 1e-7 and st.wand_reprojection_px.max < 1e-6
     assert st.as_dict()['wand_length_mm']['unit'] == 'mm'
+    assert st.as_dict()['wand_length_mm']['name'] == 'wand_length_mm'
 
 
 def test_error_stats_hand_computed() -> None:
-    s = ErrorStats.of(np.array([1.0, 2.0, 3.0, np.nan]), 'mm')
-    assert (s.n, s.mean, s.min, s.max) == (3, 2.0, 1.0, 3.0)
+    s = error_stats('e', 'mm', np.array([1.0, 2.0, 3.0, np.nan]))
+    assert (s.count, s.mean, s.min, s.max) == (3, 2.0, 1.0, 3.0)
     assert s.sd == pytest.approx(np.sqrt(2.0 / 3.0))
-    assert ErrorStats.of(np.zeros(0), 'px').n == 0
+    assert error_stats('e', 'px', np.zeros(0)).count == 0
+    assert set(s.as_dict()) == {'name', 'unit', 'mean', 'sd', 'min', 'max', 'count'}
 
 
 def test_terms_and_camera_model_config_errors() -> None:

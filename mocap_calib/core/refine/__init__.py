@@ -33,9 +33,8 @@ from mocap_calib.core.refine.cost import (
     term_layout,
 )
 from mocap_calib.core.refine.cost_stats import (
-    ErrorStats,
     TermStatistics,
-    static_errors,
+    static_error_values,
     term_statistics,
 )
 from mocap_calib.core.refine.lm import (
@@ -108,9 +107,8 @@ __all__ = [
     'jacobian_matrix',
     'jac_sparsity',
     'jmul',
-    'ErrorStats',
     'TermStatistics',
-    'static_errors',
+    'static_error_values',
     'term_statistics',
     'LMConfig',
     'LMIteration',

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats, error_stats
 from mocap_calib.core.geometry.camera import (
     Array,
     Rig,
@@ -15,52 +16,11 @@ from mocap_calib.core.refine.projection import axis_angles
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
-__all__ = ['ErrorStats', 'TermStatistics', 'static_errors', 'term_statistics']
+__all__ = ['TermStatistics', 'static_error_values', 'term_statistics']
 
 
 # ---------------------------------------------------------------------------------------
 # statistics for a given rig
-
-
-@dataclass(frozen=True, slots=True)
-class ErrorStats:
-    """Summary of one error population (the paper's tables: mean, SD, min, max).
-
-    Attributes:
-        unit: ``mm``, ``deg`` or ``px``.
-        n: number of errors.
-        mean, sd, min, max: in ``unit`` (NaN when n == 0); SD is the population SD.
-    """
-
-    unit: str
-    n: int
-    mean: float
-    sd: float
-    min: float
-    max: float
-
-    @classmethod
-    def of(cls, errors: Array, unit: str) -> ErrorStats:
-        """Statistics of (N,) non-negative errors."""
-        e = np.asarray(errors, dtype=np.float64).reshape(-1)
-        e = e[np.isfinite(e)]
-        if e.size == 0:
-            nan = float('nan')
-            return cls(unit, 0, nan, nan, nan, nan)
-        return cls(
-            unit, int(e.size), float(e.mean()), float(e.std()), float(e.min()), float(e.max())
-        )
-
-    def as_dict(self) -> dict[str, float | int | str]:
-        """JSON-ready mapping."""
-        return {
-            'unit': self.unit,
-            'n': self.n,
-            'mean': self.mean,
-            'sd': self.sd,
-            'min': self.min,
-            'max': self.max,
-        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,12 +46,12 @@ class TermStatistics:
     static_mm: ErrorStats
     total_mm: ErrorStats
 
-    def as_dict(self) -> dict[str, dict[str, float | int | str]]:
+    def as_dict(self) -> dict[str, dict[str, object]]:
         """JSON-ready mapping term -> statistics."""
         return {name: getattr(self, name).as_dict() for name in self.__dataclass_fields__}
 
 
-def static_errors(
+def static_error_values(
     rig: Rig, static_samples: StaticSamples, static_object: StaticObject
 ) -> dict[str, Array]:
     """Static errors of a rig: the frame re-triangulated with it (eq. 10-14).
@@ -176,16 +136,18 @@ def term_statistics(
     This is how a rig is scored before and after refinement (the paper's Table 1 and
     Table S2), independent of the optimiser's internal state.
     """
-    s = static_errors(rig, static_samples, static_object)
+    s = static_error_values(rig, static_samples, static_object)
     length, reproj = _wand_errors(rig, wand_samples, wand_length_mm)
     static_pool = np.concatenate([s['three_d_mm'], s['distance_mm']])
     return TermStatistics(
-        three_d_mm=ErrorStats.of(s['three_d_mm'], 'mm'),
-        distance_mm=ErrorStats.of(s['distance_mm'], 'mm'),
-        angle_deg=ErrorStats.of(s['angle_deg'], 'deg'),
-        static_reprojection_px=ErrorStats.of(s['static_reprojection_px'], 'px'),
-        wand_length_mm=ErrorStats.of(length, 'mm'),
-        wand_reprojection_px=ErrorStats.of(reproj, 'px'),
-        static_mm=ErrorStats.of(static_pool, 'mm'),
-        total_mm=ErrorStats.of(np.concatenate([static_pool, length]), 'mm'),
+        three_d_mm=error_stats('three_d_mm', 'mm', s['three_d_mm']),
+        distance_mm=error_stats('distance_mm', 'mm', s['distance_mm']),
+        angle_deg=error_stats('angle_deg', 'deg', s['angle_deg']),
+        static_reprojection_px=error_stats(
+            'static_reprojection_px', 'px', s['static_reprojection_px']
+        ),
+        wand_length_mm=error_stats('wand_length_mm', 'mm', length),
+        wand_reprojection_px=error_stats('wand_reprojection_px', 'px', reproj),
+        static_mm=error_stats('static_mm', 'mm', static_pool),
+        total_mm=error_stats('total_mm', 'mm', np.concatenate([static_pool, length])),
     )

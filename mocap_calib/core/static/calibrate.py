@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import CalibrationError, ConfigError, LabelingError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.dlt import (
@@ -20,7 +21,7 @@ from mocap_calib.core.geometry.dlt import (
     dlt_resection,
     estimate_distortion,
 )
-from mocap_calib.core.metrics import ErrorStats, static_errors
+from mocap_calib.core.metrics import static_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.samples import BoolArray, StaticSamples
 from mocap_calib.core.static.labelling import Labeling, LabelingConfig, label_static_blobs
