@@ -171,9 +171,9 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('samples',),
     ('detection', 'matching', 'refine', 'history'),
     ('metrics',),
-    ('static', 'gates'),
+    ('static', 'gates', 'validation'),
     ('pipeline',),
-    ('validation', 'session'),
+    ('session',),
 )
 """The rooms of mocap_calib.core along the data path, lowest first: a module imports only
 from its own room or from rooms of a lower layer (so no cycle between rooms)."""

@@ -198,7 +198,8 @@ def run_detect(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from mocap_calib.core.pipeline import PipelineConfig, validate_take
+    from mocap_calib.core.pipeline import PipelineConfig
+    from mocap_calib.core.validation import validate_take
     from mocap_calib.io.yamlfiles import read_calibration
 
     t0 = time.perf_counter()
@@ -242,7 +243,7 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f'live calibration in {time.perf_counter() - t0:.2f} s -> {path}')
         matcher = PipelineConfig().matcher
         vals = tuple(
-            validate_take(rig, obs, length, name=name, matcher=matcher)
+            validate_take(rig, obs, length, name=name, matcher=matcher).result
             for name, (obs, length) in validation.items()
         )
         published = True

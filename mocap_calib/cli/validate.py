@@ -78,11 +78,7 @@ def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type
 
 def run_validate(args: argparse.Namespace) -> int:
     from mocap_calib.core.errors import CalibrationError
-    from mocap_calib.core.validation import (
-        format_validation,
-        summarize_validation,
-        validate_observations,
-    )
+    from mocap_calib.core.validation import format_validation, summarize_validation, validate_take
     from mocap_calib.io.report import write_json
     from mocap_calib.io.yamlfiles import read_calibration
 
@@ -99,13 +95,11 @@ def run_validate(args: argparse.Namespace) -> int:
         sizes = [(c.width_px, c.height_px) for c in rig.cameras]
         obs = read_observations(args.observations, camera_names=rig.names, image_sizes_px=sizes)
         source = str(args.observations)
-        results.append(
-            validate_observations(rig, obs, args.wand_length, name=args.observations.stem)
-        )
+        results.append(validate_take(rig, obs, args.wand_length, name=args.observations.stem))
     else:
         source = str(bag)
         for name, obs, length, count in _bag_validation_takes(bag, rig, args.wand_length):
-            results.append(validate_observations(rig, obs, length, name=name, frame_count=count))
+            results.append(validate_take(rig, obs, length, name=name, frame_count=count))
     summary = summarize_validation(results)
     if summary.pooled.count == 0:
         raise CalibrationError(

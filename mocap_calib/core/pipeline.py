@@ -15,27 +15,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.gates import GateConfig, GateReport, check_wand_scale, evaluate_gates
-from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
-from mocap_calib.core.metrics import summarize_lengths, wand_length_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
+from mocap_calib.core.validation import ValidationResult, validate_take
 
 __all__ = [
     'ALL_METHODS',
     'PipelineConfig',
-    'ValidationResult',
     'PipelineResult',
     'match_wand',
     'refine_stage',
-    'validate_take',
     'calibrate_offline',
 ]
 
@@ -86,39 +83,6 @@ class PipelineConfig:
                 f'static object {obj.name!r} has no wand_length_mm; give the wand length'
             )
         return obj.wand_length_mm
-
-
-@dataclass(frozen=True, slots=True)
-class ValidationResult:
-    """Wand-length errors of one validation take (paper Table 3).
-
-    Attributes:
-        name: take name.
-        wand_length_mm: the validation wand's true length.
-        errors_mm: (V,) signed length error of every accepted frame.
-        stats: |error| mean, SD, min, max.
-        frames: frames in the take; rejected_frames: frames without a valid wand.
-    """
-
-    name: str
-    wand_length_mm: float
-    errors_mm: Array
-    stats: ErrorStats
-    frames: int
-    rejected_frames: int
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON form (keys of ``mocap-calib validate --json``)."""
-        return {
-            'name': self.name,
-            'wand_length_mm': self.wand_length_mm,
-            'mean_mm': self.stats.mean,
-            'sd_mm': self.stats.sd,
-            'min_mm': self.stats.min,
-            'max_mm': self.stats.max,
-            'frames': self.frames,
-            'rejected_frames': self.rejected_frames,
-        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,28 +158,6 @@ def refine_stage(
     return result, GateReport((scale, *report.results), report.coverage, report.samples)
 
 
-def validate_take(
-    rig: Rig,
-    obs: Observations,
-    wand_length_mm: float,
-    *,
-    name: str,
-    matcher: MatcherConfig,
-) -> ValidationResult:
-    """Match, triangulate and score one validation take (paper section 2.4, Table 3)."""
-    wand = match_wand(rig, obs, matcher, take=name)
-    errors, _ = wand_length_errors(rig, wand, wand_length_mm)
-    frames = int(np.unique(obs.frame).size)
-    return ValidationResult(
-        name=name,
-        wand_length_mm=wand_length_mm,
-        errors_mm=errors,
-        stats=summarize_lengths(f'validation/{name}', errors),
-        frames=frames,
-        rejected_frames=frames - int(errors.size),
-    )
-
-
 def calibrate_offline(
     static_obs: Observations,
     wand_obs: Observations | None,
@@ -278,7 +220,7 @@ def calibrate_offline(
         vm = config.validation_matcher or config.matcher
         for name, (obs, length_mm) in validation.items():
             say(f'validation: {name} ({length_mm:g} mm)')
-            vals.append(validate_take(rig, obs, length_mm, name=name, matcher=vm))
+            vals.append(validate_take(rig, obs, length_mm, name=name, matcher=vm).result)
         timings['validation'] = time.perf_counter() - t
     timings['total'] = time.perf_counter() - t0
     return PipelineResult(

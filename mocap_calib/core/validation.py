@@ -10,18 +10,18 @@ import numpy as np
 
 from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.metrics import summarize_lengths, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.observations import IntArray, Observations
-from mocap_calib.core.pipeline import ValidationResult
 
 __all__ = [
     'REJECT_REASONS',
+    'ValidationResult',
     'TakeValidation',
     'ValidationSummary',
-    'validate_observations',
+    'validate_take',
     'summarize_validation',
     'format_validation',
 ]
@@ -40,12 +40,45 @@ REJECT_REASONS: dict[str, str] = {
 
 
 @dataclass(frozen=True, slots=True)
+class ValidationResult:
+    """Wand-length errors of one validation take (paper Table 3).
+
+    Attributes:
+        name: take name.
+        wand_length_mm: the validation wand's true length.
+        errors_mm: (V,) signed length error of every accepted frame.
+        stats: |error| mean, SD, min, max.
+        frames: frames in the take; rejected_frames: frames without a valid wand.
+    """
+
+    name: str
+    wand_length_mm: float
+    errors_mm: Array
+    stats: ErrorStats
+    frames: int
+    rejected_frames: int
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON form (keys of ``mocap-calib validate --json``)."""
+        return {
+            'name': self.name,
+            'wand_length_mm': self.wand_length_mm,
+            'mean_mm': self.stats.mean,
+            'sd_mm': self.stats.sd,
+            'min_mm': self.stats.min,
+            'max_mm': self.stats.max,
+            'frames': self.frames,
+            'rejected_frames': self.rejected_frames,
+        }
+
+
+@dataclass(frozen=True, slots=True)
 class TakeValidation:
     """One validation take scored: Table 3 statistics, reprojection and rejections.
 
     Attributes:
-        result: the wand-length errors and their statistics (as
-            :func:`~mocap_calib.core.pipeline.validate_take` computes them).
+        result: the wand-length errors and their statistics (what the pipeline keeps
+            in :attr:`~mocap_calib.core.pipeline.PipelineResult.validation`).
         error_frames: (V,) frame of each accepted error in ``result.errors_mm``.
         camera_names: C names, rig order.
         reprojection_rms_px: (C,) RMS reprojection error of the take's matched wand
@@ -72,7 +105,7 @@ class TakeValidation:
         return out
 
 
-def validate_observations(
+def validate_take(
     rig: Rig,
     obs: Observations,
     wand_length_mm: float,
@@ -83,9 +116,10 @@ def validate_observations(
 ) -> TakeValidation:
     """Match, triangulate and score one validation take (paper section 2.4, Table 3).
 
-    The same figures as :func:`~mocap_calib.core.pipeline.validate_take`, from one
-    matching pass, plus the reprojection RMS per camera and the reason of every rejected
-    frame (:data:`REJECT_REASONS`).
+    The one validation of mocap_calib: the offline pipeline, the live demo, the
+    ``validate`` command and the experiments all score a take here, from one matching
+    pass: the wand-length errors and their statistics (``result``), the reprojection RMS
+    per camera and the reason of every rejected frame (:data:`REJECT_REASONS`).
 
     Args:
         rig: the calibration to score.

@@ -2,8 +2,8 @@
 
 Two things live here, both pure (numbers in, numbers and text out):
 
-1. :func:`validate_observations` / :func:`summarize_validation`: score a rig on
-   validation takes with a wand of known length (paper section 2.4, Table 3): match and
+1. :func:`~mocap_calib.core.validation.validate_take` and `summarize_validation`: score a
+   rig on validation takes with a wand of known length (paper section 2.4, Table 3): match and
    triangulate every frame, wand-length error mean / SD / min / max, reprojection RMS per
    camera, and which frames were rejected and why.
 2. :func:`run_experiments`: the paper's experiments (section 3) on simulated sessions
@@ -49,7 +49,7 @@ from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.pipeline import ValidationResult, match_wand, validate_take
+from mocap_calib.core.pipeline import match_wand
 from mocap_calib.core.refine.airls import airls
 from mocap_calib.core.refine.cost import error_groups, jacobian_matrix, residuals
 from mocap_calib.core.refine.lm import DenseSystem, NormalSystem
@@ -64,6 +64,7 @@ from mocap_calib.core.refine.problem import build_problem
 from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
+from mocap_calib.core.validation import ValidationResult, validate_take
 from mocap_calib.lab.experiment_config import ExperimentConfig
 from mocap_calib.lab.experiment_results import (
     CameraParameters,
@@ -323,7 +324,7 @@ def run_experiments(
                     take.wand_length_mm,
                     name=take.name,
                     matcher=MatcherConfig(),
-                )
+                ).result
         for m in methods:
             say(f'trial {i + 1}/{config.trials} (seed {seed}): {m}')
             run = _run(trial, obj, m, cfg)
@@ -336,7 +337,7 @@ def run_experiments(
                     continue
                 vals[float(length)][(m, seed)] = validate_take(
                     run.rig, take.observations, length, name=take.name, matcher=MatcherConfig()
-                )
+                ).result
     if first is None:
         raise ConfigError('no trial was run')
     s0 = first.seed

@@ -11,14 +11,13 @@ import pytest
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.pipeline import validate_take
 from mocap_calib.core.samples import StaticSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.validation import (
     REJECT_REASONS,
     format_validation,
     summarize_validation,
-    validate_observations,
+    validate_take,
 )
 from mocap_calib.lab.experiment_config import ExperimentConfig
 from mocap_calib.lab.experiment_results import ExperimentResults, sensitivity_combinations
@@ -47,15 +46,18 @@ def _perturbed(rig: Rig, focal_factor: float) -> Rig:
     return Rig(tuple(cams))
 
 
-def test_validation_matches_validate_take_and_explains_rejections(session: SimSession) -> None:
+def test_validation_default_matcher_and_rejections(session: SimSession) -> None:
     take = session.validation[0]
     assert take.wand_length_mm == 390.0
-    v = validate_observations(session.rig, take.observations, 390.0, name=take.name)
+    v = validate_take(session.rig, take.observations, 390.0, name=take.name)
     ref = validate_take(
         session.rig, take.observations, 390.0, name=take.name, matcher=MatcherConfig()
     )
-    assert v.result.stats == ref.stats
-    assert (v.result.frames, v.result.rejected_frames) == (ref.frames, ref.rejected_frames)
+    assert v.result.stats == ref.result.stats  # the default matcher is MatcherConfig()
+    assert (v.result.frames, v.result.rejected_frames) == (
+        ref.result.frames,
+        ref.result.rejected_frames,
+    )
     assert sum(v.rejected.values()) == v.result.rejected_frames
     assert set(v.rejected) <= set(REJECT_REASONS)
     assert v.error_frames.size == v.result.errors_mm.size
@@ -64,7 +66,7 @@ def test_validation_matches_validate_take_and_explains_rejections(session: SimSe
     assert all(0.05 < r < 0.5 for r in v.reprojection_rms_px)
     assert all(n > 50 for n in v.reprojection_count)
     # frames without any blob count as rejected when the take's length is known
-    more = validate_observations(
+    more = validate_take(
         session.rig, take.observations, 390.0, name=take.name, frame_count=v.result.frames + 5
     )
     assert more.result.frames == v.result.frames + 5
@@ -74,10 +76,8 @@ def test_validation_matches_validate_take_and_explains_rejections(session: SimSe
 
 def test_validation_negative_control_wrong_focal_length(session: SimSession) -> None:
     take = session.validation[1]
-    good = validate_observations(session.rig, take.observations, 500.0, name=take.name)
-    bad = validate_observations(
-        _perturbed(session.rig, 1.03), take.observations, 500.0, name=take.name
-    )
+    good = validate_take(session.rig, take.observations, 500.0, name=take.name)
+    bad = validate_take(_perturbed(session.rig, 1.03), take.observations, 500.0, name=take.name)
     assert bad.result.stats.mean > 5 * good.result.stats.mean
     assert max(bad.reprojection_rms_px) > 2 * max(good.reprojection_rms_px)
 
@@ -87,11 +87,11 @@ def test_validation_errors(session: SimSession) -> None:
     obs = take.observations
     renamed = dataclasses.replace(obs, camera_names=('a', 'b', 'c', 'd'))
     with pytest.raises(ConfigError, match=r"val390: observation cameras \['a', 'b'"):
-        validate_observations(session.rig, renamed, 390.0, name='val390')
+        validate_take(session.rig, renamed, 390.0, name='val390')
     with pytest.raises(ConfigError, match='wand length must be > 0'):
-        validate_observations(session.rig, obs, -1.0, name='val390')
+        validate_take(session.rig, obs, -1.0, name='val390')
     with pytest.raises(ConfigError, match='expect 2 markers'):
-        validate_observations(
+        validate_take(
             session.rig, obs, 390.0, name='val390', matcher=MatcherConfig(expected_markers=3)
         )
     with pytest.raises(ConfigError, match='no take'):
@@ -100,9 +100,7 @@ def test_validation_errors(session: SimSession) -> None:
 
 def test_summary_pools_takes(session: SimSession) -> None:
     takes = [
-        validate_observations(
-            session.rig, t.observations, float(t.wand_length_mm or 0), name=t.name
-        )
+        validate_take(session.rig, t.observations, float(t.wand_length_mm or 0), name=t.name)
         for t in session.validation
     ]
     s = summarize_validation(takes)

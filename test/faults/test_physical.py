@@ -19,13 +19,9 @@ from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.pipeline import (
-    PipelineConfig,
-    PipelineResult,
-    calibrate_offline,
-    validate_take,
-)
+from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, calibrate_offline
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.validation import validate_take
 from mocap_calib.lab.simulate import (
     SimConfig,
     SimSession,
@@ -66,7 +62,7 @@ def val390(sim: SimSession) -> Observations:
 
 def _val_mean_mm(result: PipelineResult, val390: Observations) -> float:
     v = validate_take(result.rig, val390, 390.0, name='val390', matcher=MatcherConfig())
-    return v.stats.mean
+    return v.result.stats.mean
 
 
 @pytest.fixture(scope='module')
