@@ -169,7 +169,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('geometry',),
     ('observations', 'static_object'),
     ('samples',),
-    ('detection', 'matching', 'refine', 'history'),
+    ('detection', 'matching', 'refine', 'history', 'monitoring'),
     ('metrics',),
     ('static', 'gates', 'validation'),
     ('pipeline',),
