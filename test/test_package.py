@@ -165,7 +165,7 @@ def test_product_does_not_import_lab() -> None:
 
 CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
-    ('checks', 'error_stats'),
+    ('checks', 'error_stats', 'states'),
     ('geometry',),
     ('observations', 'static_object'),
     ('samples',),

@@ -12,7 +12,6 @@ optimisation calls the same stages as the offline pipeline.
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -31,25 +30,13 @@ from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, refine_stage
 from mocap_calib.core.refine.optimize import RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
+from mocap_calib.core.states import State
 from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = ['State', 'MODES', 'SessionConfig', 'StatusSnapshot', 'CalibrationSession']
 
 MODES = ('full', 'refine', 'static-only')
-
-
-class State(enum.IntEnum):
-    """Session states; values equal the CalibrationStatus message constants."""
-
-    IDLE = 0
-    CAPTURING_STATIC = 1
-    STATIC_CALIBRATED = 2
-    COLLECTING_WAND = 3
-    OPTIMISING = 4
-    VALIDATED = 5
-    PUBLISHED = 6
-    FAILED = 7
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -45,6 +45,7 @@ from types import MappingProxyType
 from typing import Any, Literal, TextIO
 
 from mocap_calib.core.errors import ConfigError, MocapCalibError
+from mocap_calib.core.states import State
 
 __all__ = [
     'NODES',
@@ -572,9 +573,9 @@ def _node_main(name: str, ros_args: list[str]) -> int:
     return 0
 
 
-_BUSY_STATES = (1, 2, 3)  # capturing_static, static_calibrated, collecting_wand
-_COLLECTING_WAND = 3
-_ENDED_STATES = (0, 7)  # idle (cancelled), failed
+_BUSY_STATES = (State.CAPTURING_STATIC, State.STATIC_CALIBRATED, State.COLLECTING_WAND)
+_COLLECTING_WAND = State.COLLECTING_WAND
+_ENDED_STATES = (State.IDLE, State.FAILED)  # idle: cancelled
 
 
 def _replay_main(argv: list[str]) -> int:
