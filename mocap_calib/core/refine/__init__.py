@@ -49,6 +49,7 @@ from mocap_calib.core.refine.lm import (
 from mocap_calib.core.refine.optimize import (
     METHODS,
     CameraBounds,
+    Method,
     RefineConfig,
     RefineResult,
     camera_bounds,
@@ -118,6 +119,7 @@ __all__ = [
     'DenseSystem',
     'levenberg_marquardt',
     'METHODS',
+    'Method',
     'CameraBounds',
     'RefineConfig',
     'RefineResult',

@@ -56,6 +56,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
+from typing import Literal, get_args
 
 import cv2
 import numpy as np
@@ -100,6 +101,7 @@ from mocap_calib.core.static_object import StaticObject
 
 __all__ = [
     'METHODS',
+    'Method',
     'CameraBounds',
     'RefineConfig',
     'RefineResult',
@@ -112,15 +114,10 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-METHODS: tuple[str, ...] = (
-    'airls',
-    'airls-projection',
-    'lm',
-    'sba',
-    'reproj-wand',
-    '3d-wand',
-    'dlt',
-)
+Method = Literal['airls', 'airls-projection', 'lm', 'sba', 'reproj-wand', '3d-wand', 'dlt']
+"""A refinement method (the table in the module docstring)."""
+METHODS: tuple[Method, ...] = get_args(Method)
+"""Every :data:`Method`, in the order of the module docstring's table."""
 # LM steps per AIRLS reweighting after the first (AIRLSConfig.inner_max_iterations None):
 # on the camera model each weighted problem is nearly linear around the previous solution,
 # one warm-started step suffices (paper4, ring8, room16 need about as many reweightings
