@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 
 import numpy as np
 import pytest
@@ -260,7 +261,17 @@ def test_polish_false_is_the_airls_loop_as_it_converged(
     sub = ws.take(np.arange(150))
     plain = refine(rig0, ss, sub, FRAME, L_MM, config=RefineConfig(polish=False))
     ml = refine(rig0, ss, sub, FRAME, L_MM)
-    assert plain.history == ml.history and plain.status == ml.status
+    # with the step, AIRLS hands over once its weights settled: the same reweightings,
+    # fewer of them; with polish_handover_tol 0 it runs to the paper's tol as without
+    k = len(ml.history)
+    assert 2 <= k < len(plain.history) and plain.history[:k] == ml.history
+    full = refine(rig0, ss, sub, FRAME, L_MM, config=RefineConfig(polish_handover_tol=0.0))
+    assert full.history == plain.history and full.status == plain.status
+    assert 'maximum-likelihood step' in full.message
+    # warm-started at AIRLS's damping, the step is a few Gauss-Newton iterations (from
+    # lm.initial_damping it took 13 on this take: the damping fell by a third per step)
+    m = re.search(r'maximum-likelihood step: (\w+) after (\d+) LM iterations', ml.message)
+    assert m is not None and m.group(1) == 'ftol' and int(m.group(2)) <= 8, ml.message
     assert 'maximum-likelihood step' in ml.message
     assert 'maximum-likelihood step' not in plain.message
     assert not np.array_equal(plain.x, ml.x)
@@ -315,6 +326,12 @@ def test_error_paths(data: tuple[SimSession, StaticSamples, WandSamples, Rig]) -
         RefineConfig.from_mapping({'polish': 'yes'})
     with pytest.raises(ConfigError, match='refine.outlier_factor must be a number > 1, got 0.5'):
         RefineConfig.from_mapping({'outlier_factor': 0.5})
+    with pytest.raises(
+        ConfigError,
+        match=r'refine.polish_handover_tol must be a number in '
+        r'\[0, 1\), got 1.0',
+    ):
+        RefineConfig.from_mapping({'polish_handover_tol': 1})
 
 
 def test_config_from_mapping_round_trip() -> None:

@@ -66,7 +66,12 @@ class AIRLSConfig:
             to converge: 8-12 reweightings on the simulated rigs) while a 5-20 px outlier
             still gets ~1/e.
         balance: apply the balancing factor of eq. 17 (False = plain IRLS).
-        lm: settings of each inner least-squares solve (eq. 19).
+        lm: settings of each inner least-squares solve (eq. 19). Its initial damping is
+            1e-6 of diag(J^T J): from the conditioned start (PnP on the frame) the first
+            solve's steps are all accepted, and from 1e-4 it spent 4-5 of its 10-11
+            iterations lowering the damping by a third each (same optimum, measured with
+            ``bench/bench_optimize.py`` on paper4 / ring8 / room16, seeds 1-3); a rejected
+            step raises it again.
         inner_max_iterations: LM iterations at most in each reweighting after the first
             (the first, from the initial estimate, runs to ``lm.ftol``); 0 = no cap, None =
             the caller's default (:func:`mocap_calib.core.refine.optimize.refine`: 1 for
@@ -80,7 +85,9 @@ class AIRLSConfig:
     tol: float = 1e-6
     weight_tol: float = 0.2
     balance: bool = True
-    lm: LMConfig = field(default_factory=lambda: LMConfig(max_iterations=50, ftol=1e-6))
+    lm: LMConfig = field(
+        default_factory=lambda: LMConfig(max_iterations=50, ftol=1e-6, initial_damping=1e-6)
+    )
     inner_max_iterations: int | None = None
 
     def __post_init__(self) -> None:
@@ -126,7 +133,8 @@ class AIRLSIteration:
 @dataclass(frozen=True, slots=True)
 class AIRLSResult:
     """Outcome of :func:`airls`: x, cost, status (``converged`` / ``max_iterations`` /
-    ``stalled``), message, history, iterations, and the final per-error weights."""
+    ``stalled``), message, history, iterations, the final per-error weights, and the LM
+    damping where the last inner solve ended (to warm-start a following solve)."""
 
     x: Array
     cost: float
@@ -135,6 +143,7 @@ class AIRLSResult:
     history: tuple[AIRLSIteration, ...]
     iterations: int
     weights: Array
+    damping: float
 
 
 def airls_weights(errors: Array, tol: float) -> Array:
@@ -208,6 +217,7 @@ def airls(
     if 0 < cap < cfg.lm.max_iterations:
         inner = dataclasses.replace(cfg.lm, max_iterations=cap)
     lm_cfg = cfg.lm
+    mu = cfg.lm.initial_damping
     for k in range(1, cfg.max_iterations + 1):
         b = balancing_factor(e, is_dynamic) if cfg.balance else 1.0
         scale = np.sqrt(w) * np.where(is_dynamic, b, 1.0)
@@ -220,7 +230,7 @@ def airls(
         # warm start of the next solve: its damping where this one ended (never above the
         # configured start). Restarting at lm.initial_damping would spend several steps
         # re-lowering it in the weakly determined directions (narrow-baseline rigs).
-        mu = out.history[-1].damping if out.history else cfg.lm.initial_damping
+        mu = out.history[-1].damping if out.history else mu
         lm_cfg = dataclasses.replace(inner, initial_damping=min(mu, cfg.lm.initial_damping))
         x = out.x
         cost = out.cost
@@ -261,4 +271,5 @@ def airls(
         history=tuple(history),
         iterations=len(history),
         weights=w,
+        damping=mu,
     )

@@ -23,11 +23,14 @@ method              what it does
 Final maximum-likelihood step of ``airls`` (``RefineConfig.polish``, on by default): the
 comprehensive cost adds errors in px, mm and degrees with unit weights, and AIRLS's
 weights ``1 / (|e| + tol)`` make it a sum of error norms (an L1 cost, robust but, for
-Gaussian centroid noise, less efficient than least squares). Once AIRLS has converged,
-the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
+Gaussian centroid noise, less efficient than least squares). Once AIRLS's weights have
+settled (the total error changes by at most ``polish_handover_tol``, 1e-4, instead of the
+paper's 1e-6: the reweightings after that move the validation errors by < 1e-4
+relative), the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
 wand frames, mismatches) are dropped, every other residual is divided by its term's
 noise level (the RMS of the term's kept errors per component) and LM minimises that
-weighted sum of squares from the AIRLS solution, without the ridge: the maximum
+weighted sum of squares from the AIRLS solution (warm-started at AIRLS's last damping
+and Jacobian), without the ridge: the maximum
 likelihood under Gaussian noise of the observations AIRLS accepted. Measured with
 ``bench/bench_optimize.py`` (5 seeds, 1000 wand frames one in 8): the validation error
 drops by 0.1-1 % against AIRLS alone and against ``lm``.
@@ -310,6 +313,11 @@ class RefineConfig:
             (False = the paper's AIRLS result as it converged).
         outlier_factor: in that step, an error above this many times its term's median
             is left out (6: a Gaussian 1D error beyond ~4 sigma, a 2D one beyond ~5).
+        polish_handover_tol: with ``polish``, AIRLS stops once the total error changes by
+            at most this fraction (instead of ``airls.tol``): by then the weights have
+            settled, and the maximum-likelihood step re-solves from there (measured with
+            ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
+            about half the reweightings).
     """
 
     terms: CostTerms | None = None
@@ -323,6 +331,7 @@ class RefineConfig:
     condition_start: bool = True
     polish: bool = True
     outlier_factor: float = 6.0
+    polish_handover_tol: float = 1e-4
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ridge) and self.ridge >= 0):
@@ -332,6 +341,9 @@ class RefineConfig:
         f = self.outlier_factor
         if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
             raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
+        h = self.polish_handover_tol
+        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < 1):
+            raise ConfigError(f'refine.polish_handover_tol must be a number in [0, 1), got {h!r}')
         if self.min_wand_frames < 1:
             raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
         if self.terms is not None and not self.terms:
@@ -345,7 +357,7 @@ class RefineConfig:
         ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
         (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
         ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
-        ``polish``, ``outlier_factor``.
+        ``polish``, ``outlier_factor``, ``polish_handover_tol``.
         """
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - allowed)
@@ -373,7 +385,7 @@ class RefineConfig:
                     raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
                 sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
             kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
-        for key in ('ridge', 'projection_bound', 'outlier_factor'):
+        for key in ('ridge', 'projection_bound', 'outlier_factor', 'polish_handover_tol'):
             if key in data:
                 try:
                     kwargs[key] = float(data[key])  # type: ignore[arg-type]
@@ -424,20 +436,25 @@ class RefineResult:
 
 
 def _schur_linearizer(
-    problem: CostProblem, ridge_sqrt: Array, x_ref: Array
+    problem: CostProblem,
+    ridge_sqrt: Array,
+    x_ref: Array,
+    memo: dict[bytes, tuple[Array, Jacobian]] | None = None,
 ) -> tuple[
     Callable[[Array], Array],
     Callable[[Array, Array], tuple[Array, NormalSystem]],
     Callable[[Array], Array],
 ]:
     """The Tikhonov rows, the weighted Schur linearisation and the unweighted residual of
-    ``problem``, sharing a one-entry memo of the Jacobian."""
+    ``problem``, sharing a one-entry memo of the Jacobian (``memo``: one to share with
+    another linearizer of the same problem; the unweighted Jacobian does not depend on
+    the weights or the ridge)."""
     nc = problem.n_camera_params
 
     def ridge_res(x: Array) -> Array:
         return np.asarray(ridge_sqrt * (x[:nc] - x_ref[:nc]))
 
-    memo: dict[bytes, tuple[Array, Jacobian]] = {}
+    memo = {} if memo is None else memo
 
     def linearize(x: Array, sqrt_w: Array) -> tuple[Array, NormalSystem]:
         # One-entry memo of the unweighted Jacobian: AIRLS relinearises the last point
@@ -501,7 +518,12 @@ def _run_airls(
     airls_cfg = cfg.airls
     if airls_cfg.inner_max_iterations is None:
         airls_cfg = replace(airls_cfg, inner_max_iterations=_AIRLS_INNER_ITERATIONS)
-    ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0)
+    if cfg.polish:
+        # AIRLS only has to settle the weights (which errors are outliers) and bring x
+        # into the basin: the maximum-likelihood step re-solves from there
+        airls_cfg = replace(airls_cfg, tol=max(airls_cfg.tol, cfg.polish_handover_tol))
+    memo: dict[bytes, tuple[Array, Jacobian]] = {}
+    ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
     comp, dyn = error_groups(problem)
     lo, hi = camera_bounds(problem, cfg.bounds)
     out = airls(
@@ -510,7 +532,13 @@ def _run_airls(
     if not cfg.polish:
         return out.x, out.cost, out.status, out.message, out.history, out.iterations
     sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
-    x, cost, ml_status, _, _, ml_iterations = _run_lm(problem, out.x, cfg, ridge=0.0, sqrt_w=sw)
+    # warm start: the damping where AIRLS ended (the start is near the ML optimum; from
+    # lm.initial_damping the step would spend iterations lowering it, a third each), and
+    # the Jacobian at out.x from AIRLS's memo
+    mu = min(out.damping, cfg.lm.initial_damping)
+    x, cost, ml_status, _, _, ml_iterations = _run_lm(
+        problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo
+    )
     message = (
         f'{out.message}; maximum-likelihood step: {ml_status} after '
         f'{ml_iterations} LM iterations, {summary}'
@@ -525,18 +553,25 @@ def _run_lm(
     *,
     ridge: float,
     sqrt_w: Array | None = None,
+    initial_damping: float | None = None,
+    memo: dict[bytes, tuple[Array, Jacobian]] | None = None,
 ) -> tuple[Array, float, str, str, tuple[LMIteration, ...], int]:
     """LM from ``x0`` on the residual rows scaled by ``sqrt_w`` (None: unweighted), with
-    the Tikhonov rows of weight ``ridge`` toward ``x0``."""
-    sw = np.ones(residuals(x0, problem).size) if sqrt_w is None else sqrt_w
+    the Tikhonov rows of weight ``ridge`` toward ``x0``, starting at ``initial_damping``
+    (None: ``cfg.lm``'s) and reusing the Jacobians of ``memo`` (see
+    :func:`_schur_linearizer`)."""
     ridge_sqrt = np.sqrt(ridge) / ridge_scales(problem)
-    _, linearize, _ = _schur_linearizer(problem, ridge_sqrt, x0)
+    _, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
+    sw = np.ones(residual(x0).size) if sqrt_w is None else sqrt_w
     lo, hi = camera_bounds(problem, cfg.bounds)
+    lm_cfg = cfg.lm
+    if initial_damping is not None:
+        lm_cfg = replace(lm_cfg, initial_damping=initial_damping)
 
     def lin(x: Array) -> tuple[Array, NormalSystem]:
         return linearize(x, sw)
 
-    out = levenberg_marquardt(x0, lin, lower=lo, upper=hi, config=cfg.lm)
+    out = levenberg_marquardt(x0, lin, lower=lo, upper=hi, config=lm_cfg)
     return out.x, out.cost, out.status, out.message, out.history, out.iterations
 
 
