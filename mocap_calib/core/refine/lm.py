@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg
 
 from mocap_calib.core.errors import ConfigError
@@ -41,6 +42,7 @@ __all__ = [
     'LMIteration',
     'LMResult',
     'NormalSystem',
+    'SchurPattern',
     'SchurSystem',
     'DenseSystem',
     'levenberg_marquardt',
@@ -149,6 +151,39 @@ class _Assembled:
     Jp: Array
 
 
+@dataclass(frozen=True, slots=True)
+class SchurPattern:
+    """Index structures of a :class:`CostProblem` that every linearisation shares.
+
+    Built once per problem (:meth:`of`) and handed to each :class:`SchurSystem`: the
+    observations sorted by camera (for the camera blocks of U) and the frame chunks of
+    the reduced camera system.
+
+    Attributes:
+        cam_order: (W,) wand observations in camera order (stable).
+        cam_bounds: (C + 1,) where each camera's run starts in ``cam_order``.
+        frame_edges: (K + 1,) frame chunk boundaries (``_CHUNK_FRAMES`` frames each).
+        obs_edges: (K + 1,) the same boundaries in the frame-sorted observation list.
+    """
+
+    cam_order: npt.NDArray[np.intp]
+    cam_bounds: npt.NDArray[np.intp]
+    frame_edges: npt.NDArray[np.intp]
+    obs_edges: npt.NDArray[np.intp]
+
+    @classmethod
+    def of(cls, problem: CostProblem) -> SchurPattern:
+        """The pattern of ``problem``."""
+        cam = problem.w_cam_idx
+        order = np.argsort(cam, kind='stable')
+        bounds = np.searchsorted(cam[order], np.arange(problem.n_cameras + 1))
+        f_count = problem.n_frames
+        edges = np.arange(0, f_count + _CHUNK_FRAMES, _CHUNK_FRAMES)
+        frame_edges = np.unique(np.minimum(edges, f_count))
+        obs_edges = np.searchsorted(problem.w_pt_idx // 2, frame_edges)
+        return cls(order, bounds, frame_edges, obs_edges)
+
+
 class SchurSystem:
     """Weighted normal equations of a :class:`CostProblem`, reduced by a Schur complement.
 
@@ -166,6 +201,7 @@ class SchurSystem:
         sqrt_w: (M,) square-root weights of the residual rows.
         ridge_sqrt: (C n,) square roots of the Tikhonov weights (zeros = none).
         r_weighted: (M + C n,) weighted residual incl. the Tikhonov rows.
+        pattern: ``SchurPattern.of(problem)``, built once by the caller (None: here).
     """
 
     def __init__(
@@ -175,6 +211,7 @@ class SchurSystem:
         sqrt_w: Array,
         ridge_sqrt: Array,
         r_weighted: Array,
+        pattern: SchurPattern | None = None,
     ) -> None:
         self._p = problem
         self._jac = jac
@@ -183,11 +220,10 @@ class SchurSystem:
         self._r = r_weighted
         self._nc = problem.n_camera_params
         self._built: _Assembled | None = None
+        self._pattern = pattern if pattern is not None else SchurPattern.of(problem)
         # frame chunk boundaries in the (frame-sorted) observation list
-        f_count = problem.n_frames
-        edges = np.arange(0, f_count + _CHUNK_FRAMES, _CHUNK_FRAMES)
-        self._frame_edges = np.unique(np.minimum(edges, f_count))
-        self._obs_edges = np.searchsorted(problem.w_pt_idx // 2, self._frame_edges)
+        self._frame_edges = self._pattern.frame_edges
+        self._obs_edges = self._pattern.obs_edges
 
     def _assemble(self) -> _Assembled:
         if self._built is not None:
@@ -214,9 +250,7 @@ class SchurSystem:
         Jc = jac.wand_reproj_cam * sw_w
         Jp = jac.wand_reproj_pt * sw_w
         if m_w:
-            cam = problem.w_cam_idx
-            order = np.argsort(cam, kind='stable')
-            bounds = np.searchsorted(cam[order], np.arange(c_count + 1))
+            order, bounds = self._pattern.cam_order, self._pattern.cam_bounds
             for c in range(c_count):
                 sel = order[bounds[c] : bounds[c + 1]]
                 A = Jc[sel].reshape(-1, nf)

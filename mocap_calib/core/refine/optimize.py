@@ -84,6 +84,7 @@ from mocap_calib.core.refine.lm import (
     LMConfig,
     LMIteration,
     NormalSystem,
+    SchurPattern,
     SchurSystem,
     levenberg_marquardt,
 )
@@ -455,6 +456,7 @@ def _schur_linearizer(
         return np.asarray(ridge_sqrt * (x[:nc] - x_ref[:nc]))
 
     memo = {} if memo is None else memo
+    pattern = SchurPattern.of(problem)
 
     def linearize(x: Array, sqrt_w: Array) -> tuple[Array, NormalSystem]:
         # One-entry memo of the unweighted Jacobian: AIRLS relinearises the last point
@@ -465,7 +467,7 @@ def _schur_linearizer(
             memo[key] = jacobian(x, problem)
         r, jac = memo[key]
         rw = np.concatenate([sqrt_w * r, ridge_res(x)])
-        return rw, SchurSystem(problem, jac, sqrt_w, ridge_sqrt, rw)
+        return rw, SchurSystem(problem, jac, sqrt_w, ridge_sqrt, rw, pattern)
 
     def residual(x: Array) -> Array:
         # the unweighted residual, from the memo when x was just linearised (AIRLS takes

@@ -1,0 +1,117 @@
+#!/usr/bin/env python3
+"""A/B speed of the refinement: this checkout against another source tree, alternating.
+
+Usage::
+
+    git archive main | tar -x -C /tmp/base          # any earlier version as the baseline
+    python bench/bench_ab.py --baseline-src /tmp/base [--presets paper4,ring8,room16]
+                             [--frames 1000] [--runs 3] [--seed 1] [--method airls]
+
+Per preset one child process per run and variant (``new`` = this checkout, ``baseline`` =
+``--baseline-src`` first on ``sys.path``), alternating ``new, baseline, new, ...``, so
+both see the same load. Each child simulates the same session (same seed; the simulator
+must agree between the two trees, which the printed validation figures show), refines it
+once to warm up and once timed, and prints the refinement's wall and CPU time
+(``time.process_time``: robust to a shared machine), its linearisations and the
+validation wand-length error ratios to the floor (the same numbers from both trees =
+the same result). Printed: every run, the medians and the ratios baseline / new.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(preset: str, frames: int, seed: int, method: str) -> None:
+    """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
+    import time
+
+    # the package first, from PYTHONPATH (the tree under test): bench_optimize puts this
+    # checkout on sys.path, which must not win
+    import mocap_calib.core.optimize as opt
+
+    sys.path.insert(1, str(ROOT / 'bench'))
+    from bench_optimize import FRAME, L_MM, make_data, validation
+
+    calls = [0]
+    jacobian = opt.jacobian
+
+    def counted(x, problem):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return jacobian(x, problem)
+
+    opt.jacobian = counted  # type: ignore[assignment]
+    session, ss, ws, rig0 = make_data(preset, frames, 1000, seed)
+    opt.refine(rig0, ss, ws, FRAME, L_MM, method=method)
+    calls[0] = 0
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = opt.refine(rig0, ss, ws, FRAME, L_MM, method=method)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    floor = validation(session.rig, session)
+    val = validation(res.rig, session)
+    ratio = {k: val[k]['mean'] / floor[k]['mean'] for k in val}
+    print(json.dumps({'wall_s': wall, 'cpu_s': cpu, 'linearisations': calls[0],
+                      'ratio_to_floor': ratio, 'src': opt.__file__}))  # fmt: skip
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument(
+        '--baseline-src', type=Path, required=True, help='source tree (has mocap_calib/)'
+    )
+    ap.add_argument('--presets', default='paper4,ring8,room16')
+    ap.add_argument('--frames', type=int, default=1000)
+    ap.add_argument('--runs', type=int, default=3)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--method', default='airls')
+    ap.add_argument('--child', nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        preset, frames, seed, method = args.child
+        child(preset, int(frames), int(seed), method)
+        return 0
+    base = args.baseline_src.resolve()
+    if not (base / 'mocap_calib' / '__init__.py').is_file():
+        raise SystemExit(f'--baseline-src {base}: no mocap_calib/ package there')
+    trees = {'new': ROOT, 'baseline': base}
+    for preset in args.presets.split(','):
+        print(f'== {preset} x {args.frames} wand frames, {args.method}', flush=True)
+        got: dict[str, list[dict[str, object]]] = {k: [] for k in trees}
+        for i in range(args.runs):
+            for name, tree in trees.items():
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                cmd = [sys.executable, __file__, '--baseline-src', str(base), '--child', preset,
+                       str(args.frames), str(args.seed), args.method]  # fmt: skip
+                out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tree)
+                if out.returncode != 0:
+                    raise SystemExit(f'{name} child failed:\n{out.stderr}')
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                got[name].append(r)
+                rat = r['ratio_to_floor']
+                print(
+                    f'   run {i + 1} {name:8s} wall {r["wall_s"]:6.3f} s  '
+                    f'cpu {r["cpu_s"]:6.3f} s  {r["linearisations"]:3d} linearisations  '
+                    f'validation 390 {rat["390"]:.5f}x 500 {rat["500"]:.5f}x  '
+                    f'load {os.getloadavg()[0]:.1f}',
+                    flush=True,
+                )
+        parts = []
+        for key, label in (('cpu_s', 'cpu'), ('wall_s', 'wall')):
+            new_s = statistics.median(float(r[key]) for r in got['new'])  # type: ignore[arg-type]
+            base_s = statistics.median(float(r[key]) for r in got['baseline'])  # type: ignore[arg-type]
+            parts.append(f'median {label}: new {new_s:.3f} s, baseline {base_s:.3f} s, '
+                         f'ratio {base_s / new_s:.2f}x')  # fmt: skip
+        print('   ' + '; '.join(parts), flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
