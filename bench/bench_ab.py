@@ -36,7 +36,7 @@ def child(preset: str, frames: int, seed: int, method: str) -> None:
 
     # the package first, from PYTHONPATH (the tree under test): bench_optimize puts this
     # checkout on sys.path, which must not win
-    import mocap_calib.core.optimize as opt
+    import mocap_calib.core.refine.optimize as opt
 
     sys.path.insert(1, str(ROOT / 'bench'))
     from bench_optimize import FRAME, L_MM, make_data, validation

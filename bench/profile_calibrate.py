@@ -38,8 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline  # noqa: E402
-from mocap_calib.lab.simulate import SimConfig, simulate_session  # noqa: E402
 from mocap_calib.core.static_object import THREE_AXIS_FRAME  # noqa: E402
+from mocap_calib.lab.simulate import SimConfig, simulate_session  # noqa: E402
 
 
 def _calls(stats: pstats.Stats, suffix: str, name: str) -> int:
