@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -153,25 +155,46 @@ def test_detect_command(tmp_path: Path) -> None:
     assert r.returncode == 1 and 'missing' in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_calibrate_session_bag(tmp_path: Path) -> None:
+def _wait_for_report(stdout: str) -> None:
+    """Wait for the background report the command started (our child: main() ran here)."""
+    m = re.search(r'drawn in the background, pid (\d+)', stdout)
+    assert m is not None, stdout
+    try:
+        os.waitpid(int(m.group(1)), 0)
+    except ChildProcessError:  # already reaped by subprocess's own clean-up
+        pass
+
+
+def test_calibrate_session_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The default --report background: the calibration is written before the command
+    returns; the detached report process draws report.html, then archives the published
+    calibration with its figures; -v prints the time of every stage."""
     bags = Path(__file__).resolve().parents[1] / 'bags'
-    assert (
-        main(
-            [
-                'calibrate',
-                str(bags / 'paper4_session'),
-                '--out',
-                str(tmp_path / 'a'),
-                '--method',
-                'lm',
-            ]
-        )
-        == 0
-    )
-    data = yaml.safe_load((tmp_path / 'a' / 'calibration.yaml').read_text())
+    frame = Path(__file__).resolve().parents[1] / 'config' / 'three_axis_frame.yaml'
+    out = tmp_path / 'a'
+    argv = ['-v', 'calibrate', str(bags / 'paper4_session'), '--out', str(out)]
+    assert main([*argv, '--method', 'lm', '--frame', str(frame)]) == 0
+    printed = capsys.readouterr()
+    data = yaml.safe_load((out / 'calibration.yaml').read_text())
     assert data['gates_passed'] and data['provenance']['bag'].endswith('paper4_session')
     assert {v['name'] for v in data['validation']} == {'val390', 'val500'}
     assert all(v['mean_mm'] < 0.7 for v in data['validation'])
+    assert re.search(
+        r'stages \(s\): imports [0-9.]+, read [0-9.]+, static [0-9.]+, matching [0-9.]+, '
+        r'refinement [0-9.]+, validation [0-9.]+, write [0-9.]+, report \(background\) '
+        r'[0-9.]+; total [0-9.]+',
+        printed.err,
+    ), printed.err
+    _wait_for_report(printed.out)
+    log = (out / 'report.log').read_text()
+    assert f'report -> {out / "report.html"}' in log and 'archived ->' in log, log
+    assert (out / 'report.html').read_text().count('data:image/png;base64,') >= 2
+    (entry,) = (out / 'history').iterdir()
+    assert (entry / 'calibration.yaml').is_file() and (entry / 'report.html').is_file()
+    # --report none: no page, the calibration archived at once
+    assert main([*argv, '--method', 'lm', '--report', 'none']) == 0
+    assert 'report' not in capsys.readouterr().out
+    assert len(list((out / 'history').iterdir())) == 2
     # The image bag goes through the detector; its 200 wand frames are too few to pass the
     # coverage gate, so the result is a candidate and the command says so (exit 3).
     r = _run(
@@ -183,8 +206,11 @@ def test_calibrate_session_bag(tmp_path: Path) -> None:
         'lm',
         '--out',
         str(tmp_path / 'b'),
+        '--report',
+        'wait',
     )
     assert r.returncode == 3 and 'min_coverage' in r.stdout
+    assert (tmp_path / 'b' / 'candidate' / 'report.html').is_file()
     assert (tmp_path / 'b' / 'candidate' / 'calibration.yaml').exists()
     assert not (tmp_path / 'b' / 'calibration.yaml').exists()
     both = _run(
@@ -223,6 +249,7 @@ def test_calibrate_with_refine_settings(sim: Path, tmp_path: Path) -> None:
     """--refine YAML reaches the optimiser (polish: false = the paper's AIRLS as it
     converged, so no maximum-likelihood step in the message); bad settings name the file."""
     common = ['calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv')]
+    common += ['--report', 'none']
     plain = tmp_path / 'plain.yaml'
     plain.write_text('polish: false\n')
     # 50 wand frames: too few for the coverage gates, so the result is a candidate (exit 3)

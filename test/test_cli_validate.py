@@ -259,6 +259,8 @@ def test_report_command(sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture
             f'{sim / "val390.csv"}:390',
             '--out',
             str(out),
+            '--report',
+            'none',
         ]
     )
     assert code in (0, 3)  # a short wave may fail the coverage gate: then candidate/

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
-from mocap_calib.cli.app import main
+import time
 
-__all__ = ['main']
+#: When the command started importing (``-v`` prints the imports as a stage).
+IMPORT_START_S = time.perf_counter()
+
+from mocap_calib.cli.app import main  # noqa: E402
+
+__all__ = ['IMPORT_START_S', 'main']

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from mocap_calib.cli.common import (
+    REPORT_MODES,
     Subparsers,
     Verb,
     _bag_takes,
@@ -68,6 +69,14 @@ def add_calibrate(sub: Subparsers) -> None:
         default=(1280, 1024),
         help="WIDTHxHEIGHT of every camera, px (default 1280x1024, the paper's cameras)",
     )
+    p.add_argument(
+        '--report',
+        choices=REPORT_MODES,
+        default='background',
+        help='report.html: drawn by a background process after the calibration is written '
+        '(default; it then archives the calibration in OUT/history, log in report.log), '
+        'wait (drawn before the command returns), none',
+    )
 
 
 def add_match(sub: Subparsers) -> None:
@@ -119,7 +128,10 @@ def add_demo(sub: Subparsers) -> None:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
+    from mocap_calib.cli import IMPORT_START_S
     from mocap_calib.io.csvfiles import read_observations
+
+    t_start = time.perf_counter()
 
     if (args.bag is None) == (args.static is None):
         raise ConfigError('give either a session BAG or --static (and --wand) CSV files')
@@ -145,7 +157,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
         }
         inputs = {'static': str(args.static), 'wand': str(args.wand) if args.wand else None}
     sizes = [args.image_size] * len(static_obs.camera_names)
-    result = _run_pipeline(args, static_obs, wand_obs, validation, sizes, method, inputs)
+    stages = {'imports': t_start - IMPORT_START_S, 'read': time.perf_counter() - t_start}
+    result = _run_pipeline(
+        args, static_obs, wand_obs, validation, sizes, method, inputs, stages_s=stages
+    )
     _print_validation(result.validation)
     return 0 if result.published else 3
 

@@ -19,6 +19,7 @@ __all__ = [
     '_load_frame',
     '_print_errors',
     '_report_and_archive',
+    'REPORT_MODES',
     '_bag_takes',
     '_run_pipeline',
     '_print_rig',
@@ -71,13 +72,57 @@ def _print_errors(errors: dict[str, dict[str, object]]) -> None:
         print(f'  {name:<24} mean {mean:.3f} {e["unit"]}  sd {sd:.3f}  max {worst:.3f}')
 
 
-def _report_and_archive(out: Path, result: Any, wand_length_mm: float, obj: Any) -> None:
-    """Write the HTML report beside the result; archive a published one in the history."""
-    from mocap_calib.io.export import archive_calibration
-    from mocap_calib.io.report import write_report
+REPORT_MODES: tuple[str, ...] = ('background', 'wait', 'none')
 
-    report = write_report(out, result, wand_length_mm=wand_length_mm, frame=obj)
-    print(f'  report: {report}')
+
+def _report_and_archive(
+    out: Path,
+    result: Any,
+    wand_length_mm: float,
+    obj: Any,
+    *,
+    mode: str = 'wait',
+    frame_file: Path | None = None,
+) -> None:
+    """Write the HTML report beside the result; archive a published one in the history.
+
+    ``mode`` (``--report``): ``wait`` draws the report here, then archives; ``background``
+    writes the report's numbers (``report_data.npz``) and leaves the drawing and the
+    archiving to a detached ``mocap-calib report`` (:mod:`mocap_calib.cli.report_job`:
+    the calibration is written and published before, and never waits for the plots);
+    ``none`` draws no report (its numbers are written: ``mocap-calib report DIR`` draws it
+    later) and archives at once.
+    """
+    from mocap_calib.io.export import archive_calibration
+
+    if mode not in REPORT_MODES:
+        raise ConfigError(f'--report {mode!r}: choose one of {list(REPORT_MODES)}')
+    if mode == 'wait':
+        from mocap_calib.io.report import write_report
+
+        report = write_report(out, result, wand_length_mm=wand_length_mm, frame=obj)
+        print(f'  report: {report}')
+    else:
+        from mocap_calib.io.report import report_data_from_result, write_report_data
+
+        target = out if result.published else out / 'candidate'
+        data = report_data_from_result(
+            result,
+            wand_length_mm=wand_length_mm,
+            frame=obj,
+            source=f'{result.method} calibration in {target}',
+        )
+        write_report_data(target, data)  # also for none: `mocap-calib report` draws it later
+    if mode == 'background':
+        from mocap_calib.cli.report_job import REPORT_LOG, start_report_process
+        from mocap_calib.io.report import REPORT_HTML
+
+        pid = start_report_process(target, archive=result.published, frame=frame_file)
+        print(
+            f'  report: {target / REPORT_HTML} (drawn in the background, pid {pid}; '
+            f'log {target / REPORT_LOG})'
+        )
+        return  # the background process archives after the report, with its figures
     if result.published:
         archive_calibration(out)
 
@@ -111,8 +156,14 @@ def _run_pipeline(
     sizes: list[tuple[int, int]],
     method: str,
     inputs: dict[str, Any],
+    *,
+    stages_s: dict[str, float] | None = None,
 ) -> Any:
-    """Run, write (result, report, history) and summarise a calibration."""
+    """Run, write (result, report, history) and summarise a calibration.
+
+    ``stages_s``: times of the stages the caller ran first (e.g. ``read``), printed with
+    the others under ``-v``.
+    """
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.io.results import write_result
@@ -134,8 +185,20 @@ def _run_pipeline(
     result = calibrate_offline(
         static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress
     )
+    t = time.perf_counter()
     path = write_result(args.out, result, inputs=inputs, frame=obj)
-    _report_and_archive(args.out, result, config.resolved_wand_length(obj), obj)
+    t_write = time.perf_counter() - t
+    t = time.perf_counter()
+    mode = getattr(args, 'report', 'wait')
+    _report_and_archive(
+        args.out,
+        result,
+        config.resolved_wand_length(obj),
+        obj,
+        mode=mode,
+        frame_file=getattr(args, 'frame', None),
+    )
+    t_report = time.perf_counter() - t
     print(
         f'{result.method} calibration of {len(result.rig)} cameras in '
         f'{result.timings_s["total"]:.2f} s -> {path}'
@@ -148,6 +211,13 @@ def _run_pipeline(
         print(f'  {result.gates.summary()}')
     if not result.published:
         print(f'not published: kept as a candidate in {args.out / "candidate"}', file=sys.stderr)
+    if args.verbose:
+        stages = dict(stages_s or {})
+        stages.update((k, v) for k, v in result.timings_s.items() if k != 'total')
+        stages['write'] = t_write
+        stages[f'report ({mode})'] = t_report
+        line = ', '.join(f'{k} {v:.3f}' for k, v in stages.items())
+        print(f'stages (s): {line}; total {sum(stages.values()):.3f}', file=sys.stderr)
     return result
 
 

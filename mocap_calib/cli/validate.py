@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mocap_calib.cli.common import Subparsers, Verb
+from mocap_calib.cli.common import Subparsers, Verb, _load_frame
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['VERBS']
@@ -35,6 +35,13 @@ def add_validate(sub: Subparsers) -> None:
 def add_report(sub: Subparsers) -> None:
     p = sub.add_parser('report', help='write DIR/report.html for a calibration output directory')
     p.add_argument('dir', type=Path, metavar='DIR', help='has calibration.yaml and errors.json')
+    p.add_argument('--frame', type=Path, help='static object YAML (default: the paper frame)')
+    p.add_argument(
+        '--archive',
+        action='store_true',
+        help="then archive DIR's calibration into DIR/history (what calibrate does after "
+        'its report)',
+    )
 
 
 def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type: ignore[no-untyped-def]
@@ -119,7 +126,12 @@ def run_validate(args: argparse.Namespace) -> int:
 def run_report(args: argparse.Namespace) -> int:
     from mocap_calib.io.report import write_report
 
-    print(f'report -> {write_report(args.dir)}')
+    frame = _load_frame(args.frame) if args.frame is not None else None
+    print(f'report -> {write_report(args.dir, frame=frame)}')
+    if args.archive:
+        from mocap_calib.io.export import archive_calibration
+
+        print(f'archived -> {archive_calibration(args.dir)}')
     return 0
 
 

@@ -25,6 +25,7 @@ sensitivity-analysis figure for :func:`~mocap_calib.lab.experiments.run_experime
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import io
 import json
@@ -562,7 +563,7 @@ def write_report(
     result: PipelineResult | None = None,
     *,
     wand_length_mm: float | None = None,
-    frame: StaticObject = THREE_AXIS_FRAME,
+    frame: StaticObject | None = None,
 ) -> Path:
     """Write ``report.html`` (and its PNGs in ``report_files/``) for a calibration.
 
@@ -574,7 +575,9 @@ def write_report(
             ``report_data.npz`` if present).
         result: a :class:`~mocap_calib.core.pipeline.PipelineResult`, or None.
         wand_length_mm: with ``result``: the calibration wand (default: the frame's).
-        frame: with ``result``: the static object.
+        frame: the static object drawn in the layout. Default: the paper's frame with
+            ``result``; read from ``out_dir``, the paper's when its provenance names it
+            (another frame's geometry is not stored there: ``mocap-calib report --frame``).
 
     Returns:
         The path of ``report.html``.
@@ -589,13 +592,15 @@ def write_report(
         data = report_data_from_result(
             result,
             wand_length_mm=wand_length_mm,
-            frame=frame,
+            frame=frame if frame is not None else THREE_AXIS_FRAME,
             source=f'{result.method} calibration in {target}',
         )
         write_report_data(target, data)
     else:
         target = out_dir
         data = read_report_data(out_dir)
+        if frame is not None:
+            data = dataclasses.replace(data, frame=frame)
     plots: list[tuple[str, str, bytes | None, str]] = []
     plots.append(('camera_layout.png', 'Camera layout', _plot_layout(data), ''))
     if data.wand is not None and len(data.wand):
