@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from mocap_calib.core.detection.config import DetectorConfig
-from mocap_calib.core.detection.detector import detect_image
+from mocap_calib.core.detection.detector import detect_markers
 from mocap_calib.core.errors import BagError, MocapCalibError, ObservationError
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.io.bags.reader import bag_info, iter_messages
-from mocap_calib.io.messages import camera_of_topic, stamp_to_ns
+from mocap_calib.io.messages import camera_of_topic, image_from_msg, stamp_to_ns
 
 __all__ = ['IMAGE_TYPE', 'detect_bag']
 
@@ -64,15 +64,7 @@ def detect_bag(
         msg = message.message
         stamp = stamp_to_ns(msg.header.stamp)
         try:
-            det = detect_image(
-                np.frombuffer(bytes(msg.data), dtype=np.uint8),
-                str(msg.encoding),
-                config,
-                width=int(msg.width),
-                height=int(msg.height),
-                step=int(msg.step) or None,
-                is_bigendian=bool(msg.is_bigendian),
-            )
+            det = detect_markers(image_from_msg(msg), config, encoding=str(msg.encoding))
         except MocapCalibError as err:
             raise ObservationError(f'{path}: {message.topic} at stamp {stamp} ns: {err}') from err
         frame_stamps.add(stamp)
