@@ -131,7 +131,7 @@ def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any
     """(static, wand, {validation take: (observations, length mm)}) of a session bag."""
     from mocap_calib.core.detection.config import DetectorConfig
     from mocap_calib.core.detection.detector import detect_markers
-    from mocap_calib.io.bags.session import read_session_bag
+    from mocap_calib.io.bags.session import read_session_bag, validation_takes
 
     detector = DetectorConfig()
     takes = read_session_bag(
@@ -141,9 +141,9 @@ def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any
         if need not in takes:
             raise ConfigError(f'{bag}: no {need!r} take; takes are {list(takes)}')
     validation = {
-        name: (obs, float(name[3:]))
-        for name, obs in takes.items()
-        if name.startswith('val') and name[3:].replace('.', '', 1).isdigit()
+        v.name: (v.observations, v.wand_length_mm)
+        for v in validation_takes(bag, takes)
+        if v.wand_length_mm is not None
     }
     return takes['static'], takes['wand'], validation
 

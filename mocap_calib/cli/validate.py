@@ -46,38 +46,23 @@ def add_report(sub: Subparsers) -> None:
 
 def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type: ignore[no-untyped-def]
     """(take name, observations, wand length, frame count) of every 'val...' take."""
-    from mocap_calib.io.bags.format import TAKES_TOPIC
-    from mocap_calib.io.bags.reader import BagReader
-    from mocap_calib.io.bags.session import TakeRecord, read_session_bag
+    from mocap_calib.io.bags.session import read_session_bag, validation_takes
 
     takes = read_session_bag(bag)
-    records: dict[str, TakeRecord] = {}
-    with BagReader(bag) as reader:
-        if TAKES_TOPIC in [t.name for t in reader.info.topics]:
-            for m in reader.messages([TAKES_TOPIC]):
-                r = TakeRecord.from_yaml(m.message.data, source=f'{bag}: {m.topic}')
-                records[r.name] = r
     out = []
-    for name, obs in takes.items():
-        if not name.startswith('val'):
-            continue
-        if obs.camera_names != rig.names:
+    for v in validation_takes(bag, takes):
+        if v.observations.camera_names != rig.names:
             raise ConfigError(
-                f'{bag}: take {name!r} has cameras {list(obs.camera_names)}, the rig has '
-                f'{list(rig.names)}'
+                f'{bag}: take {v.name!r} has cameras {list(v.observations.camera_names)}, the '
+                f'rig has {list(rig.names)}'
             )
-        rec = records.get(name)
-        length = wand_length_mm
-        if length is None and rec is not None:
-            length = rec.wand_length_mm
-        if length is None and name[3:].replace('.', '', 1).isdigit():
-            length = float(name[3:])
+        length = wand_length_mm if wand_length_mm is not None else v.wand_length_mm
         if length is None:
             raise ConfigError(
-                f'{bag}: take {name!r}: no wand length in its take record or name; '
+                f'{bag}: take {v.name!r}: no wand length in its take record or name; '
                 'give --wand-length'
             )
-        out.append((name, obs, float(length), rec.frame_count if rec is not None else None))
+        out.append((v.name, v.observations, float(length), v.frame_count))
     if not out:
         raise ConfigError(f"{bag}: no validation take (named 'val...'); takes are {list(takes)}")
     return out

@@ -43,6 +43,7 @@ from mocap_calib.core.refine.lm import (
     LMIteration,
     LMResult,
     NormalSystem,
+    SchurPattern,
     SchurSystem,
     levenberg_marquardt,
 )
@@ -115,6 +116,7 @@ __all__ = [
     'LMIteration',
     'LMResult',
     'NormalSystem',
+    'SchurPattern',
     'SchurSystem',
     'DenseSystem',
     'levenberg_marquardt',

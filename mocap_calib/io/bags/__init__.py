@@ -27,8 +27,11 @@ from mocap_calib.io.bags.reader import (
 from mocap_calib.io.bags.session import (
     ImageDetector,
     TakeRecord,
+    ValidationTake,
     read_session_bag,
     take_records,
+    take_wand_length_mm,
+    validation_takes,
 )
 from mocap_calib.io.bags.writer import (
     BagWriter,
@@ -58,6 +61,9 @@ __all__ = [
     'take_records',
     'ImageDetector',
     'read_session_bag',
+    'ValidationTake',
+    'take_wand_length_mm',
+    'validation_takes',
     'BagWriter',
     'recover_bag',
 ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -29,7 +29,15 @@ from mocap_calib.io.messages import (
     stamp_to_ns,
 )
 
-__all__ = ['TakeRecord', 'take_records', 'ImageDetector', 'read_session_bag']
+__all__ = [
+    'TakeRecord',
+    'take_records',
+    'ImageDetector',
+    'read_session_bag',
+    'ValidationTake',
+    'take_wand_length_mm',
+    'validation_takes',
+]
 
 
 # --------------------------------------------------------------------------- sessions
@@ -288,3 +296,63 @@ def _frame_from_stamp(
     if stamp not in seen:
         seen[stamp] = len(seen)
     return seen[stamp]
+
+
+@dataclass(frozen=True, slots=True)
+class ValidationTake:
+    """A validation take of a session bag (a take whose name starts with ``val``).
+
+    Attributes:
+        name: take name, e.g. ``val390``.
+        observations: its blobs, as :func:`read_session_bag` returns them.
+        wand_length_mm: the validation wand's length (see :func:`take_wand_length_mm`),
+            None when neither the take record nor the name gives it.
+        frame_count: frames of the take from its take record (None without a record).
+    """
+
+    name: str
+    observations: Observations
+    wand_length_mm: float | None
+    frame_count: int | None
+
+
+def take_wand_length_mm(name: str, record: TakeRecord | None) -> float | None:
+    """The wand length of a validation take, mm: its take record's, else its name's number.
+
+    ``val390`` without a record -> 390.0; a record's ``wand_length_mm`` wins over the
+    name; None when neither gives one.
+    """
+    if record is not None and record.wand_length_mm is not None:
+        return float(record.wand_length_mm)
+    digits = name[3:] if name.startswith('val') else ''
+    if digits.replace('.', '', 1).isdigit():
+        return float(digits)
+    return None
+
+
+def validation_takes(path: Path | str, takes: Mapping[str, Observations]) -> list[ValidationTake]:
+    """The ``val...`` takes of a session bag with their wand lengths and frame counts.
+
+    Args:
+        path: the bag (for its take records on ``/mocap/session/takes``).
+        takes: its takes, from :func:`read_session_bag`.
+
+    Raises:
+        BagError: the bag cannot be read or a take record is malformed.
+    """
+    with BagReader(path) as bag:
+        records = {r.name: r for _, r in take_records(bag)}
+    out = []
+    for name, obs in takes.items():
+        if not name.startswith('val'):
+            continue
+        rec = records.get(name)
+        out.append(
+            ValidationTake(
+                name=name,
+                observations=obs,
+                wand_length_mm=take_wand_length_mm(name, rec),
+                frame_count=rec.frame_count if rec is not None else None,
+            )
+        )
+    return out
