@@ -72,7 +72,13 @@ from mocap_calib.core.geometry.camera import (
     rotation_from_rvec,
     rvec_from_rotation,
 )
-from mocap_calib.core.refine.airls import AIRLSConfig, AIRLSIteration, airls, errors_from_residual
+from mocap_calib.core.refine.airls import (
+    AIRLSConfig,
+    AIRLSIteration,
+    AIRLSResult,
+    airls,
+    errors_from_residual,
+)
 from mocap_calib.core.refine.airls_projection import (
     projections_from_rig,
     refine_projections,
@@ -83,6 +89,7 @@ from mocap_calib.core.refine.cost_stats import TermStatistics, term_statistics
 from mocap_calib.core.refine.lm import (
     LMConfig,
     LMIteration,
+    LMResult,
     NormalSystem,
     SchurPattern,
     SchurSystem,
@@ -513,9 +520,9 @@ def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> t
     return w[comp], 'sigma ' + ', '.join(parts)
 
 
-def _run_airls(
-    problem: CostProblem, x0: Array, cfg: RefineConfig
-) -> tuple[Array, float, str, str, tuple[AIRLSIteration, ...], int]:
+def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResult:
+    """AIRLS from ``x0``, then (``cfg.polish``) the maximum-likelihood LM step; the
+    result's x, cost and message are the last solve's, status and history AIRLS's."""
     ridge_sqrt = np.sqrt(cfg.ridge) / ridge_scales(problem)
     airls_cfg = cfg.airls
     if airls_cfg.inner_max_iterations is None:
@@ -532,20 +539,18 @@ def _run_airls(
         x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg
     )
     if not cfg.polish:
-        return out.x, out.cost, out.status, out.message, out.history, out.iterations
+        return out
     sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
     # warm start: the damping where AIRLS ended (the start is near the ML optimum; from
     # lm.initial_damping the step would spend iterations lowering it, a third each), and
     # the Jacobian at out.x from AIRLS's memo
     mu = min(out.damping, cfg.lm.initial_damping)
-    x, cost, ml_status, _, _, ml_iterations = _run_lm(
-        problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo
-    )
+    ml = _run_lm(problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo)
     message = (
-        f'{out.message}; maximum-likelihood step: {ml_status} after '
-        f'{ml_iterations} LM iterations, {summary}'
+        f'{out.message}; maximum-likelihood step: {ml.status} after '
+        f'{ml.iterations} LM iterations, {summary}'
     )
-    return x, cost, out.status, message, out.history, out.iterations
+    return replace(out, x=ml.x, cost=ml.cost, message=message)
 
 
 def _run_lm(
@@ -557,7 +562,7 @@ def _run_lm(
     sqrt_w: Array | None = None,
     initial_damping: float | None = None,
     memo: dict[bytes, tuple[Array, Jacobian]] | None = None,
-) -> tuple[Array, float, str, str, tuple[LMIteration, ...], int]:
+) -> LMResult:
     """LM from ``x0`` on the residual rows scaled by ``sqrt_w`` (None: unweighted), with
     the Tikhonov rows of weight ``ridge`` toward ``x0``, starting at ``initial_damping``
     (None: ``cfg.lm``'s) and reusing the Jacobians of ``memo`` (see
@@ -573,8 +578,7 @@ def _run_lm(
     def lin(x: Array) -> tuple[Array, NormalSystem]:
         return linearize(x, sw)
 
-    out = levenberg_marquardt(x0, lin, lower=lo, upper=hi, config=lm_cfg)
-    return out.x, out.cost, out.status, out.message, out.history, out.iterations
+    return levenberg_marquardt(x0, lin, lower=lo, upper=hi, config=lm_cfg)
 
 
 def _kabsch(src: Array, dst: Array) -> tuple[Array, Array]:
@@ -684,14 +688,17 @@ def refine(
         x, cost_v, status, message = out.x, out.cost, out.status, out.message
         history, iters = out.history, out.iterations
     else:
+        solved: AIRLSResult | LMResult
         if method == 'airls':
-            x, cost_v, status, message, history, iters = _run_airls(problem, x0, cfg)
+            solved = _run_airls(problem, x0, cfg)
         else:
             # plain LM has no regularisation, except reprojection-only BA: its cost leaves
             # the 7-dof gauge free, which the weak Tikhonov prior pins (the similarity
             # below then moves the result into the frame's gauge)
             ridge = cfg.ridge if method == 'sba' else 0.0
-            x, cost_v, status, message, history, iters = _run_lm(problem, x0, cfg, ridge=ridge)
+            solved = _run_lm(problem, x0, cfg, ridge=ridge)
+        x, cost_v, status, message = solved.x, solved.cost, solved.status, solved.message
+        history, iters = solved.history, solved.iterations
         cp = full_camera_params(x, problem)
         if method in ('sba', 'reproj-wand'):
             cp = _align_gauge(cp, problem, x, scale_from_wand=(method == 'sba'))
