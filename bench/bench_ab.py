@@ -10,9 +10,12 @@ Usage::
 Per preset one child process per run and variant (``new`` = this checkout, ``baseline`` =
 ``--baseline-src`` first on ``sys.path``), alternating ``new, baseline, new, ...``, so
 both see the same load. Each child simulates the same session (same seed; the simulator
-must agree between the two trees, which the printed validation figures show), refines it
-once to warm up and once timed, and prints the refinement's wall and CPU time
-(``time.process_time``: robust to a shared machine), its linearisations and the
+must agree between the two trees, which the printed validation figures show; this
+checkout's ``bench/bench_optimize.py`` builds it, so the baseline needs the same module
+layout: after the restructure, e.g. ``git archive 43ac5f6``), refines it
+once to warm up (up to 2000 frames) and once timed, and prints the refinement's wall and
+CPU time (``time.process_time``: robust to a shared machine), the child's peak RSS, its
+linearisations and the
 validation wand-length error ratios to the floor (the same numbers from both trees =
 the same result). Printed: every run, the medians and the ratios baseline / new.
 """
@@ -22,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -50,7 +54,8 @@ def child(preset: str, frames: int, seed: int, method: str) -> None:
 
     opt.jacobian = counted  # type: ignore[assignment]
     session, ss, ws, rig0 = make_data(preset, frames, 1000, seed)
-    opt.refine(rig0, ss, ws, FRAME, L_MM, method=method)
+    if frames <= 2000:  # warm caches; a large problem is long enough to need none
+        opt.refine(rig0, ss, ws, FRAME, L_MM, method=method)
     calls[0] = 0
     w0, c0 = time.perf_counter(), time.process_time()
     res = opt.refine(rig0, ss, ws, FRAME, L_MM, method=method)
@@ -58,7 +63,9 @@ def child(preset: str, frames: int, seed: int, method: str) -> None:
     floor = validation(session.rig, session)
     val = validation(res.rig, session)
     ratio = {k: val[k]['mean'] / floor[k]['mean'] for k in val}
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(json.dumps({'wall_s': wall, 'cpu_s': cpu, 'linearisations': calls[0],
+                      'peak_rss_mib': rss_mib,
                       'ratio_to_floor': ratio, 'src': opt.__file__}))  # fmt: skip
 
 
@@ -100,7 +107,7 @@ def main() -> int:
                     f'   run {i + 1} {name:8s} wall {r["wall_s"]:6.3f} s  '
                     f'cpu {r["cpu_s"]:6.3f} s  {r["linearisations"]:3d} linearisations  '
                     f'validation 390 {rat["390"]:.5f}x 500 {rat["500"]:.5f}x  '
-                    f'load {os.getloadavg()[0]:.1f}',
+                    f'peak RSS {r["peak_rss_mib"]:.0f} MiB  load {os.getloadavg()[0]:.1f}',
                     flush=True,
                 )
         parts = []
