@@ -113,12 +113,15 @@ def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> Non
     assert spin_until(ex, lambda: statuses[-1].state_name == 'published', 10.0)
     assert any(st.state_name == 'collecting_wand' for st in statuses)
     assert statuses[-1].progress == pytest.approx(1.0) and statuses[-1].wand_frames >= 300
-    # once refined, the wand-length error is the refined rig's on the collected frames
-    # (these matched frames carry no length, so it was unknown while they were collected)
+    # While collecting, the live wand-length error is the matched frames' own (their true
+    # points: 0 to rounding; NaN before the first frame): how many statuses fall in the
+    # collection depends on scheduling, what they show does not. Once refined, it is the
+    # refined rig's on the collected frames (noisy centroids: clearly above rounding).
     during = [st.live_wand_length_error_mm for st in statuses
               if st.state_name == 'collecting_wand']  # fmt: skip
+    assert during and all(np.isnan(e) or e < 1e-9 for e in during), during
     refined = node.session.refined.after.wand_length_mm.mean
-    assert np.isnan(during[-1]) and 0.0 < refined < 1.0
+    assert 1e-6 < refined < 1.0
     assert statuses[-1].live_wand_length_error_mm == pytest.approx(refined, rel=1e-12)
     # CameraInfo round-trips to the camera_info YAML written beside calibration.yaml.
     for c in CAMS:
