@@ -55,6 +55,21 @@ def test_late_duplicate_and_out_of_order_are_counted() -> None:
     assert n.received == 10
     # The reordered message still joined its pending group, which then completed.
     assert len(out) == 1 and out[0].messages == ('b', 'back', 'd') and out[0].complete
+    per = s.camera_counters()
+    assert [per[c]['received'] for c in CAMS] == [3, 4, 2]  # 'nope' counts under no camera
+    assert (per['cam1']['late'], per['cam0']['duplicate'], per['cam2']['late']) == (1, 1, 0)
+
+
+def test_missing_cameras_are_counted_per_camera() -> None:
+    s = sync()
+    s.push('cam0', stamp(0), 0, 'a', now_ns=0)  # frame 0: cam1, cam2 lost
+    s.push('cam0', stamp(1), 1, 'b', now_ns=1)  # frame 1: cam2 lost
+    s.push('cam1', stamp(1, 1), 1, 'b', now_ns=1)
+    for c in range(3):
+        s.push(CAMS[c], stamp(2, c), 2, 'c', now_ns=2)
+    per = s.camera_counters()
+    assert [per[c]['missing'] for c in CAMS] == [0, 1, 2]
+    assert [per[c]['received'] for c in CAMS] == [3, 2, 1]
 
 
 def test_newer_complete_group_supersedes_older_ones() -> None:

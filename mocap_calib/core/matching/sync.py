@@ -177,7 +177,8 @@ class StreamSynchronizer(Generic[T]):
         config: cameras, key, tolerance, timeout and queue bound.
     """
 
-    __slots__ = ('_cfg', '_index', '_pending', '_last_key', '_released_key', '_counts')
+    __slots__ = ('_cfg', '_index', '_pending', '_last_key', '_released_key', '_counts',
+                 '_per_camera')  # fmt: skip
 
     def __init__(self, config: SyncConfig) -> None:
         self._cfg = config
@@ -186,6 +187,8 @@ class StreamSynchronizer(Generic[T]):
         self._last_key: list[int | None] = [None] * len(config.camera_names)
         self._released_key: int | None = None
         self._counts = dict.fromkeys(SyncCounters().as_dict(), 0)
+        # per camera: received, late, duplicate, missing (see camera_counters)
+        self._per_camera = np.zeros((len(config.camera_names), 4), dtype=np.int64)
 
     @property
     def config(self) -> SyncConfig:
@@ -196,6 +199,16 @@ class StreamSynchronizer(Generic[T]):
     def counters(self) -> SyncCounters:
         """Counts so far."""
         return SyncCounters(**self._counts)
+
+    def camera_counters(self) -> dict[str, dict[str, int]]:
+        """Per camera (config order): messages ``received``, ``late`` (after their group
+        went out), ``duplicate`` (a second one for a group) and the groups released
+        ``missing`` it (incomplete without this camera)."""
+        keys = ('received', 'late', 'duplicate', 'missing')
+        return {
+            name: dict(zip(keys, (int(v) for v in row), strict=True))
+            for name, row in zip(self._cfg.camera_names, self._per_camera, strict=True)
+        }
 
     @property
     def pending(self) -> int:
@@ -229,6 +242,7 @@ class StreamSynchronizer(Generic[T]):
         if c is None:
             self._counts['unknown_camera'] += 1
             return []
+        self._per_camera[c, 0] += 1
         key = self._key(stamp_ns, frame_index)
         tol = self._tol()
         last = self._last_key[c]
@@ -241,6 +255,7 @@ class StreamSynchronizer(Generic[T]):
             if self._released_key is not None and key <= self._released_key + tol:
                 if self._released_key - key <= self._reset_span():
                     self._counts['late'] += 1
+                    self._per_camera[c, 1] += 1
                     return []
                 # Far behind what was released: the time base jumped (a camera's clock
                 # glitched forward once and that group timed out, or a recording looped).
@@ -261,6 +276,7 @@ class StreamSynchronizer(Generic[T]):
             out = []
         if group.messages[c] is not None:
             self._counts['duplicate'] += 1
+            self._per_camera[c, 2] += 1
             return out
         group.messages[c] = message
         group.count += 1
@@ -307,6 +323,8 @@ class StreamSynchronizer(Generic[T]):
             else:
                 why = 'superseded'
             self._counts['complete' if complete else 'incomplete'] += 1
+            if not complete:
+                self._per_camera[[m is None for m in g.messages], 3] += 1
             out.append(SyncGroup(g.stamp_ns, g.frame_index, tuple(g.messages), complete, why))
             self._released_key = g.key
         del self._pending[: pos + 1]
