@@ -431,7 +431,6 @@ def test_live_replay_trigger_status_and_clean_shutdown(
     from rclpy.executors import SingleThreadedExecutor
     from visualization_msgs.msg import MarkerArray
 
-    t_start = time.monotonic()
     out_dir = tmp_path / 'out'
     override = tmp_path / 'override.yaml'
     # The bag's wand take has 1000 frames (about 950 a wand sample); at 120 Hz a loaded
@@ -468,10 +467,11 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         assert started.stdout.startswith('started full')
 
         status = subprocess.Popen(
-            [PY, '-m', 'mocap_calib.cli', 'status', '--until', 'published', '--timeout', '50'],
+            [PY, '-m', 'mocap_calib.cli', 'status', '--until', 'published', '--timeout', '300'],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert spin_until(executor, lambda: status.poll() is not None, 55.0)
+        # Bounds, not expectations: idle it publishes within 30 s, under 3 CPU hogs later.
+        assert spin_until(executor, lambda: status.poll() is not None, 310.0)
         s_out, s_err = status.communicate()
         assert status.returncode == 0, s_out[-2000:] + s_err + log_path.read_text()[-3000:]
         assert 'calibrator: published (full)' in s_out and 'cam3' in s_out
@@ -523,7 +523,8 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         text = log_path.read_text()
         assert 'stopping (got SIGINT)' in text and 'all processes stopped' in text
         assert all(_gone(p) for p in children), [p for p in children if not _gone(p)]
-        assert time.monotonic() - t_start < 90.0
+        # (no bound on the wall time: 109 s under a load average of 15; speed is measured
+        # by bench/under_load.sh ./run calibrate, not here)
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -559,6 +560,11 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
                                  '--no-visualizer')  # fmt: skip
     node = rclpy.create_node('image_chain_observer', context=ros_context)
     infos = _camera_infos(node)
+    from mocap_calib_msgs.msg import CalibrationStatus
+
+    states: list[str] = []
+    node.create_subscription(CalibrationStatus, '/mocap/calibration/status',
+                             lambda m: states.append(m.state_name), 10)  # fmt: skip
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
@@ -567,8 +573,11 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
         while started.returncode != 0 and time.monotonic() < deadline:  # nodes still starting
             started = _cli('trigger', '--mode', 'full')
         assert started.returncode == 0, started.stdout + started.stderr + log_path.read_text()
-        assert spin_until(executor, lambda: len(infos) == 4, 120.0), (
+        assert spin_until(executor, lambda: len(infos) == 4, 300.0), (
             sorted(infos), log_path.read_text()[-4000:])  # fmt: skip
+        # The calibrator writes its report and history entry after the rig is out: stop
+        # it once it says it is done, not while it plots (seconds on a loaded machine).
+        assert spin_until(executor, lambda: 'published' in states[-1:], 120.0), states[-3:]
         text = log_path.read_text()
         assert '[detector]' in text and 'holding the wand take' in text
         rig = read_calibration(out_dir / 'calibration.yaml')
