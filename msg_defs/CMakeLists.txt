@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CameraCalibration.msg"
   "msg/RigCalibration.msg"
   "msg/CalibrationStatus.msg"
+  "msg/StreamProgress.msg"
   "srv/StartCalibration.srv"
   "srv/CancelCalibration.srv"
   DEPENDENCIES std_msgs geometry_msgs

@@ -72,6 +72,14 @@ MESSAGES = {
         'live_wand_length_error_mm': 'double',
         'last_errors': 'sequence<mocap_calib_msgs/ErrorStatistic>', 'message': 'string',
     },
+    'StreamProgress': {
+        'header': 'std_msgs/Header', 'node': 'string', 'input_topics': 'sequence<string>',
+        'input_received': 'sequence<uint64>', 'output_topics': 'sequence<string>',
+        'output_sent': 'sequence<uint64>', 'rig_stamp_ns': 'int64',
+        'camera_names': 'sequence<string>', 'frames_received': 'sequence<uint64>',
+        'frames_dropped': 'sequence<uint64>', 'frames_late': 'sequence<uint64>',
+        'frames_missing': 'sequence<uint64>', 'last_received_ns': 'sequence<int64>',
+    },
 }  # fmt: skip
 
 SERVICES = {
@@ -98,6 +106,8 @@ TYPE_HASHES = {
         'RIHS01_14035ba729a3835ef72fc9ddfa351243e145a36a7c5a5dd5da14d43cda5ba051',
     'mocap_calib_msgs/msg/RigCalibration':
         'RIHS01_1fe14bdcc6c148232c7cc3c2823a7ef28496b70e6a5463cfd57d70f5de77b866',
+    'mocap_calib_msgs/msg/StreamProgress':
+        'RIHS01_b81f3e0a93dba309bb6727bd7dd2b716deacf15c762eab178f99dfb04512424d',
     'mocap_calib_msgs/srv/CancelCalibration':
         'RIHS01_c671565fa12a90bd82b784a5e3041e91e8fc5dcb1e61b36d63bbee162afebc7e',
     'mocap_calib_msgs/srv/StartCalibration':

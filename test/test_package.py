@@ -173,7 +173,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('metrics',),
     ('static', 'gates', 'validation'),
     ('pipeline',),
-    ('session',),
+    ('session', 'takes', 'stall'),
 )
 """The rooms of mocap_calib.core along the data path, lowest first: a module imports only
 from its own room or from rooms of a lower layer (so no cycle between rooms)."""

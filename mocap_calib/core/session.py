@@ -165,6 +165,7 @@ class CalibrationSession:
         self._wand_mask = _Rows(2 * len(self.camera_names))
         self._wand_frame: list[int] = []
         self._live_err: list[float] = []
+        self._ended = ''  # why the wand collection ended before its target ('' = it did not)
         self.static_result: StaticCalibration | None = None
         self.initial_rig: Rig | None = None
         self.refined: RefineResult | None = None
@@ -334,8 +335,8 @@ class CalibrationSession:
             ObservationError: shapes do not fit the rig, or a measured pixel is not finite
                 or outside its camera's image.
         """
-        if self.state != State.COLLECTING_WAND:
-            return False
+        if self.state != State.COLLECTING_WAND or self.wand_ready:
+            return False  # exactly the target: what arrives before optimising is not kept
         c_count = len(self.camera_names)
         if uv_px.shape != (2, c_count, 2) or mask.shape != (2, c_count):
             raise ObservationError(
@@ -417,8 +418,46 @@ class CalibrationSession:
 
     @property
     def wand_ready(self) -> bool:
-        """The target count of valid wand frames is in."""
-        return len(self._wand_frame) >= self._target
+        """The target count of valid wand frames is in, or the collection was ended."""
+        return len(self._wand_frame) >= self._target or bool(self._ended)
+
+    def end_collection(self, reason: str) -> bool:
+        """End the wand collection before its target (the recorded take ended, or the
+        collection timed out): :meth:`optimise` then works on what was collected, if the
+        gates on the collected samples allow it.
+
+        Args:
+            reason: why, for the messages (e.g. ``'the wand take ended at frame 1029'``).
+
+        Returns:
+            True when it ended the collection (False outside it, or when already ended).
+        """
+        if self.state != State.COLLECTING_WAND or self.wand_ready:
+            return False
+        self._ended = reason
+        self.message = (
+            f'{reason}: {len(self._wand_frame)} of {self._target} wand frames collected'
+        )
+        return True
+
+    def collection_shortfall(self) -> list[str]:
+        """What the collected wand samples lack against the gates on samples and image
+        coverage (per camera), and against the 20 frames any optimisation needs; empty
+        when nothing is short. Before optimising, as the status' ``gates`` column shows."""
+        snap = self.snapshot()
+        short = []
+        if snap.wand_frames < 20:
+            short.append(f'{snap.wand_frames} wand frames < 20')
+        for name, n, cover in zip(
+            self.camera_names, snap.wand_sample_counts, snap.coverage_fraction, strict=True
+        ):
+            if n < snap.min_samples_per_camera:
+                short.append(f'camera {name!r}: {n} wand samples < {snap.min_samples_per_camera}')
+            if cover < snap.min_coverage:
+                short.append(
+                    f'camera {name!r}: coverage {cover:.3f} < {snap.min_coverage:.3f}'
+                )
+        return short
 
     def wand_samples(self) -> WandSamples:
         """The collected wand frames."""
@@ -439,6 +478,12 @@ class CalibrationSession:
         """
         if self.state != State.COLLECTING_WAND or self.initial_rig is None:
             raise CalibrationError(f'cannot optimise in state {self.state.name.lower()}')
+        if self._ended and (short := self.collection_shortfall()):
+            self._fail(
+                f'{self._ended} with {len(self._wand_frame)} of {self._target} wand frames, '
+                'too few to optimise: ' + '; '.join(short)
+            )
+            raise CalibrationError(self.message)
         static_samples = (
             self.static_result.samples if self.static_result is not None else self.current[1]  # type: ignore[index]
         )

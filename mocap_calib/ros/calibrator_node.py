@@ -36,8 +36,9 @@ from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
-from mocap_calib.io import messages
+from mocap_calib.core.takes import TakeEnds, TakeSpan
 from mocap_calib.io.atomic import remove_stale_temporaries
+from mocap_calib.io.bags import TAKES_TOPIC, TakeRecord
 from mocap_calib.io.export import archive_calibration
 from mocap_calib.io.report import write_report
 from mocap_calib.io.results import write_summary
@@ -50,6 +51,7 @@ from mocap_calib.io.yamlfiles import (
     write_calibration,
 )
 from mocap_calib.ros import conversions as conv
+from mocap_calib.ros.progress import ProgressPublisher
 from mocap_calib.ros.spin import spin_until_shutdown
 
 __all__ = ['CalibratorNode', 'main']
@@ -108,6 +110,11 @@ class CalibratorNode(Node):
             _int(1, 10_000, 'keep one wand frame in this many (1 = all): spreads the target'),
         ).value
         rate = p('status_rate_hz', 2.0, _float(0.5, 50.0, 'status publication rate')).value
+        self._collect_timeout_s = p(
+            'collect_timeout_s', 0.0, _float(0.0, 1e6, 'end the wand collection this long after '
+                                       'it started and optimise what it has, if the gates on '
+                                       'the samples allow it, else fail naming what was short, '
+                                       's (0 = wait for the target)')).value  # fmt: skip
         log_name = p(
             'session_file',
             '',
@@ -191,11 +198,24 @@ class CalibratorNode(Node):
             c: self.create_publisher(_camera_info(), f'/mocap/{c}/camera_info', LATCHED)
             for c in cams
         }
-        for c in cams:
+        marker_topics = [f'/mocap/{c}/markers' for c in cams]
+        # What the callbacks took, on /mocap/progress: a replay paces itself by it.
+        self.progress = ProgressPublisher(
+            self, inputs=[*marker_topics, '/mocap/matched', TAKES_TOPIC]
+        )
+        self._takes = TakeEnds('wand')
+        self._collect_since: float | None = None
+        self.create_subscription(
+            _string(), TAKES_TOPIC, self._took(TAKES_TOPIC, self._on_take), 10
+        )
+        for topic in marker_topics:
             self.create_subscription(
-                _msg('MarkerObservations'), f'/mocap/{c}/markers', self._on_markers, 100
+                _msg('MarkerObservations'), topic, self._took(topic, self._on_markers), 100
             )
-        self.create_subscription(_msg('MatchedFrame'), '/mocap/matched', self._on_matched, 100)
+        self.create_subscription(
+            _msg('MatchedFrame'), '/mocap/matched', self._took('/mocap/matched', self._on_matched),
+            100,
+        )
         self.create_service(_srv('StartCalibration'), '~/calibrate', self._on_calibrate)
         self.create_service(_srv('CancelCalibration'), '~/cancel', self._on_cancel)
         self.create_timer(1.0 / rate, self._on_tick)
@@ -280,6 +300,15 @@ class CalibratorNode(Node):
             self._logged.add(cause)
             self.get_logger().warning(text + ' (logged once per cause)')
 
+    def _took(self, topic: str, callback: Any) -> Any:
+        """``callback`` that also counts the messages it takes from ``topic``."""
+
+        def counted(msg: Any) -> None:
+            self.progress.took(topic)
+            callback(msg)
+
+        return counted
+
     def _on_markers(self, msg: Any) -> None:
         if self.session.state != State.CAPTURING_STATIC:
             return
@@ -314,8 +343,37 @@ class CalibratorNode(Node):
                 'counts once in the static capture)',
             )
 
+    def _on_take(self, msg: Any) -> None:
+        try:
+            record = TakeRecord.from_yaml(msg.data, source=TAKES_TOPIC)
+        except MocapCalibError as err:
+            self._once('takes', f'{err}; the wand take ends at its frame target')
+            return
+        warning = self._takes.add(
+            TakeSpan(record.name, record.first_frame, record.frame_count,
+                     record.first_stamp_ns, record.rate_hz)
+        )  # fmt: skip
+        if warning:
+            self._once('takes', f'{TAKES_TOPIC}: {warning}')
+        elif record.name == 'wand':
+            self.get_logger().info(
+                f'{TAKES_TOPIC}: the wand take is frames {record.first_frame}..'
+                f'{record.first_frame + record.frame_count - 1}; the collection ends with it '
+                'or at the frame target'
+            )
+
     def _on_matched(self, msg: Any) -> None:
-        if self.session.state != State.COLLECTING_WAND or not msg.wand_valid:
+        if self.session.state != State.COLLECTING_WAND:
+            return
+        try:
+            self._on_wand(msg)
+        finally:  # the frame that reaches the recorded end of the wand take ends it
+            ended = self._takes.ended(conv.stamp_to_ns(msg.header.stamp))
+            if ended and self.session.end_collection(ended):
+                self.get_logger().info(self.session.message)
+
+    def _on_wand(self, msg: Any) -> None:
+        if not msg.wand_valid:
             return
         try:
             uv, mask, length = messages.wand_sample_from_matched(msg, self.session.camera_names)
@@ -348,6 +406,7 @@ class CalibratorNode(Node):
             )
             return response
         self._calibration_id = time.strftime('%Y%m%dT%H%M%S')
+        self._takes = TakeEnds('wand')  # the records of this calibration's recording only
         if self.log:
             self.log.close()
             self.log = None
@@ -394,6 +453,16 @@ class CalibratorNode(Node):
 
     def _on_work(self) -> None:
         s = self.session
+        if s.state != State.COLLECTING_WAND:
+            self._collect_since = None
+        elif self._collect_since is None:
+            self._collect_since = time.monotonic()
+        elif self._collect_timeout_s and not s.wand_ready:
+            waited = time.monotonic() - self._collect_since
+            if waited >= self._collect_timeout_s and s.end_collection(
+                f'collect_timeout_s ({self._collect_timeout_s:g} s) passed'
+            ):
+                self.get_logger().warning(s.message)
         try:
             if s.state == State.CAPTURING_STATIC and s.static_ready:
                 rig = s.finish_static()
@@ -497,6 +566,7 @@ class CalibratorNode(Node):
 
     def _publish(self, rig: Any, *, gates_passed: bool, message: str) -> None:
         now = self.get_clock().now().nanoseconds
+        self.progress.rig(now)
         self.rig_pub.publish(
             conv.rig_msg(
                 rig,
@@ -591,6 +661,12 @@ def _tf() -> Any:
     from tf2_msgs.msg import TFMessage
 
     return TFMessage
+
+
+def _string() -> Any:
+    from std_msgs.msg import String
+
+    return String
 
 
 def _camera_info() -> Any:

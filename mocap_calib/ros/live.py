@@ -223,6 +223,11 @@ RECORDING_PARAMS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
 })  # fmt: skip
 
 
+#: The nodes a replay is paced by (their ``/mocap/progress``): every frame of the
+#: recording reaches them whatever the load (:mod:`mocap_calib.ros.progress`).
+PACED_BY = ('matcher', 'calibrator')
+
+
 def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     """What ``live`` sets over every ``--params`` file, as a parameters-file document.
 
@@ -297,7 +302,7 @@ def plan(config: LiveConfig, overrides_file: Path | None = None) -> tuple[Proces
         argv = [config.python, '-m', _MODULE, 'replay', str(bag),
                 '--rate', repr(rate), '--start', config.replay_start,
                 '--wait-topic', wait_topic, '--wait-count', str(wait_count),
-                '--topics', *feed]  # fmt: skip
+                '--paced-by', *PACED_BY, '--topics', *feed]  # fmt: skip
         if _TAKES_TOPIC in topics:
             argv.append(_TAKES_TOPIC)
         replay = ProcessSpec('replay', tuple(argv), may_finish=True)
@@ -588,6 +593,7 @@ def _replay_main(argv: list[str]) -> int:
     p.add_argument('--wait-topic', default=_MARKER_TOPICS)
     p.add_argument('--wait-count', type=int, default=1)
     p.add_argument('--wait-timeout', type=float, default=60.0)
+    p.add_argument('--paced-by', nargs='*', default=[])
     args = p.parse_args(argv)
 
     import threading
@@ -611,6 +617,7 @@ def _replay_main(argv: list[str]) -> int:
             wait_for_subscribers=args.wait_count,
             wait_topics=(args.wait_topic,),
             wait_timeout_s=args.wait_timeout,
+            paced_by=tuple(args.paced_by),
         )
         replayer = BagReplayer(node, args.bag, cfg)
         hold_at: list[int] = []
@@ -632,22 +639,39 @@ def _replay_main(argv: list[str]) -> int:
                 hold_at = [t for t, r in take_records(bag) if r.name == 'wand']
             logger.info(f'{args.bag}: waiting for a calibration to start (mocap-calib trigger)')
             while not stop.is_set() and not (states and states[-1][0] in _BUSY_STATES):
-                rclpy.spin_once(node, timeout_sec=0.1)
+                replayer.spin_once(0.1)
             if stop.is_set():
                 return 0
             logger.info(f'calibration {states[-1][1]}: replaying {args.bag}')
+
+            window = replayer.window
+
+            def rig_in_use() -> bool:
+                """Paced: the matcher matches with the rig the calibrator published last,
+                a new one unless refining (else wand frames could meet the previous rig)."""
+                if window is None:
+                    return True
+                cal, mat = window.latest('calibrator'), window.latest('matcher')
+                if cal is None or mat is None or not cal.rig_stamp_ns:
+                    return False
+                first = window.first('calibrator')
+                fresh = first is None or cal.rig_stamp_ns != first.rig_stamp_ns
+                return mat.rig_stamp_ns == cal.rig_stamp_ns and (fresh or refining[0])
+
+            refining = [False]
 
             def hold_wand(_t_ns: int) -> bool:
                 logger.info('holding the wand take until the calibrator asks for the wand')
                 while not stop.is_set():
                     state, name = states[-1]
-                    if state == _COLLECTING_WAND:
+                    refining[0] = '(refine)' in name
+                    if state == _COLLECTING_WAND and rig_in_use():
                         logger.info(f'calibration {name}: replaying the wand take')
                         return True
                     if state in _ENDED_STATES:
                         logger.warning(f'calibration {name} before the wand take: replay stopped')
                         return False
-                    rclpy.spin_once(node, timeout_sec=0.1)
+                    replayer.spin_once(0.1)
                 return False
 
             hold = hold_wand

@@ -51,6 +51,7 @@ from mocap_calib.core.matching.sync import (
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
+from mocap_calib.ros.progress import CameraCounters, ProgressPublisher
 from mocap_calib.ros.spin import spin_until_shutdown
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -125,13 +126,18 @@ class MatcherNode(Node):
         self._rig_text = ''
         self._frame = 0
         self._counts: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()  # per camera
+        self._last_ns: dict[str, int] = {}  # per camera, node time of its last frame
         self._once = WarnOnce(self)
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
+        self._progress = ProgressPublisher(
+            self, inputs=[*(f'/mocap/{c}/markers' for c in self._cameras), '/mocap/rig'],
+            outputs=['/mocap/matched'], cameras=self.camera_counters)
         self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
         for cam in self._cameras:
-            self.create_subscription(
-                MarkerObservations, f'/mocap/{cam}/markers', self._on_markers, 100
-            )
+            topic = f'/mocap/{cam}/markers'
+            self.create_subscription(MarkerObservations, topic,
+                                     lambda m, t=topic: self._on_markers(m, t), 100)
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(_STATUS_PERIOD_S, self._publish_status)
@@ -160,6 +166,19 @@ class MatcherNode(Node):
         sync = self._sync.counters.as_dict() if self._sync else {}
         return {**self._counts, **{f'sync_{k}': v for k, v in sync.items()}}
 
+    def camera_counters(self) -> dict[str, CameraCounters]:
+        """Per subscribed camera: frames received, dropped, late, missing, last seen."""
+        sync = self._sync.camera_counters() if self._sync else {}
+        out = {}
+        for cam in self._cameras:
+            s = sync.get(cam, {})
+            out[cam] = CameraCounters(
+                received=self._progress.counts()[0].get(f'/mocap/{cam}/markers', 0),
+                dropped=self._dropped[cam] + s.get('duplicate', 0),
+                late=s.get('late', 0), missing=s.get('missing', 0),
+                last_received_ns=self._last_ns.get(cam, 0))
+        return out
+
     @property
     def status(self) -> tuple[int, str]:
         """(diagnostic level, message) of the ``mocap_calib: matcher`` status."""
@@ -186,6 +205,7 @@ class MatcherNode(Node):
         self._diag_pub.publish(arr)
 
     def _on_rig(self, msg: Any) -> None:
+        self._progress.took('/mocap/rig')
         try:
             rig = messages.rig_from_msg(msg)
             matcher = Matcher(rig, self._params.config)
@@ -204,6 +224,7 @@ class MatcherNode(Node):
             self._sync = StreamSynchronizer(sync_cfg)
         first = self._matcher is None
         self._matcher = matcher
+        self._progress.rig(messages.stamp_to_ns(msg.header.stamp))
         self._world_frame = msg.header.frame_id
         self._rig_text = f'rig {msg.calibration_id!r} ({msg.method}, {len(rig)} cameras)'
         self.get_logger().info(
@@ -230,14 +251,25 @@ class MatcherNode(Node):
         if self._matcher is not None:
             self._matcher = Matcher(self._matcher.rig, config)
 
-    def _on_markers(self, msg: Any) -> None:
+    def _on_markers(self, msg: Any, topic: str) -> None:
+        cam = topic.split('/')[2]  # the topic's camera (a message may name another)
+        now = self.get_clock().now().nanoseconds
+        self._last_ns[cam] = now
+        try:
+            self._on_observation(msg, cam, now)
+        finally:  # taken, whatever became of it (the acknowledgement a replay waits for)
+            self._progress.took(topic)
+
+    def _on_observation(self, msg: Any, cam: str, now: int) -> None:
         try:
             obs = messages.observation_from_msg(msg)
         except MocapCalibError as err:
             self._counts['malformed'] += 1
+            self._dropped[cam] += 1
             self._once(f'malformed {msg.camera_name}', f'observation refused: {err}')
             return
         if self._sync is None:
+            self._dropped[cam] += 1
             self._counts['before_rig'] += 1
             self._once(
                 'no rig',
@@ -245,7 +277,6 @@ class MatcherNode(Node):
                 'counted and dropped until it arrives',
             )
             return
-        now = self.get_clock().now().nanoseconds
         self._match(
             self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
         )
@@ -277,6 +308,7 @@ class MatcherNode(Node):
                     result, stamp_ns=group.stamp_ns, world_frame=self._world_frame
                 )
             )
+            self._progress.sent('/mocap/matched')
             self._counts['published'] += 1
             self._counts['wand_valid'] += int(result.stats.wand_valid)
 

@@ -9,6 +9,14 @@ QoS recorded in the bag (reliability, durability) with a keep-last depth of at l
 against absolute deadlines, so a slow read of one chunk delays at most the messages
 right after it and the schedule catches up.
 
+Paced by acknowledgements (``paced_by``): the replay keeps at most ``window`` messages on
+the way to each named node on each topic, counted from what the nodes say they took on
+``/mocap/progress`` (:mod:`mocap_calib.ros.progress`), between nodes too (the matcher's
+``/mocap/matched`` to the calibrator). A node that falls behind (a loaded machine) makes
+the replay wait instead of overflowing its queue: every message arrives, whatever the
+load, and the recorded timing is kept whenever the nodes keep up. A node silent for
+:data:`STALL_WARN_S` while messages wait is named in a warning (and again every time).
+
 Header stamps inside the messages are left as recorded (also when looping).
 """
 
@@ -28,6 +36,7 @@ from typing import Any
 from mocap_calib.core.errors import BagError, ConfigError, MocapCalibError
 from mocap_calib.io.bags.format import QosSpec
 from mocap_calib.io.bags.reader import BagReader
+from mocap_calib.ros.progress import AckWindow, progress_from_msg
 
 __all__ = [
     'ReplayConfig',
@@ -42,6 +51,8 @@ log = logging.getLogger(__name__)
 
 #: Longest wait for a slow subscriber's acknowledgements at rate 0, s.
 ACK_WAIT_S = 120.0
+#: A paced replay that has waited this long for a node warns, naming it, s.
+STALL_WARN_S = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +70,11 @@ class ReplayConfig:
         wait_topics: topics the wait applies to (names or patterns); None = all replayed.
         wait_timeout_s: give up waiting after this long (an error naming the topics).
         qos_depth: minimum keep-last depth of the publishers (messages).
+        paced_by: names of nodes whose ``/mocap/progress`` paces the replay (see the
+            module doc); the replay waits (up to ``wait_timeout_s``) for the first progress
+            of each before it starts. Empty: not paced.
+        window: messages allowed on the way per node and topic when paced (below the
+            subscribers' queue depth).
     """
 
     rate: float = 1.0
@@ -68,6 +84,8 @@ class ReplayConfig:
     wait_topics: tuple[str, ...] | None = None
     wait_timeout_s: float = 10.0
     qos_depth: int = 100
+    paced_by: tuple[str, ...] = ()
+    window: int = 50
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate) and self.rate >= 0.0):
@@ -82,6 +100,11 @@ class ReplayConfig:
             raise ConfigError(f'wait_timeout_s must be > 0, got {self.wait_timeout_s}')
         if not 1 <= self.qos_depth <= 100_000:
             raise ConfigError(f'qos_depth must be in [1, 100000], got {self.qos_depth}')
+        if not 1 <= self.window <= 100_000:
+            raise ConfigError(f'window must be in [1, 100000], got {self.window}')
+        object.__setattr__(self, 'paced_by', tuple(self.paced_by))
+        if not all(isinstance(n, str) and n for n in self.paced_by):
+            raise ConfigError(f'paced_by: node names must be non-empty, got {self.paced_by}')
         for name in ('topics', 'wait_topics'):
             value = getattr(self, name)
             if value is not None:
@@ -101,6 +124,7 @@ class ReplayStats:
         max_lateness_s: largest delay of a publication behind its deadline, s (0 at
             rate 0).
         stopped: the replay was stopped before the end.
+        paced_wait_s: time spent waiting for paced nodes to take their messages, s.
     """
 
     messages: int
@@ -110,6 +134,7 @@ class ReplayStats:
     bag_s: float = 0.0
     max_lateness_s: float = 0.0
     stopped: bool = False
+    paced_wait_s: float = 0.0
 
 
 def message_class(msgtype: str) -> Any:
@@ -191,6 +216,22 @@ class BagReplayer:
             raise
         self.published = 0
         """Messages published so far (readable from another thread)."""
+        self.window: AckWindow | None = None
+        """The acknowledgement bookkeeping of a paced replay (None when not paced)."""
+        self._executor: Any = None
+        if self.config.paced_by:
+            from rclpy.executors import SingleThreadedExecutor
+
+            from mocap_calib.ros.progress import PROGRESS_TOPIC, progress_qos
+
+            self.window = AckWindow(self.config.paced_by, window=self.config.window)
+            window = self.window
+            node.create_subscription(
+                _progress_msg(), PROGRESS_TOPIC,
+                lambda m: window.update(progress_from_msg(m)), progress_qos(),
+            )  # fmt: skip
+            self._executor = SingleThreadedExecutor(context=node.context)
+            self._executor.add_node(node)
 
     @staticmethod
     def _matching(info: Any, patterns: Sequence[str] | None) -> list[str]:
@@ -206,6 +247,73 @@ class BagReplayer:
         for pub in self.publishers.values():
             self.node.destroy_publisher(pub)
         self.publishers.clear()
+        if self._executor is not None:
+            self._executor.remove_node(self.node)
+            self._executor.shutdown()
+            self._executor = None
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Handle the node's callbacks for up to ``timeout_s`` (a paced replay's own
+        executor; else the global one, as ``rclpy.spin_once``)."""
+        if self._executor is not None:
+            self._executor.spin_once(timeout_sec=timeout_s)
+        else:
+            import rclpy
+
+            rclpy.spin_once(self.node, timeout_sec=timeout_s)
+
+    def _wait_for_progress(self, stop: threading.Event) -> bool:
+        """Until every paced node has said what it took (False: stopped).
+
+        Raises:
+            MocapCalibError: ``wait_timeout_s`` passed; names the silent nodes.
+        """
+        window = self.window
+        if window is None:
+            return True
+        deadline = time.monotonic() + self.config.wait_timeout_s
+        while window.missing:
+            if stop.is_set():
+                return False
+            if time.monotonic() >= deadline:
+                from mocap_calib.ros.progress import PROGRESS_TOPIC
+
+                raise MocapCalibError(
+                    f'{self.bag}: no {PROGRESS_TOPIC} from {list(window.missing)} within '
+                    f'{self.config.wait_timeout_s:g} s: the replay is paced by these nodes '
+                    '(are they running, on the same ROS_DOMAIN_ID?)'
+                )
+            self.spin_once(0.05)
+        return True
+
+    def _wait_paced(self, counts: Mapping[str, int], stop: threading.Event) -> float:
+        """Until no paced node has ``window`` messages on the way (see the module doc).
+
+        Returns:
+            Seconds waited; -1 when ``stop`` was set while waiting.
+        """
+        window = self.window
+        if window is None:
+            return 0.0
+        blocked = window.blocked(counts)  # on the latest progress heard (spun only here)
+        if not blocked:
+            return 0.0
+        t0 = time.monotonic()
+        warn_at = t0 + STALL_WARN_S
+        while blocked:
+            if stop.is_set():
+                return -1.0
+            now = time.monotonic()
+            if now >= warn_at:
+                log.warning(
+                    '%s: waiting %.0f s for %s to take their messages (the replay is paced '
+                    'by them; a node that stopped or hangs holds it)', self.bag, now - t0,
+                    ', '.join(f'{node} ({n} on {topic})' for (node, topic), n in blocked.items()),
+                )  # fmt: skip
+                warn_at = now + STALL_WARN_S
+            self.spin_once(0.02)
+            blocked = window.blocked(counts)
+        return time.monotonic() - t0
 
     def wait_for_subscribers(
         self,
@@ -321,6 +429,9 @@ class BagReplayer:
                 stop=stop,
             ):
                 return ReplayStats(messages=0, stopped=True)
+        if not self._wait_for_progress(stop):
+            return ReplayStats(messages=0, stopped=True)
+        paced_wait = 0.0
         counts = dict.fromkeys(self.publishers, 0)
         since_ack = dict.fromkeys(self.publishers, 0)
         ack_every = max(1, cfg.qos_depth // 2)
@@ -363,6 +474,11 @@ class BagReplayer:
                         if remaining > 0 and stop.wait(remaining):
                             stopped = True
                             break
+                    waited = self._wait_paced(counts, stop)
+                    if waited < 0:
+                        stopped = True
+                        break
+                    paced_wait += waited
                     pub = self.publishers[msg.topic]
                     pub.publish(msg.message)
                     now = time.perf_counter()
@@ -397,7 +513,14 @@ class BagReplayer:
             bag_s=bag_s,
             max_lateness_s=lateness,
             stopped=stopped,
+            paced_wait_s=paced_wait,
         )
+
+
+def _progress_msg() -> Any:
+    from mocap_calib_msgs.msg import StreamProgress
+
+    return StreamProgress
 
 
 def run_replay(

@@ -310,3 +310,68 @@ def test_refine_parameters_reach_the_optimiser(
 
     with pytest.raises(ConfigError, match='refine.outlier_factor must be a number > 1, got 1.0'):
         small_calibrator(ros_context, tmp_path / 'c', {'refine.outlier_factor': 1.0})
+
+
+def _take(name: str, first: int, count: int) -> Any:
+    from std_msgs.msg import String
+
+    from mocap_calib.io.bags import TakeRecord
+
+    record = TakeRecord(name, first, count, first * 8_333_333, 120.0, tuple(CAMS), 250.0)
+    return String(data=record.to_yaml())
+
+
+def test_the_recorded_end_of_the_wand_take_ends_the_collection(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    """290 valid wand frames of a 300 target, then the frame the take record calls its
+    last (no valid wand in it): the collection ends there and the calibration goes on
+    with the 290, instead of waiting for frames that will never come."""
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    node = small_calibrator(ros_context, tmp_path, {'gates.min_coverage': 0.03})
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    node._on_take(_take('static', 0, 10))
+    _feed(node, s, matched_msg, static=True, wand=range(0, 0))
+    node._on_take(_take('wand', 10, 400))
+    w = truth_wand_samples(s.wand)
+    for i in np.flatnonzero(w.valid)[:290]:
+        msg = matched_msg(int(i), w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        msg.header.stamp.nanosec = (10 + int(i)) * 8_333_333 % 1_000_000_000
+        msg.header.stamp.sec = (10 + int(i)) * 8_333_333 // 1_000_000_000
+        node._on_matched(msg)
+    assert node.session.state.name == 'COLLECTING_WAND' and not node.session.wand_ready
+    last = msgs.MatchedFrame(wand_valid=False)
+    last.header.stamp.sec, last.header.stamp.nanosec = divmod(409 * 8_333_333, 1_000_000_000)
+    node._on_matched(last)
+    assert node.session.wand_ready
+    assert 'the recorded wand take ended (frames 10..409' in node.session.message
+    assert '290 of 300 wand frames collected' in node.session.message
+    node._on_work()
+    assert node.session.state.name == 'PUBLISHED', node.session.message
+    assert node.session.snapshot().wand_frames == 290
+    node.destroy_node()
+
+
+def test_collect_timeout_fails_naming_what_was_short(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    node = small_calibrator(ros_context, tmp_path, {'collect_timeout_s': 30.0})
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    _feed(node, s, matched_msg, static=True, wand=range(0, 12))
+    node._on_work()  # the collection's clock starts
+    assert node.session.state.name == 'COLLECTING_WAND'
+    node._collect_since -= 31.0  # as if 31 s had passed
+    node._on_work()
+    assert node.session.state.name == 'FAILED'
+    assert node.session.message.startswith(
+        'collect_timeout_s (30 s) passed with 12 of 300 wand frames, too few to optimise: '
+        '12 wand frames < 20; camera '
+    ), node.session.message
+    node.destroy_node()

@@ -1,0 +1,116 @@
+"""Where a recorded take ends, from the take records of a session (pure; for the node).
+
+A session recording says where each take is (``/mocap/session/takes``: first frame,
+frame count, first stamp, frame rate; see :class:`mocap_calib.io.bags.TakeRecord`). A
+calibrator fed a replay ends the wand collection when the recording says the wand take
+has ended, not only at a frame count: a frame whose stamp reaches the take's last frame
+(within half a frame period) ends it, whether or not every frame before it made a valid
+wand frame. Records that contradict each other (a take that claims frames past the start
+of the next one) are reported, and the earlier end is used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ['TakeSpan', 'TakeEnds']
+
+
+@dataclass(frozen=True, slots=True)
+class TakeSpan:
+    """One take as its record gives it.
+
+    Attributes:
+        name: take name (``static``, ``wand``, ``val390``, ...).
+        first_frame: frame index of its first frame.
+        frame_count: number of frames.
+        first_stamp_ns: header stamp of its first frame, ns.
+        rate_hz: frame rate, Hz (> 0).
+    """
+
+    name: str
+    first_frame: int
+    frame_count: int
+    first_stamp_ns: int
+    rate_hz: float
+
+    @property
+    def period_ns(self) -> float:
+        """Frame period, ns."""
+        return 1e9 / self.rate_hz
+
+    @property
+    def last_stamp_ns(self) -> int:
+        """Stamp of its last frame by the record, ns."""
+        return self.first_stamp_ns + round((self.frame_count - 1) * self.period_ns)
+
+
+class TakeEnds:
+    """The take records heard so far, and whether a stamp is past a take's end.
+
+    Args:
+        take: the take to watch (``wand``).
+    """
+
+    def __init__(self, take: str = 'wand') -> None:
+        self.take = take
+        self._spans: dict[str, TakeSpan] = {}
+
+    @property
+    def known(self) -> bool:
+        """A record of the watched take has been heard."""
+        return self.take in self._spans
+
+    def add(self, span: TakeSpan) -> str:
+        """Take one record; returns a warning about inconsistent records ('' if none).
+
+        A record with a frame count below 1 or a rate that is not positive is refused
+        with a warning (it cannot place an end).
+        """
+        if span.frame_count < 1 or not span.rate_hz > 0:
+            return (
+                f'take record {span.name!r}: frame_count {span.frame_count} and rate_hz '
+                f'{span.rate_hz:g} place no end; ignored'
+            )
+        self._spans[span.name] = span
+        watched = self._spans.get(self.take)
+        if watched is None:
+            return ''
+        nxt = self._next(watched)
+        if nxt is not None and nxt.first_stamp_ns <= watched.last_stamp_ns:
+            return (
+                f'take record {watched.name!r} claims {watched.frame_count} frames (to stamp '
+                f'{watched.last_stamp_ns}) but take {nxt.name!r} starts at stamp '
+                f'{nxt.first_stamp_ns}: the {watched.name} take is taken to end there'
+            )
+        return ''
+
+    def _next(self, span: TakeSpan) -> TakeSpan | None:
+        later = [s for s in self._spans.values() if s.first_stamp_ns > span.first_stamp_ns]
+        return min(later, key=lambda s: s.first_stamp_ns) if later else None
+
+    def end_stamp_ns(self) -> int | None:
+        """Stamp of the watched take's last frame (the earlier of its record's and the
+        frame before the next take), ns; None without a record."""
+        span = self._spans.get(self.take)
+        if span is None:
+            return None
+        end = span.last_stamp_ns
+        nxt = self._next(span)
+        if nxt is not None and nxt.first_stamp_ns <= end:
+            end = nxt.first_stamp_ns - round(span.period_ns)
+        return end
+
+    def ended(self, stamp_ns: int) -> str:
+        """Why a frame stamped ``stamp_ns`` ends the watched take ('' = it does not): its
+        stamp reaches the take's last frame, within half a frame period."""
+        end = self.end_stamp_ns()
+        if end is None:
+            return ''
+        span = self._spans[self.take]
+        if stamp_ns < end - span.period_ns / 2:
+            return ''
+        return (
+            f'the recorded {self.take} take ended (frames {span.first_frame}..'
+            f'{span.first_frame + span.frame_count - 1}, last stamp {end})'
+        )

@@ -1,0 +1,44 @@
+"""Where a recorded take ends, from its take records (core.takes)."""
+
+from __future__ import annotations
+
+from mocap_calib.core.takes import TakeEnds, TakeSpan
+
+T0 = 1_720_000_000_000_000_000
+PERIOD = 1e9 / 120
+
+
+def span(name: str, first: int, count: int) -> TakeSpan:
+    return TakeSpan(name, first, count, T0 + round(first * PERIOD), 120.0)
+
+
+def stamp(frame: int) -> int:
+    return T0 + round(frame * PERIOD)
+
+
+def test_the_wand_take_ends_at_its_last_frame() -> None:
+    ends = TakeEnds('wand')
+    assert not ends.known and ends.ended(stamp(10_000)) == ''  # no record: no end
+    assert ends.add(span('static', 0, 30)) == ''
+    assert ends.add(span('wand', 30, 1000)) == ''
+    assert ends.known and ends.end_stamp_ns() == stamp(1029)
+    assert ends.ended(stamp(1028)) == ''
+    assert 'wand take ended (frames 30..1029' in ends.ended(stamp(1029))
+    assert ends.ended(stamp(1500)) != ''  # past it (the last frames lost)
+    assert ends.ended(stamp(1029) - round(PERIOD / 2) - 1) == ''  # jitter below half a period
+
+
+def test_a_record_claiming_frames_of_the_next_take_is_reported() -> None:
+    ends = TakeEnds('wand')
+    ends.add(span('wand', 30, 5000))  # lies: the next take starts at frame 1030
+    warning = ends.add(span('val390', 1030, 1000))
+    assert "'wand' claims 5000 frames" in warning and "'val390' starts" in warning
+    assert ends.end_stamp_ns() == stamp(1029)
+    assert ends.ended(stamp(1030)) != ''
+
+
+def test_a_record_that_places_no_end_is_refused() -> None:
+    ends = TakeEnds('wand')
+    assert 'place no end' in ends.add(TakeSpan('wand', 0, 0, T0, 120.0))
+    assert 'place no end' in ends.add(TakeSpan('wand', 0, 10, T0, 0.0))
+    assert not ends.known
