@@ -71,6 +71,8 @@ MESSAGES = {
         'wand_frames_target': 'uint32', 'progress': 'float',
         'live_wand_length_error_mm': 'double',
         'last_errors': 'sequence<mocap_calib_msgs/ErrorStatistic>', 'message': 'string',
+        'frames_received': 'sequence<uint64>', 'frames_dropped': 'sequence<uint64>',
+        'frames_late': 'sequence<uint64>', 'stall': 'string',
     },
     'StreamProgress': {
         'header': 'std_msgs/Header', 'node': 'string', 'input_topics': 'sequence<string>',
@@ -93,7 +95,7 @@ SERVICES = {
 
 TYPE_HASHES = {
     'mocap_calib_msgs/msg/CalibrationStatus':
-        'RIHS01_a048bc7eca1af9466413855a865dbf44dbc92f5d4df71bfb3f30b5012e37a406',
+        'RIHS01_be7498eb824a0d893c5404848deb170c2b4c9ca57166bff04d5438ba52de024c',
     'mocap_calib_msgs/msg/CameraCalibration':
         'RIHS01_5a50e21f1d9ee3ca0829c7d375e0f45a642aed90bda58bf44cc0596d5b270f4c',
     'mocap_calib_msgs/msg/ErrorStatistic':

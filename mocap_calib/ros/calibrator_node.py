@@ -35,6 +35,7 @@ from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
+from mocap_calib.core.stall import CameraHealth, stall_message
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.takes import TakeEnds, TakeSpan
 from mocap_calib.io.atomic import remove_stale_temporaries
@@ -51,7 +52,14 @@ from mocap_calib.io.yamlfiles import (
     write_calibration,
 )
 from mocap_calib.ros import conversions as conv
-from mocap_calib.ros.progress import ProgressPublisher
+from mocap_calib.ros.progress import (
+    PROGRESS_TOPIC,
+    CameraCounters,
+    NodeProgress,
+    ProgressPublisher,
+    progress_from_msg,
+    progress_qos,
+)
 from mocap_calib.ros.spin import spin_until_shutdown
 
 __all__ = ['CalibratorNode', 'main']
@@ -205,6 +213,12 @@ class CalibratorNode(Node):
         )
         self._takes = TakeEnds('wand')
         self._collect_since: float | None = None
+        self._last_wand: float | None = None  # monotonic time of the last wand frame taken
+        self._stalled = ''  # the stall last shown (logged when it begins)
+        self._matcher: tuple[float, NodeProgress] | None = None  # (monotonic, its progress)
+        self.create_subscription(
+            _progress_msg(), PROGRESS_TOPIC, self._on_progress, progress_qos()
+        )
         self.create_subscription(
             _string(), TAKES_TOPIC, self._took(TAKES_TOPIC, self._on_take), 10
         )
@@ -343,6 +357,10 @@ class CalibratorNode(Node):
                 'counts once in the static capture)',
             )
 
+    def _on_progress(self, msg: Any) -> None:
+        if msg.node == 'matcher':
+            self._matcher = (time.monotonic(), progress_from_msg(msg))
+
     def _on_take(self, msg: Any) -> None:
         try:
             record = TakeRecord.from_yaml(msg.data, source=TAKES_TOPIC)
@@ -385,6 +403,8 @@ class CalibratorNode(Node):
         except MocapCalibError as err:
             self._once('matched', f'dropped matched frame: {err}')
             return
+        if taken:
+            self._last_wand = time.monotonic()
         if taken and self.log:
             self.log.wand(int(msg.frame_index), uv, mask, length)
 
@@ -456,7 +476,7 @@ class CalibratorNode(Node):
         if s.state != State.COLLECTING_WAND:
             self._collect_since = None
         elif self._collect_since is None:
-            self._collect_since = time.monotonic()
+            self._collect_since = self._last_wand = time.monotonic()
         elif self._collect_timeout_s and not s.wand_ready:
             waited = time.monotonic() - self._collect_since
             if waited >= self._collect_timeout_s and s.end_collection(
@@ -584,9 +604,34 @@ class CalibratorNode(Node):
             self.tf_pub.publish(conv.tf_message(rig, stamp_ns=now, world_frame=self.world))
 
     def _on_tick(self) -> None:
-        self.status_pub.publish(
-            conv.status_msg(self.session.snapshot(), stamp_ns=self.get_clock().now().nanoseconds)
-        )
+        msg = conv.status_msg(self.session.snapshot(), stamp_ns=self.get_clock().now().nanoseconds)
+        now = time.monotonic()
+        cams = self._matcher[1].cameras if self._matcher else {}
+        if cams:  # the matcher's counters of the calibrator's cameras, rig order
+            zero = CameraCounters()
+            rows = [cams.get(c, zero) for c in msg.camera_names]
+            msg.frames_received = [c.received for c in rows]
+            msg.frames_dropped = [c.dropped for c in rows]
+            msg.frames_late = [c.late for c in rows]
+        if self.session.state == State.COLLECTING_WAND and self._last_wand is not None:
+            health = {}
+            if self._matcher is not None:
+                stamp = self._matcher[1].stamp_ns
+                health = {
+                    name: CameraHealth(
+                        (stamp - c.last_received_ns) * 1e-9 if c.last_received_ns else None,
+                        c.dropped, c.late)
+                    for name, c in cams.items() if name in self._index
+                }  # fmt: skip
+            msg.stall = stall_message(
+                waited_s=now - self._last_wand, cameras=health,
+                matcher_age_s=now - self._matcher[0] if self._matcher else None,
+                now_wall_s=time.time(),
+            )  # fmt: skip
+        if msg.stall and not self._stalled:  # logged when a stall begins
+            self.get_logger().warning(msg.stall)
+        self._stalled = msg.stall
+        self.status_pub.publish(msg)
 
 
 _NUMBER = re.compile(r'[-+]?(\d+\.?\d*(e[-+]?\d+)?|nan|inf)')
@@ -661,6 +706,12 @@ def _tf() -> Any:
     from tf2_msgs.msg import TFMessage
 
     return TFMessage
+
+
+def _progress_msg() -> Any:
+    from mocap_calib_msgs.msg import StreamProgress
+
+    return StreamProgress
 
 
 def _string() -> Any:

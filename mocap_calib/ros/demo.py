@@ -14,6 +14,7 @@ import random
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,23 +40,43 @@ def _isolate_dds(config_dir: Path) -> int:
     return int(os.environ['ROS_DOMAIN_ID'])
 
 
-def _wait_for_calibrator(proc: subprocess.Popen[bytes], log_path: Path) -> None:
-    """Until the calibrator's service exists; fail at once if ``live`` exits meanwhile."""
+def _trigger_when_ready(
+    proc: subprocess.Popen[bytes], log_path: Path, method: str, *, wait_s: float = 120.0
+) -> Any:
+    """Once the calibrator's service exists, start a full calibration through it; fail at
+    once if ``live`` exits meanwhile. One node for both: a second process-local node
+    would have to discover the calibrator again (more than 30 s once under 3 CPU hogs).
+
+    Returns:
+        The ``StartCalibration`` response.
+    """
     import rclpy
     from mocap_calib_msgs.srv import StartCalibration
+    from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()
-    node = rclpy.create_node('mocap_calib_demo_wait')
+    node = rclpy.create_node('mocap_calib_demo_trigger')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
         client = node.create_client(StartCalibration, '/calibrator/calibrate')
-        for _ in range(600):  # 60 s
+        deadline = time.monotonic() + wait_s
+        while not client.wait_for_service(timeout_sec=0.1):
             if proc.poll() is not None:
                 tail = log_path.read_text(encoding='utf-8', errors='replace')[-600:].strip()
                 raise CalibrationError(f'mocap-calib live exited ({proc.returncode}): {tail}')
-            if client.wait_for_service(timeout_sec=0.1):
-                return
-        raise CalibrationError(f'the calibrator did not come up within 60 s; see {log_path}')
+            if time.monotonic() > deadline:
+                raise CalibrationError(
+                    f'the calibrator did not come up within {wait_s:g} s; see {log_path}'
+                )
+        future = client.call_async(StartCalibration.Request(mode='full', method=method))
+        while not future.done():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise CalibrationError(f'/calibrator/calibrate did not answer; see {log_path}')
+            executor.spin_once(timeout_sec=0.1)
+        return future.result()
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -122,7 +143,7 @@ def run_live_demo(
         CalibrationError: the service refused, the calibration failed or timed out; the
             message points at ``live.log``.
     """
-    from mocap_calib.ros.status_cli import TriggerRequest, call_trigger, watch_status
+    from mocap_calib.ros.status_cli import watch_status
 
     out_dir = Path(out_dir).resolve()
     domain = _isolate_dds(Path(params[0]).resolve().parent)
@@ -158,8 +179,7 @@ def run_live_demo(
         )
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
-            _wait_for_calibrator(proc, log_path)
-            answer = call_trigger(TriggerRequest(mode='full', method=method), timeout_s=30.0)
+            answer = _trigger_when_ready(proc, log_path, method)
             emit(f'live: /calibrator/calibrate -> success={answer.success}: {answer.message}')
             if not answer.success:
                 raise CalibrationError(f'the calibrator refused to start: {answer.message}')

@@ -89,8 +89,15 @@ def render_status(status: Any, *, width: int = 20) -> str:
     if state == 'capturing_static' and progress > 0 and static:
         static_target = min(static) / progress
     name_w = max([6, *(len(n) for n in names)])
+    received = list(getattr(status, 'frames_received', []) or [])
+    dropped = list(getattr(status, 'frames_dropped', []) or [])
+    late = list(getattr(status, 'frames_late', []) or [])
+    counters = len(received) == len(dropped) == len(late) == len(names) and bool(names)
+    gates = f'gates (>= {min_samples} samples, >= {100 * min_cover:.0f} %)'
+    gate_w = max(len(gates), len('short: samples, coverage')) if counters else 0
     lines.append(f'{"camera":<{name_w}}  static  wand samples{"":{width - 2}}  coverage  '
-                 f'gates (>= {min_samples} samples, >= {100 * min_cover:.0f} %)')  # fmt: skip
+                 f'{gates:<{gate_w}}'
+                 + ('  received dropped late' if counters else ''))  # fmt: skip
     for i, name in enumerate(names):
         s = static[i] if i < len(static) else 0
         w = wand[i] if i < len(wand) else 0
@@ -102,8 +109,11 @@ def render_status(status: Any, *, width: int = 20) -> str:
         short = [what for what, ok in (('samples', w >= max(1, min_samples)),
                                        ('coverage', c >= min_cover)) if not ok]  # fmt: skip
         gate = 'done' if not short else 'short: ' + ', '.join(short)
-        lines.append(f'{name:<{name_w}}  {s:6d}  {w:6d} {bar(share, width)}  {100 * c:6.1f} %  '
-                     f'{gate}')  # fmt: skip
+        line = (f'{name:<{name_w}}  {s:6d}  {w:6d} {bar(share, width)}  {100 * c:6.1f} %  '
+                f'{gate:<{gate_w}}')  # fmt: skip
+        if counters:  # the matcher's: frames of this camera received, refused, late
+            line += f'  {int(received[i]):8d} {int(dropped[i]):7d} {int(late[i]):4d}'
+        lines.append(line)
     err = float(status.live_wand_length_error_mm)
     lines.append('live wand-length error: ' + (f'{err:.3f} mm' if math.isfinite(err) else 'n/a'))
     for e in getattr(status, 'last_errors', []) or []:
@@ -113,6 +123,9 @@ def render_status(status: Any, *, width: int = 20) -> str:
     grids = coverage_grids(status)
     if grids:
         lines.append(grids)
+    stall = str(getattr(status, 'stall', '') or '')
+    if stall:
+        lines.append(f'STALLED: {stall}')
     if status.message:
         lines.append(f'message: {status.message}')
     return '\n'.join(lines)
@@ -229,6 +242,23 @@ def call_cancel(*, timeout_s: float = 10.0) -> Any:
     return _call(CancelCalibration, CANCEL_SERVICE, lambda r: None, timeout_s)
 
 
+#: How long ``status`` waits to discover a publisher of the status topic before it says
+#: there is no calibrator, s (DDS discovery on a busy machine takes a second or two).
+NO_CALIBRATOR_S = 5.0
+
+
+def _no_calibrator() -> str:
+    import os
+
+    domain = os.environ.get('ROS_DOMAIN_ID', '0 (default)')
+    scope = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET (default)')
+    return (
+        f'no calibrator on the graph: nothing publishes {STATUS_TOPIC} after '
+        f'{NO_CALIBRATOR_S:g} s (ROS_DOMAIN_ID={domain}, discovery {scope}); start one with '
+        '`mocap-calib live` or `ros2 launch mocap_calib calibration.launch.py`'
+    )
+
+
 def watch_status(
     *,
     once: bool = False,
@@ -240,7 +270,8 @@ def watch_status(
     """Show the calibrator's status (the ``mocap-calib status`` command).
 
     Args:
-        once: print the first status received and return.
+        once: print the first status received and return; when nothing publishes the
+            status topic :data:`NO_CALIBRATOR_S` after start, say so and return 1.
         until: return once the state is one of these names (e.g. ``published``); a
             ``failed`` state not in the list returns 1.
         timeout_s: give up after this long (1 is returned); None waits forever.
@@ -248,8 +279,8 @@ def watch_status(
         live: redraw in place (default: when ``out`` is a terminal).
 
     Returns:
-        0 when done (``once``, a state of ``until`` reached, or Ctrl-C), 1 on timeout or
-        an unexpected ``failed`` state.
+        0 when done (``once``, a state of ``until`` reached, or Ctrl-C), 1 on timeout, an
+        unexpected ``failed`` state, or no calibrator on the graph (``once``).
 
     Raises:
         ConfigError: an unknown state name in ``until``.
@@ -268,10 +299,15 @@ def watch_status(
     node = rclpy.create_node('mocap_calib_status')
     latest: list[Any] = []
     node.create_subscription(CalibrationStatus, STATUS_TOPIC, latest.append, 10)
-    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    t0 = time.monotonic()
+    deadline = None if timeout_s is None else t0 + timeout_s
     shown = ''
     try:
         while True:
+            if once and not latest and time.monotonic() - t0 >= NO_CALIBRATOR_S:
+                if node.count_publishers(STATUS_TOPIC) == 0:
+                    print(_no_calibrator(), file=sys.stderr)
+                    return 1
             if deadline is not None and time.monotonic() > deadline:
                 what = f'state {"/".join(until)}' if until else 'a status'
                 print(f'no {what} on {STATUS_TOPIC} within {timeout_s:g} s'

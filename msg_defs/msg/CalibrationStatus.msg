@@ -64,3 +64,15 @@ ErrorStatistic[] last_errors
 
 # Human-readable detail (e.g. what the user should do next, or why it failed).
 string message
+
+# Per camera, parallel to camera_names, as the matcher last reported them on
+# /mocap/progress (empty before it is heard): frames received, frames dropped (refused:
+# malformed, before a rig, a repeat) and frames late (after their rig frame had gone out
+# without them), counts.
+uint64[] frames_received
+uint64[] frames_dropped
+uint64[] frames_late
+
+# Why the wand collection is stalled, in words ('' = it is not), e.g.
+# "no matched wand frame for 5 s: camera 'cam2' silent since 12:01:03 UTC (5 s)".
+string stall

@@ -103,3 +103,26 @@ def test_status_message_carries_the_grid_and_the_gates() -> None:
     assert list(msg.coverage_cells) == list(snap.coverage_cells)
     assert msg.min_samples_per_camera == 30 and msg.min_coverage == pytest.approx(0.05)
     assert render_status(msg) == render_status(snap)
+
+
+def test_table_shows_the_matchers_counters_and_a_stall_in_words() -> None:
+    from dataclasses import asdict
+    from types import SimpleNamespace
+
+    session = _collecting()
+    _wave(session, 16, [(0, 0), (7, 7)])
+    snap = session.snapshot()
+    plain = render_status(snap)
+    assert 'received dropped late' not in plain and 'STALLED' not in plain
+    stall = "no matched wand frame for 6 s: camera 'cam1' silent since 12:01:03 UTC (6 s)"
+    status = SimpleNamespace(**asdict(snap), frames_received=[1200, 812], frames_dropped=[0, 3],
+                             frames_late=[0, 41], stall=stall)  # fmt: skip
+    text = render_status(status).splitlines()
+    header = next(line for line in text if line.startswith('camera'))
+    assert header.endswith('received dropped late')
+    cam1 = next(line for line in text if line.startswith('cam1'))
+    assert cam1.split()[-3:] == ['812', '3', '41']
+    assert f'STALLED: {stall}' in text
+    # counters that do not fit the cameras are left out rather than shown against the wrong one
+    assert 'received' not in render_status(SimpleNamespace(**{**vars(status),
+                                                              'frames_late': [0]}))  # fmt: skip

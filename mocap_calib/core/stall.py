@@ -1,0 +1,89 @@
+"""A stalled wand collection, in words (pure; the calibrator's status shows it).
+
+While the wand is collected, the operator must see why nothing comes in rather than a
+progress bar that stops: the calibrator knows when it last took a wand frame, and the
+matcher's progress (``/mocap/progress``) says, per camera, how long ago that camera's
+last frame arrived (measured on the matcher's own clock, so hosts whose clocks differ
+do not matter) and how many frames it has dropped or delivered late.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+__all__ = ['STALL_S', 'CameraHealth', 'stall_message']
+
+#: Seconds without a wand frame before the status calls the collection stalled.
+STALL_S = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class CameraHealth:
+    """One camera as the matcher last reported it.
+
+    Attributes:
+        silent_s: seconds since the camera's last frame reached the matcher (matcher
+            clock), or None when none ever did.
+        dropped: frames refused so far.
+        late: frames that came after their rig frame had gone out.
+    """
+
+    silent_s: float | None
+    dropped: int = 0
+    late: int = 0
+
+
+def _clock(wall_s: float) -> str:
+    return time.strftime('%H:%M:%S', time.gmtime(wall_s)) + ' UTC'
+
+
+def stall_message(
+    *,
+    waited_s: float,
+    cameras: Mapping[str, CameraHealth],
+    matcher_age_s: float | None,
+    now_wall_s: float,
+    stall_s: float = STALL_S,
+) -> str:
+    """Why no wand frame has come for ``waited_s`` ('' while that is under ``stall_s``).
+
+    Args:
+        waited_s: seconds since the last wand frame was taken (or the collection began).
+        cameras: per camera, from the matcher's latest progress (empty: none heard).
+        matcher_age_s: seconds since the matcher's latest progress arrived (calibrator
+            clock), None when it never did.
+        now_wall_s: the current wall-clock time, s since the epoch (for ``since ...``).
+        stall_s: the silence that counts as a stall, s.
+
+    Returns:
+        e.g. ``no matched wand frame for 7 s: camera 'cam2' silent since 12:01:03 UTC
+        (7 s)``; '' when not stalled.
+    """
+    if waited_s < stall_s:
+        return ''
+    head = f'no matched wand frame for {waited_s:.0f} s: '
+    if matcher_age_s is None:
+        return (
+            head
+            + 'nothing from the matcher on /mocap/progress (is it running, on this ROS_DOMAIN_ID?)'
+        )
+    if matcher_age_s >= stall_s:
+        return head + (
+            f'the matcher silent since {_clock(now_wall_s - matcher_age_s)} '
+            f'({matcher_age_s:.0f} s; host or link down?)'
+        )
+    silent = []
+    for name, cam in cameras.items():
+        if cam.silent_s is None:
+            silent.append(f'camera {name!r} never heard from')
+        elif cam.silent_s >= stall_s:
+            since = _clock(now_wall_s - matcher_age_s - cam.silent_s)
+            silent.append(f'camera {name!r} silent since {since} ({cam.silent_s:.0f} s)')
+    if silent:
+        return head + '; '.join(silent)
+    return head + (
+        'every camera delivers frames; is the wand in view of two cameras or more, and '
+        'does the rig on /mocap/rig fit them?'
+    )

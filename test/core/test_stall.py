@@ -1,0 +1,35 @@
+"""A stalled wand collection, in words (core.stall)."""
+
+from __future__ import annotations
+
+import calendar
+
+from mocap_calib.core.stall import CameraHealth, stall_message
+
+NOW = calendar.timegm((2026, 12, 21, 12, 1, 10, 0, 0, 0))  # 12:01:10 UTC
+
+
+def test_no_stall_under_five_seconds() -> None:
+    assert stall_message(waited_s=4.9, cameras={}, matcher_age_s=None, now_wall_s=NOW) == ''
+
+
+def test_a_silent_camera_is_named_with_the_time_of_its_last_frame() -> None:
+    cams = {'cam0': CameraHealth(0.01), 'cam2': CameraHealth(7.0), 'cam3': CameraHealth(None)}
+    text = stall_message(waited_s=7.2, cameras=cams, matcher_age_s=0.0, now_wall_s=NOW)
+    assert text == (
+        "no matched wand frame for 7 s: camera 'cam2' silent since 12:01:03 UTC (7 s); "
+        "camera 'cam3' never heard from"
+    )
+
+
+def test_a_silent_matcher_and_a_wand_out_of_view() -> None:
+    gone = stall_message(waited_s=9, cameras={}, matcher_age_s=8.0, now_wall_s=NOW)
+    assert gone == (
+        'no matched wand frame for 9 s: the matcher silent since 12:01:02 UTC (8 s; host '
+        'or link down?)'
+    )
+    never = stall_message(waited_s=9, cameras={}, matcher_age_s=None, now_wall_s=NOW)
+    assert 'nothing from the matcher on /mocap/progress' in never
+    cams = {'cam0': CameraHealth(0.01), 'cam1': CameraHealth(0.02)}
+    busy = stall_message(waited_s=6, cameras=cams, matcher_age_s=0.1, now_wall_s=NOW)
+    assert busy.startswith('no matched wand frame for 6 s: every camera delivers frames; is the')
