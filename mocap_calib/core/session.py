@@ -435,9 +435,7 @@ class CalibrationSession:
         if self.state != State.COLLECTING_WAND or self.wand_ready:
             return False
         self._ended = reason
-        self.message = (
-            f'{reason}: {len(self._wand_frame)} of {self._target} wand frames collected'
-        )
+        self.message = f'{reason}: {len(self._wand_frame)} of {self._target} wand frames collected'
         return True
 
     def collection_shortfall(self) -> list[str]:
@@ -454,9 +452,7 @@ class CalibrationSession:
             if n < snap.min_samples_per_camera:
                 short.append(f'camera {name!r}: {n} wand samples < {snap.min_samples_per_camera}')
             if cover < snap.min_coverage:
-                short.append(
-                    f'camera {name!r}: coverage {cover:.3f} < {snap.min_coverage:.3f}'
-                )
+                short.append(f'camera {name!r}: coverage {cover:.3f} < {snap.min_coverage:.3f}')
         return short
 
     def wand_samples(self) -> WandSamples:

@@ -38,6 +38,7 @@ from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.stall import CameraHealth, stall_message
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.takes import TakeEnds, TakeSpan
+from mocap_calib.io import messages
 from mocap_calib.io.atomic import remove_stale_temporaries
 from mocap_calib.io.bags import TAKES_TOPIC, TakeRecord
 from mocap_calib.io.export import archive_calibration
@@ -227,7 +228,9 @@ class CalibratorNode(Node):
                 _msg('MarkerObservations'), topic, self._took(topic, self._on_markers), 100
             )
         self.create_subscription(
-            _msg('MatchedFrame'), '/mocap/matched', self._took('/mocap/matched', self._on_matched),
+            _msg('MatchedFrame'),
+            '/mocap/matched',
+            self._took('/mocap/matched', self._on_matched),
             100,
         )
         self.create_service(_srv('StartCalibration'), '~/calibrate', self._on_calibrate)
@@ -386,7 +389,7 @@ class CalibratorNode(Node):
         try:
             self._on_wand(msg)
         finally:  # the frame that reaches the recorded end of the wand take ends it
-            ended = self._takes.ended(conv.stamp_to_ns(msg.header.stamp))
+            ended = self._takes.ended(messages.stamp_to_ns(msg.header.stamp))
             if ended and self.session.end_collection(ended):
                 self.get_logger().info(self.session.message)
 

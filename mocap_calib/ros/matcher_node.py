@@ -131,13 +131,17 @@ class MatcherNode(Node):
         self._once = WarnOnce(self)
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self._progress = ProgressPublisher(
-            self, inputs=[*(f'/mocap/{c}/markers' for c in self._cameras), '/mocap/rig'],
-            outputs=['/mocap/matched'], cameras=self.camera_counters)
+            self,
+            inputs=[*(f'/mocap/{c}/markers' for c in self._cameras), '/mocap/rig'],
+            outputs=['/mocap/matched'],
+            cameras=self.camera_counters,
+        )
         self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
         for cam in self._cameras:
             topic = f'/mocap/{cam}/markers'
-            self.create_subscription(MarkerObservations, topic,
-                                     lambda m, t=topic: self._on_markers(m, t), 100)
+            self.create_subscription(
+                MarkerObservations, topic, lambda m, t=topic: self._on_markers(m, t), 100
+            )
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(_STATUS_PERIOD_S, self._publish_status)
@@ -175,8 +179,10 @@ class MatcherNode(Node):
             out[cam] = CameraCounters(
                 received=self._progress.counts()[0].get(f'/mocap/{cam}/markers', 0),
                 dropped=self._dropped[cam] + s.get('duplicate', 0),
-                late=s.get('late', 0), missing=s.get('missing', 0),
-                last_received_ns=self._last_ns.get(cam, 0))
+                late=s.get('late', 0),
+                missing=s.get('missing', 0),
+                last_received_ns=self._last_ns.get(cam, 0),
+            )
         return out
 
     @property

@@ -9,8 +9,8 @@ from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
-from mocap_calib.core.simulate import SimConfig, simulate_session
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 UV = np.full((2, 2, 2), 100.0)
 SEEN = np.ones((2, 2), dtype=bool)
@@ -58,7 +58,7 @@ def test_an_ended_collection_names_what_was_short() -> None:
 def test_an_ended_collection_optimises_what_it_has() -> None:
     s = simulate_session(SimConfig(wand_frames=200, validation_frames=5, static_frames=10),
                          np.random.default_rng(3))  # fmt: skip
-    from mocap_calib.core.simulate import truth_wand_samples
+    from mocap_calib.lab.simulate import truth_wand_samples
 
     names = s.rig.names
     session = CalibrationSession(
