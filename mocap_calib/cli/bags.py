@@ -24,6 +24,21 @@ def add_replay(sub: Subparsers) -> None:
         help='wait until every replayed topic has N matched subscribers (default 0: start)',
     )
     p.add_argument('--wait-timeout', type=float, default=10.0, help='give up waiting after S s')
+    p.add_argument(
+        '--paced-by',
+        nargs='+',
+        default=[],
+        metavar='NODE',
+        help='pace by what these nodes say they took on /mocap/progress, e.g. matcher '
+        'calibrator: no queue on the way overflows, every message arrives whatever the load',
+    )
+    p.add_argument(
+        '--window',
+        type=int,
+        default=50,
+        metavar='N',
+        help='paced: messages allowed on the way per node and topic (50)',
+    )
 
 
 def add_record(sub: Subparsers) -> None:
@@ -44,12 +59,19 @@ def run_replay(args: argparse.Namespace) -> int:
         loop=args.loop,
         wait_for_subscribers=args.wait_for_subscribers,
         wait_timeout_s=args.wait_timeout,
+        paced_by=tuple(args.paced_by),
+        window=args.window,
     )
     stats = run_replay(args.bag, cfg)
     state = 'stopped' if stats.stopped else 'done'
     print(
         f'replayed {stats.messages} messages on {len(stats.per_topic)} topics in '
         f'{stats.wall_s:.2f} s ({stats.loops} loop(s), {state})'
+        + (
+            f'; {stats.paced_wait_s:.1f} s waiting for {", ".join(cfg.paced_by)}'
+            if cfg.paced_by
+            else ''
+        )
     )
     return 0
 

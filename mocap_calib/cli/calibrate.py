@@ -125,6 +125,13 @@ def add_demo(sub: Subparsers) -> None:
         default=0,
         help='good wand frames to collect live (default: 90 %% of the wand take)',
     )
+    p.add_argument(
+        '--timeout',
+        type=float,
+        default=600.0,
+        metavar='S',
+        help='live: give up when no calibration is published within S s (600)',
+    )
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -253,6 +260,7 @@ def run_demo(args: argparse.Namespace) -> int:
             replay_rate=args.replay_rate,
             wand_frames_target=args.target or int(0.9 * n_wand),
             method=args.method,
+            timeout_s=args.timeout,
         )
         rig = read_calibration(path)
         print(f'live calibration in {time.perf_counter() - t0:.2f} s -> {path}')

@@ -47,6 +47,12 @@ def add_live(sub: Subparsers) -> None:
         default=10.0,
         help='seconds between SIGINT and SIGTERM when stopping (10)',
     )
+    p.add_argument(
+        '--timeout',
+        type=float,
+        metavar='S',
+        help='stop everything after S s, exit 1 (default: run until Ctrl-C)',
+    )
 
 
 def add_status(sub: Subparsers) -> None:
@@ -100,6 +106,7 @@ def run_live(args: argparse.Namespace) -> int:
         detector=args.detector,
         visualizer=not args.no_visualizer,
         stop_timeout_s=args.stop_timeout,
+        timeout_s=args.timeout,
     )
     return run_live(config)
 

@@ -109,6 +109,7 @@ class LiveConfig:
         visualizer: start the visualizer node.
         stop_timeout_s: how long the children get to exit after SIGINT, s.
         kill_timeout_s: how long after SIGTERM before SIGKILL, s.
+        timeout_s: stop everything after this long and exit 1 (None: until stopped).
         python: interpreter of the children (default: this one).
     """
 
@@ -121,6 +122,7 @@ class LiveConfig:
     visualizer: bool = True
     stop_timeout_s: float = 10.0
     kill_timeout_s: float = 3.0
+    timeout_s: float | None = None
     python: str = field(default_factory=lambda: sys.executable)
 
     def __post_init__(self) -> None:
@@ -139,6 +141,8 @@ class LiveConfig:
         for name in ('stop_timeout_s', 'kill_timeout_s'):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f'{name} must be > 0, got {getattr(self, name)}')
+        if self.timeout_s is not None and not self.timeout_s > 0.0:
+            raise ConfigError(f'timeout must be > 0 s, got {self.timeout_s}')
 
 
 def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
@@ -354,6 +358,7 @@ class Supervisor:
         specs: the children, in start order.
         stop_timeout_s: time between SIGINT and SIGTERM, s.
         kill_timeout_s: time between SIGTERM and SIGKILL, s.
+        timeout_s: stop every child after this long, a failure (None: no limit).
         out: where the prefixed child output and the supervisor's own lines go.
         env: environment of the children (default: this one, unbuffered Python).
     """
@@ -364,6 +369,7 @@ class Supervisor:
         *,
         stop_timeout_s: float = 10.0,
         kill_timeout_s: float = 3.0,
+        timeout_s: float | None = None,
         out: TextIO | None = None,
         env: dict[str, str] | None = None,
     ) -> None:
@@ -372,6 +378,7 @@ class Supervisor:
         self.specs = tuple(specs)
         self.stop_timeout_s = stop_timeout_s
         self.kill_timeout_s = kill_timeout_s
+        self.timeout_s = timeout_s
         self.out = out or sys.stderr
         self.env = dict(os.environ if env is None else env)
         self.env.setdefault('PYTHONUNBUFFERED', '1')
@@ -499,9 +506,14 @@ class Supervisor:
             for child in self.children:
                 if child.proc.stdout is not None:
                     sel.register(child.proc.stdout, selectors.EVENT_READ, child)
+            deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
             while not self._stop_reason:
                 self._pump(sel, 0.2)
                 self._reap()
+                if deadline is not None and time.monotonic() >= deadline and not self._stop_reason:
+                    self._stop_reason = f'--timeout {self.timeout_s:g} s reached'
+                    self.failed = True
+                    self._say(self._stop_reason)
         finally:
             self._stop(sel)  # also after an exception in the loop
             signal.set_wakeup_fd(old_wakeup)
@@ -550,6 +562,7 @@ def _supervise(config: LiveConfig, specs: tuple[ProcessSpec, ...], out: TextIO |
         specs,
         stop_timeout_s=config.stop_timeout_s,
         kill_timeout_s=config.kill_timeout_s,
+        timeout_s=config.timeout_s,
         out=out,
     )
     stream = out or sys.stderr

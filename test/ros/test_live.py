@@ -324,6 +324,31 @@ def test_a_failing_child_stops_the_others() -> None:
     assert all(c.returncode is not None and _gone(c.proc.pid) for c in sup.children)
 
 
+def test_timeout_stops_everything_as_a_failure() -> None:
+    out = _Lines()
+    sup = Supervisor(
+        [ProcessSpec('sleeper', (PY, '-c', 'import time; time.sleep(120)'))],
+        timeout_s=0.5,
+        out=out,  # type: ignore[arg-type]
+    )
+    assert sup.run() == 1
+    assert '--timeout 0.5 s reached' in out.text and 'SIGINT to sleeper' in out.text
+    assert all(_gone(c.proc.pid) for c in sup.children)
+    with pytest.raises(ConfigError, match='timeout must be > 0 s, got 0.0'):
+        LiveConfig(timeout_s=0.0)
+
+
+def test_status_once_without_a_calibrator_says_so() -> None:
+    """Nothing publishes the status on this test domain: exit 1 within seconds, saying
+    why, instead of waiting forever."""
+    pytest.importorskip('mocap_calib_msgs.msg')
+    once = _cli('status', '--once')
+    assert once.returncode == 1, once.stdout + once.stderr
+    assert 'no calibrator on the graph: nothing publishes /mocap/calibration/status' in (
+        once.stderr
+    )
+
+
 def test_stubborn_children_get_sigterm_then_sigkill(tmp_path: Path) -> None:
     ready = tmp_path / 'ready'
     stubborn = (
