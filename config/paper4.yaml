@@ -28,6 +28,10 @@ calibrator:
     wand_frame_stride: 1          # keep one frame in k: 8 spreads the 1000 over ~67 s of
                                   #   wanding, more of the volume (see README, Accuracy)
     status_rate_hz: 2.0           # /mocap/calibration/status
+    collect_timeout_s: 0.0        # end the wand collection after this long, optimise what it
+                                  #   has if the gates allow, else fail naming what is short
+                                  #   (0 = until the target or the recorded take's end)
+    stall_s: 5.0                  # the status says "no matched wand frame for N s: ..." after
     gates:                        # a result failing one is kept as a candidate, not published
       min_coverage: 0.15          # fraction of image cells the wand visited, per camera
       min_samples_per_camera: 100

@@ -13,10 +13,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-__all__ = ['STALL_S', 'CameraHealth', 'stall_message']
+__all__ = ['STALL_S', 'MATCHER_SILENT_S', 'CameraHealth', 'stall_message']
 
 #: Seconds without a wand frame before the status calls the collection stalled.
 STALL_S = 5.0
+#: Seconds without the matcher's progress before it counts as silent: three of the once
+#: a second it publishes when nothing changes (its cameras silent, say).
+MATCHER_SILENT_S = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,7 +72,7 @@ def stall_message(
             head
             + 'nothing from the matcher on /mocap/progress (is it running, on this ROS_DOMAIN_ID?)'
         )
-    if matcher_age_s >= stall_s:
+    if matcher_age_s >= max(stall_s, MATCHER_SILENT_S):
         return head + (
             f'the matcher silent since {_clock(now_wall_s - matcher_age_s)} '
             f'({matcher_age_s:.0f} s; host or link down?)'

@@ -35,7 +35,7 @@ from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
-from mocap_calib.core.stall import CameraHealth, stall_message
+from mocap_calib.core.stall import STALL_S, CameraHealth, stall_message
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.takes import TakeEnds, TakeSpan
 from mocap_calib.io import messages
@@ -124,6 +124,10 @@ class CalibratorNode(Node):
                                        'it started and optimise what it has, if the gates on '
                                        'the samples allow it, else fail naming what was short, '
                                        's (0 = wait for the target)')).value  # fmt: skip
+        self._stall_s = p(
+            'stall_s', STALL_S, _float(0.1, 3600.0, 'the status reports a stalled wand '
+                                       'collection after this long without a wand frame, s')
+        ).value  # fmt: skip
         log_name = p(
             'session_file',
             '',
@@ -629,7 +633,7 @@ class CalibratorNode(Node):
             msg.stall = stall_message(
                 waited_s=now - self._last_wand, cameras=health,
                 matcher_age_s=now - self._matcher[0] if self._matcher else None,
-                now_wall_s=time.time(),
+                now_wall_s=time.time(), stall_s=self._stall_s,
             )  # fmt: skip
         if msg.stall and not self._stalled:  # logged when a stall begins
             self.get_logger().warning(msg.stall)

@@ -33,3 +33,13 @@ def test_a_silent_matcher_and_a_wand_out_of_view() -> None:
     cams = {'cam0': CameraHealth(0.01), 'cam1': CameraHealth(0.02)}
     busy = stall_message(waited_s=6, cameras=cams, matcher_age_s=0.1, now_wall_s=NOW)
     assert busy.startswith('no matched wand frame for 6 s: every camera delivers frames; is the')
+
+
+def test_the_matcher_counts_as_silent_only_after_three_of_its_heartbeats() -> None:
+    """With its cameras silent the matcher publishes once a second: a stall threshold of
+    1 s must still name the cameras, not the matcher."""
+    cams = {'cam0': CameraHealth(1.5)}
+    text = stall_message(waited_s=2, cameras=cams, matcher_age_s=0.9, now_wall_s=NOW, stall_s=1)
+    assert "camera 'cam0' silent since" in text
+    late = stall_message(waited_s=4, cameras=cams, matcher_age_s=3.2, now_wall_s=NOW, stall_s=1)
+    assert 'the matcher silent since' in late

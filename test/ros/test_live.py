@@ -491,13 +491,16 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         assert started.returncode == 0, started.stdout + started.stderr
         assert started.stdout.startswith('started full')
 
-        status = subprocess.Popen(
-            [PY, '-m', 'mocap_calib.cli', 'status', '--until', 'published', '--timeout', '300'],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
+        # Into files, not pipes: a table per change is more than a pipe holds unread.
+        with (tmp_path / 'status.out').open('w') as so, (tmp_path / 'status.err').open('w') as se:
+            status = subprocess.Popen(
+                [PY, '-m', 'mocap_calib.cli', 'status', '--until', 'published', '--timeout',
+                 '300'], cwd=ROOT, stdout=so, stderr=se, text=True,
+            )  # fmt: skip
         # Bounds, not expectations: idle it publishes within 30 s, under 3 CPU hogs later.
         assert spin_until(executor, lambda: status.poll() is not None, 310.0)
-        s_out, s_err = status.communicate()
+        s_out = (tmp_path / 'status.out').read_text()
+        s_err = (tmp_path / 'status.err').read_text()
         assert status.returncode == 0, s_out[-2000:] + s_err + log_path.read_text()[-3000:]
         assert 'calibrator: published (full)' in s_out and 'cam3' in s_out
         assert 'wand frames:' in s_out and 'live wand-length error:' in s_out
