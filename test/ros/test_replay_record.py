@@ -125,7 +125,10 @@ def test_replay_keeps_the_recorded_timing(
     # How closely it keeps the schedule depends on the machine's load (printed above; on
     # an idle machine within 5 %, under a load average of 15 the median gap was 13 % off),
     # so it is not asserted: no test depends on scheduling.
-    assert stats.wall_s >= 0.99 * (N - 1) * expected
+    # (wall_s runs from the first publication, which may itself be late by up to
+    # max_lateness_s; the last one waited for its deadline)
+    assert stats.wall_s + stats.max_lateness_s >= 0.999 * (N - 1) * expected
+    assert stats.bag_s == pytest.approx((N - 1) * period_ns * 1e-9)
     ex.shutdown()
 
 
