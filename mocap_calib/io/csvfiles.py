@@ -18,6 +18,7 @@ import numpy as np
 from mocap_calib.core.errors import ObservationError
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.io.atomic import atomic_write_text
+from mocap_calib.io.csv_layout import CsvLayout
 
 __all__ = ['read_observations', 'write_observations', 'format_rows']
 
@@ -29,8 +30,9 @@ def read_observations(
     *,
     camera_names: Sequence[str] | None = None,
     image_sizes_px: Sequence[tuple[int, int]] | None = None,
+    layout: CsvLayout | None = None,
 ) -> Observations:
-    """Read the CSV contract into an :class:`Observations` table.
+    """Read the CSV contract (or another tool's long form) into an :class:`Observations` table.
 
     Args:
         path: the CSV file.
@@ -39,10 +41,13 @@ def read_observations(
             (integer indices become ``cam<i>``).
         image_sizes_px: (width, height) per camera of ``camera_names``; pixels outside
             the image are refused.
+        layout: another tool's column names, row filters and pixel origin
+            (:mod:`mocap_calib.io.csv_layout`); default ours.
 
     Raises:
         ObservationError: naming the file and line (missing column, text in a number,
-            NaN/inf, negative frame, unknown camera, out-of-image pixel, duplicate row).
+            NaN/inf, negative frame, unknown camera, out-of-image pixel naming the camera
+            and frame, duplicate row, no row kept by the filters).
     """
     path = Path(path)
     try:
@@ -60,13 +65,35 @@ def read_observations(
         ) from None
     except csv.Error as err:
         raise ObservationError(f'{path}:1: {err}') from err
-    missing = [c for c in _REQUIRED if c not in header]
+    lay = layout or CsvLayout()
+    need = [lay.header_name(c) for c in _REQUIRED]
+    if 'label' in lay.columns:
+        need.append(lay.header_name('label'))
+    missing = [c for c in need if c not in header]
     if missing:
+        hint = '' if lay.is_default else ' (mapped by --columns)'
         raise ObservationError(
-            f'{path}:1: missing column(s) {missing}; header is {header}, need {list(_REQUIRED)}'
+            f'{path}:1: missing column(s) {missing}; header is {header}, need {need}{hint}'
+            + (
+                '; map other names with --columns frame=...,camera=...,u=...,v=...'
+                if lay.is_default
+                else ''
+            )
         )
-    col = {name: header.index(name) for name in header}
+    where_cols = [f.column for f in lay.where]
+    absent = [c for c in where_cols if c not in header]
+    if absent:
+        raise ObservationError(f'{path}:1: --where column(s) {absent} not in the header {header}')
+    index = {name: header.index(name) for name in header}
+    col = {
+        ours: index[lay.header_name(ours)]
+        for ours in (*_REQUIRED, 'label')
+        if lay.header_name(ours) in index
+    }
+    filters = [(index[f.column], f) for f in lay.where]
+    offset = lay.offset_px
     has_label = 'label' in col
+    dropped = 0
     names: list[str] = list(camera_names) if camera_names is not None else []
     fixed = camera_names is not None
     frames: list[int] = []
@@ -82,23 +109,33 @@ def read_observations(
             where = f'{path}:{lineno}'
             if len(row) < len(header):
                 raise ObservationError(f'{where}: {len(row)} fields, header has {len(header)}')
+            if not all(f.keeps(row[i]) for i, f in filters):
+                dropped += 1
+                continue
             frame = _int(row[col['frame']], 'frame', where)
             if frame < 0:
                 raise ObservationError(f'{where}: frame must be >= 0, got {frame}')
             cam = _camera(row[col['camera']].strip(), names, fixed, where)
-            u = _float(row[col['u']], 'u', where)
-            v = _float(row[col['v']], 'v', where)
+            u = _float(row[col['u']], 'u', where) - offset
+            v = _float(row[col['v']], 'v', where) - offset
             if u < -0.5 or v < -0.5:
+                origin = (
+                    'the centre of the top-left pixel is (0, 0); --origin matlab reads '
+                    '1-based pixels'
+                    if offset == 0
+                    else f'read with --origin {lay.origin}: the top-left pixel is ({offset:g}, '
+                    f'{offset:g})'
+                )
                 raise ObservationError(
-                    f'{where}: pixel ({u:g}, {v:g}) outside any image (the origin is the '
-                    'centre of the top-left pixel)'
+                    f'{where}: pixel ({u + offset:g}, {v + offset:g}) outside any image (camera '
+                    f'{names[cam]!r}, frame {frame}; {origin})'
                 )
             if image_sizes_px is not None:
                 w, h = image_sizes_px[cam]
                 if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
                     raise ObservationError(
                         f'{where}: pixel ({u:g}, {v:g}) outside the {w}x{h} image of camera '
-                        f'{names[cam]!r}'
+                        f'{names[cam]!r} (frame {frame})'
                     )
             key = (frame, cam, u, v)
             if key in seen:
@@ -117,6 +154,11 @@ def read_observations(
     except csv.Error as err:
         raise ObservationError(f'{path}:{reader.line_num}: {err}') from err
     if not frames:
+        if dropped:
+            raise ObservationError(
+                f'{path}: none of its {dropped} rows is kept by --where '
+                + ' '.join(str(f) for f in lay.where)
+            )
         raise ObservationError(f'{path}: no observation rows after the header')
     return Observations(
         tuple(names),
