@@ -22,6 +22,8 @@ from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
+from mocap_calib.core.labelled_wand import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.relative_gates import RelativeGates, matcher_for_wand
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
@@ -32,6 +34,7 @@ __all__ = [
     'PipelineConfig',
     'PipelineResult',
     'match_wand',
+    'take_matcher',
     'refine_stage',
     'calibrate_offline',
 ]
@@ -54,6 +57,11 @@ class PipelineConfig:
         static, matcher, refine, gates: the stages' configs.
         validation_matcher: matching of validation takes with the refined rig (tight
             gates: the rig is good by then).
+        match_gates: the matchers' 3D gates in wand lengths: every take is matched with
+            gates scaled to its wand (:func:`take_matcher`), so a capture in any unit
+            matches alike; None = the millimetre gates of ``matcher`` as they are.
+        rate_hz: the capture's frame rate, for the gates that bound the motion between
+            frames (None: 120 Hz, the paper's).
     """
 
     method: str = 'airls'
@@ -63,6 +71,8 @@ class PipelineConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     gates: GateConfig = field(default_factory=GateConfig)
     validation_matcher: MatcherConfig | None = None
+    match_gates: RelativeGates | None = field(default_factory=RelativeGates)
+    rate_hz: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
@@ -115,14 +125,34 @@ class PipelineResult:
         return self.gates is None or self.gates.passed
 
 
+def take_matcher(config: PipelineConfig, base: MatcherConfig, wand_length: float) -> MatcherConfig:
+    """The matcher of one take: ``base`` with its 3D gates scaled to the take's wand.
+
+    See :mod:`mocap_calib.core.relative_gates`; ``config.match_gates`` None keeps
+    ``base`` as it is.
+    """
+    if config.match_gates is None:
+        return base
+    return matcher_for_wand(
+        wand_length, base=base, gates=config.match_gates, rate_hz=config.rate_hz
+    )
+
+
 def match_wand(rig: Rig, obs: Observations, config: MatcherConfig, *, take: str) -> WandSamples:
-    """Match a wand take into wand samples (measured observations only)."""
+    """Match a wand take into wand samples (measured observations only).
+
+    A take whose every blob is labelled 0 or 1 (the two ends of a wand whose balls
+    differ) is matched end by end (:mod:`mocap_calib.core.labelled_wand`).
+    """
     if obs.camera_names != rig.names:
         raise ConfigError(
             f'{take}: observation cameras {list(obs.camera_names)} differ from the rig '
             f'{list(rig.names)}'
         )
-    result = match_take(rig, obs, config)
+    if has_wand_end_labels(obs) and config.expected_markers == 2:
+        result = match_labelled_wand(rig, obs, config)
+    else:
+        result = match_take(rig, obs, config)
     if result.wand is None:
         raise ConfigError(f'{take}: the matcher must expect 2 markers for a wand take')
     return result.wand
@@ -204,7 +234,7 @@ def calibrate_offline(
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
         say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
-        wand = match_wand(rig, wand_obs, config.matcher, take='wand')
+        wand = match_wand(rig, wand_obs, take_matcher(config, config.matcher, length), take='wand')
         timings['matching'] = time.perf_counter() - t
         if int(wand.valid.sum()) == 0:
             raise CalibrationError('wand: no frame has both markers seen by >= 2 cameras')
@@ -220,7 +250,8 @@ def calibrate_offline(
         vm = config.validation_matcher or config.matcher
         for name, (obs, length_mm) in validation.items():
             say(f'validation: {name} ({length_mm:g} mm)')
-            vals.append(validate_take(rig, obs, length_mm, name=name, matcher=vm).result)
+            vm_take = take_matcher(config, vm, length_mm)
+            vals.append(validate_take(rig, obs, length_mm, name=name, matcher=vm_take).result)
         timings['validation'] = time.perf_counter() - t
     timings['total'] = time.perf_counter() - t0
     return PipelineResult(

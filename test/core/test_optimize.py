@@ -103,7 +103,13 @@ def test_lm_reaches_the_scipy_trf_optimum(
     res = refine(
         rig0, ss, sub, FRAME, L_MM, method='lm', config=RefineConfig(condition_start=False)
     )  # the same start as below
-    problem, x0 = build_problem(rig0, ss, sub, FRAME, L_MM)
+    # (without the conditioning, the fixed skew still starts at 0, not the DLT's)
+    no_skew = Rig(tuple(c.replace(K=c.K * [[1, 0, 1], [1, 1, 1], [1, 1, 1]]) for c in rig0.cameras))
+    assert all(
+        c.K[0, 1] == 0 and c.K[0, 0] == r.K[0, 0]
+        for c, r in zip(no_skew.cameras, rig0.cameras, strict=True)
+    )
+    problem, x0 = build_problem(no_skew, ss, sub, FRAME, L_MM)
     ref = scipy.optimize.least_squares(
         lambda x: residuals(x, problem),
         x0,
@@ -116,6 +122,7 @@ def test_lm_reaches_the_scipy_trf_optimum(
         max_nfev=100,
     )
     assert res.cost <= ref.cost * (1 + 1e-4)
+    assert all(c.K[0, 1] == 0.0 for c in res.rig.cameras)  # the refined model has no skew
     assert res.cost == pytest.approx(ref.cost, rel=1e-2)
 
 

@@ -617,6 +617,9 @@ def _align_gauge(cp: Array, problem: CostProblem, x: Array, *, scale_from_wand: 
     return out
 
 
+_NO_SKEW = np.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+
+
 def refine(
     initial_rig: Rig,
     static_samples: StaticSamples,
@@ -664,6 +667,9 @@ def refine(
         start_rig = condition_initial_rig(
             initial_rig, static_samples, static_object, zero_skew='skew' in cfg.camera_model.fixed
         )
+    elif 'skew' in cfg.camera_model.fixed and method not in ('dlt', 'airls-projection'):
+        # a fixed skew is a zero skew (OpenCV, anipose, CameraInfo have none), not the DLT's
+        start_rig = Rig(tuple(c.replace(K=np.array(c.K) * _NO_SKEW) for c in initial_rig.cameras))
     problem, x0 = build_problem(
         start_rig,
         static_samples,

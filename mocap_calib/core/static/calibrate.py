@@ -3,6 +3,11 @@
 Paper section 2.2: the still three-axis frame is captured by every camera; its blobs are
 averaged over the capture, labelled, and each camera is resected by normalized DLT
 (eq. 1-2) and decomposed into K, R, t (eq. 3). The world frame is the static object's.
+
+A static target of many points (>= ``refine_min_points``, 20, seen by a camera) also
+gives that camera's full model: the DLT is followed by the nonlinear resection with
+distortion and zero skew (:mod:`mocap_calib.core.resection`); with the paper's 7-marker
+frame the stage stays the DLT.
 """
 
 from __future__ import annotations
@@ -16,13 +21,15 @@ import numpy as np
 from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import CalibrationError, ConfigError, LabelingError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
-from mocap_calib.core.geometry.dlt import (
-    camera_from_projection,
-    dlt_resection,
-    estimate_distortion,
-)
+from mocap_calib.core.geometry.dlt import estimate_distortion
 from mocap_calib.core.metrics import static_errors
 from mocap_calib.core.observations import Observations
+from mocap_calib.core.resection import (
+    MIN_REFINE_POINTS,
+    ResectionConfig,
+    ResectionResult,
+    resect_camera,
+)
 from mocap_calib.core.samples import BoolArray, StaticSamples
 from mocap_calib.core.static.labelling import Labeling, LabelingConfig, label_static_blobs
 from mocap_calib.core.static_object import StaticObject
@@ -49,6 +56,10 @@ class StaticConfig:
             Off by default: with 7 markers the DLT leaves 3 residual degrees of freedom,
             too few for 5 coefficients; the wand stage estimates distortion instead.
         labelling: gates of the automatic labelling.
+        refine_min_points: a camera that sees at least this many static-object points is
+            refined on them after the DLT (nonlinear resection with distortion, zero skew);
+            0 = the DLT alone. Must be 0 or >= 20 (15 parameters, two rows a point).
+        resection: the nonlinear resection's options.
     """
 
     cluster_radius_px: float = 3.0
@@ -57,8 +68,15 @@ class StaticConfig:
     max_spread_px: float = 1.0
     estimate_distortion: bool = False
     labelling: LabelingConfig = field(default_factory=LabelingConfig)
+    refine_min_points: int = MIN_REFINE_POINTS
+    resection: ResectionConfig = field(default_factory=ResectionConfig)
 
     def __post_init__(self) -> None:
+        n = self.refine_min_points
+        if not isinstance(n, int) or isinstance(n, bool) or not (n == 0 or n >= MIN_REFINE_POINTS):
+            raise ConfigError(
+                f'refine_min_points must be 0 (DLT only) or >= {MIN_REFINE_POINTS}, got {n!r}'
+            )
         if not self.cluster_radius_px > 0:
             raise ConfigError(f'cluster_radius_px must be > 0, got {self.cluster_radius_px}')
         if not 0 < self.min_presence <= 1:
@@ -76,16 +94,20 @@ class StaticCalibration:
     """Result of the static stage.
 
     Attributes:
-        rig: one camera per name, DLT-initialised (distortion zero unless estimated).
+        rig: one camera per name, DLT-initialised (distortion zero unless estimated), or
+            refined on a static target of many points.
         samples: mean labelled marker centroids per camera.
         labelings: per camera the automatic labelling (None when labels were given).
         errors: the static errors of eq. 10-14 for ``rig``.
+        resections: per camera the nonlinear resection (None: the DLT camera); empty
+            when the stage did not record them.
     """
 
     rig: Rig
     samples: StaticSamples
     labelings: tuple[Labeling | None, ...]
     errors: dict[str, ErrorStats]
+    resections: tuple[ResectionResult | None, ...] = ()
 
 
 def average_static_blobs(
@@ -208,6 +230,7 @@ def calibrate_static(
     n_frames = np.zeros(len(names), dtype=np.int64)
     labelings: list[Labeling | None] = []
     cams: list[Camera] = []
+    resections: list[ResectionResult | None] = []
     for c, name in enumerate(names):
         if labelled:
             uv, mask, spread, nf = _labelled_means(obs, c, m)
@@ -255,10 +278,26 @@ def calibrate_static(
             raise CalibrationError(
                 f'camera {name!r}: saw {int(mask.sum())} labelled frame markers, need 6'
             )
-        P = dlt_resection(uv[mask], obj.markers_w_mm[mask], camera=name)
         w, h = image_sizes_px[c]
-        cam = camera_from_projection(P, name=name, width_px=w, height_px=h)
-        if cfg.estimate_distortion:
+        cam, res = resect_camera(
+            uv[mask],
+            obj.markers_w_mm[mask],
+            name=name,
+            width_px=w,
+            height_px=h,
+            refine_min_points=cfg.refine_min_points,
+            config=cfg.resection,
+        )
+        resections.append(res)
+        if res is not None:
+            _log.info(
+                'camera %s: nonlinear resection on %d points, RMS %.3f -> %.3f px',
+                name,
+                res.points,
+                res.start_rms_px,
+                res.rms_px,
+            )
+        elif cfg.estimate_distortion:
             dist = estimate_distortion(
                 uv[mask], obj.markers_w_mm[mask], cam.K, cam.R_cw, cam.t_cw_mm
             )
@@ -271,4 +310,6 @@ def calibrate_static(
         n_frames[c] = nf
     rig = Rig(tuple(cams))
     samples = StaticSamples(names, uv_all, mask_all, spread_all, n_frames)
-    return StaticCalibration(rig, samples, tuple(labelings), static_errors(rig, samples, obj))
+    return StaticCalibration(
+        rig, samples, tuple(labelings), static_errors(rig, samples, obj), tuple(resections)
+    )
