@@ -22,6 +22,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,8 @@ REFERENCE_RATE_HZ = 120.0
 """Frame rate the motion gates were tuned at (the paper's cameras)."""
 
 _L = PAPER_WAND_LENGTH_MM
-_RIG_FRACTION = 0.1  # rig_reference_length: a tenth of the cameras' spread
+_RIG_FRACTION = 0.1  # rig_reference_length: a tenth of the cameras' distance
+_DEFAULTS = {f.name: f.default for f in fields(MatcherConfig)}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -138,8 +140,9 @@ def matcher_for_wand(
 
     Args:
         length: the wand length (or :func:`rig_reference_length`), the capture's unit.
-        base: the unit-free settings (pixel gates, gains, counts); its length fields are
-            replaced.
+        base: the unit-free settings (pixel gates, gains, counts); its 3D gates that
+            are at ``MatcherConfig``'s defaults are replaced (one set to another value is
+            the user's, in the capture's unit, and kept).
         gates: the 3D gates in wand lengths.
         rate_hz: the capture's frame rate (default :data:`REFERENCE_RATE_HZ`).
         length_gate: gate matched wands on ``length`` (default: when ``base`` has a wand
@@ -156,12 +159,18 @@ def matcher_for_wand(
     cfg = base if base is not None else MatcherConfig()
     g = gates if gates is not None else RelativeGates()
     use_length = cfg.wand_length_mm is not None if length_gate is None else length_gate
+    scaled = {
+        'wand_length_tol_mm': g.length_tol * length,
+        'duplicate_radius_mm': g.duplicate_radius * length,
+        'min_depth_mm': g.min_depth * length,
+        'track_gate_mm': g.track_speed * length / rate,
+        'track_gate_growth_mm': g.track_growth_speed * length / rate,
+    }
+    # a gate set in ``base`` (not MatcherConfig's default) is the user's own, in the
+    # capture's unit: it stays
+    changes: dict[str, Any] = {k: v for k, v in scaled.items() if getattr(cfg, k) == _DEFAULTS[k]}
     return dataclasses.replace(
         cfg,
         wand_length_mm=float(length) if use_length and cfg.expected_markers == 2 else None,
-        wand_length_tol_mm=g.length_tol * length,
-        duplicate_radius_mm=g.duplicate_radius * length,
-        min_depth_mm=g.min_depth * length,
-        track_gate_mm=g.track_speed * length / rate,
-        track_gate_growth_mm=g.track_growth_speed * length / rate,
+        **changes,
     )

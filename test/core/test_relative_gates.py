@@ -73,6 +73,9 @@ def test_defaults_reproduce_the_millimetre_gates_of_the_paper_wand() -> None:
     assert cfg.wand_length_mm == WAND
     assert matcher_for_wand(WAND).wand_length_mm is None  # no length gate unless asked
     assert matcher_for_wand(WAND, length_gate=True).wand_length_mm == WAND
+    # a gate the user set stays as given (in the capture's unit); the others scale
+    own = matcher_for_wand(10 * WAND, base=MatcherConfig(wand_length_tol_mm=20.0))
+    assert own.wand_length_tol_mm == 20.0 and own.duplicate_radius_mm == pytest.approx(300.0)
 
 
 def test_the_motion_gates_follow_the_frame_rate() -> None:
