@@ -29,6 +29,7 @@ __all__ = [
     'parse_image_size_option',
     'infer_image_size',
     'resolve_image_sizes',
+    'check_inside',
 ]
 
 COMMON_SIZES_PX: tuple[tuple[int, int], ...] = tuple(
@@ -186,3 +187,29 @@ def resolve_image_sizes(
         )
     out = tuple(s for s in sizes if s is not None)
     return ImageSizes(out, tuple(source), warning)
+
+
+def check_inside(obs: Observations, sizes_px: Sequence[tuple[int, int]], *, source: str) -> None:
+    """Refuse a blob outside its camera's image (a bag's take has no line to name).
+
+    Args:
+        obs: the take.
+        sizes_px: (width, height) per camera of ``obs``.
+        source: the take, for the message (e.g. ``'bag.mcap: take wand'``).
+
+    Raises:
+        ObservationError: naming the source, camera, frame and pixel.
+    """
+    if not len(obs):
+        return
+    wh = np.asarray(sizes_px, dtype=np.float64)[obs.cam_idx]
+    bad = np.flatnonzero(np.any(obs.uv_px < -0.5, axis=1) | np.any(obs.uv_px > wh - 0.5, axis=1))
+    if bad.size:
+        i = int(bad[0])
+        c = int(obs.cam_idx[i])
+        w, h = sizes_px[c]
+        u, v = obs.uv_px[i]
+        raise ObservationError(
+            f'{source}: camera {obs.camera_names[c]!r}, frame {int(obs.frame[i])}: pixel '
+            f'({u:g}, {v:g}) outside its {w}x{h} image ({bad.size} such blobs)'
+        )

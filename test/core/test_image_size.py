@@ -7,6 +7,7 @@ import pytest
 
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.image_size import (
+    check_inside,
     infer_image_size,
     parse_image_size_option,
     parse_size,
@@ -64,3 +65,14 @@ def test_option_parsing_and_errors() -> None:
         parse_size('0x10')
     with pytest.raises(ConfigError, match=r"image sizes given for \['cam9'\], which are not"):
         resolve_image_sizes(NAMES, per_camera={'cam9': (1, 1)})
+
+
+def test_a_blob_outside_its_camera_is_refused_naming_camera_and_frame() -> None:
+    obs = _obs([(1000, 700), (1270, 790), (900, 500)])
+    check_inside(obs, [(1280, 1024)] * 3, source='bag: take wand')
+    with pytest.raises(
+        ObservationError,
+        match=r"bag: take wand: camera 'cam1', frame 0: pixel \(1270, 790\) outside its "
+        r'1280x720 image \(1 such blobs\)',
+    ):
+        check_inside(obs, [(1280, 1024), (1280, 720), (1280, 1024)], source='bag: take wand')
