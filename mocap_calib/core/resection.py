@@ -20,11 +20,12 @@ with, as the in-sample RMS always favours the model with more parameters.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import scipy.optimize
 
 from mocap_calib.core.camera import (
@@ -47,6 +48,8 @@ __all__ = [
     'refine_resection',
     'resect_camera',
     'cross_validated_rms_px',
+    'CameraCrossValidation',
+    'cross_validate_cameras',
 ]
 
 MIN_REFINE_POINTS = 20
@@ -338,3 +341,74 @@ def cross_validated_rms_px(
         d = cam.project(points_w_mm[test]) - uv_px[test]
         sq[test] = np.sum(d * d, axis=1)
     return float(math.sqrt(float(np.mean(sq))))
+
+
+@dataclass(frozen=True, slots=True)
+class CameraCrossValidation:
+    """Cross-validated reprojection RMS of one camera's static-target fit.
+
+    Attributes:
+        camera: its name.
+        points: the target's points it saw.
+        dlt_px: of the DLT alone, px.
+        refined_px: of the DLT + nonlinear resection, px.
+    """
+
+    camera: str
+    points: int
+    dlt_px: float
+    refined_px: float
+
+
+def cross_validate_cameras(
+    cameras: Sequence[Camera],
+    uv_px: Array,
+    mask: npt.NDArray[np.bool_],
+    points_w_mm: Array,
+    *,
+    config: ResectionConfig | None = None,
+    folds: int = 5,
+) -> tuple[CameraCrossValidation, ...]:
+    """:func:`cross_validated_rms_px` of the DLT and of the refinement, per camera.
+
+    Args:
+        cameras: the cameras (name and image size are used).
+        uv_px: (C, M, 2) mean pixel of each target point per camera.
+        mask: (C, M) seen.
+        points_w_mm: (M, 3) the target.
+        config: the resection's options.
+        folds: K.
+
+    Returns:
+        One entry per camera that saw at least :data:`MIN_REFINE_POINTS` points.
+    """
+    out = []
+    for c, cam in enumerate(cameras):
+        seen = mask[c]
+        if int(seen.sum()) < max(MIN_REFINE_POINTS, folds):
+            continue
+
+        def dlt(u: Array, p: Array, cam: Camera = cam) -> Camera:
+            return dlt_camera(u, p, name=cam.name, width_px=cam.width_px, height_px=cam.height_px)
+
+        def refined(u: Array, p: Array, cam: Camera = cam) -> Camera:
+            return resect_camera(
+                u,
+                p,
+                name=cam.name,
+                width_px=cam.width_px,
+                height_px=cam.height_px,
+                refine_min_points=MIN_REFINE_POINTS,
+                config=config,
+            )[0]
+
+        uv, X = uv_px[c][seen], points_w_mm[seen]
+        out.append(
+            CameraCrossValidation(
+                cam.name,
+                int(seen.sum()),
+                cross_validated_rms_px(dlt, uv, X, folds=folds),
+                cross_validated_rms_px(refined, uv, X, folds=folds),
+            )
+        )
+    return tuple(out)

@@ -104,3 +104,40 @@ def test_fixed_parameters_keep_their_start_value() -> None:
     )
     assert res.camera.dist[2:].tolist() == truth.dist[2:].tolist()
     assert res.camera.K[0, 2] == truth.K[0, 2]
+
+
+def test_the_static_stage_refines_a_target_and_cross_validates_it() -> None:
+    from mocap_calib.core.resection import cross_validate_cameras
+    from mocap_calib.core.static_calib import StaticConfig, calibrate_static
+
+    s = simulate_static_target(np.random.default_rng(4), target=_TARGET, cameras=2, fov_deg=50.0)
+    sizes = [s.image_size_px] * 2
+    static = calibrate_static(s.observations, _TARGET, sizes)
+    assert [r.points for r in static.resections if r is not None] == [100, 98]
+    assert all(c.K[0, 1] == 0.0 and np.any(c.dist) for c in static.rig.cameras)
+    dlt_only = calibrate_static(
+        s.observations, _TARGET, sizes, config=StaticConfig(refine_min_points=0)
+    )
+    assert dlt_only.resections == (None, None)
+    assert (
+        static.errors['static_reprojection'].mean
+        < 0.5 * dlt_only.errors['static_reprojection'].mean
+    )
+    cv = cross_validate_cameras(
+        static.rig.cameras, static.samples.uv_px, static.samples.mask, _TARGET.markers_w_mm
+    )
+    assert [c.camera for c in cv] == ['cam0', 'cam1']
+    assert all(c.refined_px < 0.3 < c.dlt_px for c in cv)
+    with pytest.raises(ConfigError, match='refine_min_points must be 0 .DLT only. or >= 20'):
+        StaticConfig(refine_min_points=10)
+
+
+def test_the_static_stage_names_a_camera_with_coplanar_points() -> None:
+    from mocap_calib.core.static_calib import calibrate_static
+
+    s = simulate_static_target(np.random.default_rng(4), target=_TARGET, cameras=2, fov_deg=50.0)
+    obs = s.observations
+    flat = _TARGET.markers_w_mm[obs.label][:, 2] == 0.0  # cam1 sees one plate step only
+    keep = (obs.cam_idx == 0) | flat
+    with pytest.raises(CalibrationError, match="camera 'cam1': the 30 static-object points it saw are coplanar"):
+        calibrate_static(obs.take(keep), _TARGET, [s.image_size_px] * 2)
