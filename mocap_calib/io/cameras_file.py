@@ -16,10 +16,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.yamlfiles import load_yaml
 
-__all__ = ['read_cameras_file']
+__all__ = ['read_cameras_file', 'write_cameras_file']
 
 
 def _size_of(entry: Mapping[str, Any], where: str) -> tuple[int, int]:
@@ -73,3 +77,15 @@ def read_cameras_file(path: Path) -> dict[str, tuple[int, int]]:
             raise ConfigError(f'{where}: given twice')
         out[name] = _size_of(entry, where)
     return out
+
+
+def write_cameras_file(path: Path, rig: Rig) -> Path:
+    """Write the rig's camera names and image sizes as a ``--cameras`` file (atomically)."""
+    doc = {
+        'cameras': [
+            {'name': c.name, 'width': c.width_px, 'height': c.height_px} for c in rig.cameras
+        ]
+    }
+    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+    atomic_write_text(Path(path), text, keep_previous=False)
+    return Path(path)

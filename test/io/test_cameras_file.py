@@ -9,7 +9,7 @@ import pytest
 
 from mocap_calib.core.errors import ConfigError, InputError
 from mocap_calib.core.simulate import make_rig
-from mocap_calib.io.cameras_file import read_cameras_file
+from mocap_calib.io.cameras_file import read_cameras_file, write_cameras_file
 from mocap_calib.io.yamlfiles import write_calibration
 
 
@@ -26,6 +26,8 @@ def test_a_cameras_file_and_a_calibration_give_the_sizes(tmp_path: Path) -> None
     rig = make_rig('room16', np.random.default_rng(0))
     cal = write_calibration(tmp_path / 'cal', rig)
     assert read_cameras_file(cal) == {c.name: (2048, 1536) for c in rig.cameras}
+    out = write_cameras_file(tmp_path / 'sim' / 'cameras.yaml', rig)
+    assert read_cameras_file(out) == read_cameras_file(cal)
 
 
 @pytest.mark.parametrize(
