@@ -30,12 +30,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.resection import (  # noqa: E402
+from mocap_calib.core.static.resection import (  # noqa: E402
     cross_validated_rms_px,
     refine_resection,
     resect_camera,
 )
-from mocap_calib.core.sim_target import simulate_static_target, stepped_plate  # noqa: E402
+from mocap_calib.lab.sim_target import simulate_static_target, stepped_plate  # noqa: E402
 
 
 def main() -> int:

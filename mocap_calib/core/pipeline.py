@@ -19,11 +19,11 @@ from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.gates import GateConfig, GateReport, check_wand_scale, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
-from mocap_calib.core.labelled_wand import has_wand_end_labels, match_labelled_wand
-from mocap_calib.core.relative_gates import RelativeGates, matcher_for_wand
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
@@ -128,7 +128,7 @@ class PipelineResult:
 def take_matcher(config: PipelineConfig, base: MatcherConfig, wand_length: float) -> MatcherConfig:
     """The matcher of one take: ``base`` with its 3D gates scaled to the take's wand.
 
-    See :mod:`mocap_calib.core.relative_gates`; ``config.match_gates`` None keeps
+    See :mod:`mocap_calib.core.matching.relative`; ``config.match_gates`` None keeps
     ``base`` as it is.
     """
     if config.match_gates is None:
@@ -142,7 +142,7 @@ def match_wand(rig: Rig, obs: Observations, config: MatcherConfig, *, take: str)
     """Match a wand take into wand samples (measured observations only).
 
     A take whose every blob is labelled 0 or 1 (the two ends of a wand whose balls
-    differ) is matched end by end (:mod:`mocap_calib.core.labelled_wand`).
+    differ) is matched end by end (:mod:`mocap_calib.core.matching.labelled`).
     """
     if obs.camera_names != rig.names:
         raise ConfigError(

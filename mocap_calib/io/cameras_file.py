@@ -18,8 +18,8 @@ from typing import Any
 
 import yaml
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.yamlfiles import load_yaml
 

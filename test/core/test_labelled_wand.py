@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.labelled_wand import has_wand_end_labels, match_labelled_wand
 from mocap_calib.core.matching import BLOB_UNMATCHED, MatcherConfig, match_take
-from mocap_calib.core.simulate import SimConfig, simulate_session
-from mocap_calib.core.static_calib import calibrate_static
+from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 
 @pytest.fixture(scope='module')

@@ -104,7 +104,9 @@ def test_lm_reaches_the_scipy_trf_optimum(
         rig0, ss, sub, FRAME, L_MM, method='lm', config=RefineConfig(condition_start=False)
     )  # the same start as below
     # (without the conditioning, the fixed skew still starts at 0, not the DLT's)
-    no_skew = Rig(tuple(c.replace(K=c.K * [[1, 0, 1], [1, 1, 1], [1, 1, 1]]) for c in rig0.cameras))
+    no_skew = Rig(
+        tuple(c.replace(K=c.K * [[1, 0, 1], [1, 1, 1], [1, 1, 1]]) for c in rig0.cameras)
+    )
     assert all(
         c.K[0, 1] == 0 and c.K[0, 0] == r.K[0, 0]
         for c, r in zip(no_skew.cameras, rig0.cameras, strict=True)

@@ -5,17 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching import MatcherConfig, MatchResult, match_take
-from mocap_calib.core.relative_gates import (
+from mocap_calib.core.matching.relative import (
     RelativeGates,
     matcher_for_wand,
     rig_reference_length,
 )
-from mocap_calib.core.simulate import SimConfig, simulate_session
-from mocap_calib.core.static_calib import calibrate_static
+from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 WAND = PAPER_WAND_LENGTH_MM
 

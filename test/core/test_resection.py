@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import CalibrationError, ConfigError
-from mocap_calib.core.resection import (
+from mocap_calib.core.static.resection import (
     ResectionConfig,
     check_resection_points,
     cross_validated_rms_px,
@@ -14,7 +14,7 @@ from mocap_calib.core.resection import (
     refine_resection,
     resect_camera,
 )
-from mocap_calib.core.sim_target import simulate_static_target, stepped_plate
+from mocap_calib.lab.sim_target import simulate_static_target, stepped_plate
 
 _TARGET = stepped_plate(10, 10)  # 100 points: fast, still far above the 20-point minimum
 
@@ -107,8 +107,8 @@ def test_fixed_parameters_keep_their_start_value() -> None:
 
 
 def test_the_static_stage_refines_a_target_and_cross_validates_it() -> None:
-    from mocap_calib.core.resection import cross_validate_cameras
-    from mocap_calib.core.static_calib import StaticConfig, calibrate_static
+    from mocap_calib.core.static.calibrate import StaticConfig, calibrate_static
+    from mocap_calib.core.static.resection import cross_validate_cameras
 
     s = simulate_static_target(np.random.default_rng(4), target=_TARGET, cameras=2, fov_deg=50.0)
     sizes = [s.image_size_px] * 2
@@ -133,11 +133,13 @@ def test_the_static_stage_refines_a_target_and_cross_validates_it() -> None:
 
 
 def test_the_static_stage_names_a_camera_with_coplanar_points() -> None:
-    from mocap_calib.core.static_calib import calibrate_static
+    from mocap_calib.core.static.calibrate import calibrate_static
 
     s = simulate_static_target(np.random.default_rng(4), target=_TARGET, cameras=2, fov_deg=50.0)
     obs = s.observations
     flat = _TARGET.markers_w_mm[obs.label][:, 2] == 0.0  # cam1 sees one plate step only
     keep = (obs.cam_idx == 0) | flat
-    with pytest.raises(CalibrationError, match="camera 'cam1': the 30 static-object points it saw are coplanar"):
+    with pytest.raises(
+        CalibrationError, match="camera 'cam1': the 30 static-object points it saw are coplanar"
+    ):
         calibrate_static(obs.take(keep), _TARGET, [s.image_size_px] * 2)

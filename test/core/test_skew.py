@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Rig
-from mocap_calib.core.simulate import make_rig
-from mocap_calib.core.skew import rig_skew_costs, skew_cost, skew_warning
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.skew import rig_skew_costs, skew_cost, skew_warning
+from mocap_calib.lab.simulate import make_rig
 
 
 def test_the_cost_is_what_a_skew_free_projection_loses() -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import BagError
-from mocap_calib.io.bag_sizes import CAMERA_INFO_TYPE, recording_image_sizes
-from mocap_calib.io.bags import BagWriter
+from mocap_calib.io.bags.sizes import CAMERA_INFO_TYPE, recording_image_sizes
+from mocap_calib.io.bags.writer import BagWriter
 
 BAGS = Path(__file__).resolve().parents[2] / 'bags'
 

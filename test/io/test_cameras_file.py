@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError, InputError
-from mocap_calib.core.simulate import make_rig
 from mocap_calib.io.cameras_file import read_cameras_file, write_cameras_file
 from mocap_calib.io.yamlfiles import write_calibration
+from mocap_calib.lab.simulate import make_rig
 
 
 def test_a_cameras_file_and_a_calibration_give_the_sizes(tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ averaged over the capture, labelled, and each camera is resected by normalized D
 
 A static target of many points (>= ``refine_min_points``, 20, seen by a camera) also
 gives that camera's full model: the DLT is followed by the nonlinear resection with
-distortion and zero skew (:mod:`mocap_calib.core.resection`); with the paper's 7-marker
+distortion and zero skew (:mod:`mocap_calib.core.static.resection`); with the paper's 7-marker
 frame the stage stays the DLT.
 """
 
@@ -24,14 +24,14 @@ from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.dlt import estimate_distortion
 from mocap_calib.core.metrics import static_errors
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.resection import (
+from mocap_calib.core.samples import BoolArray, StaticSamples
+from mocap_calib.core.static.labelling import Labeling, LabelingConfig, label_static_blobs
+from mocap_calib.core.static.resection import (
     MIN_REFINE_POINTS,
     ResectionConfig,
     ResectionResult,
     resect_camera,
 )
-from mocap_calib.core.samples import BoolArray, StaticSamples
-from mocap_calib.core.static.labelling import Labeling, LabelingConfig, label_static_blobs
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = ['StaticConfig', 'StaticCalibration', 'average_static_blobs', 'calibrate_static']

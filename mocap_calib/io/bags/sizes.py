@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mocap_calib.io.bags import BagReader
+from mocap_calib.io.bags.reader import BagReader
 
 __all__ = ['CAMERA_INFO_TYPE', 'IMAGE_TYPE', 'recording_image_sizes']
 

@@ -4,7 +4,7 @@ The DLT's K is upper triangular with a skew ``s = K[0, 1]`` (paper eq. 3): ``u =
 s y_d + cx``. ``cv2.projectPoints``, aniposelib and ROS ``image_geometry`` use only fx,
 fy, cx, cy, so a camera exported with a skew projects every point ``s y_d`` px off in u:
 ``|s| |v - cy| / fy`` at image row ``v``. The refined models have zero skew
-(:mod:`mocap_calib.core.resection`, the wand refinement's ``camera_model.fixed``); a rig
+(:mod:`mocap_calib.core.static.resection`, the wand refinement's ``camera_model.fixed``); a rig
 that still has one (a DLT-only calibration) is exported with a warning that gives this
 cost over the camera's image.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.camera import Camera, Rig
+from mocap_calib.core.geometry.camera import Camera, Rig
 
 __all__ = ['SkewCost', 'skew_cost', 'rig_skew_costs', 'skew_warning']
 

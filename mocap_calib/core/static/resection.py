@@ -28,15 +28,15 @@ import numpy as np
 import numpy.typing as npt
 import scipy.optimize
 
-from mocap_calib.core.camera import (
+from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.geometry.camera import (
     Array,
     Camera,
     distort_normalized,
     rotation_from_rvec,
     rvec_from_rotation,
 )
-from mocap_calib.core.dlt import camera_from_projection, dlt_resection
-from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
 
 __all__ = [
     'MIN_REFINE_POINTS',

@@ -1,6 +1,6 @@
 """A simulated static target of many known points (a stepped plate) seen by a few cameras.
 
-For the static-target refinement (:mod:`mocap_calib.core.resection`): a rectangular grid
+For the static-target refinement (:mod:`mocap_calib.core.static.resection`): a rectangular grid
 of points on a plate with steps in depth (a 3D object, as the DLT needs), cameras on an
 arc in front of it at the distance where the target fills most of the image for the
 chosen field of view, plumb_bob distortion of a realistic size, Gaussian centroid noise.
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.camera import Array, Camera, Rig
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.static_object import StaticObject
 

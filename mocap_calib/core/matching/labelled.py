@@ -18,15 +18,11 @@ import dataclasses
 
 import numpy as np
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.matching import (
-    BLOB_UNMATCHED,
-    FrameStatsTable,
-    MatcherConfig,
-    MatchResult,
-    match_take,
-)
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.config import BLOB_UNMATCHED, MatcherConfig
+from mocap_calib.core.matching.results import FrameStatsTable, MatchResult
+from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import UNLABELLED, IntArray, Observations
 from mocap_calib.core.samples import WandSamples
 

@@ -1,6 +1,6 @@
 """Matcher gates relative to the wand length and the frame rate: the same matches in any unit.
 
-:class:`~mocap_calib.core.matching.MatcherConfig` holds its 3D gates in the capture's
+:class:`~mocap_calib.core.matching.config.MatcherConfig` holds its 3D gates in the capture's
 length unit (``track_gate_mm`` 100, ``duplicate_radius_mm`` 30, ``wand_length_tol_mm``
 80, ...), tuned on the paper's 250.03 mm wand at 120 Hz. A capture in cm or m, or of a
 much longer wand, met them as 100 cm or 100 m gates: one real capture kept 25 of 4,983
@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.matching import MatcherConfig
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM
 
 __all__ = [
