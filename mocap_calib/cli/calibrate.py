@@ -14,12 +14,12 @@ from mocap_calib.cli.common import (
     Subparsers,
     Verb,
     _bag_takes,
-    _image_size,
     _print_rig,
     _print_validation,
     _run_pipeline,
     _validation_arg,
 )
+from mocap_calib.cli.inputs import add_csv_options, add_gate_options, add_size_options
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['VERBS']
@@ -64,10 +64,12 @@ def add_calibrate(sub: Subparsers) -> None:
         ' (keys of RefineConfig: terms, camera_model, ridge, airls, lm, polish, ...)',
     )
     p.add_argument(
-        '--image-size',
-        type=_image_size,
-        default=(1280, 1024),
-        help="WIDTHxHEIGHT of every camera, px (default 1280x1024, the paper's cameras)",
+        '--static-refine-points',
+        type=int,
+        default=20,
+        metavar='N',
+        help='refine a camera on the static object alone (nonlinear resection with distortion, '
+        'zero skew) when it sees >= N points (default 20; 0 = the DLT only)',
     )
     p.add_argument(
         '--report',
@@ -77,6 +79,9 @@ def add_calibrate(sub: Subparsers) -> None:
         '(default; it then archives the calibration in OUT/history, log in report.log), '
         'wait (drawn before the command returns), none',
     )
+    add_size_options(p)
+    add_csv_options(p)
+    add_gate_options(p)
 
 
 def add_match(sub: Subparsers) -> None:
@@ -85,7 +90,14 @@ def add_match(sub: Subparsers) -> None:
     p.add_argument('--observations', type=Path, required=True, help='unlabelled blobs CSV')
     p.add_argument('--out', type=Path, required=True, help='matched CSV (frame,camera,u,v,marker)')
     p.add_argument('--markers', type=int, default=2, help='markers per frame (2 = a wand)')
-    p.add_argument('--wand-length', type=float, help='wand length gate, mm (default: none)')
+    p.add_argument(
+        '--wand-length',
+        type=float,
+        help="wand length, the rig's unit: a length gate, and the scale of the 3D gates "
+        "(default: no length gate, the rig's scale)",
+    )
+    add_csv_options(p)
+    add_gate_options(p)
 
 
 def add_detect(sub: Subparsers) -> None:
@@ -136,34 +148,48 @@ def add_demo(sub: Subparsers) -> None:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.cli import IMPORT_START_S
-    from mocap_calib.io.csvfiles import read_observations
+    from mocap_calib.cli.inputs import read_csv_takes, resolve_sizes
 
     t_start = time.perf_counter()
 
     if (args.bag is None) == (args.static is None):
         raise ConfigError('give either a session BAG or --static (and --wand) CSV files')
     if args.bag is not None:
+        from mocap_calib.core.image_size import check_inside
+        from mocap_calib.io.bags.sizes import recording_image_sizes
+
         static_obs, wand_obs, validation = _bag_takes(args.bag, args.source)
         inputs: dict[str, Any] = {'bag': str(args.bag), 'source': args.source}
         method = args.method or 'airls'
+        takes = {
+            'static': static_obs,
+            'wand': wand_obs,
+            **{k: v[0] for k, v in validation.items()},
+        }
+        sizes = list(
+            resolve_sizes(
+                args,
+                static_obs.camera_names,
+                list(takes.values()),
+                recording_image_sizes(args.bag),
+            ).sizes_px
+        )
+        for name, obs in takes.items():
+            check_inside(obs, sizes, source=f'{args.bag}: take {name!r}')
     else:
         method = args.method or ('airls' if args.wand else 'dlt')
         if args.wand is None and method != 'dlt':
             raise ConfigError(f'--method {method} needs --wand observations; use --method dlt')
-        names = read_observations(args.static).camera_names
-        sizes = [args.image_size] * len(names)
-        static_obs = read_observations(args.static, camera_names=names, image_sizes_px=sizes)
-        wand_obs = (
-            read_observations(args.wand, camera_names=names, image_sizes_px=sizes)
-            if args.wand
-            else None
-        )
+        vals = list(args.validate or [])
+        paths = [args.static, *([args.wand] if args.wand else []), *(p for p, _ in vals)]
+        takes_read, sizes = read_csv_takes(args, paths)
+        static_obs = takes_read[0]
+        wand_obs = takes_read[1] if args.wand else None
+        first_val = 2 if args.wand else 1
         validation = {
-            path.stem: (read_observations(path, camera_names=names, image_sizes_px=sizes), length)
-            for path, length in (args.validate or [])
+            path.stem: (takes_read[first_val + i], length) for i, (path, length) in enumerate(vals)
         }
         inputs = {'static': str(args.static), 'wand': str(args.wand) if args.wand else None}
-    sizes = [args.image_size] * len(static_obs.camera_names)
     stages = {'imports': t_start - IMPORT_START_S, 'read': time.perf_counter() - t_start}
     result = _run_pipeline(
         args, static_obs, wand_obs, validation, sizes, method, inputs, stages_s=stages
@@ -173,17 +199,32 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
 
 def run_match(args: argparse.Namespace) -> int:
+    from mocap_calib.cli.inputs import csv_layout, rate_hz, relative_gates
     from mocap_calib.core.matching.config import MatcherConfig
+    from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+    from mocap_calib.core.matching.relative import matcher_for_wand, rig_reference_length
     from mocap_calib.core.matching.streaming import match_take
     from mocap_calib.core.observations import Observations
     from mocap_calib.io.csvfiles import read_observations, write_observations
     from mocap_calib.io.yamlfiles import read_calibration
 
+    if args.wand_length is not None and not args.wand_length > 0:
+        raise ConfigError(f'--wand-length must be > 0, got {args.wand_length}')
     rig = read_calibration(args.rig)
     sizes = [(c.width_px, c.height_px) for c in rig.cameras]
-    obs = read_observations(args.observations, camera_names=rig.names, image_sizes_px=sizes)
-    config = MatcherConfig(expected_markers=args.markers, wand_length_mm=args.wand_length)
-    result = match_take(rig, obs, config)
+    obs = read_observations(
+        args.observations, camera_names=rig.names, image_sizes_px=sizes, layout=csv_layout(args)
+    )
+    length = args.wand_length if args.wand_length is not None else rig_reference_length(rig)
+    config = matcher_for_wand(
+        length,
+        base=MatcherConfig(expected_markers=args.markers),
+        gates=relative_gates(args),
+        rate_hz=rate_hz(args),
+        length_gate=args.wand_length is not None,
+    )
+    labelled = args.markers == 2 and has_wand_end_labels(obs)
+    result = match_labelled_wand(rig, obs, config) if labelled else match_take(rig, obs, config)
     f_idx, slot, cam = np.nonzero(result.measured | result.filled)
     rows = Observations(
         rig.names,
@@ -198,7 +239,9 @@ def run_match(args: argparse.Namespace) -> int:
     print(
         f'{args.observations}: {len(obs)} blobs in {len(result)} frames; {used} matched into '
         f'{int(np.unique(result.track_id[result.track_id >= 0]).size)} tracks, '
-        f'{int(result.filled.sum())} gap-filled samples -> {args.out}'
+        f'{int(result.filled.sum())} gap-filled samples'
+        + (' (wand ends matched by their labels)' if labelled else '')
+        + f' -> {args.out}'
     )
     return 0
 

@@ -164,8 +164,10 @@ def _run_pipeline(
     ``stages_s``: times of the stages the caller ran first (e.g. ``read``), printed with
     the others under ``-v``.
     """
+    from mocap_calib.cli.inputs import rate_hz, relative_gates
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.core.refine.optimize import RefineConfig
+    from mocap_calib.core.static.calibrate import StaticConfig
     from mocap_calib.io.results import write_result
     from mocap_calib.io.yamlfiles import load_refine_config
 
@@ -175,6 +177,9 @@ def _run_pipeline(
         method=method,
         wand_length_mm=getattr(args, 'wand_length', None),
         refine=load_refine_config(refine_file) if refine_file else RefineConfig(),
+        static=StaticConfig(refine_min_points=getattr(args, 'static_refine_points', 20)),
+        match_gates=relative_gates(args),
+        rate_hz=rate_hz(args),
     )
     t0 = time.perf_counter()
 
@@ -190,23 +195,33 @@ def _run_pipeline(
     t_write = time.perf_counter() - t
     t = time.perf_counter()
     mode = getattr(args, 'report', 'wait')
+    # a static-only calibration needs no wand length (the report shows none then)
+    length = (
+        config.resolved_wand_length(obj)
+        if result.wand is not None
+        else config.wand_length_mm or obj.wand_length_mm
+    )
     _report_and_archive(
-        args.out,
-        result,
-        config.resolved_wand_length(obj),
-        obj,
-        mode=mode,
-        frame_file=getattr(args, 'frame', None),
+        args.out, result, length, obj, mode=mode, frame_file=getattr(args, 'frame', None)
     )
     t_report = time.perf_counter() - t
+    refined_static = [r for r in result.static.resections if r is not None]
+    label = 'static (DLT + nonlinear resection)' if refined_static else result.method
     print(
-        f'{result.method} calibration of {len(result.rig)} cameras in '
-        f'{result.timings_s["total"]:.2f} s -> {path}'
+        f'{label if result.method == "dlt" else result.method} calibration of '
+        f'{len(result.rig)} cameras in {result.timings_s["total"]:.2f} s -> {path}'
     )
+    if refined_static:
+        _print_resections(result, obj, config.static.resection)
     if result.refined is not None:
         _print_errors(result.refined.after.as_dict())
     else:
         _print_errors({k: v.as_dict() for k, v in result.static.errors.items()})
+    from mocap_calib.core.geometry.skew import skew_warning
+
+    warning = skew_warning(result.rig, target='OpenCV, anipose or ROS image_geometry')
+    if warning:
+        print(warning, file=sys.stderr)
     if result.gates is not None:
         print(f'  {result.gates.summary()}')
     if not result.published:
@@ -219,6 +234,28 @@ def _run_pipeline(
         line = ', '.join(f'{k} {v:.3f}' for k, v in stages.items())
         print(f'stages (s): {line}; total {sum(stages.values()):.3f}', file=sys.stderr)
     return result
+
+
+def _print_resections(result: Any, obj: Any, config: Any) -> None:
+    """The static target's nonlinear resection per camera, and its cross-validation."""
+    from mocap_calib.core.static.resection import cross_validate_cameras
+
+    s = result.static.samples
+    cv = {
+        c.camera: c
+        for c in cross_validate_cameras(
+            result.rig.cameras, s.uv_px, s.mask, obj.markers_w_mm, config=config
+        )
+    }
+    print('  static target: nonlinear resection (distortion, zero skew) after the DLT;')
+    print('  camera   points  RMS px: DLT -> refined   5-fold cross-validated px: DLT -> refined')
+    for name, r in zip(result.rig.names, result.static.resections, strict=True):
+        if r is None:
+            print(f'  {name:<8} DLT only (fewer points than the refinement needs)')
+            continue
+        c = cv.get(name)
+        cross = f'{c.dlt_px:.4f} -> {c.refined_px:.4f}' if c is not None else 'n/a'
+        print(f'  {name:<8} {r.points:6d}  {r.start_rms_px:10.4f} -> {r.rms_px:.4f}   {cross}')
 
 
 def _print_rig(rig: Any, truth: Any) -> None:

@@ -51,12 +51,17 @@ def add_import_wide(sub: Subparsers) -> None:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from mocap_calib.core.geometry.skew import skew_warning
     from mocap_calib.io.export import export_rig
     from mocap_calib.io.yamlfiles import read_calibration
 
     rig = read_calibration(args.rig)
     path = export_rig(rig, args.format, args.out, origin=args.origin)
     print(f'{args.format}: {len(rig)} cameras {list(rig.names)} -> {path} (units: mm)')
+    if args.format != 'dlt':  # the DLT coefficients keep the skew; the others cannot
+        warning = skew_warning(rig, target={'opencv': 'OpenCV', 'anipose': 'anipose'}[args.format])
+        if warning:
+            print(warning, file=sys.stderr)
     if args.format == 'dlt':
         print(f'  11 rows x {len(rig)} columns (cameras in that order), pixels: {args.origin}')
         worst = max(float(np.abs(c.dist).max()) for c in rig.cameras)

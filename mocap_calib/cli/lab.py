@@ -99,10 +99,13 @@ def run_simulate(args: argparse.Namespace) -> int:
         session.rig,
         extra={'provenance': {'simulated': True, 'preset': args.preset, 'seed': args.seed}},
     )
+    from mocap_calib.io.cameras_file import write_cameras_file
+
+    write_cameras_file(out / 'cameras.yaml', session.rig)
     print(
         f'simulated {args.preset} (seed {args.seed}): '
         + ', '.join(f'{t.name}.csv ({len(t.observations)} blobs)' for t in takes)
-        + f'; truth in {out / "truth"}'
+        + f'; cameras.yaml; truth in {out / "truth"}'
     )
     return 0
 

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from mocap_calib.cli.common import Subparsers, Verb, _load_frame
+from mocap_calib.cli.inputs import add_csv_options, add_gate_options
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['VERBS']
@@ -30,6 +31,8 @@ def add_validate(sub: Subparsers) -> None:
         help='validation wand length, mm (with --bag default: take record / name)',
     )
     p.add_argument('--json', type=Path, metavar='OUT', help='also write the figures as JSON')
+    add_csv_options(p)
+    add_gate_options(p)
 
 
 def add_report(sub: Subparsers) -> None:
@@ -69,6 +72,7 @@ def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type
 
 
 def run_validate(args: argparse.Namespace) -> int:
+    from mocap_calib.cli.inputs import csv_layout, rate_hz, relative_gates
     from mocap_calib.core.errors import CalibrationError
     from mocap_calib.core.validation import format_validation, summarize_validation, validate_take
     from mocap_calib.io.report import write_json
@@ -76,6 +80,7 @@ def run_validate(args: argparse.Namespace) -> int:
 
     if args.wand_length is not None and not 0 < args.wand_length < 10_000:
         raise ConfigError(f'--wand-length must be in (0, 10000) mm, got {args.wand_length}')
+    gates, rate = relative_gates(args), rate_hz(args)
     rig = read_calibration(args.rig)
     results = []
     bag = args.bag or args.bag_arg
@@ -85,13 +90,26 @@ def run_validate(args: argparse.Namespace) -> int:
         if args.wand_length is None:
             raise ConfigError('--observations needs --wand-length MM (the validation wand)')
         sizes = [(c.width_px, c.height_px) for c in rig.cameras]
-        obs = read_observations(args.observations, camera_names=rig.names, image_sizes_px=sizes)
+        obs = read_observations(
+            args.observations,
+            camera_names=rig.names,
+            image_sizes_px=sizes,
+            layout=csv_layout(args),
+        )
         source = str(args.observations)
-        results.append(validate_take(rig, obs, args.wand_length, name=args.observations.stem))
+        results.append(
+            validate_take(
+                rig, obs, args.wand_length, name=args.observations.stem, gates=gates, rate_hz=rate
+            )
+        )
     else:
         source = str(bag)
         for name, obs, length, count in _bag_validation_takes(bag, rig, args.wand_length):
-            results.append(validate_take(rig, obs, length, name=name, frame_count=count))
+            results.append(
+                validate_take(
+                    rig, obs, length, name=name, frame_count=count, gates=gates, rate_hz=rate
+                )
+            )
     summary = summarize_validation(results)
     if summary.pooled.count == 0:
         raise CalibrationError(

@@ -12,6 +12,8 @@ from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.metrics import summarize_lengths, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.observations import IntArray, Observations
@@ -113,6 +115,8 @@ def validate_take(
     name: str,
     matcher: MatcherConfig | None = None,
     frame_count: int | None = None,
+    gates: RelativeGates | None = None,
+    rate_hz: float | None = None,
 ) -> TakeValidation:
     """Match, triangulate and score one validation take (paper section 2.4, Table 3).
 
@@ -126,7 +130,11 @@ def validate_take(
         obs: the take's unlabelled blobs, cameras in rig order.
         wand_length_mm: the validation wand's true centre distance.
         name: take name (messages, tables).
-        matcher: matching settings (default :class:`MatcherConfig`, as the pipeline).
+        matcher: matching settings (default :class:`MatcherConfig`, as the pipeline); its
+            3D gates at their defaults are scaled to the take's wand as the pipeline does
+            (:func:`~mocap_calib.core.matching.relative.matcher_for_wand`).
+        gates: those gates in wand lengths (default :class:`RelativeGates`).
+        rate_hz: the take's frame rate for the motion gates (default 120 Hz).
         frame_count: frames in the take (``0 .. frame_count - 1``) when known (a bag's
             take record), so that frames without any blob count as rejected; default:
             the frames that have blobs.
@@ -142,8 +150,16 @@ def validate_take(
         )
     if not (math.isfinite(wand_length_mm) and wand_length_mm > 0):
         raise ConfigError(f'{name}: wand length must be > 0 mm, got {wand_length_mm}')
-    cfg = matcher if matcher is not None else MatcherConfig()
-    matched = match_take(rig, obs, cfg)
+    cfg = matcher_for_wand(
+        wand_length_mm,
+        base=matcher if matcher is not None else MatcherConfig(),
+        gates=gates,
+        rate_hz=rate_hz,
+    )
+    if has_wand_end_labels(obs) and cfg.expected_markers == 2:
+        matched = match_labelled_wand(rig, obs, cfg)  # a wand whose ends are labelled 0 / 1
+    else:
+        matched = match_take(rig, obs, cfg)
     if matched.wand is None:
         raise ConfigError(f'{name}: the matcher must expect 2 markers for a wand take')
     wand = matched.wand
