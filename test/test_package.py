@@ -168,7 +168,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('checks', 'error_stats', 'states'),
     ('geometry',),
     ('observations', 'static_object'),
-    ('samples',),
+    ('samples', 'image_size'),
     ('detection', 'matching', 'refine', 'history', 'monitoring'),
     ('metrics',),
     ('static', 'gates', 'validation'),

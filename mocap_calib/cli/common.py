@@ -233,6 +233,9 @@ def _run_pipeline(
         stages[f'report ({mode})'] = t_report
         line = ', '.join(f'{k} {v:.3f}' for k, v in stages.items())
         print(f'stages (s): {line}; total {sum(stages.values()):.3f}', file=sys.stderr)
+    from mocap_calib.cli.inputs import print_warnings
+
+    print_warnings(args)
     return result
 
 

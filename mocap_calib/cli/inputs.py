@@ -24,6 +24,9 @@ __all__ = [
     'csv_layout',
     'relative_gates',
     'read_csv_takes',
+    'resolve_sizes',
+    'defer_warning',
+    'print_warnings',
 ]
 
 
@@ -155,8 +158,19 @@ def resolve_sizes(
         strict_names=False,
     )
     if sizes.warning:
-        print(f'warning: {sizes.warning}', file=sys.stderr)
+        defer_warning(args, f'warning: {sizes.warning}')
     return sizes
+
+
+def defer_warning(args: argparse.Namespace, text: str) -> None:
+    """Keep a warning for :func:`print_warnings`: a run that fails prints one error line."""
+    args.__dict__.setdefault('deferred_warnings', []).append(text)
+
+
+def print_warnings(args: argparse.Namespace) -> None:
+    """Print the deferred warnings on stderr (after a run's summary)."""
+    for text in args.__dict__.pop('deferred_warnings', []):
+        print(text, file=sys.stderr)
 
 
 def read_csv_takes(

@@ -103,7 +103,16 @@ def test_bad_csv(
     static = path if bad == 'static' else sim_csv / 'static.csv'
     out = tmp_path / 'out'
     code, err = _cli(
-        capsys, 'calibrate', '--static', str(static), '--wand', str(path), '--out', str(out)
+        capsys,
+        'calibrate',
+        '--static',
+        str(static),
+        '--wand',
+        str(path),
+        '--out',
+        str(out),
+        '--image-size',
+        '1280x1024',
     )
     line = _one_line(err)
     assert code == 1
