@@ -20,6 +20,7 @@ import numpy as np
 
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
+from mocap_calib.core.states import State
 from mocap_calib.core.static_object import StaticObject
 
 __all__ = [
@@ -34,6 +35,10 @@ __all__ = [
     'object_segments_w_mm',
     'camera_residuals_px',
     'VolumeCoverage',
+    'RUN_STATES',
+    'starts_new_run',
+    'expected_markers',
+    'wand_within',
 ]
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
@@ -244,3 +249,47 @@ class CameraHealth:
         if not problems:
             return OK, 'ok', values
         return max(p[0] for p in problems), '; '.join(p[1] for p in problems), values
+
+
+RUN_STATES: tuple[State, ...] = (
+    State.CAPTURING_STATIC,
+    State.STATIC_CALIBRATED,
+    State.COLLECTING_WAND,
+    State.OPTIMISING,
+)
+"""The calibrator's states of a run under way, in the order a run goes through them."""
+
+
+def starts_new_run(previous: State, state: State) -> bool:
+    """True when the calibrator moving from ``previous`` to ``state`` starts a new run.
+
+    A move into :data:`RUN_STATES` from another state, or back to an earlier run state
+    (a new trigger while one ran), is a new run; its covered volume starts empty.
+    """
+    if state not in RUN_STATES:
+        return False
+    return previous not in RUN_STATES or RUN_STATES.index(state) < RUN_STATES.index(previous)
+
+
+def expected_markers(state: State, obj: StaticObject) -> int:
+    """Markers every camera frame should show in ``state`` (0: not checked).
+
+    The static object's markers while the static frame is captured, the wand's two while
+    the wand is collected.
+    """
+    if state == State.CAPTURING_STATIC:
+        return int(obj.markers_w_mm.shape[0])
+    if state == State.COLLECTING_WAND:
+        return 2
+    return 0
+
+
+def wand_within(points_w_mm: Array, nominal_mm: float, tol_mm: float) -> bool:
+    """True when the first two of (N, 3) wand points are ``nominal_mm`` +- ``tol_mm`` apart.
+
+    False with fewer than two points or no nominal length (0).
+    """
+    pts = np.asarray(points_w_mm, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 2 or not nominal_mm:
+        return False
+    return abs(float(np.linalg.norm(pts[0] - pts[1])) - nominal_mm) <= tol_mm

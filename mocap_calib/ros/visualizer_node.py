@@ -41,7 +41,6 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point
 from mocap_calib_msgs.msg import (
     CalibrationStatus,
     MarkerObservations,
@@ -50,10 +49,10 @@ from mocap_calib_msgs.msg import (
 )
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from mocap_calib.core.errors import ConfigError, MocapCalibError
-from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.monitoring import (
     ERROR,
     OK,
@@ -61,13 +60,17 @@ from mocap_calib.core.monitoring import (
     HealthConfig,
     VolumeCoverage,
     camera_residuals_px,
+    expected_markers,
     frustum_segments_w_mm,
     object_segments_w_mm,
+    starts_new_run,
+    wand_within,
 )
 from mocap_calib.core.session import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io import messages
 from mocap_calib.ros.params import declare_node_parameter
+from mocap_calib.ros.rviz_markers import marker_msg
 from mocap_calib.ros.spin import spin_until_shutdown
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -77,10 +80,6 @@ RIG_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
 
-# Calibrator states of a run under way, in order: a move into them from another state, or
-# back to an earlier one, is a new run.
-_RUN_STATES = (State.CAPTURING_STATIC, State.STATIC_CALIBRATED, State.COLLECTING_WAND,
-               State.OPTIMISING)  # fmt: skip
 _WAND_SHOWN_S = 0.5  # the live wand is drawn this long after its matched frame, s
 
 # -- node ----------------------------------------------------------------------------
@@ -165,8 +164,7 @@ class VisualizerNode(Node):
         except ValueError:
             self._once('state', f'unknown calibrator state {int(msg.state)}')
             return
-        if state in _RUN_STATES and (self.state not in _RUN_STATES or _RUN_STATES.index(state)
-                                     < _RUN_STATES.index(self.state)):  # fmt: skip
+        if starts_new_run(self.state, state):
             self.volume.clear()  # a new calibration: its own covered volume
         self.state = state
 
@@ -192,15 +190,8 @@ class VisualizerNode(Node):
 
     # -- outputs -------------------------------------------------------------------
 
-    def _expected_markers(self) -> int:
-        if self.state == State.CAPTURING_STATIC:
-            return int(self.obj.markers_w_mm.shape[0])
-        if self.state == State.COLLECTING_WAND:
-            return 2
-        return 0
-
     def _levels(self) -> dict[str, tuple[int, str, dict[str, str]]]:
-        now, expected = self._now_s(), self._expected_markers()
+        now, expected = self._now_s(), expected_markers(self.state, self.obj)
         return {c: h.status(now, expected) for c, h in self.health.items()}
 
     def _publish_diagnostics(self) -> None:
@@ -226,15 +217,16 @@ class VisualizerNode(Node):
                 red = levels.get(cam.name, (OK,))[0] >= ERROR
                 color = (1.0, 0.15, 0.1) if red else base
                 segs = frustum_segments_w_mm(cam, self.depth_mm)
-                arr.markers.append(self._marker(stamp, 'frustums', i, 'LINE_LIST', color,
+                arr.markers.append(marker_msg(stamp, self.world, 'frustums', i, 'LINE_LIST', color,
                                                 scale=0.005, segments=segs))  # fmt: skip
-                text = self._marker(stamp, 'camera_names', i, 'TEXT_VIEW_FACING', color,
+                text = marker_msg(stamp, self.world, 'camera_names', i, 'TEXT_VIEW_FACING', color,
                                     scale=0.06, points=cam.center_w_mm[None, :])  # fmt: skip
                 text.text = cam.name
                 arr.markers.append(text)
             arr.markers.append(
-                self._marker(
+                marker_msg(
                     stamp,
+                    self.world,
                     'frame',
                     0,
                     'SPHERE_LIST',
@@ -244,8 +236,9 @@ class VisualizerNode(Node):
                 )
             )
             arr.markers.append(
-                self._marker(
+                marker_msg(
                     stamp,
+                    self.world,
                     'frame',
                     1,
                     'LINE_LIST',
@@ -257,8 +250,9 @@ class VisualizerNode(Node):
         if len(self.volume):
             cube = self.volume.cell_mm
             arr.markers.append(
-                self._marker(
+                marker_msg(
                     stamp,
+                    self.world,
                     'volume',
                     0,
                     'CUBE_LIST',
@@ -272,58 +266,18 @@ class VisualizerNode(Node):
         if frame is not None and self._now_s() - self.matched_s <= _WAND_SHOWN_S:
             pts = np.array([m.position_w_mm for m in frame.markers if m.position_valid])
             pts = pts.reshape(-1, 3)
-            good = False
-            if frame.stats.wand_valid and len(pts) >= 2 and self.wand_mm:
-                good = (
-                    abs(float(np.linalg.norm(pts[0] - pts[1])) - self.wand_mm) <= self.wand_tol_mm
-                )
+            good = frame.stats.wand_valid and wand_within(pts, self.wand_mm, self.wand_tol_mm)
             color = (0.1, 0.9, 0.2) if good else (1.0, 0.5, 0.0)
             if len(pts):
-                arr.markers.append(self._marker(stamp, 'wand', 0, 'SPHERE_LIST', color,
+                arr.markers.append(marker_msg(stamp, self.world, 'wand', 0, 'SPHERE_LIST', color,
                                                 scale=0.025, points=pts,
                                                 lifetime_s=_WAND_SHOWN_S))  # fmt: skip
             if frame.stats.wand_valid and len(pts) >= 2:
-                arr.markers.append(self._marker(stamp, 'wand', 1, 'LINE_LIST', color,
+                arr.markers.append(marker_msg(stamp, self.world, 'wand', 1, 'LINE_LIST', color,
                                                 scale=0.006, segments=pts[None, :2],
                                                 lifetime_s=_WAND_SHOWN_S))  # fmt: skip
         if arr.markers:
             self.viz_pub.publish(arr)
-
-    def _marker(
-        self,
-        stamp: Any,
-        ns: str,
-        mid: int,
-        kind: str,
-        color: tuple[float, float, float],
-        *,
-        scale: float,
-        points: Array | None = None,
-        segments: Array | None = None,
-        lifetime_s: float = 0.0,
-        alpha: float = 1.0,
-    ) -> Any:
-        """One Marker; positions converted from mm to m (REP 103)."""
-        m = Marker()
-        m.header.stamp = stamp
-        m.header.frame_id = self.world
-        m.ns, m.id = ns, mid
-        m.type = getattr(Marker, kind)
-        m.action = Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = scale
-        m.color.r, m.color.g, m.color.b, m.color.a = (*color, alpha)
-        xyz = points if points is not None else segments.reshape(-1, 3)  # type: ignore[union-attr]
-        if kind == 'TEXT_VIEW_FACING':
-            m.pose.position.x, m.pose.position.y, m.pose.position.z = (
-                float(v) / 1000.0 for v in xyz[0]
-            )
-        else:
-            m.points = [Point(x=float(x) / 1000.0, y=float(y) / 1000.0, z=float(z) / 1000.0)
-                        for x, y, z in xyz]  # fmt: skip
-        sec = int(lifetime_s)
-        m.lifetime.sec, m.lifetime.nanosec = sec, int(round((lifetime_s - sec) * 1e9))
-        return m
 
 
 def main(args: list[str] | None = None) -> None:

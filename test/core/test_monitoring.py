@@ -17,9 +17,13 @@ from mocap_calib.core.monitoring import (
     HealthConfig,
     VolumeCoverage,
     camera_residuals_px,
+    expected_markers,
     frustum_segments_w_mm,
     object_segments_w_mm,
+    starts_new_run,
+    wand_within,
 )
+from mocap_calib.core.states import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.lab.simulate import make_rig
 
@@ -116,3 +120,16 @@ def test_volume_coverage_counts_visited_cells() -> None:
     assert len(capped) == 3
     with pytest.raises(ConfigError, match='volume cell must be > 0 mm'):
         VolumeCoverage(0.0)
+
+
+def test_new_runs_expected_markers_and_wand_tolerance() -> None:
+    assert starts_new_run(State.IDLE, State.CAPTURING_STATIC)
+    assert starts_new_run(State.PUBLISHED, State.COLLECTING_WAND)  # a refine run
+    assert starts_new_run(State.COLLECTING_WAND, State.CAPTURING_STATIC)  # a new trigger
+    assert not starts_new_run(State.CAPTURING_STATIC, State.COLLECTING_WAND)
+    assert not starts_new_run(State.OPTIMISING, State.PUBLISHED)
+    assert expected_markers(State.CAPTURING_STATIC, THREE_AXIS_FRAME) == 7
+    assert expected_markers(State.COLLECTING_WAND, THREE_AXIS_FRAME) == 2
+    assert expected_markers(State.IDLE, THREE_AXIS_FRAME) == 0
+    assert wand_within(WAND, 250.03, 0.01) and not wand_within(WAND, 250.0, 0.01)
+    assert not wand_within(WAND[:1], 250.03, 1.0) and not wand_within(WAND, 0.0, 1e9)
