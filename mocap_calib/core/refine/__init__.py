@@ -80,6 +80,7 @@ from mocap_calib.core.refine.problem import (
 )
 from mocap_calib.core.refine.projection import (
     axis_angles,
+    frame_geometry_terms,
     project_points,
     static_points,
 )
@@ -148,4 +149,5 @@ __all__ = [
     'static_points',
     'axis_angles',
     'project_points',
+    'frame_geometry_terms',
 ]

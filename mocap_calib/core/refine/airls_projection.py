@@ -28,7 +28,7 @@ from mocap_calib.core.geometry.dlt import camera_from_projection
 from mocap_calib.core.refine.airls import AIRLSConfig, AIRLSResult, airls
 from mocap_calib.core.refine.lm import DenseSystem, NormalSystem
 from mocap_calib.core.refine.parameters import BoolArray, CostProblem, CostTerms, IntArray
-from mocap_calib.core.refine.projection import axis_angles
+from mocap_calib.core.refine.projection import frame_geometry_terms
 
 __all__ = [
     'ProjectionLayout',
@@ -170,25 +170,7 @@ def _evaluate(x: Array, problem: CostProblem, *, with_jacobian: bool) -> tuple[A
         )
         used = problem.marker_used
         dXf = dX.reshape(m, 3, n) if with_jacobian else dX
-        if terms & CostTerms.THREE_D:
-            parts.append((X[used] - problem.markers_true_w_mm[used]).reshape(-1))
-            if with_jacobian:
-                jrows.append(dXf[used].reshape(-1, n))
-        if terms & CostTerms.DISTANCE:
-            i, j = problem.pair_idx[:, 0], problem.pair_idx[:, 1]
-            d = X[i] - X[j]
-            nd = np.linalg.norm(d, axis=1)
-            parts.append(nd - problem.pair_true_mm)
-            if with_jacobian:
-                jrows.append(np.einsum('pi,pik->pk', d / nd[:, None], dXf[i] - dXf[j]))
-        if terms & CostTerms.ANGLE:
-            theta, gA, gB = axis_angles(X, problem.angle_idx)
-            parts.append(np.rad2deg(theta - problem.angle_true_rad))
-            if with_jacobian:
-                q = problem.angle_idx
-                J = np.einsum('pi,pik->pk', gA, dXf[q[:, 1]] - dXf[q[:, 0]])
-                J += np.einsum('pi,pik->pk', gB, dXf[q[:, 3]] - dXf[q[:, 2]])
-                jrows.append(np.rad2deg(J))
+        frame_geometry_terms(X, dXf, used, problem, parts, jrows, with_jacobian)
         if terms & CostTerms.STATIC_REPROJECTION:
             cam, pt = problem.s_cam_idx, problem.s_pt_idx
             Xh = np.concatenate([X[pt], np.ones((pt.size, 1))], axis=1)

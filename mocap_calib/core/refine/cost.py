@@ -60,7 +60,11 @@ from mocap_calib.core.refine.parameters import (
     IntArray,
     full_camera_params,
 )
-from mocap_calib.core.refine.projection import _static_triangulation, axis_angles, project_points
+from mocap_calib.core.refine.projection import (
+    _static_triangulation,
+    frame_geometry_terms,
+    project_points,
+)
 
 __all__ = [
     'Jacobian',
@@ -137,26 +141,7 @@ def _evaluate(
         X, dX, rs, Jcs, JXs = _static_triangulation(cp, problem, with_jacobian=with_jacobian)
         used = problem.marker_used
         dXf = dX[:, :, :, free].reshape(X.shape[0], 3, c_count * problem.n_free)
-        if terms & CostTerms.THREE_D:
-            parts.append((X[used] - problem.markers_true_w_mm[used]).reshape(-1))
-            if with_jacobian:
-                static_rows.append(dXf[used].reshape(-1, dXf.shape[2]))
-        if terms & CostTerms.DISTANCE:
-            i, j = problem.pair_idx[:, 0], problem.pair_idx[:, 1]
-            d = X[i] - X[j]
-            nd = np.linalg.norm(d, axis=1)
-            parts.append(nd - problem.pair_true_mm)
-            if with_jacobian:
-                u = d / nd[:, None]
-                static_rows.append(np.einsum('pi,pik->pk', u, dXf[i] - dXf[j]))
-        if terms & CostTerms.ANGLE:
-            theta, gA, gB = axis_angles(X, problem.angle_idx)
-            parts.append(np.rad2deg(theta - problem.angle_true_rad))
-            if with_jacobian:
-                a = problem.angle_idx
-                J = np.einsum('pi,pik->pk', gA, dXf[a[:, 1]] - dXf[a[:, 0]])
-                J += np.einsum('pi,pik->pk', gB, dXf[a[:, 3]] - dXf[a[:, 2]])
-                static_rows.append(np.rad2deg(J))
+        frame_geometry_terms(X, dXf, used, problem, parts, static_rows, with_jacobian)
         if terms & CostTerms.STATIC_REPROJECTION:
             parts.append(rs.reshape(-1))
             if with_jacobian:

@@ -13,12 +13,14 @@ from mocap_calib.core.refine.parameters import (
     LENS,
     ROTATION,
     TRANSLATION,
+    BoolArray,
     CostProblem,
+    CostTerms,
     IntArray,
     full_camera_params,
 )
 
-__all__ = ['static_points', 'axis_angles', 'project_points']
+__all__ = ['static_points', 'axis_angles', 'project_points', 'frame_geometry_terms']
 
 _STATIC_GN_MAX_ITER = 30
 _STATIC_GN_TOL_MM = 1e-11
@@ -335,3 +337,42 @@ def axis_angles(X: Array, idx: IntArray) -> tuple[Array, Array, Array]:
     dA = -(bh - cos_t * ah) / (na[:, None] * sin_t)
     dB = -(ah - cos_t * bh) / (nb[:, None] * sin_t)
     return theta, dA, dB
+
+
+def frame_geometry_terms(
+    X: Array,
+    dXf: Array,
+    used: BoolArray,
+    problem: CostProblem,
+    parts: list[Array],
+    rows: list[Array],
+    with_jacobian: bool,
+) -> None:
+    """Append the static frame's geometric residuals of ``problem.terms`` to ``parts``.
+
+    The 3D errors of the used markers (eq. 10), the pair distance errors (eq. 11) and the
+    axis angle errors in degrees (eq. 12-13) of the re-triangulated markers ``X`` (M, 3),
+    in that order; with ``with_jacobian`` their Jacobian rows, by the chain rule through
+    ``dXf`` (M, 3, n) = dX/dparameters, go to ``rows``. The comprehensive cost and the
+    flattened-projection variant share them.
+    """
+    terms = problem.terms
+    if terms & CostTerms.THREE_D:
+        parts.append((X[used] - problem.markers_true_w_mm[used]).reshape(-1))
+        if with_jacobian:
+            rows.append(dXf[used].reshape(-1, dXf.shape[2]))
+    if terms & CostTerms.DISTANCE:
+        i, j = problem.pair_idx[:, 0], problem.pair_idx[:, 1]
+        d = X[i] - X[j]
+        nd = np.linalg.norm(d, axis=1)
+        parts.append(nd - problem.pair_true_mm)
+        if with_jacobian:
+            rows.append(np.einsum('pi,pik->pk', d / nd[:, None], dXf[i] - dXf[j]))
+    if terms & CostTerms.ANGLE:
+        theta, gA, gB = axis_angles(X, problem.angle_idx)
+        parts.append(np.rad2deg(theta - problem.angle_true_rad))
+        if with_jacobian:
+            q = problem.angle_idx
+            J = np.einsum('pi,pik->pk', gA, dXf[q[:, 1]] - dXf[q[:, 0]])
+            J += np.einsum('pi,pik->pk', gB, dXf[q[:, 3]] - dXf[q[:, 2]])
+            rows.append(np.rad2deg(J))
