@@ -21,7 +21,9 @@ dropped (logged once, and the count again when the rig arrives).
 
 Status: once a second on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one
 ``mocap_calib: matcher`` entry (hardware id ``matcher``): WARN ``waiting for a rig on
-/mocap/rig`` until the first rig, then OK with the rig in use; its values are
+/mocap/rig`` until the first rig, then OK with the rig in use, or WARN naming a camera
+whose stamps are more than half a frame period off the others' (its host clock: frames
+cannot pair by stamp; :mod:`mocap_calib.core.matching.clock`); its values are
 :attr:`MatcherNode.counts` (observations dropped before the rig, malformed, frames
 published, wand-valid frames, the synchroniser's counters).
 """
@@ -40,6 +42,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching.clock import StampOffsets
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import Matcher
 from mocap_calib.core.matching.sync import (
@@ -129,6 +132,7 @@ class MatcherNode(Node):
         self._dropped: Counter[str] = Counter()  # per camera
         self._last_ns: dict[str, int] = {}  # per camera, node time of its last frame
         self._once = WarnOnce(self)
+        self._offsets = StampOffsets()  # per-camera stamp offsets (host clocks)
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self._progress = ProgressPublisher(
             self,
@@ -197,6 +201,11 @@ class MatcherNode(Node):
 
     def _publish_status(self) -> None:
         level, message = self.status
+        offset = self._offsets.warnings()
+        for cam, text in offset.items():  # logged once per camera; the status says it on
+            self._once(f'stamp offset {cam}', text)
+        if offset and level == OK:
+            level, message = WARN, '; '.join(offset.values())
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [
@@ -286,6 +295,7 @@ class MatcherNode(Node):
         self._match(
             self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
         )
+        self._offsets.push(cam, obs.stamp_ns, now)
 
     def _poll(self) -> None:
         if self._sync is not None:

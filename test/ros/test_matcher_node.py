@@ -272,3 +272,32 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
         )
     finally:
         node.destroy_node()
+
+
+def test_a_camera_on_another_clock_is_named(
+    harness: Harness, session: SimSession, spin_until: Callable[..., bool]
+) -> None:
+    """cam3 stamps its frames 50 ms ahead (its computer's clock): they never pair by
+    stamp, and the matcher's status names the camera and the offset."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    h = harness
+    diag: list[Any] = []
+    h.peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
+    h.publish_rig(session.rig, 'static')
+    assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
+    for f in range(20):
+        stamp = T0_NS + f * PERIOD_NS
+        h.publish_frame(session.wand, f, stamp, cams=['cam0', 'cam1', 'cam2'])
+        h.publish_frame(session.wand, f, stamp + 50_000_000, cams=['cam3'])
+    assert spin_until(h.ex, lambda: h.node.camera_counters()['cam3'].received == 20, 10.0)
+    assert 'cam3' in h.node._offsets.warnings()
+
+    def named() -> bool:
+        return any(
+            "camera 'cam3': its stamps are +" in st.message and st.level == b'\x01'
+            for a in diag
+            for st in a.status
+        )
+
+    assert spin_until(h.ex, named, 5.0)

@@ -1,0 +1,79 @@
+"""Per-camera stamp offsets: cameras whose clocks disagree cannot be paired by stamp.
+
+The synchroniser groups messages whose header stamps agree within ``tolerance_ns``. When
+cameras stamp on host clocks that differ (camera computers not synchronised by PTP or
+chrony), their frames of one exposure carry different stamps and never pair; by stamp
+alone an offset is seen only modulo the frame period. What stays measurable is the
+delay of each message on arrival, ``now - stamp`` on the matcher's clock: it is network
+and processing delay (milliseconds, alike for every camera) plus the offset of the
+camera's clock. The median over a camera's recent messages, against the median of the
+other cameras' medians, is its stamp offset: positive when its stamps run ahead. Over
+half a frame period it pairs frames of different exposures, or none.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+__all__ = ['StampOffsets']
+
+
+class StampOffsets:
+    """Running per-camera stamp offsets and frame periods.
+
+    Args:
+        window: recent messages per camera the medians are taken over.
+    """
+
+    def __init__(self, window: int = 240) -> None:
+        if window < 3:
+            raise ValueError(f'window must be >= 3, got {window}')
+        self._window = window
+        self._delay: dict[str, deque[int]] = {}
+        self._stamps: dict[str, deque[int]] = {}
+
+    def push(self, camera: str, stamp_ns: int, now_ns: int) -> None:
+        """One message of ``camera`` stamped ``stamp_ns`` arrived at ``now_ns``."""
+        self._delay.setdefault(camera, deque(maxlen=self._window)).append(now_ns - stamp_ns)
+        self._stamps.setdefault(camera, deque(maxlen=self._window)).append(stamp_ns)
+
+    def period_ns(self, camera: str) -> float | None:
+        """Median interval between the camera's successive stamps, ns (None: too few)."""
+        stamps = self._stamps.get(camera)
+        if stamps is None or len(stamps) < 3:
+            return None
+        steps = np.diff(np.asarray(stamps, dtype=np.float64))
+        steps = steps[steps > 0]
+        return float(np.median(steps)) if steps.size else None
+
+    def offsets_ns(self) -> dict[str, float]:
+        """Camera -> its stamp offset against the others, ns (cameras with 3+ messages;
+        empty with fewer than two such cameras)."""
+        med = {
+            c: float(np.median(np.asarray(d, dtype=np.float64)))
+            for c, d in self._delay.items()
+            if len(d) >= 3
+        }
+        if len(med) < 2:
+            return {}
+        out = {}
+        for cam, delay in med.items():
+            others = [v for c, v in med.items() if c != cam]
+            out[cam] = float(np.median(others)) - delay
+        return out
+
+    def warnings(self) -> dict[str, str]:
+        """Camera -> a warning, for the cameras offset by more than half a frame period."""
+        out = {}
+        for cam, off in self.offsets_ns().items():
+            period = self.period_ns(cam)
+            if period is not None and abs(off) > period / 2:
+                out[cam] = (
+                    f'camera {cam!r}: its stamps are {off * 1e-6:+.1f} ms off the other '
+                    f"cameras' (more than half its {period * 1e-6:.2f} ms frame period): its "
+                    'frames cannot pair with theirs by stamp; synchronise the camera '
+                    "computers' clocks (PTP, chrony)"
+                )
+        return out
