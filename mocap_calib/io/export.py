@@ -54,6 +54,14 @@ import numpy as np
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
 from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.io.atomic import atomic_write_text, new_directory
+from mocap_calib.io.store import (
+    CURRENT,
+    CalibrationStore,
+    generation_of,
+    is_store,
+    open_store,
+    store_of,
+)
 from mocap_calib.io.wide_csv import PIXEL_ORIGINS, pixel_transform
 from mocap_calib.io.yamlfiles import load_yaml, rig_from_mapping
 
@@ -253,6 +261,11 @@ def archive_calibration(
     """
     out_dir = Path(out_dir)
     src = out_dir / 'calibration.yaml'
+    owner = store_of(out_dir)
+    if owner is not None and owner[1] is not None and not inputs:
+        return owner[1]  # a generation of a store is its history entry
+    if is_store(out_dir):
+        return _archive_into_store(out_dir, inputs)
     if not src.is_file():
         raise InputError(f'{src}: no calibration to archive')
     names = ['calibration.yaml']
@@ -300,6 +313,23 @@ def archive_calibration(
     return target
 
 
+def _archive_into_store(out_dir: Path, inputs: tuple[str, ...]) -> Path:
+    """A store's published calibration is its history entry already: ``inputs`` are
+    added to it; returns its folder."""
+    with CalibrationStore(out_dir).amend_current() as folder:
+        if folder is None:
+            raise InputError(f'{out_dir}: no published calibration to archive')
+        for name in inputs:
+            if Path(name).name != name or not (out_dir / name).is_file():
+                raise InputError(f'{out_dir / name}: no input file to archive')
+            try:
+                shutil.copy2(out_dir / name, folder / name)
+            except OSError as err:
+                why = err.strerror or err
+                raise InputError(f'{folder}: cannot archive {name}: {why}') from err
+    return folder
+
+
 def history_entry(path: Path) -> HistoryEntry:
     """Read one history folder (or a folder / file holding a ``calibration.yaml``).
 
@@ -308,6 +338,8 @@ def history_entry(path: Path) -> HistoryEntry:
             beside it that is not JSON.
     """
     path = Path(path)
+    if is_store(path):  # its published calibration: the history entry 'current' names
+        path = (path / CURRENT).resolve()
     file = path if path.is_file() else path / 'calibration.yaml'
     data = load_yaml(file)
     rig = rig_from_mapping(data, source=str(file))
@@ -330,7 +362,9 @@ def history_entry(path: Path) -> HistoryEntry:
         method=str(data.get('method', '')),
         summary=summary,
         wand_error_mm=wand,
-        files=tuple(sorted(p.name for p in folder.iterdir() if p.is_file())),
+        files=tuple(
+            sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith('.'))
+        ),
         created=str(data.get('created', '')),
         inputs=inputs,
     )
@@ -367,10 +401,18 @@ def list_history(directory: Path) -> list[HistoryEntry]:
     directory = Path(directory)
     if not directory.is_dir():
         raise InputError(f'{directory}: no such directory')
+    root = directory if (directory / HISTORY_DIR).is_dir() else directory.parent
     history = directory / HISTORY_DIR if (directory / HISTORY_DIR).is_dir() else directory
+    # A store is repaired first when nobody writes to it; a generation committed but not
+    # yet current (its writer is switching, or died) is not listed.
+    store = open_store(root) if is_store(root) else None
+    current = store.current() if store is not None else None
     out = []
     for folder in sorted(p for p in history.iterdir() if p.is_dir()):
         if folder.name.startswith('.') or not (folder / 'calibration.yaml').is_file():
+            continue
+        gen = generation_of(folder)
+        if current is not None and gen is not None and gen.seq > current.seq:
             continue
         try:
             out.append(history_entry(folder))

@@ -46,6 +46,7 @@ from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.io.atomic import atomic_write_bytes, atomic_write_text
 from mocap_calib.io.results import result_summary
+from mocap_calib.io.store import store_of
 from mocap_calib.io.yamlfiles import load_yaml, read_calibration
 
 __all__ = [
@@ -564,6 +565,7 @@ def write_report(
     *,
     wand_length_mm: float | None = None,
     frame: StaticObject | None = None,
+    into: Path | None = None,
 ) -> Path:
     """Write ``report.html`` (and its PNGs in ``report_files/``) for a calibration.
 
@@ -578,6 +580,10 @@ def write_report(
         frame: the static object drawn in the layout. Default: the paper's frame with
             ``result``; read from ``out_dir``, the paper's when its provenance names it
             (another frame's geometry is not stored there: ``mocap-calib report --frame``).
+        into: the folder to write in (a generation being staged,
+            :func:`~mocap_calib.io.results.publish_result`). Without it, a report into a
+            calibration store (or one of its history generations) goes into that
+            generation (the store's lock held), never over the store's links.
 
     Returns:
         The path of ``report.html``.
@@ -587,8 +593,19 @@ def write_report(
             directory.
     """
     out_dir = Path(out_dir)
+    owner = store_of(out_dir) if into is None else None
+    if owner is not None and (result is None or result.published):
+        store, generation = owner  # a store, or one of its generations: drawn into it
+        with store.amend(generation) as folder:
+            if folder is None:
+                raise InputError(f'{out_dir}: no published calibration to report on')
+            path = write_report(
+                folder, result, wand_length_mm=wand_length_mm, frame=frame, into=folder
+            )
+        current = store.current()
+        return store.root / path.name if current and current.path == folder else path
     if result is not None:
-        target = out_dir if result.published else out_dir / 'candidate'
+        target = into or (out_dir if result.published else out_dir / 'candidate')
         data = report_data_from_result(
             result,
             wand_length_mm=wand_length_mm,
@@ -597,7 +614,7 @@ def write_report(
         )
         write_report_data(target, data)
     else:
-        target = out_dir
+        target = into or out_dir
         data = read_report_data(out_dir)
         if frame is not None:
             data = dataclasses.replace(data, frame=frame)

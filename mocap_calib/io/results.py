@@ -1,4 +1,6 @@
-"""Writing a calibration run: ``calibration.yaml``, camera_info files, ``errors.json``.
+"""Writing a calibration run: ``calibration.yaml``, camera_info files, ``errors.json``,
+the report, as one generation of the output directory's store
+(:mod:`mocap_calib.io.store`).
 
 A run whose quality gates fail is written to ``<out>/candidate/`` instead, so the
 published calibration in ``<out>`` stays the previous one (never overwritten by a result
@@ -9,7 +11,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +22,10 @@ from mocap_calib import __version__
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
+from mocap_calib.io.store import CalibrationStore
 from mocap_calib.io.yamlfiles import write_calibration
 
-__all__ = ['result_summary', 'write_summary', 'write_result']
+__all__ = ['result_summary', 'write_summary', 'write_result', 'Published', 'publish_result']
 
 
 def result_summary(result: PipelineResult) -> dict[str, Any]:
@@ -69,26 +73,33 @@ def write_summary(target_dir: Path, result: PipelineResult) -> Path:
     return path
 
 
-def write_result(
-    out_dir: Path,
-    result: PipelineResult,
-    *,
-    inputs: Mapping[str, Any],
-    frame: StaticObject,
-) -> Path:
-    """Write a run atomically; a run that failed its gates goes to ``candidate/``.
+@dataclass(frozen=True, slots=True)
+class Published:
+    """Where :func:`publish_result` put a run.
 
-    The static samples are stored in ``calibration.yaml`` so that a later ``refine``
-    calibration keeps the same world frame without a new static capture.
-
-    Returns:
-        The path of the written ``calibration.yaml``.
+    Attributes:
+        calibration: ``<out>/calibration.yaml``, or ``<out>/candidate/calibration.yaml``
+            for a run that failed its gates.
+        generation: the history entry id of a published run ('' for a candidate).
+        report: ``report.html`` beside it, or None when not drawn.
+        report_error: why the report is missing ('' when drawn or not asked for).
     """
-    out_dir = Path(out_dir)
-    target = out_dir if result.published else out_dir / 'candidate'
+
+    calibration: Path
+    generation: str
+    report: Path | None
+    report_error: str = ''
+
+
+def result_extra(
+    result: PipelineResult, *, inputs: Mapping[str, Any], frame: StaticObject
+) -> dict[str, Any]:
+    """The keys ``calibration.yaml`` gets beside the rig: method, creation time, gates,
+    provenance, the static samples (so a later ``refine`` keeps the world frame) and the
+    errors."""
     summary = result_summary(result)
     samples = result.static.samples
-    extra = {
+    return {
         'method': result.method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
         'gates_passed': result.published,
@@ -100,5 +111,68 @@ def write_result(
         'errors': summary.get('after', summary['static_stage']),
         'validation': summary.get('validation', []),
     }
-    write_summary(target, result)
-    return write_calibration(target, result.rig, extra=extra)
+
+
+def publish_result(
+    out_dir: Path,
+    result: PipelineResult,
+    *,
+    inputs: Mapping[str, Any],
+    frame: StaticObject,
+    wand_length_mm: float | None = None,
+    report: bool = True,
+    input_files: Sequence[Path] = (),
+    store: CalibrationStore | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> Published:
+    """Write a run as one generation of ``out_dir``'s store (or as its candidate).
+
+    ``calibration.yaml``, the camera_info files, ``errors.json``, the report (when
+    ``report``) and ``input_files`` are written into a new generation which then becomes
+    current in one rename (:meth:`CalibrationStore.stage`); a run that failed its gates
+    goes to ``candidate/`` the same way. A report that cannot be drawn is no reason to
+    lose the calibration: ``warn`` is told and :attr:`Published.report_error` says why.
+
+    Raises:
+        StoreBusyError: another writer kept the store's lock.
+        ConfigError, InputError: a camera name the store refuses, an unwritable directory.
+    """
+    from mocap_calib.io.report import write_report
+
+    store = store or CalibrationStore(out_dir)
+    extra = result_extra(result, inputs=inputs, frame=frame)
+    stage_cm = store.stage() if result.published else store.stage_candidate()
+    error = ''
+    html: Path | None = None
+    with stage_cm as stage:
+        write_summary(stage.dir, result)
+        write_calibration(stage.dir, result.rig, extra=extra)
+        for path in input_files:
+            stage.add_file(Path(path))
+        if report:
+            try:
+                html = write_report(
+                    stage.dir, result, wand_length_mm=wand_length_mm, frame=frame, into=stage.dir
+                )
+            except Exception as err:  # a report is no reason to lose the calibration
+                error = f'{type(err).__name__}: {err}'
+                if warn is not None:
+                    warn(f'calibration report not written: {error}')
+    where = store.root if result.published else store.root / 'candidate'
+    return Published(
+        calibration=where / 'calibration.yaml',
+        generation=stage.generation.id if stage.generation is not None else '',
+        report=where / html.name if html is not None else None,
+        report_error=error,
+    )
+
+
+def write_result(
+    out_dir: Path,
+    result: PipelineResult,
+    *,
+    inputs: Mapping[str, Any],
+    frame: StaticObject,
+) -> Path:
+    """:func:`publish_result` without the report; returns the ``calibration.yaml`` path."""
+    return publish_result(out_dir, result, inputs=inputs, frame=frame, report=False).calibration

@@ -268,7 +268,11 @@ def sync_camera_files(out_dir: Path) -> list[str]:
 
 
 def _check_file_name(name: str, out_dir: Path) -> None:
-    """A camera name becomes ``<name>.yaml`` in ``out_dir``: it must be a plain file name."""
+    """A camera name becomes ``<name>.yaml`` in ``out_dir``: it must be a plain file name,
+    not that of ``calibration.yaml`` itself."""
+    from mocap_calib.io.store import check_camera_names
+
+    check_camera_names([name], out_dir)
     if name in ('.', '..') or any(ch in name for ch in '/\\\0') or name != name.strip():
         raise ConfigError(
             f'camera {name!r}: not usable as a file name in {out_dir} (no path separators, '

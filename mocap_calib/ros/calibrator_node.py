@@ -8,7 +8,10 @@ calibration in ``output_dir`` is published at start and stays published until a 
 passes the quality gates. Every finished calibration also gets its ``errors.json`` and
 HTML report (``report.html``, ``report_files/``, ``report_data.npz``), in ``output_dir``
 or, when the gates failed, in ``output_dir/candidate``, as ``mocap-calib calibrate``
-writes them.
+writes them. ``output_dir`` is a calibration store (:mod:`mocap_calib.io.store`): the node
+repairs it at start-up and publishes each calibration as one generation (calibration,
+camera files, errors.json and the session file switched in one rename; the report, drawn
+after the rig is out, joins that generation), under the store's lock.
 """
 
 from __future__ import annotations
@@ -39,17 +42,15 @@ from mocap_calib.core.stall import STALL_S, CameraHealth, stall_message
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.takes import TakeEnds, TakeSpan
 from mocap_calib.io import messages
-from mocap_calib.io.atomic import remove_stale_temporaries
 from mocap_calib.io.bags import TAKES_TOPIC, TakeRecord
-from mocap_calib.io.export import archive_calibration
 from mocap_calib.io.report import write_report
 from mocap_calib.io.results import write_summary
 from mocap_calib.io.session_log import SessionLog, read_session_log
+from mocap_calib.io.store import CalibrationStore, check_camera_names
 from mocap_calib.io.yamlfiles import (
     load_static_object,
     load_yaml,
     read_calibration,
-    sync_camera_files,
     write_calibration,
 )
 from mocap_calib.ros import conversions as conv
@@ -140,6 +141,12 @@ class CalibratorNode(Node):
         ).value
         _check_names(list(cams))
         _check_writable(self.out_dir)
+        self.store = CalibrationStore(
+            self.out_dir,
+            purpose=f'calibrator_node {self.get_fully_qualified_name()}',
+            on_wait=self.get_logger().warning,
+            log=self.get_logger().warning,
+        )
         self.log_path = _inside(self.out_dir, log_name or 'session.log', 'session_file')
         self.log: SessionLog | None = None
         gates = GateConfig(
@@ -271,29 +278,19 @@ class CalibratorNode(Node):
 
     def _load_current(self) -> tuple[Any, Any]:
         """(rig and static samples for ``refine`` or None, the rig to publish or None)."""
-        stale = [
-            *remove_stale_temporaries(self.out_dir),
-            *(f'candidate/{n}' for n in remove_stale_temporaries(self.out_dir / 'candidate')),
-        ]
-        if stale:
-            self.get_logger().warning(
-                f'{self.out_dir}: removed {len(stale)} temporary file(s) of an interrupted '
-                f'write: {stale}'
-            )
-        path = self.out_dir / 'calibration.yaml'
+        try:  # what an interrupted write left (each repair is logged by the store)
+            self.store.repair()
+        except MocapCalibError as err:
+            self.get_logger().error(f'{self.out_dir}: not repaired: {err}')
+        gen = self.store.current()
+        path = (gen.path if gen is not None else self.out_dir) / 'calibration.yaml'
         if not path.exists():
             return None, None
         try:
             rig = read_calibration(path)
-            repaired = sync_camera_files(self.out_dir)
         except MocapCalibError as err:
             self.get_logger().error(f'previous calibration not usable: {err}')
             return None, None
-        if repaired:
-            self.get_logger().warning(
-                f'{self.out_dir}: camera files {repaired} did not match calibration.yaml (a '
-                'write was interrupted); rewritten from it'
-            )
         if list(rig.names) != list(self.get_parameter('cameras').value):
             self.get_logger().warning(
                 f'{path}: cameras {list(rig.names)} differ from the cameras parameter; '
@@ -504,10 +501,10 @@ class CalibratorNode(Node):
                 if s.state == State.VALIDATED:
                     self._finish(result.rig, result.method)
                 else:
-                    write_calibration(
-                        self.out_dir / 'candidate', result.rig, extra={'gates': gates.summary()}
-                    )
-                    self._write_report(self._session_result())
+                    report = self._session_result()
+                    with self.store.stage_candidate() as stage:
+                        write_calibration(stage.dir, result.rig, extra={'gates': gates.summary()})
+                        self._write_report(report, stage.dir)
         except MocapCalibError as err:
             self.get_logger().error(f'calibration failed: {err}')
         except Exception as err:  # a bug must not kill the node and its latched results
@@ -542,20 +539,29 @@ class CalibratorNode(Node):
             'static_samples': {'uv_px': static.uv_px.tolist(), 'mask': static.mask.tolist()},
             'gates': s.gates.summary() if s.gates else 'static only',
         }
-        path = write_calibration(self.out_dir, rig, extra=extra)
         result = self._session_result()
+        # One generation: the calibration, its camera files, errors.json and the session
+        # file (every observation it used) become current together, and are the history
+        # entry.
+        with self.store.stage() as stage:
+            write_calibration(stage.dir, rig, extra=extra)
+            if result is not None:
+                write_summary(stage.dir, result)
+            if self.log_path.is_file():
+                stage.add_file(self.log_path)
+        path = self.out_dir / 'calibration.yaml'
         self.session.current = (rig, static)
         self._previous = rig
         self._running = False
         self._publish(rig, gates_passed=True, message=f'{method} calibration, written to {path}')
-        # The report (seconds of plotting) after the rig is out, before the history entry
-        # (which copies it) and the 'published' status (which ends a demo).
-        self._write_report(result)
+        # The report (seconds of plotting) after the rig is out, before the 'published'
+        # status (which ends a demo); it joins the generation just published.
         try:
-            beside = self.log_path.parent == self.out_dir.resolve() and self.log_path.is_file()
-            archive_calibration(self.out_dir, inputs=(self.log_path.name,) if beside else ())
+            with self.store.amend_current() as folder:
+                if folder is not None:
+                    self._write_report(result, folder)
         except MocapCalibError as err:
-            self.get_logger().warning(f'calibration not archived in the history: {err}')
+            self.get_logger().warning(f'calibration report not written: {err}')
         self.session.mark_published()
         if self.log:
             self.log.close()
@@ -571,18 +577,18 @@ class CalibratorNode(Node):
             self.get_logger().warning(f'calibration report not written: {err}')
             return None
 
-    def _write_report(self, result: Any) -> None:
+    def _write_report(self, result: Any, folder: Path) -> None:
         """``errors.json`` and the HTML report of ``result`` (a PipelineResult, or None)
-        beside the calibration just written (its ``candidate/`` when the gates failed). A
+        into ``folder`` (the generation just published, or the candidate being staged). A
         failure is logged: it never costs the calibration."""
         if result is None:
             return
         try:
-            target = self.out_dir if result.published else self.out_dir / 'candidate'
-            write_summary(target, result)
+            write_summary(folder, result)
             report = write_report(
-                self.out_dir,
+                folder,
                 result,
+                into=folder,
                 wand_length_mm=self.session.wand_length_mm,
                 frame=self.session.obj,
             )
@@ -655,6 +661,7 @@ def _check_names(cameras: list[str]) -> None:
             f'parameter cameras: {cameras} must be unique names of letters, digits and _ '
             f'starting with a letter (refused: {bad or "repeats or empty"})'
         )
+    check_camera_names(cameras, 'parameter cameras')
 
 
 def _check_writable(out_dir: Path) -> None:
