@@ -273,6 +273,13 @@ class CalibratorNode(Node):
             f'resumed {self.log_path}: {len(records.static)} static and {len(records.wand)} wand '
             f'records ({records.torn_lines} torn line dropped); {self.session.message}'
         )
+        static = self.session.static_result
+        if self.session.state == State.COLLECTING_WAND and static is not None:
+            # The matcher matches with the rig on /mocap/rig: the session's static rig, as
+            # the interrupted process had published it (without it every wand frame is
+            # dropped for want of a rig, and the session never ends).
+            self._publish(static.rig, gates_passed=False,
+                          message='static (initial) calibration, resumed')
 
     # -- inputs --------------------------------------------------------------------
 
