@@ -10,7 +10,9 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +22,44 @@ from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.csv_layout import CsvLayout
 
-__all__ = ['read_observations', 'write_observations', 'format_rows']
+__all__ = ['CsvLimits', 'read_observations', 'write_observations', 'format_rows']
 
 _REQUIRED = ('frame', 'camera', 'u', 'v')
+
+
+@dataclass(frozen=True, slots=True)
+class CsvLimits:
+    """How much one observations CSV may hold; beyond a limit it is refused while being
+    read (nothing more is parsed), with the limit's name in the message.
+
+    The defaults are far above a real take (12 cameras x 4 blobs x 120 Hz x 10 min is
+    3.5 M blobs) and keep a read under about 1 GB: the parsed table takes 40 bytes per
+    blob, the reading at most twice that.
+
+    Attributes:
+        max_blobs: rows of the whole file.
+        max_frames: distinct frame indices.
+        max_blobs_per_frame: rows of one camera in one frame (a detector that found
+            noise gives thousands).
+        max_cameras: distinct cameras.
+    """
+
+    max_blobs: int = 10_000_000
+    max_frames: int = 2_000_000
+    max_blobs_per_frame: int = 256
+    max_cameras: int = 256
+
+    def __post_init__(self) -> None:
+        for name in ('max_blobs', 'max_frames', 'max_blobs_per_frame', 'max_cameras'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ObservationError(f'CSV limit {name} must be an integer >= 1, got {value!r}')
+
+
+#: Rows parsed into Python objects before they are packed into arrays.
+_CHUNK_ROWS = 65_536
+#: Rows between two progress messages.
+_PROGRESS_ROWS = 1_000_000
 
 
 def read_observations(
@@ -31,8 +68,13 @@ def read_observations(
     camera_names: Sequence[str] | None = None,
     image_sizes_px: Sequence[tuple[int, int]] | None = None,
     layout: CsvLayout | None = None,
+    limits: CsvLimits | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> Observations:
     """Read the CSV contract (or another tool's long form) into an :class:`Observations` table.
+
+    The file is read streaming: line by line, packed into arrays every 65536 rows, so the
+    memory used is about twice the parsed table (40 bytes per blob), whatever its size.
 
     Args:
         path: the CSV file.
@@ -43,20 +85,85 @@ def read_observations(
             the image are refused.
         layout: another tool's column names, row filters and pixel origin
             (:mod:`mocap_calib.io.csv_layout`); default ours.
+        limits: the largest file accepted (default :class:`CsvLimits`).
+        progress: called with a message every million rows.
 
     Raises:
         ObservationError: naming the file and line (missing column, text in a number,
             NaN/inf, negative frame, unknown camera, out-of-image pixel naming the camera
-            and frame, duplicate row, no row kept by the filters).
+            and frame, duplicate row, no row kept by the filters, a limit of ``limits``
+            passed).
     """
     path = Path(path)
+    limits = limits or CsvLimits()
     try:
-        text = path.read_text(encoding='utf-8-sig')  # a leading BOM (spreadsheets) is dropped
+        # utf-8-sig: a leading BOM (spreadsheets) is dropped
+        fh = open(path, encoding='utf-8-sig', newline='')  # noqa: SIM115 (closed below)
     except OSError as err:
         raise ObservationError(f'{path}: cannot read: {err.strerror or err}') from err
+    try:
+        with fh:
+            _refuse_far_too_large(fh, path, limits)
+            return _read(fh, path, camera_names, image_sizes_px, layout, limits, progress)
     except UnicodeDecodeError as err:
         raise ObservationError(f'{path}: not a UTF-8 text file') from err
-    reader = csv.reader(io.StringIO(text))
+    except OSError as err:
+        raise ObservationError(f'{path}: cannot read: {err.strerror or err}') from err
+
+
+#: Bytes sampled at the start of a file to estimate its rows.
+_SAMPLE_BYTES = 1 << 20
+
+
+def _refuse_far_too_large(fh: io.TextIOBase, path: Path, limits: CsvLimits) -> None:
+    """Refuse at once a file whose estimated rows (its size over the mean line length of
+    its first MB) are more than twice ``max_blobs``: reading it to the limit takes minutes
+    (a 1 GB file holds ~37 M rows)."""
+    size = os.fstat(fh.fileno()).st_size
+    if size <= _SAMPLE_BYTES:
+        return
+    with open(path, 'rb') as raw:
+        lines = raw.read(_SAMPLE_BYTES).count(b'\n')
+    rows = size / _SAMPLE_BYTES * max(lines, 1)
+    if rows > 2 * limits.max_blobs:
+        raise ObservationError(
+            f'{path}: about {rows / 1e6:.0f} M rows ({size / 2**20:.0f} MB at '
+            f'{_SAMPLE_BYTES / max(lines, 1):.0f} bytes a line), more than twice max_blobs '
+            f'({limits.max_blobs}); nothing read. Raise the limit (--max-blobs) to read a '
+            'larger take, about 80 bytes of memory per blob'
+        )
+
+
+class _Columns:
+    """Parsed rows, packed into arrays chunk by chunk."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, int, int, float, float, int]] = []
+        self.chunks: list[np.ndarray] = []  # (n, 4) int64: line, frame, cam, label
+        self.uv: list[np.ndarray] = []  # (n, 2) float64
+        self.count = 0
+
+    def pack(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if not self.rows:
+            return None
+        ints = np.array([(r[0], r[1], r[2], r[5]) for r in self.rows], dtype=np.int64)
+        uv = np.array([(r[3], r[4]) for r in self.rows], dtype=np.float64)
+        self.rows = []
+        self.chunks.append(ints)
+        self.uv.append(uv)
+        return ints, uv
+
+
+def _read(
+    fh: io.TextIOBase,
+    path: Path,
+    camera_names: Sequence[str] | None,
+    image_sizes_px: Sequence[tuple[int, int]] | None,
+    layout: CsvLayout | None,
+    limits: CsvLimits,
+    progress: Callable[[str], None] | None,
+) -> Observations:
+    reader = csv.reader(fh)
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
@@ -96,12 +203,7 @@ def read_observations(
     dropped = 0
     names: list[str] = list(camera_names) if camera_names is not None else []
     fixed = camera_names is not None
-    frames: list[int] = []
-    cams: list[int] = []
-    us: list[float] = []
-    vs: list[float] = []
-    labels: list[int] = []
-    seen: dict[tuple[int, int, float, float], int] = {}
+    out = _Columns()
     try:
         for lineno, row in enumerate(reader, start=2):
             if not row or all(not cell.strip() for cell in row):
@@ -116,6 +218,11 @@ def read_observations(
             if frame < 0:
                 raise ObservationError(f'{where}: frame must be >= 0, got {frame}')
             cam = _camera(row[col['camera']].strip(), names, fixed, where)
+            if len(names) > limits.max_cameras:
+                raise ObservationError(
+                    f'{where}: more than {limits.max_cameras} cameras (max_cameras); raise '
+                    'the limit (--max-cameras) if the rig has more'
+                )
             u = _float(row[col['u']], 'u', where) - offset
             v = _float(row[col['v']], 'v', where) - offset
             if u < -0.5 or v < -0.5:
@@ -137,36 +244,105 @@ def read_observations(
                         f'{where}: pixel ({u:g}, {v:g}) outside the {w}x{h} image of camera '
                         f'{names[cam]!r} (frame {frame})'
                     )
-            key = (frame, cam, u, v)
-            if key in seen:
-                raise ObservationError(f'{where}: duplicate of line {seen[key]}')
-            seen[key] = lineno
             label = UNLABELLED
             if has_label and row[col['label']].strip() != '':
                 label = _int(row[col['label']], 'label', where)
                 if label < 0:
                     raise ObservationError(f'{where}: label must be >= 0, got {label}')
-            frames.append(frame)
-            cams.append(cam)
-            us.append(u)
-            vs.append(v)
-            labels.append(label)
+            out.count += 1
+            if out.count > limits.max_blobs:
+                raise ObservationError(
+                    f'{where}: more than {limits.max_blobs} blobs (max_blobs); raise the '
+                    'limit (--max-blobs) to read a larger take, about 80 bytes of memory '
+                    'per blob'
+                )
+            out.rows.append((lineno, frame, cam, u, v, label))
+            if len(out.rows) >= _CHUNK_ROWS:
+                ints, uv = out.pack()  # type: ignore[misc]
+                # a repeated block or a noisy frame is refused early
+                _check_duplicates(path, ints, uv)
+                _check_frames(path, ints, names, limits, final=False)
+            if progress is not None and out.count % _PROGRESS_ROWS == 0:
+                progress(f'{path}: {out.count} blobs read (line {lineno})')
     except csv.Error as err:
         raise ObservationError(f'{path}:{reader.line_num}: {err}') from err
-    if not frames:
+    out.pack()
+    if not out.chunks:
         if dropped:
             raise ObservationError(
                 f'{path}: none of its {dropped} rows is kept by --where '
                 + ' '.join(str(f) for f in lay.where)
             )
         raise ObservationError(f'{path}: no observation rows after the header')
+    ints = np.concatenate(out.chunks) if len(out.chunks) > 1 else out.chunks[0]
+    out.chunks = []
+    uv_px = np.concatenate(out.uv) if len(out.uv) > 1 else out.uv[0]
+    out.uv = []
+    _check_duplicates(path, ints, uv_px)
+    _check_frames(path, ints, names, limits, final=True)
     return Observations(
         tuple(names),
-        np.array(frames, dtype=np.int64),
-        np.array(cams, dtype=np.int64),
-        np.column_stack([us, vs]),
-        np.array(labels, dtype=np.int64),
+        np.ascontiguousarray(ints[:, 1]),
+        np.ascontiguousarray(ints[:, 2]),
+        uv_px,
+        np.ascontiguousarray(ints[:, 3]),
     )
+
+
+def _check_frames(
+    path: Path, ints: np.ndarray, names: Sequence[str], limits: CsvLimits, *, final: bool
+) -> None:
+    """Refuse a camera with more than ``max_blobs_per_frame`` rows in one frame and (when
+    ``final``, on the whole file) more than ``max_frames`` frames, naming the line of the
+    first row beyond the limit.
+
+    Args:
+        ints: (N, 4) int64 rows ``line, frame, camera, label``.
+    """
+    order = np.lexsort((ints[:, 0], ints[:, 2], ints[:, 1]))
+    f, c, lines = ints[order, 1], ints[order, 2], ints[order, 0]
+    new = np.concatenate([[True], (f[1:] != f[:-1]) | (c[1:] != c[:-1])])
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, len(f)))
+    over = np.flatnonzero(counts > limits.max_blobs_per_frame)
+    if over.size:
+        rows = starts[over] + limits.max_blobs_per_frame  # the first row beyond, per group
+        k = rows[np.argmin(lines[rows])]
+        raise ObservationError(
+            f'{path}:{lines[k]}: camera {names[int(c[k])]!r} has more than '
+            f'{limits.max_blobs_per_frame} blobs in frame {int(f[k])} (max_blobs_per_frame): '
+            'detector noise? raise the limit (--max-blobs-per-frame) if they are real'
+        )
+    if final:
+        firsts = np.flatnonzero(np.concatenate([[True], f[1:] != f[:-1]]))
+        if len(firsts) > limits.max_frames:
+            first_line = np.sort(np.minimum.reduceat(lines, firsts))[limits.max_frames]
+            raise ObservationError(
+                f'{path}:{first_line}: more than {limits.max_frames} frames (max_frames); '
+                'raise the limit (--max-frames) to read a longer take'
+            )
+
+
+def _check_duplicates(path: Path, ints: np.ndarray, uv: np.ndarray) -> None:
+    """Refuse two rows of the same (frame, camera, u, v), naming the first line at which
+    a row repeats an earlier one and that earlier line (as a reader in file order would).
+
+    Args:
+        ints: (N, 4) int64 rows ``line, frame, camera, label``.
+        uv: (N, 2) float64 pixels.
+    """
+    if len(ints) < 2:
+        return
+    order = np.lexsort((ints[:, 0], uv[:, 1], uv[:, 0], ints[:, 2], ints[:, 1]))
+    f, c, u, v = ints[order, 1], ints[order, 2], uv[order, 0], uv[order, 1]
+    same = (f[1:] == f[:-1]) & (c[1:] == c[:-1]) & (u[1:] == u[:-1]) & (v[1:] == v[:-1])
+    if not same.any():
+        return
+    lines = ints[order, 0]
+    # the second row of each group of equal rows (sorted by line within the group)
+    second = np.flatnonzero(same & np.concatenate([[True], ~same[:-1]]))
+    k = second[np.argmin(lines[second + 1])]
+    raise ObservationError(f'{path}:{lines[k + 1]}: duplicate of line {lines[k]}')
 
 
 def _int(text: str, what: str, where: str) -> int:
