@@ -278,8 +278,9 @@ class CalibratorNode(Node):
             # The matcher matches with the rig on /mocap/rig: the session's static rig, as
             # the interrupted process had published it (without it every wand frame is
             # dropped for want of a rig, and the session never ends).
-            self._publish(static.rig, gates_passed=False,
-                          message='static (initial) calibration, resumed')
+            self._publish(
+                static.rig, gates_passed=False, message='static (initial) calibration, resumed'
+            )
 
     # -- inputs --------------------------------------------------------------------
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mocap_calib.core.simulate import SimSession, truth_wand_samples
+from mocap_calib.lab.simulate import SimSession, truth_wand_samples
 
 
 @pytest.fixture

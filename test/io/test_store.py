@@ -20,9 +20,8 @@ import numpy as np
 import pytest
 import yaml
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import ConfigError, InputError
-from mocap_calib.core.simulate import make_rig
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.io.export import archive_calibration, history_entry, list_history
 from mocap_calib.io.store import (
     CalibrationStore,
@@ -32,6 +31,7 @@ from mocap_calib.io.store import (
     open_store,
 )
 from mocap_calib.io.yamlfiles import read_calibration, write_calibration
+from mocap_calib.lab.simulate import make_rig
 
 
 def _quiet(_msg: str) -> None:
