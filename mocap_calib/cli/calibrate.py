@@ -14,6 +14,7 @@ from mocap_calib.cli.common import (
     Subparsers,
     Verb,
     _bag_takes,
+    _csv_options,
     _print_rig,
     _print_validation,
     _run_pipeline,
@@ -213,7 +214,11 @@ def run_match(args: argparse.Namespace) -> int:
     rig = read_calibration(args.rig)
     sizes = [(c.width_px, c.height_px) for c in rig.cameras]
     obs = read_observations(
-        args.observations, camera_names=rig.names, image_sizes_px=sizes, layout=csv_layout(args)
+        args.observations,
+        camera_names=rig.names,
+        image_sizes_px=sizes,
+        layout=csv_layout(args),
+        **_csv_options(args),
     )
     length = args.wand_length if args.wand_length is not None else rig_reference_length(rig)
     config = matcher_for_wand(

@@ -18,8 +18,9 @@ __all__ = [
     '_validation_arg',
     '_load_frame',
     '_print_errors',
-    '_report_and_archive',
     'REPORT_MODES',
+    '_csv_limit_args',
+    '_csv_options',
     '_bag_takes',
     '_run_pipeline',
     '_print_rig',
@@ -75,56 +76,39 @@ def _print_errors(errors: dict[str, dict[str, object]]) -> None:
 REPORT_MODES: tuple[str, ...] = ('background', 'wait', 'none')
 
 
-def _report_and_archive(
-    out: Path,
-    result: Any,
-    wand_length_mm: float,
-    obj: Any,
-    *,
-    mode: str = 'wait',
-    frame_file: Path | None = None,
-) -> None:
-    """Write the HTML report beside the result; archive a published one in the history.
+def _csv_limit_args(p: argparse.ArgumentParser) -> None:
+    """The options that raise the limits of an observations CSV (``CsvLimits``)."""
+    from mocap_calib.io.csvfiles import CsvLimits
 
-    ``mode`` (``--report``): ``wait`` draws the report here, then archives; ``background``
-    writes the report's numbers (``report_data.npz``) and leaves the drawing and the
-    archiving to a detached ``mocap-calib report`` (:mod:`mocap_calib.cli.report_job`:
-    the calibration is written and published before, and never waits for the plots);
-    ``none`` draws no report (its numbers are written: ``mocap-calib report DIR`` draws it
-    later) and archives at once.
-    """
-    from mocap_calib.io.export import archive_calibration
+    d = CsvLimits()
+    g = p.add_argument_group('CSV limits (a larger file is refused while it is read)')
+    g.add_argument('--max-blobs', type=int, default=d.max_blobs, help='rows per file')
+    g.add_argument('--max-frames', type=int, default=d.max_frames, help='frames per file')
+    g.add_argument(
+        '--max-blobs-per-frame',
+        type=int,
+        default=d.max_blobs_per_frame,
+        help='rows of one camera in one frame',
+    )
+    g.add_argument('--max-cameras', type=int, default=d.max_cameras, help='cameras per file')
 
-    if mode not in REPORT_MODES:
-        raise ConfigError(f'--report {mode!r}: choose one of {list(REPORT_MODES)}')
-    if mode == 'wait':
-        from mocap_calib.io.report import write_report
 
-        report = write_report(out, result, wand_length_mm=wand_length_mm, frame=obj)
-        print(f'  report: {report}')
-    else:
-        from mocap_calib.io.report import report_data_from_result, write_report_data
+def _csv_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``limits`` and ``progress`` for ``read_observations`` from :func:`_csv_limit_args`."""
+    from mocap_calib.io.csvfiles import CsvLimits
 
-        target = out if result.published else out / 'candidate'
-        data = report_data_from_result(
-            result,
-            wand_length_mm=wand_length_mm,
-            frame=obj,
-            source=f'{result.method} calibration in {target}',
-        )
-        write_report_data(target, data)  # also for none: `mocap-calib report` draws it later
-    if mode == 'background':
-        from mocap_calib.cli.report_job import REPORT_LOG, start_report_process
-        from mocap_calib.io.report import REPORT_HTML
+    limits = CsvLimits(
+        max_blobs=args.max_blobs,
+        max_frames=args.max_frames,
+        max_blobs_per_frame=args.max_blobs_per_frame,
+        max_cameras=args.max_cameras,
+    )
 
-        pid = start_report_process(target, archive=result.published, frame=frame_file)
-        print(
-            f'  report: {target / REPORT_HTML} (drawn in the background, pid {pid}; '
-            f'log {target / REPORT_LOG})'
-        )
-        return  # the background process archives after the report, with its figures
-    if result.published:
-        archive_calibration(out)
+    def progress(msg: str) -> None:
+        if getattr(args, 'verbose', False) or sys.stderr.isatty():
+            print(msg, file=sys.stderr)
+
+    return {'limits': limits, 'progress': progress}
 
 
 def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any]]:
@@ -168,7 +152,8 @@ def _run_pipeline(
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.static.calibrate import StaticConfig
-    from mocap_calib.io.results import write_result
+    from mocap_calib.io.results import publish_result
+    from mocap_calib.io.store import CalibrationStore
     from mocap_calib.io.yamlfiles import load_refine_config
 
     obj = _load_frame(getattr(args, 'frame', None))
@@ -190,10 +175,6 @@ def _run_pipeline(
     result = calibrate_offline(
         static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress
     )
-    t = time.perf_counter()
-    path = write_result(args.out, result, inputs=inputs, frame=obj)
-    t_write = time.perf_counter() - t
-    t = time.perf_counter()
     mode = getattr(args, 'report', 'wait')
     # a static-only calibration needs no wand length (the report shows none then)
     length = (
@@ -201,9 +182,41 @@ def _run_pipeline(
         if result.wand is not None
         else config.wand_length_mm or obj.wand_length_mm
     )
-    _report_and_archive(
-        args.out, result, length, obj, mode=mode, frame_file=getattr(args, 'frame', None)
+    if mode not in REPORT_MODES:
+        raise ConfigError(f'--report {mode!r}: choose one of {list(REPORT_MODES)}')
+    t = time.perf_counter()
+    # One generation of the output directory: calibration, camera files, errors.json, the
+    # report's numbers (and with --report wait its page) become current together, and are
+    # the history entry (io/store.py).
+    published = publish_result(
+        args.out,
+        result,
+        inputs=inputs,
+        frame=obj,
+        wand_length_mm=length,
+        report='draw' if mode == 'wait' else 'data',
+        store=CalibrationStore(args.out, purpose=f'mocap-calib calibrate --out {args.out}'),
+        warn=lambda msg: print(msg, file=sys.stderr),
     )
+    path = published.calibration
+    t_write = time.perf_counter() - t
+    t = time.perf_counter()
+    if published.report is not None:
+        print(f'  report: {published.report}')
+    elif mode == 'background':
+        from mocap_calib.cli.report_job import REPORT_LOG, start_report_process
+        from mocap_calib.io.report import REPORT_HTML
+
+        # Drawn into this calibration's own folder (its history entry, or the candidate),
+        # whatever another writer publishes meanwhile.
+        pid = start_report_process(
+            published.folder, archive=result.published, frame=getattr(args, 'frame', None)
+        )
+        where = path.parent
+        print(
+            f'  report: {where / REPORT_HTML} (drawn in the background, pid {pid}; '
+            f'log {where / REPORT_LOG})'
+        )
     t_report = time.perf_counter() - t
     refined_static = [r for r in result.static.resections if r is not None]
     label = 'static (DLT + nonlinear resection)' if refined_static else result.method

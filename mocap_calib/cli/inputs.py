@@ -51,6 +51,9 @@ def add_csv_options(p: argparse.ArgumentParser) -> None:
         default='opencv',
         help="the CSVs' pixel origin: opencv (top-left pixel centre 0,0; default) or matlab (1,1)",
     )
+    from mocap_calib.cli.common import _csv_limit_args
+
+    _csv_limit_args(p)  # --max-blobs, --max-frames, --max-blobs-per-frame, --max-cameras
 
 
 def add_size_options(p: argparse.ArgumentParser) -> None:
@@ -185,10 +188,12 @@ def read_csv_takes(
         ObservationError: from the reader (file, line, camera, frame), e.g. a blob outside
             its camera's image.
     """
+    from mocap_calib.cli.common import _csv_options
     from mocap_calib.io.csvfiles import read_observations
 
     layout = csv_layout(args)
-    first = read_observations(paths[0], layout=layout)
+    limits = _csv_options(args)
+    first = read_observations(paths[0], layout=layout, **limits)
     names = first.camera_names
     per, every, _ = _sizes_of_options(args)
     known = every is not None or all(n in per for n in names)
@@ -196,13 +201,15 @@ def read_csv_takes(
         sizes = resolve_sizes(args, names, [])
     else:
         loose = [first] + [
-            read_observations(p, camera_names=names, layout=layout) for p in paths[1:]
+            read_observations(p, camera_names=names, layout=layout, **limits) for p in paths[1:]
         ]
         sizes = resolve_sizes(args, names, loose)
         if all(s == 'inferred' for s in sizes.source):
             return loose, list(sizes.sizes_px)  # inferred sizes hold every blob
     takes = [
-        read_observations(p, camera_names=names, image_sizes_px=sizes.sizes_px, layout=layout)
+        read_observations(
+            p, camera_names=names, image_sizes_px=sizes.sizes_px, layout=layout, **limits
+        )
         for p in paths
     ]
     return takes, list(sizes.sizes_px)

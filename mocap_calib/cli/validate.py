@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mocap_calib.cli.common import Subparsers, Verb, _load_frame
+from mocap_calib.cli.common import Subparsers, Verb, _csv_options, _load_frame
 from mocap_calib.cli.inputs import add_csv_options, add_gate_options
 from mocap_calib.core.errors import ConfigError
 
@@ -95,6 +95,7 @@ def run_validate(args: argparse.Namespace) -> int:
             camera_names=rig.names,
             image_sizes_px=sizes,
             layout=csv_layout(args),
+            **_csv_options(args),
         )
         source = str(args.observations)
         results.append(

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mocap_calib import __version__
+from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
@@ -81,12 +82,14 @@ class Published:
         calibration: ``<out>/calibration.yaml``, or ``<out>/candidate/calibration.yaml``
             for a run that failed its gates.
         generation: the history entry id of a published run ('' for a candidate).
+        folder: the folder it was written to (its history entry, or the candidate's).
         report: ``report.html`` beside it, or None when not drawn.
         report_error: why the report is missing ('' when drawn or not asked for).
     """
 
     calibration: Path
     generation: str
+    folder: Path
     report: Path | None
     report_error: str = ''
 
@@ -120,15 +123,17 @@ def publish_result(
     inputs: Mapping[str, Any],
     frame: StaticObject,
     wand_length_mm: float | None = None,
-    report: bool = True,
+    report: str = 'draw',
     input_files: Sequence[Path] = (),
     store: CalibrationStore | None = None,
     warn: Callable[[str], None] | None = None,
 ) -> Published:
     """Write a run as one generation of ``out_dir``'s store (or as its candidate).
 
-    ``calibration.yaml``, the camera_info files, ``errors.json``, the report (when
-    ``report``) and ``input_files`` are written into a new generation which then becomes
+    ``calibration.yaml``, the camera_info files, ``errors.json``, the report (``report``:
+    ``draw`` the page, ``data`` only its numbers, ``report_data.npz``, for a report drawn
+    later into the same folder, ``none``) and ``input_files`` are written into a new
+    generation which then becomes
     current in one rename (:meth:`CalibrationStore.stage`); a run that failed its gates
     goes to ``candidate/`` the same way. A report that cannot be drawn is no reason to
     lose the calibration: ``warn`` is told and :attr:`Published.report_error` says why.
@@ -137,8 +142,10 @@ def publish_result(
         StoreBusyError: another writer kept the store's lock.
         ConfigError, InputError: a camera name the store refuses, an unwritable directory.
     """
-    from mocap_calib.io.report import write_report
+    from mocap_calib.io.report import report_data_from_result, write_report, write_report_data
 
+    if report not in ('draw', 'data', 'none'):
+        raise ConfigError(f"report must be 'draw', 'data' or 'none', got {report!r}")
     store = store or CalibrationStore(out_dir)
     extra = result_extra(result, inputs=inputs, frame=frame)
     stage_cm = store.stage() if result.published else store.stage_candidate()
@@ -149,7 +156,17 @@ def publish_result(
         write_calibration(stage.dir, result.rig, extra=extra)
         for path in input_files:
             stage.add_file(Path(path))
-        if report:
+        if report == 'data':
+            write_report_data(
+                stage.dir,
+                report_data_from_result(
+                    result,
+                    wand_length_mm=wand_length_mm,
+                    frame=frame,
+                    source=f'{result.method} calibration in {out_dir}',
+                ),
+            )
+        if report == 'draw':
             try:
                 html = write_report(
                     stage.dir, result, wand_length_mm=wand_length_mm, frame=frame, into=stage.dir
@@ -162,6 +179,7 @@ def publish_result(
     return Published(
         calibration=where / 'calibration.yaml',
         generation=stage.generation.id if stage.generation is not None else '',
+        folder=stage.generation.path if stage.generation is not None else stage.dir,
         report=where / html.name if html is not None else None,
         report_error=error,
     )
@@ -175,4 +193,4 @@ def write_result(
     frame: StaticObject,
 ) -> Path:
     """:func:`publish_result` without the report; returns the ``calibration.yaml`` path."""
-    return publish_result(out_dir, result, inputs=inputs, frame=frame, report=False).calibration
+    return publish_result(out_dir, result, inputs=inputs, frame=frame, report='none').calibration

@@ -92,6 +92,7 @@ LINKED_FILES = (
 MANIFEST = '.generation'
 MANIFEST_FORMAT = 'mocap_calib/store/1'
 LOCK_FILE = '.lock'
+REPORT_LOG = 'report.log'
 CURRENT = 'current'
 HISTORY = 'history'
 CANDIDATE = 'candidate'
@@ -163,7 +164,8 @@ def _hash_tree(folder: Path) -> dict[str, str]:
     for p in sorted(folder.rglob('*')):
         rel = p.relative_to(folder).as_posix()
         if p.is_file() and not p.is_symlink() and not rel.startswith('.'):
-            out[rel] = _sha256(p)
+            # a background report's log is still being written: listed, not hashed
+            out[rel] = '' if rel == REPORT_LOG else _sha256(p)
     return out
 
 
@@ -405,7 +407,7 @@ class CalibrationStore:
         bad = []
         for rel, digest in gen.files.items():
             p = gen.path / rel
-            if not p.is_file() or _sha256(p) != digest:
+            if not p.is_file() or (digest and _sha256(p) != digest):
                 bad.append(rel)
         return bad
 
