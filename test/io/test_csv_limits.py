@@ -85,3 +85,15 @@ def test_chunked_reading_equals_one_chunk(tmp_path: Path, monkeypatch: pytest.Mo
     ):
         np.testing.assert_array_equal(a, b)
     assert said == [f'{path}: 50 blobs read (line 51)', f'{path}: 100 blobs read (line 101)']
+
+
+def test_a_file_far_beyond_max_blobs_is_refused_before_reading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(csvfiles, '_SAMPLE_BYTES', 100)
+    rows = [f'{f},cam0,1.5,2.5' for f in range(100)] + ['x,y,z,w']  # never parsed
+    path = _csv(tmp_path, rows)
+    with pytest.raises(ObservationError, match=r'about 0 M rows .* more than twice max_blobs'):
+        read_observations(path, limits=CsvLimits(max_blobs=40))
+    with pytest.raises(ObservationError, match=r':102: frame must be an integer'):
+        read_observations(path, limits=CsvLimits(max_blobs=120))  # not twice: read
