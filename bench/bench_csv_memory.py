@@ -4,9 +4,9 @@
 Writes a CSV of unique rows (4 cameras x 4 blobs per frame) of ``--size-mb`` and reads it
 in a fresh process with the default limits (a 1 GB file has ~37 M blobs, more than twice
 the default ``max_blobs`` of 10 M: refused from its size before reading), then a file of
-``--read-mb`` that is read whole. Printed per file: rows, outcome, seconds, the reader process's peak RSS and
-its baseline (the same process after its imports, before reading), and the peak over the
-parsed table (40 bytes per blob).
+``--read-mb`` that is read whole. Printed per file: rows, outcome, seconds, the reader
+process's peak RSS and its baseline (the same process after its imports, before reading),
+and the peak over the parsed table (40 bytes per blob).
 
     ./run python bench/bench_csv_memory.py [--size-mb 1024] [--read-mb 200] [--dir /tmp]
 """
