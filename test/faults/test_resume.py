@@ -34,6 +34,7 @@ def test_resume_during_wanding_republishes_the_static_rig_and_finishes(
     from mocap_calib_msgs.srv import StartCalibration
     from rclpy.executors import SingleThreadedExecutor
 
+    from mocap_calib.io import messages
     from mocap_calib.ros import conversions as conv
     from mocap_calib.ros.calibrator_node import LATCHED
 
@@ -44,7 +45,7 @@ def test_resume_during_wanding_republishes_the_static_rig_and_finishes(
         for ci, c in enumerate(sim.rig.names):
             rows = (obs.frame == f) & (obs.cam_idx == ci)
             uv = obs.uv_px[rows]
-            first._on_markers(conv.markers_msg(conv.FrameObservation(
+            first._on_markers(conv.markers_msg(messages.FrameObservation(
                 c, f, f, uv, np.full(len(uv), np.nan), 1280, 1024)))  # fmt: skip
     first._on_work()
     static_rig = first.session.static_result.rig
@@ -67,7 +68,7 @@ def test_resume_during_wanding_republishes_the_static_rig_and_finishes(
         assert node.session.snapshot().wand_frames == 120
         assert spin_until(ex, lambda: bool(rigs), 10.0), 'no rig on /mocap/rig after resume'
         assert not rigs[-1].gates_passed and rigs[-1].message.endswith('resumed')
-        got = conv.rig_from_msg(rigs[-1])
+        got = messages.rig_from_msg(rigs[-1])
         for a, b in zip(got.cameras, static_rig.cameras, strict=True):
             np.testing.assert_allclose(a.K, b.K)
             np.testing.assert_allclose(a.t_cw_mm, b.t_cw_mm)
