@@ -88,6 +88,7 @@ LINKED_FILES = (
     'report.html',
     'report_data.npz',
     'report_files',
+    'report.log',
 )
 MANIFEST = '.generation'
 MANIFEST_FORMAT = 'mocap_calib/store/1'
