@@ -243,8 +243,12 @@ def test_two_concurrent_writers_lose_nothing(tmp_path: Path) -> None:
 CRASHER = WRITER.replace(
     'out, tag, n = sys.argv[1], sys.argv[2], int(sys.argv[3])',
     textwrap.dedent("""
-    import os, shutil, signal
+    import os, shutil, signal, time
     out, tag, n, kill_at = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    # a fixed clock per writer: the two publications never share a second (a shared one
+    # adds a rename attempt), so every run has the same calls
+    real_gmtime = time.gmtime
+    time.gmtime = lambda *a: real_gmtime(1_800_000_000 + 100 * ord(tag))
     calls = [0]
     def counted(fn):
         def wrapper(*a, **k):
