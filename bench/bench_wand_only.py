@@ -1,0 +1,186 @@
+#!/usr/bin/env python3
+"""Benchmark of the wand-only calibration (no static object, no prior) against references.
+
+Usage::
+
+    python bench/bench_wand_only.py [--presets paper4,ring8,room16,telephoto4] [--seed S]
+                                    [--wand-frames N] [--wand-stride K] [--json OUT]
+
+Per simulated rig (0.15 px noise, 3 % dropout, 1 % ghosts per camera-frame, realistic
+distortion; the wand take ``--wand-frames`` frames kept one in ``--wand-stride``) the
+unlabelled wand take alone goes through :func:`mocap_calib.core.wand_only.calibrate_wand_only`
+(focal scan, pairwise geometry, resection, AIRLS, re-match, AIRLS). Printed, each against
+its reference measured in the same run:
+
+- the validation takes (390 / 500 mm wands, or 1.6 / 2 x the wand on ``telephoto4``),
+  labelled by the simulator's truth and triangulated with the wand-only rig after a
+  similarity alignment to the truth (Umeyama: the calibration wand's midpoints as the rig
+  triangulates them onto the true ones), and at the rig's own scale (the wand length's):
+  mean |length error| against the floor (the same takes triangulated with the TRUE rig),
+  target <= 1.05x;
+- easyWand's wand score (100 SD / mean of the re-triangulated calibration wand lengths)
+  of the wand-only rig against a reference: the same refinement on the same matched wand
+  frames started from the TRUE rig (target <= 1.05x on ``telephoto4``);
+- the focal length found by the scan and after refinement against the truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mocap_calib.core.camera import Rig  # noqa: E402
+from mocap_calib.core.metrics import wand_length_errors  # noqa: E402
+from mocap_calib.core.optimize import RefineConfig  # noqa: E402
+from mocap_calib.core.samples import WandSamples  # noqa: E402
+from mocap_calib.core.simulate import (  # noqa: E402
+    SimConfig,
+    SimSession,
+    simulate_session,
+    truth_wand_samples,
+)
+from mocap_calib.core.triangulate import triangulate  # noqa: E402
+from mocap_calib.core.wand_only import (  # noqa: E402
+    calibrate_wand_only,
+    refine_on_wand,
+    similarity_to_points,
+    transform_rig,
+)
+
+
+def validation_errors(rig: Rig, session: SimSession) -> dict[str, float]:
+    """Mean |wand-length error| per validation take, truth-labelled, triangulated by rig."""
+    out = {}
+    for take in session.validation:
+        w = truth_wand_samples(take)
+        w = w.take(w.valid)
+        X, ok = triangulate(
+            rig.cameras, w.uv_px.reshape(-1, len(rig), 2), w.mask.reshape(-1, len(rig))
+        )
+        X = X.reshape(-1, 2, 3)
+        good = ok.reshape(-1, 2).all(axis=1)
+        assert take.wand_length_mm is not None
+        e = np.abs(np.linalg.norm(X[good, 1] - X[good, 0], axis=1) - take.wand_length_mm)
+        out[f'{take.wand_length_mm:g}'] = float(e.mean())
+    return out
+
+
+def wand_score(rig: Rig, wand: WandSamples, length_mm: float) -> float:
+    """easyWand's wand score: 100 SD / mean of the re-triangulated wand lengths."""
+    err, _ = wand_length_errors(rig, wand, length_mm)
+    lengths = length_mm + err
+    return 100.0 * float(np.std(lengths)) / float(np.mean(lengths))
+
+
+def align(rig: Rig, wand: WandSamples, session: SimSession) -> tuple[Rig, float]:
+    """``rig`` moved by the similarity that best fits the wand midpoints it triangulates
+    onto the true ones (Umeyama; midpoints do not depend on which end is which)."""
+    f_count = len(wand)
+    X, ok = triangulate(
+        rig.cameras,
+        wand.uv_px.reshape(f_count * 2, len(rig), 2),
+        wand.mask.reshape(f_count * 2, len(rig)),
+    )
+    good = ok.reshape(f_count, 2).all(axis=1)
+    mid = X.reshape(f_count, 2, 3)[good].mean(axis=1)
+    mid_true = session.wand.points_w_mm[wand.frame[good]].mean(axis=1)
+    s, R, T = similarity_to_points(mid, mid_true)
+    return transform_rig(rig, s, R, T), s
+
+
+def run(preset: str, seed: int, frames: int, stride: int) -> dict[str, object]:
+    cfg = SimConfig(
+        preset=preset,
+        noise_px=0.15,
+        dropout=0.03,
+        ghost_rate=0.01,
+        static_frames=1,
+        wand_frames=frames,
+        wand_stride=stride,
+        validation_frames=1000,
+    )
+    session = simulate_session(cfg, np.random.default_rng(seed))
+    truth = session.rig
+    length = session.wand.wand_length_mm
+    assert length is not None
+    sizes = [(c.width_px, c.height_px) for c in truth.cameras]
+    t0 = time.perf_counter()
+    res = calibrate_wand_only(
+        session.wand.observations, sizes, length, np.random.default_rng(seed)
+    )
+    elapsed = time.perf_counter() - t0
+    aligned, scale = align(res.rig, res.wand, session)
+    val = validation_errors(aligned, session)
+    val_own = validation_errors(res.rig, session)
+    floor = validation_errors(truth, session)
+    ref = refine_on_wand(truth, res.wand, length, RefineConfig())
+    ws = wand_score(res.rig, res.wand, length)
+    ws_ref = wand_score(ref.rig, res.wand, length)
+    ws_truth = wand_score(truth, res.wand, length)
+    f_true = np.array([c.K[0, 0] for c in truth.cameras])
+    f_out = np.array([c.K[0, 0] for c in res.rig.cameras])
+    assert res.init is not None
+    row: dict[str, object] = {
+        'preset': preset,
+        'cameras': len(truth),
+        'time_s': elapsed,
+        'timings_s': res.timings_s,
+        'gates': res.gates.summary(),
+        'focal_scan_px': res.init.focal_px,
+        'focal_true_px': f_true.tolist(),
+        'focal_error_rel_max': float(np.max(np.abs(f_out / f_true - 1.0))),
+        'alignment_scale': scale,
+        'validation_mm': val,
+        'validation_own_scale_mm': val_own,
+        'floor_mm': floor,
+        'ratio_to_floor': {k: val[k] / floor[k] for k in val},
+        'wand_score': ws,
+        'wand_score_reference': ws_ref,
+        'wand_score_truth': ws_truth,
+        'wand_score_ratio': ws / ws_ref,
+        'wand_frames_used': len(res.wand),
+    }
+    r = row['ratio_to_floor']
+    assert isinstance(r, dict)
+    vals = '  '.join(f'{k} mm: {val[k]:.4f} vs floor {floor[k]:.4f} ({r[k]:.3f}x)' for k in val)
+    print(
+        f'{preset:10s} {len(truth):2d} cams  {elapsed:6.1f} s  scan f {res.init.focal_px:8.0f} '
+        f'(true {f_true.mean():8.0f}), refined |f/f_true - 1| <= '
+        f'{row["focal_error_rel_max"]:.4f}',
+        flush=True,
+    )
+    print(f'{"":10s} validation after similarity to truth (s = {scale:.6f}): {vals}', flush=True)
+    own = '  '.join(f'{k} mm: {val_own[k]:.4f} ({val_own[k] / floor[k]:.3f}x)' for k in val)
+    print(f"{'':10s} validation at the wand's own scale (no alignment): {own}", flush=True)
+    print(
+        f'{"":10s} wand score {ws:.4f} vs reference BA from the true rig {ws_ref:.4f} '
+        f'({ws / ws_ref:.3f}x; true rig {ws_truth:.4f}) on {len(res.wand)} frames; '
+        f'{res.gates.summary()}',
+        flush=True,
+    )
+    return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--presets', default='paper4,ring8,room16,telephoto4')
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--wand-frames', type=int, default=1000)
+    ap.add_argument('--wand-stride', type=int, default=8)
+    ap.add_argument('--json', type=Path)
+    args = ap.parse_args()
+    rows = [run(p, args.seed, args.wand_frames, args.wand_stride) for p in args.presets.split(',')]
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,806 @@
+"""Wand-only calibration from no prior: a rig from an unlabelled two-marker wand alone.
+
+No static object, no focal length, no rig: the start the static frame's DLT (paper eq.
+1-3) gives is built from the wand itself, then refined on the wand terms of the
+comprehensive cost (eq. 15 and the wand reprojection), as easyWand and argus calibrate.
+
+Stages (:func:`initial_rig_from_wand`):
+
+1. **Two-blob views.** Per camera and frame, the views with exactly two blobs (a wand with
+   no ghost and no dropout). Which blob is which end is unknown in every view.
+2. **Pairwise epipolar geometry with unknown end order.** For every camera pair, RANSAC
+   over shared two-blob frames: 4 frames give 8 correspondences in each of the 16
+   orderings of their ends; the normalised 8-point algorithm (Hartley & Zisserman 11.2)
+   fits a fundamental matrix to each, scored over every shared frame by the better of
+   its two orderings (Sampson distance, px). No intrinsics are needed. A frame is
+   decided (same order / swapped) when one ordering is within the gate and the other
+   clearly outside (a wand along the epipolar lines fits both and is left out).
+3. **Labels.** Per frame, the pair decisions are propagated over the cameras (a parity
+   per camera relative to the first); a frame whose decisions contradict each other is
+   dropped. This yields labelled wand samples without any rig.
+4. **Focal scan.** For each focal length on a geometric grid from wide angle to about
+   0.5 degrees of field of view (shared by all cameras, principal point at the image
+   centre, no distortion): the essential matrix ``E = K^T F K`` of the best-connected
+   pair is decomposed (``cv2.recoverPose``, cheirality) and scaled by the wand length,
+   the other cameras are resected by PnP on the triangulated wand points, and the rig
+   is scored on every labelled frame by the spread of the re-triangulated wand lengths
+   (easyWand's wand score, 100 SD / mean) and the reprojection error. A wrong focal
+   length distorts the reconstruction projectively and the wand stops being rigid, for
+   any field of view; where the views are nearly affine (telephoto) the score is flat
+   above the true focal length and the refinement settles it.
+
+The refinement (:func:`calibrate_wand_only`) then runs the project's AIRLS on the wand
+terms from the scan's rig with the labelled frames, re-matches the whole take with the
+matcher through the refined rig (ghost frames included) and refines again. The gauge
+that the wand terms leave free (a rigid motion) is fixed afterwards:
+``world_frame: camera <name>``, the first camera's optical frame (x right, y down, z
+forward, origin at its centre), as easyWand and argus report a wand-only rig.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mocap_calib.core.camera import Array, Camera, Rig
+from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
+from mocap_calib.core.observations import IntArray, Observations
+from mocap_calib.core.samples import BoolArray, WandSamples
+from mocap_calib.core.triangulate import reprojection_px, triangulate
+
+__all__ = [
+    'WandInitConfig',
+    'PairGeometry',
+    'FocalScore',
+    'WandInit',
+    'two_blob_views',
+    'pair_geometry',
+    'label_wand_frames',
+    'rig_for_focal',
+    'score_rig',
+    'initial_rig_from_wand',
+    'camera_frame_gauge',
+]
+
+_log = logging.getLogger(__name__)
+
+_ORDERINGS = np.array([[(m >> k) & 1 for k in range(4)] for m in range(16)], dtype=np.int64)
+"""(16, 4): swap flags of the 4 sampled frames, every combination."""
+_SCORE_FRAMES = 200
+_RANSAC_CONFIDENCE = 0.9999
+_FINE_STEPS = 9  # focal lengths tried between the coarse minimum's neighbours
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WandInitConfig:
+    """Settings of the linear start from the wand alone (validated on construction).
+
+    Attributes:
+        epipolar_gate_fraction: Sampson-distance gate of a pair's fundamental matrix, as
+            a fraction of the image diagonal (0.004: 6.5 px at 1280x1024; room for the
+            lens distortion a fundamental matrix cannot model).
+        swap_margin: a frame's end order is decided only when the other ordering's
+            error is this many times the gate.
+        ransac_iterations: frame samples per camera pair (16 orderings each).
+        min_pair_frames: decided frames a camera pair needs to enter the reconstruction.
+        max_frames: labelled frames used by the focal scan (evenly spaced).
+        focal_min_fraction, focal_max_fraction: the scan's focal range as a fraction of
+            the larger image side (0.3: 118 degrees of field of view; 120: 0.5 degrees).
+        focal_step: ratio between neighbouring focal lengths of the scan.
+    """
+
+    epipolar_gate_fraction: float = 0.004
+    swap_margin: float = 2.0
+    ransac_iterations: int = 100
+    min_pair_frames: int = 15
+    max_frames: int = 400
+    focal_min_fraction: float = 0.3
+    focal_max_fraction: float = 120.0
+    focal_step: float = 1.15
+
+    def __post_init__(self) -> None:
+        checks = [
+            ('epipolar_gate_fraction', self.epipolar_gate_fraction, 1e-5, 0.1),
+            ('swap_margin', self.swap_margin, 1.0, 100.0),
+            ('focal_min_fraction', self.focal_min_fraction, 0.05, 1000.0),
+            ('focal_step', self.focal_step, 1.01, 2.0),
+        ]
+        for name, value, lo, hi in checks:
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ConfigError(f'wand_init.{name}: {value} outside [{lo}, {hi}]')
+        if not self.focal_max_fraction > self.focal_min_fraction:
+            raise ConfigError(
+                f'wand_init.focal_max_fraction ({self.focal_max_fraction}) must exceed '
+                f'focal_min_fraction ({self.focal_min_fraction})'
+            )
+        for name, count, least in (
+            ('ransac_iterations', self.ransac_iterations, 1),
+            ('min_pair_frames', self.min_pair_frames, 4),
+            ('max_frames', self.max_frames, 10),
+        ):
+            if not (isinstance(count, int) and count >= least):
+                raise ConfigError(f'wand_init.{name}: must be an integer >= {least}, got {count}')
+
+
+@dataclass(frozen=True, slots=True)
+class PairGeometry:
+    """The epipolar geometry of one camera pair, fitted without intrinsics.
+
+    Attributes:
+        cams: (i, j) camera indices, i < j.
+        F: (3, 3) fundamental matrix in pixels, ``x_j^T F x_i = 0``.
+        frames: (n,) row indices (into the two-blob frame table) of the shared frames.
+        swap: (n,) int: 0 = the ends are in the same order in both views, 1 = swapped,
+            -1 = undecided (outlier, or both orders fit).
+        gate_px: the Sampson gate used.
+    """
+
+    cams: tuple[int, int]
+    F: Array
+    frames: IntArray
+    swap: IntArray
+    gate_px: float
+
+    @property
+    def decided(self) -> int:
+        """Frames whose end order this pair decided."""
+        return int(np.count_nonzero(self.swap >= 0))
+
+
+@dataclass(frozen=True, slots=True)
+class FocalScore:
+    """One focal length of the scan and how its rig fits the labelled wand frames.
+
+    Attributes:
+        focal_px: the focal length shared by every camera.
+        wand_score: 100 SD / mean of the re-triangulated wand lengths (inf: no rig).
+        reprojection_px: median reprojection error of the labelled observations.
+    """
+
+    focal_px: float
+    wand_score: float
+    reprojection_px: float
+
+
+@dataclass(frozen=True, slots=True)
+class WandInit:
+    """The linear start: labelled frames, the pair geometry and the scan's rig.
+
+    Attributes:
+        rig: initial rig (best focal length of the scan; metric, scaled by the wand).
+        samples: the labelled two-blob frames (camera order of the observations).
+        pairs: the fitted pairs.
+        scan: every focal length tried, in scan order.
+        focal_px: the chosen focal length.
+        reference_pair: the pair the reconstruction started from (camera names).
+    """
+
+    rig: Rig
+    samples: WandSamples
+    pairs: tuple[PairGeometry, ...]
+    scan: tuple[FocalScore, ...]
+    focal_px: float
+    reference_pair: tuple[str, str]
+
+
+# ---------------------------------------------------------------------------------------
+# 1. two-blob views
+
+
+def two_blob_views(obs: Observations) -> tuple[IntArray, Array, BoolArray]:
+    """Views with exactly two blobs, as dense arrays.
+
+    Args:
+        obs: unlabelled blobs of a wand take.
+
+    Returns:
+        frames (F,) frame numbers (sorted) of frames where some camera saw two blobs,
+        uv (F, C, 2, 2) the two blobs of camera c (in the order of the rows; 0 where
+        absent), has (F, C) True where camera c saw exactly two blobs.
+    """
+    c_count = len(obs.camera_names)
+    if len(obs) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, c_count, 2, 2)), np.zeros((0, c_count), bool)
+    order = np.lexsort((obs.cam_idx, obs.frame))
+    fr = obs.frame[order]
+    cam = obs.cam_idx[order]
+    uv = obs.uv_px[order]
+    key_change = np.ones(fr.size, dtype=bool)
+    key_change[1:] = (fr[1:] != fr[:-1]) | (cam[1:] != cam[:-1])
+    starts = np.flatnonzero(key_change)
+    counts = np.diff(np.append(starts, fr.size))
+    two = starts[counts == 2]
+    frames, inv = np.unique(fr[two], return_inverse=True)
+    out = np.zeros((frames.size, c_count, 2, 2))
+    has = np.zeros((frames.size, c_count), dtype=bool)
+    out[inv, cam[two], 0] = uv[two]
+    out[inv, cam[two], 1] = uv[two + 1]
+    has[inv, cam[two]] = True
+    return frames.astype(np.int64), out, has
+
+
+# ---------------------------------------------------------------------------------------
+# 2. pairwise epipolar geometry
+
+
+def _normalizer(points: Array) -> Array:
+    """(3, 3) Hartley normalisation: centroid to 0, mean distance sqrt(2)."""
+    c = points.mean(axis=0)
+    d = float(np.mean(np.linalg.norm(points - c, axis=1)))
+    s = math.sqrt(2.0) / max(d, 1e-12)
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
+def _eight_point(xi: Array, xj: Array) -> Array:
+    """Batched linear fundamental matrices from normalised points (H&Z algorithm 11.1).
+
+    Args:
+        xi, xj: (H, N, 2) corresponding normalised points, N >= 8.
+
+    Returns:
+        (H, 3, 3) rank-2 matrices with ``x_j^T F x_i = 0``, unit Frobenius norm.
+    """
+    u1, v1 = xi[..., 0], xi[..., 1]
+    u2, v2 = xj[..., 0], xj[..., 1]
+    one = np.ones_like(u1)
+    A = np.stack([u2 * u1, u2 * v1, u2, v2 * u1, v2 * v1, v2, u1, v1, one], axis=-1)
+    # a zero row keeps the null vector among the reduced SVD's rows when N == 8
+    A = np.concatenate([A, np.zeros_like(A[:, :1])], axis=1)
+    _, _, vt = np.linalg.svd(A, full_matrices=False)
+    F = vt[:, -1, :].reshape(-1, 3, 3)
+    U, S, Vt = np.linalg.svd(F)
+    S[:, 2] = 0.0
+    F = U @ (S[:, :, None] * Vt)
+    return np.asarray(F / np.linalg.norm(F, axis=(1, 2), keepdims=True))
+
+
+def _sampson_px(F: Array, xi: Array, xj: Array) -> Array:
+    """Sampson distance (first-order geometric error, px) of (..., N) correspondences.
+
+    Args:
+        F: (H, 3, 3) fundamental matrices in pixels.
+        xi, xj: (N, 2) pixels.
+
+    Returns:
+        (H, N) distances.
+    """
+    hi = np.concatenate([xi, np.ones((xi.shape[0], 1))], axis=1)
+    hj = np.concatenate([xj, np.ones((xj.shape[0], 1))], axis=1)
+    Fx = np.matmul(hi[None], np.swapaxes(F, 1, 2))  # (H, N, 3): F x_i
+    Ftx = np.matmul(hj[None], F)  # (H, N, 3): F^T x_j
+    num = np.sum(hj[None] * Fx, axis=2)
+    den = Fx[..., 0] ** 2 + Fx[..., 1] ** 2 + Ftx[..., 0] ** 2 + Ftx[..., 1] ** 2
+    return np.asarray(np.abs(num) / np.sqrt(np.maximum(den, 1e-300)))
+
+
+def _order_errors(F: Array, Pi: Array, Pj: Array) -> tuple[Array, Array]:
+    """(H, n) error of each frame in the same order and swapped (max over the two ends).
+
+    Pi, Pj: (n, 2, 2) the two blobs per frame in cameras i and j.
+    """
+    a_i, b_i, a_j, b_j = Pi[:, 0], Pi[:, 1], Pj[:, 0], Pj[:, 1]
+    same = np.maximum(_sampson_px(F, a_i, a_j), _sampson_px(F, b_i, b_j))
+    swap = np.maximum(_sampson_px(F, a_i, b_j), _sampson_px(F, b_i, a_j))
+    return same, swap
+
+
+def pair_geometry(
+    Pi: Array,
+    Pj: Array,
+    gate_px: float,
+    rng: np.random.Generator,
+    *,
+    cams: tuple[int, int],
+    frames: IntArray,
+    config: WandInitConfig,
+) -> PairGeometry:
+    """Fit one pair's fundamental matrix with the wand ends' order unknown (stage 2).
+
+    Args:
+        Pi, Pj: (n, 2, 2) the two blobs of each shared frame in cameras i and j, px.
+        gate_px: Sampson gate, px.
+        rng: draws the RANSAC samples.
+        cams: (i, j).
+        frames: (n,) the shared frames' row indices (kept in the result).
+        config: iterations and margin.
+
+    Returns:
+        The pair geometry (``swap`` -1 everywhere when no model fits).
+    """
+    n = Pi.shape[0]
+    if n < 4:
+        return PairGeometry(cams, np.zeros((3, 3)), frames, np.full(n, -1, np.int64), gate_px)
+    Ti = _normalizer(Pi.reshape(-1, 2))
+    Tj = _normalizer(Pj.reshape(-1, 2))
+    ni = Pi @ Ti[:2, :2].T + Ti[:2, 2]
+    nj = Pj @ Tj[:2, :2].T + Tj[:2, 2]
+    best_f = np.zeros((3, 3))
+    best_score = -math.inf
+    inlier_share = 0.0
+    batch = 10
+    # hypotheses are scored on at most _SCORE_FRAMES frames, the winner refitted on all
+    score_rows = rng.choice(n, min(n, _SCORE_FRAMES), replace=False)
+    Pi_s, Pj_s = Pi[score_rows], Pj[score_rows]
+    for start in range(0, config.ransac_iterations, batch):
+        m = min(batch, config.ransac_iterations - start)
+        picks = np.stack([rng.choice(n, 4, replace=False) for _ in range(m)])  # (m, 4)
+        si = ni[picks]  # (m, 4, 2, 2)
+        sj = nj[picks]
+        # every ordering: swap the ends of camera j in the flagged frames
+        sw = _ORDERINGS[None, :, :]  # (1, 16, 4)
+        sj0 = np.where(sw[..., None] == 1, sj[:, None, :, 1], sj[:, None, :, 0])
+        sj1 = np.where(sw[..., None] == 1, sj[:, None, :, 0], sj[:, None, :, 1])
+        xi = np.broadcast_to(si[:, None], (m, 16, 4, 2, 2)).reshape(m * 16, 8, 2)
+        xj = np.stack([sj0, sj1], axis=3).reshape(m * 16, 8, 2)
+        Fn = _eight_point(xi, xj)
+        F = np.einsum('ba,hbc,cd->had', Tj, Fn, Ti)
+        same, swap = _order_errors(F, Pi_s, Pj_s)
+        err = np.minimum(same, swap)
+        score = np.sum(np.maximum(0.0, 1.0 - (err / gate_px) ** 2), axis=1)  # MSAC-like
+        k = int(np.argmax(score))
+        if score[k] > best_score:
+            best_score = float(score[k])
+            best_f = F[k]
+            inlier_share = float(np.mean(err[k] < gate_px))
+        # adaptive stop (H&Z 4.7.1): a sample of 4 inlier frames holds the right ordering
+        # among its 16, so after N samples one of them was all inliers with probability
+        # 1 - (1 - w^4)^N
+        w4 = inlier_share**4
+        if w4 > 0.0 and (
+            w4 >= 1.0 or start + m >= math.log(1.0 - _RANSAC_CONFIDENCE) / math.log(1.0 - w4)
+        ):
+            break
+    F = best_f[None]
+    for _ in range(3):  # refit on the inliers in their orders
+        same, swap = _order_errors(F, Pi, Pj)
+        inl = np.minimum(same, swap)[0] < gate_px
+        if np.count_nonzero(inl) < 4:
+            break
+        flip = swap[0] < same[0]
+        a_j = np.where(flip[:, None], Pj[:, 1], Pj[:, 0])
+        b_j = np.where(flip[:, None], Pj[:, 0], Pj[:, 1])
+        xi = np.concatenate([ni[inl, 0], ni[inl, 1]])[None]
+        Pjo = np.stack([a_j, b_j], axis=1)
+        njo = Pjo @ Tj[:2, :2].T + Tj[:2, 2]
+        xj = np.concatenate([njo[inl, 0], njo[inl, 1]])[None]
+        F = np.einsum('ba,hbc,cd->had', Tj, _eight_point(xi, xj), Ti)
+    same, swap = _order_errors(F, Pi, Pj)
+    same, swap = same[0], swap[0]
+    lo = np.minimum(same, swap)
+    hi = np.maximum(same, swap)
+    decided = (lo < gate_px) & (hi > config.swap_margin * gate_px)
+    out = np.where(decided, (swap < same).astype(np.int64), -1)
+    return PairGeometry(cams, F[0], frames, out, gate_px)
+
+
+# ---------------------------------------------------------------------------------------
+# 3. labels
+
+
+def label_wand_frames(
+    frames: IntArray,
+    uv: Array,
+    has: BoolArray,
+    pairs: Sequence[PairGeometry],
+    camera_names: Sequence[str],
+) -> WandSamples:
+    """Propagate the pairs' end-order decisions into labelled wand samples (stage 3).
+
+    Per frame, each camera's parity relative to the frame's first decided camera is
+    found over the decided pair edges (breadth first); a frame with an edge that
+    contradicts the parities is dropped, so is a camera no decided edge reaches.
+
+    Returns:
+        Wand samples of the frames where >= 2 cameras are labelled; marker 0 is blob 0 of
+        the frame's first labelled camera.
+    """
+    n_f, c_count = has.shape
+    edges: list[list[tuple[int, int, int]]] = [[] for _ in range(n_f)]
+    for p in pairs:
+        i, j = p.cams
+        for row, s in zip(p.frames.tolist(), p.swap.tolist(), strict=True):
+            if s >= 0:
+                edges[row].append((i, j, s))
+    keep_rows: list[int] = []
+    out_uv: list[Array] = []
+    out_mask: list[BoolArray] = []
+    for row in range(n_f):
+        e = edges[row]
+        if not e:
+            continue
+        adj: dict[int, list[tuple[int, int]]] = {}
+        for i, j, s in e:
+            adj.setdefault(i, []).append((j, s))
+            adj.setdefault(j, []).append((i, s))
+        # the largest connected set of cameras in this frame
+        parity: dict[int, int] = {}
+        best: dict[int, int] = {}
+        seen: set[int] = set()
+        for root in sorted(adj):
+            if root in seen:
+                continue
+            comp = {root: 0}
+            queue = [root]
+            while queue:
+                a = queue.pop()
+                for b, s in adj[a]:
+                    if b not in comp:
+                        comp[b] = comp[a] ^ s
+                        queue.append(b)
+            seen.update(comp)
+            if len(comp) > len(best):
+                best = comp
+        parity = best
+        if any(i in parity and j in parity and (parity[i] ^ parity[j]) != s for i, j, s in e):
+            continue
+        if len(parity) < 2:
+            continue
+        u = np.zeros((2, c_count, 2))
+        mk = np.zeros((2, c_count), dtype=bool)
+        for c, par in parity.items():
+            u[0, c] = uv[row, c, par]
+            u[1, c] = uv[row, c, 1 - par]
+            mk[:, c] = True
+        keep_rows.append(row)
+        out_uv.append(u)
+        out_mask.append(mk)
+    if not keep_rows:
+        return WandSamples(
+            tuple(camera_names),
+            np.zeros(0, np.int64),
+            np.zeros((0, 2, c_count, 2)),
+            np.zeros((0, 2, c_count), dtype=bool),
+        )
+    return WandSamples(
+        tuple(camera_names), frames[np.array(keep_rows)], np.stack(out_uv), np.stack(out_mask)
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# 4. a rig for a focal length, and its score
+
+
+def _intrinsics(focal_px: float, size: tuple[int, int]) -> Array:
+    w, h = size
+    return np.array(
+        [[focal_px, 0.0, (w - 1) / 2.0], [0.0, focal_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]]
+    )
+
+
+def _camera(name: str, size: tuple[int, int], K: Array, R: Array, t: Array) -> Camera:
+    return Camera(name, size[0], size[1], K, np.zeros(5), R, np.asarray(t, dtype=np.float64))
+
+
+def rig_for_focal(
+    samples: WandSamples,
+    image_sizes_px: Sequence[tuple[int, int]],
+    focal_px: float,
+    reference: PairGeometry,
+    wand_length_mm: float,
+) -> Rig | None:
+    """The rig a focal length gives (stage 4): relative pose, scale, then resection.
+
+    The reference pair's essential matrix ``E = K_j^T F K_i`` (H&Z 9.12) is decomposed
+    with ``cv2.recoverPose`` on the labelled correspondences (cheirality picks one of the
+    four solutions), the baseline scaled so the median triangulated wand length is
+    ``wand_length_mm``; every further camera is resected by PnP (EPnP, then iterative)
+    on the wand points the posed cameras triangulate, the camera with the most such
+    points first. World = camera i's frame.
+
+    Returns:
+        The rig in the samples' camera order, or None when a camera cannot be posed.
+    """
+    names = samples.camera_names
+    c_count = len(names)
+    Ks = [_intrinsics(focal_px, s) for s in image_sizes_px]
+    i, j = reference.cams
+    both = samples.mask[:, 0, i] & samples.mask[:, 0, j]
+    if np.count_nonzero(both) < 5:
+        return None
+    E = Ks[j].T @ reference.F @ Ks[i]
+    xi = np.concatenate([samples.uv_px[both, 0, i], samples.uv_px[both, 1, i]])
+    xj = np.concatenate([samples.uv_px[both, 0, j], samples.uv_px[both, 1, j]])
+    ni = cv2.undistortPoints(xi.reshape(-1, 1, 2), Ks[i], None).reshape(-1, 2)
+    nj = cv2.undistortPoints(xj.reshape(-1, 1, 2), Ks[j], None).reshape(-1, 2)
+    U, _, Vt = np.linalg.svd(E)
+    E = U @ np.diag([1.0, 1.0, 0.0]) @ Vt
+    try:
+        _, R, t, _ = cv2.recoverPose(E, ni, nj, np.eye(3))
+    except cv2.error:
+        return None
+    posed: dict[int, Camera] = {
+        i: _camera(names[i], image_sizes_px[i], Ks[i], np.eye(3), np.zeros(3)),
+        j: _camera(
+            names[j],
+            image_sizes_px[j],
+            Ks[j],
+            np.asarray(R, np.float64),
+            1000.0 * np.asarray(t, np.float64).ravel(),
+        ),
+    }
+    f_count = len(samples)
+    uv = samples.uv_px.reshape(f_count * 2, c_count, 2)
+    mask = samples.mask.reshape(f_count * 2, c_count)
+
+    def points() -> tuple[Array, BoolArray]:
+        order = sorted(posed)
+        X = np.full((f_count * 2, 3), np.nan)
+        ok = np.zeros(f_count * 2, dtype=bool)
+        m = mask[:, order]
+        rows = m.sum(axis=1) >= 2
+        if np.any(rows):
+            pts, good = triangulate(
+                [posed[c] for c in order], uv[rows][:, order], m[rows], refine_iterations=0
+            )
+            idx = np.flatnonzero(rows)
+            X[idx[good]] = pts[good]
+            ok[idx[good]] = True
+        return X, ok
+
+    X, ok = points()
+    pair_ok = ok.reshape(f_count, 2).all(axis=1)
+    if np.count_nonzero(pair_ok) < 3:
+        return None
+    Xf = X.reshape(f_count, 2, 3)[pair_ok]
+    length = float(np.median(np.linalg.norm(Xf[:, 1] - Xf[:, 0], axis=1)))
+    if not (math.isfinite(length) and length > 0):
+        return None
+    s = wand_length_mm / length
+    posed[j] = posed[j].replace(t_cw_mm=posed[j].t_cw_mm * s)
+    X, ok = points()
+    while len(posed) < c_count:
+        counts = {
+            c: int(np.count_nonzero(ok & mask[:, c])) for c in range(c_count) if c not in posed
+        }
+        c = max(counts, key=lambda k: (counts[k], -k))
+        rows = ok & mask[:, c]
+        if counts[c] < 6:
+            return None
+        obj = np.ascontiguousarray(X[rows])
+        img = np.ascontiguousarray(uv[rows, c])
+        try:
+            good, rvec, tvec = cv2.solvePnP(obj, img, Ks[c], None, flags=cv2.SOLVEPNP_EPNP)
+            if good:
+                good, rvec, tvec = cv2.solvePnP(
+                    obj,
+                    img,
+                    Ks[c],
+                    None,
+                    rvec=rvec,
+                    tvec=tvec,
+                    useExtrinsicGuess=True,
+                    flags=cv2.SOLVEPNP_ITERATIVE,
+                )
+        except cv2.error:
+            return None
+        if not good:
+            return None
+        Rc, _ = cv2.Rodrigues(rvec)
+        posed[c] = _camera(
+            names[c],
+            image_sizes_px[c],
+            Ks[c],
+            np.asarray(Rc, np.float64),
+            np.asarray(tvec, np.float64).ravel(),
+        )
+        X, ok = points()
+    try:
+        return Rig(tuple(posed[c] for c in range(c_count)))
+    except ConfigError:
+        return None
+
+
+def score_rig(rig: Rig, samples: WandSamples) -> tuple[float, float]:
+    """(wand score, median reprojection px) of a rig on labelled wand samples.
+
+    The wand score is easyWand's: 100 SD / mean of the wand lengths re-triangulated by
+    the rig from every frame both of whose ends >= 2 cameras see; inf when no frame is.
+    """
+    f_count = len(samples)
+    c_count = len(rig)
+    uv = samples.uv_px.reshape(f_count * 2, c_count, 2)
+    mask = samples.mask.reshape(f_count * 2, c_count)
+    X, ok = triangulate(rig.cameras, uv, mask)
+    both = ok.reshape(f_count, 2).all(axis=1)
+    if not np.any(both):
+        return math.inf, math.inf
+    Xf = X.reshape(f_count, 2, 3)[both]
+    lengths = np.linalg.norm(Xf[:, 1] - Xf[:, 0], axis=1)
+    mean = float(np.mean(lengths))
+    # points behind a camera mean a wrong reconstruction
+    front = all(np.all(cam.depth_mm(X[ok]) > 0) for cam in rig.cameras)
+    if not (mean > 0 and front):
+        return math.inf, math.inf
+    rep = reprojection_px(rig.cameras, X, uv, mask)
+    return 100.0 * float(np.std(lengths)) / mean, float(np.nanmedian(rep))
+
+
+# ---------------------------------------------------------------------------------------
+# the whole linear start
+
+
+def _check_cameras(obs: Observations, image_sizes_px: Sequence[tuple[int, int]]) -> None:
+    names = obs.camera_names
+    if len(names) < 2:
+        raise ObservationError(
+            f'wand-only calibration needs >= 2 cameras; the observations have {len(names)} '
+            f'({list(names)})'
+        )
+    if len(image_sizes_px) != len(names):
+        raise ConfigError(
+            f'{len(image_sizes_px)} image sizes for {len(names)} cameras {list(names)}'
+        )
+    # frames each camera shares with another one
+    c_count = len(names)
+    seen = np.zeros(c_count, dtype=bool)
+    if len(obs):
+        key = np.unique(obs.frame * c_count + obs.cam_idx)
+        fr, cam = key // c_count, key % c_count
+        multi = np.bincount(np.unique(fr, return_inverse=True)[1]) >= 2
+        shared = multi[np.unique(fr, return_inverse=True)[1]]
+        seen[np.unique(cam[shared])] = True
+    lonely = [names[c] for c in range(c_count) if not seen[c]]
+    if lonely:
+        raise ObservationError(
+            f'camera(s) {lonely} share no wand frame with any other camera; every camera '
+            'must see the wand in frames another camera sees too'
+        )
+
+
+def _components(c_count: int, links: Sequence[tuple[int, int]]) -> list[set[int]]:
+    parent = list(range(c_count))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in links:
+        parent[find(a)] = find(b)
+    groups: dict[int, set[int]] = {}
+    for c in range(c_count):
+        groups.setdefault(find(c), set()).add(c)
+    return sorted(groups.values(), key=lambda g: (-len(g), min(g)))
+
+
+def _even_subset(samples: WandSamples, limit: int) -> WandSamples:
+    if len(samples) <= limit:
+        return samples
+    rows = np.unique(np.linspace(0, len(samples) - 1, limit).round().astype(np.int64))
+    return samples.take(rows)
+
+
+def initial_rig_from_wand(
+    obs: Observations,
+    image_sizes_px: Sequence[tuple[int, int]],
+    wand_length_mm: float,
+    rng: np.random.Generator,
+    *,
+    config: WandInitConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> WandInit:
+    """Stages 1-4 of the module docstring: a metric rig from the unlabelled wand alone.
+
+    Args:
+        obs: the wand take's unlabelled blobs.
+        image_sizes_px: (width, height) per camera of ``obs``.
+        wand_length_mm: the wand's centre distance (sets the scale).
+        rng: RANSAC samples.
+        config: settings.
+        progress: called with a short line per stage.
+
+    Raises:
+        ObservationError: fewer than 2 cameras, or a camera that shares no frame with
+            another one (named).
+        ConfigError: a wand length <= 0, image sizes that do not fit the cameras.
+        CalibrationError: cameras the wand's epipolar geometry does not connect (named),
+            or no focal length gives a rig.
+    """
+    cfg = config if config is not None else WandInitConfig()
+    say = progress or (lambda _msg: None)
+    if not (math.isfinite(wand_length_mm) and wand_length_mm > 0):
+        raise ConfigError(f'wand length must be > 0, got {wand_length_mm:g}')
+    _check_cameras(obs, image_sizes_px)
+    names = obs.camera_names
+    c_count = len(names)
+    frames, uv, has = two_blob_views(obs)
+    say(f'wand-only start: {frames.size} frames with two blobs in some camera')
+    pairs: list[PairGeometry] = []
+    for i in range(c_count):
+        for j in range(i + 1, c_count):
+            rows = np.flatnonzero(has[:, i] & has[:, j])
+            if rows.size < cfg.min_pair_frames:
+                continue
+            diag_i = math.hypot(*image_sizes_px[i])
+            diag_j = math.hypot(*image_sizes_px[j])
+            gate = cfg.epipolar_gate_fraction * 0.5 * (diag_i + diag_j)
+            p = pair_geometry(
+                uv[rows, i], uv[rows, j], gate, rng, cams=(i, j), frames=rows, config=cfg
+            )
+            _log.info(
+                'pair %s-%s: %d shared two-blob frames, %d decided',
+                names[i],
+                names[j],
+                rows.size,
+                p.decided,
+            )
+            if p.decided >= cfg.min_pair_frames:
+                pairs.append(p)
+    groups = _components(c_count, [p.cams for p in pairs])
+    if len(groups) > 1:
+        main = groups[0]
+        others = sorted(names[c] for g in groups[1:] for c in g)
+        raise CalibrationError(
+            f'camera(s) {others} are not connected to {sorted(names[c] for c in main)} by '
+            f'the wand: no camera pair between them has >= {cfg.min_pair_frames} frames '
+            'with both wand ends in both views (wave the wand where they overlap)'
+        )
+    samples = label_wand_frames(frames, uv, has, pairs, names)
+    say(f'wand-only start: {len(samples)} labelled frames from {len(pairs)} camera pairs')
+    sub = _even_subset(samples, cfg.max_frames)
+    reference = max(pairs, key=lambda p: (p.decided, -p.cams[0], -p.cams[1]))
+    size_max = max(max(s) for s in image_sizes_px)
+    f_lo = cfg.focal_min_fraction * size_max
+    f_hi = cfg.focal_max_fraction * size_max
+    n_steps = int(math.ceil(math.log(f_hi / f_lo) / math.log(cfg.focal_step))) + 1
+    scan: list[FocalScore] = []
+    best: tuple[float, float, Rig] | None = None
+
+    def trial(f: float) -> None:
+        nonlocal best
+        rig = rig_for_focal(sub, image_sizes_px, f, reference, wand_length_mm)
+        if rig is None:
+            scan.append(FocalScore(f, math.inf, math.inf))
+            return
+        ws, rep = score_rig(rig, sub)
+        scan.append(FocalScore(f, ws, rep))
+        if best is None or ws < best[0]:
+            best = (ws, f, rig)
+
+    for f in (f_lo * cfg.focal_step ** np.arange(n_steps)).tolist():
+        trial(f)
+    if best is not None:  # then finer around the coarse minimum
+        f_c = best[1]
+        for f in f_c * cfg.focal_step ** np.linspace(-1.0, 1.0, _FINE_STEPS + 2)[1:-1]:
+            trial(float(f))
+    if best is None or not math.isfinite(best[0]):
+        raise CalibrationError(
+            f'no focal length in {f_lo:.0f}-{f_hi:.0f} px gives a rig from the wand '
+            f'({len(samples)} labelled frames)'
+        )
+    ws, f, rig = best
+    say(
+        f'wand-only start: focal scan {f_lo:.0f}-{f_hi:.0f} px, best {f:.0f} px '
+        f'(wand score {ws:.3f})'
+    )
+    i, j = reference.cams
+    return WandInit(
+        rig=rig,
+        samples=samples,
+        pairs=tuple(pairs),
+        scan=tuple(scan),
+        focal_px=f,
+        reference_pair=(names[i], names[j]),
+    )
+
+
+def camera_frame_gauge(rig: Rig, camera: int = 0) -> Rig:
+    """The same rig expressed in the frame of one camera (rigid motion, shape unchanged).
+
+    With ``X' = R_0 X + t_0`` (camera ``camera``'s world -> camera transform), every
+    camera becomes ``R' = R R_0^T``, ``t' = t - R' t_0``; camera ``camera`` gets the
+    identity.
+    """
+    R0 = rig.cameras[camera].R_cw
+    t0 = rig.cameras[camera].t_cw_mm
+    cams = []
+    for cam in rig.cameras:
+        R = cam.R_cw @ R0.T
+        cams.append(cam.replace(R_cw=R, t_cw_mm=cam.t_cw_mm - R @ t0))
+    return Rig(tuple(cams))

@@ -1,0 +1,313 @@
+"""Calibration from the wand alone: linear start, AIRLS on the wand terms, re-match, gauge.
+
+:func:`calibrate_wand_only` is the pipeline of ``mocap-calib calibrate --wand W.csv
+--wand-length L`` without a static object: the start of
+:mod:`mocap_calib.core.wand_init`, then the project's refinement
+(:func:`mocap_calib.core.optimize.refine`, AIRLS and the maximum-likelihood step) on the
+wand terms of the comprehensive cost (eq. 15 and the wand reprojection), twice:
+
+1. on the labelled two-blob frames of the start (at most ``first_frames``, evenly spaced:
+   the start ignores distortion and the refined rig is needed to match the rest);
+2. on the whole take matched by the matcher through that rig (frames with ghosts or a
+   dropout included), from the rig of step 1.
+
+Without a static object the wand terms fix the scale (the wand length) but not the
+world frame: the result is expressed in the first camera's optical frame
+(:data:`WORLD_FRAME_CAMERA`), recorded in ``calibration.yaml`` as ``world_frame``. A
+static frame seen later can set the world frame by a similarity
+(:func:`mocap_calib.core.wand_only.align_to_static`) without changing the rig's shape.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from mocap_calib.core.camera import Array, Rig
+from mocap_calib.core.cost import CostTerms
+from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
+from mocap_calib.core.matching import MatcherConfig, match_take
+from mocap_calib.core.observations import Observations
+from mocap_calib.core.optimize import CameraBounds, RefineConfig, RefineResult, refine
+from mocap_calib.core.samples import StaticSamples, WandSamples
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.triangulate import triangulate
+from mocap_calib.core.wand_init import (
+    WandInit,
+    WandInitConfig,
+    camera_frame_gauge,
+    initial_rig_from_wand,
+)
+
+__all__ = [
+    'WORLD_FRAME_CAMERA',
+    'WandOnlyConfig',
+    'WandOnlyResult',
+    'empty_static_samples',
+    'wand_matcher_config',
+    'refine_on_wand',
+    'calibrate_wand_only',
+    'similarity_to_points',
+    'transform_rig',
+]
+
+_log = logging.getLogger(__name__)
+
+WORLD_FRAME_CAMERA = 'camera'
+"""``world_frame`` kind of a wand-only rig: a camera's optical frame (x right, y down,
+z forward, origin at its centre; mm)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WandOnlyConfig:
+    """Settings of :func:`calibrate_wand_only`.
+
+    Attributes:
+        init: the linear start.
+        refine: the refinement (its ``terms`` are replaced by the wand terms).
+        gates: the quality gates of the result.
+        first_frames: labelled frames of the first refinement.
+        rematch: match the whole take through the first refined rig and refine again.
+        epipolar_gate_px: the re-match's epipolar and reprojection gates, px (the
+            first refined rig is good to about the noise).
+    """
+
+    init: WandInitConfig = field(default_factory=WandInitConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    gates: GateConfig = field(default_factory=GateConfig)
+    first_frames: int = 500
+    rematch: bool = True
+    epipolar_gate_px: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.first_frames, int) and self.first_frames >= 20):
+            raise ConfigError(f'first_frames must be an integer >= 20, got {self.first_frames}')
+        if not (math.isfinite(self.epipolar_gate_px) and self.epipolar_gate_px > 0):
+            raise ConfigError(f'epipolar_gate_px must be > 0, got {self.epipolar_gate_px}')
+
+
+@dataclass(frozen=True, slots=True)
+class WandOnlyResult:
+    """A wand-only calibration.
+
+    Attributes:
+        rig: the refined rig, in the frame of camera ``world_camera``.
+        world_camera: the camera whose optical frame is the world.
+        init: the linear start (None when started from a given rig).
+        wand: the wand samples of the last refinement.
+        refined: the last refinement.
+        gates: the quality gates on ``wand``.
+        timings_s: wall time per stage.
+    """
+
+    rig: Rig
+    world_camera: str
+    init: WandInit | None
+    wand: WandSamples
+    refined: RefineResult
+    gates: GateReport
+    timings_s: dict[str, float]
+
+    @property
+    def published(self) -> bool:
+        """True when every quality gate passed."""
+        return self.gates.passed
+
+    @property
+    def world_frame(self) -> dict[str, str]:
+        """The ``world_frame`` entry of ``calibration.yaml``."""
+        return {
+            'kind': WORLD_FRAME_CAMERA,
+            'camera': self.world_camera,
+            'description': f'optical frame of camera {self.world_camera!r} (x right, y down, '
+            'z forward, origin at its centre), mm',
+        }
+
+
+def empty_static_samples(names: tuple[str, ...]) -> StaticSamples:
+    """Static samples that see nothing (the refinement then has only wand terms)."""
+    m = THREE_AXIS_FRAME.n_markers
+    c = len(names)
+    return StaticSamples(
+        names,
+        np.zeros((c, m, 2)),
+        np.zeros((c, m), bool),
+        np.zeros((c, m)),
+        np.zeros(c, np.int64),
+    )
+
+
+def wand_matcher_config(wand_length_mm: float, gate_px: float) -> MatcherConfig:
+    """Matcher settings for a good rig and a wand of ``wand_length_mm``.
+
+    The 3D gates scale with the wand (length tolerance 10 %, duplicate radius 12 %, track
+    gate 40 %, growth 4 % per frame: 25, 30, 100 and 10 mm for the paper's 250 mm
+    wand), the pixel gates are ``gate_px``.
+    """
+    L = float(wand_length_mm)
+    return MatcherConfig(
+        wand_length_mm=L,
+        wand_length_tol_mm=0.1 * L,
+        epipolar_gate_px=gate_px,
+        reprojection_gate_px=gate_px,
+        fallback_gate_px=2.0 * gate_px,
+        duplicate_radius_mm=0.12 * L,
+        track_gate_mm=0.4 * L,
+        track_gate_growth_mm=0.04 * L,
+        min_depth_mm=min(100.0, 0.4 * L),
+        min_views_birth=2,
+    )
+
+
+def _bounds_for(rig: Rig, base: CameraBounds) -> CameraBounds:
+    """The camera box, its translation part at least a quarter of the rig's size."""
+    size = max(float(np.linalg.norm(c.t_cw_mm)) for c in rig.cameras)
+    return replace(base, translation_mm=max(base.translation_mm, 0.25 * size))
+
+
+def refine_on_wand(
+    initial: Rig, wand: WandSamples, wand_length_mm: float, config: RefineConfig
+) -> RefineResult:
+    """AIRLS (or ``config``'s method settings) on the wand terms alone from ``initial``.
+
+    The terms are eq. 15 and the wand reprojection; the Tikhonov rows toward ``initial``
+    (``config.ridge``) pin the rigid gauge those terms leave free.
+    """
+    # the Tikhonov scale of a translation is the camera's distance from the origin
+    # (ridge_scales): the origin goes to the wand points' centroid, the result back
+    f_count = len(wand)
+    X, ok = triangulate(
+        initial.cameras,
+        wand.uv_px.reshape(f_count * 2, len(initial), 2),
+        wand.mask.reshape(f_count * 2, len(initial)),
+    )
+    if not np.any(ok):
+        raise CalibrationError('wand: no wand point is seen by >= 2 cameras')
+    centre = np.mean(X[ok], axis=0)
+    start = transform_rig(initial, 1.0, np.eye(3), -centre)
+    cfg = replace(config, terms=CostTerms.DYNAMIC, bounds=_bounds_for(start, config.bounds))
+    out = refine(
+        start,
+        empty_static_samples(initial.names),
+        wand,
+        THREE_AXIS_FRAME,
+        wand_length_mm,
+        method='airls',
+        config=cfg,
+    )
+    return replace(out, rig=transform_rig(out.rig, 1.0, np.eye(3), centre))
+
+
+def _even(samples: WandSamples, limit: int) -> WandSamples:
+    if len(samples) <= limit:
+        return samples
+    rows = np.unique(np.linspace(0, len(samples) - 1, limit).round().astype(np.int64))
+    return samples.take(rows)
+
+
+def calibrate_wand_only(
+    obs: Observations,
+    image_sizes_px: list[tuple[int, int]],
+    wand_length_mm: float,
+    rng: np.random.Generator,
+    *,
+    config: WandOnlyConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> WandOnlyResult:
+    """Calibrate a rig from an unlabelled wand take alone (module docstring).
+
+    Args:
+        obs: the wand take's blobs (unlabelled; a ``label`` column is not needed).
+        image_sizes_px: (width, height) per camera of ``obs``.
+        wand_length_mm: the wand's centre distance, > 0.
+        rng: the start's RANSAC samples.
+        config: settings.
+        progress: called with a short line per stage.
+
+    Raises:
+        ObservationError, ConfigError, CalibrationError: as
+            :func:`~mocap_calib.core.wand_init.initial_rig_from_wand` (one camera, a
+            disconnected camera, a wand length <= 0), or a refinement that fails.
+    """
+    cfg = config if config is not None else WandOnlyConfig()
+    say = progress or (lambda _msg: None)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    init = initial_rig_from_wand(
+        obs, image_sizes_px, wand_length_mm, rng, config=cfg.init, progress=say
+    )
+    timings['start'] = time.perf_counter() - t0
+    t = time.perf_counter()
+    first = _even(init.samples, cfg.first_frames)
+    say(f'refinement 1: airls on {len(first)} labelled frames')
+    refined = refine_on_wand(init.rig, first, wand_length_mm, cfg.refine)
+    wand = first
+    timings['refinement_1'] = time.perf_counter() - t
+    if cfg.rematch:
+        t = time.perf_counter()
+        say(f'matching {int(np.unique(obs.frame).size)} frames through the refined rig')
+        matched = match_take(
+            refined.rig, obs, wand_matcher_config(wand_length_mm, cfg.epipolar_gate_px)
+        )
+        if matched.wand is None:  # pragma: no cover - expected_markers is 2
+            raise CalibrationError('wand: the matcher returned no wand samples')
+        wand = matched.wand.take(matched.wand.valid)
+        timings['matching'] = time.perf_counter() - t
+        t = time.perf_counter()
+        say(f'refinement 2: airls on {len(wand)} matched frames')
+        refined = refine_on_wand(refined.rig, wand, wand_length_mm, cfg.refine)
+        timings['refinement_2'] = time.perf_counter() - t
+    rig = camera_frame_gauge(refined.rig, 0)
+    gates = evaluate_gates(rig, wand, wand_length_mm, cfg.gates)
+    timings['total'] = time.perf_counter() - t0
+    _log.info('wand-only: %s', gates.summary())
+    return WandOnlyResult(
+        rig=rig,
+        world_camera=rig.names[0],
+        init=init,
+        wand=wand,
+        refined=refined,
+        gates=gates,
+        timings_s=timings,
+    )
+
+
+def similarity_to_points(src_mm: Array, dst_mm: Array) -> tuple[float, Array, Array]:
+    """Umeyama (1991) similarity ``dst ~ s R src + T`` by least squares.
+
+    Args:
+        src_mm, dst_mm: (N, 3) corresponding points, N >= 3 not collinear.
+
+    Returns:
+        (s, R (3, 3), T (3,)).
+    """
+    cs = src_mm.mean(axis=0)
+    cd = dst_mm.mean(axis=0)
+    a = src_mm - cs
+    b = dst_mm - cd
+    H = a.T @ b / src_mm.shape[0]
+    U, S, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))])
+    R = Vt.T @ D @ U.T
+    var = float(np.mean(np.sum(a * a, axis=1)))
+    s = float(np.trace(np.diag(S) @ D)) / var
+    return s, R, cd - s * R @ cs
+
+
+def transform_rig(rig: Rig, s: float, R: Array, T: Array) -> Rig:
+    """The rig moved by the similarity ``X' = s R X + T`` (its shape unchanged).
+
+    A camera ``x = R_c X + t_c`` becomes ``R_c' = R_c R^T``, ``t_c' = s t_c - R_c' T``
+    (the same image of the moved points, depths scaled by s).
+    """
+    cams = []
+    for cam in rig.cameras:
+        Rn = cam.R_cw @ R.T
+        cams.append(cam.replace(R_cw=Rn, t_cw_mm=s * cam.t_cw_mm - Rn @ T))
+    return Rig(tuple(cams))
