@@ -73,6 +73,8 @@ _ORDERINGS = np.array([[(m >> k) & 1 for k in range(4)] for m in range(16)], dty
 """(16, 4): swap flags of the 4 sampled frames, every combination."""
 _SCORE_FRAMES = 200
 _RANSAC_CONFIDENCE = 0.9999
+_MIN_RESECTION_POINTS = 6
+_ROUND_RESECTION_POINTS = 40  # wand points that let a camera be resected in a round
 _FINE_STEPS = 9  # focal lengths tried between the coarse minimum's neighbours
 
 
@@ -476,6 +478,38 @@ def _camera(name: str, size: tuple[int, int], K: Array, R: Array, t: Array) -> C
     return Camera(name, size[0], size[1], K, np.zeros(5), R, np.asarray(t, dtype=np.float64))
 
 
+def _resect(
+    name: str, size: tuple[int, int], K: Array, points_w_mm: Array, uv_px: Array
+) -> Camera | None:
+    """PnP (EPnP, then iterative) of one camera with known K on wand points; None: failed."""
+    obj = np.ascontiguousarray(points_w_mm)
+    img = np.ascontiguousarray(uv_px)
+    try:
+        good, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_EPNP)
+        if good:
+            good, rvec, tvec = cv2.solvePnP(
+                obj,
+                img,
+                K,
+                None,
+                rvec=rvec,
+                tvec=tvec,
+                useExtrinsicGuess=True,
+                flags=cv2.SOLVEPNP_ITERATIVE,
+            )
+    except cv2.error:
+        return None
+    if not good:
+        return None
+    Rc, _ = cv2.Rodrigues(rvec)
+    try:
+        return _camera(
+            name, size, K, np.asarray(Rc, np.float64), np.asarray(tvec, np.float64).ravel()
+        )
+    except ConfigError:
+        return None
+
+
 def rig_for_focal(
     samples: WandSamples,
     image_sizes_px: Sequence[tuple[int, int]],
@@ -489,8 +523,8 @@ def rig_for_focal(
     with ``cv2.recoverPose`` on the labelled correspondences (cheirality picks one of the
     four solutions), the baseline scaled so the median triangulated wand length is
     ``wand_length_mm``; every further camera is resected by PnP (EPnP, then iterative)
-    on the wand points the posed cameras triangulate, the camera with the most such
-    points first. World = camera i's frame.
+    on the wand points the posed cameras triangulate, in rounds (every camera with >= 40
+    such points, else the one with the most). World = camera i's frame.
 
     Returns:
         The rig in the samples' camera order, or None when a camera cannot be posed.
@@ -557,37 +591,19 @@ def rig_for_focal(
         counts = {
             c: int(np.count_nonzero(ok & mask[:, c])) for c in range(c_count) if c not in posed
         }
-        c = max(counts, key=lambda k: (counts[k], -k))
-        rows = ok & mask[:, c]
-        if counts[c] < 6:
+        best = max(counts, key=lambda k: (counts[k], -k))
+        if counts[best] < _MIN_RESECTION_POINTS:
             return None
-        obj = np.ascontiguousarray(X[rows])
-        img = np.ascontiguousarray(uv[rows, c])
-        try:
-            good, rvec, tvec = cv2.solvePnP(obj, img, Ks[c], None, flags=cv2.SOLVEPNP_EPNP)
-            if good:
-                good, rvec, tvec = cv2.solvePnP(
-                    obj,
-                    img,
-                    Ks[c],
-                    None,
-                    rvec=rvec,
-                    tvec=tvec,
-                    useExtrinsicGuess=True,
-                    flags=cv2.SOLVEPNP_ITERATIVE,
-                )
-        except cv2.error:
-            return None
-        if not good:
-            return None
-        Rc, _ = cv2.Rodrigues(rvec)
-        posed[c] = _camera(
-            names[c],
-            image_sizes_px[c],
-            Ks[c],
-            np.asarray(Rc, np.float64),
-            np.asarray(tvec, np.float64).ravel(),
-        )
+        # every camera with enough triangulated points is resected in this round (one
+        # triangulation per round, not per camera), the best-seen one at least
+        batch = [c for c in counts if counts[c] >= _ROUND_RESECTION_POINTS] or [best]
+        for c in batch:
+            cam = _resect(
+                names[c], image_sizes_px[c], Ks[c], X[ok & mask[:, c]], uv[ok & mask[:, c], c]
+            )
+            if cam is None:
+                return None
+            posed[c] = cam
         X, ok = points()
     try:
         return Rig(tuple(posed[c] for c in range(c_count)))

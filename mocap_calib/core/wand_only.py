@@ -15,7 +15,7 @@ Without a static object the wand terms fix the scale (the wand length) but not t
 world frame: the result is expressed in the first camera's optical frame
 (:data:`WORLD_FRAME_CAMERA`), recorded in ``calibration.yaml`` as ``world_frame``. A
 static frame seen later can set the world frame by a similarity
-(:func:`mocap_calib.core.wand_only.align_to_static`) without changing the rig's shape.
+(:func:`align_to_static`) without changing the rig's shape.
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ import numpy as np
 
 from mocap_calib.core.camera import Array, Rig
 from mocap_calib.core.cost import CostTerms
-from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.matching import MatcherConfig, match_take
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.optimize import CameraBounds, RefineConfig, RefineResult, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.core.triangulate import triangulate
 from mocap_calib.core.wand_init import (
     WandInit,
@@ -55,6 +55,8 @@ __all__ = [
     'calibrate_wand_only',
     'similarity_to_points',
     'transform_rig',
+    'FrameAlignment',
+    'align_to_static',
 ]
 
 _log = logging.getLogger(__name__)
@@ -311,3 +313,69 @@ def transform_rig(rig: Rig, s: float, R: Array, T: Array) -> Rig:
         Rn = cam.R_cw @ R.T
         cams.append(cam.replace(R_cw=Rn, t_cw_mm=s * cam.t_cw_mm - Rn @ T))
     return Rig(tuple(cams))
+
+
+@dataclass(frozen=True, slots=True)
+class FrameAlignment:
+    """A rig moved into a static object's frame by a similarity (its shape unchanged).
+
+    Attributes:
+        rig: the moved rig (world = the static object's frame).
+        scale: the similarity's scale (1 + the relative scale error of the rig's wand
+            length against the object's geometry).
+        residual_mm: (M,) distance of each triangulated marker from its known position
+            after the similarity (NaN: marker seen by < 2 cameras).
+        markers_used: markers seen by >= 2 cameras.
+    """
+
+    rig: Rig
+    scale: float
+    residual_mm: Array
+    markers_used: int
+
+
+def align_to_static(rig: Rig, samples: StaticSamples, obj: StaticObject) -> FrameAlignment:
+    """Set a rig's world frame from a static object seen after the calibration.
+
+    The object's labelled markers (mean centroids per camera, e.g. from
+    :func:`mocap_calib.core.static_calib.calibrate_static`) are triangulated with the
+    rig; the Umeyama similarity that best maps them onto the object's known coordinates
+    moves every camera (:func:`transform_rig`). Only the gauge changes: every
+    reprojection, and every length ratio, stays what it was.
+
+    Raises:
+        ObservationError: samples of other cameras than the rig's.
+        CalibrationError: fewer than 3 markers seen by >= 2 cameras, or collinear ones.
+    """
+    if tuple(samples.camera_names) != rig.names:
+        raise ObservationError(
+            f'static cameras {list(samples.camera_names)} differ from the rig {list(rig.names)}'
+        )
+    uv = np.swapaxes(samples.uv_px, 0, 1)  # (M, C, 2)
+    mask = np.swapaxes(samples.mask, 0, 1)
+    X, ok = triangulate(rig.cameras, uv, mask)
+    n = int(np.count_nonzero(ok))
+    if n < 3:
+        raise CalibrationError(
+            f'static object {obj.name!r}: only {n} markers are seen by >= 2 cameras; the '
+            'world frame needs >= 3'
+        )
+    truth = obj.markers_w_mm[ok]
+    centred = truth - truth.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] < 1e-6 * max(sv[0], 1e-12):
+        raise CalibrationError(
+            f'static object {obj.name!r}: the {n} markers seen by >= 2 cameras are collinear'
+        )
+    s, R, T = similarity_to_points(X[ok], truth)
+    moved = transform_rig(rig, s, R, T)
+    res = np.full(obj.n_markers, np.nan)
+    res[ok] = np.linalg.norm(s * X[ok] @ R.T + T - truth, axis=1)
+    _log.info(
+        'world frame from %r: scale %.6f, residual RMS %.3f mm on %d markers',
+        obj.name,
+        s,
+        float(np.sqrt(np.nanmean(res**2))),
+        n,
+    )
+    return FrameAlignment(rig=moved, scale=s, residual_mm=res, markers_used=n)
