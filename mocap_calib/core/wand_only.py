@@ -379,3 +379,26 @@ def align_to_static(rig: Rig, samples: StaticSamples, obj: StaticObject) -> Fram
         n,
     )
     return FrameAlignment(rig=moved, scale=s, residual_mm=res, markers_used=n)
+
+
+def _pose_points(rig: Rig, size_mm: float) -> Array:
+    """(4 C, 3) every camera's centre and the tips of its axes, ``size_mm`` long."""
+    pts = []
+    for cam in rig.cameras:
+        c = cam.center_w_mm
+        pts.append(c)
+        pts.extend(c + size_mm * cam.R_cw[k] for k in range(3))
+    return np.asarray(pts)
+
+
+def keep_world_of(rig: Rig, reference: Rig) -> Rig:
+    """``rig`` moved by the rigid motion that best fits its camera poses onto
+    ``reference``'s (Kabsch on the centres and axis tips): the world frame of the
+    reference kept for a refinement whose terms leave the gauge free."""
+    centres = np.array([c.center_w_mm for c in reference.cameras])
+    size = max(1.0, float(np.max(np.linalg.norm(centres - centres.mean(axis=0), axis=1))))
+    a = _pose_points(rig, size)
+    b = _pose_points(reference, size)
+    _, R, _ = similarity_to_points(a, b)
+    T = b.mean(axis=0) - R @ a.mean(axis=0)
+    return transform_rig(rig, 1.0, R, T)
