@@ -36,15 +36,21 @@ __all__ = [
     'truth_wand_samples',
     'truth_static_samples',
     'dlt_rig',
+    'TELEPHOTO_WAND_LENGTH_MM',
+    'TELEPHOTO_VALIDATION_MM',
 ]
 
-PRESETS = ('paper4', 'ring8', 'room16')
+PRESETS = ('paper4', 'ring8', 'room16', 'telephoto4')
 GHOST = -1
 """``truth_marker`` of a blob that belongs to no marker (ghost or reflection)."""
 MERGED = -2
 """``truth_marker`` of a blob made of two markers merged in the image."""
 
 _MARKER_DIAMETER_MM = 14.0
+TELEPHOTO_WAND_LENGTH_MM = 100.0
+"""The wand of the ``telephoto4`` preset (its field is 0.6 x 0.4 m at the volume)."""
+TELEPHOTO_VALIDATION_MM = (160.0, 200.0)
+"""Validation wands of ``telephoto4`` (``SimConfig.validation_lengths_mm`` None)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +110,19 @@ def _preset_layout(preset: str) -> tuple[list[Array], Array, _Volume, tuple[int,
         target = np.array([250.0, 300.0, 500.0])
         vol = _Volume((250.0, 300.0, 900.0), (1200.0, 1200.0, 700.0))
         return high + low, target, vol, (2048, 1536), 1500.0
+    if preset == 'telephoto4':
+        # Four long-focus cameras (f ~ 25,000 px, 1280x800: 2.9 x 1.8 degrees of field of
+        # view) 12 m from a small volume, on an arc of 120 degrees at 10-25 degrees of
+        # elevation: the narrow-field case of a wand-only calibration (issue 14); the
+        # wand is TELEPHOTO_WAND_LENGTH_MM long.
+        target = np.array([0.0, 0.0, 1000.0])
+        centers = []
+        for i, az in enumerate(np.deg2rad([-60.0, -20.0, 20.0, 60.0])):
+            el = np.deg2rad(10.0 + 5.0 * i)
+            d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+            centers.append(target + 12_000.0 * d)
+        vol = _Volume((0.0, 0.0, 1000.0), (120.0, 120.0, 80.0))
+        return centers, target, vol, (1280, 800), 25_000.0
     raise ConfigError(f'unknown rig preset {preset!r}; choose one of {list(PRESETS)}')
 
 
@@ -118,7 +137,8 @@ def make_rig(
 
     Args:
         preset: ``paper4`` (the paper's 4 cameras, 1280x1024), ``ring8`` (8-camera
-            ring), ``room16`` (16 cameras on two rings, 2048x1536).
+            ring), ``room16`` (16 cameras on two rings, 2048x1536), ``telephoto4`` (4
+            cameras, f ~ 25,000 px, 1280x800, ~3 degrees of field of view, 12 m away).
         rng: random source (focal length, principal point, distortion, pointing jitter).
         distortion: realistic plumb_bob coefficients (k1 in [-0.15, 0.05], ...) or none.
         skew: a small non-zero skew (|s| < 2 px) as the paper's Table 2 reports.
@@ -129,7 +149,7 @@ def make_rig(
     centers, target, _, (w, h), f = _preset_layout(preset)
     cams = []
     for i, c in enumerate(centers):
-        jitter = rng.normal(0.0, 40.0, 3)
+        jitter = rng.normal(0.0, 10.0 if preset == 'telephoto4' else 40.0, 3)
         R, t = _look_at(c, target + jitter, roll_rad=float(rng.normal(0.0, 0.02)))
         fx = f * (1.0 + rng.normal(0.0, 0.02))
         fy = fx * (1.0 + rng.normal(0.0, 0.002))
@@ -241,7 +261,10 @@ class SimConfig:
             less of the volume and of each image: what limits the accuracy at 1000
             frames (see bench/bench_optimize.py).
         validation_frames: frames of each validation take.
-        validation_lengths_mm: one validation take per length.
+        validation_lengths_mm: one validation take per length; None = the preset's
+            (390 and 500 mm, ``telephoto4``: :data:`TELEPHOTO_VALIDATION_MM`).
+        wand_length_mm: the calibration wand; None = the static object's (the
+            paper's 250.03 mm), ``telephoto4``: :data:`TELEPHOTO_WAND_LENGTH_MM`.
         distortion: realistic lens distortion (else none).
         skew: small non-zero skew.
     """
@@ -255,7 +278,8 @@ class SimConfig:
     wand_frames: int = 1000
     wand_stride: int = 1
     validation_frames: int = 1000
-    validation_lengths_mm: tuple[float, ...] = (390.0, 500.0)
+    validation_lengths_mm: tuple[float, ...] | None = None
+    wand_length_mm: float | None = None
     distortion: bool = True
     skew: bool = False
     static_object: StaticObject = field(default=THREE_AXIS_FRAME)
@@ -281,8 +305,25 @@ class SimConfig:
                 raise ConfigError(f'{name}: must be >= 0, got {count}')
         if not (isinstance(self.wand_stride, int) and self.wand_stride >= 1):
             raise ConfigError(f'wand_stride: must be an integer >= 1, got {self.wand_stride!r}')
-        if any(not L > 0 for L in self.validation_lengths_mm):
+        if any(not L > 0 for L in self.validation_lengths()):
             raise ConfigError(f'validation_lengths_mm must be > 0: {self.validation_lengths_mm}')
+        if self.wand_length_mm is not None and not self.wand_length_mm > 0:
+            raise ConfigError(f'wand_length_mm must be > 0, got {self.wand_length_mm}')
+
+    def validation_lengths(self) -> tuple[float, ...]:
+        """The validation wands, mm (the preset's when not given)."""
+        if self.validation_lengths_mm is not None:
+            return tuple(self.validation_lengths_mm)
+        return TELEPHOTO_VALIDATION_MM if self.preset == 'telephoto4' else (390.0, 500.0)
+
+    def wand_length(self) -> float:
+        """The calibration wand, mm (the preset's or the static object's when not given)."""
+        if self.wand_length_mm is not None:
+            return float(self.wand_length_mm)
+        if self.preset == 'telephoto4':
+            return TELEPHOTO_WAND_LENGTH_MM
+        obj = self.static_object
+        return obj.wand_length_mm if obj.wand_length_mm is not None else PAPER_WAND_LENGTH_MM
 
 
 @dataclass(frozen=True, slots=True)
@@ -471,12 +512,12 @@ def simulate_session(config: SimConfig, rng: np.random.Generator) -> SimSession:
 
     static_pts = np.repeat(obj.markers_w_mm[None], config.static_frames, axis=0)
     static = take('static', static_pts, 0.0, None)
-    wand_len = obj.wand_length_mm if obj.wand_length_mm is not None else PAPER_WAND_LENGTH_MM
+    wand_len = config.wand_length()
     k = config.wand_stride
     wand_pts = wand_trajectory(config.wand_frames * k, wand_len, center, half, rng)[::k]
     wand = take('wand', wand_pts, config.dropout, wand_len)
     vals = []
-    for length in config.validation_lengths_mm:
+    for length in config.validation_lengths():
         pts = wand_trajectory(config.validation_frames, length, center, half, rng)
         vals.append(take(f'val{length:g}', pts, config.dropout, length))
     return SimSession(config=config, rig=rig, static=static, wand=wand, validation=tuple(vals))

@@ -136,7 +136,7 @@ def test_labels_follow_the_physical_wand_ends(paper4_take: tuple[Rig, SimTake]) 
     assert wrong <= 0.01 * len(samples)
 
 
-@pytest.mark.parametrize('preset', ['paper4', 'ring8'])
+@pytest.mark.parametrize('preset', ['paper4', 'telephoto4'])
 def test_start_finds_the_focal_length_and_a_metric_rig(preset: str) -> None:
     cfg = SimConfig(
         preset=preset, static_frames=1, wand_frames=250, wand_stride=8, validation_frames=0
@@ -145,7 +145,7 @@ def test_start_finds_the_focal_length_and_a_metric_rig(preset: str) -> None:
     init = initial_rig_from_wand(
         s.wand.observations,
         _sizes(s.rig),
-        250.03,
+        cfg.wand_length(),
         np.random.default_rng(0),
         config=WandInitConfig(max_frames=200),
     )

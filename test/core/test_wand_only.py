@@ -7,6 +7,8 @@ import pytest
 
 from mocap_calib.core.camera import Rig, rotation_from_rvec
 from mocap_calib.core.errors import CalibrationError
+from mocap_calib.core.metrics import wand_length_errors
+from mocap_calib.core.optimize import RefineConfig
 from mocap_calib.core.samples import StaticSamples
 from mocap_calib.core.simulate import (
     SimConfig,
@@ -22,6 +24,7 @@ from mocap_calib.core.wand_only import (
     WandOnlyConfig,
     align_to_static,
     calibrate_wand_only,
+    refine_on_wand,
     similarity_to_points,
     transform_rig,
 )
@@ -113,3 +116,30 @@ def test_a_static_frame_with_too_few_markers_is_refused(paper4: SimSession) -> N
     )
     with pytest.raises(CalibrationError, match='only 2 markers are seen by >= 2 cameras'):
         align_to_static(paper4.rig, few, THREE_AXIS_FRAME)
+
+
+def test_a_telephoto_rig_converges_from_no_prior() -> None:
+    cfg = SimConfig(
+        preset='telephoto4', static_frames=1, wand_frames=200, wand_stride=8, validation_frames=0
+    )
+    s = simulate_session(cfg, np.random.default_rng(2))
+    sizes = [(c.width_px, c.height_px) for c in s.rig.cameras]
+    L = cfg.wand_length()
+    res = calibrate_wand_only(
+        s.wand.observations,
+        sizes,
+        L,
+        np.random.default_rng(0),
+        config=WandOnlyConfig(init=WandInitConfig(max_frames=200)),
+    )
+    assert res.published, res.gates.summary()
+    ref = refine_on_wand(s.rig, res.wand, L, RefineConfig())
+
+    def score(rig: Rig) -> float:
+        err, _ = wand_length_errors(rig, res.wand, L)
+        return float(np.std(L + err) / np.mean(L + err))
+
+    assert score(res.rig) < 1.05 * score(ref.rig)
+    f = np.array([c.K[0, 0] for c in res.rig.cameras])
+    f_true = np.array([c.K[0, 0] for c in s.rig.cameras])
+    assert np.all(np.abs(f / f_true - 1.0) < 0.05)
