@@ -96,6 +96,7 @@ from mocap_calib.core.refine.lm import (
     levenberg_marquardt,
 )
 from mocap_calib.core.refine.parameters import (
+    CAMERA_PARAMS,
     INTRINSICS,
     ROTATION,
     TRANSLATION,
@@ -326,6 +327,10 @@ class RefineConfig:
             settled, and the maximum-likelihood step re-solves from there (measured with
             ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
             about half the reweightings).
+        fixed_per_camera: ``(camera, parameter)`` pairs held at their initial value for
+            one camera only (``camera_model.fixed`` holds a parameter for every camera);
+            e.g. a camera's pose, which also fixes a wand-only cost's gauge. ``airls`` and
+            ``lm`` only (:mod:`mocap_calib.core.refine.fixing` parses ``--fix``).
     """
 
     terms: CostTerms | None = None
@@ -340,8 +345,16 @@ class RefineConfig:
     polish: bool = True
     outlier_factor: float = 6.0
     polish_handover_tol: float = 1e-4
+    fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, 'fixed_per_camera', frozenset(self.fixed_per_camera))
+        bad = sorted(p for _, p in self.fixed_per_camera if p not in CAMERA_PARAMS)
+        if bad:
+            raise ConfigError(
+                f'refine.fixed_per_camera: unknown parameters {bad}; choose from '
+                f'{list(CAMERA_PARAMS)}'
+            )
         if not (math.isfinite(self.ridge) and self.ridge >= 0):
             raise ConfigError(f'refine.ridge must be finite and >= 0, got {self.ridge}')
         if not (math.isfinite(self.projection_bound) and self.projection_bound > 0):
@@ -365,7 +378,8 @@ class RefineConfig:
         ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
         (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
         ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
-        ``polish``, ``outlier_factor``, ``polish_handover_tol``.
+        ``polish``, ``outlier_factor``, ``polish_handover_tol``, ``fixed_per_camera``
+        (``{cam0: [rx, ry, ...]}``).
         """
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - allowed)
@@ -405,6 +419,18 @@ class RefineConfig:
                 if not isinstance(v, bool):
                     raise ConfigError(f'refine.{key} must be true or false, got {v!r}')
                 kwargs[key] = v
+        if 'fixed_per_camera' in data:
+            raw = data['fixed_per_camera']
+            if not isinstance(raw, Mapping) or not all(
+                isinstance(v, (list, tuple)) for v in raw.values()
+            ):
+                raise ConfigError(
+                    'refine.fixed_per_camera must map camera names to lists of parameters, '
+                    f'got {raw!r}'
+                )
+            kwargs['fixed_per_camera'] = frozenset(
+                (str(cam), str(p)) for cam, params in raw.items() for p in params
+            )
         if 'min_wand_frames' in data:
             v = data['min_wand_frames']
             if not isinstance(v, int) or isinstance(v, bool):
@@ -520,10 +546,51 @@ def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> t
     return w[comp], 'sigma ' + ', '.join(parts)
 
 
+_HARD_RIDGE_SQRT = 1e4
+"""Tikhonov sqrt-weight (on the relative change) of a parameter fixed for one camera:
+the linear solve then knows it does not move; the box bounds clamp it exactly."""
+
+
+def _hard_fixed(problem: CostProblem, cfg: RefineConfig) -> Array:
+    """(C n_free,) True for the entries of x that ``cfg.fixed_per_camera`` holds.
+
+    Raises:
+        ConfigError: a camera that is not in the problem.
+    """
+    hard = np.zeros((problem.n_cameras, problem.n_free), dtype=bool)
+    names = list(problem.camera_names)
+    free = [CAMERA_PARAMS[i] for i in problem.free]
+    for cam, param in cfg.fixed_per_camera:
+        if cam not in names:
+            raise ConfigError(f'refine.fixed_per_camera: camera {cam!r} is not in the rig {names}')
+        if param in free:
+            hard[names.index(cam), free.index(param)] = True
+    return np.asarray(hard.reshape(-1))
+
+
+def _fixed_ridge_and_bounds(
+    problem: CostProblem, cfg: RefineConfig, ridge_sqrt: Array, x0: Array
+) -> tuple[Array, Array, Array]:
+    """The ridge sqrt-weights and box with the per-camera fixes applied."""
+    lo, hi = camera_bounds(problem, cfg.bounds)
+    hard = _hard_fixed(problem, cfg)
+    if not np.any(hard):
+        return ridge_sqrt, lo, hi
+    nc = problem.n_camera_params
+    rs = np.where(hard, _HARD_RIDGE_SQRT / ridge_scales(problem), ridge_sqrt)
+    lo = lo.copy()
+    hi = hi.copy()
+    lo[:nc][hard] = x0[:nc][hard]
+    hi[:nc][hard] = x0[:nc][hard]
+    return rs, lo, hi
+
+
 def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResult:
     """AIRLS from ``x0``, then (``cfg.polish``) the maximum-likelihood LM step; the
     result's x, cost and message are the last solve's, status and history AIRLS's."""
-    ridge_sqrt = np.sqrt(cfg.ridge) / ridge_scales(problem)
+    ridge_sqrt, lo, hi = _fixed_ridge_and_bounds(
+        problem, cfg, np.sqrt(cfg.ridge) / ridge_scales(problem), x0
+    )
     airls_cfg = cfg.airls
     if airls_cfg.inner_max_iterations is None:
         airls_cfg = replace(airls_cfg, inner_max_iterations=_AIRLS_INNER_ITERATIONS)
@@ -534,7 +601,6 @@ def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResul
     memo: dict[bytes, tuple[Array, Jacobian]] = {}
     ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
     comp, dyn = error_groups(problem)
-    lo, hi = camera_bounds(problem, cfg.bounds)
     out = airls(
         x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg
     )
@@ -567,10 +633,11 @@ def _run_lm(
     the Tikhonov rows of weight ``ridge`` toward ``x0``, starting at ``initial_damping``
     (None: ``cfg.lm``'s) and reusing the Jacobians of ``memo`` (see
     :func:`_schur_linearizer`)."""
-    ridge_sqrt = np.sqrt(ridge) / ridge_scales(problem)
+    ridge_sqrt, lo, hi = _fixed_ridge_and_bounds(
+        problem, cfg, np.sqrt(ridge) / ridge_scales(problem), x0
+    )
     _, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
     sw = np.ones(residual(x0).size) if sqrt_w is None else sqrt_w
-    lo, hi = camera_bounds(problem, cfg.bounds)
     lm_cfg = cfg.lm
     if initial_damping is not None:
         lm_cfg = replace(lm_cfg, initial_damping=initial_damping)
