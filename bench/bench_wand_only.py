@@ -8,7 +8,7 @@ Usage::
 
 Per simulated rig (0.15 px noise, 3 % dropout, 1 % ghosts per camera-frame, realistic
 distortion; the wand take ``--wand-frames`` frames kept one in ``--wand-stride``) the
-unlabelled wand take alone goes through :func:`mocap_calib.core.wand_only.calibrate_wand_only`
+unlabelled wand take alone goes through :func:`mocap_calib.core.wand.calibrate.calibrate_wand_only`
 (focal scan, pairwise geometry, resection, AIRLS, re-match, AIRLS). Printed, each against
 its reference measured in the same run:
 
@@ -36,22 +36,22 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.camera import Rig  # noqa: E402
+from mocap_calib.core.geometry.camera import Rig  # noqa: E402
+from mocap_calib.core.geometry.triangulate import triangulate  # noqa: E402
 from mocap_calib.core.metrics import wand_length_errors  # noqa: E402
-from mocap_calib.core.optimize import RefineConfig  # noqa: E402
+from mocap_calib.core.refine.optimize import RefineConfig  # noqa: E402
 from mocap_calib.core.samples import WandSamples  # noqa: E402
-from mocap_calib.core.simulate import (  # noqa: E402
-    SimConfig,
-    SimSession,
-    simulate_session,
-    truth_wand_samples,
-)
-from mocap_calib.core.triangulate import triangulate  # noqa: E402
-from mocap_calib.core.wand_only import (  # noqa: E402
+from mocap_calib.core.wand import (  # noqa: E402
     calibrate_wand_only,
     refine_on_wand,
     similarity_to_points,
     transform_rig,
+)
+from mocap_calib.lab.simulate import (  # noqa: E402
+    SimConfig,
+    SimSession,
+    simulate_session,
+    truth_wand_samples,
 )
 
 

@@ -172,7 +172,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('detection', 'matching', 'refine', 'history', 'monitoring'),
     ('metrics',),
     ('static', 'gates', 'validation'),
-    ('pipeline',),
+    ('pipeline', 'wand'),
     ('session', 'takes', 'stall'),
 )
 """The rooms of mocap_calib.core along the data path, lowest first: a module imports only

@@ -1,4 +1,4 @@
-"""Tests of the --fix parser (mocap_calib.core.fixing)."""
+"""Tests of --fix (mocap_calib.core.refine.fixing) and per-camera fixes in refine."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.fixing import FixSpec, parse_fix
+from mocap_calib.core.refine.fixing import FixSpec, parse_fix
 
 NAMES = ('cam0', 'cam1', 'left:1')
 
@@ -48,7 +48,7 @@ def test_unknown_groups_and_cameras_are_named(text: str, message: str) -> None:
 
 @pytest.fixture(scope='module')
 def small_problem():  # type: ignore[no-untyped-def]
-    from mocap_calib.core.simulate import (
+    from mocap_calib.lab.simulate import (
         SimConfig,
         dlt_rig,
         simulate_session,
@@ -66,8 +66,8 @@ def small_problem():  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize('method', ['airls', 'lm'])
 def test_a_per_camera_fix_holds_exactly_that_camera(small_problem, method: str) -> None:  # type: ignore[no-untyped-def]
-    from mocap_calib.core.cost import camera_params_from_rig
-    from mocap_calib.core.optimize import RefineConfig, refine
+    from mocap_calib.core.refine.optimize import RefineConfig, refine
+    from mocap_calib.core.refine.parameters import camera_params_from_rig
     from mocap_calib.core.static_object import THREE_AXIS_FRAME
 
     rig0, ss, ws = small_problem
@@ -85,7 +85,7 @@ def test_a_per_camera_fix_holds_exactly_that_camera(small_problem, method: str) 
 
 
 def test_per_camera_fix_errors_name_the_camera_and_parameter(small_problem) -> None:  # type: ignore[no-untyped-def]
-    from mocap_calib.core.optimize import RefineConfig, refine
+    from mocap_calib.core.refine.optimize import RefineConfig, refine
     from mocap_calib.core.static_object import THREE_AXIS_FRAME
 
     rig0, ss, ws = small_problem

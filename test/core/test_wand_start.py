@@ -1,15 +1,14 @@
-"""Tests of the wand-only start (mocap_calib.core.wand_init): no rig, no focal prior."""
+"""Tests of the wand-only start (mocap_calib.core.wand.start): no rig, no focal prior."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.simulate import SimConfig, SimTake, simulate_session
-from mocap_calib.core.wand_init import (
+from mocap_calib.core.wand import (
     WandInitConfig,
     camera_frame_gauge,
     initial_rig_from_wand,
@@ -17,6 +16,7 @@ from mocap_calib.core.wand_init import (
     pair_geometry,
     two_blob_views,
 )
+from mocap_calib.lab.simulate import SimConfig, SimTake, simulate_session
 
 
 @pytest.fixture(scope='module')

@@ -1,7 +1,7 @@
 """Which camera parameters a refinement holds fixed: ``--fix intrinsics,cam0:pose``.
 
 A fix list names parameter groups or single parameters of
-:data:`mocap_calib.core.cost.CAMERA_PARAMS`, each for every camera or, prefixed with a
+:data:`mocap_calib.core.refine.parameters.CAMERA_PARAMS`, each for every camera or, prefixed with a
 camera name and a colon, for one camera:
 
 =============  ============================================
@@ -19,8 +19,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from mocap_calib.core.cost import CAMERA_PARAMS
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.refine.parameters import CAMERA_PARAMS
 
 __all__ = ['PARAMETER_GROUPS', 'FixSpec', 'parse_fix']
 

@@ -47,11 +47,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mocap_calib.core.camera import Array, Camera, Rig
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
+from mocap_calib.core.geometry.camera import Array, Camera, Rig
+from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.samples import BoolArray, WandSamples
-from mocap_calib.core.triangulate import reprojection_px, triangulate
 
 __all__ = [
     'WandInitConfig',
@@ -64,7 +64,6 @@ __all__ = [
     'rig_for_focal',
     'score_rig',
     'initial_rig_from_wand',
-    'camera_frame_gauge',
 ]
 
 _log = logging.getLogger(__name__)
@@ -804,19 +803,3 @@ def initial_rig_from_wand(
         focal_px=f,
         reference_pair=(names[i], names[j]),
     )
-
-
-def camera_frame_gauge(rig: Rig, camera: int = 0) -> Rig:
-    """The same rig expressed in the frame of one camera (rigid motion, shape unchanged).
-
-    With ``X' = R_0 X + t_0`` (camera ``camera``'s world -> camera transform), every
-    camera becomes ``R' = R R_0^T``, ``t' = t - R' t_0``; camera ``camera`` gets the
-    identity.
-    """
-    R0 = rig.cameras[camera].R_cw
-    t0 = rig.cameras[camera].t_cw_mm
-    cams = []
-    for cam in rig.cameras:
-        R = cam.R_cw @ R0.T
-        cams.append(cam.replace(R_cw=R, t_cw_mm=cam.t_cw_mm - R @ t0))
-    return Rig(tuple(cams))
