@@ -41,7 +41,25 @@ def add_calibrate(sub: Subparsers) -> None:
         help='with a BAG: marker topics, image topics (run the detector), or auto',
     )
     p.add_argument('--static', type=Path, help='static-frame observations CSV')
-    p.add_argument('--wand', type=Path, help='wand observations CSV (omit for static-only)')
+    p.add_argument(
+        '--wand',
+        type=Path,
+        help='wand observations CSV (omit for static-only; alone, with --wand-length: '
+        'wand-only calibration, no static object)',
+    )
+    p.add_argument(
+        '--initial',
+        type=Path,
+        metavar='RIG.yaml',
+        help='start from this calibration: refine it on --wand, and/or set its world frame '
+        'from --static (a similarity; the rig keeps its shape)',
+    )
+    p.add_argument(
+        '--fix',
+        metavar='GROUPS',
+        help='with --initial: parameters held, comma-separated: intrinsics, distortion, pose '
+        'or a parameter (fx, k1, ...), for every camera or as CAMERA:GROUP (cam0:pose)',
+    )
     p.add_argument('--out', type=Path, required=True, help='output directory')
     p.add_argument('--frame', type=Path, help='static object YAML (default: the paper frame)')
     p.add_argument(
@@ -150,11 +168,19 @@ def add_demo(sub: Subparsers) -> None:
 def run_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.cli import IMPORT_START_S
     from mocap_calib.cli.inputs import read_csv_takes, resolve_sizes
+    from mocap_calib.cli.wand import run_wand_calibrate, wants_wand_path
 
+    if wants_wand_path(args):
+        return run_wand_calibrate(args)
+    if args.fix:
+        raise ConfigError('--fix needs --initial RIG.yaml (the rig whose parameters it holds)')
     t_start = time.perf_counter()
 
     if (args.bag is None) == (args.static is None):
-        raise ConfigError('give either a session BAG or --static (and --wand) CSV files')
+        raise ConfigError(
+            'give either a session BAG, or --static (and --wand) CSV files, or --wand alone '
+            'with --wand-length (wand-only), or --initial RIG.yaml'
+        )
     if args.bag is not None:
         from mocap_calib.core.image_size import check_inside
         from mocap_calib.io.bags.sizes import recording_image_sizes

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from mocap_calib.core.wand.calibrate import (
     WORLD_FRAME_CAMERA,
+    RigRefinement,
     WandOnlyConfig,
     WandOnlyResult,
     calibrate_wand_only,
     empty_static_samples,
+    refine_from_rig,
     refine_on_wand,
     wand_matcher_config,
 )
@@ -37,6 +39,8 @@ __all__ = [
     'WandOnlyConfig',
     'WandOnlyResult',
     'calibrate_wand_only',
+    'RigRefinement',
+    'refine_from_rig',
     'empty_static_samples',
     'refine_on_wand',
     'wand_matcher_config',

@@ -28,19 +28,20 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import Observations
+from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
 from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult, refine
-from mocap_calib.core.refine.parameters import CostTerms
+from mocap_calib.core.refine.parameters import CameraModel, CostTerms
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.core.wand.start import WandInit, WandInitConfig, initial_rig_from_wand
-from mocap_calib.core.wand.world import camera_frame_gauge, transform_rig
+from mocap_calib.core.wand.world import camera_frame_gauge, keep_world_of, transform_rig
 
 __all__ = [
     'WORLD_FRAME_CAMERA',
@@ -50,6 +51,8 @@ __all__ = [
     'wand_matcher_config',
     'refine_on_wand',
     'calibrate_wand_only',
+    'RigRefinement',
+    'refine_from_rig',
 ]
 
 _log = logging.getLogger(__name__)
@@ -271,3 +274,102 @@ def calibrate_wand_only(
         gates=gates,
         timings_s=timings,
     )
+
+
+@dataclass(frozen=True, slots=True)
+class RigRefinement:
+    """A given rig refined on a wand take (``calibrate --initial RIG.yaml --wand ...``).
+
+    Attributes:
+        rig: the refined rig.
+        wand: the matched wand samples it was refined on.
+        refined: the refinement.
+        gates: the quality gates.
+        world: how the world frame was kept: ``static`` (the rig's stored static samples
+            are in the cost), ``fixed`` (a fixed camera pose holds it) or ``initial``
+            (rigid fit of the camera poses onto the initial rig's).
+    """
+
+    rig: Rig
+    wand: WandSamples
+    refined: RefineResult
+    gates: GateReport
+    world: str
+
+    @property
+    def published(self) -> bool:
+        """True when every quality gate passed."""
+        return self.gates.passed
+
+
+def refine_from_rig(
+    initial: Rig,
+    obs: Observations,
+    wand_length_mm: float,
+    *,
+    fix: FixSpec | None = None,
+    static: tuple[StaticSamples, StaticObject] | None = None,
+    config: RefineConfig | None = None,
+    gates: GateConfig | None = None,
+    matcher: MatcherConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> RigRefinement:
+    """Refine a given rig on a wand take: the offline twin of the calibrator's refine mode.
+
+    The take is matched through ``initial`` (``matcher``, default: the matcher's defaults
+    with the wand-length gate), then AIRLS runs from ``initial`` as it is (no
+    conditioning of the start) with the parameters of ``fix`` held: with ``static`` (the
+    static samples a calibration stored and their object) on the comprehensive cost, as
+    the calibrator node's refine mode does; without, on the wand terms, the world frame
+    kept by a fixed camera pose or else by :func:`~mocap_calib.core.wand.world.keep_world_of`.
+
+    Raises:
+        ConfigError: a wand length <= 0, a fix naming a camera not in the rig.
+        ObservationError: observation cameras that differ from the rig's.
+        CalibrationError: no usable wand frame, or the refinement failed.
+    """
+    say = progress or (lambda _msg: None)
+    if not (math.isfinite(wand_length_mm) and wand_length_mm > 0):
+        raise ConfigError(f'wand length must be > 0, got {wand_length_mm:g}')
+    if obs.camera_names != initial.names:
+        raise ObservationError(
+            f'wand cameras {list(obs.camera_names)} differ from the initial rig '
+            f'{list(initial.names)}'
+        )
+    spec = fix if fix is not None else FixSpec()
+    unknown = sorted({c for c, _ in spec.per_camera} - set(initial.names))
+    if unknown:
+        raise ConfigError(f'fix: cameras {unknown} are not in the rig {list(initial.names)}')
+    base = config if config is not None else RefineConfig()
+    cfg = replace(
+        base,
+        condition_start=False,
+        camera_model=CameraModel(fixed=base.camera_model.fixed | spec.everywhere),
+        fixed_per_camera=base.fixed_per_camera | spec.per_camera,
+    )
+    gate_cfg = gates if gates is not None else GateConfig()
+    m_cfg = matcher if matcher is not None else MatcherConfig(wand_length_mm=wand_length_mm)
+    say(f'matching {int(np.unique(obs.frame).size)} wand frames through the initial rig')
+    matched = match_take(initial, obs, m_cfg)
+    if matched.wand is None:  # pragma: no cover - expected_markers is 2 by default
+        raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
+    wand = matched.wand.take(matched.wand.valid)
+    if len(wand) == 0:
+        raise CalibrationError('wand: no frame has both markers seen by >= 2 cameras')
+    say(f'refinement: airls on {len(wand)} wand frames, fixed: {spec.describe()}')
+    if static is not None:
+        samples, obj = static
+        refined = refine(initial, samples, wand, obj, wand_length_mm, method='airls', config=cfg)
+        rig = refined.rig
+        world = 'static'
+        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, static=samples, obj=obj)
+    else:
+        refined = refine_on_wand(initial, wand, wand_length_mm, cfg)
+        pose = set(PARAMETER_GROUPS['pose'])
+        pinned = pose <= spec.everywhere or any(
+            pose <= {p for c, p in spec.per_camera if c == name} for name in initial.names
+        )
+        rig = refined.rig if pinned else keep_world_of(refined.rig, initial)
+        world = 'fixed' if pinned else 'initial'
+        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg)
+    return RigRefinement(rig=rig, wand=wand, refined=refined, gates=report, world=world)
