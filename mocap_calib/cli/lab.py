@@ -17,7 +17,9 @@ __all__ = ['VERBS']
 
 def add_simulate(sub: Subparsers) -> None:
     p = sub.add_parser('simulate', help='simulate a rig and a capture session with known truth')
-    p.add_argument('--preset', default='paper4', help='paper4 | ring8 | room16 (default paper4)')
+    p.add_argument(
+        '--preset', default='paper4', help='paper4 | ring8 | room16 | telephoto4 (default paper4)'
+    )
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     p.add_argument('--out', type=Path, required=True, help='output directory')
     p.add_argument('--noise-px', type=float, default=0.15, help='centroid noise, px (0.15)')
@@ -33,7 +35,9 @@ def add_simulate(sub: Subparsers) -> None:
 def add_make_bag(sub: Subparsers) -> None:
     p = sub.add_parser('make-bag', help='simulate a session and write it as a bag (+ truth/)')
     p.add_argument('out', type=Path, help='bag directory to create')
-    p.add_argument('--preset', default='paper4', help='paper4 | ring8 | room16 (default paper4)')
+    p.add_argument(
+        '--preset', default='paper4', help='paper4 | ring8 | room16 | telephoto4 (default paper4)'
+    )
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     p.add_argument('--images', action='store_true', help='also write mono8 image topics')
     p.add_argument('--image-noise', type=float, default=0.0, help='image sensor noise, DN (0)')
@@ -105,7 +109,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(
         f'simulated {args.preset} (seed {args.seed}): '
         + ', '.join(f'{t.name}.csv ({len(t.observations)} blobs)' for t in takes)
-        + f'; cameras.yaml; truth in {out / "truth"}'
+        + f'; cameras.yaml; wand {cfg.wand_length():g} mm; truth in {out / "truth"}'
     )
     return 0
 

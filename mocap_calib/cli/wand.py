@@ -96,9 +96,9 @@ def _write(
 def run_wand_calibrate(args: argparse.Namespace) -> int:
     """The wand-only and ``--initial`` paths of ``mocap-calib calibrate`` (module doc)."""
     from mocap_calib import __version__
-    from mocap_calib.core.pipeline import validate_take
     from mocap_calib.core.refine.fixing import parse_fix
     from mocap_calib.core.refine.optimize import RefineConfig
+    from mocap_calib.core.validation import validate_take
     from mocap_calib.io.csvfiles import read_observations
     from mocap_calib.io.yamlfiles import load_refine_config, read_calibration
 
@@ -200,7 +200,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
 
         for name, (obs, length) in validation.items():
             say(f'validation: {name} ({length:g} mm)')
-            vals.append(validate_take(rig, obs, length, name=name, matcher=MatcherConfig()))
+            vals.append(validate_take(rig, obs, length, name=name, matcher=MatcherConfig()).result)
     extra.update({
         'method': method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
@@ -220,9 +220,9 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         print(f'  world frame: {world.get("description", world)}')
     if refined is not None:
         after = refined.after.as_dict()
-        _print_errors({k: v for k, v in after.items() if v['n']})
+        _print_errors({k: v for k, v in after.items() if v['count']})
         length = after['wand_length_mm']
-        if length['n'] and wand_length is not None:
+        if length['count'] and wand_length is not None:
             score = _wand_score(rig, out_wand, wand_length)
             print(f'  wand score (easyWand: 100 SD / mean length) {score:.4f}')
     if gates is not None:
