@@ -178,7 +178,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     if (args.bag is None) == (args.static is None):
         raise ConfigError(
-            'give either a session BAG, or --static (and --wand) CSV files, or --wand alone '
+            'give either a session BAG or --static (and --wand) CSV files; or --wand alone '
             'with --wand-length (wand-only), or --initial RIG.yaml'
         )
     if args.bag is not None:
