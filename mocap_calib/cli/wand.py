@@ -96,6 +96,7 @@ def _write(
 def run_wand_calibrate(args: argparse.Namespace) -> int:
     """The wand-only and ``--initial`` paths of ``mocap-calib calibrate`` (module doc)."""
     from mocap_calib import __version__
+    from mocap_calib.cli.inputs import csv_layout, print_warnings, read_csv_takes
     from mocap_calib.core.refine.fixing import parse_fix
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.validation import validate_take
@@ -124,27 +125,37 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     rig = None
     refined = gates = out_wand = None
     wand_length = args.wand_length
+    vals = list(args.validate or [])
     if args.initial is not None:
         initial = read_calibration(args.initial)
         inputs['initial'] = str(args.initial)
         names = initial.names
         sizes = [(c.width_px, c.height_px) for c in initial.cameras]
         rig = initial
+        layout = csv_layout(args)
+        wand_obs = (
+            read_observations(args.wand, camera_names=names, image_sizes_px=sizes, layout=layout)
+            if args.wand is not None
+            else None
+        )
+        val_obs = [
+            read_observations(p, camera_names=names, image_sizes_px=sizes, layout=layout)
+            for p, _ in vals
+        ]
     else:
         if wand_length is None:
             raise ConfigError(
                 'a wand-only calibration needs --wand-length (the centre distance of the '
                 "wand's two markers, mm): without a static object nothing else sets the scale"
             )
-        names = read_observations(args.wand).camera_names
-        sizes = [args.image_size] * len(names)
+        takes, sizes = read_csv_takes(args, [args.wand, *(p for p, _ in vals)])
+        wand_obs, val_obs = takes[0], takes[1:]
+        names = wand_obs.camera_names
     obj = _load_frame(getattr(args, 'frame', None))
     validation = {
-        path.stem: (read_observations(path, camera_names=names, image_sizes_px=sizes), length)
-        for path, length in (args.validate or [])
+        path.stem: (obs, length) for (path, length), obs in zip(vals, val_obs, strict=True)
     }
-    if args.wand is not None:
-        wand_obs = read_observations(args.wand, camera_names=names, image_sizes_px=sizes)
+    if wand_obs is not None:
         if args.initial is None:
             from mocap_calib.core.wand.calibrate import WandOnlyConfig, calibrate_wand_only
 
@@ -194,24 +205,26 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     if args.static is not None:
         rig = _align(args, rig, names, sizes, obj, extra, inputs, say)
     published = gates is None or gates.passed
-    vals = []
+    scores = []
     if validation:
         from mocap_calib.core.matching.config import MatcherConfig
 
         for name, (obs, length) in validation.items():
             say(f'validation: {name} ({length:g} mm)')
-            vals.append(validate_take(rig, obs, length, name=name, matcher=MatcherConfig()).result)
+            scores.append(
+                validate_take(rig, obs, length, name=name, matcher=MatcherConfig()).result
+            )
     extra.update({
         'method': method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
         'gates_passed': published,
         'provenance': {'version': __version__, 'frame': obj.name, **inputs},
-        'validation': [v.as_dict() for v in vals],
+        'validation': [v.as_dict() for v in scores],
     })  # fmt: skip
     summary: dict[str, Any] = {'method': method}
     if refined is not None and gates is not None:
         extra['errors'] = refined.after.as_dict()
-        summary.update(_summary(refined, gates, vals))
+        summary.update(_summary(refined, gates, scores))
     path = _write(args.out, rig, published, extra, summary)
     print(f'{method} calibration of {len(rig)} cameras in {time.perf_counter() - t0:.2f} s '
           f'-> {path}')  # fmt: skip
@@ -229,7 +242,8 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         print(f'  {gates.summary()}')
     if not published:
         print(f'not published: kept as a candidate in {args.out / "candidate"}', file=sys.stderr)
-    _print_validation(vals)
+    _print_validation(scores)
+    print_warnings(args)
     return 0 if published else 3
 
 
@@ -269,11 +283,14 @@ def _align(
     say: typing.Callable[[str], None],
 ) -> Any:
     """Move ``rig`` into the frame of the static object of ``--static`` (similarity)."""
+    from mocap_calib.cli.inputs import csv_layout
     from mocap_calib.core.static.calibrate import calibrate_static
     from mocap_calib.core.wand.world import align_to_static
     from mocap_calib.io.csvfiles import read_observations
 
-    static_obs = read_observations(args.static, camera_names=names, image_sizes_px=sizes)
+    static_obs = read_observations(
+        args.static, camera_names=names, image_sizes_px=sizes, layout=csv_layout(args)
+    )
     say(f'world frame: labelling {obj.name!r} in {args.static}')
     samples = calibrate_static(static_obs, obj, sizes).samples
     aligned = align_to_static(rig, samples, obj)
