@@ -80,17 +80,19 @@ def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
 def _write(
     out: Path, rig: Any, published: bool, extra: dict[str, Any], summary: dict[str, Any]
 ) -> Path:
-    """calibration.yaml, camera files and errors.json; a failed run goes to candidate/."""
+    """calibration.yaml, camera files and errors.json as one generation of ``out``'s store
+    (:class:`mocap_calib.io.store.CalibrationStore`); a failed run goes to candidate/."""
     from mocap_calib.io.atomic import atomic_write_text
-    from mocap_calib.io.export import archive_calibration
+    from mocap_calib.io.store import CalibrationStore
     from mocap_calib.io.yamlfiles import write_calibration
 
-    target = out if published else out / 'candidate'
-    atomic_write_text(target / 'errors.json', json.dumps(summary, indent=2, default=float) + '\n')
-    path = write_calibration(target, rig, extra=extra)
-    if published:
-        archive_calibration(out)
-    return path
+    store = CalibrationStore(out, purpose=f'mocap-calib calibrate --out {out}')
+    with store.stage() if published else store.stage_candidate() as stage:
+        atomic_write_text(
+            stage.dir / 'errors.json', json.dumps(summary, indent=2, default=float) + '\n'
+        )
+        write_calibration(stage.dir, rig, extra=extra)
+    return (out if published else out / 'candidate') / 'calibration.yaml'
 
 
 def run_wand_calibrate(args: argparse.Namespace) -> int:
