@@ -5,12 +5,17 @@
 ``report.html`` with matplotlib plots (Agg, no display; the PNGs are embedded as base64
 and also written to ``report_files/``):
 
-- the camera layout in 3D with the world (three-axis frame) axes and markers;
-- per-camera image coverage heatmaps of the calibration wand observations;
+- when the gates failed, first why, per camera, and what to do
+  (:func:`~mocap_calib.core.advice.gate_advice`);
+- the rig: camera frustums with their names, the three-axis frame and the volume the wand
+  covered, in 3D and from above (:mod:`mocap_calib.io.report_figures`);
+- per camera a map of the wand reprojection residuals across the image, with the
+  coverage (observations per cell) beside it;
 - the wand-length error histogram and over time (validation takes, else the calibration
   wand);
 - the RMS reprojection error per camera;
-- the quality gates passed / failed, and the tables (errors before / after, validation
+- the quality gates passed / failed (value and limit with the digits they need), and the
+  tables (errors before / after, validation
   as the paper's Table 3, camera parameters) in text.
 
 Called with a :class:`~mocap_calib.core.pipeline.PipelineResult` (``write_report(out,
@@ -37,14 +42,18 @@ from typing import Any
 
 import numpy as np
 
+from mocap_calib.core.advice import Advice, format_number, gate_advice
 from mocap_calib.core.errors import InputError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import triangulate
-from mocap_calib.core.metrics import coverage_grid, wand_length_errors, wand_reprojection_px
+from mocap_calib.core.metrics import wand_length_errors, wand_reprojection_px
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.io.atomic import atomic_write_bytes, atomic_write_text
+from mocap_calib.io.report_figures import figure as _figure
+from mocap_calib.io.report_figures import plot_residual_maps, plot_rig
+from mocap_calib.io.report_figures import png as _png
 from mocap_calib.io.results import result_summary
 from mocap_calib.io.store import store_of
 from mocap_calib.io.yamlfiles import load_yaml, read_calibration
@@ -65,8 +74,7 @@ __all__ = [
 REPORT_HTML = 'report.html'
 REPORT_DATA = 'report_data.npz'
 REPORT_FILES = 'report_files'
-_COVERAGE_CELLS = (16, 12)
-_MAX_LAYOUT_POINTS = 400
+_MAX_LAYOUT_POINTS = 1500
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,21 +222,6 @@ def read_report_data(out_dir: Path) -> ReportData:
 # plots
 
 
-def _figure(w_in: float, h_in: float) -> Any:
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=(w_in, h_in), dpi=100, layout='constrained')
-
-
-def _png(fig: Any) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format='png', metadata={'Software': None})
-    return buf.getvalue()
-
-
 def _wand_points(data: ReportData) -> Array | None:
     if data.wand is None or len(data.wand) == 0:
         return None
@@ -240,67 +233,6 @@ def _wand_points(data: ReportData) -> Array | None:
     c = len(data.rig)
     X, ok = triangulate(data.rig.cameras, w.uv_px.reshape(-1, c, 2), w.mask.reshape(-1, c))
     return np.asarray(X[ok])
-
-
-def _plot_layout(data: ReportData) -> bytes:
-    fig = _figure(7.0, 6.0)
-    ax = fig.add_subplot(projection='3d')
-    centres = np.array([cam.center_w_mm for cam in data.rig.cameras])
-    span = float(np.max(np.ptp(np.vstack([centres, np.zeros((1, 3))]), axis=0))) or 1000.0
-    axis_len = 0.15 * span
-    pts = _wand_points(data)
-    if pts is not None and pts.size:
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=2, c='0.6', label='wand markers')
-    for k, colour in enumerate(('tab:red', 'tab:green', 'tab:blue')):
-        v = np.zeros(3)
-        v[k] = axis_len
-        ax.plot([0, v[0]], [0, v[1]], [0, v[2]], color=colour, lw=2)
-        ax.text(v[0], v[1], v[2], 'XYZ'[k], color=colour)
-    if data.frame is not None:
-        m = data.frame.markers_w_mm
-        ax.scatter(m[:, 0], m[:, 1], m[:, 2], s=12, c='k', label=f'frame {data.frame.name}')
-    for cam, c in zip(data.rig.cameras, centres, strict=True):
-        z = cam.R_cw[2] * axis_len
-        ax.scatter([c[0]], [c[1]], [c[2]], s=30, c='tab:orange')
-        ax.plot([c[0], c[0] + z[0]], [c[1], c[1] + z[1]], [c[2], c[2] + z[2]], color='tab:orange')
-        ax.text(c[0], c[1], c[2], f' {cam.name}')
-    allp = np.vstack([centres, np.zeros((1, 3))] + ([pts] if pts is not None and pts.size else []))
-    mid = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
-    half = 0.5 * float(np.max(np.ptp(allp, axis=0))) or 1000.0
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_xlabel('X (mm)')
-    ax.set_ylabel('Y (mm)')
-    ax.set_zlabel('Z (mm)')
-    ax.set_title('camera layout (world = the three-axis frame)')
-    ax.legend(loc='upper left', fontsize=8)
-    return _png(fig)
-
-
-def _plot_coverage(rig: Rig, wand: WandSamples) -> bytes:
-    cams = rig.cameras
-    n = len(cams)
-    cols = min(4, n)
-    rows = math.ceil(n / cols)
-    fig = _figure(3.2 * cols, 2.8 * rows)
-    axes = fig.subplots(rows, cols, squeeze=False)
-    for c, cam in enumerate(cams):
-        ax = axes[c // cols][c % cols]
-        m = wand.mask[:, :, c]
-        grid = coverage_grid(wand.uv_px[:, :, c][m], cam.width_px, cam.height_px, _COVERAGE_CELLS)
-        im = ax.imshow(
-            grid, extent=(0, cam.width_px, cam.height_px, 0), cmap='viridis', aspect='auto'
-        )
-        frac = float(np.mean(grid > 0))
-        ax.set_title(f'{cam.name}: {int(m.sum())} obs, {100 * frac:.0f} % cells', fontsize=9)
-        ax.set_xlabel('u (px)', fontsize=8)
-        ax.set_ylabel('v (px)', fontsize=8)
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    for k in range(n, rows * cols):
-        axes[k // cols][k % cols].set_axis_off()
-    fig.suptitle('image coverage of the calibration wand (samples per cell)')
-    return _png(fig)
 
 
 def _length_series(data: ReportData) -> tuple[str, list[tuple[str, Array]]]:
@@ -490,12 +422,16 @@ def _gates_table(data: ReportData) -> str:
     classes = []
     for r in results:
         ok = bool(r.get('passed'))
+        name = str(r.get('name', ''))
+        value, limit = format_number(r.get('value')), format_number(r.get('limit'))
+        test = f'{value} {">=" if name.startswith("min_") else "<="} {limit}'
         rows.append(
             [
-                html.escape(str(r.get('name', ''))),
+                html.escape(name),
                 html.escape(str(r.get('camera', '')) or 'rig'),
-                _num(r.get('value')),
-                _num(r.get('limit')),
+                html.escape(value),
+                html.escape(limit),
+                html.escape(test),
                 'passed' if ok else 'FAILED',
             ]
         )
@@ -506,7 +442,24 @@ def _gates_table(data: ReportData) -> str:
             f'<p class="{"pass" if g.get("passed") else "fail"}">'
             f'{html.escape(str(g.get("summary", "")))}</p>'
         )
-    return head + _html_table(['gate', 'camera', 'value', 'limit', 'verdict'], rows, classes)
+    header = ['gate', 'camera', 'value', 'limit', 'test', 'verdict']
+    return head + _html_table(header, rows, classes)
+
+
+def _advice_section(data: ReportData) -> list[str]:
+    """Why the calibration failed, per camera, and what to do: the report's first section."""
+    advice: tuple[Advice, ...] = gate_advice(_gates(data), rig=data.rig, wand=data.wand)
+    if not advice:
+        return []
+    out = ['<h2 id="why-failed">Why it failed, and what to do</h2>', '<ul class="advice">']
+    for a in advice:
+        who = html.escape(a.camera or 'rig')
+        out.append(
+            f'<li><b>{who}</b> ({html.escape(a.gate)}): {html.escape(a.why)}.'
+            f'<br>&rarr; {html.escape(a.todo)}.</li>'
+        )
+    out.append('</ul>')
+    return out
 
 
 def _cameras_table(data: ReportData) -> str:
@@ -556,6 +509,8 @@ tr.fail td, p.fail { color: #b00; font-weight: bold; }
 tr.pass td:last-child, p.pass { color: #070; }
 img { max-width: 100%; border: 1px solid #ddd; margin: 0.5em 0; }
 .note { color: #666; }
+ul.advice { border-left: 4px solid #b00; padding: 0.5em 1em 0.5em 2em; background: #fff4f4; }
+ul.advice li { margin: 0.3em 0; }
 """
 
 
@@ -619,16 +574,19 @@ def write_report(
         if frame is not None:
             data = dataclasses.replace(data, frame=frame)
     plots: list[tuple[str, str, bytes | None, str]] = []
-    plots.append(('camera_layout.png', 'Camera layout', _plot_layout(data), ''))
+    layout = plot_rig(data.rig, _wand_points(data), data.frame)
+    plots.append(('camera_layout.png', 'Cameras and capture volume', layout, ''))
+    title = 'Reprojection residuals and coverage per camera'
     if data.wand is not None and len(data.wand):
-        plots.append(('coverage.png', 'Image coverage', _plot_coverage(data.rig, data.wand), ''))
+        maps = plot_residual_maps(data.rig, data.wand)
+        plots.append(('residual_coverage.png', title, maps, ''))
     else:
         plots.append(
             (
-                'coverage.png',
-                'Image coverage',
+                'residual_coverage.png',
+                title,
                 None,
-                f'The wand samples are not stored ({REPORT_DATA} missing): no heatmaps. '
+                f'The wand samples are not stored ({REPORT_DATA} missing): no maps. '
                 'Per-camera coverage fractions are in the gates table.',
             )
         )
@@ -693,6 +651,7 @@ def write_report(
             f'<p>{len(data.rig)} cameras; method '
             f'{html.escape(str(data.summary.get("method", "?")))}'
             f'{"; " + verdict if verdict else ""}.</p>',
+            *_advice_section(data),
             '<h2>Quality gates</h2>',
             _gates_table(data),
             '<h2>Errors on the calibration data (paper Table 1 / S2)</h2>',

@@ -27,7 +27,7 @@ from mocap_calib.lab.simulate import SimConfig, simulate_session
 SEED = 11  # named seed of the report's simulated run
 PLOTS = (
     'camera_layout.png',
-    'coverage.png',
+    'residual_coverage.png',
     'wand_length_hist.png',
     'wand_length_time.png',
     'reprojection.png',
