@@ -218,6 +218,9 @@ class HistoryEntry:
         created: when the calibration was made (ISO 8601 UTC), '' when not recorded.
         inputs: what it was made from (``key=value`` of the provenance: bag, CSV files,
             ...), '' when not recorded.
+        simulated: a simulator's ground truth (``provenance: {simulated: true}``, the
+            ``truth/`` folder of ``mocap-calib simulate``), not a calibration: compared
+            with by path, never listed as a history entry.
 
     The figures come from ``calibration.yaml`` and, where it lacks them, from the
     ``errors.json`` archived beside it.
@@ -232,6 +235,7 @@ class HistoryEntry:
     files: tuple[str, ...]
     created: str = ''
     inputs: str = ''
+    simulated: bool = False
 
 
 def _camera_names(data: Any) -> list[str]:
@@ -367,6 +371,7 @@ def history_entry(path: Path) -> HistoryEntry:
         ),
         created=str(data.get('created', '')),
         inputs=inputs,
+        simulated=provenance.get('simulated') is True,
     )
 
 
@@ -389,7 +394,7 @@ def _errors_json(path: Path) -> dict[str, Any]:
 
 
 def list_history(directory: Path) -> list[HistoryEntry]:
-    """The archived calibrations, oldest first.
+    """The archived calibrations, oldest first (a simulator's truth folder is not one).
 
     Args:
         directory: an output directory (its ``history/`` is listed) or a history
@@ -415,7 +420,9 @@ def list_history(directory: Path) -> list[HistoryEntry]:
         if current is not None and gen is not None and gen.seq > current.seq:
             continue
         try:
-            out.append(history_entry(folder))
+            entry = history_entry(folder)
         except MocapCalibError as err:
             raise InputError(f'{folder}: not a readable history entry: {err}') from err
+        if not entry.simulated:
+            out.append(entry)
     return out

@@ -145,6 +145,15 @@ def test_archive_keeps_every_published_calibration(ring: Rig, tmp_path: Path) ->
     assert entries[1].wand_error_mm == 0.25 and 'gates passed' in entries[1].summary
     assert list_history(tmp_path / 'history')[0].id == first.name
     assert not [p for p in (tmp_path / 'history').iterdir() if p.name.startswith('.')]
+
+
+def test_a_simulators_truth_is_not_a_history_entry(ring: Rig, tmp_path: Path) -> None:
+    # mocap-calib simulate --out sim/ writes sim/truth/calibration.yaml (issue #19)
+    write_calibration(tmp_path / 'truth', ring, extra={'provenance': {'simulated': True}})
+    assert list_history(tmp_path) == []
+    first = _publish(tmp_path / 'cal', ring, 'airls', 1_760_000_000.0)
+    (tmp_path / 'cal' / 'history' / 'truth').symlink_to(tmp_path / 'truth')
+    assert [e.id for e in list_history(tmp_path / 'cal')] == [first.name]
     # an entry is as readable as the directory mkdir makes (mkdtemp's would be 0o700)
     (tmp_path / 'plain').mkdir()
     assert stat.S_IMODE(first.stat().st_mode) == stat.S_IMODE((tmp_path / 'plain').stat().st_mode)
