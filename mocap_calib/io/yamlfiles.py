@@ -117,6 +117,12 @@ def rig_from_mapping(data: Any, *, source: str) -> Rig:
     if data.get('units', 'mm') != 'mm':
         raise ConfigError(f"{source}: units must be 'mm', got {data.get('units')!r}")
     if data.get('format') != RIG_FORMAT:
+        if 'camera_matrix' in data and 'camera_name' in data:
+            raise ConfigError(
+                f'{source}: this is a camera_info file (camera {data.get("camera_name")!r}, '
+                "the ROS camera_calibration_parsers format), not a rig: give the rig's "
+                'calibration.yaml, written beside it'
+            )
         raise ConfigError(f'{source}: format must be {RIG_FORMAT!r}, got {data.get("format")!r}')
     cams_raw = data.get('cameras')
     if not isinstance(cams_raw, list) or not cams_raw:

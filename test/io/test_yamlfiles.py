@@ -122,6 +122,17 @@ def test_bad_calibration_file(tmp_path: Path, mutate, match: str) -> None:  # ty
         read_calibration(p)
 
 
+def test_a_camera_info_file_given_as_the_rig_is_named_so(tmp_path: Path) -> None:
+    rig = make_rig('paper4', np.random.default_rng(0))
+    write_calibration(tmp_path, rig)
+    with pytest.raises(
+        ConfigError,
+        match=r"cam2\.yaml: this is a camera_info file \(camera 'cam2', the ROS "
+        r"camera_calibration_parsers format\), not a rig: give the rig's calibration\.yaml",
+    ):
+        read_calibration(tmp_path / 'cam2.yaml')
+
+
 def test_invalid_yaml_names_line(tmp_path: Path) -> None:
     p = tmp_path / 'c.yaml'
     p.write_text('format: x\ncameras: [\n')
