@@ -31,7 +31,9 @@ __all__ = [
     'format_number',
     'image_regions',
     'describe_regions',
+    'wand_length_hint',
     'REGION_NAMES',
+    'WAND_LENGTH_SUSPECT',
 ]
 
 REGION_NAMES: tuple[tuple[str, ...], ...] = (
@@ -40,6 +42,11 @@ REGION_NAMES: tuple[tuple[str, ...], ...] = (
     ('bottom-left', 'bottom', 'bottom-right'),
 )
 """The 3 x 3 parts of an image (rows top to bottom, columns left to right)."""
+
+WAND_LENGTH_SUSPECT = 0.02
+"""A validation wand measured this far (relative, median) from its given length has, most
+likely, the wrong length given: a calibration good enough to pass its gates measures a
+390 mm wand to about 0.1 % (0.5 mm)."""
 
 _SPARSE_FRACTION = 0.02
 """A part of the image with fewer than this fraction of a camera's wand observations
@@ -246,3 +253,32 @@ def _float(v: object) -> float:
         return float(v)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return math.nan
+
+
+def wand_length_hint(wand_length_mm: float, errors_mm: Array, *, take: str = '') -> str | None:
+    """A sentence when a validation take's wand length looks wrong, else None.
+
+    Args:
+        wand_length_mm: the length given for the take, mm.
+        errors_mm: (V,) signed length errors of its frames (measured - given), mm.
+        take: the take's name, for the sentence.
+
+    Returns:
+        E.g. ``"val500: the wand measures 499.9 mm (median of 1000 frames), 28 % more than
+        the 390 mm given: the length is probably wrong; --wand-length 499.9 fits"`` when
+        the median measured length is more than :data:`WAND_LENGTH_SUSPECT` off.
+    """
+    err = np.asarray(errors_mm, dtype=np.float64).reshape(-1)
+    err = err[np.isfinite(err)]
+    if err.size == 0 or not wand_length_mm > 0:
+        return None
+    measured = wand_length_mm + float(np.median(err))
+    rel = measured / wand_length_mm - 1.0
+    if abs(rel) <= WAND_LENGTH_SUSPECT:
+        return None
+    fits = f'{measured:.1f}'
+    return (
+        f'{take + ": " if take else ""}the wand measures {measured:.1f} mm (median of '
+        f'{err.size} frames), {100 * abs(rel):.0f} % {"more" if rel > 0 else "less"} than the '
+        f'{wand_length_mm:g} mm given: the length is probably wrong; --wand-length {fits} fits'
+    )

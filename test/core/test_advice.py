@@ -10,6 +10,7 @@ from mocap_calib.core.advice import (
     format_number,
     gate_advice,
     image_regions,
+    wand_length_hint,
 )
 from mocap_calib.core.geometry.camera import Camera, Rig
 from mocap_calib.core.samples import WandSamples
@@ -130,3 +131,16 @@ def test_gate_advice_without_samples_and_for_an_unknown_gate():
     assert 'corners included' in cover.todo
     assert other.why == 'min_inlier_fraction of cam3: 0.5 against the limit 0.8'
     assert gate_advice([{**results[0], 'passed': True}]) == ()
+
+
+def test_wand_length_hint_names_the_length_that_fits():
+    rng = np.random.default_rng(2)
+    err = 500.0 - 390.0 + rng.normal(0, 0.5, 1000)  # a 500 mm wand validated as 390
+    hint = wand_length_hint(390.0, err, take='val500')
+    assert hint is not None and hint.startswith(
+        'val500: the wand measures 500.0 mm (median of 1000 frames), 28 % more than the 390 mm '
+        'given: the length is probably wrong; --wand-length 500.0 fits'
+    )
+    assert wand_length_hint(390.0, rng.normal(0, 0.5, 1000)) is None  # a right length
+    assert 'less than' in (wand_length_hint(500.0, np.full(10, -110.0)) or '')
+    assert wand_length_hint(390.0, np.zeros(0)) is None
