@@ -17,6 +17,7 @@ import numpy.typing as npt
 from mocap_calib.core.detection.images import to_gray
 from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
+from mocap_calib.core.geometry.frames import R_BODY_OPTICAL, body_frame_id, optical_frame_id
 from mocap_calib.core.matching.results import MatchedFrameResult
 from mocap_calib.core.session import StatusSnapshot
 from mocap_calib.io.messages import FrameObservation, ns_to_stamp_fields
@@ -66,11 +67,12 @@ def markers_msg(
 
 
 def camera_info_msg(cam: Camera, *, stamp_ns: int) -> Any:
-    """Camera -> ``sensor_msgs/CameraInfo`` (monocular: R = I, P = [K | 0]; frame_id = name)."""
+    """Camera -> ``sensor_msgs/CameraInfo`` (monocular: R = I, P = [K | 0]; frame_id = the
+    camera's optical frame, ``cam0_optical_frame``, REP 105)."""
     from sensor_msgs.msg import CameraInfo
 
     msg = CameraInfo()
-    _header(msg.header, stamp_ns, cam.name)
+    _header(msg.header, stamp_ns, optical_frame_id(cam.name))
     msg.width = int(cam.width_px)
     msg.height = int(cam.height_px)
     msg.distortion_model = 'plumb_bob'
@@ -167,29 +169,39 @@ def quaternion_from_rotation(R: Array) -> tuple[float, float, float, float]:
 
 
 def tf_message(rig: Rig, *, stamp_ns: int, world_frame: str) -> Any:
-    """Camera poses as ``tf2_msgs/TFMessage``: parent ``world_frame``, child = camera name.
+    """Camera poses as ``tf2_msgs/TFMessage``, two transforms per camera (REP 103 / 105).
 
-    TF is in metres (REP 103): the camera's optical frame (z forward, x right, y down) at
-    its centre, rotation ``R_wc = R_cw^T``.
+    ``world_frame`` -> ``<cam>`` (the body frame: x forward, y left, z up) at the camera
+    centre, in metres, rotation ``R_wc R_bo^T``; ``<cam>`` -> ``<cam>_optical_frame`` (z
+    forward, x right, y down: the OpenCV camera frame), no translation, rotation ``R_bo``
+    (:data:`~mocap_calib.core.geometry.frames.R_BODY_OPTICAL`). World -> optical is thus
+    ``R_wc = R_cw^T``.
     """
     from geometry_msgs.msg import TransformStamped
     from tf2_msgs.msg import TFMessage
 
-    msg = TFMessage()
-    for cam in rig.cameras:
+    def transform(parent: str, child: str, R: Array, c_m: Array) -> Any:
         t = TransformStamped()
-        _header(t.header, stamp_ns, world_frame)
-        t.child_frame_id = cam.name
-        c = cam.center_w_mm / 1000.0
+        _header(t.header, stamp_ns, parent)
+        t.child_frame_id = child
         t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (
-            float(c[0]),
-            float(c[1]),
-            float(c[2]),
+            float(c_m[0]),
+            float(c_m[1]),
+            float(c_m[2]),
         )
-        qx, qy, qz, qw = quaternion_from_rotation(cam.R_cw.T)
+        qx, qy, qz, qw = quaternion_from_rotation(R)
         t.transform.rotation.x, t.transform.rotation.y = qx, qy
         t.transform.rotation.z, t.transform.rotation.w = qz, qw
-        msg.transforms.append(t)
+        return t
+
+    msg = TFMessage()
+    for cam in rig.cameras:
+        body = body_frame_id(cam.name)
+        R_wb = cam.R_cw.T @ R_BODY_OPTICAL.T
+        msg.transforms.append(transform(world_frame, body, R_wb, cam.center_w_mm / 1000.0))
+        msg.transforms.append(
+            transform(body, optical_frame_id(cam.name), R_BODY_OPTICAL, np.zeros(3))
+        )
     return msg
 
 
