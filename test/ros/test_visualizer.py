@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 
 rclpy = pytest.importorskip('rclpy')
 msgs = pytest.importorskip('mocap_calib_msgs.msg')
@@ -126,6 +128,13 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
         frustums = [m for m in arr.markers if m.ns == 'frustums']
         assert len(frustums) == 4 and all(len(m.points) == 16 for m in frustums)
         assert frustums[0].header.frame_id == 'mocap_world'
+        # config/mocap_calib.rviz shows exactly this: the topic, every namespace, the frame
+        rviz_file = Path(__file__).resolve().parents[2] / 'config' / 'mocap_calib.rviz'
+        rviz = yaml.safe_load(rviz_file.read_text())['Visualization Manager']
+        shown = next(d for d in rviz['Displays'] if d['Class'].endswith('/MarkerArray'))
+        assert shown['Topic']['Value'] == '/mocap/markers_viz'
+        assert {m.ns for m in arr.markers} <= {n for n, on in shown['Namespaces'].items() if on}
+        assert rviz['Global Options']['Fixed Frame'] == frustums[0].header.frame_id
         c0 = rig.cameras[0].center_w_mm / 1000.0
         p0 = frustums[0].points[0]
         np.testing.assert_allclose([p0.x, p0.y, p0.z], c0, atol=1e-12)  # metres
