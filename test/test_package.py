@@ -171,7 +171,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('samples', 'image_size'),
     ('detection', 'matching', 'refine', 'history', 'monitoring'),
     ('metrics',),
-    ('static', 'gates', 'validation'),
+    ('static', 'gates', 'validation', 'advice'),
     ('pipeline', 'wand'),
     ('session', 'takes', 'stall'),
 )
@@ -276,6 +276,7 @@ def test_versions_agree() -> None:
 _PYTHON_KEYS = {
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'cv2': 'python3-opencv',
     'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib', 'pytest': 'python3-pytest',
+    'mpl_toolkits': 'python3-matplotlib',  # mplot3d ships with matplotlib
     'hypothesis': 'python3-hypothesis',
 }  # fmt: skip
 #: Without a rosdep key: pip-installed (package.xml says so), pinned in runtime.txt.

@@ -38,11 +38,11 @@ RESIDUAL_CELLS = (16, 12)
 """(cols, rows) of the residual and coverage maps."""
 
 
-def figure(w_in: float, h_in: float) -> Any:
-    """A matplotlib Figure (no pyplot state), 100 dpi, constrained layout."""
+def figure(w_in: float, h_in: float, *, layout: str | None = 'constrained') -> Any:
+    """A matplotlib Figure (no pyplot state), 100 dpi, constrained layout by default."""
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(w_in, h_in), dpi=100, layout='constrained')
+    return Figure(figsize=(w_in, h_in), dpi=100, layout=layout)
 
 
 def png(fig: Any) -> bytes:
@@ -142,10 +142,11 @@ def plot_rig(rig: Rig, points_w_mm: Array | None, frame: StaticObject | None) ->
         ax3.scatter(m[:, 0], m[:, 1], m[:, 2], s=14, c='k', label=f'frame {frame.name}')
         ax2.plot(m[:, 0], m[:, 1], 'k.', ms=5)
     for cam, c, far, col in zip(rig.cameras, centres, frusta, colours, strict=True):
-        for i in range(4):
-            ax3.plot(*np.array([c, far[i]]).T, color=col, lw=1)
-            ax3.plot(*np.array([far[i], far[(i + 1) % 4]]).T, color=col, lw=1.5)
-            ax2.plot(*np.array([c, far[i]])[:, :2].T, color=col, lw=0.8)
+        # one polyline per camera: apex, each corner and back, then the far rectangle
+        path = np.array([c, far[0], c, far[1], c, far[2], c, far[3], far[0], far[1], far[2],
+                         far[3], far[0]])  # fmt: skip
+        ax3.plot(path[:, 0], path[:, 1], path[:, 2], color=col, lw=1)
+        ax2.plot(path[:8, 0], path[:8, 1], color=col, lw=0.8)
         ax3.add_collection3d(Poly3DCollection([far], facecolor=col, alpha=0.15))
         ax2.fill(far[:, 0], far[:, 1], color=col, alpha=0.15)
         ax3.scatter([c[0]], [c[1]], [c[2]], s=25, color=col)
@@ -226,8 +227,10 @@ def residual_grid(
 def plot_residual_maps(rig: Rig, wand: WandSamples) -> bytes:
     """Per camera: the mean wand reprojection residual across the image, and the coverage.
 
-    Two cameras per row, each as a pair of maps (residual, px, on one colour scale for
-    every camera; observations per cell); cells the wand never reached are grey.
+    Two cameras per row, each as a pair of maps (residual, px; observations per cell),
+    each kind on one colour scale for every camera (two colour bars, which keeps the
+    figure cheap to draw: the calibrator node writes it after every calibration); cells
+    the wand never reached are grey.
     """
     import matplotlib as mpl
 
@@ -239,11 +242,26 @@ def plot_residual_maps(rig: Rig, wand: WandSamples) -> bytes:
     finite = np.concatenate([g[0][np.isfinite(g[0])] for g in grids] + [np.zeros(1)])
     vmax = float(np.percentile(finite, 99)) if finite.size > 1 else 1.0
     vmax = vmax if vmax > 0 else 1.0
+    cmax = max(1.0, max(float(g[1].max()) for g in grids))
     n = len(rig)
     pairs = 2 if n > 1 else 1
     rows = math.ceil(n / pairs)
-    fig = figure(6.4 * pairs, 2.7 * rows + 0.6)
-    axes = fig.subplots(rows, 2 * pairs, squeeze=False)
+    # A fixed grid: the constrained layout of 2 x C small axes costs more than the drawing.
+    height_in = 2.5 * rows + 1.55
+    fig = figure(6.4 * pairs, height_in, layout=None)
+    axes = fig.subplots(
+        rows,
+        2 * pairs,
+        squeeze=False,
+        gridspec_kw={
+            'left': 0.05,
+            'right': 0.99,
+            'top': 1 - 0.55 / height_in,
+            'bottom': 1.2 / height_in,
+            'wspace': 0.3,
+            'hspace': 0.45,
+        },
+    )
     res_cmap = mpl.colormaps['magma_r'].with_extremes(bad='0.85')
     cov_cmap = mpl.colormaps['viridis'].with_extremes(bad='0.85')
     for c, (cam, (mean, count)) in enumerate(zip(rig.cameras, grids, strict=True)):
@@ -252,7 +270,7 @@ def plot_residual_maps(rig: Rig, wand: WandSamples) -> bytes:
         ext = (0, cam.width_px, cam.height_px, 0)
         im_r = ax_r.imshow(mean, extent=ext, cmap=res_cmap, vmin=0, vmax=vmax, aspect='auto')
         shown = np.where(count > 0, count, np.nan)
-        im_c = ax_c.imshow(shown, extent=ext, cmap=cov_cmap, aspect='auto')
+        im_c = ax_c.imshow(shown, extent=ext, cmap=cov_cmap, vmin=0, vmax=cmax, aspect='auto')
         e = rep[:, :, c][wand.mask[:, :, c]]
         e = e[np.isfinite(e)]
         rms = float(np.sqrt(np.mean(e * e))) if e.size else math.nan
@@ -266,13 +284,21 @@ def plot_residual_maps(rig: Rig, wand: WandSamples) -> bytes:
             ax.set_xlabel('u (px)', fontsize=8)
             ax.set_ylabel('v (px)', fontsize=8)
             ax.tick_params(labelsize=7)
-        fig.colorbar(im_r, ax=ax_r, shrink=0.85).set_label('px', fontsize=8)
-        fig.colorbar(im_c, ax=ax_c, shrink=0.85).set_label('obs', fontsize=8)
     for k in range(n, rows * pairs):
         axes[k // pairs][2 * (k % pairs)].set_axis_off()
         axes[k // pairs][2 * (k % pairs) + 1].set_axis_off()
+    bar_h = 0.12 / height_in
+    for im, label, x0 in (
+        (im_r, 'mean reprojection residual per cell (px)', 0.08),
+        (im_c, 'wand observations per cell', 0.56),
+    ):
+        cax = fig.add_axes((x0, 0.42 / height_in, 0.36, bar_h))
+        fig.colorbar(im, cax=cax, orientation='horizontal').set_label(label, fontsize=8)
+        cax.tick_params(labelsize=7)
     fig.suptitle(
         'per camera: mean wand reprojection residual per image cell, and the '
-        'observations per cell (grey: the wand never reached it)'
+        'observations per cell (grey: the wand never reached it)',
+        y=1 - 0.12 / height_in,
+        va='top',
     )
     return png(fig)
