@@ -25,8 +25,11 @@ take. Rotations are world -> camera (``x_cam = R X + t``) throughout.
   ``u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)`` and
   ``v = (L5 X + L6 Y + L7 Z + L8) / (...)``. DLT is linear: lens distortion is not in
   it (undistort the 2D points first, or use a format with distortion). The pixel
-  convention of the target tool is chosen with ``origin`` (see
-  :data:`mocap_calib.io.wide_csv.PIXEL_ORIGINS`).
+  convention of the target tool must be named with ``origin`` (see
+  :data:`mocap_calib.io.wide_csv.PIXEL_ORIGINS`): these tools do not use OpenCV's
+  (DLTdv8 and easyWand 5 count pixels from (1, 1) at the top left, argus and DLTdv5 from
+  (1, 1) at the bottom left, v up), and coefficients in the wrong one put every point a
+  pixel or a whole image height off, silently.
 
 **History** (``mocap-calib history``). :func:`archive_calibration` keeps a copy of every
 published calibration in ``<output_dir>/history/<UTC timestamp>/``: its
@@ -169,14 +172,30 @@ def dlt_csv_text(rig: Rig, *, origin: str = 'opencv') -> str:
     return ''.join(','.join(repr(float(v)) for v in coefs[:, k]) + '\n' for k in range(11))
 
 
-def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str = 'opencv') -> Path:
+def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str | None = None) -> Path:
     """Write ``rig`` in format ``fmt`` to ``out`` atomically; returns ``out``.
 
+    Args:
+        rig: the calibration.
+        fmt: ``opencv``, ``anipose`` or ``dlt``.
+        out: the file.
+        origin: the pixel convention: required for ``dlt`` (that of the tool reading it),
+            ``opencv`` (or None) for the others.
+
     Raises:
-        ConfigError: an unknown format, or ``origin`` given for a format other than dlt.
+        ConfigError: an unknown format, ``dlt`` without an origin, or an origin other than
+            opencv for another format.
     """
     if fmt not in FORMATS:
         raise ConfigError(f'export format must be one of {list(FORMATS)}, got {fmt!r}')
+    if origin is None:
+        if fmt == 'dlt':
+            raise ConfigError(
+                'dlt: name the pixel convention of the tool that reads the coefficients: '
+                'origin dltdv8 (DLTdv8, easyWand 5: top-left pixel (1, 1)), argus (argus, '
+                'DLTdv5: bottom-left pixel (1, 1), v up) or opencv'
+            )
+        origin = 'opencv'
     if origin not in PIXEL_ORIGINS:
         raise ConfigError(f'pixel origin must be one of {list(PIXEL_ORIGINS)}, got {origin!r}')
     if fmt != 'dlt' and origin != 'opencv':

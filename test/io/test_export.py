@@ -154,6 +154,10 @@ def test_export_refuses_unknown_format_and_origin_outside_dlt(rig: Rig, tmp_path
         export_rig(rig, 'anipose', tmp_path / 'x', origin='argus')
     with pytest.raises(ConfigError, match='pixel origin must be one of'):
         export_rig(rig, 'dlt', tmp_path / 'x', origin='matlab')
+    # DLTdv, easyWand and argus do not count pixels as OpenCV does: never guessed
+    with pytest.raises(ConfigError, match=r'dlt: name the pixel convention .* origin dltdv8'):
+        export_rig(rig, 'dlt', tmp_path / 'x')
+    assert not (tmp_path / 'x').exists()
 
 
 def test_pixel_conventions_put_the_first_pixel_where_the_tools_do() -> None:
