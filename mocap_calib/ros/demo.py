@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +125,7 @@ def run_live_demo(
     replay_rate: float | None = None,
     timeout_s: float = 300.0,
     say: object = print,
+    on_status: Callable[[Any], None] | None = None,
 ) -> Path:
     """Calibrate ``bag`` through the live graph; returns the published calibration.yaml.
 
@@ -138,6 +139,9 @@ def run_live_demo(
         replay_rate: replay speed (1 = recorded timing, 0 = as fast as acknowledged);
             None = ``mocap-calib live``'s default (0 for a bag of images, else 1).
         timeout_s: longest wait for the published result.
+        say: prints a line.
+        on_status: called with every ``CalibrationStatus`` received while waiting (the
+            command shows the state and the wand frames in from it).
 
     Raises:
         CalibrationError: the service refused, the calibration failed or timed out; the
@@ -184,7 +188,13 @@ def run_live_demo(
             if not answer.success:
                 raise CalibrationError(f'the calibrator refused to start: {answer.message}')
             with open(os.devnull, 'w') as quiet:
-                rc = watch_status(until=('published',), timeout_s=timeout_s, out=quiet, live=False)
+                rc = watch_status(
+                    until=('published',),
+                    timeout_s=timeout_s,
+                    out=quiet,
+                    live=False,
+                    on_status=on_status,
+                )
             if _INTERRUPTED:
                 raise KeyboardInterrupt('interrupted before a calibration was published')
             if rc != 0 or not (out_dir / 'calibration.yaml').exists():

@@ -266,6 +266,7 @@ def watch_status(
     timeout_s: float | None = None,
     out: TextIO | None = None,
     live: bool | None = None,
+    on_status: Callable[[Any], None] | None = None,
 ) -> int:
     """Show the calibrator's status (the ``mocap-calib status`` command).
 
@@ -277,6 +278,7 @@ def watch_status(
         timeout_s: give up after this long (1 is returned); None waits forever.
         out: output stream (default stdout).
         live: redraw in place (default: when ``out`` is a terminal).
+        on_status: called with every status message received (e.g. to show progress).
 
     Returns:
         0 when done (``once``, a state of ``until`` reached, or Ctrl-C), 1 on timeout, an
@@ -319,6 +321,8 @@ def watch_status(
                 continue
             msg = latest[-1]
             del latest[:-1]
+            if on_status is not None:
+                on_status(msg)
             text = render_status(msg)
             if text != shown:
                 print((_CLEAR if live else '') + text + ('' if live else '\n'), file=out,
