@@ -25,6 +25,11 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def _error_lines(stderr: str) -> list[str]:
+    """stderr without the progress stage lines (``calibrate: ...``)."""
+    return [ln for ln in stderr.strip().splitlines() if not ln.startswith('calibrate: ')]
+
+
 @pytest.fixture(scope='module')
 def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp('sim')
@@ -45,6 +50,34 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
         == 0
     )
     return out
+
+
+def test_unknown_method_is_named_before_what_it_needs(sim: Path, tmp_path: Path) -> None:
+    r = _run('calibrate', '--static', str(sim / 'static.csv'), '--out', str(tmp_path / 'o'),
+             '--method', 'foo')  # fmt: skip
+    assert r.returncode == 1 and _error_lines(r.stderr) == [
+        "mocap-calib calibrate: error: --method: unknown 'foo'; choose one of ['airls', "
+        "'airls-projection', 'lm', 'sba', 'reproj-wand', '3d-wand', 'dlt'] (without --wand "
+        'observations: dlt only)'
+    ]
+    r = _run('calibrate', '--static', str(sim / 'static.csv'), '--out', str(tmp_path / 'o'),
+             '--method', 'lm')  # fmt: skip
+    assert r.returncode == 1 and '--method lm needs --wand observations' in r.stderr
+
+
+def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> None:
+    # 50 wand frames cover a small part of each image: the coverage gates fail
+    r = _run('calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv'),
+             '--out', str(tmp_path / 'o'))  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    after = r.stderr.split('what to do:\n', 1)[1].splitlines()
+    advice = [line for line in after if line.startswith('  ')]
+    cams = [line.split(':', 1)[0].strip() for line in advice]
+    assert cams == sorted(cams) and set(cams) == {'cam0', 'cam1', 'cam2', 'cam3'}, advice
+    coverage = [line for line in advice if ': the wand reached ' in line]
+    assert len(coverage) == 4 and all('wave the wand' in line for line in coverage), advice
+    # stages, one line each (not a terminal): no bar, no redraw
+    assert 'calibrate: refinement: airls on ' in r.stderr and '\r' not in r.stderr
 
 
 def test_static_calibration_command(sim: Path, tmp_path: Path) -> None:
@@ -93,8 +126,9 @@ def test_camera_that_never_sees_the_frame(sim: Path, tmp_path: Path) -> None:
     p = tmp_path / 's.csv'
     p.write_text('\n'.join(kept) + '\n')
     r = _run('calibrate', '--static', str(p), '--out', str(tmp_path / 'out'))
-    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1
+    assert r.returncode == 1 and len(_error_lines(r.stderr)) == 1
     assert "camera 'cam2'" in r.stderr
+    assert r.stderr.startswith('calibrate: static frame: labelling')  # the stage it was in
 
 
 def test_too_few_labelled_markers(sim: Path, tmp_path: Path) -> None:

@@ -25,6 +25,7 @@ __all__ = [
     '_run_pipeline',
     '_print_rig',
     '_print_validation',
+    '_bundled',
     'Subparsers',
     'Handler',
     'Verb',
@@ -166,15 +167,13 @@ def _run_pipeline(
         match_gates=relative_gates(args),
         rate_hz=rate_hz(args),
     )
-    t0 = time.perf_counter()
+    from mocap_calib.cli.progress import Progress
 
-    def progress(msg: str) -> None:
-        if args.verbose or sys.stderr.isatty():
-            print(f'[{time.perf_counter() - t0:6.2f} s] {msg}', file=sys.stderr)
-
+    progress = Progress(prefix=f'{getattr(args, "command", None) or "calibrate"}: ')
     result = calibrate_offline(
-        static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress
+        static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress.step
     )
+    progress.finish()
     mode = getattr(args, 'report', 'wait')
     # a static-only calibration needs no wand length (the report shows none then)
     length = (
@@ -239,6 +238,7 @@ def _run_pipeline(
         print(f'  {result.gates.summary()}')
     if not result.published:
         print(f'not published: kept as a candidate in {args.out / "candidate"}', file=sys.stderr)
+        _print_advice(result)
     if args.verbose:
         stages = dict(stages_s or {})
         stages.update((k, v) for k, v in result.timings_s.items() if k != 'total')
@@ -272,6 +272,43 @@ def _print_resections(result: Any, obj: Any, config: Any) -> None:
         c = cv.get(name)
         cross = f'{c.dlt_px:.4f} -> {c.refined_px:.4f}' if c is not None else 'n/a'
         print(f'  {name:<8} {r.points:6d}  {r.start_rms_px:10.4f} -> {r.rms_px:.4f}   {cross}')
+
+
+def _print_advice(result: Any) -> None:
+    """Why the gates failed and what to do, per camera (as the report shows it first)."""
+    from mocap_calib.core.advice import gate_advice
+
+    if result.gates is None:
+        return
+    advice = gate_advice(result.gates.results, rig=result.rig, wand=result.wand)
+    if advice:
+        print('what to do:', file=sys.stderr)
+    for a in advice:
+        print(f'  {a.camera or "rig"}: {a.why}: {a.todo}', file=sys.stderr)
+
+
+def _bundled(rel: str) -> Path:
+    """A file shipped with mocap_calib (``bags/paper4_session``, ``config/paper4.yaml``):
+    in the source tree this package runs from (a clone, an editable or symlink install),
+    else in the installed ``share/mocap_calib``; never the working directory.
+
+    Raises:
+        ConfigError: in neither place (named).
+    """
+    tree = Path(__file__).resolve().parents[2]
+    places = [tree / rel]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        places.append(Path(get_package_share_directory('mocap_calib')) / rel)
+    except Exception:  # no ament index (plain pip) or not installed: the tree only
+        pass
+    for place in places:
+        if place.exists():
+            return place
+    raise ConfigError(
+        f'{rel}: not found with the package ({" or ".join(str(p) for p in places)}); give its path'
+    )
 
 
 def _print_rig(rig: Any, truth: Any) -> None:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -135,9 +133,23 @@ def run_make_bag(args: argparse.Namespace) -> int:
     )
     session = simulate_session(cfg, np.random.default_rng(args.seed))
     provenance = f'mocap-calib make-bag --preset {args.preset} --seed {args.seed}'
+    from mocap_calib.cli.progress import Progress
+
+    shown = Progress(prefix='make-bag: ')
+    stage = ['']
+
+    def progress(take: str, done: int, total: int) -> None:
+        if total == 0:  # an empty take: nothing to show
+            return
+        if take != stage[0]:
+            stage[0] = take
+            shown.stage(take, f'{total} frames')
+        shown.update(done, total)
+
     info = write_session_bag(
         args.out,
         session,
+        progress=progress if args.images else None,
         images=args.images,
         rate_hz=args.rate,
         image_noise_sigma=args.image_noise,
@@ -145,6 +157,7 @@ def run_make_bag(args: argparse.Namespace) -> int:
         rng=np.random.default_rng(args.seed + 1),
         custom_data={'mocap_calib/provenance': provenance},
     )
+    shown.end()
     write_calibration(
         args.out / 'truth',
         session.rig,
@@ -182,12 +195,11 @@ def run_experiments(args: argparse.Namespace) -> int:
     }
     if changes:
         config = dataclasses.replace(config, **changes)
-    t0 = time.perf_counter()
+    from mocap_calib.cli.progress import Progress, format_duration
 
-    def progress(msg: str) -> None:
-        print(f'[{time.perf_counter() - t0:7.1f} s] {msg}', file=sys.stderr, flush=True)
-
-    results = run_experiments(config, progress=progress)
+    progress = Progress(prefix='experiments: ')
+    results = run_experiments(config, progress=progress.step)
+    progress.finish(f'done in {format_duration(progress.elapsed())}')
     print(format_experiments(results))
     files = write_experiments(args.out, results)
     print('wrote ' + ', '.join(str(p) for p in files.values()))

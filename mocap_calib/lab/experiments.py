@@ -93,7 +93,8 @@ __all__ = ['MethodRun', 'run_experiments']
 
 _log = logging.getLogger(__name__)
 
-Progress = Callable[[str], None]
+Progress = Callable[[str, int, int], None]
+"""``progress(step, done, total)``: a step starts, ``done`` of ``total`` steps done."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -294,12 +295,23 @@ def run_experiments(
     Args:
         config: what to run.
         static_object: the three-axis frame.
-        progress: called with a short line as each step starts.
+        progress: called as each step starts with a short line and the steps done of
+            all (a trial's simulation, each method of a trial, each sensitivity cost).
 
     Raises:
         ConfigError, CalibrationError: from the stages (e.g. too few wand frames).
     """
-    say = progress or (lambda _msg: None)
+    combos = sensitivity_combinations(config.sensitivity)
+    first_extra = [m for m in TABLE1_METHODS if m not in {x for x, _, _ in TABLE3_METHODS}]
+    total = config.trials * (1 + len(TABLE3_METHODS)) + len(first_extra) + len(combos)
+    done = 0
+
+    def say(text: str) -> None:
+        nonlocal done
+        if progress is not None:
+            progress(text, done, total)
+        done += 1
+
     t0 = time.perf_counter()
     obj = static_object
     cfg = config.refine
@@ -371,7 +383,6 @@ def run_experiments(
         )
     table3 = tuple(_table3(L, v, config.seeds, config.alpha) for L, v in vals.items())
     sens = []
-    combos = sensitivity_combinations(config.sensitivity)
     for k, (names, dyn) in enumerate(combos):
         terms = CostTerms(0)
         for n, t in STATIC_TERMS:

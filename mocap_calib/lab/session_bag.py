@@ -12,6 +12,7 @@ import numpy.typing as npt
 
 from mocap_calib import __version__
 from mocap_calib.core.errors import BagError
+from mocap_calib.core.geometry.frames import optical_frame_id
 
 if TYPE_CHECKING:
     from mocap_calib.lab.simulate import SimSession, SimTake
@@ -50,6 +51,7 @@ def write_session_bag(
     chunk_size: int = 256 * 1024,
     custom_data: Mapping[str, str] | None = None,
     msg_dir: Path | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> BagInfo:
     """Write a simulated session as one bag: static, wand, then each validation take.
 
@@ -81,6 +83,8 @@ def write_session_bag(
             messages (~1500) cost ~5 ms, which a 120 Hz replay absorbs.
         custom_data: extra ``custom_data`` entries (provenance).
         msg_dir: ``mocap_calib_msgs`` ``.msg`` directory (default: found).
+        progress: called per frame with the take's name, the frames written and the
+            take's frames (rendering images takes a while).
 
     Returns:
         Summary of the written bag.
@@ -161,6 +165,8 @@ def write_session_bag(
                 wand_length_mm=take.wand_length_mm,
             )
             for f in range(n_frames):
+                if progress is not None:
+                    progress(take.name, f, n_frames)
                 frame_index = first + f
                 stamp = _stamp_ns(start_ns, frame_index, rate_hz)
                 sec, nsec = ns_to_stamp_fields(stamp)
@@ -174,7 +180,10 @@ def write_session_bag(
                     for c, cam in enumerate(cams):
                         r = rows[c]
                         msg = Markers(
-                            header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=cam.name),
+                            header=Header(
+                                stamp=Time(sec=sec, nanosec=nsec),
+                                frame_id=optical_frame_id(cam.name),
+                            ),
                             camera_name=cam.name,
                             frame_index=frame_index,
                             u_px=np.ascontiguousarray(uv[r, 0]),
@@ -202,7 +211,10 @@ def write_session_bag(
                             peak=peak,
                         )
                         msg = Image(
-                            header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=cam.name),
+                            header=Header(
+                                stamp=Time(sec=sec, nanosec=nsec),
+                                frame_id=optical_frame_id(cam.name),
+                            ),
                             height=int(cam.height_px),
                             width=int(cam.width_px),
                             encoding='mono8',
@@ -211,6 +223,8 @@ def write_session_bag(
                             data=np.ascontiguousarray(img, dtype=np.uint8).reshape(-1),
                         )
                         bag.write_message(image_topic(cam.name), stamp, msg)
+            if progress is not None:
+                progress(take.name, n_frames, n_frames)
             first += n_frames
         info = bag.close()
     log.info('%s: %d messages, %d takes', path, info.message_count, len(takes))

@@ -436,7 +436,8 @@ def test_session_bag_round_trip(tmp_path: Path) -> None:
         s = m.message.header.stamp
         stamp = s.sec * 1_000_000_000 + s.nanosec
         assert stamp == m.log_time_ns
-        assert m.message.header.frame_id == m.message.camera_name == m.topic.split('/')[2]
+        assert m.message.camera_name == m.topic.split('/')[2]
+        assert m.message.header.frame_id == f'{m.message.camera_name}_optical_frame'  # REP 105
         stamps.setdefault(int(m.message.frame_index), set()).add(stamp)
     assert sorted(stamps) == list(range(n_frames))
     assert all(len(v) == 1 for v in stamps.values())
