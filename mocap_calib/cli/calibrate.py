@@ -14,6 +14,7 @@ from mocap_calib.cli.common import (
     Subparsers,
     Verb,
     _bag_takes,
+    _bundled,
     _csv_options,
     _print_rig,
     _print_validation,
@@ -129,8 +130,17 @@ def add_detect(sub: Subparsers) -> None:
 
 def add_demo(sub: Subparsers) -> None:
     p = sub.add_parser('demo', help='the main job: calibrate the bundled sample recording')
-    p.add_argument('--bag', type=Path, default=Path('bags/paper4_session'), help='session bag')
-    p.add_argument('--out', type=Path, default=Path('out/demo'), help='output directory')
+    p.add_argument(
+        '--bag',
+        type=Path,
+        help='session bag (default: the bundled bags/paper4_session, found with the package)',
+    )
+    p.add_argument(
+        '--out',
+        type=Path,
+        default=Path('out/demo'),
+        help='output directory (default out/demo, in the working directory)',
+    )
     p.add_argument('--method', default='airls', help='refinement method (default airls)')
     p.add_argument(
         '--offline',
@@ -142,7 +152,7 @@ def add_demo(sub: Subparsers) -> None:
         type=Path,
         action='append',
         help='ros__parameters file(s) of the live nodes, later ones override '
-        '(default config/paper4.yaml)',
+        "(default: the package's config/paper4.yaml)",
     )
     p.add_argument(
         '--replay-rate',
@@ -163,6 +173,15 @@ def add_demo(sub: Subparsers) -> None:
         metavar='S',
         help='live: give up when no calibration is published within S s (600)',
     )
+
+
+def _check_method(method: str, *, have_wand: bool) -> None:
+    """An unknown method is named as such, before what it would need."""
+    from mocap_calib.core.pipeline import ALL_METHODS
+
+    if method not in ALL_METHODS:
+        only = '' if have_wand else ' (without --wand observations: dlt only)'
+        raise ConfigError(f'--method: unknown {method!r}; choose one of {list(ALL_METHODS)}{only}')
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -205,6 +224,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             check_inside(obs, sizes, source=f'{args.bag}: take {name!r}')
     else:
         method = args.method or ('airls' if args.wand else 'dlt')
+        _check_method(method, have_wand=args.wand is not None)
         if args.wand is None and method != 'dlt':
             raise ConfigError(f'--method {method} needs --wand observations; use --method dlt')
         vals = list(args.validate or [])
@@ -299,15 +319,22 @@ def run_demo(args: argparse.Namespace) -> int:
     from mocap_calib.io.yamlfiles import read_calibration
 
     t0 = time.perf_counter()
+    if args.bag is None:
+        args.bag = _bundled('bags/paper4_session')
     static_obs, wand_obs, validation = _bag_takes(args.bag)
     truth_path = args.bag / 'truth' / 'calibration.yaml'
     truth = read_calibration(truth_path) if truth_path.exists() else None
     n_wand = int(np.unique(wand_obs.frame).size)
     print(
         f'{args.bag}: {len(static_obs.camera_names)} cameras; static '
-        f'{int(np.unique(static_obs.frame).size)} frames, wand {n_wand} frames, validation '
-        + ', '.join(
-            f'{k} ({int(np.unique(v[0].frame).size)} frames)' for k, v in validation.items()
+        f'{int(np.unique(static_obs.frame).size)} frames, wand {n_wand} frames, '
+        + (
+            'validation '
+            + ', '.join(
+                f'{k} ({int(np.unique(v[0].frame).size)} frames)' for k, v in validation.items()
+            )
+            if validation
+            else 'no validation take'
         )
     )
     if args.offline:
@@ -327,15 +354,21 @@ def run_demo(args: argparse.Namespace) -> int:
         # frames have a marker in fewer than two cameras: collect 90 % of the wand take
         # (950 of the bundled bag's 1000 passed in a test run). The matcher's wand-length
         # gate keeps the validation takes' longer wands, replayed next, out of it.
-        path = run_live_demo(
-            args.bag.resolve(),
-            args.out,
-            params=[p.resolve() for p in args.params or [Path('config/paper4.yaml')]],
-            replay_rate=args.replay_rate,
-            wand_frames_target=args.target or int(0.9 * n_wand),
-            method=args.method,
-            timeout_s=args.timeout,
-        )
+        progress = _LiveProgress()
+        try:
+            path = run_live_demo(
+                args.bag.resolve(),
+                args.out,
+                params=[p.resolve() for p in args.params or [_bundled('config/paper4.yaml')]],
+                replay_rate=args.replay_rate,
+                wand_frames_target=args.target or int(0.9 * n_wand),
+                method=args.method,
+                timeout_s=args.timeout,
+                say=progress.message,
+                on_status=progress.status,
+            )
+        finally:
+            progress.done()
         rig = read_calibration(path)
         print(f'live calibration in {time.perf_counter() - t0:.2f} s -> {path}')
         matcher = PipelineConfig().matcher
@@ -347,6 +380,32 @@ def run_demo(args: argparse.Namespace) -> int:
     _print_rig(rig, truth)
     _print_validation(vals)
     return 0 if published else 3
+
+
+class _LiveProgress:
+    """The live demo's state and wand frames as they come (a stage per state)."""
+
+    def __init__(self) -> None:
+        from mocap_calib.cli.progress import Progress
+
+        self.progress = Progress(prefix='live: ')
+        self.state = ''
+
+    def message(self, text: str) -> None:
+        self.progress.message(text.removeprefix('live: '))
+
+    def status(self, msg: Any) -> None:
+        state = str(msg.state_name)
+        if state != self.state:
+            self.state = state
+            self.progress.stage(state, str(msg.message))
+        if state == 'collecting_wand' and msg.wand_frames_target:
+            err = float(msg.live_wand_length_error_mm)
+            detail = f'wand length error {err:.2f} mm' if np.isfinite(err) else ''
+            self.progress.update(int(msg.wand_frames), int(msg.wand_frames_target), detail)
+
+    def done(self) -> None:
+        self.progress.end()
 
 
 VERBS: dict[str, Verb] = {
