@@ -21,8 +21,10 @@ def add_export(sub: Subparsers) -> None:
     p.add_argument(
         '--origin',
         choices=('opencv', 'dltdv8', 'argus'),
-        default='opencv',
-        help='pixel convention of the DLT coefficients (dlt only; default opencv)',
+        help='pixel convention of the DLT coefficients, required with --format dlt (the '
+        "tools' own, not OpenCV's): dltdv8 for DLTdv8 and easyWand 5 (top-left pixel (1, 1)), "
+        'argus for argus and DLTdv5 (bottom-left pixel (1, 1), v up), or opencv (top-left '
+        '(0, 0)); opencv and anipose are always opencv',
     )
 
 

@@ -52,7 +52,14 @@ def run_history(args: argparse.Namespace) -> int:
     if not args.compare:
         entries = list_history(args.dir)
         if not entries:
-            print(f'{args.dir}: no archived calibrations')
+            truth = args.dir / 'truth' / 'calibration.yaml'
+            hint = (
+                f" ({args.dir / 'truth'} is a simulator's truth, not a calibration; compare a "
+                f'calibration with it: history CAL_DIR --compare {args.dir / "truth"} current)'
+                if truth.is_file()
+                else ''
+            )
+            print(f'{args.dir}: no archived calibrations{hint}')
             return 0
         print(f'{"id":<20} {"method":<16} cameras  wand err   summary')
         for e in entries:

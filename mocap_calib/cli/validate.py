@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from mocap_calib.cli.common import Subparsers, Verb, _csv_options, _load_frame
@@ -121,6 +122,12 @@ def run_validate(args: argparse.Namespace) -> int:
         )
     print(f'validation of {args.rig} ({len(rig)} cameras) on {source}')
     print(format_validation(summary))
+    from mocap_calib.core.advice import wand_length_hint
+
+    for t in summary.takes:
+        hint = wand_length_hint(t.result.wand_length_mm, t.result.errors_mm, take=t.result.name)
+        if hint:
+            print(f'warning: {hint}', file=sys.stderr)
     if args.json is not None:
         doc = {'rig': str(args.rig), 'source': source, **summary.as_dict()}
         print(f'-> {write_json(args.json, doc)}')

@@ -146,8 +146,8 @@ def _advise(gate: str, cam: str, value: float, limit: float, regions: str) -> tu
     who = cam or 'the rig'
     if gate == 'min_coverage':
         why = f'the wand reached {100 * value:.0f} % of its image cells, need {100 * limit:.0f} %'
-        where = f'in the {regions} of' if regions else 'across the whole of, corners included,'
-        return why, f"wave the wand {where} {cam}'s image, then calibrate again"
+        where = regions or f"across the whole of {cam}'s image, corners included"
+        return why, f'wave the wand {where}, then calibrate again'
     if gate == 'min_samples_per_camera':
         if value <= 0:
             return (
@@ -242,7 +242,12 @@ def gate_advice(
             camera = rig.cameras[c]
             m = wand.mask[:, :, c]
             parts = image_regions(wand.uv_px[:, :, c][m], camera.width_px, camera.height_px)
-            regions = describe_regions([name for name, _ in parts])
+            missed = [name for name, _ in parts]
+            if len(missed) >= 7:  # reached only a corner of the image: say where it was
+                reached = [n for row in REGION_NAMES for n in row if n not in missed]
+                regions = f"all over {cam}'s image, not only the {describe_regions(reached)}"
+            else:
+                regions = f"in the {describe_regions(missed)} of {cam}'s image"
         why, todo = _advise(gate, cam, value, limit, regions)
         out.append(Advice(gate, cam, why, todo))
     return tuple(out)

@@ -109,10 +109,8 @@ def test_gate_advice_orders_rig_first_and_says_where_to_wave():
     assert 'wand length' in scale.todo
     assert samples.why == 'no wand observation at all' and '/mocap/cam0/markers' in samples.todo
     assert cover.why == 'the wand reached 5 % of its image cells, need 15 %'
-    assert (
-        cover.todo
-        == "wave the wand in the corners, top, left, right and bottom of cam1's image, then "
-        'calibrate again'
+    assert cover.todo == (
+        "wave the wand all over cam1's image, not only the centre, then calibrate again"
     )
 
 
@@ -144,3 +142,17 @@ def test_wand_length_hint_names_the_length_that_fits():
     assert wand_length_hint(390.0, rng.normal(0, 0.5, 1000)) is None  # a right length
     assert 'less than' in (wand_length_hint(500.0, np.full(10, -110.0)) or '')
     assert wand_length_hint(390.0, np.zeros(0)) is None
+
+
+def test_gate_advice_names_the_missed_parts_of_the_image():
+    rng = np.random.default_rng(3)
+    left_half = np.column_stack([rng.uniform(0, 400, 400), rng.uniform(0, 1024, 400)])
+    (cover,) = gate_advice(
+        [{'name': 'min_coverage', 'camera': 'cam1', 'value': 0.1, 'limit': 0.15}],
+        rig=_rig(),
+        wand=_wand(left_half),
+    )
+    assert cover.todo == (
+        'wave the wand in the top, top-right, centre, right, bottom and bottom-right of '
+        "cam1's image, then calibrate again"
+    )
