@@ -29,6 +29,7 @@ from mocap_calib.core.errors import ConfigError
 
 __all__ = [
     'ALPHA',
+    'format_p',
     'AnovaResult',
     'TukeyPair',
     'TukeyResult',
@@ -40,6 +41,20 @@ __all__ = [
 ]
 
 Array = npt.NDArray[np.float64]
+
+
+def format_p(p: float) -> str:
+    """A p-value as a reader wants it: ``p < 0.001`` when it is that small (never
+    ``p = 0.00``), else ``p = 0.004`` below 0.01 and ``p = 0.08`` above; ``p = n/a`` for NaN.
+    """
+    if math.isnan(p):
+        return 'p = n/a'
+    if p < 0.001:
+        return 'p < 0.001'
+    if p < 0.01:
+        return f'p = {p:.3f}'
+    return f'p = {p:.2f}'
+
 
 ALPHA = 0.05
 """Significance level of the paper (section 2.4)."""
@@ -123,10 +138,11 @@ class AnovaResult:
         return bool(not self.degenerate and self.p < alpha)
 
     def format(self) -> str:
-        """The paper's ``'F = 31.98, p = 0.00'`` (``'F = n/a'`` when degenerate)."""
+        """``'F = 31.98, p < 0.001'`` (the paper prints ``p = 0.00``; see :func:`format_p`),
+        ``'F = n/a'`` when degenerate."""
         if self.degenerate:
             return 'F = n/a (no within-group variance)'
-        return f'F = {self.f:.2f}, p = {self.p:.2f}'
+        return f'F = {self.f:.2f}, {format_p(self.p)}'
 
     def as_dict(self) -> dict[str, float | int | bool | None]:
         """JSON-ready mapping (NaN as None)."""

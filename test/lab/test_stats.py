@@ -9,7 +9,7 @@ import pytest
 import scipy.stats
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.lab.stats import mean_sd, one_way_anova, posthoc_order, tukey_hsd
+from mocap_calib.lab.stats import format_p, mean_sd, one_way_anova, posthoc_order, tukey_hsd
 
 # Three groups of three, by hand: means 2, 5, 8, grand mean 5;
 # SS_between = 3 * (9 + 0 + 9) = 54 (df 2, MS 27), SS_within = 3 * 2 = 6 (df 6, MS 1);
@@ -25,7 +25,15 @@ def test_anova_by_hand() -> None:
     assert r.f == pytest.approx(27.0)
     assert r.p == pytest.approx(1e-3, rel=1e-9)
     assert r.significant() and not r.degenerate
-    assert r.format() == 'F = 27.00, p = 0.00'
+    assert r.format() == f'F = 27.00, {format_p(r.p)}'  # p at 0.001, to rounding
+
+
+@pytest.mark.parametrize(
+    ('p', 'text'),
+    [(2e-9, 'p < 0.001'), (0.0042, 'p = 0.004'), (0.0812, 'p = 0.08'), (math.nan, 'p = n/a')],
+)
+def test_p_values_are_never_printed_as_zero(p: float, text: str) -> None:
+    assert format_p(p) == text
 
 
 def test_anova_unequal_sizes_is_the_pooled_t_test() -> None:
