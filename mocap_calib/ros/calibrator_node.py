@@ -103,7 +103,15 @@ class CalibratorNode(Node):
             ParameterDescriptor(description="static object YAML ('' = paper frame)"),
         ).value
         self.out_dir = Path(
-            p('output_dir', 'calibration', ParameterDescriptor(read_only=True)).value
+            p(
+                'output_dir',
+                'calibration',
+                ParameterDescriptor(
+                    description="results folder; a relative path resolves against the node's "
+                    'working directory',
+                    read_only=True,
+                ),
+            ).value
         )
         self.world = p('world_frame', 'mocap_world', ParameterDescriptor(read_only=True)).value
         method = p('method', 'airls', ParameterDescriptor(description='refinement method')).value
@@ -254,6 +262,11 @@ class CalibratorNode(Node):
             self._publish(previous, gates_passed=True, message='previous calibration')
         if resume:
             self._resume()
+        self.get_logger().info(
+            f'ready: cameras {list(cams)}, results in {self.out_dir.resolve()}; state '
+            f'{self.session.state.name.lower()}; start a calibration with ~/calibrate '
+            f'({self.get_fully_qualified_name()}/calibrate)'
+        )
 
     def _resume(self) -> None:
         if not self.log_path.exists():
@@ -498,7 +511,7 @@ class CalibratorNode(Node):
         try:
             if s.state == State.CAPTURING_STATIC and s.static_ready:
                 rig = s.finish_static()
-                self.get_logger().info(f'static frame calibrated: {s.message}')
+                self.get_logger().info(s.message)  # 'static frame calibrated: ...'
                 if s.state == State.VALIDATED:
                     self._finish(rig, 'dlt')
                 else:
