@@ -1,0 +1,81 @@
+"""What the gates read (core/inliers.py): noise, predicted length SD, outliers, coverage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap_calib.core.inliers import (
+    frame_errors,
+    noise_sigma_px,
+    outlier_frames,
+    predicted_length_sd,
+    reachable_coverage,
+)
+from mocap_calib.core.samples import WandSamples
+from mocap_calib.core.simulate import SimConfig, simulate_session, truth_wand_samples
+
+L_MM = 250.03
+
+
+@pytest.fixture(scope='module')
+def session():  # type: ignore[no-untyped-def]
+    cfg = SimConfig(
+        preset='paper4',
+        noise_px=0.2,
+        dropout=0.0,
+        ghost_rate=0.0,
+        wand_frames=300,
+        wand_stride=4,
+        validation_frames=0,
+    )
+    return simulate_session(cfg, np.random.default_rng(43))
+
+
+def _wand(session) -> WandSamples:  # type: ignore[no-untyped-def]
+    w = truth_wand_samples(session.wand)
+    return w.take(w.valid)
+
+
+def test_the_noise_and_the_length_sd_it_predicts_match_the_true_ones(session) -> None:  # type: ignore[no-untyped-def]
+    w = _wand(session)
+    fe = frame_errors(session.rig, w, L_MM)
+    sigma = noise_sigma_px(fe, w.mask)
+    assert sigma == pytest.approx(0.2, rel=0.1)
+    sd = predicted_length_sd(session.rig, w, 0.2)
+    z = fe.length_mm / sd
+    assert np.std(z) == pytest.approx(1.0, rel=0.15)  # the errors are as wide as predicted
+    assert np.std(predicted_length_sd(session.rig, w, 0.4) / sd) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_an_outlier_frame_is_left_out_and_listed_first(session) -> None:  # type: ignore[no-untyped-def]
+    w = _wand(session)
+    uv = w.uv_px.copy()
+    uv[7, 1, 2] += 9.0
+    bad = WandSamples(w.camera_names, w.frame, uv, w.mask)
+    fe = frame_errors(session.rig, bad, L_MM)
+    sd = predicted_length_sd(session.rig, bad, 0.2)
+    inlier, outs = outlier_frames(
+        fe,
+        bad.frame,
+        factor=6.0,
+        length_sd_mm=sd,
+        flagged={int(w.frame[11]): 'rejected by the check'},
+    )
+    assert outs[0].frame == int(w.frame[7]) and 'reprojection' in outs[0].reason
+    assert not inlier[7] and not inlier[11]
+    assert {o.frame for o in outs} == {int(w.frame[7]), int(w.frame[11])}
+    assert outs[0].as_dict()['frame'] == int(w.frame[7])
+
+
+def test_coverage_counts_only_the_cells_the_volume_reaches(session) -> None:  # type: ignore[no-untyped-def]
+    w = _wand(session)
+    fe = frame_errors(session.rig, w, L_MM)
+    full, reach = reachable_coverage(session.rig, w, fe.points_w_mm, (8, 8))
+    assert min(full) > 0.75 and all(0 < n <= 64 for n in reach)
+    left = w.uv_px[:, :, 0, 0] < np.median(w.uv_px[:, :, 0, 0][w.mask[:, :, 0]])
+    mask = w.mask.copy()
+    mask[:, :, 0] &= left  # camera 0 kept only its samples in the left half
+    half = WandSamples(w.camera_names, w.frame, w.uv_px, mask)
+    cov, _ = reachable_coverage(session.rig, half, fe.points_w_mm, (8, 8))
+    assert 0.3 < cov[0] < 0.8 and cov[1] == full[1]
