@@ -1,0 +1,129 @@
+"""Did a camera move during the wand take? A two-segment pose test per camera.
+
+A camera bumped in the middle of the take (2 mm sideways, or 0.1 degree) cannot be
+fitted by one pose: the refinement settles between the two, and the error it leaves is
+small against the wand's (0.7 px at 3 m for 2 mm) but systematic. For every camera and
+split point (a quarter, half and three quarters of its samples, in frame order), the
+wand markers it saw are triangulated by the *other* cameras of the refined rig, its pose
+is solved on each segment separately with its intrinsics held (PnP, iterative, from the
+refined pose), and the two poses are compared by their Mahalanobis distance
+
+    d2 = (p1 - p2)^T (S1 + S2)^-1 (p1 - p2),   p = (rvec, t) (6,)
+
+with ``S = s^2 (J^T J)^-1`` each segment's covariance (J the reprojection Jacobian of
+the pose, ``s`` the segment's RMS residual per coordinate). Without motion ``d2`` is
+chi-square with 6 degrees of freedom (mean 6); the gate refuses a camera whose largest
+``d2`` over the split points exceeds its limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mocap_calib.core.camera import Array, Rig, rvec_from_rotation
+from mocap_calib.core.samples import WandSamples
+from mocap_calib.core.triangulate import triangulate
+
+__all__ = ['CameraMotion', 'camera_motion']
+
+_SPLITS = (0.25, 0.5, 0.75)
+_MIN_SEGMENT = 30
+
+
+@dataclass(frozen=True, slots=True)
+class CameraMotion:
+    """The two-segment pose test of one camera.
+
+    Attributes:
+        camera: its name.
+        d2: largest Mahalanobis distance of the two segments' poses over the split points
+            (NaN: too few samples to test).
+        frame: the first frame of the second segment at that split.
+        rotation_deg, translation_mm: the poses' difference at that split.
+    """
+
+    camera: str
+    d2: float
+    frame: int
+    rotation_deg: float
+    translation_mm: float
+
+
+def _pose(
+    X: Array, uv: Array, K: Array, dist: Array, rvec0: Array, tvec0: Array
+) -> tuple[Array, Array] | None:
+    """PnP from the given pose; (p (6,), covariance (6, 6)) or None."""
+    ok, rvec, tvec = cv2.solvePnP(
+        X, uv, K, dist, rvec0.copy(), tvec0.copy(), True, cv2.SOLVEPNP_ITERATIVE
+    )
+    if not ok:
+        return None
+    proj, jac = cv2.projectPoints(X, rvec, tvec, K, dist)
+    r = (proj.reshape(-1, 2) - uv).ravel()
+    J = jac[:, :6]
+    dof = max(r.size - 6, 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return None
+    return np.concatenate([rvec.ravel(), tvec.ravel()]), cov
+
+
+def camera_motion(rig: Rig, wand: WandSamples) -> tuple[CameraMotion, ...]:
+    """The two-segment pose test of every camera of ``rig`` (module docstring).
+
+    Args:
+        rig: the refined rig.
+        wand: the samples it was refined on, in frame order.
+    """
+    f, _, c_count = wand.mask.shape
+    order = np.argsort(wand.frame, kind='stable')
+    uv_all = wand.uv_px[order].reshape(f * 2, c_count, 2)
+    mask_all = wand.mask[order].reshape(f * 2, c_count)
+    frames = np.repeat(wand.frame[order], 2)
+    out = []
+    for c, cam in enumerate(rig.cameras):
+        rows = np.flatnonzero(mask_all[:, c] & (mask_all.sum(axis=1) >= 3))
+        nan = CameraMotion(cam.name, float('nan'), -1, float('nan'), float('nan'))
+        if rows.size < 2 * _MIN_SEGMENT:
+            out.append(nan)
+            continue
+        others = mask_all[rows].copy()
+        others[:, c] = False
+        X, ok = triangulate(rig.cameras, uv_all[rows], others)
+        rows, X = rows[ok], X[ok]
+        uv = uv_all[rows, c]
+        K = np.array(cam.K)
+        dist = np.array(cam.dist)
+        rvec0 = rvec_from_rotation(cam.R_cw).reshape(3, 1)
+        tvec0 = np.array(cam.t_cw_mm).reshape(3, 1)
+        best = nan
+        for q in _SPLITS:
+            k = int(round(q * rows.size))
+            if k < _MIN_SEGMENT or rows.size - k < _MIN_SEGMENT:
+                continue
+            a = _pose(X[:k], uv[:k], K, dist, rvec0, tvec0)
+            b = _pose(X[k:], uv[k:], K, dist, rvec0, tvec0)
+            if a is None or b is None:
+                continue
+            d = a[0] - b[0]
+            try:
+                d2 = float(d @ np.linalg.solve(a[1] + b[1], d))
+            except np.linalg.LinAlgError:
+                continue
+            if not np.isnan(best.d2) and d2 <= best.d2:
+                continue
+            Ra, _ = cv2.Rodrigues(a[0][:3])
+            Rb, _ = cv2.Rodrigues(b[0][:3])
+            ang = float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+            ca = -Ra.T @ a[0][3:]
+            cb = -Rb.T @ b[0][3:]
+            best = CameraMotion(
+                cam.name, d2, int(frames[rows[k]]), ang, float(np.linalg.norm(ca - cb))
+            )
+        out.append(best)
+    return tuple(out)
