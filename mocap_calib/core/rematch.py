@@ -1,0 +1,477 @@
+"""Match, refine, re-match: the wand take is matched again with each refined rig.
+
+The static stage's DLT rig is off by 5-25 px across the volume, so the first matching
+needs wide gates and gets some frames wrong: on an independent 16-camera room the DLT rig
+matched 97.97 % of the rows right (445 wrong rows in 268 of 1000 frames), and every wrong
+row stays in the samples the refinement fits and the gates read. Matched again with the
+refined rig and tight gates, the same take matches as with the true rig. So the stage is:
+
+1. static blobs out: a blob that sits at one pixel in a large share of the frames is a
+   reflection or a marker of the frame lying in view, not the wand
+   (:func:`static_blob_rows`);
+2. match with the given rig and the matcher's (wide) gates;
+3. a consistency check of every frame across all its cameras (:func:`check_frames`):
+   each marker is triangulated from every camera that saw it, the view that reprojects
+   worst is dropped while it exceeds the pass's reprojection gate (a marker keeps at
+   least two views), and the frame is rejected when its wand length is off by more than
+   the pass's length gate. Pass 1 uses the matcher's own wide reprojection gate and a
+   length gate of a few % of the wand; later passes gates from the refined rig's
+   residuals: ``factor`` times their median reprojection error, and ``factor`` times
+   the SD the centroid noise predicts for each frame's length;
+4. refine (always from the static stage's rig, so every pass starts alike);
+5. back to 2 with the refined rig and gates tightened to its residuals, until the
+   samples stop changing or ``max_passes`` refinements have run.
+
+Live and offline run this one function on the same raw blobs of the same frames, so they
+give the same result (``test/ros/test_offline_equals_live.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Generic, TypeVar
+
+import numpy as np
+
+from mocap_calib.core.camera import Rig
+from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
+from mocap_calib.core.matching import MatcherConfig, match_take
+from mocap_calib.core.observations import IntArray, Observations
+from mocap_calib.core.samples import BoolArray, WandSamples
+from mocap_calib.core.triangulate import reprojection_px, triangulate
+
+__all__ = [
+    'RematchConfig',
+    'FrameCheck',
+    'static_blob_rows',
+    'check_frames',
+    'tight_matcher',
+    'frames_equal',
+    'unexplained_views',
+    'match_checked',
+    'MatchRefine',
+    'match_refine',
+]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RematchConfig:
+    """Settings of match-refine-rematch.
+
+    Attributes:
+        max_passes: refinements at most (1 = match once, as the paper does).
+        factor: a later pass's gates are this many times the refined rig's median
+            reprojection error / median |wand-length error| of the kept frames.
+        min_reprojection_gate_px: floor of a later pass's reprojection and epipolar gates.
+        min_length_gate_mm: floor of a later pass's wand-length gate (its gate is
+            ``factor`` times the SD the noise predicts for each frame's length).
+        first_length_gate: pass 1's wand-length gate relative to the wand's length (the
+            DLT rig's lengths scatter by a few %).
+        static_share: a pixel that holds a blob in at least this share of the frames is a
+            static blob (reflection, frame marker); 0 = keep every blob.
+        static_radius_px: how close blobs must be to count as the same static blob.
+    """
+
+    max_passes: int = 3
+    factor: float = 6.0
+    min_reprojection_gate_px: float = 1.5
+    min_length_gate_mm: float = 0.5
+    first_length_gate: float = 0.08
+    static_share: float = 0.3
+    static_radius_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_passes, int) and 1 <= self.max_passes <= 20):
+            raise ConfigError(
+                f'rematch.max_passes must be an integer in [1, 20], got {self.max_passes!r}'
+            )
+        for name in ('factor', 'min_reprojection_gate_px', 'min_length_gate_mm'):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f'rematch.{name} must be a finite number > 0, got {v!r}')
+        if not 0 < self.first_length_gate < 1:
+            raise ConfigError(
+                f'rematch.first_length_gate must be in (0, 1), got {self.first_length_gate!r}'
+            )
+        if not 0 <= self.static_share <= 1:
+            raise ConfigError(f'rematch.static_share must be in [0, 1], got {self.static_share!r}')
+        if not self.static_radius_px > 0:
+            raise ConfigError(
+                f'rematch.static_radius_px must be > 0, got {self.static_radius_px!r}'
+            )
+
+
+def static_blob_rows(obs: Observations, *, share: float, radius_px: float) -> BoolArray:
+    """(N,) True for the blobs that sit still: within ``radius_px`` of a pixel that holds
+    a blob in at least ``share`` of the take's frames, per camera.
+
+    Pixels are binned at ``radius_px``; a bin and its 8 neighbours that together hold
+    blobs in ``share`` of the frames are static (so a blob on a bin edge counts).
+    """
+    n_frames = int(np.unique(obs.frame).size)
+    out = np.zeros(len(obs), dtype=bool)
+    if share <= 0 or n_frames < 10:
+        return out
+    need = share * n_frames
+    for c in range(len(obs.camera_names)):
+        rows = np.flatnonzero(obs.cam_idx == c)
+        if rows.size < need:
+            continue
+        cell = np.floor(obs.uv_px[rows] / radius_px).astype(np.int64)
+        key = cell[:, 0] * 1_000_003 + cell[:, 1]
+        # frames per cell (a cell counts once per frame)
+        pair = np.unique(np.column_stack([key, obs.frame[rows]]), axis=0)
+        cells, counts = np.unique(pair[:, 0], return_counts=True)
+        lookup = dict(zip(cells.tolist(), counts.tolist(), strict=True))
+        hot = set()
+        for k in cells[counts >= need / 9.0].tolist():
+            cu, cv = divmod(k, 1_000_003)
+            if cv > 1_000_003 // 2:  # negative v wrapped by divmod
+                cu, cv = cu + 1, cv - 1_000_003
+            total = sum(
+                lookup.get((cu + du) * 1_000_003 + (cv + dv), 0)
+                for du in (-1, 0, 1)
+                for dv in (-1, 0, 1)
+            )
+            if total >= need:
+                hot.update(
+                    (cu + du) * 1_000_003 + (cv + dv) for du in (-1, 0, 1) for dv in (-1, 0, 1)
+                )
+        if hot:
+            out[rows] = np.isin(key, np.array(sorted(hot), dtype=np.int64))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class FrameCheck:
+    """What :func:`check_frames` did.
+
+    Attributes:
+        wand: the samples with the inconsistent views dropped and the rejected frames'
+            masks cleared (same frames, same order).
+        dropped_views: (F,) views dropped per frame.
+        rejected: (F,) frames rejected (wand length off, or a marker left with < 2 views).
+    """
+
+    wand: WandSamples
+    dropped_views: IntArray
+    rejected: BoolArray
+
+
+def check_frames(
+    rig: Rig,
+    wand: WandSamples,
+    wand_length_mm: float,
+    *,
+    reprojection_gate_px: float,
+    length_gate_mm: float,
+    length_z: float | None = None,
+    sigma_px: float | None = None,
+) -> FrameCheck:
+    """Consistency of every frame across all its cameras (module docstring, step 3).
+
+    Args:
+        rig: the rig the frames were matched with.
+        wand: matched samples (F, 2, C).
+        wand_length_mm: the wand's length.
+        reprojection_gate_px: a view reprojecting worse than this is dropped.
+        length_gate_mm: a frame whose length (from all its kept views) is off by more is
+            rejected; with ``length_z`` and ``sigma_px``, the floor of the frame's gate
+            ``length_z`` times the SD the noise ``sigma_px`` predicts for its length
+            (:func:`~mocap_calib.core.inliers.predicted_length_sd`: a frame seen by two
+            close cameras measures the wand ten times less precisely than one seen by
+            eight).
+    """
+    f, _, c = wand.mask.shape
+    uv = wand.uv_px.reshape(f * 2, c, 2)
+    mask = wand.mask.reshape(f * 2, c).copy()
+    seen = mask.any(axis=1)
+    dropped = np.zeros(f * 2, dtype=np.int64)
+    active = seen & (mask.sum(axis=1) >= 2)
+    for _ in range(c):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            break
+        X, ok = triangulate(rig.cameras, uv[rows], mask[rows])
+        err = reprojection_px(rig.cameras, X, uv[rows], mask[rows] & ok[:, None])
+        err = np.where(np.isfinite(err), err, -1.0)
+        worst = np.argmax(err, axis=1)
+        bad = err[np.arange(rows.size), worst] > reprojection_gate_px
+        if not np.any(bad):
+            break
+        r = rows[bad]
+        mask[r, worst[bad]] = False
+        dropped[r] += 1
+        active[rows[~bad]] = False
+        active[r] = mask[r].sum(axis=1) >= 2
+    per_frame = mask.reshape(f, 2, c)
+    lost = (per_frame.sum(axis=2) < 2) & wand.mask.reshape(f, 2, c).any(axis=2)
+    rejected = lost.any(axis=1) & (dropped.reshape(f, 2).sum(axis=1) > 0)
+    valid = np.all(per_frame.sum(axis=2) >= 2, axis=1)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        X, ok = triangulate(
+            rig.cameras,
+            uv.reshape(f, 2, c, 2)[idx].reshape(-1, c, 2),
+            per_frame[idx].reshape(-1, c),
+        )
+        X = X.reshape(-1, 2, 3)
+        length = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
+        gate = np.full(idx.size, length_gate_mm)
+        if length_z is not None and sigma_px is not None and np.isfinite(sigma_px):
+            kept = WandSamples(wand.camera_names, wand.frame[idx], wand.uv_px[idx], per_frame[idx])
+            sd = predicted_length_sd(rig, kept, sigma_px)
+            gate = np.maximum(gate, length_z * np.where(np.isfinite(sd), sd, np.inf))
+        off = ~(np.abs(length - wand_length_mm) <= gate)
+        rejected[idx[off]] = True
+    per_frame[rejected] = False
+    out = WandSamples(wand.camera_names, wand.frame, wand.uv_px, per_frame)
+    return FrameCheck(out, dropped.reshape(f, 2).sum(axis=1), rejected)
+
+
+def tight_matcher(
+    base: MatcherConfig, rig: Rig, wand: WandSamples, config: RematchConfig
+) -> tuple[MatcherConfig, float]:
+    """The matcher for a later pass: pixel gates at ``factor`` times the median
+    reprojection error of ``wand`` under ``rig`` (floored, never wider than ``base``).
+
+    Returns:
+        The config and the gate, px.
+    """
+    f, _, c = wand.mask.shape
+    uv = wand.uv_px.reshape(f * 2, c, 2)
+    mask = wand.mask.reshape(f * 2, c)
+    X, ok = triangulate(rig.cameras, uv, mask)
+    err = reprojection_px(rig.cameras, X, uv, mask & ok[:, None])
+    e = err[np.isfinite(err)]
+    if e.size == 0:
+        raise CalibrationError('wand: no observation reprojects; nothing to re-match with')
+    gate = max(config.factor * float(np.median(e)), config.min_reprojection_gate_px)
+    gate = min(gate, base.epipolar_gate_px, base.reprojection_gate_px)
+    tight = replace(
+        base,
+        epipolar_gate_px=min(gate, base.epipolar_gate_px),
+        reprojection_gate_px=min(gate, base.reprojection_gate_px),
+        fallback_gate_px=min(gate, base.fallback_gate_px),
+    )
+    return tight, gate
+
+
+def frames_equal(a: WandSamples, b: WandSamples) -> bool:
+    """The same matches: same frames, masks and pixels."""
+    return (
+        np.array_equal(a.frame, b.frame)
+        and np.array_equal(a.mask, b.mask)
+        and np.array_equal(
+            np.where(a.mask[..., None], a.uv_px, 0.0), np.where(b.mask[..., None], b.uv_px, 0.0)
+        )
+    )
+
+
+def match_checked(
+    rig: Rig,
+    obs: Observations,
+    matcher: MatcherConfig,
+    wand_length_mm: float,
+    *,
+    reprojection_gate_px: float,
+    length_gate_mm: float,
+    length_z: float | None = None,
+    sigma_px: float | None = None,
+) -> tuple[WandSamples, FrameCheck, IntArray]:
+    """Match ``obs`` with ``rig`` and check every frame (steps 2-3).
+
+    Returns:
+        The checked samples' valid frames, the check (over every matched frame) and the
+        (F,) count per matched frame of cameras that saw >= 2 blobs and gave the wand
+        none of them (an unexplained view: swapped or misplaced blobs).
+    """
+    result = match_take(rig, obs, matcher)
+    if result.wand is None:
+        raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
+    check = check_frames(
+        rig,
+        result.wand,
+        wand_length_mm,
+        reprojection_gate_px=reprojection_gate_px,
+        length_gate_mm=length_gate_mm,
+        length_z=length_z,
+        sigma_px=sigma_px,
+    )
+    unexplained = unexplained_views(rig, obs, check.wand)
+    return check.wand.take(check.wand.valid), check, unexplained
+
+
+def unexplained_views(rig: Rig, obs: Observations, wand: WandSamples) -> IntArray:
+    """(F,) per frame of ``wand``: cameras that should have seen the wand (its frame is
+    valid and both triangulated markers project into the camera's image, in front of
+    it), saw >= 2 blobs in ``obs`` and gave the wand none of them."""
+    f, _, c = wand.mask.shape
+    out = np.zeros(f, dtype=np.int64)
+    if f == 0:
+        return out
+    frames = wand.frame
+    pos = np.clip(np.searchsorted(frames, obs.frame), 0, f - 1)
+    inside = frames[pos] == obs.frame
+    counts = np.zeros((f, c), dtype=np.int64)
+    np.add.at(counts, (pos[inside], obs.cam_idx[inside]), 1)
+    used = wand.mask.any(axis=1)
+    valid = wand.valid
+    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    X = X.reshape(f, 2, 3)
+    both = ok.reshape(f, 2).all(axis=1) & valid
+    for cam_i, cam in enumerate(rig.cameras):
+        rows = np.flatnonzero(both & (counts[:, cam_i] >= 2) & ~used[:, cam_i])
+        if rows.size == 0:
+            continue
+        P = X[rows].reshape(-1, 3)
+        uv = cam.project(P)
+        seen = (
+            (
+                (cam.depth_mm(P) > 1.0)
+                & (uv[:, 0] >= 0)
+                & (uv[:, 0] <= cam.width_px - 1)
+                & (uv[:, 1] >= 0)
+                & (uv[:, 1] <= cam.height_px - 1)
+            )
+            .reshape(-1, 2)
+            .all(axis=1)
+        )
+        out[rows[seen]] += 1
+    return out
+
+
+R = TypeVar('R')
+
+
+@dataclass(frozen=True, slots=True)
+class MatchRefine(Generic[R]):
+    """Outcome of :func:`match_refine`.
+
+    Attributes:
+        refined: the last refinement's result.
+        wand: the samples it was refined on (valid frames only).
+        passes: refinements run.
+        converged: the last matching gave the same samples as the one before.
+        flagged: frame number -> reason, frames the last matching's consistency check
+            touched (a view dropped, the frame rejected) or with an unexplained view.
+        frames: frames the matching saw with a blob (the share's denominator).
+        history: per matching, a one-line summary.
+        static_rows: blobs left out as static.
+    """
+
+    refined: R
+    wand: WandSamples
+    passes: int
+    converged: bool
+    flagged: dict[int, str]
+    frames: int
+    history: tuple[str, ...]
+    static_rows: int
+
+
+def match_refine(
+    initial: Rig,
+    obs: Observations,
+    wand_length_mm: float,
+    matcher: MatcherConfig,
+    config: RematchConfig,
+    refine_fn: Callable[[WandSamples], R],
+    rig_of: Callable[[R], Rig],
+    *,
+    before_first: Callable[[WandSamples], object] | None = None,
+) -> MatchRefine[R]:
+    """Steps 1-5 of the module docstring on the raw blobs ``obs`` of the wand take.
+
+    Args:
+        initial: the rig of the first matching (the static stage's).
+        obs: the take's blobs (unlabelled).
+        wand_length_mm: the wand's length.
+        matcher: the first matching's (wide) gates; later passes tighten its pixel gates.
+        config: passes and gates.
+        refine_fn: refines on samples (always from the same start).
+        rig_of: the refined rig of ``refine_fn``'s result.
+        before_first: called with the first matching's samples before the first
+            refinement (the wand-scale check).
+
+    Raises:
+        CalibrationError: no frame has both markers seen by >= 2 cameras.
+    """
+    static = static_blob_rows(obs, share=config.static_share, radius_px=config.static_radius_px)
+    if np.any(static):
+        obs = obs.take(~static)
+    rig = initial
+    tight = matcher
+    rep_gate = matcher.reprojection_gate_px
+    len_gate = config.first_length_gate * wand_length_mm
+    sigma: float | None = None
+    prev: WandSamples | None = None
+    result: R | None = None
+    history: list[str] = []
+    passes = 0
+    converged = False
+    while True:
+        wand, check, unexplained = match_checked(
+            rig,
+            obs,
+            tight,
+            wand_length_mm,
+            reprojection_gate_px=rep_gate,
+            length_gate_mm=len_gate,
+            length_z=config.factor if sigma is not None else None,
+            sigma_px=sigma,
+        )
+        flagged: dict[int, str] = {}
+        for i in np.flatnonzero(check.rejected):
+            flagged[int(check.wand.frame[i])] = (
+                f'rejected by the consistency check (pass {passes + 1})'
+            )
+        for i in np.flatnonzero((check.dropped_views > 0) & ~check.rejected):
+            flagged[int(check.wand.frame[i])] = (
+                f'{int(check.dropped_views[i])} inconsistent view(s) dropped (pass {passes + 1})'
+            )
+        for i in np.flatnonzero(unexplained > 0):
+            flagged.setdefault(
+                int(check.wand.frame[i]),
+                f'{int(unexplained[i])} camera(s) saw the wand but none of their blobs matched',
+            )
+        history.append(
+            f'matching {passes + 1}: {len(wand)} frames, gates {rep_gate:.2f} px / '
+            f'{len_gate:.2f} mm, {int(check.dropped_views.sum())} views dropped, '
+            f'{int(check.rejected.sum())} frames rejected, '
+            f'{int((unexplained > 0).sum())} with unexplained views'
+        )
+        if len(wand) == 0:
+            raise CalibrationError('wand: no frame has both markers seen by >= 2 cameras')
+        if prev is not None and frames_equal(prev, wand):
+            converged = True
+            break
+        if result is not None and passes >= config.max_passes:
+            break
+        if before_first is not None and result is None:
+            before_first(wand)
+        result = refine_fn(wand)
+        passes += 1
+        prev = wand
+        last_flagged = flagged
+        rig = rig_of(result)
+        tight, rep_gate = tight_matcher(matcher, rig, wand, config)
+        len_gate = config.min_length_gate_mm
+        sigma = noise_sigma_px(frame_errors(rig, wand, wand_length_mm), wand.mask)
+    if result is None or prev is None:  # pragma: no cover - the loop refines at least once
+        raise CalibrationError('wand: nothing was refined')
+    if not converged:
+        flagged = last_flagged
+    return MatchRefine(
+        refined=result,
+        wand=prev,
+        passes=passes,
+        converged=converged,
+        flagged=flagged,
+        frames=int(len(check.wand)),
+        history=tuple(history),
+        static_rows=int(np.count_nonzero(static)),
+    )

@@ -1,0 +1,132 @@
+"""Match, refine, re-match (core/rematch.py): static blobs, the frame check, the loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.matching import MatcherConfig
+from mocap_calib.core.observations import Observations
+from mocap_calib.core.optimize import refine
+from mocap_calib.core.rematch import (
+    RematchConfig,
+    check_frames,
+    frames_equal,
+    match_refine,
+    static_blob_rows,
+)
+from mocap_calib.core.simulate import (
+    SimConfig,
+    dlt_rig,
+    simulate_session,
+    truth_static_samples,
+    truth_wand_samples,
+)
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+
+L_MM = 250.03
+
+
+@pytest.fixture(scope='module')
+def session():  # type: ignore[no-untyped-def]
+    cfg = SimConfig(
+        preset='paper4',
+        noise_px=0.15,
+        dropout=0.0,
+        ghost_rate=0.0,
+        wand_frames=120,
+        wand_stride=8,
+        validation_frames=0,
+    )
+    return simulate_session(cfg, np.random.default_rng(41))
+
+
+def test_static_blobs_are_found_and_moving_ones_kept(session) -> None:  # type: ignore[no-untyped-def]
+    obs = session.wand.observations
+    frames = np.unique(obs.frame)
+    still = Observations(
+        obs.camera_names,
+        frames,
+        np.zeros(frames.size, dtype=np.int64),
+        np.tile([[400.3, 300.7]], (frames.size, 1))
+        + np.random.default_rng(0).normal(0, 0.1, (frames.size, 2)),
+        np.full(frames.size, -1, dtype=np.int64),
+    )
+    both = Observations.concatenate([obs, still])
+    flagged = static_blob_rows(both, share=0.3, radius_px=1.0)
+    assert np.all(flagged[len(obs) :])
+    assert np.count_nonzero(flagged[: len(obs)]) <= 2  # a wand blob passing by, at most
+    assert not np.any(static_blob_rows(both, share=0.0, radius_px=1.0))
+
+
+def test_the_frame_check_drops_a_wrong_view_and_rejects_a_wrong_length(session) -> None:  # type: ignore[no-untyped-def]
+    wand = truth_wand_samples(session.wand)
+    wand = wand.take(wand.valid)
+    uv = wand.uv_px.copy()
+    uv[3, 0, 1] += 15.0  # one camera's blob of marker 0 in frame 3 is wrong
+    bad = type(wand)(wand.camera_names, wand.frame, uv, wand.mask)
+    check = check_frames(session.rig, bad, L_MM, reprojection_gate_px=3.0, length_gate_mm=5.0)
+    assert check.dropped_views[3] == 1 and not check.wand.mask[3, 0, 1]
+    assert check.dropped_views.sum() == 1
+    short = check_frames(
+        session.rig, wand, L_MM + 20.0, reprojection_gate_px=3.0, length_gate_mm=5.0
+    )
+    assert np.all(short.rejected) and not np.any(short.wand.valid)
+
+
+def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # type: ignore[no-untyped-def]
+    ss = truth_static_samples(session)
+    rig0 = dlt_rig(session, ss)
+    calls = []
+
+    def fit(w):  # type: ignore[no-untyped-def]
+        calls.append(len(w))
+        return refine(rig0, ss, w, THREE_AXIS_FRAME, L_MM, method='lm')
+
+    out = match_refine(
+        rig0,
+        session.wand.observations,
+        L_MM,
+        MatcherConfig(),
+        RematchConfig(),
+        fit,
+        lambda r: r.rig,
+    )
+    assert 1 <= out.passes <= 3 and len(calls) == out.passes
+    assert out.converged
+    assert len(out.history) == out.passes + 1
+    truth = truth_wand_samples(session.wand)
+    truth = truth.take(np.isin(truth.frame, out.wand.frame))
+    # every matched view is the truth's (up to the order of the two markers)
+    same = np.all((out.wand.uv_px == truth.uv_px) | ~out.wand.mask[..., None], axis=(1, 2, 3))
+    swapped = np.all(
+        (out.wand.uv_px == truth.uv_px[:, ::-1]) | ~out.wand.mask[..., None], axis=(1, 2, 3)
+    )
+    assert np.all(same | swapped)
+    assert frames_equal(out.wand, out.wand)
+    once = match_refine(
+        rig0,
+        session.wand.observations,
+        L_MM,
+        MatcherConfig(),
+        RematchConfig(max_passes=1),
+        fit,
+        lambda r: r.rig,
+    )
+    assert once.passes == 1
+
+
+@pytest.mark.parametrize(
+    ('kw', 'match'),
+    [
+        ({'max_passes': 0}, 'max_passes'),
+        ({'factor': -1.0}, 'factor'),
+        ({'first_length_gate': 1.5}, 'first_length_gate'),
+        ({'static_share': 2.0}, 'static_share'),
+        ({'static_radius_px': 0.0}, 'static_radius_px'),
+    ],
+)
+def test_rematch_config_refuses_bad_values(kw: dict[str, object], match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        RematchConfig(**kw)  # type: ignore[arg-type]
