@@ -31,11 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.samples import BoolArray, WandSamples
-from mocap_calib.core.triangulate import reprojection_px, triangulate
 
 __all__ = [
     'OutlierFrame',

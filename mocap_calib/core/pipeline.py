@@ -11,19 +11,34 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from mocap_calib.core.errors import CalibrationError, ConfigError
-from mocap_calib.core.gates import GateConfig, GateReport, check_wand_scale, evaluate_gates
-from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.gates import (
+    GateConfig,
+    GateReport,
+    GateResult,
+    check_wand_scale,
+    evaluate_gates,
+    evaluate_validation,
+)
+from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.matching.streaming import match_take
+from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
+from mocap_calib.core.rematch import (
+    MatchRefine,
+    RematchConfig,
+    frame_offsets_px,
+    match_refine,
+    static_blob_rows,
+)
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
@@ -36,6 +51,9 @@ __all__ = [
     'match_wand',
     'take_matcher',
     'refine_stage',
+    'WandStage',
+    'wand_stage',
+    'select_wand_frames',
     'calibrate_offline',
 ]
 
@@ -54,7 +72,9 @@ class PipelineConfig:
     Attributes:
         method: ``dlt`` (static frame only) or a refinement method (default ``airls``).
         wand_length_mm: the calibration wand; None = the static object's detachable wand.
-        static, matcher, refine, gates: the stages' configs.
+        static, matcher, refine, gates: the stages' configs (``matcher``: the first
+            matching's gates, wide for the static stage's rig).
+        rematch: match, refine, re-match (:mod:`mocap_calib.core.rematch`).
         validation_matcher: matching of validation takes with the refined rig (tight
             gates: the rig is good by then).
         match_gates: the matchers' 3D gates in wand lengths: every take is matched with
@@ -73,6 +93,7 @@ class PipelineConfig:
     validation_matcher: MatcherConfig | None = None
     match_gates: RelativeGates | None = field(default_factory=RelativeGates)
     rate_hz: float | None = None
+    rematch: RematchConfig = field(default_factory=RematchConfig)
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
@@ -108,6 +129,7 @@ class PipelineResult:
         gates: quality gates of the final rig (None for ``dlt``).
         validation: one result per validation take.
         timings_s: wall time per stage.
+        matching: one line per matching of the wand take (match, refine, re-match).
     """
 
     rig: Rig
@@ -118,6 +140,7 @@ class PipelineResult:
     gates: GateReport | None
     validation: tuple[ValidationResult, ...]
     timings_s: dict[str, float]
+    matching: tuple[str, ...] = ()
 
     @property
     def published(self) -> bool:
@@ -166,7 +189,8 @@ def refine_stage(
     wand_length_mm: float,
     config: PipelineConfig,
 ) -> tuple[RefineResult, GateReport]:
-    """Check the wand's scale, refine by the configured method, evaluate the quality gates.
+    """Check the wand's scale, refine once on matched samples, evaluate the quality gates
+    (no re-matching: :func:`wand_stage` matches, refines and re-matches).
 
     Raises:
         CalibrationError: the wand length does not fit the initial rig's scale (see
@@ -185,7 +209,153 @@ def refine_stage(
     report = evaluate_gates(
         result.rig, wand, wand_length_mm, config.gates, static=static_samples, obj=obj
     )
-    return result, GateReport((scale, *report.results), report.coverage, report.samples)
+    return result, _with_first(scale, report)
+
+
+def _with_first(first: GateResult, report: GateReport) -> GateReport:
+    return GateReport(
+        (first, *report.results),
+        report.coverage,
+        report.samples,
+        report.outliers,
+        report.warnings,
+        report.image_coverage,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class WandStage:
+    """Outcome of :func:`wand_stage`: the last refinement, its gates, the samples it was
+    refined on, and what the matchings did."""
+
+    refined: RefineResult
+    gates: GateReport
+    wand: WandSamples
+    rematch: MatchRefine[RefineResult]
+
+
+def select_wand_frames(
+    rig: Rig,
+    obs: Observations,
+    config: PipelineConfig,
+    *,
+    wand_length_mm: float,
+    take: str = 'wand',
+) -> Observations:
+    """The blobs of the frames a first matching with ``rig`` finds valid (both markers
+    in >= 2 cameras): the frames the live calibrator collects from the matcher node, so
+    offline and live refine on the same frames.
+
+    Raises:
+        CalibrationError: no frame is valid.
+    """
+    first = match_wand(rig, obs, take_matcher(config, config.matcher, wand_length_mm), take=take)
+    frames = first.frame[first.valid]
+    if frames.size == 0:
+        raise CalibrationError(f'{take}: no frame has both markers seen by >= 2 cameras')
+    return obs.take(np.isin(obs.frame, frames))
+
+
+def wand_stage(
+    initial: Rig,
+    static_samples: StaticSamples,
+    wand_obs: Observations,
+    obj: StaticObject,
+    wand_length_mm: float,
+    config: PipelineConfig,
+) -> WandStage:
+    """Match, check the wand's scale, refine, re-match with the refined rig until the
+    matches stop changing (:func:`~mocap_calib.core.rematch.match_refine`), then the
+    quality gates on the last samples. The live calibrator and :func:`calibrate_offline`
+    both call it on the raw blobs of the collected frames.
+
+    Raises:
+        ConfigError: the observations' cameras differ from the rig's.
+        CalibrationError: the wand length does not fit the initial rig's scale, no frame
+            is valid, or the refinement failed.
+    """
+    if wand_obs.camera_names != initial.names:
+        raise ConfigError(
+            f'wand: observation cameras {list(wand_obs.camera_names)} differ from the rig '
+            f'{list(initial.names)}'
+        )
+    scale: list[GateResult] = []
+
+    def first(w: WandSamples) -> None:
+        scale.append(check_wand_scale(initial, w, wand_length_mm, config.gates))
+
+    done: list[RefineResult] = []
+
+    def fit(w: WandSamples) -> RefineResult:
+        # The first refinement starts from the static stage's rig; a later one from the
+        # last refined rig, as it is (a few iterations instead of a whole refinement),
+        # with the statistics before refinement kept those of the static stage's rig.
+        if not done:
+            out = refine(
+                initial, static_samples, w, obj, wand_length_mm,
+                method=config.method, config=config.refine,
+            )  # fmt: skip
+        else:
+            again = replace(config.refine, condition_start=False)
+            out = refine(
+                done[-1].rig, static_samples, w, obj, wand_length_mm,
+                method=config.method, config=again,
+            )  # fmt: skip
+            out = replace(out, before=done[0].before)
+        done.append(out)
+        return out
+
+    mr = match_refine(
+        initial,
+        wand_obs,
+        wand_length_mm,
+        take_matcher(config, config.matcher, wand_length_mm),
+        config.rematch,
+        fit,
+        lambda r: r.rig,
+        before_first=first,
+    )
+    for line in mr.history:
+        _log.info('%s', line)
+    report = evaluate_gates(
+        mr.refined.rig,
+        mr.wand,
+        wand_length_mm,
+        config.gates,
+        static=static_samples,
+        obj=obj,
+        flagged=mr.flagged,
+        frames=mr.frames,
+    )
+    offsets = frame_offsets_px(
+        mr.static_obs,
+        static_samples.uv_px,
+        static_samples.mask,
+        search_px=config.gates.frame_search_px,
+    )
+    moved = tuple(
+        GateResult(
+            'max_frame_offset_px',
+            name,
+            float(off),
+            config.gates.max_frame_offset_px,
+            bool(off <= config.gates.max_frame_offset_px),
+        )
+        for name, off in zip(initial.names, offsets, strict=True)
+        if np.isfinite(off)
+    )
+    report = _with_first(scale[0], report).extended(moved)
+    return WandStage(mr.refined, report, mr.wand, mr)
+
+
+def inlier_length_errors(
+    rig: Rig, wand: WandSamples, gates: GateReport, length_mm: float
+) -> Array:
+    """Signed length errors (mm) of the wand frames that are not outliers of ``gates``."""
+    out = np.array([o.frame for o in gates.outliers], dtype=np.int64)
+    keep = ~np.isin(wand.frame, out)
+    err, _ = wand_length_errors(rig, wand.take(keep), length_mm)
+    return err
 
 
 def calibrate_offline(
@@ -223,6 +393,7 @@ def calibrate_offline(
     wand = None
     refined = None
     gates = None
+    matching: tuple[str, ...] = ()
     if config.method != 'dlt':
         if wand_obs is None:
             raise ConfigError(f'method {config.method!r} needs wand observations')
@@ -234,13 +405,16 @@ def calibrate_offline(
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
         say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
-        wand = match_wand(rig, wand_obs, take_matcher(config, config.matcher, length), take='wand')
+        selected = select_wand_frames(rig, wand_obs, config, wand_length_mm=length)
         timings['matching'] = time.perf_counter() - t
-        if int(wand.valid.sum()) == 0:
-            raise CalibrationError('wand: no frame has both markers seen by >= 2 cameras')
         t = time.perf_counter()
-        say(f'refinement: {config.method} on {int(wand.valid.sum())} wand frames')
-        refined, gates = refine_stage(rig, static.samples, wand, obj, length, config)
+        say(
+            f'refinement: {config.method} on {int(np.unique(selected.frame).size)} wand frames, '
+            f're-matched with each refined rig (at most {config.rematch.max_passes} passes)'
+        )
+        stage = wand_stage(rig, static.samples, selected, obj, length, config)
+        refined, gates, wand = stage.refined, stage.gates, stage.wand
+        matching = stage.rematch.history
         timings['refinement'] = time.perf_counter() - t
         rig = refined.rig
         _log.info('%s: %s', config.method, gates.summary())
@@ -248,11 +422,19 @@ def calibrate_offline(
     if validation:
         t = time.perf_counter()
         vm = config.validation_matcher or config.matcher
+        rm = config.rematch
         for name, (obs, length_mm) in validation.items():
             say(f'validation: {name} ({length_mm:g} mm)')
             vm_take = take_matcher(config, vm, length_mm)
-            vals.append(validate_take(rig, obs, length_mm, name=name, matcher=vm_take).result)
+            still = static_blob_rows(obs, share=rm.static_share, radius_px=rm.static_radius_px)
+            take = obs.take(~still)
+            vals.append(validate_take(rig, take, length_mm, name=name, matcher=vm_take).result)
         timings['validation'] = time.perf_counter() - t
+        if gates is not None and wand is not None:
+            length = config.resolved_wand_length(obj)
+            calib = inlier_length_errors(rig, wand, gates, length)
+            takes = [(v.name, v.wand_length_mm, v.errors_mm) for v in vals]
+            gates = gates.extended(evaluate_validation(takes, calib, length, config.gates))
     timings['total'] = time.perf_counter() - t0
     return PipelineResult(
         rig=rig,
@@ -263,4 +445,5 @@ def calibrate_offline(
         gates=gates,
         validation=tuple(vals),
         timings_s=timings,
+        matching=matching,
     )

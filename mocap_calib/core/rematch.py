@@ -18,7 +18,8 @@ refined rig and tight gates, the same take matches as with the true rig. So the 
    length gate of a few % of the wand; later passes gates from the refined rig's
    residuals: ``factor`` times their median reprojection error, and ``factor`` times
    the SD the centroid noise predicts for each frame's length;
-4. refine (always from the static stage's rig, so every pass starts alike);
+4. refine (``refine_fn``: the pipeline starts the first refinement from the static
+   stage's rig and each later one from the last refined rig);
 5. back to 2 with the refined rig and gates tightened to its residuals, until the
    samples stop changing or ``max_passes`` refinements have run.
 
@@ -35,13 +36,14 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-from mocap_calib.core.camera import Rig
 from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
-from mocap_calib.core.matching import MatcherConfig, match_take
+from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.samples import BoolArray, WandSamples
-from mocap_calib.core.triangulate import reprojection_px, triangulate
 
 __all__ = [
     'RematchConfig',
@@ -54,6 +56,7 @@ __all__ = [
     'match_checked',
     'MatchRefine',
     'match_refine',
+    'frame_offsets_px',
 ]
 
 
@@ -73,15 +76,18 @@ class RematchConfig:
         static_share: a pixel that holds a blob in at least this share of the frames is a
             static blob (reflection, frame marker); 0 = keep every blob.
         static_radius_px: how close blobs must be to count as the same static blob.
+        min_kept: a re-matching that keeps fewer than this share of the last matching's
+            frames is not taken (the last refinement stands).
     """
 
     max_passes: int = 3
     factor: float = 6.0
     min_reprojection_gate_px: float = 1.5
     min_length_gate_mm: float = 0.5
-    first_length_gate: float = 0.08
+    first_length_gate: float = 0.2
     static_share: float = 0.3
     static_radius_px: float = 1.0
+    min_kept: float = 0.8
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_passes, int) and 1 <= self.max_passes <= 20):
@@ -98,6 +104,8 @@ class RematchConfig:
             )
         if not 0 <= self.static_share <= 1:
             raise ConfigError(f'rematch.static_share must be in [0, 1], got {self.static_share!r}')
+        if not 0 <= self.min_kept <= 1:
+            raise ConfigError(f'rematch.min_kept must be in [0, 1], got {self.min_kept!r}')
         if not self.static_radius_px > 0:
             raise ConfigError(
                 f'rematch.static_radius_px must be > 0, got {self.static_radius_px!r}'
@@ -281,13 +289,14 @@ def match_checked(
     length_gate_mm: float,
     length_z: float | None = None,
     sigma_px: float | None = None,
-) -> tuple[WandSamples, FrameCheck, IntArray]:
+) -> tuple[WandSamples, FrameCheck, IntArray, WandSamples]:
     """Match ``obs`` with ``rig`` and check every frame (steps 2-3).
 
     Returns:
-        The checked samples' valid frames, the check (over every matched frame) and the
-        (F,) count per matched frame of cameras that saw >= 2 blobs and gave the wand
-        none of them (an unexplained view: swapped or misplaced blobs).
+        The checked samples' valid frames, the check (over every matched frame), the
+        (F,) count per matched frame of cameras that should have seen the wand, saw >= 2
+        blobs and gave it none of them (an unexplained view: swapped or misplaced
+        blobs), and the samples as matched (before the check).
     """
     result = match_take(rig, obs, matcher)
     if result.wand is None:
@@ -302,7 +311,7 @@ def match_checked(
         sigma_px=sigma_px,
     )
     unexplained = unexplained_views(rig, obs, check.wand)
-    return check.wand.take(check.wand.valid), check, unexplained
+    return check.wand.take(check.wand.valid), check, unexplained, result.wand
 
 
 def unexplained_views(rig: Rig, obs: Observations, wand: WandSamples) -> IntArray:
@@ -361,6 +370,7 @@ class MatchRefine(Generic[R]):
         frames: frames the matching saw with a blob (the share's denominator).
         history: per matching, a one-line summary.
         static_rows: blobs left out as static.
+        static_obs: those blobs.
     """
 
     refined: R
@@ -371,6 +381,7 @@ class MatchRefine(Generic[R]):
     frames: int
     history: tuple[str, ...]
     static_rows: int
+    static_obs: Observations
 
 
 def match_refine(
@@ -394,13 +405,14 @@ def match_refine(
         config: passes and gates.
         refine_fn: refines on samples (always from the same start).
         rig_of: the refined rig of ``refine_fn``'s result.
-        before_first: called with the first matching's samples before the first
-            refinement (the wand-scale check).
+        before_first: called with the first matching's valid samples as matched (before
+            the consistency check) before the first refinement (the wand-scale check).
 
     Raises:
         CalibrationError: no frame has both markers seen by >= 2 cameras.
     """
     static = static_blob_rows(obs, share=config.static_share, radius_px=config.static_radius_px)
+    still = obs.take(static)
     if np.any(static):
         obs = obs.take(~static)
     rig = initial
@@ -414,7 +426,7 @@ def match_refine(
     passes = 0
     converged = False
     while True:
-        wand, check, unexplained = match_checked(
+        wand, check, unexplained, matched = match_checked(
             rig,
             obs,
             tight,
@@ -444,15 +456,25 @@ def match_refine(
             f'{int(check.rejected.sum())} frames rejected, '
             f'{int((unexplained > 0).sum())} with unexplained views'
         )
+        if before_first is not None and result is None:
+            # the wand's scale against the static frame's, on the frames as matched: a
+            # wrong wand length is named before the length gate rejects every frame
+            before_first(matched.take(matched.valid))
         if len(wand) == 0:
             raise CalibrationError('wand: no frame has both markers seen by >= 2 cameras')
         if prev is not None and frames_equal(prev, wand):
             converged = True
             break
+        if prev is not None and len(wand) < config.min_kept * len(prev):
+            # the tight matching followed something else (a second wand in view): the
+            # refined rig of the last matching stands
+            history.append(
+                f'matching {passes + 1} kept {len(wand)} of {len(prev)} frames (< '
+                f'{config.min_kept:g}): the samples of matching {passes} are kept'
+            )
+            break
         if result is not None and passes >= config.max_passes:
             break
-        if before_first is not None and result is None:
-            before_first(wand)
         result = refine_fn(wand)
         passes += 1
         prev = wand
@@ -474,4 +496,53 @@ def match_refine(
         frames=int(len(check.wand)),
         history=tuple(history),
         static_rows=int(np.count_nonzero(static)),
+        static_obs=still,
     )
+
+
+def frame_offsets_px(
+    still: Observations,
+    static_uv_px: Array,
+    static_mask: BoolArray,
+    *,
+    search_px: float,
+    min_markers: int = 3,
+) -> Array:
+    """(C,) per camera, the median distance between the static frame's markers as the
+    static capture saw them and the static blobs of the wand take near them, px.
+
+    The frame's markers that stay in view while the wand is waved (paper section 2.1:
+    its Z axis is the wand, its X and Y axes stay on the floor) sit still in every wand
+    frame. If the frame stayed where it was captured, they sit at the pixels of the
+    static capture (a few hundredths of a pixel off: both are averages); if it was moved
+    in between, they sit elsewhere, and the world the static capture defined is not the
+    frame the user sees. For each marker the nearest static blob within ``search_px``
+    is taken, its cluster (blobs within 1.5 px) averaged; markers without one (the
+    wand's, or a frame taken away) are left out; NaN for a camera with fewer than
+    ``min_markers`` found (a reflection next to one marker is not the frame).
+
+    Args:
+        still: the wand take's static blobs (:func:`static_blob_rows`).
+        static_uv_px: (C, M, 2) the static capture's mean marker pixels.
+        static_mask: (C, M) which of them were seen.
+        search_px: how far from a marker a static blob may be to count as it.
+        min_markers: markers a camera must find to be judged.
+    """
+    c_count = static_uv_px.shape[0]
+    out = np.full(c_count, np.nan)
+    for c in range(c_count):
+        uv = still.uv_px[still.cam_idx == c]
+        if uv.shape[0] == 0:
+            continue
+        offsets = []
+        for m in np.flatnonzero(static_mask[c]):
+            p = static_uv_px[c, m]
+            d = np.linalg.norm(uv - p, axis=1)
+            i = int(np.argmin(d))
+            if d[i] > search_px:
+                continue
+            near = np.linalg.norm(uv - uv[i], axis=1) <= 1.5
+            offsets.append(float(np.linalg.norm(uv[near].mean(axis=0) - p)))
+        if len(offsets) >= min_markers:
+            out[c] = float(np.median(offsets))
+    return out

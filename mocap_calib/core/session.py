@@ -7,7 +7,12 @@ reason. ``refine`` starts from the current calibration and its stored static sam
 (world frame kept, no static capture); ``static-only`` stops after the DLT stage.
 
 Observations are held in compact growing arrays, not per-message objects. The
-optimisation calls the same stages as the offline pipeline.
+optimisation calls the same stages as the offline pipeline: it matches the raw blobs of
+the wand frames it collected again with the initial rig, refines, and re-matches them
+with each refined rig (:func:`~mocap_calib.core.pipeline.wand_stage`). The raw blobs come
+from the cameras' marker topics while the wand is collected (:meth:`add_wand_blobs`); a
+frame whose raw blobs never arrived (a session resumed from its file, which logs only the
+matched frames) is re-matched from the matched pixels it was collected with.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from mocap_calib.core.gates import GateReport
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, refine_stage
+from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, wand_stage
 from mocap_calib.core.refine.optimize import RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.states import State
@@ -164,8 +169,14 @@ class CalibrationSession:
         self._wand_uv = _Rows(2 * len(self.camera_names) * 2)
         self._wand_mask = _Rows(2 * len(self.camera_names))
         self._wand_frame: list[int] = []
+        self._wand_kept: set[int] = set()
+        self._raw = _Rows(4)  # frame, cam, u, v of the kept frames
+        self._raw_seen: set[tuple[int, int]] = set()
+        self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
         self._live_err: list[float] = []
         self._ended = ''  # why the wand collection ended before its target ('' = it did not)
+        self.final_wand: WandSamples | None = None
+        self.matching: tuple[str, ...] = ()
         self.static_result: StaticCalibration | None = None
         self.initial_rig: Rig | None = None
         self.refined: RefineResult | None = None
@@ -220,6 +231,7 @@ class CalibrationSession:
             refine=base.refine,
             gates=base.gates,
             validation_matcher=base.validation_matcher,
+            rematch=base.rematch,
         )
         self._pipeline.resolved_wand_length(self.obj)
         self._target = target_wand_frames or self.config.wand_frames_target
@@ -355,10 +367,76 @@ class CalibrationSession:
         self._wand_uv.append(uv_px.reshape(1, -1))
         self._wand_mask.append(mask.reshape(1, -1).astype(np.float64))
         self._wand_frame.append(int(frame_index))
+        self._wand_kept.add(int(frame_index))
+        for cam_idx, uv in self._raw_pending.pop(int(frame_index), []):
+            self._store_raw(cam_idx, int(frame_index), uv)
         if length_mm is not None and np.isfinite(length_mm):
             self._live_err.append(abs(length_mm - self._pipeline.resolved_wand_length(self.obj)))
             del self._live_err[:-120]
         return True
+
+    _PENDING_FRAMES = 512
+
+    def add_wand_blobs(self, cam_idx: int, frame_index: int, uv_px: Array) -> bool:
+        """One camera's raw blobs of one frame while the wand is collected.
+
+        Kept for the frames :meth:`add_wand` keeps (the rest are held for the last
+        ``_PENDING_FRAMES`` frame numbers, as a matched frame comes after its blobs):
+        the optimisation matches them again with each refined rig.
+
+        Returns:
+            True when the blobs were kept or held (False outside the wand collection,
+            or a camera-frame delivered already).
+
+        Raises:
+            ObservationError: pixels not (N, 2), not finite or outside the camera's image.
+        """
+        if self.state != State.COLLECTING_WAND:
+            return False
+        f = int(frame_index)
+        if (cam_idx, f) in self._raw_seen:
+            return False
+        self._check_pixels(cam_idx, uv_px, f'wand frame {f}')
+        if f in self._wand_kept:
+            self._store_raw(cam_idx, f, uv_px)
+            return True
+        self._raw_pending.setdefault(f, []).append((cam_idx, np.array(uv_px, dtype=np.float64)))
+        self._raw_seen.add((cam_idx, f))
+        if len(self._raw_pending) > self._PENDING_FRAMES:
+            for old in sorted(self._raw_pending)[: len(self._raw_pending) - self._PENDING_FRAMES]:
+                for c, _ in self._raw_pending.pop(old):
+                    self._raw_seen.discard((c, old))
+        return True
+
+    def _store_raw(self, cam_idx: int, frame_index: int, uv_px: Array) -> None:
+        n = uv_px.shape[0]
+        rows = np.column_stack([np.full(n, frame_index), np.full(n, cam_idx), uv_px])
+        self._raw.append(rows.reshape(-1, 4))
+        self._raw_seen.add((cam_idx, frame_index))
+
+    def wand_observations(self) -> Observations:
+        """The raw blobs of the collected wand frames (rig camera order), frame by frame:
+        those the cameras sent, or for a frame without any, its matched pixels."""
+        rows = self._raw.rows
+        have = set(rows[:, 0].astype(np.int64).tolist()) if len(self._raw) else set()
+        parts = [rows]
+        samples = self.wand_samples()
+        for i, f in enumerate(samples.frame.tolist()):
+            if f in have:
+                continue
+            k, c = np.nonzero(samples.mask[i])
+            uv = samples.uv_px[i][k, c]
+            parts.append(np.column_stack([np.full(k.size, f), c, uv]))
+        allr = np.concatenate(parts) if parts else np.zeros((0, 4))
+        order = np.lexsort((allr[:, 1], allr[:, 0]))
+        allr = allr[order]
+        return Observations(
+            self.camera_names,
+            allr[:, 0].astype(np.int64),
+            allr[:, 1].astype(np.int64),
+            allr[:, 2:4],
+            np.full(allr.shape[0], UNLABELLED, dtype=np.int64),
+        )
 
     def start_parameters(self) -> dict[str, object]:
         """What :meth:`start` was given, for the session file (JSON-serialisable)."""
@@ -467,7 +545,8 @@ class CalibrationSession:
         )
 
     def optimise(self) -> tuple[RefineResult, GateReport]:
-        """Refine on the collected data and evaluate the gates (same stages as offline).
+        """Match, refine and re-match the collected frames, evaluate the gates (the same
+        stage as offline: :func:`~mocap_calib.core.pipeline.wand_stage`).
 
         Raises:
             CalibrationError: wrong state or the refinement failed (the session fails).
@@ -488,10 +567,10 @@ class CalibrationSession:
             f'optimising ({self._pipeline.method}) on {len(self._wand_frame)} wand frames'
         )
         try:
-            result, gates = refine_stage(
+            stage = wand_stage(
                 self.initial_rig,
                 static_samples,
-                self.wand_samples(),
+                self.wand_observations(),
                 self.obj,
                 self._pipeline.resolved_wand_length(self.obj),
                 self._pipeline,
@@ -501,6 +580,9 @@ class CalibrationSession:
         except Exception as err:
             self._fail(str(err))
             raise
+        result, gates = stage.refined, stage.gates
+        self.final_wand = stage.wand
+        self.matching = stage.rematch.history
         self.refined, self.gates = result, gates
         if gates.passed:
             self.state = State.VALIDATED
@@ -543,11 +625,12 @@ class CalibrationSession:
                 rig=self.refined.rig,
                 method=self.refined.method,
                 static=static,
-                wand=self.wand_samples(),
+                wand=self.final_wand if self.final_wand is not None else self.wand_samples(),
                 refined=self.refined,
                 gates=self.gates,
                 validation=(),
                 timings_s={'refinement': self.refined.time_s},
+                matching=self.matching,
             )
         if self.mode != 'static-only' or self.static_result is None:
             raise CalibrationError(f'no calibration to report in state {self.state.name.lower()}')

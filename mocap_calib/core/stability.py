@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig, rvec_from_rotation
+from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
+from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.samples import WandSamples
-from mocap_calib.core.triangulate import triangulate
 
 __all__ = ['CameraMotion', 'camera_motion']
 

@@ -349,7 +349,7 @@ class CalibratorNode(Node):
         return counted
 
     def _on_markers(self, msg: Any) -> None:
-        if self.session.state != State.CAPTURING_STATIC:
+        if self.session.state not in (State.CAPTURING_STATIC, State.COLLECTING_WAND):
             return
         try:
             obs = messages.observation_from_msg(msg, topic=f'/mocap/{msg.camera_name}/markers')
@@ -364,6 +364,12 @@ class CalibratorNode(Node):
             )
             return
         c = self._index[obs.camera_name]
+        if self.session.state == State.COLLECTING_WAND:
+            try:  # the raw blobs the optimisation re-matches with each refined rig
+                self.session.add_wand_blobs(c, obs.frame_index, obs.uv_px)
+            except MocapCalibError as err:
+                self._once(f'markers:{obs.camera_name}', f'dropped observations: {err}')
+            return
         try:
             taken = self.session.add_static(c, obs.frame_index, obs.uv_px)
         except MocapCalibError as err:

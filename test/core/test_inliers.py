@@ -13,7 +13,7 @@ from mocap_calib.core.inliers import (
     reachable_coverage,
 )
 from mocap_calib.core.samples import WandSamples
-from mocap_calib.core.simulate import SimConfig, simulate_session, truth_wand_samples
+from mocap_calib.lab.simulate import SimConfig, simulate_session, truth_wand_samples
 
 L_MM = 250.03
 

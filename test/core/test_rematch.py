@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.matching import MatcherConfig
+from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.optimize import refine
+from mocap_calib.core.refine.optimize import refine
 from mocap_calib.core.rematch import (
     RematchConfig,
     check_frames,
@@ -16,14 +16,14 @@ from mocap_calib.core.rematch import (
     match_refine,
     static_blob_rows,
 )
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
     SimConfig,
     dlt_rig,
     simulate_session,
     truth_static_samples,
     truth_wand_samples,
 )
-from mocap_calib.core.static_object import THREE_AXIS_FRAME
 
 L_MM = 250.03
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.scenarios import Scenario, simulate_scenario
-from mocap_calib.core.simulate import SimConfig, truth_wand_samples
 from mocap_calib.core.stability import camera_motion
+from mocap_calib.lab.scenarios import Scenario, simulate_scenario
+from mocap_calib.lab.simulate import SimConfig, truth_wand_samples
 
 SIM = SimConfig(
     preset='ring8',

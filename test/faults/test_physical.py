@@ -106,8 +106,11 @@ def test_camera_bumped_after_the_static_capture_is_named(sim: SimSession) -> Non
     cams[2] = cams[2].replace(R_cw=dR @ cams[2].R_cw, t_cw_mm=dR @ cams[2].t_cw_mm)
     wand = _wand_take(Rig(tuple(cams)), sim.wand.points_w_mm, 7)
     result = _run(sim.static.observations, wand)
-    # Without the static-frame gate this rig passed every gate (0.1-0.2 deg bumps).
-    assert _failures(result) == {('max_static_reprojection_px', 'cam2')}
+    # Without the static-frame gate this rig passed every gate (0.1-0.2 deg bumps). Its
+    # compromise intrinsics also fit the two halves of the take with different poses.
+    failed = _failures(result)
+    assert ('max_static_reprojection_px', 'cam2') in failed
+    assert failed <= {('max_static_reprojection_px', 'cam2'), ('max_camera_motion_d2', 'cam2')}
 
 
 # ------------------------------------------------------- the static frame moves
@@ -164,8 +167,10 @@ def test_wrong_wand_length_is_refused_before_refinement(sim: SimSession, length_
 @pytest.mark.parametrize('length_mm', [252.5, 255.0], ids=['1pc', '2pc'])
 def test_wand_length_a_few_percent_off_is_detected(sim: SimSession, length_mm: float) -> None:
     result = _run(sim.static.observations, sim.wand.observations, wand_length_mm=length_mm)
-    # Every other gate passes: the rig grew to fit the wand; the frame's size tells it.
-    assert _failures(result) == {('max_frame_scale_error', '')}
+    # The rig grew to fit the wand; the frame's size tells it (and the frames the
+    # compromise fits worst are outliers).
+    assert ('max_frame_scale_error', '') in _failures(result)
+    assert _failures(result) <= {('max_frame_scale_error', ''), ('max_outlier_share', '')}
     assert result.gates is not None and 'check wand_length_mm' in result.gates.summary()
 
 
@@ -201,9 +206,14 @@ def test_two_equal_wands_refused_without_a_length_gate_correct_with_one(
     center, half = capture_volume('paper4')
     other = wand_trajectory(800, 250.03, center, half, np.random.default_rng(10))
     wand = _wand_take(sim.rig, np.concatenate([sim.wand.points_w_mm, other], axis=1), 9)
-    # Cross-wand pairs are mismatched frames: the gross-error gate refuses the rig.
-    refused = _run(sim.static.observations, wand)
-    assert ('max_wand_max_mm', '') in _failures(refused) and not refused.published
+    # Cross-wand pairs are mismatched frames: left out as outliers (refused when too
+    # many), never fitted into a published rig.
+    plain = _run(sim.static.observations, wand)
+    assert plain.published == (not _failures(plain))
+    if plain.published:
+        assert _val_mean_mm(plain, val390) < 1.2 * control[1]
+    else:
+        assert ('max_outlier_share', '') in _failures(plain)
     # The matcher's wand-length gate (as config/matcher.yaml offers) separates them.
     gated = MatcherConfig(wand_length_mm=250.03, wand_length_tol_mm=20.0)
     result = _run(sim.static.observations, wand, matcher=gated)

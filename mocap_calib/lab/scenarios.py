@@ -1,6 +1,6 @@
 """Simulated sessions of other kinds: wand trajectories and faults (for the gates' bench).
 
-:func:`~mocap_calib.core.simulate.simulate_session` waves the wand one way (sinusoids
+:func:`~mocap_calib.lab.simulate.simulate_session` waves the wand one way (sinusoids
 filling the preset's box). A calibration tested only on that is tested on its own
 simulator; here are other ways a person waves a wand, each with a different coverage of
 the volume and of the images, and the faults a calibration must refuse:
@@ -39,10 +39,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mocap_calib.core.camera import Array, Rig, rotation_from_rvec
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.camera import Array, Rig, rotation_from_rvec
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.simulate import (
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, StaticObject
+from mocap_calib.lab.simulate import (
     SimConfig,
     SimSession,
     SimTake,
@@ -51,7 +52,6 @@ from mocap_calib.core.simulate import (
     observe,
     wand_trajectory,
 )
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, StaticObject
 
 __all__ = ['TRAJECTORIES', 'FAULTS', 'Scenario', 'trajectory', 'simulate_scenario']
 
@@ -218,19 +218,47 @@ def simulate_scenario(scenario: Scenario, rng: np.random.Generator) -> SimSessio
             wand_length_mm=length,
         )
 
-    def with_rest(pts: Array) -> Array:
+    rest_rng = rng.spawn(1)[0]  # the frame's blobs do not change the wand's random draws
+
+    def with_rest(wand_take: SimTake, rigs: tuple[tuple[Rig, int, int], ...]) -> SimTake:
+        """``wand_take`` plus the frame's remaining markers seen by ``rigs`` (rig, first
+        frame, end frame)."""
         if not scenario.frame_in_wand_take:
-            return pts
-        fr = np.repeat(frame_rest[None], pts.shape[0], axis=0)
-        return np.concatenate([pts, fr], axis=1)
+            return wand_take
+        parts = [wand_take]
+        for rig_, lo, hi in rigs:
+            fr = np.repeat(frame_rest[None], hi - lo, axis=0)
+            t = observe(
+                rig_,
+                fr,
+                rest_rng,
+                name=wand_take.name,
+                noise_px=cfg.noise_px,
+                dropout=0.0,
+                ghost_rate=0.0,
+                merge=False,
+            )
+            parts.append(replace(_shift_frames(t, lo), truth_marker=t.truth_marker + 2))
+        n = wand_take.points_w_mm.shape[0]
+        pts = np.concatenate(
+            [wand_take.points_w_mm, np.repeat(frame_rest[None], n, axis=0)], axis=1
+        )
+        return SimTake(
+            name=wand_take.name,
+            observations=Observations.concatenate([p.observations for p in parts]),
+            truth_marker=np.concatenate([p.truth_marker for p in parts]),
+            size_px=np.concatenate([p.size_px for p in parts]),
+            points_w_mm=pts,
+            wand_length_mm=wand_take.wand_length_mm,
+        )
 
     static_pts = np.repeat(physical.markers_w_mm[None], cfg.static_frames, axis=0)
     static = take('static', rig, static_pts, 0.0, None)
     k = cfg.wand_stride
-    wand_pts = trajectory(scenario.trajectory, cfg.wand_frames * k, waved_len, center, half, rng)[
-        ::k
-    ]
-    wand_pts = with_rest(wand_pts)
+    wand_pts = trajectory(scenario.trajectory, cfg.wand_frames * k, waved_len, center, half, rng)
+    wand_pts = wand_pts[::k]
+    n_wand = wand_pts.shape[0]
+    rigs: tuple[tuple[Rig, int, int], ...] = ((rig, 0, n_wand),)
     if fault in ('bump_mm', 'bump_deg'):
         mid = wand_pts.shape[0] // 2
         moved = _bumped(
@@ -250,18 +278,19 @@ def simulate_scenario(scenario: Scenario, rng: np.random.Generator) -> SimSessio
             points_w_mm=wand_pts,
             wand_length_mm=given_len,
         )
+        rigs = ((rig, 0, mid), (moved, mid, n_wand))
     else:
         wand = take('wand', rig, wand_pts, cfg.dropout, given_len)
+    wand = with_rest(wand, rigs)
     if fault == 'swap_share':
         wand = _swap_cameras(wand, c_bad, (c_bad + 1) % len(rig), amount, rng)
     elif fault == 'starve':
         wand = _starve(wand, c_bad, int(amount), rng)
     vals = []
     for length in cfg.validation_lengths_mm:
-        pts = with_rest(
-            trajectory(scenario.trajectory, cfg.validation_frames, length, center, half, rng)
-        )
-        vals.append(take(f'val{length:g}', rig, pts, cfg.dropout, length))
+        pts = trajectory(scenario.trajectory, cfg.validation_frames, length, center, half, rng)
+        val = take(f'val{length:g}', rig, pts, cfg.dropout, length)
+        vals.append(with_rest(val, ((rig, 0, pts.shape[0]),)))
     return SimSession(config=cfg, rig=rig, static=static, wand=wand, validation=tuple(vals))
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
-from mocap_calib.core.scenarios import TRAJECTORIES, Scenario, simulate_scenario, trajectory
-from mocap_calib.core.simulate import SimConfig, capture_volume
+from mocap_calib.lab.scenarios import TRAJECTORIES, Scenario, simulate_scenario, trajectory
+from mocap_calib.lab.simulate import SimConfig, capture_volume
 
 SIM = SimConfig(
     preset='paper4',
