@@ -33,9 +33,12 @@ calibrator:
                                   #   (0 = until the target or the recorded take's end)
     stall_s: 5.0                  # the status says "no matched wand frame for N s: ..." after
     gates:                        # a result failing one is kept as a candidate, not published
-      min_coverage: 0.15          # fraction of image cells the wand visited, per camera
+      min_coverage: 0.5           # share of the image cells the collected volume reaches
+                                  #   that the wand visited, per camera
+      min_image_coverage: 0.15    # share of all image cells: a warning only
       min_samples_per_camera: 100
-      max_wand_sd_mm: 1.0         # SD of the wand-length error
+      max_wand_sd_ratio: 1.5      # SD of the wand-length error / the SD the noise predicts
+      max_outlier_share: 0.02     # wand frames left out as outliers
       max_reprojection_rms_px: 1.0
       max_frame_scale_error: 1.0e-4  # static frame's size in the refined rig vs true:
                                      #   a wrong wand_length_mm shows here

@@ -23,9 +23,12 @@ calibrator:
     wand_frames_target: 1500
     status_rate_hz: 2.0
     gates:
-      min_coverage: 0.10          # a ring camera sees the volume in a smaller part of its image
+      min_coverage: 0.5           # of the image region the collected volume reaches
+      min_image_coverage: 0.10    # a ring camera sees the volume in a smaller part of its
+                                  #   image: a warning only
       min_samples_per_camera: 100
-      max_wand_sd_mm: 1.0
+      max_wand_sd_ratio: 1.5
+      max_outlier_share: 0.02
       max_reprojection_rms_px: 1.0
       max_frame_scale_error: 2.0e-4  # 8 cameras refine the frame less tightly (<= 1e-4 seen)
 

@@ -157,37 +157,80 @@ class CalibratorNode(Node):
         )
         self.log_path = _inside(self.out_dir, log_name or 'session.log', 'session_file')
         self.log: SessionLog | None = None
+        g0 = GateConfig()  # the node's defaults are the offline pipeline's
         gates = GateConfig(
             min_coverage=p(
-                'gates.min_coverage', 0.15, _float(0.0, 1.0, 'image cells visited')
+                'gates.min_coverage',
+                g0.min_coverage,
+                _float(0.0, 1.0, 'share of the image cells the collected volume reaches'),
+            ).value,
+            min_image_coverage=p(
+                'gates.min_image_coverage',
+                g0.min_image_coverage,
+                _float(0.0, 1.0, 'share of all image cells visited: a warning, not a gate'),
             ).value,
             min_samples_per_camera=p(
-                'gates.min_samples_per_camera', 100, _int(0, 10_000_000, 'wand observations')
+                'gates.min_samples_per_camera',
+                g0.min_samples_per_camera,
+                _int(0, 10_000_000, 'wand observations'),
             ).value,
-            max_wand_sd_mm=p('gates.max_wand_sd_mm', 1.0, _float(1e-3, 1e3, 'wand SD, mm')).value,
+            max_wand_sd_mm=p(
+                'gates.max_wand_sd_mm', g0.max_wand_sd_mm, _float(1e-3, 1e3, 'wand SD, mm')
+            ).value,
+            max_wand_sd_ratio=p(
+                'gates.max_wand_sd_ratio',
+                g0.max_wand_sd_ratio,
+                _float(1e-3, 1e3, 'wand SD over the SD the noise predicts'),
+            ).value,
             max_wand_max_mm=p(
-                'gates.max_wand_max_mm', 10.0, _float(1e-3, 1e4, 'worst wand error')
+                'gates.max_wand_max_mm',
+                g0.max_wand_max_mm,
+                _float(1e-3, 1e4, 'high percentile of the wand error, mm'),
+            ).value,
+            max_percentile=p(
+                'gates.max_percentile',
+                g0.max_percentile,
+                _float(50.0, 100.0, 'the percentile max_wand_max_mm reads'),
             ).value,
             max_reprojection_rms_px=p(
-                'gates.max_reprojection_rms_px', 1.0, _float(1e-3, 1e3, 'reprojection RMS, px')
+                'gates.max_reprojection_rms_px',
+                g0.max_reprojection_rms_px,
+                _float(1e-3, 1e3, 'reprojection RMS, px'),
             ).value,
             max_wand_bias_mm=p(
-                'gates.max_wand_bias_mm', 0.5, _float(1e-3, 1e3, 'mean wand error, mm')
+                'gates.max_wand_bias_mm',
+                g0.max_wand_bias_mm,
+                _float(1e-3, 1e3, 'mean wand error, mm'),
             ).value,
             max_static_reprojection_px=p(
                 'gates.max_static_reprojection_px',
-                1.0,
+                g0.max_static_reprojection_px,
                 _float(1e-3, 1e3, 'static-frame reprojection RMS per camera, px'),
             ).value,
             max_wand_scale_error=p(
                 'gates.max_wand_scale_error',
-                0.03,
+                g0.max_wand_scale_error,
                 _float(1e-4, 1.0, 'wand length vs the static frame scale, relative'),
             ).value,
             max_frame_scale_error=p(
                 'gates.max_frame_scale_error',
-                1e-4,
+                g0.max_frame_scale_error,
                 _float(1e-6, 1.0, "static frame's size in the refined rig, relative"),
+            ).value,
+            max_outlier_share=p(
+                'gates.max_outlier_share',
+                g0.max_outlier_share,
+                _float(0.0, 1.0, 'share of the wand frames left out as outliers'),
+            ).value,
+            max_camera_motion_d2=p(
+                'gates.max_camera_motion_d2',
+                g0.max_camera_motion_d2,
+                _float(1e-3, 1e9, 'two-segment pose test of a camera (chi-square, 6 dof)'),
+            ).value,
+            max_frame_offset_px=p(
+                'gates.max_frame_offset_px',
+                g0.max_frame_offset_px,
+                _float(1e-3, 1e4, 'static frame markers in the wand take vs the capture, px'),
             ).value,
         )
         refine = RefineConfig(
