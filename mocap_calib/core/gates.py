@@ -109,7 +109,8 @@ class GateConfig:
             count as that frame marker.
         min_samples_per_camera: wand marker observations per camera.
         min_coverage: per camera, the share of the image cells the collected volume
-            projects to (its reachable region) that hold a sample.
+            projects to (its reachable region) that hold a sample, on a grid 4 times finer
+            than ``coverage_cells`` (32 x 32 by default).
         min_image_coverage: per camera, the share of all image cells with a sample: a
             warning (status, report), never a refusal: a ring camera sees a central
             volume in a small part of its image.
@@ -330,6 +331,11 @@ def check_wand_scale(
     return GateResult('max_wand_scale_error', '', rel, limit, True)
 
 
+_REACH_REFINE = 4
+"""The reachable-coverage grid is this many times finer than ``coverage_cells``: the
+volume projects to a few cells of the 8 x 8 grid of a ring camera."""
+
+
 def evaluate_gates(
     rig: Rig,
     wand: WandSamples,
@@ -410,7 +416,9 @@ def evaluate_gates(
             scale_error = float('inf')
         gate('max_frame_scale_error', scale_error, config.max_frame_scale_error)
     rep = fe.reprojection_px[inlier]
-    reach, _ = reachable_coverage(rig, inl, fe.points_w_mm[inlier], config.coverage_cells)
+    cols, rows = config.coverage_cells
+    fine = (cols * _REACH_REFINE, rows * _REACH_REFINE)
+    reach, _ = reachable_coverage(rig, inl, fe.points_w_mm[inlier], fine)
     motion = camera_motion(rig, inl)
     coverage = []
     image_coverage = []

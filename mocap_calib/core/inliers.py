@@ -22,7 +22,8 @@ larger SD than a ring at the same noise, and neither is a bad calibration for it
 
 Coverage is judged against the image region the collected volume projects to
 (:func:`reachable_coverage`): a ring camera looking at a central volume sees it in a
-small part of its image; what matters is whether the wand filled that part.
+small part of its image; what matters is whether the camera saw the wand wherever it
+went in that part.
 """
 
 from __future__ import annotations
@@ -139,26 +140,26 @@ def outlier_frames(
     bad_rep = np.isfinite(worst_rep) & (worst_rep > lim_rep)
     out: dict[int, OutlierFrame] = {}
     for i in np.flatnonzero(bad_len | bad_rep):
-        why = []
+        parts: list[str] = []
         if bad_len[i]:
-            why.append(f'length error {le[i]:.2f} mm > {lim_len_all[i]:.2f}')
+            parts.append(f'length error {le[i]:.2f} mm > {lim_len_all[i]:.2f}')
         if bad_rep[i]:
-            why.append(f'reprojection {worst_rep[i]:.2f} px > {lim_rep:.2f}')
+            parts.append(f'reprojection {worst_rep[i]:.2f} px > {lim_rep:.2f}')
         fr = int(frame[i])
         out[fr] = OutlierFrame(
-            fr, '; '.join(why), float(le[i]), float(worst_rep[i]), float(le[i] / lim_len_all[i])
+            fr, '; '.join(parts), float(le[i]), float(worst_rep[i]), float(le[i] / lim_len_all[i])
         )
     index = {int(fr): i for i, fr in enumerate(frame.tolist())}
-    for fr, why in (flagged or {}).items():
+    for fr, reason in (flagged or {}).items():
         if fr in out:
             continue
-        i = index.get(fr)
+        j = index.get(fr)
         out[fr] = OutlierFrame(
             fr,
-            why,
-            float(le[i]) if i is not None else float('nan'),
-            float(worst_rep[i]) if i is not None else float('nan'),
-            float(le[i] / lim_len_all[i]) if i is not None else float('inf'),
+            reason,
+            float(le[j]) if j is not None else float('nan'),
+            float(worst_rep[j]) if j is not None else float('nan'),
+            float(le[j] / lim_len_all[j]) if j is not None else float('inf'),
         )
     inlier = ~np.isin(frame, np.array(sorted(out), dtype=np.int64))
 
@@ -213,31 +214,16 @@ def predicted_length_sd(
     return np.asarray(sigma_px * np.sqrt(var))
 
 
-def _hull_mask(points_px: Array, width: int, height: int, cells: tuple[int, int]) -> BoolArray:
-    """(rows, cols) cells whose centre lies inside the convex hull of ``points_px``."""
-    import cv2
-
-    cols, rows = cells
-    pts = points_px[np.all(np.isfinite(points_px), axis=1)]
-    if pts.shape[0] < 3:
-        return np.zeros((rows, cols), dtype=bool)
-    hull = cv2.convexHull(pts.astype(np.float32))
-    out = np.zeros((rows, cols), dtype=bool)
-    for r in range(rows):
-        for q in range(cols):
-            centre = ((q + 0.5) * width / cols - 0.5, (r + 0.5) * height / rows - 0.5)
-            out[r, q] = cv2.pointPolygonTest(hull, centre, False) >= 0
-    return out
-
-
 def reachable_coverage(
     rig: Rig, wand: WandSamples, points_w_mm: Array, cells: tuple[int, int]
 ) -> tuple[tuple[float, ...], tuple[int, ...]]:
-    """Per camera, the share of the reachable image cells that hold a wand sample.
+    """Per camera, the share of the reachable image cells that hold one of its samples.
 
-    The reachable cells are those inside the convex hull of the collected volume's
-    projection: the triangulated wand markers of every frame (``points_w_mm`` (F, 2, 3))
-    that lie in front of the camera and project into its image.
+    The reachable cells are those the collected volume projects to: the cells of the
+    ``cells`` grid that hold the projection of a triangulated wand marker of any frame
+    (``points_w_mm`` (F, 2, 3), triangulated by every camera that saw it) in front of the
+    camera. A camera that saw the wand wherever it went scores 1; one whose view of part
+    of the volume was blocked scores the share it saw.
 
     Returns:
         The share per camera (1 where no cell is reachable) and the reachable cell
@@ -256,7 +242,7 @@ def reachable_coverage(
             & (uv[:, 1] >= -0.5)
             & (uv[:, 1] <= cam.height_px - 0.5)
         )
-        reach = _hull_mask(uv[inside], cam.width_px, cam.height_px, cells)
+        reach = coverage_grid(uv[inside], cam.width_px, cam.height_px, cells) > 0
         m = wand.mask[:, :, c]
         grid = coverage_grid(wand.uv_px[:, :, c][m], cam.width_px, cam.height_px, cells) > 0
         n = int(reach.sum())

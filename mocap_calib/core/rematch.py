@@ -134,7 +134,7 @@ def static_blob_rows(obs: Observations, *, share: float, radius_px: float) -> Bo
         pair = np.unique(np.column_stack([key, obs.frame[rows]]), axis=0)
         cells, counts = np.unique(pair[:, 0], return_counts=True)
         lookup = dict(zip(cells.tolist(), counts.tolist(), strict=True))
-        hot = set()
+        hot: set[int] = set()
         for k in cells[counts >= need / 9.0].tolist():
             cu, cv = divmod(k, 1_000_003)
             if cv > 1_000_003 // 2:  # negative v wrapped by divmod
@@ -327,11 +327,11 @@ def unexplained_views(rig: Rig, obs: Observations, wand: WandSamples) -> IntArra
     inside = frames[pos] == obs.frame
     counts = np.zeros((f, c), dtype=np.int64)
     np.add.at(counts, (pos[inside], obs.cam_idx[inside]), 1)
-    used = wand.mask.any(axis=1)
-    valid = wand.valid
+    used: BoolArray = np.asarray(wand.mask.any(axis=1), dtype=bool)
+    valid = np.asarray(wand.valid, dtype=bool)
     X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
     X = X.reshape(f, 2, 3)
-    both = ok.reshape(f, 2).all(axis=1) & valid
+    both = np.asarray(ok.reshape(f, 2).all(axis=1), dtype=bool) & valid
     for cam_i, cam in enumerate(rig.cameras):
         rows = np.flatnonzero(both & (counts[:, cam_i] >= 2) & ~used[:, cam_i])
         if rows.size == 0:

@@ -428,7 +428,9 @@ def _gates_table(data: ReportData) -> str:
         rows.append(
             [
                 html.escape(name),
-                html.escape(str(r.get('camera', '')) or 'rig'),
+                html.escape(
+                    f'take {r["take"]}' if r.get('take') else str(r.get('camera', '')) or 'rig'
+                ),
                 html.escape(value),
                 html.escape(limit),
                 html.escape(test),
@@ -443,7 +445,7 @@ def _gates_table(data: ReportData) -> str:
             f'{html.escape(str(g.get("summary", "")))}</p>'
         )
     header = ['gate', 'camera', 'value', 'limit', 'test', 'verdict']
-    return head + _html_table(header, rows, classes)
+    return head + _html_table(header, rows, classes) + _outliers_html(g)
 
 
 def _advice_section(data: ReportData) -> list[str]:
@@ -460,6 +462,35 @@ def _advice_section(data: ReportData) -> list[str]:
         )
     out.append('</ul>')
     return out
+
+
+def _outliers_html(g: object) -> str:
+    """The warnings and the worst outlier frames the wand gates left out."""
+    if not isinstance(g, Mapping):
+        return ''
+    parts = []
+    warnings = g.get('warnings') or []
+    if warnings:
+        items = ''.join(f'<li>{html.escape(str(w))}</li>' for w in warnings)
+        parts.append(f'<p>Warnings (not gates):</p><ul>{items}</ul>')
+    outliers = g.get('outlier_frames') or []
+    if outliers:
+        rows = [
+            [
+                str(o.get('frame')),
+                html.escape(str(o.get('reason', ''))),
+                _num(o.get('length_error_mm')),
+                _num(o.get('reprojection_px')),
+            ]
+            for o in outliers[:20]
+        ]
+        n = g.get('outlier_count', len(outliers))
+        parts.append(
+            f'<p>{n} wand frames left out of the gates as outliers; the worst '
+            f'{len(rows)}:</p>'
+            + _html_table(['frame', 'why', '|length error| mm', 'worst reprojection px'], rows)
+        )
+    return ''.join(parts)
 
 
 def _cameras_table(data: ReportData) -> str:

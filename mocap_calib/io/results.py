@@ -60,8 +60,18 @@ def result_summary(result: PipelineResult) -> dict[str, Any]:
                 for g in result.gates.results
             ],
             'coverage': list(result.gates.coverage),
+            'image_coverage': list(result.gates.image_coverage),
             'samples': list(result.gates.samples),
+            'warnings': [w.describe() for w in result.gates.warnings],
+            # the outlier frames the wand gates left out, worst first (at most 50)
+            'outlier_frames': [o.as_dict() for o in result.gates.outliers[:50]],
+            'outlier_count': len(result.gates.outliers),
         }
+        for item, g in zip(out['gates']['results'], result.gates.results, strict=True):
+            if g.take:
+                item['take'] = g.take
+    if result.matching:
+        out['matching'] = list(result.matching)
     if result.validation:
         out['validation'] = [v.as_dict() for v in result.validation]
     return out

@@ -177,13 +177,28 @@ def test_wand_length_a_few_percent_off_is_detected(sim: SimSession, length_mm: f
 # --------------------------------------------------------------- too little coverage
 
 
-def test_too_little_coverage_is_named_per_camera(sim: SimSession) -> None:
+def test_a_small_volume_warns_per_camera_but_is_judged_on_what_it_reaches(
+    sim: SimSession,
+) -> None:
     center, half = capture_volume('paper4')
     pts = wand_trajectory(300, 250.03, center, half * [0.15, 0.15, 0.3], np.random.default_rng(5))
     result = _run(sim.static.observations, _wand_take(sim.rig, pts, 6), gates=GateConfig())
-    assert _failures(result) == {('min_coverage', f'cam{i}') for i in range(4)}
     assert result.gates is not None
-    assert all(f'{c:.3f}' in result.gates.summary() for c in result.gates.coverage)
+    assert not any(g.name == 'min_coverage' for g in result.gates.failures)
+    assert {(w.name, w.camera) for w in result.gates.warnings} == {
+        ('min_image_coverage', f'cam{i}') for i in range(4)
+    }
+    assert 'warnings: ' in result.gates.summary()
+
+
+def test_a_camera_that_missed_most_of_the_volume_is_named(sim: SimSession) -> None:
+    obs = sim.wand.observations
+    cam0 = obs.cam_idx == 0
+    cut = np.percentile(obs.uv_px[cam0, 0], 75)
+    blocked = cam0 & (obs.uv_px[:, 0] < cut)  # its view of 3/4 of the volume is blocked
+    result = _run(sim.static.observations, obs.take(~blocked), gates=GateConfig())
+    assert ('min_coverage', 'cam0') in _failures(result)
+    assert all(c == 'cam0' for n, c in _failures(result) if n == 'min_coverage')
 
 
 # ------------------------------------------------ two wands / reflective objects
