@@ -229,8 +229,8 @@ def test_calibrate_session_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert main([*argv, '--method', 'lm', '--report', 'none']) == 0
     assert 'report' not in capsys.readouterr().out
     assert len(list((out / 'history').iterdir())) == 2
-    # The image bag goes through the detector; its 200 wand frames are too few to pass the
-    # coverage gate, so the result is a candidate and the command says so (exit 3).
+    # The image bag goes through the detector; its 200 wand frames cover little of each
+    # image: a warning, not a refusal (coverage is judged where the volume reaches).
     r = _run(
         'calibrate',
         str(bags / 'paper4_images'),
@@ -243,10 +243,9 @@ def test_calibrate_session_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str
         '--report',
         'wait',
     )
-    assert r.returncode == 3 and 'min_coverage' in r.stdout
-    assert (tmp_path / 'b' / 'candidate' / 'report.html').is_file()
-    assert (tmp_path / 'b' / 'candidate' / 'calibration.yaml').exists()
-    assert not (tmp_path / 'b' / 'calibration.yaml').exists()
+    assert r.returncode == 0 and 'min_image_coverage' in r.stdout, r.stdout
+    assert (tmp_path / 'b' / 'report.html').is_file()
+    assert (tmp_path / 'b' / 'calibration.yaml').exists()
     both = _run(
         'calibrate', str(bags / 'paper4_session'), '--static', 'x.csv', '--out', str(tmp_path)
     )

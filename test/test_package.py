@@ -171,7 +171,8 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('samples', 'image_size'),
     ('detection', 'matching', 'refine', 'history', 'monitoring'),
     ('metrics',),
-    ('static', 'gates', 'validation', 'advice'),
+    ('inliers', 'stability'),
+    ('static', 'gates', 'validation', 'advice', 'rematch'),
     ('pipeline', 'wand'),
     ('session', 'takes', 'stall'),
 )

@@ -169,7 +169,7 @@ class CalibrationSession:
         self._wand_uv = _Rows(2 * len(self.camera_names) * 2)
         self._wand_mask = _Rows(2 * len(self.camera_names))
         self._wand_frame: list[int] = []
-        self._wand_kept: set[int] = set()
+        self._wand_kept: dict[int, int] = {}  # blob key (stamp or frame) -> frame kept
         self._raw = _Rows(4)  # frame, cam, u, v of the kept frames
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
@@ -335,7 +335,13 @@ class CalibrationSession:
         return self.initial_rig
 
     def add_wand(
-        self, frame_index: int, uv_px: Array, mask: Array, length_mm: float | None
+        self,
+        frame_index: int,
+        uv_px: Array,
+        mask: Array,
+        length_mm: float | None,
+        *,
+        stamp_ns: int | None = None,
     ) -> bool:
         """One matched wand frame: (2, C, 2) pixels and (2, C) measured mask.
 
@@ -367,8 +373,9 @@ class CalibrationSession:
         self._wand_uv.append(uv_px.reshape(1, -1))
         self._wand_mask.append(mask.reshape(1, -1).astype(np.float64))
         self._wand_frame.append(int(frame_index))
-        self._wand_kept.add(int(frame_index))
-        for cam_idx, uv in self._raw_pending.pop(int(frame_index), []):
+        key = int(stamp_ns) if stamp_ns is not None else int(frame_index)
+        self._wand_kept[key] = int(frame_index)
+        for cam_idx, uv in self._raw_pending.pop(key, []):
             self._store_raw(cam_idx, int(frame_index), uv)
         if length_mm is not None and np.isfinite(length_mm):
             self._live_err.append(abs(length_mm - self._pipeline.resolved_wand_length(self.obj)))
@@ -377,12 +384,16 @@ class CalibrationSession:
 
     _PENDING_FRAMES = 512
 
-    def add_wand_blobs(self, cam_idx: int, frame_index: int, uv_px: Array) -> bool:
+    def add_wand_blobs(
+        self, cam_idx: int, frame_index: int, uv_px: Array, *, stamp_ns: int | None = None
+    ) -> bool:
         """One camera's raw blobs of one frame while the wand is collected.
 
         Kept for the frames :meth:`add_wand` keeps (the rest are held for the last
-        ``_PENDING_FRAMES`` frame numbers, as a matched frame comes after its blobs):
-        the optimisation matches them again with each refined rig.
+        ``_PENDING_FRAMES`` frames, as a matched frame comes after its blobs): the
+        optimisation matches them again with each refined rig. Blobs and matched frames
+        are paired by ``stamp_ns`` when both give it (the matcher numbers the frames it
+        releases itself), else by ``frame_index``.
 
         Returns:
             True when the blobs were kept or held (False outside the wand collection,
@@ -393,15 +404,15 @@ class CalibrationSession:
         """
         if self.state != State.COLLECTING_WAND:
             return False
-        f = int(frame_index)
+        f = int(stamp_ns) if stamp_ns is not None else int(frame_index)
         if (cam_idx, f) in self._raw_seen:
             return False
-        self._check_pixels(cam_idx, uv_px, f'wand frame {f}')
+        self._check_pixels(cam_idx, uv_px, f'wand frame {int(frame_index)}')
+        self._raw_seen.add((cam_idx, f))
         if f in self._wand_kept:
-            self._store_raw(cam_idx, f, uv_px)
+            self._store_raw(cam_idx, self._wand_kept[f], uv_px)
             return True
         self._raw_pending.setdefault(f, []).append((cam_idx, np.array(uv_px, dtype=np.float64)))
-        self._raw_seen.add((cam_idx, f))
         if len(self._raw_pending) > self._PENDING_FRAMES:
             for old in sorted(self._raw_pending)[: len(self._raw_pending) - self._PENDING_FRAMES]:
                 for c, _ in self._raw_pending.pop(old):
@@ -412,7 +423,6 @@ class CalibrationSession:
         n = uv_px.shape[0]
         rows = np.column_stack([np.full(n, frame_index), np.full(n, cam_idx), uv_px])
         self._raw.append(rows.reshape(-1, 4))
-        self._raw_seen.add((cam_idx, frame_index))
 
     def wand_observations(self) -> Observations:
         """The raw blobs of the collected wand frames (rig camera order), frame by frame:

@@ -409,7 +409,9 @@ class CalibratorNode(Node):
         c = self._index[obs.camera_name]
         if self.session.state == State.COLLECTING_WAND:
             try:  # the raw blobs the optimisation re-matches with each refined rig
-                self.session.add_wand_blobs(c, obs.frame_index, obs.uv_px)
+                self.session.add_wand_blobs(
+                    c, obs.frame_index, obs.uv_px, stamp_ns=int(obs.stamp_ns)
+                )
             except MocapCalibError as err:
                 self._once(f'markers:{obs.camera_name}', f'dropped observations: {err}')
             return
@@ -473,7 +475,10 @@ class CalibratorNode(Node):
             self._once('matched', f'dropped matched frame: {err}')
             return
         try:
-            taken = self.session.add_wand(int(msg.frame_index), uv, mask, length)
+            stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            taken = self.session.add_wand(
+                int(msg.frame_index), uv, mask, length, stamp_ns=stamp_ns
+            )
         except MocapCalibError as err:
             self._once('matched', f'dropped matched frame: {err}')
             return

@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from mocap_calib.core.gates import GateConfig  # noqa: E402
-from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline  # noqa: E402
+from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline, match_wand  # noqa: E402
 from mocap_calib.core.static_object import THREE_AXIS_FRAME  # noqa: E402
 from mocap_calib.io import messages  # noqa: E402
 from mocap_calib.io.bags.session import read_session_bag  # noqa: E402
@@ -61,7 +61,10 @@ def test_offline_equals_live(ros_context: Any, tmp_path: Path, spin_until: Any) 
     offline = calibrate_offline(static, wand, THREE_AXIS_FRAME, sizes, config)
     assert offline.published
     assert offline.wand is not None
-    n_valid = int(offline.wand.valid.sum())
+    # the frames the first matching finds valid: what the matcher node delivers and the
+    # calibrator collects (both then match, refine and re-match their blobs)
+    first = match_wand(offline.static.rig, wand, config.matcher, take='wand')
+    n_valid = int(first.valid.sum())
 
     calib = CalibratorNode(
         context=ros_context,
