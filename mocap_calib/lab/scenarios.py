@@ -287,7 +287,7 @@ def simulate_scenario(scenario: Scenario, rng: np.random.Generator) -> SimSessio
     elif fault == 'starve':
         wand = _starve(wand, c_bad, int(amount), rng)
     vals = []
-    for length in cfg.validation_lengths_mm:
+    for length in cfg.validation_lengths():
         pts = trajectory(scenario.trajectory, cfg.validation_frames, length, center, half, rng)
         val = take(f'val{length:g}', rig, pts, cfg.dropout, length)
         vals.append(with_rest(val, ((rig, 0, pts.shape[0]),)))
