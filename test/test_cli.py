@@ -66,7 +66,7 @@ def test_unknown_method_is_named_before_what_it_needs(sim: Path, tmp_path: Path)
 
 
 def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> None:
-    # 50 wand frames cover a small part of each image: the coverage gates fail
+    # 50 wand frames are too few for every camera (samples, and coverage where it is gated)
     r = _run('calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv'),
              '--out', str(tmp_path / 'o'))  # fmt: skip
     assert r.returncode == 3, r.stderr
@@ -74,8 +74,9 @@ def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> No
     advice = [line for line in after if line.startswith('  ')]
     cams = [line.split(':', 1)[0].strip() for line in advice]
     assert cams == sorted(cams) and set(cams) == {'cam0', 'cam1', 'cam2', 'cam3'}, advice
-    coverage = [line for line in advice if ': the wand reached ' in line]
-    assert len(coverage) == 4 and all('wave the wand' in line for line in coverage), advice
+    for cam in ('cam0', 'cam1', 'cam2', 'cam3'):  # each camera is told where to wave
+        assert any(line.strip().startswith(f'{cam}:') and 'wave the wand' in line
+                   for line in advice), advice  # fmt: skip
     # stages, one line each (not a terminal): no bar, no redraw
     assert 'calibrate: refinement: airls on ' in r.stderr and '\r' not in r.stderr
 
