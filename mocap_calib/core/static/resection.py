@@ -37,6 +37,7 @@ from mocap_calib.core.geometry.camera import (
     rvec_from_rotation,
 )
 from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
+from mocap_calib.core.refine.parameters import CAMERA_PARAMS
 
 __all__ = [
     'MIN_REFINE_POINTS',
@@ -55,23 +56,7 @@ __all__ = [
 MIN_REFINE_POINTS = 20
 """Points a camera must see for the nonlinear stage (15 parameters; 2 rows a point)."""
 
-RESECTION_PARAMS: tuple[str, ...] = (
-    'fx',
-    'fy',
-    'cx',
-    'cy',
-    'k1',
-    'k2',
-    'p1',
-    'p2',
-    'k3',
-    'rx',
-    'ry',
-    'rz',
-    'tx',
-    'ty',
-    'tz',
-)
+RESECTION_PARAMS: tuple[str, ...] = tuple(p for p in CAMERA_PARAMS if p != 'skew')
 """Parameters of the resection, in vector order (skew is always 0)."""
 
 _COPLANAR_RATIO = 1e-3
