@@ -17,6 +17,18 @@
       timeout_ns: 50000000
       max_pending: 16
 
+    # The 3D gates relative to the wand (as offline): in wand lengths L, and L per second
+    # where they bound the motion between frames (divided by rate_hz). They set the five
+    # *_mm gates below that are at their defaults from wand_length_mm (the rig's unit),
+    # or, with no wand length, from the rig's own scale: any unit matches alike.
+    rate_hz: 120.0                # the cameras' frame rate, Hz
+    gates:
+      length_tol: 0.3199616046074471      # wand_length_tol_mm = 80 mm for 250.03 mm
+      duplicate_radius: 0.11998560172779267  # duplicate_radius_mm = 30 mm
+      min_depth: 0.3999520057593089       # min_depth_mm = 100 mm
+      track_speed: 47.994240691117064     # L/s: track_gate_mm = 100 mm at 120 Hz
+      track_growth_speed: 4.799424069111707  # L/s: track_gate_growth_mm = 10 mm at 120 Hz
+
     # Matching (eq. 7-9) and tracking.
     expected_markers: 2
     wand_length_mm: 0.0           # <= 0: no length gate; 250.03 for the paper's wand

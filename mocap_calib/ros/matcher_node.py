@@ -19,6 +19,16 @@ gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 
 its stamp is the group's first stamp. Until a rig arrives, observations are counted and
 dropped (logged once, and the count again when the rig arrives).
 
+The 3D gates are relative to the wand, as offline
+(:func:`~mocap_calib.core.matching.relative.matcher_for_rig`): parameters ``gates.*``
+(the fields of :class:`~mocap_calib.core.matching.relative.RelativeGates`, in wand lengths
+``L`` and ``L`` per second) and ``rate_hz`` (the frame rate, for the gates that bound the
+motion between frames) set ``wand_length_tol_mm``, ``duplicate_radius_mm``,
+``min_depth_mm``, ``track_gate_mm`` and ``track_gate_growth_mm`` from ``wand_length_mm``
+(the wand in the rig's unit; 0 = unknown: no length gate, ``L`` is the rig's own scale);
+one of those five set to another value than its default is the user's, in the rig's
+unit, and kept. So a capture and rig in any unit give the same matches.
+
 Status: once a second on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one
 ``mocap_calib: matcher`` entry (hardware id ``matcher``): WARN ``waiting for a rig on
 /mocap/rig`` until the first rig, then OK with the rig in use, or WARN naming a camera
@@ -44,6 +54,7 @@ from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.clock import StampOffsets
 from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.relative import REFERENCE_RATE_HZ, RelativeGates, matcher_for_rig
 from mocap_calib.core.matching.streaming import Matcher
 from mocap_calib.core.matching.sync import (
     StreamSynchronizer,
@@ -66,10 +77,11 @@ RIG_QOS = QoSProfile(
 _POLL_PERIOD_S = 0.01
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
-_PX, _MM, _BIG = (0.0, 1000.0), (0.0, 10000.0), 1e6
+# lengths in the rig's unit (any: mm, um, m): wide ranges, the config checks them
+_PX, _MM, _BIG = (0.0, 1000.0), (0.0, 1e9), 1e9
 _MATCHER_BOUNDS: dict[str, tuple[float, float]] = {
     'expected_markers': (1, 64),
-    'wand_length_mm': (0.0, 10000.0),
+    'wand_length_mm': _MM,
     'wand_length_tol_mm': _MM,
     'epipolar_gate_px': _PX,
     'image_weight': (0.0, 100.0),
@@ -86,6 +98,13 @@ _MATCHER_BOUNDS: dict[str, tuple[float, float]] = {
     'fallback_gate_px': _PX,
     'track_alpha': (0.0, 1.0),
     'track_beta': (0.0, 1.0),
+}
+_GATE_BOUNDS: dict[str, tuple[float, float]] = {
+    'length_tol': (0.0, 100.0),
+    'duplicate_radius': (0.0, 100.0),
+    'min_depth': (0.0, 1e6),
+    'track_speed': (0.0, 1e6),
+    'track_growth_speed': (0.0, 1e6),
 }
 _SYNC_BOUNDS: dict[str, tuple[float, float]] = {
     'tolerance_ns': (0, 10**9),
@@ -114,6 +133,19 @@ class MatcherNode(Node):
             bounds=_MATCHER_BOUNDS,
             none_values={'wand_length_mm': 0.0},
             on_change=self._on_config,
+        )
+        self._gate_params = ConfigParameters(
+            self, RelativeGates, prefix='gates.', bounds=_GATE_BOUNDS, on_change=self._on_config
+        )
+        self._rate_hz = float(
+            declare_node_parameter(
+                self,
+                'rate_hz',
+                REFERENCE_RATE_HZ,
+                'frame rate of the cameras, Hz: the gates that bound the motion between two '
+                'frames (gates.track_speed, gates.track_growth_speed) are divided by it',
+                bounds=(0.1, 100_000.0),
+            )
         )
         self._sync_params = ConfigParameters(
             self,
@@ -165,8 +197,15 @@ class MatcherNode(Node):
 
     @property
     def config(self) -> MatcherConfig:
-        """The current matcher configuration."""
+        """The matcher parameters as given (3D gates at their defaults not yet scaled)."""
         return self._params.config
+
+    def matcher_config(self, rig: Rig) -> MatcherConfig:
+        """What the matcher runs with ``rig``: :attr:`config` with its 3D gates relative
+        to the wand (module docstring)."""
+        return matcher_for_rig(
+            rig, self._params.config, gates=self._gate_params.config, rate_hz=self._rate_hz
+        )
 
     @property
     def counts(self) -> dict[str, int]:
@@ -223,7 +262,7 @@ class MatcherNode(Node):
         self._progress.took('/mocap/rig')
         try:
             rig = messages.rig_from_msg(msg)
-            matcher = Matcher(rig, self._params.config)
+            matcher = Matcher(rig, self.matcher_config(rig))
             sync_cfg = replace(
                 self._sync_params.config,
                 camera_names=tuple(n for n in rig.names if n in self._cameras),
@@ -262,9 +301,10 @@ class MatcherNode(Node):
                 'observations are counted (sync_unknown_camera) and ignored',
             )
 
-    def _on_config(self, config: MatcherConfig) -> None:
+    def _on_config(self, _config: object) -> None:
         if self._matcher is not None:
-            self._matcher = Matcher(self._matcher.rig, config)
+            rig = self._matcher.rig
+            self._matcher = Matcher(rig, self.matcher_config(rig))
 
     def _on_markers(self, msg: Any, topic: str) -> None:
         cam = topic.split('/')[2]  # the topic's camera (a message may name another)

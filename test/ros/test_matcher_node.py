@@ -16,6 +16,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
+from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
 from mocap_calib.io import messages  # noqa: E402
 from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
@@ -253,6 +254,7 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
     from pathlib import Path
 
     from mocap_calib.core.matching.config import MatcherConfig
+    from mocap_calib.core.matching.relative import RelativeGates
     from mocap_calib.core.matching.sync import SyncConfig
 
     path = Path(__file__).resolve().parents[2] / 'config' / 'matcher.yaml'
@@ -261,11 +263,18 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
         declared = set(node.list_parameters([], 0).names)
         in_file = set(rclpy.parameter.parameter_dict_from_yaml_file(str(path), True))
         assert in_file <= declared  # a typo would be ignored silently by rclpy
-        expected = {f.name for f in fields(MatcherConfig)} | {
-            f'sync.{f.name}' for f in fields(SyncConfig) if f.name != 'camera_names'
-        }
-        assert expected | {'cameras'} <= in_file  # every parameter documented
+        expected = (
+            {f.name for f in fields(MatcherConfig)}
+            | {f'sync.{f.name}' for f in fields(SyncConfig) if f.name != 'camera_names'}
+            | {f'gates.{f.name}' for f in fields(RelativeGates)}
+        )
+        assert expected | {'cameras', 'rate_hz'} <= in_file  # every parameter documented
         assert node.config == MatcherConfig()
+        defaults = rclpy.parameter.parameter_dict_from_yaml_file(str(path), True)
+        for f in fields(RelativeGates):  # the file's gates are the defaults, exactly
+            assert defaults[f'gates.{f.name}'].value.double_value == getattr(
+                RelativeGates(), f.name
+            )
         assert (
             node.get_parameter('sync.timeout_ns').value
             == SyncConfig(camera_names=('x',)).timeout_ns
@@ -301,3 +310,84 @@ def test_a_camera_on_another_clock_is_named(
         )
 
     assert spin_until(h.ex, named, 5.0)
+
+
+def _live_matches(
+    ros_context: Any, session: SimSession, scale: float
+) -> tuple[list[tuple[Any, ...]], np.ndarray]:
+    """Every matched frame the node publishes for the take in a unit ``scale`` mm: the
+    rig's translations and the wand length scaled, the pixels as they are. The node's
+    callbacks are called directly (no DDS, no timers: nothing depends on timing)."""
+    node = MatcherNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter('cameras', value=CAMS),
+            Parameter('wand_length_mm', value=250.03 * scale),
+        ],
+    )
+    published: list[Any] = []
+
+    class Pub:
+        def publish(self, msg: Any) -> None:
+            published.append(msg)
+
+    node._pub = Pub()  # type: ignore[assignment]
+    rig = Rig(tuple(c.replace(t_cw_mm=c.t_cw_mm * scale) for c in session.rig.cameras))
+    try:
+        node._on_rig(
+            conv.rig_msg(
+                rig, stamp_ns=T0_NS, world_frame='frame', calibration_id='s', method='dlt',
+                gates_passed=True, message='',
+            )
+        )  # fmt: skip
+        assert node.matcher_config(rig).track_gate_mm == pytest.approx(100.0 * scale)
+        obs = session.wand.observations
+        for f in np.unique(obs.frame).tolist():
+            for cam in CAMS:
+                c = obs.camera_names.index(cam)
+                sel = (obs.frame == f) & (obs.cam_idx == c)
+                fo = messages.FrameObservation(
+                    cam, f, T0_NS + f * PERIOD_NS, obs.uv_px[sel],
+                    np.full(int(sel.sum()), np.nan), 1280, 1024,
+                )  # fmt: skip
+                node._on_markers(conv.markers_msg(fo), f'/mocap/{cam}/markers')
+        node._flush()
+    finally:
+        node.destroy_node()
+    keys, positions = [], []
+    for msg in published:
+        m = messages.matched_frame_from_msg(msg)
+        keys.append((
+            m.stamp_ns, m.stats.wand_valid, m.stats.blobs_used, m.stats.blobs_dropped_ghost,
+            tuple(
+                (mk.track_id, tuple(mk.camera_indices), tuple(np.round(mk.uv_px, 6).ravel()),
+                 tuple(mk.filled), mk.position_valid)
+                for mk in m.markers
+            ),
+        ))  # fmt: skip
+        positions.extend(mk.position_w_mm / scale for mk in m.markers)
+    return keys, np.array(positions)
+
+
+def test_the_same_live_capture_in_any_unit_gives_identical_matches(
+    ros_context: Any, session: SimSession
+) -> None:
+    """Issue 14: the node's 3D gates follow the wand length (gates.*, rate_hz) as the
+    offline matcher's do; the take in units of 0.01, 1 and 100 mm matches alike."""
+    ref, ref_mm = _live_matches(ros_context, session, 1.0)
+    assert sum(1 for r in ref if r[1]) >= 0.9 * len(ref)  # the take matches at all
+    for scale in (0.01, 100.0):
+        keys, positions = _live_matches(ros_context, session, scale)
+        assert keys == ref, f'scale {scale}'
+        np.testing.assert_allclose(positions, ref_mm, rtol=0, atol=1e-6)
+    # negative control: the millimetre gates as they are (the former node) lose the take
+    # in units of 100 mm (a 100 mm track gate is 1e4 mm there)
+    from mocap_calib.core.matching.relative import matcher_for_rig
+    from mocap_calib.core.matching.streaming import match_take
+
+    scaled = Rig(tuple(c.replace(t_cw_mm=c.t_cw_mm * 0.01) for c in session.rig.cameras))
+    obs = session.wand.observations
+    base = MatcherConfig(wand_length_mm=2.5003)
+    fixed = match_take(scaled, obs, base).stats.wand_valid
+    relative = match_take(scaled, obs, matcher_for_rig(scaled, base)).stats.wand_valid
+    assert int(fixed.sum()) < int(relative.sum()) - 10

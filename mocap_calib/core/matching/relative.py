@@ -35,6 +35,7 @@ __all__ = [
     'REFERENCE_RATE_HZ',
     'RelativeGates',
     'matcher_for_wand',
+    'matcher_for_rig',
     'rig_reference_length',
 ]
 
@@ -173,4 +174,32 @@ def matcher_for_wand(
         cfg,
         wand_length_mm=float(length) if use_length and cfg.expected_markers == 2 else None,
         **changes,
+    )
+
+
+def matcher_for_rig(
+    rig: Rig,
+    base: MatcherConfig,
+    *,
+    gates: RelativeGates | None = None,
+    rate_hz: float | None = None,
+) -> MatcherConfig:
+    """The matcher of a capture through ``rig``: ``base`` with its 3D gates in wand lengths.
+
+    What the live matcher node runs on each rig it receives, as ``mocap-calib match`` and
+    the offline pipeline do: with ``base.wand_length_mm`` (the wand in the rig's unit) the
+    gates scale with it and it gates the matched lengths; without (None: unknown) there is
+    no length gate and the gates scale with :func:`rig_reference_length` (the rig's own
+    scale). Either way the same capture in another unit matches alike.
+
+    Raises:
+        ConfigError: a rate that is not a positive number.
+    """
+    length = base.wand_length_mm
+    return matcher_for_wand(
+        length if length is not None else rig_reference_length(rig),
+        base=base,
+        gates=gates,
+        rate_hz=rate_hz,
+        length_gate=length is not None,
     )

@@ -33,6 +33,7 @@ from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.relative import matcher_for_wand
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
@@ -317,11 +318,12 @@ def refine_from_rig(
     """Refine a given rig on a wand take: the offline twin of the calibrator's refine mode.
 
     The take is matched through ``initial`` (``matcher``, default: the matcher's defaults
-    with the wand-length gate), then AIRLS runs from ``initial`` as it is (no
-    conditioning of the start) with the parameters of ``fix`` held: with ``static`` (the
-    static samples a calibration stored and their object) on the comprehensive cost, as
-    the calibrator node's refine mode does; without, on the wand terms, the world frame
-    kept by a fixed camera pose or else by :func:`~mocap_calib.core.wand.world.keep_world_of`.
+    with the wand-length gate, its 3D gates relative to the wand as everywhere), then
+    AIRLS runs from ``initial`` as it is (no conditioning of the start) with the
+    parameters of ``fix`` held: with ``static`` (the static samples a calibration stored
+    and their object) on the comprehensive cost, as the calibrator node's refine mode
+    does; without, on the wand terms, the world frame kept by a fixed camera pose or else
+    by :func:`~mocap_calib.core.wand.world.keep_world_of`.
 
     Raises:
         ConfigError: a wand length <= 0, a fix naming a camera not in the rig.
@@ -348,7 +350,11 @@ def refine_from_rig(
         fixed_per_camera=base.fixed_per_camera | spec.per_camera,
     )
     gate_cfg = gates if gates is not None else GateConfig()
-    m_cfg = matcher if matcher is not None else MatcherConfig(wand_length_mm=wand_length_mm)
+    m_cfg = (
+        matcher
+        if matcher is not None
+        else matcher_for_wand(wand_length_mm, base=MatcherConfig(wand_length_mm=wand_length_mm))
+    )
     say(f'matching {int(np.unique(obs.frame).size)} wand frames through the initial rig')
     matched = match_take(initial, obs, m_cfg)
     if matched.wand is None:  # pragma: no cover - expected_markers is 2 by default
