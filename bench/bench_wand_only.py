@@ -5,6 +5,7 @@ Usage::
 
     python bench/bench_wand_only.py [--presets paper4,ring8,room16,telephoto4] [--seed S]
                                     [--wand-frames N] [--wand-stride K] [--json OUT]
+                                    [--ghost-rate G] [--reflections R] [--control]
 
 Per simulated rig (0.15 px noise, 3 % dropout, 1 % ghosts per camera-frame, realistic
 distortion; the wand take ``--wand-frames`` frames kept one in ``--wand-stride``) the
@@ -22,6 +23,10 @@ its reference measured in the same run:
   of the wand-only rig against a reference: the same refinement on the same matched wand
   frames started from the TRUE rig (target <= 1.05x on ``telephoto4``);
 - the focal length found by the scan and after refinement against the truth.
+
+``--ghost-rate 0.02 --reflections 1 --control``: 2 % ghosts and a static reflection per
+camera; the start leaves static blobs out first (``WandOnlyConfig.static_share``), the
+control runs without that filter.
 """
 
 from __future__ import annotations
@@ -36,12 +41,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mocap_calib.core.errors import MocapCalibError  # noqa: E402
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.core.geometry.triangulate import triangulate  # noqa: E402
 from mocap_calib.core.metrics import wand_length_errors  # noqa: E402
 from mocap_calib.core.refine.optimize import RefineConfig  # noqa: E402
 from mocap_calib.core.samples import WandSamples  # noqa: E402
 from mocap_calib.core.wand import (  # noqa: E402
+    WandOnlyConfig,
     calibrate_wand_only,
     refine_on_wand,
     similarity_to_points,
@@ -95,12 +102,22 @@ def align(rig: Rig, wand: WandSamples, session: SimSession) -> tuple[Rig, float]
     return transform_rig(rig, s, R, T), s
 
 
-def run(preset: str, seed: int, frames: int, stride: int) -> dict[str, object]:
+def run(
+    preset: str,
+    seed: int,
+    frames: int,
+    stride: int,
+    *,
+    ghost_rate: float = 0.01,
+    reflections: int = 0,
+    static_share: float | None = None,
+) -> dict[str, object]:
     cfg = SimConfig(
         preset=preset,
         noise_px=0.15,
         dropout=0.03,
-        ghost_rate=0.01,
+        ghost_rate=ghost_rate,
+        reflections=reflections,
         static_frames=1,
         wand_frames=frames,
         wand_stride=stride,
@@ -112,10 +129,19 @@ def run(preset: str, seed: int, frames: int, stride: int) -> dict[str, object]:
     assert length is not None
     sizes = [(c.width_px, c.height_px) for c in truth.cameras]
     t0 = time.perf_counter()
-    res = calibrate_wand_only(
-        session.wand.observations, sizes, length, np.random.default_rng(seed)
+    wcfg = WandOnlyConfig() if static_share is None else WandOnlyConfig(static_share=static_share)
+    label = f'{preset} ghosts {ghost_rate:g}/camera-frame, {reflections} reflection(s)/camera' + (
+        '' if static_share is None else f', static_share {static_share:g}'
     )
+    try:
+        res = calibrate_wand_only(
+            session.wand.observations, sizes, length, np.random.default_rng(seed), config=wcfg
+        )
+    except MocapCalibError as err:
+        print(f'{label}: REFUSED: {err}', flush=True)
+        return {'preset': preset, 'label': label, 'refused': str(err)}
     elapsed = time.perf_counter() - t0
+    print(label, flush=True)
     aligned, scale = align(res.rig, res.wand, session)
     val = validation_errors(aligned, session)
     val_own = validation_errors(res.rig, session)
@@ -129,6 +155,7 @@ def run(preset: str, seed: int, frames: int, stride: int) -> dict[str, object]:
     assert res.init is not None
     row: dict[str, object] = {
         'preset': preset,
+        'label': label,
         'cameras': len(truth),
         'time_s': elapsed,
         'timings_s': res.timings_s,
@@ -174,9 +201,30 @@ def main() -> int:
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--wand-frames', type=int, default=1000)
     ap.add_argument('--wand-stride', type=int, default=8)
+    ap.add_argument('--ghost-rate', type=float, default=0.01, help='ghosts per camera-frame')
+    ap.add_argument('--reflections', type=int, default=0, help='static reflections per camera')
+    ap.add_argument(
+        '--control',
+        action='store_true',
+        help='also run without the static-blob filter (static_share 0), the former start',
+    )
     ap.add_argument('--json', type=Path)
     args = ap.parse_args()
-    rows = [run(p, args.seed, args.wand_frames, args.wand_stride) for p in args.presets.split(',')]
+    rows = []
+    for p in args.presets.split(','):
+        shares = (None, 0.0) if args.control else (None,)
+        for share in shares:
+            rows.append(
+                run(
+                    p,
+                    args.seed,
+                    args.wand_frames,
+                    args.wand_stride,
+                    ghost_rate=args.ghost_rate,
+                    reflections=args.reflections,
+                    static_share=share,
+                )  # fmt: skip
+            )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2) + '\n')
     return 0

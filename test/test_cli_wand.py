@@ -62,10 +62,20 @@ def test_wand_only_from_nothing(
             f'{files / "val390.csv"}:390',
             '--out',
             str(out),
+            '--report',
+            'wait',
         ]
     )
     assert code == 0
     text = capsys.readouterr().out
+    # the same report as every calibration; what needs a static frame says so
+    page = (out / 'report.html').read_text()
+    assert 'Quality gates' in page and 'Validation (paper Table 3)' in page
+    assert 'World frame: optical frame of camera &#x27;cam0&#x27;' in page
+    assert 'No static object in this calibration' in page
+    assert (out / 'report_files' / 'residual_coverage.png').is_file()
+    assert (out / 'report_data.npz').is_file()
+    assert f'report: {out / "report.html"}' in text
     assert 'wand score (easyWand' in text and "optical frame of camera 'cam0'" in text
     data = yaml.safe_load((out / 'calibration.yaml').read_text())
     assert data['world_frame']['kind'] == 'camera' and data['world_frame']['camera'] == 'cam0'
@@ -85,6 +95,8 @@ def test_wand_only_from_nothing(
             str(files / 'static.csv'),
             '--out',
             str(moved),
+            '--report',
+            'none',
         ]
     )
     assert code == 0
@@ -123,9 +135,12 @@ def test_initial_rig_with_fixed_groups(files: Path, session: SimSession, tmp_pat
             'intrinsics,distortion,cam0:pose',
             '--out',
             str(out),
+            '--report',
+            'none',
         ]
     )
     assert code == 0
+    assert not (out / 'report.html').exists() and not (out / 'report_data.npz').exists()
     rig = read_calibration(out / 'calibration.yaml')
     for a, b in zip(rig.cameras, start.cameras, strict=True):
         assert np.allclose(a.K, b.K, rtol=0, atol=1e-9) and np.allclose(a.dist, b.dist, atol=1e-12)

@@ -78,21 +78,55 @@ def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
 
 
 def _write(
-    out: Path, rig: Any, published: bool, extra: dict[str, Any], summary: dict[str, Any]
+    args: argparse.Namespace,
+    rig: Any,
+    published: bool,
+    extra: dict[str, Any],
+    summary: dict[str, Any],
+    report: Any,
 ) -> Path:
-    """calibration.yaml, camera files and errors.json as one generation of ``out``'s store
-    (:class:`mocap_calib.io.store.CalibrationStore`); a failed run goes to candidate/."""
+    """calibration.yaml, camera files, errors.json and the report's numbers
+    (``report_data.npz``; ``report``: a :class:`~mocap_calib.io.report.ReportData`) as one
+    generation of ``out``'s store (:class:`mocap_calib.io.store.CalibrationStore`); a failed
+    run goes to candidate/. The report page as every ``calibrate`` draws it (``--report``:
+    in the background, before returning, or none)."""
+    import dataclasses
+
     from mocap_calib.io.atomic import atomic_write_text
+    from mocap_calib.io.report import REPORT_HTML, write_report, write_report_data
     from mocap_calib.io.store import CalibrationStore
     from mocap_calib.io.yamlfiles import write_calibration
 
+    out = args.out
+    mode = getattr(args, 'report', 'wait')
     store = CalibrationStore(out, purpose=f'mocap-calib calibrate --out {out}')
+    html = None
     with store.stage() if published else store.stage_candidate() as stage:
         atomic_write_text(
             stage.dir / 'errors.json', json.dumps(summary, indent=2, default=float) + '\n'
         )
         write_calibration(stage.dir, rig, extra=extra)
-    return (out if published else out / 'candidate') / 'calibration.yaml'
+        if mode != 'none':
+            write_report_data(stage.dir, dataclasses.replace(report, summary=summary))
+        if mode == 'wait':
+            try:
+                html = write_report(stage.dir, into=stage.dir, frame=report.frame)
+            except Exception as err:  # a report is no reason to lose the calibration
+                print(f'calibration report not written: {type(err).__name__}: {err}',
+                      file=sys.stderr)  # fmt: skip
+    folder = stage.generation.path if stage.generation is not None else stage.dir
+    where = out if published else out / 'candidate'
+    if html is not None:
+        print(f'  report: {where / REPORT_HTML}')
+    elif mode == 'background':
+        from mocap_calib.cli.report_job import REPORT_LOG, start_report_process
+
+        pid = start_report_process(folder, archive=published, frame=getattr(args, 'frame', None))
+        print(
+            f'  report: {where / REPORT_HTML} (drawn in the background, pid {pid}; '
+            f'log {where / REPORT_LOG})'
+        )
+    return where / 'calibration.yaml'
 
 
 def run_wand_calibrate(args: argparse.Namespace) -> int:
@@ -227,7 +261,22 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     if refined is not None and gates is not None:
         extra['errors'] = refined.after.as_dict()
         summary.update(_summary(refined, gates, scores))
-    path = _write(args.out, rig, published, extra, summary)
+    from mocap_calib.io.report import ReportData, validation_takes
+
+    world = extra.get('world_frame')
+    wand_only = isinstance(world, dict) and world.get('kind') == 'camera'
+    report = ReportData(
+        rig=rig,
+        summary=summary,
+        source=f'{method} calibration in {args.out}',
+        wand=out_wand,
+        wand_length_mm=None if wand_length is None else float(wand_length),
+        validation=validation_takes(scores),
+        frame=None if wand_only else obj,
+        world=str(world.get('description', '')) if isinstance(world, dict) else '',
+        static_frame=not wand_only,
+    )
+    path = _write(args, rig, published, extra, summary, report)
     print(f'{method} calibration of {len(rig)} cameras in {time.perf_counter() - t0:.2f} s '
           f'-> {path}')  # fmt: skip
     world = extra.get('world_frame')

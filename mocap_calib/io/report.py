@@ -50,6 +50,8 @@ from mocap_calib.core.metrics import wand_length_errors, wand_reprojection_px
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
+from mocap_calib.core.validation import ValidationResult
+from mocap_calib.core.wand.calibrate import WORLD_FRAME_CAMERA
 from mocap_calib.io.atomic import atomic_write_bytes, atomic_write_text
 from mocap_calib.io.report_figures import figure as _figure
 from mocap_calib.io.report_figures import plot_residual_maps, plot_rig
@@ -64,6 +66,7 @@ __all__ = [
     'REPORT_FILES',
     'ReportData',
     'report_data_from_result',
+    'validation_takes',
     'read_report_data',
     'write_report_data',
     'write_report',
@@ -97,6 +100,10 @@ class ReportData:
         validation: per validation take (name, wand length, signed errors in frame order),
             if stored.
         frame: the static object drawn in the layout.
+        world: what the world frame is (``calibration.yaml``'s ``world_frame``
+            description; '' = the static object's, the default).
+        static_frame: a static object took part in the calibration (False for a
+            wand-only rig: the sections that need one say so).
     """
 
     rig: Rig
@@ -106,6 +113,17 @@ class ReportData:
     wand_length_mm: float | None = None
     validation: tuple[_Take, ...] = ()
     frame: StaticObject | None = THREE_AXIS_FRAME
+    world: str = ''
+    static_frame: bool = True
+
+
+def validation_takes(results: Sequence[ValidationResult]) -> tuple[_Take, ...]:
+    """The validation takes of a report (name, wand length, signed errors) from their
+    :class:`~mocap_calib.core.validation.ValidationResult`."""
+    return tuple(
+        _Take(v.name, float(v.wand_length_mm), np.asarray(v.errors_mm, dtype=np.float64))
+        for v in results
+    )
 
 
 def report_data_from_result(
@@ -125,10 +143,7 @@ def report_data_from_result(
         source: title line.
     """
     length = wand_length_mm if wand_length_mm is not None else frame.wand_length_mm
-    takes = tuple(
-        _Take(v.name, float(v.wand_length_mm), np.asarray(v.errors_mm, dtype=np.float64))
-        for v in result.validation
-    )
+    takes = validation_takes(result.validation)
     return ReportData(
         rig=result.rig,
         summary=result_summary(result),
@@ -194,10 +209,20 @@ def read_report_data(out_dir: Path) -> ReportData:
     prov = meta.get('provenance', {}) if isinstance(meta, Mapping) else {}
     frame_name = prov.get('frame') if isinstance(prov, Mapping) else None
     frame = THREE_AXIS_FRAME if frame_name in (None, THREE_AXIS_FRAME.name) else None
+    world_entry = meta.get('world_frame') if isinstance(meta, Mapping) else None
+    world = ''
+    static_frame = True
+    if isinstance(world_entry, Mapping):
+        world = str(world_entry.get('description', world_entry.get('kind', '')))
+        # a wand-only rig (world = a camera's frame) has seen no static object
+        if world_entry.get('kind') == WORLD_FRAME_CAMERA:
+            frame, static_frame = None, False
     source = f'{summary.get("method", "?")} calibration in {out_dir}'
     npz = out_dir / REPORT_DATA
     if not npz.is_file():
-        return ReportData(rig, summary, source, frame=frame)
+        return ReportData(
+            rig, summary, source, frame=frame, world=world, static_frame=static_frame
+        )
     try:
         with np.load(npz, allow_pickle=False) as z:
             wand = None
@@ -215,7 +240,7 @@ def read_report_data(out_dir: Path) -> ReportData:
             )
     except (OSError, ValueError, KeyError) as err:
         raise InputError(f'{npz}: not a report data file: {err}') from err
-    return ReportData(rig, summary, source, wand, length, takes, frame)
+    return ReportData(rig, summary, source, wand, length, takes, frame, world, static_frame)
 
 
 # --------------------------------------------------------------------------------------
@@ -446,6 +471,24 @@ def _gates_table(data: ReportData) -> str:
         )
     header = ['gate', 'camera', 'value', 'limit', 'test', 'verdict']
     return head + _html_table(header, rows, classes) + _outliers_html(g)
+
+
+def _world_section(data: ReportData) -> list[str]:
+    """The world frame, and for a calibration without a static object what that leaves
+    out (the sections that need one say so)."""
+    out = []
+    if data.world:
+        out.append(f'<p>World frame: {html.escape(data.world)}.</p>')
+    if not data.static_frame:
+        out += [
+            '<h2>Static frame</h2>',
+            '<p class="note">No static object in this calibration (wand only): no static '
+            'frame errors, no static-frame reprojection, no frame in the camera layout; the '
+            'wand sets the scale. To put the rig in the frame of a static object seen '
+            'later (a similarity: the rig keeps its shape): <code>mocap-calib calibrate '
+            '--initial calibration.yaml --static static.csv --out DIR</code>.</p>',
+        ]
+    return out
 
 
 def _advice_section(data: ReportData) -> list[str]:
@@ -682,6 +725,7 @@ def write_report(
             f'<p>{len(data.rig)} cameras; method '
             f'{html.escape(str(data.summary.get("method", "?")))}'
             f'{"; " + verdict if verdict else ""}.</p>',
+            *_world_section(data),
             *_advice_section(data),
             '<h2>Quality gates</h2>',
             _gates_table(data),

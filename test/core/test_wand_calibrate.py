@@ -9,6 +9,7 @@ from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.camera import Rig, rotation_from_rvec
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.metrics import wand_length_errors
+from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.samples import StaticSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
@@ -77,6 +78,44 @@ def test_wand_only_calibration_reaches_the_floor(paper4: SimSession) -> None:
     # negative control: the start alone (no distortion, a shared focal) is far worse
     assert res.init is not None
     assert _val_error(res.init.rig, s) > 2.0 * floor
+
+
+def test_static_reflections_and_ghosts_do_not_defeat_the_start(paper4: SimSession) -> None:
+    """A static reflection in every camera makes every view 3 blobs and 2 % more ghosts
+    come on top: the start leaves the static blobs out (the control without that is
+    refused: no camera has two-blob views left)."""
+    s = paper4
+    obs = s.wand.observations
+    rng = np.random.default_rng(3)
+    frames = np.unique(obs.frame)
+    names = obs.camera_names
+    extra_f, extra_c, extra_uv = [], [], []
+    for c in range(len(names)):
+        spot = rng.uniform([50, 50], [1200, 950])  # one reflection per camera
+        extra_f.append(frames)
+        extra_c.append(np.full(frames.size, c))
+        extra_uv.append(spot + rng.normal(0, 0.1, (frames.size, 2)))
+        ghosts = frames[rng.random(frames.size) < 0.02]
+        extra_f.append(ghosts)
+        extra_c.append(np.full(ghosts.size, c))
+        extra_uv.append(rng.uniform([0, 0], [1279, 1023], (ghosts.size, 2)))
+    noisy = Observations.concatenate([
+        obs,
+        Observations(
+            names, np.concatenate(extra_f), np.concatenate(extra_c),
+            np.concatenate(extra_uv), np.full(sum(f.size for f in extra_f), -1),
+        ),
+    ]).sorted()  # fmt: skip
+    sizes = [(c.width_px, c.height_px) for c in s.rig.cameras]
+    cfg = WandOnlyConfig(init=WandInitConfig(max_frames=200))
+    res = calibrate_wand_only(noisy, sizes, 250.03, np.random.default_rng(0), config=cfg)
+    assert res.published, res.gates.summary()
+    assert _val_error(res.rig, s) < 1.15 * _val_error(s.rig, s)
+    with pytest.raises(CalibrationError, match='not connected'):
+        calibrate_wand_only(
+            noisy, sizes, 250.03, np.random.default_rng(0),
+            config=WandOnlyConfig(init=WandInitConfig(max_frames=200), static_share=0.0),
+        )  # fmt: skip
 
 
 def test_similarity_and_transform_keep_every_image(paper4: SimSession) -> None:

@@ -39,6 +39,7 @@ from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
 from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult, refine
 from mocap_calib.core.refine.parameters import CameraModel, CostTerms
+from mocap_calib.core.rematch import RematchConfig, static_blob_rows
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.core.wand.start import WandInit, WandInitConfig, initial_rig_from_wand
@@ -58,6 +59,8 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
+_REMATCH = RematchConfig()
+
 WORLD_FRAME_CAMERA = 'camera'
 """``world_frame`` kind of a wand-only rig: a camera's optical frame (x right, y down,
 z forward, origin at its centre; mm)."""
@@ -75,6 +78,12 @@ class WandOnlyConfig:
         rematch: match the whole take through the first refined rig and refine again.
         epipolar_gate_px: the re-match's epipolar and reprojection gates, px (the
             first refined rig is good to about the noise).
+        static_share, static_radius_px: blobs within ``static_radius_px`` of a pixel that
+            holds a blob in at least ``static_share`` of the frames (a static reflection,
+            a lamp) are left out before the start
+            (:func:`~mocap_calib.core.rematch.static_blob_rows`, as the re-matching
+            does): one reflection in a camera would otherwise make every one of its views
+            three blobs, and the start uses the views with exactly two. 0 = keep them.
     """
 
     init: WandInitConfig = field(default_factory=WandInitConfig)
@@ -83,8 +92,14 @@ class WandOnlyConfig:
     first_frames: int = 500
     rematch: bool = True
     epipolar_gate_px: float = 3.0
+    static_share: float = _REMATCH.static_share
+    static_radius_px: float = _REMATCH.static_radius_px
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.static_share) and 0 <= self.static_share <= 1):
+            raise ConfigError(f'static_share must be in [0, 1], got {self.static_share}')
+        if not (math.isfinite(self.static_radius_px) and self.static_radius_px > 0):
+            raise ConfigError(f'static_radius_px must be > 0, got {self.static_radius_px}')
         if not (isinstance(self.first_frames, int) and self.first_frames >= 20):
             raise ConfigError(f'first_frames must be an integer >= 20, got {self.first_frames}')
         if not (math.isfinite(self.epipolar_gate_px) and self.epipolar_gate_px > 0):
@@ -238,6 +253,15 @@ def calibrate_wand_only(
     say = progress or (lambda _msg: None)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    still = static_blob_rows(obs, share=cfg.static_share, radius_px=cfg.static_radius_px)
+    if np.any(still):
+        per_cam = np.bincount(obs.cam_idx[still], minlength=len(obs.camera_names))
+        say(
+            f'{int(still.sum())} static blobs left out (reflections: '
+            + ', '.join(f'{n} {k}' for n, k in zip(obs.camera_names, per_cam, strict=True) if k)
+            + ')'
+        )
+        obs = obs.take(~still)
     init = initial_rig_from_wand(
         obs, image_sizes_px, wand_length_mm, rng, config=cfg.init, progress=say
     )
