@@ -8,8 +8,9 @@ calibration of the bag can be scored. The same seed always gives the same files.
 
 * ``paper4_session/``: marker level (``/mocap/<cam>/markers``), 30 static frames,
   1000 wand frames, a 390 mm and a 500 mm validation take of 1000 frames each.
-* ``paper4_images/``: image level (``/mocap/<cam>/image_raw``, mono8 1280x1024, plus the
-  markers the images were rendered from), 30 static + 200 wand frames. Sensor noise is
+* ``paper4_images/``: image level (``/mocap/<cam>/image_raw``, mono8 1280x1024, with the
+  camera driver's ``/mocap/<cam>/camera_info`` beside it, plus the markers the images
+  were rendered from), 30 static + 200 wand frames. Sensor noise is
   off: noisy frames compress to about 0.5 MB each, noise-free ones to a few kB.
 """
 
@@ -22,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap_calib.core.simulate import SimConfig, simulate_session
-from mocap_calib.io.bags import write_session_bag
 from mocap_calib.io.yamlfiles import write_calibration
+from mocap_calib.lab.session_bag import write_session_bag
+from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 SEED = 20240867
 """Seed of every sample (the paper: Photonics 2024, 11, 867)."""

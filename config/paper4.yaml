@@ -21,6 +21,8 @@ calibrator:
     frame_file: ''                # '' = the paper's three-axis frame (config/three_axis_frame.yaml)
     output_dir: calibration       # calibration.yaml, camera_info files, candidate/ (read-only)
     world_frame: mocap_world      # frame_id of /tf_static, /mocap/rig, the markers
+    camera_info_topic: /mocap/calibration/{camera}/camera_info  # the calibrated CameraInfo
+                                  #   (read-only; /mocap/<cam>/camera_info is the driver's)
     method: airls                 # dlt | airls | lm | sba | airls-projection
     wand_length_mm: 0.0           # 0 = the frame's Z axis (250.03 mm)
     static_frames: 30             # frames of the still frame per camera

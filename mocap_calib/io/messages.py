@@ -24,6 +24,10 @@ __all__ = [
     'stamp_to_ns',
     'ns_to_stamp_fields',
     'camera_of_topic',
+    'camera_info_topic_of',
+    'SensorGeometry',
+    'sensor_geometry_from_camera_info',
+    'check_image_geometry',
     'observation_from_msg',
     'rig_from_msg',
     'wand_sample_from_matched',
@@ -307,3 +311,119 @@ def camera_of_topic(topic: str) -> str:
     if len(parts) < 2:
         raise BagError(f'topic {topic!r}: no namespace to take a camera name from')
     return parts[-2]
+
+
+def camera_info_topic_of(image_topic: str) -> str:
+    """The ``camera_info`` topic beside an image topic, as image_transport pairs them.
+
+    ``/mocap/cam0/image_raw`` -> ``/mocap/cam0/camera_info``.
+    """
+    head, _, _ = image_topic.rstrip('/').rpartition('/')
+    return f'{head}/camera_info'
+
+
+@dataclass(frozen=True, slots=True)
+class SensorGeometry:
+    """Where an image's pixels lie on the sensor a camera driver's CameraInfo describes.
+
+    ``sensor_msgs/CameraInfo`` (REP 104) gives the size the camera is calibrated at
+    (``width``, ``height``) and how an image is taken from it: a region of interest
+    (``roi``, all zero = the whole sensor) read out with ``binning_x`` x ``binning_y``
+    pixels summed into one (0 or 1 = none). Image pixel (u, v) is sensor pixel
+    ``(u * binning_x + x_offset, v * binning_y + y_offset)``, the convention of
+    image_geometry's ``PinholeCameraModel``.
+
+    Attributes:
+        width_px, height_px: the calibrated (full) sensor size, px.
+        binning_x, binning_y: >= 1.
+        x_offset_px, y_offset_px: the region of interest's top-left corner, sensor px.
+        roi_width_px, roi_height_px: the region's size, sensor px (the whole sensor
+            when the message's roi is zero).
+    """
+
+    width_px: int
+    height_px: int
+    binning_x: int = 1
+    binning_y: int = 1
+    x_offset_px: int = 0
+    y_offset_px: int = 0
+    roi_width_px: int = 0
+    roi_height_px: int = 0
+
+    @property
+    def image_size_px(self) -> tuple[int, int]:
+        """(width, height) the camera's images have, px."""
+        w = self.roi_width_px or self.width_px
+        h = self.roi_height_px or self.height_px
+        return w // self.binning_x, h // self.binning_y
+
+    @property
+    def is_identity(self) -> bool:
+        """True when image pixels are sensor pixels (no binning, no region)."""
+        return (self.binning_x, self.binning_y, self.x_offset_px, self.y_offset_px) == (1, 1, 0, 0)
+
+    def to_sensor_px(self, uv_px: npt.ArrayLike) -> Array:
+        """(N, 2) image px -> (N, 2) sensor px."""
+        uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        if self.is_identity:
+            return uv
+        scale = np.array([self.binning_x, self.binning_y], dtype=np.float64)
+        offset = np.array([self.x_offset_px, self.y_offset_px], dtype=np.float64)
+        return uv * scale + offset
+
+    def size_to_sensor_px(self, size_px: npt.ArrayLike) -> Array:
+        """(N,) blob diameters, image px -> sensor px (the mean of the two binnings)."""
+        size = np.asarray(size_px, dtype=np.float64)
+        return size * (0.5 * (self.binning_x + self.binning_y))
+
+
+def sensor_geometry_from_camera_info(msg: Any, *, where: str) -> SensorGeometry | None:
+    """A driver's ``sensor_msgs/CameraInfo`` (rclpy or rosbags) -> its :class:`SensorGeometry`.
+
+    None when the message gives no size (``width`` or ``height`` 0: the driver does not
+    know it); the images then stand for themselves.
+
+    Raises:
+        ObservationError: a region of interest outside the sensor, naming ``where``.
+    """
+    width, height = int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        return None
+    roi = msg.roi
+    geo = SensorGeometry(
+        width_px=width,
+        height_px=height,
+        binning_x=max(int(msg.binning_x), 1),
+        binning_y=max(int(msg.binning_y), 1),
+        x_offset_px=int(roi.x_offset),
+        y_offset_px=int(roi.y_offset),
+        roi_width_px=int(roi.width),
+        roi_height_px=int(roi.height),
+    )
+    right = geo.x_offset_px + (geo.roi_width_px or width)
+    bottom = geo.y_offset_px + (geo.roi_height_px or height)
+    if right > width or bottom > height:
+        raise ObservationError(
+            f'{where}: CameraInfo roi (x_offset {geo.x_offset_px}, y_offset '
+            f'{geo.y_offset_px}, width {geo.roi_width_px}, height {geo.roi_height_px}) '
+            f'reaches outside its {width}x{height} sensor'
+        )
+    return geo
+
+
+def check_image_geometry(
+    geometry: SensorGeometry, width_px: int, height_px: int, *, where: str
+) -> None:
+    """Refuse an image whose size is not the one its CameraInfo announces.
+
+    Raises:
+        ObservationError: naming ``where``, both sizes and the CameraInfo's binning / roi.
+    """
+    if (width_px, height_px) != geometry.image_size_px:
+        w, h = geometry.image_size_px
+        raise ObservationError(
+            f'{where}: image {width_px}x{height_px} px, its camera_info announces {w}x{h} '
+            f'(sensor {geometry.width_px}x{geometry.height_px}, binning '
+            f'{geometry.binning_x}x{geometry.binning_y}, roi {geometry.roi_width_px}x'
+            f'{geometry.roi_height_px} at ({geometry.x_offset_px}, {geometry.y_offset_px}))'
+        )

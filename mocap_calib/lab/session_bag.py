@@ -17,6 +17,7 @@ from mocap_calib.core.geometry.frames import optical_frame_id
 if TYPE_CHECKING:
     from mocap_calib.lab.simulate import SimSession, SimTake
 from mocap_calib.io.bags.format import (
+    CAMERA_INFO_TYPE,
     IMAGE_TYPE,
     MARKERS_TYPE,
     SESSION_START_NS,
@@ -24,6 +25,7 @@ from mocap_calib.io.bags.format import (
     TAKES_TYPE,
     BagInfo,
     QosSpec,
+    camera_info_topic,
     image_topic,
     markers_topic,
 )
@@ -59,14 +61,18 @@ def write_session_bag(
     cameras of a frame share its stamp, log time = stamp); ``frame_index`` runs on across
     takes (static ``0..S-1``, wand ``S..``, ...). Every camera publishes every frame, with
     no blobs when it saw none. Per frame the bag holds, in this order: the take record
-    (first frame of a take only), the markers of each camera, the image of each camera.
+    (first frame of a take only), the markers of each camera, the image of each camera
+    with its ``camera_info``.
 
     Args:
         path: bag directory to create (must not exist).
         session: from :func:`mocap_calib.lab.simulate.simulate_session`.
         images: also write ``/mocap/<cam>/image_raw`` (mono8, rendered with
             :func:`mocap_calib.lab.render.render_frame`: a disc of radius
-            ``size_px / 2`` per blob, ghosts and merged blobs included).
+            ``size_px / 2`` per blob, ghosts and merged blobs included) and, beside each
+            image, ``/mocap/<cam>/camera_info`` as a camera driver publishes it before
+            calibration (the camera_info_manager of an uncalibrated camera: size, frame
+            and stamp of the image, K, D, R, P zero, no binning, no region of interest).
         markers: write ``/mocap/<cam>/markers`` (MarkerObservations: u, v, size).
         rate_hz: frame rate (stamps).
         start_ns: stamp of frame 0, ns.
@@ -127,6 +133,8 @@ def write_session_bag(
         String = store.types[TAKES_TYPE]
         Markers = store.types[MARKERS_TYPE]
         Image = store.types[IMAGE_TYPE]
+        CameraInfo = store.types[CAMERA_INFO_TYPE]
+        Roi = store.types['sensor_msgs/msg/RegionOfInterest']
         bag.add_topic(TAKES_TOPIC, TAKES_TYPE, qos=take_qos)
         if markers:
             for name in names:
@@ -134,6 +142,7 @@ def write_session_bag(
         if images:
             for name in names:
                 bag.add_topic(image_topic(name), IMAGE_TYPE, qos=image_qos)
+                bag.add_topic(camera_info_topic(name), CAMERA_INFO_TYPE, qos=image_qos)
         first = 0
         n_cams = len(cams)
         for take in takes:
@@ -223,6 +232,20 @@ def write_session_bag(
                             data=np.ascontiguousarray(img, dtype=np.uint8).reshape(-1),
                         )
                         bag.write_message(image_topic(cam.name), stamp, msg)
+                        info_msg = CameraInfo(
+                            header=msg.header,
+                            height=int(cam.height_px),
+                            width=int(cam.width_px),
+                            distortion_model='',
+                            d=np.zeros(0, dtype=np.float64),
+                            k=np.zeros(9, dtype=np.float64),
+                            r=np.zeros(9, dtype=np.float64),
+                            p=np.zeros(12, dtype=np.float64),
+                            binning_x=0,
+                            binning_y=0,
+                            roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+                        )
+                        bag.write_message(camera_info_topic(cam.name), stamp, info_msg)
             if progress is not None:
                 progress(take.name, n_frames, n_frames)
             first += n_frames

@@ -1,7 +1,8 @@
 """Calibrator node: drives a :class:`CalibrationSession` from topics and services.
 
 Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand);
-publishes ``/mocap/rig`` (RigCalibration), ``/mocap/<cam>/camera_info`` and
+publishes ``/mocap/rig`` (RigCalibration), ``/mocap/calibration/<cam>/camera_info``
+(``camera_info_topic``: not the camera driver's ``/mocap/<cam>/camera_info``) and
 ``/tf_static`` (all transient local) and ``/mocap/calibration/status``; serves
 ``~/calibrate`` (StartCalibration) and ``~/cancel`` (CancelCalibration). The previous
 calibration in ``output_dir`` is published at start and stays published until a new one
@@ -64,7 +65,12 @@ from mocap_calib.ros.progress import (
 )
 from mocap_calib.ros.spin import spin_until_shutdown
 
-__all__ = ['CalibratorNode', 'main']
+__all__ = ['CalibratorNode', 'main', 'CAMERA_INFO_TOPIC']
+
+CAMERA_INFO_TOPIC = '/mocap/calibration/{camera}/camera_info'
+"""Where the calibrated CameraInfo goes (``camera_info_topic``): beside the driver's
+``/mocap/<cam>/camera_info`` a second publisher on that topic would interleave two
+calibrations; a driver takes ours from its ``camera_info_url`` (``<output_dir>/<cam>.yaml``)."""
 
 LATCHED = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
@@ -114,6 +120,10 @@ class CalibratorNode(Node):
             ).value
         )
         self.world = p('world_frame', 'mocap_world', ParameterDescriptor(read_only=True)).value
+        info_topic = p('camera_info_topic', CAMERA_INFO_TOPIC, ParameterDescriptor(
+            description="the calibrated CameraInfo per camera, '{camera}' = its name; "
+                        "not the camera driver's /mocap/<cam>/camera_info", read_only=True,
+        )).value  # fmt: skip
         method = p('method', 'airls', ParameterDescriptor(description='refinement method')).value
         wand = p(
             'wand_length_mm', 0.0, _float(0.0, 10_000.0, "wand length, mm (0 = the frame's)")
@@ -266,7 +276,7 @@ class CalibratorNode(Node):
         )
         self.tf_pub = self.create_publisher(_tf(), '/tf_static', LATCHED)
         self.info_pubs = {
-            c: self.create_publisher(_camera_info(), f'/mocap/{c}/camera_info', LATCHED)
+            c: self.create_publisher(_camera_info(), _info_topic(info_topic, c), LATCHED)
             for c in cams
         }
         marker_topics = [f'/mocap/{c}/markers' for c in cams]
@@ -807,6 +817,16 @@ def _string() -> Any:
     from std_msgs.msg import String
 
     return String
+
+
+def _info_topic(template: str, camera: str) -> str:
+    """``camera_info_topic`` for ``camera``; ConfigError when it does not name the camera."""
+    if '{camera}' not in template:
+        raise ConfigError(
+            f"calibrator: camera_info_topic {template!r} must contain '{{camera}}' (one topic "
+            'per camera)'
+        )
+    return template.replace('{camera}', camera)
 
 
 def _camera_info() -> Any:

@@ -4,6 +4,12 @@ Per camera ``<cam>`` of the ``cameras`` parameter:
 
 * subscribes ``image_topics[i]`` (default ``/mocap/<cam>/image_raw``), ``sensor_msgs/Image``
   with the sensor-data QoS (best effort, depth 5);
+* subscribes the ``camera_info`` beside each image topic (``/mocap/<cam>/camera_info``, as
+  image_transport pairs them), the camera driver's, sensor-data QoS: with one, the blobs
+  are published in sensor pixels and with the sensor's size (binning and region of
+  interest undone, :class:`~mocap_calib.io.messages.SensorGeometry`); an image of
+  another size than it announces is detected as it is and logged once; without one
+  (cameras that publish no camera_info) the image stands for the sensor;
 * publishes ``/mocap/<cam>/markers``, ``mocap_calib_msgs/MarkerObservations`` (reliable,
   depth 100, as the matcher and calibrator subscribe), with the image's header stamp and
   frame id.
@@ -34,7 +40,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 
 from mocap_calib.core.detection.config import ENCODINGS, DetectorConfig
 from mocap_calib.core.detection.detector import detect_image, learn_reflection_mask
@@ -89,6 +95,7 @@ class _Camera:
     geometry: tuple[int, int, str] | None = None
     mask: Any = None
     learning: list[Any] = field(default_factory=list)
+    sensor: messages.SensorGeometry | None = None  # from the driver's camera_info
 
 
 class DetectorNode(Node):
@@ -140,12 +147,16 @@ class DetectorNode(Node):
         for name, topic in zip(cameras, topics, strict=True):
             pub = self.create_publisher(MarkerObservations, f'/mocap/{name}/markers', 100)
             cam = self._cameras[name] = _Camera(name, pub)
+            group = MutuallyExclusiveCallbackGroup()
             self.create_subscription(
-                Image,
-                topic,
-                partial(self._on_image, cam),
-                image_qos,
-                callback_group=MutuallyExclusiveCallbackGroup(),
+                Image, topic, partial(self._on_image, cam), image_qos, callback_group=group
+            )
+            self.create_subscription(
+                CameraInfo,
+                messages.camera_info_topic_of(topic),
+                partial(self._on_camera_info, cam),
+                qos_profile_sensor_data,
+                callback_group=group,
             )
             self.get_logger().info(f'{name}: {topic} -> /mocap/{name}/markers')
 
@@ -156,7 +167,8 @@ class DetectorNode(Node):
 
     @property
     def counts(self) -> dict[str, dict[str, Any]]:
-        """Per camera: images received, observations published, refusals by cause."""
+        """Per camera: images received, observations published, refusals by cause, the
+        sensor geometry of its camera_info (None without one)."""
         return {
             c.name: {
                 'received': c.received,
@@ -164,9 +176,21 @@ class DetectorNode(Node):
                 'refused': dict(c.refused),
                 'rejected': c.rejected.as_dict(),
                 'masked': c.mask is not None,
+                'sensor': c.sensor,
             }
             for c in self._cameras.values()
         }
+
+    def _on_camera_info(self, cam: _Camera, msg: Any) -> None:
+        try:
+            sensor = messages.sensor_geometry_from_camera_info(msg, where=cam.name)
+        except MocapCalibError as err:
+            self._once(f'{cam.name} camera_info', f'{cam.name}: camera_info ignored: {err}')
+            return
+        if sensor != cam.sensor and sensor is not None and not sensor.is_identity:
+            self.get_logger().info(f'{cam.name}: images read on the sensor of its camera_info '
+                                   f'({sensor})')  # fmt: skip
+        cam.sensor = sensor
 
     def _on_image(self, cam: _Camera, msg: Any) -> None:
         index = cam.received
@@ -198,14 +222,23 @@ class DetectorNode(Node):
             self._once(f'{cam.name} malformed {geometry}', f'{cam.name}: image refused: {err}')
             return
         cam.rejected = cam.rejected + det.rejected
+        uv, size, (width, height) = det.uv_px, det.size_px, geometry[:2]
+        sensor = cam.sensor
+        if sensor is not None and sensor.image_size_px != (width, height):
+            self._once(f'{cam.name} size {geometry}', f'{cam.name}: images of {width}x{height}'
+                       f' px, its camera_info announces {sensor.image_size_px}: blobs '
+                       'published in image pixels')  # fmt: skip
+        elif sensor is not None:
+            uv, size = sensor.to_sensor_px(uv), sensor.size_to_sensor_px(size)
+            width, height = sensor.width_px, sensor.height_px
         obs = messages.FrameObservation(
             camera_name=cam.name,
             frame_index=index,
             stamp_ns=messages.stamp_to_ns(msg.header.stamp),
-            uv_px=det.uv_px,
-            size_px=det.size_px,
-            width_px=geometry[0],
-            height_px=geometry[1],
+            uv_px=uv,
+            size_px=size,
+            width_px=width,
+            height_px=height,
         )
         cam.publisher.publish(
             conv.markers_msg(obs, intensity=det.intensity, frame_id=msg.header.frame_id)

@@ -299,8 +299,10 @@ def plan(config: LiveConfig, overrides_file: Path | None = None) -> tuple[Proces
             raise ConfigError(
                 f'{bag}: no {_MARKER_TOPICS} topics; a bag of images needs the detector'
             )
-        # With the detector the recorded markers would compete with its output.
-        feed = images if detector else markers
+        # With the detector the recorded markers would compete with its output; the
+        # cameras' camera_info goes with their images, as their driver publishes it.
+        infos = [t for t in topics if t in {f'{i.rpartition("/")[0]}/camera_info' for i in images}]
+        feed = [*images, *infos] if detector else markers
         rate = config.replay_rate if config.replay_rate is not None else (0.0 if detector else 1.0)
         wait_topic, wait_count = (_IMAGE_TOPICS, 1) if detector else (_MARKER_TOPICS, 2)
         argv = [config.python, '-m', _MODULE, 'replay', str(bag),

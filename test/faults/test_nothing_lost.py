@@ -146,7 +146,9 @@ def test_previous_calibration_stays_published_until_a_new_one_passes(
         """New latched subscribers: what a node starting now would be given."""
         infos: list[Any] = []
         rigs: list[Any] = []
-        peer.create_subscription(CameraInfo, '/mocap/cam0/camera_info', infos.append, LATCHED)
+        peer.create_subscription(
+            CameraInfo, '/mocap/calibration/cam0/camera_info', infos.append, LATCHED
+        )
         peer.create_subscription(RigCalibration, '/mocap/rig', rigs.append, LATCHED)
         assert spin_until(ex, lambda: bool(infos) and bool(rigs), 10.0)
         return infos, rigs

@@ -118,3 +118,103 @@ def test_two_topics_of_one_camera_are_refused(tmp_path: Path) -> None:
         detect_bag(tmp_path / 'b', DetectorConfig())
     one = detect_bag(tmp_path / 'b', DetectorConfig(), topics=['/b/cam0/image_raw'])
     assert one.camera_names == ('cam0',)
+
+
+def _camera_info_bag(
+    path: Path,
+    images: list[tuple[str, int, np.ndarray]],
+    info: tuple[int, int, int, tuple[int, int, int, int]],
+) -> None:
+    """Images, each followed by its driver's CameraInfo (``info``: sensor width, height,
+    binning, roi x, y, w, h) on the ``camera_info`` beside it, as a driver publishes them."""
+    from mocap_calib.io.bags.writer import BagWriter
+
+    width, height, binning, (x0, y0, rw, rh) = info
+    with BagWriter(path) as bag:
+        t = bag.typestore.types
+        Header, Time = t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time']
+        for topic in sorted({tp for tp, _, _ in images}):
+            bag.add_topic(topic, 'sensor_msgs/msg/Image')
+            bag.add_topic(topic.replace('image_raw', 'camera_info'), 'sensor_msgs/msg/CameraInfo')
+        for log_ns, (topic, stamp, img) in enumerate(images):
+            header = Header(stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id='c')
+            h, w = img.shape
+            bag.write_message(topic, 2 * log_ns, t['sensor_msgs/msg/Image'](
+                header=header, height=h, width=w, encoding='mono8', is_bigendian=0, step=w,
+                data=img.reshape(-1)))  # fmt: skip
+            cam_info = t['sensor_msgs/msg/CameraInfo'](
+                header=header, height=height, width=width, distortion_model='',
+                d=np.zeros(0), k=np.zeros(9), r=np.zeros(9), p=np.zeros(12),
+                binning_x=binning, binning_y=binning,
+                roi=t['sensor_msgs/msg/RegionOfInterest'](
+                    x_offset=x0, y_offset=y0, height=rh, width=rw, do_rectify=False),
+            )  # fmt: skip
+            bag.write_message(topic.replace('image_raw', 'camera_info'), 2 * log_ns + 1, cam_info)
+
+
+def test_camera_info_binning_and_roi_give_sensor_pixels(tmp_path: Path) -> None:
+    """A driver's camera_info beside the images: centroids in sensor pixels (image pixel
+    (u, v) -> (2 u + 40, 2 v + 20) for binning 2 and a region at (40, 20)), the sensor's
+    size for the calibration; offline detection, a session bag's images and the sizes."""
+    from scipy import ndimage
+
+    from mocap_calib.core.errors import ObservationError
+    from mocap_calib.io.bags.sizes import recording_image_sizes
+    from mocap_calib.lab.render import render_frame
+
+    rng = np.random.default_rng(1)
+    spot = np.array([[30.25, 20.5]])  # image px in the 100x80 binned region
+    img = render_frame(spot, 3.0, width=100, height=80, rng=rng, noise_sigma=1.0)
+    frames = [('/mocap/cam0/image_raw', 10**9 + k * 10**6, img) for k in range(3)]
+    _camera_info_bag(tmp_path / 'b', frames, (320, 240, 2, (40, 20, 200, 160)))
+    sensor = np.array([[2 * 30.25 + 40, 2 * 20.5 + 20]])
+    obs = detect_bag(tmp_path / 'b', DetectorConfig())
+    assert obs.frame.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(obs.uv_px, np.repeat(sensor, 3, axis=0), atol=0.1)
+    assert recording_image_sizes(tmp_path / 'b') == {'cam0': (320, 240)}
+
+    def detector(image: np.ndarray, camera: str) -> np.ndarray:
+        labels, n = ndimage.label(image > 100)
+        centres = ndimage.center_of_mass(image.astype(float) - 10.0, labels, range(1, n + 1))
+        return np.array([(c, r) for r, c in centres]).reshape(-1, 2)
+
+    takes = read_session_bag(tmp_path / 'b', source='images', detector=detector)
+    np.testing.assert_allclose(takes['recording'].uv_px, np.repeat(sensor, 3, axis=0), atol=0.1)
+
+    # An image of another size than its camera_info announces is refused, by name.
+    _camera_info_bag(tmp_path / 'w', frames, (320, 240, 1, (0, 0, 0, 0)))
+    with pytest.raises(
+        ObservationError,
+        match=r'w: /mocap/cam0/image_raw at stamp 1000000000 ns: image 100x80 px, its '
+        r'camera_info announces 320x240 \(sensor 320x240, binning 1x1',
+    ):
+        detect_bag(tmp_path / 'w', DetectorConfig())
+    with pytest.raises(BagError, match=r"topic '/mocap/cam0/image_raw' at stamp 1000000000 ns: "
+                                       'image 100x80 px'):  # fmt: skip
+        read_session_bag(tmp_path / 'w', source='images', detector=detector)
+    # A region outside its sensor is named.
+    _camera_info_bag(tmp_path / 'r', frames, (320, 240, 2, (200, 20, 200, 160)))
+    with pytest.raises(ObservationError, match=r'/mocap/cam0/camera_info at stamp .* reaches '
+                                               'outside its 320x240 sensor'):  # fmt: skip
+        detect_bag(tmp_path / 'r', DetectorConfig())
+
+
+def test_the_bundled_image_bag_has_the_drivers_camera_info() -> None:
+    from mocap_calib.io.bags.reader import bag_info
+
+    topics = {t.name: (t.msgtype, t.message_count) for t in bag_info(BAG).topics}
+    for c in ('cam0', 'cam1', 'cam2', 'cam3'):
+        n_images = topics[f'/mocap/{c}/image_raw'][1]
+        assert topics[f'/mocap/{c}/camera_info'] == ('sensor_msgs/msg/CameraInfo', n_images)
+
+
+def test_the_sample_script_imports() -> None:
+    """bags/make_samples.py, which makes the bundled bags, still finds what it uses."""
+    import importlib.util
+
+    path = BAG.parent / 'make_samples.py'
+    spec = importlib.util.spec_from_file_location('make_samples', path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert set(module.SAMPLES) == {'paper4_session', 'paper4_images'}

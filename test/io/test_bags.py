@@ -457,6 +457,19 @@ def test_image_session_and_detector_hook(tmp_path: Path) -> None:
     info = bags.bag_info(tmp_path / 'img')
     image_topic = info.topic('/mocap/cam0/image_raw')
     assert image_topic.msgtype == 'sensor_msgs/msg/Image' and image_topic.message_count == 3
+    # The driver's camera_info beside every image: same header, size; uncalibrated (K 0).
+    info_topic = info.topic('/mocap/cam0/camera_info')
+    assert info_topic.msgtype == 'sensor_msgs/msg/CameraInfo' and info_topic.message_count == 3
+    pairs: dict[str, list[Any]] = {}
+    for m in bags.iter_messages(
+        tmp_path / 'img', ['/mocap/cam1/image_raw', '/mocap/cam1/camera_info']
+    ):
+        pairs.setdefault(m.topic.rsplit('/', 1)[1], []).append(m.message)
+    for image, cam_info in zip(pairs['image_raw'], pairs['camera_info'], strict=True):
+        assert (cam_info.header.stamp, cam_info.header.frame_id) == (
+            image.header.stamp, image.header.frame_id)  # fmt: skip
+        assert (cam_info.width, cam_info.height) == (image.width, image.height) != (0, 0)
+        assert not np.any(cam_info.k) and cam_info.binning_x == 0 and cam_info.roi.width == 0
     with pytest.raises(
         BagError,
         match=r'img: the bag has images only \(4 image topics\); pass '

@@ -61,7 +61,10 @@ def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> Non
     rigs: list[Any] = []
     for c in CAMS:
         peer.create_subscription(
-            CameraInfo, f'/mocap/{c}/camera_info', lambda m, c=c: infos.__setitem__(c, m), LATCHED
+            CameraInfo,
+            f'/mocap/calibration/{c}/camera_info',
+            lambda m, c=c: infos.__setitem__(c, m),
+            LATCHED,
         )
     peer.create_subscription(
         msgs.CalibrationStatus, '/mocap/calibration/status', statuses.append, 10
@@ -132,6 +135,29 @@ def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> Non
         assert abs(infos[c].k[0] - true.K[0, 0]) < 0.02 * true.K[0, 0]
     assert rigs[-1].gates_passed and len(rigs[-1].cameras) == 4
     assert (out / 'calibration.yaml').exists()
+    # The camera driver's topic beside image_raw is left to the driver (REP 105 frame).
+    assert all(peer.count_publishers(f'/mocap/{c}/camera_info') == 0 for c in CAMS)
+    assert infos['cam2'].header.frame_id == 'cam2_optical_frame'
+
+
+def test_camera_info_topic_is_a_parameter(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    """Markers-only cameras (no driver camera_info) may take the driver's topic; a
+    template without '{camera}' is refused by name."""
+    from mocap_calib.core.errors import ConfigError
+
+    node = small_calibrator(ros_context, tmp_path, {'camera_info_topic': '/rig/{camera}/info'})
+    try:
+        assert sorted(p.topic_name for p in node.info_pubs.values()) == [
+            f'/rig/{c}/info' for c in CAMS
+        ]
+    finally:
+        node.destroy_node()
+    with pytest.raises(
+        ConfigError, match=r"camera_info_topic '/rig/info' must contain '\{camera\}'"
+    ):
+        small_calibrator(ros_context, tmp_path / 'b', {'camera_info_topic': '/rig/info'})
 
 
 def _feed(node: CalibratorNode, s: Any, make: Any, *, static: bool, wand: range) -> None:

@@ -190,7 +190,9 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
 
     def camera_info() -> list[Any]:
         got: list[Any] = []
-        peer.create_subscription(CameraInfo, '/mocap/cam0/camera_info', got.append, LATCHED)
+        peer.create_subscription(
+            CameraInfo, '/mocap/calibration/cam0/camera_info', got.append, LATCHED
+        )
         assert spin_until(ex, lambda: bool(got), 10.0)
         return got
 

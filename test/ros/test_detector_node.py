@@ -16,7 +16,7 @@ msgs = pytest.importorskip('mocap_calib_msgs.msg')
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
 from mocap_calib.io import messages  # noqa: E402
 from mocap_calib.lab.render import render_frame  # noqa: E402
@@ -165,6 +165,41 @@ def test_wrong_encoding_and_size_change_keep_running(
         assert np.abs(_sorted(_uv(last)) - _sorted(truth)).max() < 0.1
     assert [m.frame_index for m in rig.received['cam0']] == [4, 5, 6]
     assert rig.node.counts['cam0']['published'] == 3
+
+
+def test_camera_info_binning_and_roi_give_sensor_pixels(
+    rig: Harness, spin_until: Callable[..., bool]
+) -> None:
+    """The driver's camera_info beside the image topic: blobs in sensor pixels with the
+    sensor's size (binning 2, a region at (100, 40)); an image of another size than it
+    announces is published in its own pixels, not lost; cam0 without one is unchanged."""
+    info = CameraInfo()
+    info.width, info.height, info.binning_x, info.binning_y = 1280, 1024, 2, 2
+    info.roi.x_offset, info.roi.y_offset, info.roi.width, info.roi.height = 100, 40, 640, 480
+    pub = rig.peer.create_publisher(CameraInfo, '/mocap/cam1/camera_info', qos_profile_sensor_data)
+
+    def has_info() -> bool:
+        pub.publish(info)  # best effort: until the detector has one
+        return rig.node.counts['cam1']['sensor'] is not None
+
+    assert spin_until(rig.ex, has_info, 10.0)
+    assert rig.node.counts['cam1']['sensor'].image_size_px == (320, 240)
+    assert rig.node.counts['cam0']['sensor'] is None
+    rng = np.random.default_rng(5)
+    for i, (w, h) in enumerate([(320, 240), (640, 480)]):
+        truth, image = _frame(rng, width=w, height=h, n=2)
+        rig.pubs['cam1'].publish(conv.image_msg(image, encoding='mono8', stamp_ns=10 + i,
+                                                frame_id='cam1_optical_frame'))  # fmt: skip
+        assert spin_until(rig.ex, lambda n=i + 1: len(rig.received['cam1']) == n, 5.0)
+        last = rig.received['cam1'][-1]
+        if i == 0:  # image (u, v) -> sensor (2 u + 100, 2 v + 40)
+            assert (last.image_width, last.image_height) == (1280, 1024)
+            expected = truth * 2.0 + np.array([100.0, 40.0])
+        else:  # 640x480 is not the 320x240 announced: image pixels, logged once
+            assert (last.image_width, last.image_height) == (640, 480)
+            expected = truth
+        assert np.abs(_sorted(_uv(last)) - _sorted(expected)).max() < 0.2
+    assert rig.node.counts['cam1']['published'] == 2
 
 
 def test_parameters_are_validated(rig: Harness) -> None:

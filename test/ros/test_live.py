@@ -96,6 +96,7 @@ def test_plan_replays_markers_or_images_with_the_detector(tmp_path: Path) -> Non
     assert markers[markers.index('--rate') + 1] == '1.0'  # recorded timing
     argv = images[-1].argv
     assert '/mocap/cam0/image_raw' in argv and '/mocap/cam0/markers' not in argv
+    assert '/mocap/cam3/camera_info' in argv  # the driver's, with its images
     assert argv[argv.index('--wait-topic') + 1] == '/mocap/*/image_raw'
 
 
@@ -416,7 +417,8 @@ def _start_live(
 
 
 def _camera_infos(node: Any) -> dict[str, Any]:
-    """The latest latched CameraInfo of each paper4 camera, filled as ``node`` spins."""
+    """The latest latched calibrated CameraInfo of each paper4 camera (the calibrator's
+    ``/mocap/calibration/<cam>/camera_info``), filled as ``node`` spins."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo
 
@@ -424,7 +426,7 @@ def _camera_infos(node: Any) -> dict[str, Any]:
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)  # fmt: skip
     infos: dict[str, Any] = {}
     for cam in ('cam0', 'cam1', 'cam2', 'cam3'):
-        node.create_subscription(CameraInfo, f'/mocap/{cam}/camera_info',
+        node.create_subscription(CameraInfo, f'/mocap/calibration/{cam}/camera_info',
                                  lambda m, c=cam: infos.__setitem__(c, m), latched)  # fmt: skip
     return infos
 
@@ -589,7 +591,12 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
     node = rclpy.create_node('image_chain_observer', context=ros_context)
     infos = _camera_infos(node)
     from mocap_calib_msgs.msg import CalibrationStatus
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CameraInfo
 
+    driver: list[Any] = []  # the recorded driver's camera_info, replayed beside the images
+    node.create_subscription(CameraInfo, '/mocap/cam1/camera_info', driver.append,
+                             qos_profile_sensor_data)  # fmt: skip
     states: list[str] = []
     node.create_subscription(CalibrationStatus, '/mocap/calibration/status',
                              lambda m: states.append(m.state_name), 10)  # fmt: skip
@@ -616,6 +623,9 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
             assert abs(info.k[0] - cam.K[0, 0]) < 1e-6 * cam.K[0, 0]  # the published rig
             assert abs(cam.K[0, 0] - true.K[0, 0]) < 0.02 * true.K[0, 0]  # and a right one
             assert np.linalg.norm(cam.center_w_mm - true.center_w_mm) < 20.0
+        # Both on the graph, apart: the driver's (uncalibrated, K = 0) and the calibration.
+        assert driver and all(not np.any(m.k) and m.width == 1280 for m in driver)
+        assert infos['cam1'].k[0] > 0
         children = _pids(log_path)
         assert len(children) == 4  # calibrator, matcher, detector, replay
         live.send_signal(signal.SIGINT)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from mocap_calib.io.bags.format import (
+    CAMERA_INFO_TYPE,
     IMAGE_TYPE,
     INFINITE_DURATION,
     MARKERS_TYPE,
@@ -16,6 +17,7 @@ from mocap_calib.io.bags.format import (
     BagMessage,
     QosSpec,
     TopicInfo,
+    camera_info_topic,
     image_topic,
     markers_topic,
 )
@@ -44,12 +46,14 @@ __all__ = [
     'INFINITE_DURATION',
     'MARKERS_TYPE',
     'IMAGE_TYPE',
+    'CAMERA_INFO_TYPE',
     'TAKES_TYPE',
     'TAKES_TOPIC',
     'TAKE_FORMAT',
     'SESSION_START_NS',
     'markers_topic',
     'image_topic',
+    'camera_info_topic',
     'QosSpec',
     'TopicInfo',
     'BagInfo',

@@ -22,12 +22,14 @@ __all__ = [
     'INFINITE_DURATION',
     'MARKERS_TYPE',
     'IMAGE_TYPE',
+    'CAMERA_INFO_TYPE',
     'TAKES_TYPE',
     'TAKES_TOPIC',
     'TAKE_FORMAT',
     'SESSION_START_NS',
     'markers_topic',
     'image_topic',
+    'camera_info_topic',
     'QosSpec',
     'TopicInfo',
     'BagInfo',
@@ -45,6 +47,7 @@ INFINITE_DURATION = (9223372036, 854775807)
 
 MARKERS_TYPE = 'mocap_calib_msgs/msg/MarkerObservations'
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 TAKES_TYPE = 'std_msgs/msg/String'
 TAKES_TOPIC = '/mocap/session/takes'
 TAKE_FORMAT = 'mocap_calib/take/1'
@@ -63,6 +66,11 @@ def markers_topic(camera: str) -> str:
 def image_topic(camera: str) -> str:
     """``/mocap/<camera>/image_raw``."""
     return f'/mocap/{camera}/image_raw'
+
+
+def camera_info_topic(camera: str) -> str:
+    """``/mocap/<camera>/camera_info``: the camera driver's, beside its ``image_raw``."""
+    return f'/mocap/{camera}/camera_info'
 
 
 # --------------------------------------------------------------------------- value types

@@ -18,14 +18,24 @@ from mocap_calib.core.observations import UNLABELLED, Observations
 if TYPE_CHECKING:
     pass
 from mocap_calib.core.errors import ObservationError
-from mocap_calib.io.bags.format import TAKE_FORMAT, TAKES_TOPIC, image_topic, markers_topic
+from mocap_calib.io.bags.format import (
+    CAMERA_INFO_TYPE,
+    TAKE_FORMAT,
+    TAKES_TOPIC,
+    image_topic,
+    markers_topic,
+)
 from mocap_calib.io.bags.reader import BagReader
+from mocap_calib.io.bags.sizes import first_sensor_geometries
 
 # The one reader module: it reads rosbags objects by attribute.
 from mocap_calib.io.messages import (
+    camera_info_topic_of,
     camera_of_topic,
+    check_image_geometry,
     image_from_msg,
     observation_from_msg,
+    sensor_geometry_from_camera_info,
     stamp_to_ns,
 )
 
@@ -171,7 +181,9 @@ def read_session_bag(
         path: bag directory or ``.mcap`` file.
         source: ``'markers'`` reads ``/mocap/<cam>/markers``; ``'images'`` runs
             ``detector`` on ``/mocap/<cam>/image_raw`` (frames matched by stamp: the
-            take record's first stamp and rate, else one frame per distinct stamp);
+            take record's first stamp and rate, else one frame per distinct stamp; with
+            the driver's ``/mocap/<cam>/camera_info`` beside them, in sensor pixels:
+            binning and region of interest undone, an image of another size refused);
             ``'auto'`` takes markers when the bag has them, else images.
         detector: the image hook (see :data:`ImageDetector`), required for images.
         msg_dir: ``mocap_calib_msgs`` ``.msg`` directory (default: found).
@@ -227,9 +239,22 @@ def read_session_bag(
                     return k, frame_index - r.first_frame
             raise BagError(f'{where}: frame_index {frame_index} is in no take of {TAKES_TOPIC}')
 
-        for m in bag.messages(wanted):
+        infos: dict[str, str] = {}
+        if source == 'images':
+            have = {t.name for t in bag.info.topics if t.msgtype == CAMERA_INFO_TYPE}
+            infos = {
+                camera_info_topic_of(t): camera_of_topic(t)
+                for t in wanted
+                if camera_info_topic_of(t) in have
+            }
+        geometry = first_sensor_geometries(path, infos)
+        for m in bag.messages([*wanted, *infos]):
             where = f'{path}: topic {m.topic!r}'
             msg = m.message
+            if m.topic in infos:
+                at = f'{where} at stamp {stamp_to_ns(msg.header.stamp)} ns'
+                geometry[infos[m.topic]] = sensor_geometry_from_camera_info(msg, where=at)
+                continue
             try:
                 if source == 'markers':
                     fo = observation_from_msg(msg, topic=m.topic)
@@ -238,6 +263,10 @@ def read_session_bag(
                     cam = camera_of_topic(m.topic)
                     stamp = stamp_to_ns(msg.header.stamp)
                     frame_index = _frame_from_stamp(stamp, records, stamp_frames, where)
+                    geo = geometry.get(cam)
+                    if geo is not None:
+                        at = f'topic {m.topic!r} at stamp {stamp} ns'
+                        check_image_geometry(geo, int(msg.width), int(msg.height), where=at)
                     image = image_from_msg(msg)
                     try:
                         uv = np.asarray(detect(image, cam), dtype=np.float64).reshape(-1, 2)
@@ -247,6 +276,8 @@ def read_session_bag(
                         raise BagError(
                             f'{where}: detector failed on frame {frame_index}: {err}'
                         ) from err
+                    if geo is not None:
+                        uv = geo.to_sensor_px(uv)
             except ObservationError as err:
                 raise BagError(f'{path}: {err}') from err
             if cam not in cam_index:

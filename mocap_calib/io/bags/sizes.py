@@ -8,14 +8,18 @@ same camera (it is the driver's statement of the calibrated size).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from contextlib import closing
 from pathlib import Path
+from typing import TypeVar
 
-from mocap_calib.io.bags.reader import BagReader
+from mocap_calib.io.bags.format import CAMERA_INFO_TYPE, IMAGE_TYPE
+from mocap_calib.io.bags.reader import BagReader, iter_messages
+from mocap_calib.io.messages import SensorGeometry, sensor_geometry_from_camera_info, stamp_to_ns
 
-__all__ = ['CAMERA_INFO_TYPE', 'IMAGE_TYPE', 'recording_image_sizes']
+__all__ = ['CAMERA_INFO_TYPE', 'IMAGE_TYPE', 'recording_image_sizes', 'first_sensor_geometries']
 
-CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
-IMAGE_TYPE = 'sensor_msgs/msg/Image'
+K = TypeVar('K')
 
 
 def _camera_of(topic: str) -> str:
@@ -50,3 +54,28 @@ def recording_image_sizes(bag: Path) -> dict[str, tuple[int, int]]:
             if not pending:
                 break
     return {**image, **info}
+
+
+def first_sensor_geometries(bag: Path, topics: Mapping[str, K]) -> dict[K, SensorGeometry | None]:
+    """The :class:`SensorGeometry` of the first message of each camera_info topic.
+
+    Args:
+        bag: the bag.
+        topics: camera_info topic -> the key it is returned under (a camera).
+
+    Raises:
+        BagError: the bag cannot be read.
+        ObservationError: a camera_info whose region of interest leaves its sensor.
+    """
+    out: dict[K, SensorGeometry | None] = {}
+    if not topics:
+        return out
+    with closing(iter_messages(bag, list(topics))) as messages:
+        for m in messages:
+            key = topics[m.topic]
+            if key not in out:
+                where = f'{bag}: {m.topic} at stamp {stamp_to_ns(m.message.header.stamp)} ns'
+                out[key] = sensor_geometry_from_camera_info(m.message, where=where)
+            if len(out) == len(topics):
+                break
+    return out
