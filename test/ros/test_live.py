@@ -163,9 +163,12 @@ def test_a_replayed_matcher_gets_the_recording_sync_over_the_params_file(
 
 
 @pytest.mark.parametrize('name', ['paper4.yaml', 'ring8.yaml'])
-def test_example_params_declare_only_known_parameters(name: str, ros_context: Any) -> None:
+def test_example_params_declare_only_known_parameters(
+    name: str, ros_context: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A key the node does not declare would be ignored silently: every key must exist."""
     pytest.importorskip('mocap_calib_msgs.msg')
+    monkeypatch.chdir(tmp_path)  # the calibrator opens output_dir (relative) where it runs
     from mocap_calib.ros.calibrator_node import CalibratorNode
     from mocap_calib.ros.detector_node import DetectorNode
     from mocap_calib.ros.matcher_node import MatcherNode
