@@ -248,10 +248,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
 def run_match(args: argparse.Namespace) -> int:
     from mocap_calib.cli.inputs import csv_layout, rate_hz, relative_gates
     from mocap_calib.core.matching.config import MatcherConfig
-    from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+    from mocap_calib.core.matching.labelled import (
+        has_wand_end_labels,
+        label_ends_by_size,
+        match_wand_take,
+    )
     from mocap_calib.core.matching.relative import matcher_for_wand, rig_reference_length
-    from mocap_calib.core.matching.streaming import match_take
-    from mocap_calib.core.observations import Observations
+    from mocap_calib.core.observations import UNLABELLED, Observations
     from mocap_calib.io.csvfiles import read_observations, write_observations
     from mocap_calib.io.yamlfiles import read_calibration
 
@@ -274,8 +277,13 @@ def run_match(args: argparse.Namespace) -> int:
         rate_hz=rate_hz(args),
         length_gate=args.wand_length is not None,
     )
-    labelled = args.markers == 2 and has_wand_end_labels(obs)
-    result = match_labelled_wand(rig, obs, config) if labelled else match_take(rig, obs, config)
+    by_size = (
+        args.markers == 2
+        and not np.any(obs.label != UNLABELLED)
+        and label_ends_by_size(obs) is not None
+    )
+    labelled = args.markers == 2 and (has_wand_end_labels(obs) or by_size)
+    result = match_wand_take(rig, obs, config)
     f_idx, slot, cam = np.nonzero(result.measured | result.filled)
     rows = Observations(
         rig.names,
@@ -291,7 +299,11 @@ def run_match(args: argparse.Namespace) -> int:
         f'{args.observations}: {len(obs)} blobs in {len(result)} frames; {used} matched into '
         f'{int(np.unique(result.track_id[result.track_id >= 0]).size)} tracks, '
         f'{int(result.filled.sum())} gap-filled samples'
-        + (' (wand ends matched by their labels)' if labelled else '')
+        + (
+            f' (wand ends matched by their {"blob sizes" if by_size else "labels"})'
+            if labelled
+            else ''
+        )
         + f' -> {args.out}'
     )
     return 0

@@ -35,7 +35,8 @@ def add_csv_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         '--columns',
         metavar='OURS=THEIRS,...',
-        help="another tool's column names, e.g. frame=Frame,camera=Camera,u=X,v=Y[,label=L]",
+        help="another tool's column names, e.g. frame=Frame,camera=Camera,u=X,v=Y[,label=L]"
+        '[,size=D] (size: blob diameter, px: tells the ends of a wand whose balls differ)',
     )
     p.add_argument(
         '--where',

@@ -33,6 +33,10 @@ class Observations:
         uv_px: (N, 2) float64 centroid, px, origin at the centre of the top-left pixel.
         label: (N,) int64 marker label (static-object marker index or track id), or
             ``UNLABELLED`` (-1).
+        size_px: (N,) float64 blob diameter (the disc of the blob's area), px, NaN where
+            unknown; None when no blob has one (a detector or file without sizes). A wand
+            whose two balls differ in size is labelled by it
+            (:func:`~mocap_calib.core.matching.labelled.label_ends_by_size`).
     """
 
     camera_names: tuple[str, ...]
@@ -40,6 +44,7 @@ class Observations:
     cam_idx: IntArray
     uv_px: Array
     label: IntArray
+    size_px: Array | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'camera_names', tuple(self.camera_names))
@@ -47,6 +52,7 @@ class Observations:
         cam = np.asarray(self.cam_idx, dtype=np.int64).reshape(-1)
         uv = np.asarray(self.uv_px, dtype=np.float64).reshape(-1, 2)
         label = np.asarray(self.label, dtype=np.int64).reshape(-1)
+        size = None if self.size_px is None else np.asarray(self.size_px, np.float64).reshape(-1)
         n = frame.size
         if cam.size != n or uv.shape[0] != n or label.size != n:
             raise ObservationError(
@@ -66,6 +72,18 @@ class Observations:
                 f'frame {int(frame[i])}, camera {self.camera_names[int(cam[i])]!r}: '
                 f'non-finite centroid {uv[i].tolist()}'
             )
+        if size is not None:
+            if size.size != n:
+                raise ObservationError(f'observation sizes: {size.size} for {n} blobs')
+            wrong = ~(np.isnan(size) | (np.isfinite(size) & (size >= 0)))
+            if np.any(wrong):
+                i = int(np.flatnonzero(wrong)[0])
+                raise ObservationError(
+                    f'frame {int(frame[i])}, camera {self.camera_names[int(cam[i])]!r}: '
+                    f'blob size {size[i]!r} px (a diameter >= 0, or NaN when unknown)'
+                )
+            _readonly(size)
+            object.__setattr__(self, 'size_px', size)
         for arr in (frame, cam, uv, label):
             _readonly(arr)
         object.__setattr__(self, 'frame', frame)
@@ -90,12 +108,18 @@ class Observations:
                 raise ObservationError(
                     f'camera lists differ: {list(names)} vs {list(p.camera_names)}'
                 )
+        sizes = None
+        if any(p.size_px is not None for p in parts):  # NaN for the parts without
+            sizes = np.concatenate(
+                [p.size_px if p.size_px is not None else np.full(len(p), np.nan) for p in parts]
+            )
         return cls(
             names,
             np.concatenate([p.frame for p in parts]),
             np.concatenate([p.cam_idx for p in parts]),
             np.concatenate([p.uv_px for p in parts]),
             np.concatenate([p.label for p in parts]),
+            sizes,
         )
 
     def __len__(self) -> int:
@@ -119,6 +143,7 @@ class Observations:
             self.cam_idx[rows],
             self.uv_px[rows],
             self.label[rows],
+            None if self.size_px is None else self.size_px[rows],
         )
 
     def for_camera(self, c: int) -> Observations:
@@ -127,7 +152,9 @@ class Observations:
 
     def with_labels(self, label: IntArray) -> Observations:
         """The same rows with new labels."""
-        return Observations(self.camera_names, self.frame, self.cam_idx, self.uv_px, label)
+        return Observations(
+            self.camera_names, self.frame, self.cam_idx, self.uv_px, label, self.size_px
+        )
 
     def sorted(self) -> Observations:
         """Rows ordered by (frame, camera, u, v): a canonical order for determinism."""

@@ -26,9 +26,8 @@ from mocap_calib.core.gates import (
 )
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
-from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
@@ -165,17 +164,15 @@ def match_wand(rig: Rig, obs: Observations, config: MatcherConfig, *, take: str)
     """Match a wand take into wand samples (measured observations only).
 
     A take whose every blob is labelled 0 or 1 (the two ends of a wand whose balls
-    differ) is matched end by end (:mod:`mocap_calib.core.matching.labelled`).
+    differ), or whose blob sizes tell the ends apart, is matched end by end
+    (:func:`~mocap_calib.core.matching.labelled.match_wand_take`).
     """
     if obs.camera_names != rig.names:
         raise ConfigError(
             f'{take}: observation cameras {list(obs.camera_names)} differ from the rig '
             f'{list(rig.names)}'
         )
-    if has_wand_end_labels(obs) and config.expected_markers == 2:
-        result = match_labelled_wand(rig, obs, config)
-    else:
-        result = match_take(rig, obs, config)
+    result = match_wand_take(rig, obs, config)
     if result.wand is None:
         raise ConfigError(f'{take}: the matcher must expect 2 markers for a wand take')
     return result.wand

@@ -41,7 +41,7 @@ from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.matching.streaming import match_take
+from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.samples import BoolArray, WandSamples
 
@@ -298,7 +298,7 @@ def match_checked(
         blobs and gave it none of them (an unexplained view: swapped or misplaced
         blobs), and the samples as matched (before the check).
     """
-    result = match_take(rig, obs, matcher)
+    result = match_wand_take(rig, obs, matcher)  # ends by label or blob size when known
     if result.wand is None:
         raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
     check = check_frames(

@@ -12,9 +12,8 @@ from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
-from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.metrics import summarize_lengths, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.observations import IntArray, Observations
 
@@ -156,10 +155,7 @@ def validate_take(
         gates=gates,
         rate_hz=rate_hz,
     )
-    if has_wand_end_labels(obs) and cfg.expected_markers == 2:
-        matched = match_labelled_wand(rig, obs, cfg)  # a wand whose ends are labelled 0 / 1
-    else:
-        matched = match_take(rig, obs, cfg)
+    matched = match_wand_take(rig, obs, cfg)  # ends labelled 0 / 1, or by blob size
     if matched.wand is None:
         raise ConfigError(f'{name}: the matcher must expect 2 markers for a wand take')
     wand = matched.wand

@@ -28,8 +28,9 @@ __all__ = [
     'parse_where',
 ]
 
-COLUMNS: tuple[str, ...] = ('frame', 'camera', 'u', 'v', 'label')
-"""Our columns: ``frame``, ``camera``, ``u``, ``v`` (required) and ``label`` (optional)."""
+COLUMNS: tuple[str, ...] = ('frame', 'camera', 'u', 'v', 'label', 'size')
+"""Our columns: ``frame``, ``camera``, ``u``, ``v`` (required), ``label`` and ``size`` (the
+blob diameter, px; optional)."""
 
 ORIGINS: Mapping[str, float] = {'opencv': 0.0, 'matlab': 1.0}
 """Pixel origins of a long-form CSV: the coordinate of the top-left pixel's centre."""

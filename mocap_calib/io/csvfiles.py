@@ -1,4 +1,5 @@
-"""CSV observations (ARCHITECTURE.md file contracts): ``frame,camera,u,v`` (+ ``label``).
+"""CSV observations (ARCHITECTURE.md file contracts): ``frame,camera,u,v`` (+ ``label``,
+``size``: the blob diameter in px, read when the header has it, empty = unknown).
 
 One row per blob, header required; ``camera`` is a name or a 0-based integer index;
 pixel origin at the centre of the top-left pixel (OpenCV convention). Matched output adds
@@ -192,11 +193,18 @@ def _read(
     if absent:
         raise ObservationError(f'{path}:1: --where column(s) {absent} not in the header {header}')
     index = {name: header.index(name) for name in header}
+    if 'size' in lay.columns and lay.header_name('size') not in index:
+        raise ObservationError(
+            f'{path}:1: missing column {lay.header_name("size")!r} (--columns size=...); '
+            f'header is {header}'
+        )
     col = {
         ours: index[lay.header_name(ours)]
-        for ours in (*_REQUIRED, 'label')
+        for ours in (*_REQUIRED, 'label', 'size')
         if lay.header_name(ours) in index
     }
+    has_size = 'size' in col
+    sizes: list[float] = []
     filters = [(index[f.column], f) for f in lay.where]
     offset = lay.offset_px
     has_label = 'label' in col
@@ -249,6 +257,12 @@ def _read(
                 label = _int(row[col['label']], 'label', where)
                 if label < 0:
                     raise ObservationError(f'{where}: label must be >= 0, got {label}')
+            if has_size:
+                cell = row[col['size']].strip()
+                size = math.nan if cell in ('', 'nan', 'NaN') else _float(cell, 'size', where)
+                if size < 0:
+                    raise ObservationError(f'{where}: size must be >= 0 px, got {size:g}')
+                sizes.append(size)
             out.count += 1
             if out.count > limits.max_blobs:
                 raise ObservationError(
@@ -286,6 +300,7 @@ def _read(
         np.ascontiguousarray(ints[:, 2]),
         uv_px,
         np.ascontiguousarray(ints[:, 3]),
+        np.array(sizes, dtype=np.float64) if has_size else None,
     )
 
 
@@ -394,11 +409,15 @@ def format_rows(
     extra: dict[str, Sequence[object]] | None = None,
     label_name: str = 'label',
 ) -> str:
-    """CSV text of a table (labels written as ``label_name`` when any row has one)."""
+    """CSV text of a table (labels written as ``label_name`` when any row has one, blob
+    sizes as ``size`` when the table has them)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator='\n')
     with_label = bool(np.any(obs.label != UNLABELLED))
-    extra = extra or {}
+    size = obs.size_px
+    extra = dict(extra or {})
+    if size is not None and 'size' not in extra:
+        extra['size'] = ['' if np.isnan(x) else repr(float(x)) for x in size]
     w.writerow(['frame', 'camera', 'u', 'v', *([label_name] if with_label else []), *extra])
     for i in range(len(obs)):
         row: list[object] = [

@@ -112,9 +112,10 @@ def observation_from_msg(msg: Any, *, topic: str = '') -> FrameObservation:
         uv.min() < -0.5 or (w and uv[:, 0].max() > w - 0.5) or (h and uv[:, 1].max() > h - 0.5)
     ):
         raise ObservationError(f'{where}: centroid outside the {w}x{h} image')
-    size = np.asarray(msg.size_px, dtype=np.float64)
+    size = np.array(msg.size_px, dtype=np.float64)
     if size.size != u.size:
         size = np.full(u.size, np.nan)
+    size[~(np.isfinite(size) & (size >= 0))] = np.nan  # a bogus diameter is an unknown one
     return FrameObservation(
         camera_name=str(msg.camera_name),
         frame_index=int(msg.frame_index),

@@ -5,9 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.matching import BLOB_UNMATCHED, MatcherConfig, match_take
-from mocap_calib.core.matching.labelled import has_wand_end_labels, match_labelled_wand
+from mocap_calib.core.matching.labelled import (
+    SIZE_UNKNOWN,
+    has_wand_end_labels,
+    label_ends_by_size,
+    match_labelled_wand,
+    match_wand_take,
+)
+from mocap_calib.core.observations import Observations
 from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
 from mocap_calib.lab.simulate import SimConfig, simulate_session
@@ -71,3 +78,81 @@ def test_other_labels_are_unmatched_and_bad_labelling_is_refused(labelled) -> No
         match_labelled_wand(rig, obs.with_labels(lab), MatcherConfig())
     with pytest.raises(ConfigError, match='no blob has label 1'):
         match_labelled_wand(rig, obs.with_labels(np.zeros(len(obs), np.int64)), MatcherConfig())
+
+
+def _with_sizes(take, small: float, large: float):  # type: ignore[no-untyped-def]
+    """The take's blobs with the simulator's diameters, end 0 scaled by ``small`` and end 1
+    by ``large`` (a wand whose balls differ); ghosts keep theirs."""
+    truth = take.truth_marker
+    scale = np.where(truth == 0, small, np.where(truth == 1, large, 1.0))
+    o = take.observations
+    return Observations(o.camera_names, o.frame, o.cam_idx, o.uv_px, o.label, take.size_px * scale)
+
+
+def test_wand_ends_are_labelled_by_blob_size(labelled) -> None:  # type: ignore[no-untyped-def]
+    """Issue 14: balls of 14 and 20 mm (the simulator's diameter x 0.82 / 1.18) and no
+    label column: the sizes label the ends and each slot is one end throughout."""
+    rig, take, _ = labelled
+    obs = _with_sizes(take, 0.82, 1.18)
+    by_size = label_ends_by_size(obs)
+    assert by_size is not None
+    real = take.truth_marker >= 0
+    right = float(np.mean(by_size.label[real] == take.truth_marker[real]))
+    assert right > 0.99, right
+    cfg = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM)
+    r = match_wand_take(rig, obs, cfg)
+    used = (r.row_slot >= 0) & real
+    assert np.mean(r.row_slot[used] == take.truth_marker[used]) > 0.999  # no end swap
+    plain = match_take(rig, take.observations, cfg)
+    assert r.stats.wand_valid.sum() >= 0.97 * plain.stats.wand_valid.sum()
+    # the same balls without sizes: the matcher's slots follow its tracks, not the ends
+    assert label_ends_by_size(take.observations) is None
+    # a blob without a size is left out, not guessed
+    sizes = np.array(obs.size_px)
+    sizes[:10] = np.nan
+    part = label_ends_by_size(Observations(*_columns(obs), sizes))
+    assert part is not None and np.all(part.label[:10] == SIZE_UNKNOWN)
+    # a label column wins over the sizes
+    given = obs.with_labels(np.where(real, 1 - np.maximum(take.truth_marker, 0), 0))
+    swapped = match_wand_take(rig, given, cfg)
+    assert np.mean(swapped.row_slot[used] == 1 - take.truth_marker[used]) > 0.999
+
+
+def _columns(obs):  # type: ignore[no-untyped-def]
+    return obs.camera_names, obs.frame, obs.cam_idx, obs.uv_px, obs.label
+
+
+def test_balls_of_one_size_are_not_labelled_by_size(labelled) -> None:  # type: ignore[no-untyped-def]
+    """Equal balls (their blobs differ by the ratio of their depths only), and too few
+    two-blob views, leave the take as it is: matched as without sizes."""
+    rig, take, _ = labelled
+    same = _with_sizes(take, 1.0, 1.0)
+    assert label_ends_by_size(same) is None
+    cfg = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM)
+    a, b = match_wand_take(rig, same, cfg), match_take(rig, take.observations, cfg)
+    assert np.array_equal(a.row_slot, b.row_slot) and np.array_equal(a.track_id, b.track_id)
+    few = _with_sizes(take, 0.8, 1.2).take(np.flatnonzero(take.observations.frame < 5))
+    assert label_ends_by_size(few) is None
+
+
+def test_a_size_column_is_read_and_written(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from mocap_calib.io.csv_layout import CsvLayout
+    from mocap_calib.io.csvfiles import read_observations, write_observations
+
+    path = tmp_path / 'w.csv'
+    path.write_text('Frame,Camera,X,Y,Diameter\n0,cam0,10.5,20.5,6.25\n0,cam1,30,40,\n')
+    layout = CsvLayout(columns={'frame': 'Frame', 'camera': 'Camera', 'u': 'X', 'v': 'Y',
+                                'size': 'Diameter'})  # fmt: skip
+    obs = read_observations(path, layout=layout)
+    assert obs.size_px is not None and obs.size_px[0] == 6.25 and np.isnan(obs.size_px[1])
+    write_observations(tmp_path / 'back.csv', obs)
+    again = read_observations(tmp_path / 'back.csv')
+    assert again.size_px is not None and again.size_px[0] == 6.25
+    assert read_observations(tmp_path / 'back.csv').take(np.array([1])).size_px is not None
+    path.write_text('frame,camera,u,v,size\n0,cam0,10.5,20.5,-1\n')
+    with pytest.raises(ObservationError, match=r'w.csv:2: size must be >= 0 px, got -1'):
+        read_observations(path)
+    assert read_observations(tmp_path / 'back.csv', layout=CsvLayout()).size_px is not None
+    plain = tmp_path / 'plain.csv'
+    plain.write_text('frame,camera,u,v\n0,cam0,1,2\n')
+    assert read_observations(plain).size_px is None

@@ -10,6 +10,10 @@ the same epipolar, support, tracking and gap-filling stages) and joins the two i
 two-slot :class:`~mocap_calib.core.matching.MatchResult` of a wand: slot 0 = label 0,
 slot 1 = label 1, the wand-length gate applied to the joined frames. Blobs with another
 label are counted ``unmatched``.
+
+Without a label column, the blob sizes tell the ends of a wand whose balls differ
+(:func:`label_ends_by_size`: small = 0, large = 1), and :func:`match_wand_take` is the one
+entry every wand matching goes through (calibrate, the re-matching, validate, match).
 """
 
 from __future__ import annotations
@@ -26,10 +30,105 @@ from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import UNLABELLED, IntArray, Observations
 from mocap_calib.core.samples import WandSamples
 
-__all__ = ['WAND_END_LABELS', 'has_wand_end_labels', 'match_labelled_wand']
+__all__ = [
+    'WAND_END_LABELS',
+    'SIZE_UNKNOWN',
+    'has_wand_end_labels',
+    'label_ends_by_size',
+    'match_labelled_wand',
+    'match_wand_take',
+]
 
 WAND_END_LABELS = (0, 1)
 """Labels of the two wand ends: slot 0 and slot 1."""
+
+
+SIZE_UNKNOWN = 2
+"""Label :func:`label_ends_by_size` gives a blob without a usable size (left unmatched)."""
+
+_MIN_SIZE_VIEWS = 20
+_MIN_CAMERA_VIEWS = 5
+
+
+def label_ends_by_size(
+    obs: Observations, *, min_ratio: float = 1.2, min_views: int = _MIN_SIZE_VIEWS
+) -> Observations | None:
+    """The blobs labelled by wand end from their sizes: 0 = the small ball, 1 = the large.
+
+    The views with exactly two blobs say whether the balls differ: the median ratio of
+    their larger to their smaller diameter is >= ``min_ratio`` (two equal balls give
+    about the ratio of their depths, a few per cent on a capture volume's scale). In
+    such a view the smaller blob is the small end (whatever the depth); in any other
+    view (one blob, or ghosts beside the wand) a blob is the small end when its diameter
+    is below its camera's threshold, the geometric mean of the median small and median
+    large diameter of that camera's two-blob views. A blob without a size (NaN, 0) gets
+    :data:`SIZE_UNKNOWN` and is left unmatched.
+
+    Args:
+        obs: a wand take whose ``size_px`` is known (the detector's or a ``size`` column).
+        min_ratio: the median large / small diameter ratio from which the balls differ.
+        min_views: two-blob views with both sizes needed to decide.
+
+    Returns:
+        The take with the labels, or None: no sizes, too few two-blob views, or balls of
+        one size (then the ends are told apart by the matcher's tracking, as without
+        sizes).
+    """
+    size = obs.size_px
+    if size is None or len(obs) == 0:
+        return None
+    order = np.lexsort((obs.cam_idx, obs.frame))
+    fr, cam = obs.frame[order], obs.cam_idx[order]
+    new = np.ones(fr.size, dtype=bool)
+    new[1:] = (fr[1:] != fr[:-1]) | (cam[1:] != cam[:-1])
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, fr.size))
+    two = starts[counts == 2]
+    a, b = order[two], order[two + 1]
+    sa, sb = size[a], size[b]
+    ok = np.isfinite(sa) & np.isfinite(sb) & (sa > 0) & (sb > 0)
+    if int(ok.sum()) < min_views:
+        return None
+    a, b, sa, sb = a[ok], b[ok], sa[ok], sb[ok]
+    lo, hi = np.minimum(sa, sb), np.maximum(sa, sb)
+    if float(np.median(hi / lo)) < min_ratio:
+        return None
+    label = np.full(len(obs), SIZE_UNKNOWN, dtype=np.int64)
+    usable = np.isfinite(size) & (size > 0)
+    log_size = np.log(np.where(usable, size, 1.0))
+    view_cam = obs.cam_idx[a]
+    every = 0.5 * (float(np.median(np.log(lo))) + float(np.median(np.log(hi))))
+    threshold = np.full(len(obs.camera_names), every)
+    for c in range(len(obs.camera_names)):
+        mine = view_cam == c
+        if int(mine.sum()) >= _MIN_CAMERA_VIEWS:
+            threshold[c] = 0.5 * (
+                float(np.median(np.log(lo[mine]))) + float(np.median(np.log(hi[mine])))
+            )
+    label[usable] = (log_size[usable] >= threshold[obs.cam_idx[usable]]).astype(np.int64)
+    small_a = sa < sb  # a two-blob view: by rank, whatever the depth
+    label[a] = np.where(small_a, 0, 1)
+    label[b] = np.where(small_a, 1, 0)
+    return obs.with_labels(label)
+
+
+def match_wand_take(rig: Rig, obs: Observations, config: MatcherConfig) -> MatchResult:
+    """Match a wand take, its ends told apart when the take says which is which.
+
+    A take whose blobs are labelled 0 / 1 (a ``label`` column) is matched end by end
+    (:func:`match_labelled_wand`); one without labels but with blob sizes that differ
+    between the ends (:func:`label_ends_by_size`) likewise; any other (or a matcher
+    that does not expect 2 markers) by
+    :func:`~mocap_calib.core.matching.streaming.match_take`.
+    """
+    if config.expected_markers == 2:
+        if not np.any(obs.label != UNLABELLED):
+            by_size = label_ends_by_size(obs)
+            if by_size is not None:
+                obs = by_size
+        if has_wand_end_labels(obs):
+            return match_labelled_wand(rig, obs, config)
+    return match_take(rig, obs, config)
 
 
 def has_wand_end_labels(obs: Observations) -> bool:

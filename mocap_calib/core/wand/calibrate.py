@@ -33,8 +33,8 @@ from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import matcher_for_wand
-from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
 from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult, refine
@@ -275,7 +275,7 @@ def calibrate_wand_only(
     if cfg.rematch:
         t = time.perf_counter()
         say(f'matching {int(np.unique(obs.frame).size)} frames through the refined rig')
-        matched = match_take(
+        matched = match_wand_take(
             refined.rig, obs, wand_matcher_config(wand_length_mm, cfg.epipolar_gate_px)
         )
         if matched.wand is None:  # pragma: no cover - expected_markers is 2
@@ -380,7 +380,7 @@ def refine_from_rig(
         else matcher_for_wand(wand_length_mm, base=MatcherConfig(wand_length_mm=wand_length_mm))
     )
     say(f'matching {int(np.unique(obs.frame).size)} wand frames through the initial rig')
-    matched = match_take(initial, obs, m_cfg)
+    matched = match_wand_take(initial, obs, m_cfg)
     if matched.wand is None:  # pragma: no cover - expected_markers is 2 by default
         raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
     wand = matched.wand.take(matched.wand.valid)

@@ -229,6 +229,7 @@ def read_session_bag(
         frames: list[list[int]] = [[] for _ in range(n_takes)]
         cams: list[list[int]] = [[] for _ in range(n_takes)]
         uvs: list[list[npt.NDArray[np.float64]]] = [[] for _ in range(n_takes)]
+        sizes: list[list[npt.NDArray[np.float64]]] = [[] for _ in range(n_takes)]
         stamp_frames: dict[int, int] = {}
 
         def take_of(frame_index: int, where: str) -> tuple[int, int]:
@@ -259,6 +260,7 @@ def read_session_bag(
                 if source == 'markers':
                     fo = observation_from_msg(msg, topic=m.topic)
                     cam, frame_index, uv = fo.camera_name, fo.frame_index, fo.uv_px
+                    size = np.asarray(fo.size_px, dtype=np.float64)
                 else:
                     cam = camera_of_topic(m.topic)
                     stamp = stamp_to_ns(msg.header.stamp)
@@ -278,6 +280,7 @@ def read_session_bag(
                         ) from err
                     if geo is not None:
                         uv = geo.to_sensor_px(uv)
+                    size = np.full(uv.shape[0], np.nan)
             except ObservationError as err:
                 raise BagError(f'{path}: {err}') from err
             if cam not in cam_index:
@@ -286,6 +289,7 @@ def read_session_bag(
             frames[k].append(local)
             cams[k].append(cam_index[cam])
             uvs[k].append(uv)
+            sizes[k].append(size)
 
     out: dict[str, Observations] = {}
     take_names = [r.name for r in records] if records else ['recording']
@@ -298,12 +302,14 @@ def read_session_bag(
         cam_col = np.repeat(np.array(cams[k], dtype=np.int64), counts)
         uv_all = np.concatenate(uvs[k])
         order = np.lexsort((cam_col, frame))  # stable: each camera's blob order is kept
+        size_all = np.concatenate(sizes[k])
         obs = Observations(
             tuple(camera_names),
             frame[order],
             cam_col[order],
             uv_all[order],
             np.full(frame.size, UNLABELLED, dtype=np.int64),
+            size_all[order] if np.any(np.isfinite(size_all)) else None,  # blob diameters
         )
         out[name] = obs
     return out
