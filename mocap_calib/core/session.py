@@ -4,7 +4,14 @@ idle -> capturing static frame -> static calibrated (the initial rig is publishe
 matcher can work) -> collecting wand frames (target count plus per-camera image
 coverage) -> optimising -> validated (gates passed) -> published; ``failed`` keeps the
 reason. ``refine`` starts from the current calibration and its stored static samples
-(world frame kept, no static capture); ``static-only`` stops after the DLT stage.
+(world frame kept, no static capture), or, for a calibration without them (a wand-only
+rig), from the rig alone on the wand terms with the world kept by a rigid fit onto it
+(:func:`~mocap_calib.core.wand.calibrate.refine_from_rig`); ``static-only`` stops after
+the DLT stage; ``wand-only`` needs no static frame and no previous calibration: it
+collects the cameras' raw blobs itself (no rig yet, so no matcher), grouped into rig
+frames by stamp, and calibrates from the wand alone
+(:func:`~mocap_calib.core.wand.calibrate.calibrate_wand_only`; world = the first
+camera's optical frame, :attr:`CalibrationSession.world_frame`).
 
 Observations are held in compact growing arrays, not per-message objects. The
 optimisation calls the same stages as the offline pipeline: it matches the raw blobs of
@@ -18,7 +25,7 @@ matched frames) is re-matched from the matched pixels it was collected with.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -30,6 +37,7 @@ from mocap_calib.core.errors import (
 )
 from mocap_calib.core.gates import GateReport
 from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig, SyncGroup
 from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, wand_stage
@@ -38,10 +46,16 @@ from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.states import State
 from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
+from mocap_calib.core.wand.calibrate import (
+    WandOnlyConfig,
+    calibrate_wand_only,
+    empty_static_samples,
+    refine_from_rig,
+)
 
 __all__ = ['State', 'MODES', 'SessionConfig', 'StatusSnapshot', 'CalibrationSession']
 
-MODES = ('full', 'refine', 'static-only')
+MODES = ('full', 'refine', 'static-only', 'wand-only')
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -137,7 +151,8 @@ class CalibrationSession:
         image_sizes_px: (width, height) per camera.
         obj: the static object.
         config: session settings.
-        current: the published calibration and its static samples (for ``refine``).
+        current: the published calibration and its static samples (for ``refine``; None
+            samples: a calibration without a static object, refined on the wand alone).
     """
 
     def __init__(
@@ -147,7 +162,7 @@ class CalibrationSession:
         obj: StaticObject,
         config: SessionConfig,
         *,
-        current: tuple[Rig, StaticSamples] | None = None,
+        current: tuple[Rig, StaticSamples | None] | None = None,
     ) -> None:
         if len(camera_names) != len(image_sizes_px):
             raise ConfigError(f'{len(image_sizes_px)} image sizes for {len(camera_names)} cameras')
@@ -181,6 +196,11 @@ class CalibrationSession:
         self.initial_rig: Rig | None = None
         self.refined: RefineResult | None = None
         self.gates: GateReport | None = None
+        self.world_frame: dict[str, str] | None = None  # None: the static object's
+        self._sync: StreamSynchronizer[Array] | None = None  # wand-only: raw blobs by frame
+        self._sync_frames = 0  # rig frames the synchroniser released (wand-only)
+        self._wand_only_count = 0  # frames kept for the wand-only start
+        self._last_kept = -1  # release index of the last frame kept (wand-only stride)
 
     # -- control -------------------------------------------------------------------
 
@@ -241,6 +261,12 @@ class CalibrationSession:
             self.initial_rig = self.current[0]
             self.state = State.COLLECTING_WAND
             self.message = 'refine: wave the wand'
+        elif mode == 'wand-only':
+            self.state = State.COLLECTING_WAND
+            self.message = (
+                'wand-only: wave the wand through every camera (no static frame; the world '
+                "will be the first camera's optical frame)"
+            )
         else:
             self.state = State.CAPTURING_STATIC
             self.message = 'capturing the static frame: keep it still'
@@ -408,6 +434,12 @@ class CalibrationSession:
         if (cam_idx, f) in self._raw_seen:
             return False
         self._check_pixels(cam_idx, uv_px, f'wand frame {int(frame_index)}')
+        if self.mode == 'wand-only':
+            if self.wand_ready:
+                return False
+            self._raw_seen.add((cam_idx, f))
+            self._push_wand_only(cam_idx, frame_index, uv_px, stamp_ns)
+            return True
         self._raw_seen.add((cam_idx, f))
         if f in self._wand_kept:
             self._store_raw(cam_idx, self._wand_kept[f], uv_px)
@@ -418,6 +450,45 @@ class CalibrationSession:
                 for c, _ in self._raw_pending.pop(old):
                     self._raw_seen.discard((c, old))
         return True
+
+    def _push_wand_only(
+        self, cam_idx: int, frame_index: int, uv_px: Array, stamp_ns: int | None
+    ) -> None:
+        """Group a camera's blobs into rig frames (by stamp, else by frame index) and keep
+        the frames the wand-only start can use."""
+        if self._sync is None:
+            self._sync = StreamSynchronizer(
+                SyncConfig(
+                    camera_names=self.camera_names,
+                    key='stamp' if stamp_ns is not None else 'frame_index',
+                )
+            )
+        stamp = int(stamp_ns) if stamp_ns is not None else int(frame_index)
+        groups = self._sync.push(
+            self.camera_names[cam_idx], stamp, int(frame_index),
+            np.array(uv_px, dtype=np.float64), 0,
+        )  # fmt: skip
+        for g in groups:
+            self._keep_wand_only(g)
+
+    def _keep_wand_only(self, group: SyncGroup[Array]) -> None:
+        """Keep a released rig frame when >= 2 cameras saw exactly two blobs (a wand frame
+        the start can use; ``wand_frame_stride`` apart); every kept frame's blobs go in."""
+        index = self._sync_frames
+        self._sync_frames += 1
+        if self.wand_ready:
+            return
+        blobs = [m for m in group.messages]
+        if sum(1 for m in blobs if m is not None and m.shape[0] == 2) < 2:
+            return
+        if self._last_kept >= 0 and index - self._last_kept < self.config.wand_frame_stride:
+            return
+        self._last_kept = index
+        frame = self._wand_only_count
+        self._wand_only_count += 1
+        for c, uv in enumerate(blobs):
+            if uv is not None and uv.shape[0]:
+                self._store_raw(c, frame, uv)
 
     def _store_raw(self, cam_idx: int, frame_index: int, uv_px: Array) -> None:
         n = uv_px.shape[0]
@@ -431,7 +502,7 @@ class CalibrationSession:
         have = set(rows[:, 0].astype(np.int64).tolist()) if len(self._raw) else set()
         parts = [rows]
         samples = self.wand_samples()
-        for i, f in enumerate(samples.frame.tolist()):
+        for i, f in enumerate(samples.frame.tolist() if self.mode != 'wand-only' else []):
             if f in have:
                 continue
             k, c = np.nonzero(samples.mask[i])
@@ -507,7 +578,12 @@ class CalibrationSession:
     @property
     def wand_ready(self) -> bool:
         """The target count of valid wand frames is in, or the collection was ended."""
-        return len(self._wand_frame) >= self._target or bool(self._ended)
+        return self._collected >= self._target or bool(self._ended)
+
+    @property
+    def _collected(self) -> int:
+        """Wand frames collected: matched frames, or raw frames for ``wand-only``."""
+        return self._wand_only_count if self.mode == 'wand-only' else len(self._wand_frame)
 
     def end_collection(self, reason: str) -> bool:
         """End the wand collection before its target (the recorded take ended, or the
@@ -523,7 +599,7 @@ class CalibrationSession:
         if self.state != State.COLLECTING_WAND or self.wand_ready:
             return False
         self._ended = reason
-        self.message = f'{reason}: {len(self._wand_frame)} of {self._target} wand frames collected'
+        self.message = f'{reason}: {self._collected} of {self._target} wand frames collected'
         return True
 
     def collection_shortfall(self) -> list[str]:
@@ -561,21 +637,29 @@ class CalibrationSession:
         Raises:
             CalibrationError: wrong state or the refinement failed (the session fails).
         """
-        if self.state != State.COLLECTING_WAND or self.initial_rig is None:
+        wand_only = self.mode == 'wand-only'
+        if self.state != State.COLLECTING_WAND or (self.initial_rig is None and not wand_only):
             raise CalibrationError(f'cannot optimise in state {self.state.name.lower()}')
+        if wand_only and self._sync is not None:
+            for g in self._sync.flush():  # the frames still waiting for a camera
+                self._keep_wand_only(g)
         if self._ended and (short := self.collection_shortfall()):
             self._fail(
-                f'{self._ended} with {len(self._wand_frame)} of {self._target} wand frames, '
+                f'{self._ended} with {self._collected} of {self._target} wand frames, '
                 'too few to optimise: ' + '; '.join(short)
             )
             raise CalibrationError(self.message)
         static_samples = (
-            self.static_result.samples if self.static_result is not None else self.current[1]  # type: ignore[index]
+            self.static_result.samples
+            if self.static_result is not None
+            else self.current[1]
+            if self.current is not None and not wand_only
+            else None
         )
         self.state = State.OPTIMISING
-        self.message = (
-            f'optimising ({self._pipeline.method}) on {len(self._wand_frame)} wand frames'
-        )
+        self.message = f'optimising ({self._pipeline.method}) on {self._collected} wand frames'
+        if wand_only or static_samples is None or self.initial_rig is None:
+            return self._optimise_wand_terms()
         try:
             stage = wand_stage(
                 self.initial_rig,
@@ -601,6 +685,51 @@ class CalibrationSession:
             self._fail(gates.summary())
         return result, gates
 
+    def _optimise_wand_terms(self) -> tuple[RefineResult, GateReport]:
+        """``wand-only`` (a rig from the wand alone), or ``refine`` of a calibration without
+        static samples (its rig refined on the wand terms, its world kept by a rigid fit)."""
+        length = self._pipeline.resolved_wand_length(self.obj)
+        obs = self.wand_observations()
+        try:
+            if self.mode == 'wand-only':
+                cfg = WandOnlyConfig(refine=self._pipeline.refine, gates=self._pipeline.gates)
+                res = calibrate_wand_only(
+                    obs, list(self.image_sizes_px), length, np.random.default_rng(0), config=cfg
+                )
+                assert res.init is not None  # started from nothing
+                self.initial_rig = res.init.rig
+                rig, refined, gates, wand = res.rig, res.refined, res.gates, res.wand
+                self.world_frame = res.world_frame
+            else:
+                assert self.initial_rig is not None  # refine mode
+                out = refine_from_rig(
+                    self.initial_rig, obs, length,
+                    config=self._pipeline.refine, gates=self._pipeline.gates,
+                )  # fmt: skip
+                rig, refined, gates, wand = out.rig, out.refined, out.gates, out.wand
+                self.world_frame = {
+                    'kind': 'initial_rig',
+                    'description': "the previous calibration's world frame (the refined "
+                    'camera poses fitted rigidly onto its)',
+                }
+        except CancelledError:
+            raise
+        except Exception as err:
+            self._fail(str(err))
+            raise
+        # the refinement's rig in the calibration's world frame (the statistics are
+        # the same in any frame)
+        self.refined = replace(refined, rig=rig)
+        self.final_wand = wand
+        self.gates = gates
+        self.matching = ()
+        if gates.passed:
+            self.state = State.VALIDATED
+            self.message = gates.summary()
+        else:
+            self._fail(gates.summary())
+        return self.refined, gates
+
     @property
     def wand_length_mm(self) -> float:
         """The calibration wand's length of this calibration (request, config or frame), mm."""
@@ -620,7 +749,17 @@ class CalibrationSession:
         rig0 = self.initial_rig
         if self.static_result is not None:
             static = self.static_result
-        elif rig0 is not None and self.current is not None:
+        elif rig0 is not None and (
+            self.mode == 'wand-only' or (self.current is not None and self.current[1] is None)
+        ):
+            # no static object: no static stage to report (the start's rig as its rig)
+            static = StaticCalibration(
+                rig=rig0,
+                samples=empty_static_samples(self.camera_names),
+                labelings=(None,) * len(self.camera_names),
+                errors={},
+            )
+        elif rig0 is not None and self.current is not None and self.current[1] is not None:
             samples = self.current[1]
             static = StaticCalibration(
                 rig=rig0,
@@ -670,13 +809,20 @@ class CalibrationSession:
         """Per-camera counts, coverage and progress for the status topic."""
         c = len(self.camera_names)
         static_counts = tuple(len(f) for f in self._static_frames)
-        f = len(self._wand_frame)
+        f = self._collected
         counts: list[int] = [0] * c
         coverage: list[float] = [0.0] * c
         gates = self._pipeline.gates
         cols, rows = gates.coverage_cells
         grids = np.zeros((c, rows, cols), dtype=np.int64)
-        if f:
+        if f and self.mode == 'wand-only':  # the raw blobs of the kept frames
+            raw = self._raw.rows
+            for i, (w, h) in enumerate(self.image_sizes_px):
+                uv = raw[raw[:, 1] == i, 2:4]
+                counts[i] = int(uv.shape[0])
+                grids[i] = coverage_grid(uv, w, h, (cols, rows))
+                coverage[i] = float(np.mean(grids[i] > 0))
+        elif f:
             samples = self.wand_samples()
             for i, (w, h) in enumerate(self.image_sizes_px):
                 m = samples.mask[:, :, i]

@@ -130,8 +130,9 @@ def report_data_from_result(
     result: PipelineResult,
     *,
     wand_length_mm: float | None = None,
-    frame: StaticObject = THREE_AXIS_FRAME,
+    frame: StaticObject | None = THREE_AXIS_FRAME,
     source: str = '',
+    world_frame: Mapping[str, Any] | None = None,
 ) -> ReportData:
     """The report's data from a :class:`~mocap_calib.core.pipeline.PipelineResult`.
 
@@ -139,11 +140,16 @@ def report_data_from_result(
         result: the run.
         wand_length_mm: the calibration wand; default the frame's detachable wand (as
             ``PipelineConfig`` resolves it).
-        frame: the static object.
+        frame: the static object (None: none drawn).
         source: title line.
+        world_frame: the calibration's ``world_frame`` entry (None: the static
+            object's); a camera's frame (a wand-only rig) has no static frame.
     """
-    length = wand_length_mm if wand_length_mm is not None else frame.wand_length_mm
+    if wand_length_mm is None and frame is not None:
+        wand_length_mm = frame.wand_length_mm
+    length = wand_length_mm
     takes = validation_takes(result.validation)
+    world = dict(world_frame or {})
     return ReportData(
         rig=result.rig,
         summary=result_summary(result),
@@ -152,6 +158,8 @@ def report_data_from_result(
         wand_length_mm=None if length is None else float(length),
         validation=takes,
         frame=frame,
+        world=str(world.get('description', world.get('kind', ''))),
+        static_frame=world.get('kind') != WORLD_FRAME_CAMERA,
     )
 
 
@@ -595,6 +603,7 @@ def write_report(
     wand_length_mm: float | None = None,
     frame: StaticObject | None = None,
     into: Path | None = None,
+    world_frame: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``report.html`` (and its PNGs in ``report_files/``) for a calibration.
 
@@ -609,6 +618,8 @@ def write_report(
         frame: the static object drawn in the layout. Default: the paper's frame with
             ``result``; read from ``out_dir``, the paper's when its provenance names it
             (another frame's geometry is not stored there: ``mocap-calib report --frame``).
+        world_frame: with ``result``: the calibration's ``world_frame`` entry (None: the
+            static object's frame).
         into: the folder to write in (a generation being staged,
             :func:`~mocap_calib.io.results.publish_result`). Without it, a report into a
             calibration store (or one of its history generations) goes into that
@@ -629,8 +640,9 @@ def write_report(
             if folder is None:
                 raise InputError(f'{out_dir}: no published calibration to report on')
             path = write_report(
-                folder, result, wand_length_mm=wand_length_mm, frame=frame, into=folder
-            )
+                folder, result, wand_length_mm=wand_length_mm, frame=frame, into=folder,
+                world_frame=world_frame,
+            )  # fmt: skip
         current = store.current()
         return store.root / path.name if current and current.path == folder else path
     if result is not None:
@@ -638,8 +650,9 @@ def write_report(
         data = report_data_from_result(
             result,
             wand_length_mm=wand_length_mm,
-            frame=frame if frame is not None else THREE_AXIS_FRAME,
+            frame=frame if frame is not None or world_frame is not None else THREE_AXIS_FRAME,
             source=f'{result.method} calibration in {target}',
+            world_frame=world_frame,
         )
         write_report_data(target, data)
     else:

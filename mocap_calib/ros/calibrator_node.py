@@ -38,7 +38,7 @@ from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.refine.optimize import RefineConfig
-from mocap_calib.core.session import CalibrationSession, SessionConfig, State
+from mocap_calib.core.session import MODES, CalibrationSession, SessionConfig, State
 from mocap_calib.core.stall import STALL_S, CameraHealth, stall_message
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.takes import TakeEnds, TakeSpan
@@ -125,6 +125,21 @@ class CalibratorNode(Node):
                         "not the camera driver's /mocap/<cam>/camera_info", read_only=True,
         )).value  # fmt: skip
         method = p('method', 'airls', ParameterDescriptor(description='refinement method')).value
+        self._default_mode = p(
+            'mode',
+            'full',
+            ParameterDescriptor(
+                description="mode of a ~/calibrate request that gives none ('' mode): full, "
+                'refine, static-only, or wand-only (no static frame: the rig from the wand '
+                "alone, world = the first camera's optical frame; wand_length_mm needed "
+                "unless the frame's wand is used)",
+                additional_constraints='one of: ' + ', '.join(MODES),
+            ),
+        ).value
+        if self._default_mode not in MODES:
+            raise ConfigError(
+                f'parameter mode: {self._default_mode!r} is not one of {list(MODES)}'
+            )
         wand = p(
             'wand_length_mm', 0.0, _float(0.0, 10_000.0, "wand length, mm (0 = the frame's)")
         ).value
@@ -371,8 +386,13 @@ class CalibratorNode(Node):
                 'not published'
             )
             return None, None
+        meta = load_yaml(path)
+        world = meta.get('world_frame')
+        self._current_world = world if isinstance(world, dict) else None
+        raw = meta.get('static_samples')
+        if raw is None:  # a wand-only rig: refined on the wand alone, its world kept
+            return (rig, None), rig
         try:
-            raw = load_yaml(path).get('static_samples')
             from mocap_calib.core.samples import StaticSamples
 
             uv = np.asarray(raw['uv_px'], dtype=np.float64)
@@ -503,7 +523,7 @@ class CalibratorNode(Node):
         before = self.session.state
         try:
             self.session.start(
-                request.mode or 'full',
+                request.mode or self._default_mode,
                 wand_length_mm=float(request.wand_length_mm),
                 target_wand_frames=int(request.target_wand_frames),
                 method=request.method,
@@ -601,12 +621,14 @@ class CalibratorNode(Node):
             self._restore_previous('the new one failed: ' + s.message)
 
     def _finish(self, rig: Any, method: str) -> None:
-        static = (
-            self.session.static_result.samples
-            if self.session.static_result
-            else self.session.current[1]
-        )  # type: ignore[index]
         s = self.session
+        static = (
+            s.static_result.samples
+            if s.static_result
+            else s.current[1]
+            if s.current is not None and s.mode != 'wand-only'
+            else None
+        )  # None: no static object (wand-only, or a refined wand-only rig)
         extra = {
             'method': method,
             'calibration_id': getattr(self, '_calibration_id', ''),
@@ -621,9 +643,16 @@ class CalibratorNode(Node):
                 'wand_frames': s.snapshot().wand_frames,
                 'session': str(self.log_path.relative_to(self.out_dir.resolve())),
             },  # fmt: skip
-            'static_samples': {'uv_px': static.uv_px.tolist(), 'mask': static.mask.tolist()},
             'gates': s.gates.summary() if s.gates else 'static only',
         }
+        if static is not None:
+            extra['static_samples'] = {
+                'uv_px': static.uv_px.tolist(),
+                'mask': static.mask.tolist(),
+            }
+        world = self._world_frame()
+        if world is not None:
+            extra['world_frame'] = world
         result = self._session_result()
         # One generation: the calibration, its camera files, errors.json and the session
         # file (every observation it used) become current together, and are the history
@@ -654,6 +683,17 @@ class CalibratorNode(Node):
             self.log_path.replace(self.log_path.with_suffix('.done'))
         self.get_logger().info(f'published {method} calibration -> {path}')
 
+    def _world_frame(self) -> dict[str, Any] | None:
+        """The ``world_frame`` entry of this calibration: the wand-only rig's, or a refined
+        rig's previous entry with how the refinement kept it (None: the static object's)."""
+        s = self.session
+        previous = getattr(self, '_current_world', None)
+        if s.world_frame is None:
+            return previous if s.mode == 'refine' else None
+        if s.mode == 'refine' and previous is not None:
+            return {**previous, 'refined': s.world_frame['description']}
+        return dict(s.world_frame)
+
     def _session_result(self) -> Any:
         """The session's PipelineResult, or None (logged) when it has none."""
         try:
@@ -670,12 +710,14 @@ class CalibratorNode(Node):
             return
         try:
             write_summary(folder, result)
+            world = self._world_frame()
             report = write_report(
                 folder,
                 result,
                 into=folder,
                 wand_length_mm=self.session.wand_length_mm,
-                frame=self.session.obj,
+                frame=self.session.obj if world is None or world.get('kind') != 'camera' else None,
+                world_frame=world,
             )
         except Exception as err:  # a report is no reason to lose the calibration
             self.get_logger().warning(f'calibration report not written: {err}')

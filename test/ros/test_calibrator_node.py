@@ -401,3 +401,79 @@ def test_collect_timeout_fails_naming_what_was_short(
         '12 wand frames < 20; camera '
     ), node.session.message
     node.destroy_node()
+
+
+def _feed_markers(node: CalibratorNode, obs: Any, frames: Any) -> None:
+    """The cameras' raw blobs of ``frames`` through the node's marker callback, stamped at
+    120 Hz (frame f at f * 8_333_333 ns)."""
+    for f in frames:
+        for ci, c in enumerate(CAMS):
+            rows = (obs.frame == f) & (obs.cam_idx == ci)
+            fo = messages.FrameObservation(
+                c, int(f), int(f) * 8_333_333, obs.uv_px[rows],
+                np.full(int(rows.sum()), np.nan), 1280, 1024,
+            )  # fmt: skip
+            node._on_markers(conv.markers_msg(fo))
+
+
+def test_wand_only_from_the_node_then_refine_it(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    """Issue 14: parameter ``mode: wand-only``: no static take, no previous calibration,
+    the node calibrates from the cameras' blobs alone; a later ``refine`` (no static
+    samples in that calibration) refines it from a new wand take, its world kept."""
+    s = simulate_session(
+        SimConfig(wand_frames=400, wand_stride=8, validation_frames=5, static_frames=1),
+        np.random.default_rng(11),
+    )
+    a = small_calibrator(
+        ros_context, tmp_path,
+        {'mode': 'wand-only', 'wand_length_mm': 250.03, 'wand_frames_target': 350},
+    )  # fmt: skip
+    assert a.get_parameter('mode').value == 'wand-only'
+    started = a._on_calibrate(StartCalibration.Request(mode=''), StartCalibration.Response())
+    assert started.success and 'started wand-only' in started.message
+    obs = s.wand.observations
+    _feed_markers(a, obs, np.unique(obs.frame))
+    a._on_work()
+    assert a.session.state.name == 'PUBLISHED', a.session.message
+    cal = load_yaml(tmp_path / 'calibration.yaml')
+    assert cal['world_frame']['kind'] == 'camera' and cal['world_frame']['camera'] == 'cam0'
+    assert 'static_samples' not in cal and cal['provenance']['mode'] == 'wand-only'
+    _assert_report(tmp_path, 'airls', plots=5)
+    assert 'No static object in this calibration' in (tmp_path / 'report.html').read_text()
+    first = messages.rig_from_msg(conv.rig_msg(
+        a.session.current[0], stamp_ns=0, world_frame='w', calibration_id='', method='',
+        gates_passed=True, message='',
+    ))  # fmt: skip
+    a.destroy_node()
+
+    b = small_calibrator(ros_context, tmp_path, {'wand_frames_target': 300})
+    assert b.session.current is not None and b.session.current[1] is None
+    assert b._on_calibrate(
+        StartCalibration.Request(mode='refine'), StartCalibration.Response()
+    ).success
+    w = truth_wand_samples(s.wand)
+    for i in np.flatnonzero(w.valid)[:300]:
+        f = int(w.frame[i])
+        _feed_markers(b, obs, [f])
+        msg = matched_msg(f, w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(f * 8_333_333, 10**9)
+        b._on_matched(msg)
+    b._on_work()
+    assert b.session.state.name == 'PUBLISHED', b.session.message
+    refined = load_yaml(tmp_path / 'calibration.yaml')
+    assert refined['world_frame']['kind'] == 'camera' and 'refined' in refined['world_frame']
+    assert refined['provenance']['mode'] == 'refine'
+    for cam, before in zip(refined['cameras'], first.cameras, strict=True):
+        assert np.linalg.norm(np.array(cam['center_mm']) - before.center_w_mm) < 5.0
+    b.destroy_node()
+
+
+def test_an_unknown_mode_parameter_is_refused(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    from mocap_calib.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="parameter mode: 'wand' is not one of"):
+        small_calibrator(ros_context, tmp_path, {'mode': 'wand'})
