@@ -22,6 +22,7 @@
     # *_mm gates below that are at their defaults from wand_length_mm (the rig's unit),
     # or, with no wand length, from the rig's own scale: any unit matches alike.
     rate_hz: 120.0                # the cameras' frame rate, Hz
+    length_gate: true             # false: wand_length_mm scales the gates, gates no length
     gates:
       length_tol: 0.3199616046074471      # wand_length_tol_mm = 80 mm for 250.03 mm
       duplicate_radius: 0.11998560172779267  # duplicate_radius_mm = 30 mm

@@ -25,7 +25,8 @@ The 3D gates are relative to the wand, as offline
 ``L`` and ``L`` per second) and ``rate_hz`` (the frame rate, for the gates that bound the
 motion between frames) set ``wand_length_tol_mm``, ``duplicate_radius_mm``,
 ``min_depth_mm``, ``track_gate_mm`` and ``track_gate_growth_mm`` from ``wand_length_mm``
-(the wand in the rig's unit; 0 = unknown: no length gate, ``L`` is the rig's own scale);
+(the wand in the rig's unit; 0 = unknown: no length gate, ``L`` is the rig's own scale;
+``length_gate`` false: no length gate, ``L`` still the wand);
 one of those five set to another value than its default is the user's, in the rig's
 unit, and kept. So a capture and rig in any unit give the same matches.
 
@@ -147,6 +148,15 @@ class MatcherNode(Node):
                 bounds=(0.1, 100_000.0),
             )
         )
+        self._length_gate = bool(
+            declare_node_parameter(
+                self,
+                'length_gate',
+                True,
+                'gate matched wands on wand_length_mm (false: wand_length_mm only scales the '
+                "3D gates, as the offline pipeline's first matching)",
+            )
+        )
         self._sync_params = ConfigParameters(
             self,
             SyncConfig,
@@ -204,7 +214,11 @@ class MatcherNode(Node):
         """What the matcher runs with ``rig``: :attr:`config` with its 3D gates relative
         to the wand (module docstring)."""
         return matcher_for_rig(
-            rig, self._params.config, gates=self._gate_params.config, rate_hz=self._rate_hz
+            rig,
+            self._params.config,
+            gates=self._gate_params.config,
+            rate_hz=self._rate_hz,
+            length_gate=self._length_gate,
         )
 
     @property

@@ -268,7 +268,9 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
             | {f'sync.{f.name}' for f in fields(SyncConfig) if f.name != 'camera_names'}
             | {f'gates.{f.name}' for f in fields(RelativeGates)}
         )
-        assert expected | {'cameras', 'rate_hz'} <= in_file  # every parameter documented
+        assert (
+            expected | {'cameras', 'rate_hz', 'length_gate'} <= in_file
+        )  # every parameter documented
         assert node.config == MatcherConfig()
         defaults = rclpy.parameter.parameter_dict_from_yaml_file(str(path), True)
         for f in fields(RelativeGates):  # the file's gates are the defaults, exactly

@@ -84,6 +84,9 @@ def test_offline_equals_live(ros_context: Any, tmp_path: Path, spin_until: Any) 
         parameter_overrides=[
             Parameter('cameras', value=list(names)),
             Parameter('sync.timeout_ns', value=10_000_000_000),
+            # the gates of the offline first matching: scaled to the wand, no length gate
+            Parameter('wand_length_mm', value=THREE_AXIS_FRAME.wand_length_mm),
+            Parameter('length_gate', value=False),
         ],
     )
     peer = rclpy.create_node('peer', context=ros_context)

@@ -183,6 +183,7 @@ def matcher_for_rig(
     *,
     gates: RelativeGates | None = None,
     rate_hz: float | None = None,
+    length_gate: bool = True,
 ) -> MatcherConfig:
     """The matcher of a capture through ``rig``: ``base`` with its 3D gates in wand lengths.
 
@@ -190,7 +191,9 @@ def matcher_for_rig(
     the offline pipeline do: with ``base.wand_length_mm`` (the wand in the rig's unit) the
     gates scale with it and it gates the matched lengths; without (None: unknown) there is
     no length gate and the gates scale with :func:`rig_reference_length` (the rig's own
-    scale). Either way the same capture in another unit matches alike.
+    scale). Either way the same capture in another unit matches alike. ``length_gate``
+    False keeps the wand length for the scale only (no length gate: the offline
+    pipeline's first matching).
 
     Raises:
         ConfigError: a rate that is not a positive number.
@@ -201,5 +204,5 @@ def matcher_for_rig(
         base=base,
         gates=gates,
         rate_hz=rate_hz,
-        length_gate=length is not None,
+        length_gate=length is not None and length_gate,
     )
