@@ -371,6 +371,11 @@ class MatcherNode(Node):
                 self._counts['match_errors'] += 1
                 self._once(f'match {type(err).__name__}', f'frame {self._frame} refused: {err}')
                 continue
+            except Exception as err:  # a bug must not stop the matching of later frames
+                self._counts['match_errors'] += 1
+                what = f'frame {self._frame} not matched (internal error): {err!r}'
+                self._once(f'match internal {type(err).__name__}', what)
+                continue
             finally:
                 self._frame += 1
             self._pub.publish(

@@ -588,3 +588,21 @@ def test_config_rejects(changes: dict[str, object], match: str) -> None:
 def test_rig_needs_two_cameras(rig4: Rig) -> None:
     with pytest.raises(ConfigError, match='matching needs >= 2 cameras'):
         Matcher(Rig(rig4.cameras[:1]), CONFIG)
+
+
+def test_a_frame_without_blobs_while_tracks_are_live(sess4: SimSession, rig4: Rig) -> None:
+    """A frame with no blob at all (every camera occluded, or a rig frame that went out
+    with only a camera that saw nothing) in the middle of tracked wand frames: nothing
+    matched, no error (the live matcher node died of it: IndexError), and tracking goes
+    on with the next frame."""
+    obs = sess4.wand.observations
+    matcher = Matcher(rig4, CONFIG)
+    for f in range(20):
+        matcher.push(obs.take(obs.frame == f), frame=f)
+    out = matcher.push(Observations.empty(rig4.names), frame=20)
+    assert out.stats.blobs_total == 0 and not out.stats.wand_valid
+    one = obs.take((obs.frame == 21) & (obs.cam_idx == 0))  # one camera only
+    assert not matcher.push(one, frame=21).stats.wand_valid
+    empty_cam0 = Observations.empty(rig4.names)
+    assert not matcher.push(empty_cam0, frame=22).stats.wand_valid
+    assert matcher.push(obs.take(obs.frame == 23), frame=23).stats.wand_valid

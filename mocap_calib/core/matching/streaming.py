@@ -270,6 +270,8 @@ def _merged_views(
     if not np.any(live.sum(axis=1) >= 2):
         return merged
     meas = slots.rows >= 0
+    if not meas.any():  # no blob measured (a frame without blobs: no rows to index)
+        return merged
     blob = rows.xy_n[np.maximum(slots.rows, 0)]  # (F, M, C, 2)
     f = geo.focal_px
     for k in range(M):
