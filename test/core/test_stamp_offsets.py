@@ -48,3 +48,35 @@ def test_synchronised_cameras_raise_nothing() -> None:
     assert lone.offsets_ns() == {} and lone.period_ns('cam0') is None
     with pytest.raises(ValueError, match='window must be >= 3'):
         StampOffsets(window=2)
+
+
+def test_messages_queued_behind_others_are_no_offset() -> None:
+    """Synchronised cameras whose messages are taken one after another, the later ones
+    queued up to 18 ms (a burst after an outage, a loaded matcher): the delays only grow,
+    so no camera is called off (the median delay called them 5-18 ms off)."""
+    s = StampOffsets()
+    for f in range(240):
+        for i, cam in enumerate(('cam0', 'cam1', 'cam2', 'cam3')):
+            queued = i * 6_000_000 if 60 <= f < 200 else 0
+            s.push(cam, f * PERIOD, f * PERIOD + DELAY + i * 10_000 + queued)
+    assert max(abs(o) for o in s.offsets_ns().values()) < 0.1e6
+    assert s.warnings() == {}
+    # ... while a camera really 6 ms ahead among them is still found
+    for f in range(240):
+        s.push('cam4', f * PERIOD + 6_000_000, f * PERIOD + DELAY + 2_000_000 * (f % 3))
+    assert list(s.warnings()) == ['cam4']
+
+
+def test_a_draining_backlog_is_no_offset() -> None:
+    """A replay catching up after an outage: frames arrive 1 ms apart instead of 8.3, the
+    delay falling from frame to frame, and cam3's latest frame is not in yet. Compared
+    over the stamps every camera covers, nobody is off (the latest frames alone made
+    cam3 7 ms off)."""
+    s = StampOffsets()
+    for f in range(240):
+        for i, cam in enumerate(('cam0', 'cam1', 'cam2', 'cam3')):
+            if f == 239 and cam == 'cam3':
+                continue
+            s.push(cam, f * PERIOD, 3_000_000_000 + f * 1_000_000 + i * 100_000)
+    assert max(abs(o) for o in s.offsets_ns().values()) < 0.5e6
+    assert s.warnings() == {}

@@ -4,11 +4,21 @@ The synchroniser groups messages whose header stamps agree within ``tolerance_ns
 cameras stamp on host clocks that differ (camera computers not synchronised by PTP or
 chrony), their frames of one exposure carry different stamps and never pair; by stamp
 alone an offset is seen only modulo the frame period. What stays measurable is the
-delay of each message on arrival, ``now - stamp`` on the matcher's clock: it is network
-and processing delay (milliseconds, alike for every camera) plus the offset of the
-camera's clock. The median over a camera's recent messages, against the median of the
-other cameras' medians, is its stamp offset: positive when its stamps run ahead. Over
-half a frame period it pairs frames of different exposures, or none.
+delay of each message on arrival, ``now - stamp`` on the matcher's clock: it is the
+offset of the camera's clock plus network and processing delay. That delay only ever
+adds: a message queued behind others (the matcher takes one camera's message after
+another's, a loaded machine, a burst after a network outage) arrives late, never early.
+So the smallest delay over a camera's recent messages is its offset plus the least time
+on the way (alike for every camera), and that minimum, against the median of the other
+cameras' minima, is its stamp offset: positive when its stamps run ahead. (The median
+delay is not: one camera's messages taken behind the others' for a while, as after an
+outage, looked 5-18 ms off on a veth link between hosts whose clocks are one.) The minima
+are taken over the same span of stamps for every camera (up to the oldest of the
+cameras' latest stamps): while a backlog drains (a replay catching up after an outage,
+frames arriving faster than they were taken) the delays fall from frame to frame, and a
+camera whose latest frame is one behind the others' would otherwise look a frame period
+minus the arrival step off. Over half a frame period it pairs frames of different
+exposures, or none.
 """
 
 from __future__ import annotations
@@ -50,17 +60,22 @@ class StampOffsets:
 
     def offsets_ns(self) -> dict[str, float]:
         """Camera -> its stamp offset against the others, ns (cameras with 3+ messages;
-        empty with fewer than two such cameras)."""
-        med = {
-            c: float(np.median(np.asarray(d, dtype=np.float64)))
-            for c, d in self._delay.items()
-            if len(d) >= 3
-        }
-        if len(med) < 2:
+        empty with fewer than two such cameras): the median of the other cameras' least
+        arrival delay minus its own (see the module doc)."""
+        heard = [c for c, d in self._delay.items() if len(d) >= 3]
+        if len(heard) < 2:
+            return {}
+        upto = min(self._stamps[c][-1] for c in heard)  # the span every camera covers
+        least = {}
+        for c in heard:
+            within = [d for d, t in zip(self._delay[c], self._stamps[c], strict=True) if t <= upto]
+            if within:
+                least[c] = float(min(within))
+        if len(least) < 2:
             return {}
         out = {}
-        for cam, delay in med.items():
-            others = [v for c, v in med.items() if c != cam]
+        for cam, delay in least.items():
+            others = [v for c, v in least.items() if c != cam]
             out[cam] = float(np.median(others)) - delay
         return out
 
