@@ -7,6 +7,9 @@ bit-identical data and gives the same calibration as an uninterrupted one::
     # mocap_calib/session/1 {"mode": "full", "cameras": [...], ...}
     S <cam_idx> <frame_index> <u> <v> <u> <v> ...          static-frame blobs
     W <frame_index> <length_mm|nan> <mask bits> <u> <v> ...   a matched wand frame
+    E <UTC time> <text>                                     an event, in words (a stall
+                                                            of the wand collection and its
+                                                            end, a take ended early and why)
 
 A torn last line (the process died while writing it) is ignored on reading.
 """
@@ -40,12 +43,14 @@ class SessionRecords:
         static: (cam_idx, frame_index, uv_px (N, 2)) per static record, in file order.
         wand: (frame_index, uv_px (2, C, 2), mask (2, C), length_mm | None) per wand record.
         torn_lines: lines dropped because they were cut short.
+        events: (UTC time ``YYYY-MM-DDTHH:MM:SS.fffZ``, text) per event record.
     """
 
     header: dict[str, Any]
     static: tuple[tuple[int, int, Array], ...]
     wand: tuple[tuple[int, Array, npt.NDArray[np.bool_], float | None], ...]
     torn_lines: int
+    events: tuple[tuple[str, str], ...] = ()
 
 
 class SessionLog:
@@ -99,6 +104,15 @@ class SessionLog:
         length = 'nan' if length_mm is None else repr(float(length_mm))
         self._write(f'W {frame_index} {length} {bits} {vals}')
 
+    def event(self, text: str, *, wall_s: float | None = None) -> None:
+        """Record an event in words (one line: newlines become spaces), stamped with the
+        UTC time ``wall_s`` (default now); fsynced at once."""
+        wall = time.time() if wall_s is None else wall_s
+        stamp = (
+            time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(wall)) + f'.{int(wall % 1 * 1000):03d}Z'
+        )
+        self._write(f'E {stamp} ' + ' '.join(text.split()), sync=True)
+
     def close(self) -> None:
         """fsync and close."""
         if self._fh is not None:
@@ -132,6 +146,7 @@ def read_session_log(path: Path, n_cameras: int) -> SessionRecords:
     torn = 1 if lines[-1] != '' else 0
     static: list[tuple[int, int, Array]] = []
     wand: list[tuple[int, Array, npt.NDArray[np.bool_], float | None]] = []
+    events: list[tuple[str, str]] = []
     for lineno, line in enumerate(complete, start=2):
         parts = line.split(' ')
         try:
@@ -148,11 +163,15 @@ def read_session_log(path: Path, n_cameras: int) -> SessionRecords:
                 )
                 length = float(parts[2])
                 wand.append((_frame(parts[1]), uv, mask, None if np.isnan(length) else length))
+            elif parts[0] == 'E':
+                if len(parts) < 3:
+                    raise ValueError('event without time and text')
+                events.append((parts[1], ' '.join(parts[2:])))
             else:
                 raise ValueError(f'unknown record {parts[0]!r}')
         except (ValueError, IndexError) as err:
             raise InputError(f'{path}:{lineno}: corrupt session record: {err}') from err
-    return SessionRecords(header, tuple(static), tuple(wand), torn)
+    return SessionRecords(header, tuple(static), tuple(wand), torn, tuple(events))
 
 
 def _frame(text: str) -> int:

@@ -302,7 +302,8 @@ class CalibratorNode(Node):
         self._takes = TakeEnds('wand')
         self._collect_since: float | None = None
         self._last_wand: float | None = None  # monotonic time of the last wand frame taken
-        self._stalled = ''  # the stall last shown (logged when it begins)
+        self._stalled = ''  # the stall last shown (logged when it begins and ends)
+        self._stall_began: float | None = None  # monotonic time it began
         self._matcher: tuple[float, NodeProgress] | None = None  # (monotonic, its progress)
         self.create_subscription(
             _progress_msg(), PROGRESS_TOPIC, self._on_progress, progress_qos()
@@ -494,7 +495,14 @@ class CalibratorNode(Node):
         finally:  # the frame that reaches the recorded end of the wand take ends it
             ended = self._takes.ended(messages.stamp_to_ns(msg.header.stamp))
             if ended and self.session.end_collection(ended):
-                self.get_logger().info(self.session.message)
+                self._ended_early(self.session.message)
+
+    def _ended_early(self, text: str) -> None:
+        """The wand collection ended before its target: said in the log and the session
+        file (``text`` gives the cause and the frames collected)."""
+        self.get_logger().warning(f'wand collection ended early: {text}')
+        if self.log:
+            self.log.event(f'wand collection ended early: {text}')
 
     def _on_wand(self, msg: Any) -> None:
         if not msg.wand_valid:
@@ -591,7 +599,7 @@ class CalibratorNode(Node):
             if waited >= self._collect_timeout_s and s.end_collection(
                 f'collect_timeout_s ({self._collect_timeout_s:g} s) passed'
             ):
-                self.get_logger().warning(s.message)
+                self._ended_early(s.message)
         try:
             if s.state == State.CAPTURING_STATIC and s.static_ready:
                 rig = s.finish_static()
@@ -617,6 +625,8 @@ class CalibratorNode(Node):
                 s._fail(f'internal error: {type(err).__name__}: {err}')
             self.get_logger().error(f'calibration failed (internal error): {err!r}')
         if s.state == State.FAILED and self._running:
+            if self.log:  # why, beside what was collected
+                self.log.event(f'calibration failed: {s.message}')
             self._running = False
             self._restore_previous('the new one failed: ' + s.message)
 
@@ -768,8 +778,20 @@ class CalibratorNode(Node):
                 matcher_age_s=now - self._matcher[0] if self._matcher else None,
                 now_wall_s=time.time(), stall_s=self._stall_s,
             )  # fmt: skip
-        if msg.stall and not self._stalled:  # logged when a stall begins
+        if msg.stall and not self._stalled:  # a stall begins: logged, and kept
+            self._stall_began = now
             self.get_logger().warning(msg.stall)
+            if self.log:
+                self.log.event(f'stall: {msg.stall}')
+        elif self._stalled and not msg.stall:  # and its end
+            lasted = now - (self._stall_began or now)
+            state = self.session.state
+            over = ('wand frames again' if state == State.COLLECTING_WAND
+                    else f'the wand collection over ({state.name.lower()})')  # fmt: skip
+            text = f'stall over after {lasted:.1f} s: {over}'
+            self.get_logger().info(text)
+            if self.log:
+                self.log.event(text)
         self._stalled = msg.stall
         self.status_pub.publish(msg)
 

@@ -18,6 +18,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from sensor_msgs.msg import CameraInfo  # noqa: E402
 
 from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.io.session_log import read_session_log  # noqa: E402
 from mocap_calib.io.yamlfiles import load_yaml  # noqa: E402
 from mocap_calib.lab.simulate import SimConfig, simulate_session, truth_wand_samples  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
@@ -378,6 +379,12 @@ def test_the_recorded_end_of_the_wand_take_ends_the_collection(
     node._on_work()
     assert node.session.state.name == 'PUBLISHED', node.session.message
     assert node.session.snapshot().wand_frames == 290
+    # the session file says the take ended early, and why
+    events = [text for _, text in read_session_log(tmp_path / 'session.done', 4).events]
+    assert len(events) == 1
+    assert events[0].startswith('wand collection ended early: the recorded wand take ended '
+                                '(frames 10..409, last stamp ')  # fmt: skip
+    assert events[0].endswith('): 290 of 300 wand frames collected')
     node.destroy_node()
 
 
@@ -400,6 +407,45 @@ def test_collect_timeout_fails_naming_what_was_short(
         'collect_timeout_s (30 s) passed with 12 of 300 wand frames, too few to optimise: '
         '12 wand frames < 20; camera '
     ), node.session.message
+    events = [text for _, text in read_session_log(tmp_path / 'session.log', 4).events]
+    assert events == [
+        'wand collection ended early: collect_timeout_s (30 s) passed: 12 of 300 wand frames '
+        'collected',
+        f'calibration failed: {node.session.message}',
+    ]
+    node.destroy_node()
+
+
+def test_a_stall_and_its_end_are_in_the_status_the_log_and_the_session_file(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    """No wand frame for longer than stall_s: the status says why (here no matcher on
+    /mocap/progress at all), the node logs it and the session file keeps it, and its end
+    when frames come again. No clock is waited on: the last frame is set back."""
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    node = small_calibrator(ros_context, tmp_path, {'stall_s': 5.0})
+    shown: list[Any] = []
+    node.status_pub.publish = shown.append  # type: ignore[method-assign]
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    _feed(node, s, matched_msg, static=True, wand=range(0, 12))
+    node._on_work()
+    assert node.session.state.name == 'COLLECTING_WAND'
+    node._on_tick()
+    assert shown[-1].stall == ''
+    node._last_wand -= 6.0  # as if 6 s had passed without a wand frame
+    node._on_tick()
+    assert shown[-1].stall.startswith('no matched wand frame for 6 s: nothing from the matcher '
+                                      'on /mocap/progress')  # fmt: skip
+    _feed(node, s, matched_msg, static=False, wand=range(12, 14))
+    node._on_tick()
+    assert shown[-1].stall == ''
+    events = [text for _, text in read_session_log(tmp_path / 'session.log', 4).events]
+    assert len(events) == 2
+    assert events[0] == f'stall: {shown[-2].stall}'
+    assert events[1].startswith('stall over after ') and events[1].endswith(': wand frames again')
     node.destroy_node()
 
 
