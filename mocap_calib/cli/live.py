@@ -35,6 +35,13 @@ def add_live(sub: Subparsers) -> None:
         help='hold the bag until a calibration starts (default) or start at once',
     )
     p.add_argument(
+        '--recording',
+        action='store_true',
+        help='the nodes are fed by a recording replayed on another host: the matcher '
+        "waits for a frame's late cameras as with --replay (10 s, not the live sync "
+        'timeout), so a network outage loses no frame',
+    )
+    p.add_argument(
         '--detector',
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -103,6 +110,7 @@ def run_live(args: argparse.Namespace) -> int:
         replay_bag=args.replay,
         replay_rate=args.replay_rate,
         replay_start=args.replay_start,
+        recording=args.recording,
         detector=args.detector,
         visualizer=not args.no_visualizer,
         stop_timeout_s=args.stop_timeout,

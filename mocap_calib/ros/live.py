@@ -55,6 +55,7 @@ __all__ = [
     'plan',
     'Supervisor',
     'run_live',
+    'replay_main',
 ]
 
 log = logging.getLogger(__name__)
@@ -103,6 +104,8 @@ class LiveConfig:
             not take 4 x 120 Hz of 1280x1024 on two cores), else 1.
         replay_start: ``trigger``: hold the bag until a calibration is started;
             ``now``: as soon as the subscribers are matched.
+        recording: the nodes are fed by a recording replayed on another host: they get
+            :data:`RECORDING_PARAMS` as with ``replay_bag`` (implied by it).
         detector: start the detector; None = only when the replayed bag has image topics
             (live cameras that centroid on board, or a detector per camera computer, need
             none here).
@@ -118,6 +121,7 @@ class LiveConfig:
     replay_bag: Path | None = None
     replay_rate: float | None = None
     replay_start: Literal['trigger', 'now'] = 'trigger'
+    recording: bool = False
     detector: bool | None = None
     visualizer: bool = True
     stop_timeout_s: float = 10.0
@@ -235,7 +239,8 @@ PACED_BY = ('matcher', 'calibrator')
 def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     """What ``live`` sets over every ``--params`` file, as a parameters-file document.
 
-    ``--cameras`` for every node, and :data:`RECORDING_PARAMS` when a bag is replayed. They
+    ``--cameras`` for every node, and :data:`RECORDING_PARAMS` when a bag is replayed (here
+    or, ``recording``, on another host). They
     go to the nodes as one more ``--params-file``, given last: rcl lets a parameters file
     win over a ``-p`` override whatever their order on the command line (measured on
     Jazzy: ``--params-file config/paper4.yaml -p sync.timeout_ns:=...`` kept the file's
@@ -247,7 +252,7 @@ def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     doc: dict[str, dict[str, Any]] = {}
     if config.cameras is not None:
         doc['/**'] = {'ros__parameters': {'cameras': list(config.cameras)}}
-    if config.replay_bag is not None:
+    if config.replay_bag is not None or config.recording:
         for node, params in RECORDING_PARAMS.items():
             doc[node] = {'ros__parameters': dict(params)}
     return doc
@@ -598,8 +603,22 @@ _COLLECTING_WAND = State.COLLECTING_WAND
 _ENDED_STATES = (State.IDLE, State.FAILED)  # idle: cancelled
 
 
-def _replay_main(argv: list[str]) -> int:
-    """Replay a bag, by default once a calibration has started (see the module doc)."""
+def _dispatch(steps: Mapping[int, Callable[[int], bool]]) -> Callable[[int], bool]:
+    """One hold callable for :meth:`BagReplayer.run` from a hold per log time."""
+    return lambda t_ns: steps[t_ns](t_ns)
+
+
+def replay_main(
+    argv: Sequence[str], *, pauses: Mapping[int, Callable[[int], bool]] | None = None
+) -> int:
+    """Replay a bag, by default once a calibration has started (see the module doc).
+
+    Args:
+        argv: the ``replay`` arguments (``BAG [--rate R] [--start trigger|now] ...``).
+        pauses: more holds, by log time (ns): before the first message at or after each,
+            its callable runs and returns whether to go on (a harness that acts on the
+            graph at a known point of the recording, e.g. cuts a network link mid-take).
+    """
     p = argparse.ArgumentParser(prog='mocap_calib.ros.live replay')
     p.add_argument('bag', type=Path)
     p.add_argument('--rate', type=float, default=1.0)
@@ -609,7 +628,7 @@ def _replay_main(argv: list[str]) -> int:
     p.add_argument('--wait-count', type=int, default=1)
     p.add_argument('--wait-timeout', type=float, default=60.0)
     p.add_argument('--paced-by', nargs='*', default=[])
-    args = p.parse_args(argv)
+    args = p.parse_args(list(argv))
 
     import threading
 
@@ -690,6 +709,10 @@ def _replay_main(argv: list[str]) -> int:
                 return False
 
             hold = hold_wand
+        if pauses:
+            steps = dict.fromkeys(hold_at, hold) if hold is not None else {}
+            steps.update(pauses)
+            hold_at, hold = sorted(steps), _dispatch(steps)
         stats = replayer.run(stop, hold_at_ns=hold_at, hold=hold)
         logger.info(f'replayed {stats.messages} messages in {stats.wall_s:.1f} s'
                     + (' (stopped)' if stats.stopped else ''))  # fmt: skip
@@ -712,7 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if len(args) >= 2 and args[0] == 'node':
         return _node_main(args[1], args[2:])
     if args and args[0] == 'replay':
-        return _replay_main(args[1:])
+        return replay_main(args[1:])
     print('usage: python -m mocap_calib.ros.live node NAME [--ros-args ...] | replay BAG ...',
           file=sys.stderr)  # fmt: skip
     return 2

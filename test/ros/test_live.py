@@ -27,6 +27,7 @@ from mocap_calib.ros.live import (
     ProcessSpec,
     Supervisor,
     check_params_file,
+    overrides,
     plan,
     write_overrides,
 )
@@ -98,6 +99,21 @@ def test_plan_replays_markers_or_images_with_the_detector(tmp_path: Path) -> Non
     assert '/mocap/cam0/image_raw' in argv and '/mocap/cam0/markers' not in argv
     assert '/mocap/cam3/camera_info' in argv  # the driver's, with its images
     assert argv[argv.index('--wait-topic') + 1] == '/mocap/*/image_raw'
+
+
+def test_a_recording_replayed_on_another_host_gets_the_recording_params(
+    tmp_path: Path,
+) -> None:
+    """``live --recording``: no replay here, but the nodes wait for late cameras as with
+    one (a replay on the camera host, across a link that may go down)."""
+    ov = tmp_path / 'ov.yaml'
+    config = LiveConfig(recording=True, visualizer=False)
+    specs = plan(config, ov)
+    assert [s.name for s in specs] == ['calibrator', 'matcher']
+    assert all(s.argv[-2:] == ('--params-file', str(ov)) for s in specs)
+    write_overrides(ov, config)
+    assert check_params_file(ov) == {name: dict(p) for name, p in RECORDING_PARAMS.items()}
+    assert overrides(LiveConfig()) == {}  # live cameras: the files' sync parameters
 
 
 def test_plan_refuses_what_would_fail_later(tmp_path: Path) -> None:
@@ -316,15 +332,18 @@ def _gone(pid: int) -> bool:
 
 def test_a_failing_child_stops_the_others() -> None:
     out = _Lines()
+    """The sleeper would never end by itself: it ends by the SIGINT the failer's exit
+    brought (its status says so), without SIGTERM; no clock is read."""
     sup = Supervisor([
-        ProcessSpec('sleeper', (PY, '-c', 'import time; time.sleep(120)')),
+        ProcessSpec('sleeper', (PY, '-c', 'import time; time.sleep(10 ** 6)')),
         ProcessSpec('failer', (PY, '-c', 'print("boom"); raise SystemExit(3)')),
-    ], stop_timeout_s=20.0, out=out)  # type: ignore[arg-type]  # fmt: skip
-    t0 = time.monotonic()
+    ], stop_timeout_s=600.0, out=out)  # type: ignore[arg-type]  # fmt: skip
     assert sup.run() == 1
-    assert time.monotonic() - t0 < 20.0
     assert '[failer] boom' in out.text and 'failer exited with status 3' in out.text
     assert 'SIGINT to sleeper' in out.text and 'all processes stopped' in out.text
+    assert 'SIGTERM' not in out.text
+    sleeper, failer = sup.children
+    assert sleeper.returncode == -signal.SIGINT and failer.returncode == 3
     assert all(c.returncode is not None and _gone(c.proc.pid) for c in sup.children)
 
 

@@ -1,26 +1,24 @@
-"""The live graph across hosts: two network namespaces joined by a veth link.
+"""The live graph across hosts: network namespaces joined by veth links.
 
 The camera side (a replay of the session's marker topics and take records) runs in one
-namespace, the matcher and the calibrator (``mocap-calib live``) in the other, over UDP
+namespace, the matcher and the calibrator (``mocap-calib live``) in another, over UDP
 only (no shared memory, no ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``): what two
-machines on a switch see. The link goes down for 3 s in the middle of the wand take:
-the status reports the silent cameras, and the take goes on and publishes. Needs root
-and ``ip netns`` (skipped with the reason otherwise); the namespaces (and their link) are
-removed whatever happens. Traffic stays on the veth link.
+machines on a switch see (:mod:`mocap_calib.lab.netns`). Needs root and ``ip netns``
+(skipped with the reason otherwise); the namespaces (and their links) are removed
+whatever happens. Traffic stays on the veth links.
 
-A lossy link (``tc netem loss 2% delay 20ms 10ms``) needs the kernel's ``sch_netem``;
-where it is missing the netem case is skipped, saying so.
+Nothing here depends on timing: the link goes down while the camera host's replay holds
+at a known point of the wand take (so the cut is mid-take whatever the load), and it
+stays down for at least 3 s and until the status has reported the silent cameras.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -28,187 +26,134 @@ import yaml
 
 pytest.importorskip('mocap_calib_msgs.msg')
 
+from mocap_calib.io.session_log import read_session_log  # noqa: E402
+from mocap_calib.lab.netns import Network, stop, why_not  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 BAG = 'bags/paper4_session'
 CAMS = ('cam0', 'cam1', 'cam2', 'cam3')
-# UDP only: processes in two namespaces of one kernel would otherwise meet through
-# shared memory and never use the link.
-UDP_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <profiles>
-    <transport_descriptors>
-      <transport_descriptor>
-        <transport_id>udp_only</transport_id>
-        <type>UDPv4</type>
-      </transport_descriptor>
-    </transport_descriptors>
-    <participant profile_name="udp_only" is_default_profile="true">
-      <rtps>
-        <userTransports><transport_id>udp_only</transport_id></userTransports>
-        <useBuiltinTransports>false</useBuiltinTransports>
-      </rtps>
-    </participant>
-  </profiles>
-</dds>
-"""
+CAMERA_HOST = Path(__file__).with_name('camera_host.py')
+#: Where the camera host holds while the link is cut: seconds of recording into the wand
+#: take (240 of its 1000 frames at 120 Hz; the target below needs more).
+PAUSE_S = 2.0
+FIRST_WAND_FRAME = 30  # the bag's wand take: frames 30..1029
+#: Shortest outage, s (the issue's 3 s).
+OUTAGE_S = 3.0
+#: Longest wait for any one step, s: a bound on a hang, far above what a loaded machine
+#: needs, never a measure of speed.
+STEP_S = 600.0
 
-
-def _ip(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=30)
-
-
-def _why_not() -> str:
-    if shutil.which('ip') is None:
-        return 'no `ip` command (iproute2)'
-    if os.geteuid() != 0:
-        return 'network namespaces need root'
-    probe = f'mcprobe{os.getpid()}'
-    made = _ip('netns', 'add', probe)
-    if made.returncode != 0:
-        return f'`ip netns add` failed: {made.stderr.strip()}'
-    _ip('netns', 'del', probe)
-    return ''
-
-
-WHY_NOT = _why_not()
+WHY_NOT = why_not()
 pytestmark = pytest.mark.skipif(bool(WHY_NOT), reason=WHY_NOT or 'runs')
 
 
-class Hosts:
-    """Two namespaces ``a`` (cameras) and ``b`` (calibration) on one veth link."""
-
-    def __init__(self) -> None:
-        tag = f'{os.getpid() % 100000}'
-        self.a, self.b = f'mca{tag}', f'mcb{tag}'
-        self.link_a, self.link_b = f'mcva{tag}', f'mcvb{tag}'
-        self.ip_a, self.ip_b = '10.231.0.1', '10.231.0.2'
-
-    def up(self) -> None:
-        steps = [
-            ('netns', 'add', self.a), ('netns', 'add', self.b),
-            ('link', 'add', self.link_a, 'type', 'veth', 'peer', 'name', self.link_b),
-            ('link', 'set', self.link_a, 'netns', self.a),
-            ('link', 'set', self.link_b, 'netns', self.b),
-        ]  # fmt: skip
-        for ns, link, addr in ((self.a, self.link_a, self.ip_a), (self.b, self.link_b, self.ip_b)):
-            steps += [
-                ('-n', ns, 'addr', 'add', f'{addr}/24', 'dev', link),
-                ('-n', ns, 'link', 'set', 'lo', 'up'),
-                ('-n', ns, 'link', 'set', link, 'up'),
-                # DDS discovery is multicast: route it over the link
-                ('-n', ns, 'route', 'add', '224.0.0.0/4', 'dev', link),
-            ]  # fmt: skip
-        for step in steps:
-            done = _ip(*step)
-            assert done.returncode == 0, f'ip {" ".join(step)}: {done.stderr}'
-
-    def down(self) -> None:
-        for ns in (self.a, self.b):  # deleting a namespace deletes its end of the link
-            _ip('netns', 'del', ns)
-
-    def env(self, tmp: Path, peer: str) -> dict[str, str]:
-        profile = tmp / 'udp_only.xml'
-        profile.write_text(UDP_ONLY)
-        env = dict(os.environ)
-        env.pop('ROS_LOCALHOST_ONLY', None)
-        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
-        env['ROS_STATIC_PEERS'] = peer
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
-        env['PYTHONUNBUFFERED'] = '1'
-        return env
-
-    def run(
-        self, ns: str, argv: list[str], env: dict[str, str], out: Path
-    ) -> subprocess.Popen[bytes]:
-        with out.open('wb') as log:
-            return subprocess.Popen(
-                ['ip', 'netns', 'exec', ns, *argv], cwd=ROOT, env=env, stdout=log,
-                stderr=subprocess.STDOUT, start_new_session=True,
-            )  # fmt: skip
-
-
 @pytest.fixture
-def hosts() -> Iterator[Hosts]:
-    h = Hosts()
+def network(tmp_path: Path) -> Iterator[Network]:
+    net = Network(f'{os.getpid() % 100000}')
     try:
-        h.up()
-        yield h
+        net.up(tmp_path)
+        yield net
     finally:
-        h.down()
+        net.down()
 
 
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    import signal
+def _wait(done: Callable[[], bool], what: str, procs: dict[str, subprocess.Popen[bytes]],
+          logs: dict[str, Path]) -> None:  # fmt: skip
+    """Poll ``done`` until true; fail naming ``what`` (and showing the logs) if a process
+    died first or :data:`STEP_S` passed."""
+    deadline = time.monotonic() + STEP_S
+    while not done():
+        dead = [f'{n} exited {p.returncode}' for n, p in procs.items() if p.poll() is not None]
+        if dead or time.monotonic() > deadline:
+            tails = ''.join(f'\n--- {n}:\n' + f.read_text(errors='replace')[-3000:]
+                            for n, f in logs.items() if f.exists())  # fmt: skip
+            pytest.fail(f'waiting for {what}: {", ".join(dead) or "no end"}{tails}')
+        time.sleep(0.1)
 
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+
+def _trigger(net: Network, env: dict[str, str]) -> None:
+    """Start a full calibration across the link (the service may take a while to show)."""
+    deadline = time.monotonic() + STEP_S
+    while True:
+        done = net.exec(net.b, [PY, '-m', 'mocap_calib.cli', 'trigger', '--timeout', '20'],
+                        env, cwd=ROOT, timeout_s=120)  # fmt: skip
+        if done.returncode == 0 or time.monotonic() > deadline:
+            break
+    assert done.returncode == 0, done.stdout + done.stderr
 
 
+@pytest.mark.timeout(2 * STEP_S)
 def test_calibrates_across_two_hosts_and_rides_out_a_link_down(
-    hosts: Hosts, tmp_path: Path
+    network: Network, tmp_path: Path
 ) -> None:
+    net = network
     out_dir = tmp_path / 'out'
     override = tmp_path / 'override.yaml'
     override.write_text(yaml.safe_dump({'calibrator': {'ros__parameters': {
         'output_dir': str(out_dir), 'wand_frames_target': 600, 'stall_s': 1.0}}}))  # fmt: skip
-    env_a, env_b = hosts.env(tmp_path, hosts.ip_b), hosts.env(tmp_path, hosts.ip_a)
-    live = hosts.run(hosts.b, [PY, '-m', 'mocap_calib.cli', 'live', '--params',
-                               'config/paper4.yaml', '--params', str(override),
-                               '--no-visualizer'], env_b, tmp_path / 'live.log')  # fmt: skip
-    cams = [PY, '-m', 'mocap_calib.ros.live', 'replay', BAG, '--rate', '1', '--start',
-            'trigger', '--wait-topic', '/mocap/*/markers', '--wait-count', '2',
-            '--paced-by', 'matcher', 'calibrator', '--topics',
-            *(f'/mocap/{c}/markers' for c in CAMS), '/mocap/session/takes']  # fmt: skip
-    replay = hosts.run(hosts.a, cams, env_a, tmp_path / 'replay.log')
-    status = None
+    env_a, env_b = net.env_a(tmp_path), net.env_b(tmp_path)
+    logs = {n: tmp_path / f'{n}.log' for n in ('status', 'live', 'cameras')}
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    ready, go = tmp_path / 'held', tmp_path / 'go'
     try:
-        deadline = time.monotonic() + 120.0
-        while True:  # the calibrator's service across the link
-            trigger = subprocess.run(
-                ['ip', 'netns', 'exec', hosts.b, PY, '-m', 'mocap_calib.cli', 'trigger',
-                 '--timeout', '20'], cwd=ROOT, env=env_b, capture_output=True, text=True,
+        # --recording: the camera host replays a recording (the matcher waits for late
+        # cameras as live --replay has it, so the outage loses no frame)
+        live = [PY, '-m', 'mocap_calib.cli', 'live', '--params', 'config/paper4.yaml',
+                '--params', str(override), '--no-visualizer', '--recording']  # fmt: skip
+        procs['live'] = net.run(net.b, live, env_b, logs['live'], cwd=ROOT)
+        replay = ['--rate', '1', '--start', 'trigger', '--wait-topic', '/mocap/*/markers',
+                  '--wait-count', '2', '--paced-by', 'matcher', 'calibrator', '--topics',
+                  *(f'/mocap/{c}/markers' for c in CAMS), '/mocap/session/takes']  # fmt: skip
+        procs['cameras'] = net.run(
+            net.a, [PY, str(CAMERA_HOST), str(PAUSE_S), str(ready), str(go), '--', BAG, *replay],
+            env_a, logs['cameras'], cwd=ROOT,
+        )  # fmt: skip
+        _trigger(net, env_b)
+        procs['status'] = net.run(net.b, [PY, '-m', 'mocap_calib.cli', 'status', '--until',
+                                          'published', '--timeout', str(STEP_S)], env_b,
+                                  logs['status'], cwd=ROOT)  # fmt: skip
+        # The camera host holds PAUSE_S into the wand take: cut its link there.
+        _wait(ready.exists, 'the camera host to hold mid wand take', procs, logs)
+        shown_before = len(logs['status'].read_bytes())
+        net.link_down()
+        go.touch()  # the replay goes on, into a link that is down
+        t_down = time.monotonic()
+
+        def reported() -> bool:  # the status names the silent cameras, after the cut
+            lines = logs['status'].read_bytes()[shown_before:].decode(errors='replace')
+            return time.monotonic() - t_down >= OUTAGE_S and any(
+                line.startswith('STALLED: no matched wand frame for')
+                and "camera 'cam0' silent since" in line
+                for line in lines.splitlines()
             )  # fmt: skip
-            if trigger.returncode == 0 or time.monotonic() > deadline:
-                break
-        assert trigger.returncode == 0, trigger.stdout + trigger.stderr
-        status = hosts.run(hosts.b, [PY, '-m', 'mocap_calib.cli', 'status', '--until',
-                                     'published', '--timeout', '600'], env_b,
-                           tmp_path / 'status.txt')  # fmt: skip
-        replay_log = tmp_path / 'replay.log'
 
-        def cut_the_link() -> None:  # 3 s without the camera host, mid wand take
-            while 'replaying the wand take' not in replay_log.read_text(errors='replace'):
-                if replay.poll() is not None:
-                    return
-                time.sleep(0.2)
-            time.sleep(2.0)
-            _ip('-n', hosts.a, 'link', 'set', hosts.link_a, 'down')
-            time.sleep(3.0)
-            _ip('-n', hosts.a, 'link', 'set', hosts.link_a, 'up')
-
-        cutter = threading.Thread(target=cut_the_link, daemon=True)
-        cutter.start()
-        assert status.wait(timeout=650) == 0, (
-            (tmp_path / 'status.txt').read_text()[-2000:]
-            + (tmp_path / 'live.log').read_text()[-3000:]
-            + replay_log.read_text()[-2000:]
-        )
-        cutter.join(10)
-        shown = (tmp_path / 'status.txt').read_text()
+        _wait(reported, 'the status to report the silent cameras', procs, logs)
+        net.link_up()
+        # ... and the take continues, to a published calibration
+        status = procs['status']
+        # (the camera host may be done: its replay ends with the bag)
+        _wait(lambda: status.poll() is not None, 'a published calibration',
+              {'live': procs['live']}, logs)  # fmt: skip
+        shown = logs['status'].read_text()
+        assert status.returncode == 0, shown[-2000:] + logs['live'].read_text()[-3000:]
         assert 'calibrator: published (full)' in shown
-        # the outage was reported, naming the cameras the link carried
-        assert 'STALLED: no matched wand frame for' in shown, shown[-3000:]
-        assert "camera 'cam0' silent since" in shown
         assert (out_dir / 'calibration.yaml').is_file()
-        text = replay_log.read_text()
-        assert 'replaying the wand take' in text
+        assert 'camera host: going on' in logs['cameras'].read_text()
+        # The session file: wand frames from both sides of the cut, and the stall in words
+        # (begun and over), as the calibrator's log has them.
+        records = read_session_log(out_dir / 'session.done', len(CAMS))
+        held_at = FIRST_WAND_FRAME + round(PAUSE_S * 120)
+        frames = [w[0] for w in records.wand]
+        assert len(frames) == 600
+        assert min(frames) < held_at < max(frames)
+        events = [text for _, text in records.events]
+        assert any(e.startswith('stall: no matched wand frame for') and "camera 'cam0'" in e
+                   for e in events), events  # fmt: skip
+        assert any(e.startswith('stall over after') for e in events), events
+        assert 'no matched wand frame for' in logs['live'].read_text()
+        table = shown[shown.rindex('camera  static') :].splitlines()[: len(CAMS) + 1]
+        print('\n'.join(['', 'last status (received dropped late per camera):', *table]))
     finally:
-        for proc in (status, replay, live):
-            if proc is not None:
-                _stop(proc)
+        for name in ('status', 'cameras', 'live'):
+            stop(procs.get(name))
