@@ -13,10 +13,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-__all__ = ['STALL_S', 'MATCHER_SILENT_S', 'CameraHealth', 'stall_message']
+__all__ = ['STALL_S', 'MATCHER_SILENT_S', 'TOGETHER_S', 'CameraHealth', 'stall_message']
 
 #: Seconds without a wand frame before the status calls the collection stalled.
 STALL_S = 5.0
+#: Cameras that went silent within this many seconds of each other went silent together
+#: (one host, one link, one replay): named as one cause.
+TOGETHER_S = 1.0
 #: Seconds without the matcher's progress before it counts as silent: three of the once
 #: a second it publishes when nothing changes (its cameras silent, say).
 MATCHER_SILENT_S = 3.0
@@ -62,7 +65,9 @@ def stall_message(
 
     Returns:
         e.g. ``no matched wand frame for 7 s: camera 'cam2' silent since 12:01:03 UTC
-        (7 s)``; '' when not stalled.
+        (7 s)``; every camera silent since about the same time (within
+        :data:`TOGETHER_S`) as one cause: ``cameras 'cam0', 'cam1' silent since ... (7 s),
+        all at once: their host, its link or its publisher down?``; '' when not stalled.
     """
     if waited_s < stall_s:
         return ''
@@ -77,6 +82,16 @@ def stall_message(
             f'the matcher silent since {_clock(now_wall_s - matcher_age_s)} '
             f'({matcher_age_s:.0f} s; host or link down?)'
         )
+    quiet = {n: c.silent_s for n, c in cameras.items() if c.silent_s is not None}
+    if len(cameras) > 1 and len(quiet) == len(cameras) and min(quiet.values()) >= stall_s:
+        if max(quiet.values()) - min(quiet.values()) <= TOGETHER_S:  # one cause, all at once
+            waited = min(quiet.values())
+            since = _clock(now_wall_s - matcher_age_s - waited)
+            names = ', '.join(repr(n) for n in cameras)
+            return head + (
+                f'cameras {names} silent since {since} ({waited:.0f} s), all at once: their '
+                'host, its link or its publisher down?'
+            )
     silent = []
     for name, cam in cameras.items():
         if cam.silent_s is None:

@@ -114,3 +114,27 @@ class TakeEnds:
             f'the recorded {self.take} take ended (frames {span.first_frame}..'
             f'{span.first_frame + span.frame_count - 1}, last stamp {end})'
         )
+
+    def stall_note(self, last_stamp_ns: int | None) -> str:
+        """What the records say about a collection that stalled ('' = nothing to add).
+
+        Args:
+            last_stamp_ns: stamp of the last frame that came, ns (None: none yet).
+
+        Returns:
+            Without a record of the watched take, that none was heard (the take then ends
+            only at its frame target); with one whose end is more than half a frame
+            beyond the last frame, how many frames it still claims.
+        """
+        span = self._spans.get(self.take)
+        end = self.end_stamp_ns()
+        if span is None or end is None:
+            return f'no {self.take} take record heard'
+        if last_stamp_ns is None or last_stamp_ns >= end - span.period_ns / 2:
+            return ''
+        left = round((end - last_stamp_ns) / span.period_ns)
+        return (
+            f'the {self.take} take record claims {left} more frames after the last that came '
+            f'(stamp {last_stamp_ns}; its end {end}): a recording cut short, or a record that '
+            'claims more frames than it has?'
+        )

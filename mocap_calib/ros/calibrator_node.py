@@ -300,6 +300,7 @@ class CalibratorNode(Node):
             self, inputs=[*marker_topics, '/mocap/matched', TAKES_TOPIC]
         )
         self._takes = TakeEnds('wand')
+        self._last_stamp_ns: int | None = None  # stamp of the last matched frame
         self._collect_since: float | None = None
         self._last_wand: float | None = None  # monotonic time of the last wand frame taken
         self._stalled = ''  # the stall last shown (logged when it begins and ends)
@@ -493,7 +494,8 @@ class CalibratorNode(Node):
         try:
             self._on_wand(msg)
         finally:  # the frame that reaches the recorded end of the wand take ends it
-            ended = self._takes.ended(messages.stamp_to_ns(msg.header.stamp))
+            self._last_stamp_ns = messages.stamp_to_ns(msg.header.stamp)
+            ended = self._takes.ended(self._last_stamp_ns)
             if ended and self.session.end_collection(ended):
                 self._ended_early(self.session.message)
 
@@ -544,6 +546,7 @@ class CalibratorNode(Node):
             return response
         self._calibration_id = time.strftime('%Y%m%dT%H%M%S')
         self._takes = TakeEnds('wand')  # the records of this calibration's recording only
+        self._last_stamp_ns = None
         if self.log:
             self.log.close()
             self.log = None
@@ -778,6 +781,15 @@ class CalibratorNode(Node):
                 matcher_age_s=now - self._matcher[0] if self._matcher else None,
                 now_wall_s=time.time(), stall_s=self._stall_s,
             )  # fmt: skip
+            note = self._takes.stall_note(self._last_stamp_ns) if msg.stall else ''
+            if note:  # what the recording's take records say about it
+                snap = self.session.snapshot()
+                msg.stall += f'; {TAKES_TOPIC}: {note}' + (
+                    f': the collection ends at the frame target ({snap.wand_frames} of '
+                    f'{snap.wand_frames_target}) or after collect_timeout_s '
+                    f'({self._collect_timeout_s:g} s; 0 = never)'
+                    if not self._takes.known else ''
+                )  # fmt: skip
         if msg.stall and not self._stalled:  # a stall begins: logged, and kept
             self._stall_began = now
             self.get_logger().warning(msg.stall)

@@ -43,3 +43,17 @@ def test_the_matcher_counts_as_silent_only_after_three_of_its_heartbeats() -> No
     assert "camera 'cam0' silent since" in text
     late = stall_message(waited_s=4, cameras=cams, matcher_age_s=3.2, now_wall_s=NOW, stall_s=1)
     assert 'the matcher silent since' in late
+
+
+def test_cameras_silent_together_are_one_cause_their_host() -> None:
+    """A camera host (or its link) gone: every camera silent since about the same time is
+    said once, as a host or link problem; cameras silent at different times are not."""
+    cams = {'cam0': CameraHealth(4.2), 'cam1': CameraHealth(4.0), 'cam2': CameraHealth(4.6)}
+    text = stall_message(waited_s=4, cameras=cams, matcher_age_s=0.5, now_wall_s=NOW, stall_s=1)
+    assert text == (
+        "no matched wand frame for 4 s: cameras 'cam0', 'cam1', 'cam2' silent since "
+        '12:01:05 UTC (4 s), all at once: their host, its link or its publisher down?'
+    )
+    apart = {'cam0': CameraHealth(4.2), 'cam1': CameraHealth(9.0)}
+    text = stall_message(waited_s=4, cameras=apart, matcher_age_s=0.5, now_wall_s=NOW, stall_s=1)
+    assert "camera 'cam0' silent since" in text and "camera 'cam1' silent since" in text

@@ -42,3 +42,17 @@ def test_a_record_that_places_no_end_is_refused() -> None:
     assert 'place no end' in ends.add(TakeSpan('wand', 0, 0, T0, 120.0))
     assert 'place no end' in ends.add(TakeSpan('wand', 0, 10, T0, 0.0))
     assert not ends.known
+
+
+def test_what_the_records_say_about_a_stalled_collection() -> None:
+    """A replay whose take record is missing, or claims frames the recording does not
+    have: a stall says so (the collection would otherwise only wait)."""
+    ends = TakeEnds('wand')
+    assert ends.stall_note(stamp(500)) == 'no wand take record heard'
+    ends.add(span('wand', 30, 1000))
+    assert ends.stall_note(stamp(1029)) == ''  # at its end: nothing to add
+    assert ends.stall_note(stamp(829)) == (
+        f'the wand take record claims 200 more frames after the last that came (stamp '
+        f'{stamp(829)}; its end {stamp(1029)}): a recording cut short, or a record that claims '
+        'more frames than it has?'
+    )

@@ -439,6 +439,10 @@ def test_a_stall_and_its_end_are_in_the_status_the_log_and_the_session_file(
     node._on_tick()
     assert shown[-1].stall.startswith('no matched wand frame for 6 s: nothing from the matcher '
                                       'on /mocap/progress')  # fmt: skip
+    assert shown[-1].stall.endswith(  # a replay without take records ends at its target only
+        '; /mocap/session/takes: no wand take record heard: the collection ends at the frame '
+        'target (12 of 300) or after collect_timeout_s (0 s; 0 = never)'
+    )
     _feed(node, s, matched_msg, static=False, wand=range(12, 14))
     node._on_tick()
     assert shown[-1].stall == ''
@@ -523,3 +527,37 @@ def test_an_unknown_mode_parameter_is_refused(
 
     with pytest.raises(ConfigError, match="parameter mode: 'wand' is not one of"):
         small_calibrator(ros_context, tmp_path, {'mode': 'wand'})
+
+
+def test_a_take_record_that_claims_more_frames_than_came_is_named_in_the_stall(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    """The record says frames 10..409, the frames stop at 210 (a recording cut short, or
+    a record that lies): the stall says how many frames the record still claims."""
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    node = small_calibrator(ros_context, tmp_path, {'stall_s': 5.0})
+    shown: list[Any] = []
+    node.status_pub.publish = shown.append  # type: ignore[method-assign]
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    _feed(node, s, matched_msg, static=True, wand=range(0, 0))
+    node._on_take(_take('wand', 10, 400))
+    w = truth_wand_samples(s.wand)
+    for i in range(201):  # frames 10..210
+        msg = matched_msg(i, w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod((10 + i) * 8_333_333, 10**9)
+        node._on_matched(msg)
+    node._on_work()
+    assert node.session.state.name == 'COLLECTING_WAND'
+    node._last_wand -= 6.0
+    node._on_tick()
+    assert (
+        '; /mocap/session/takes: the wand take record claims 199 more frames after the '
+        'last that came (stamp ' in shown[-1].stall
+    )
+    assert shown[-1].stall.endswith(
+        'a recording cut short, or a record that claims more frames than it has?'
+    ), shown[-1].stall
+    node.destroy_node()

@@ -38,6 +38,8 @@ CAMERA_HOST = Path(__file__).with_name('camera_host.py')
 #: take (240 of its 1000 frames at 120 Hz; the target below needs more).
 PAUSE_S = 2.0
 FIRST_WAND_FRAME = 30  # the bag's wand take: frames 30..1029
+#: How the status names the camera host's silence: its cameras, all at once.
+SILENT = "cameras 'cam0', 'cam1', 'cam2', 'cam3' silent since"
 #: Shortest outage, s (the issue's 3 s).
 OUTAGE_S = 3.0
 #: Longest wait for any one step, s: a bound on a hang, far above what a loaded machine
@@ -123,8 +125,7 @@ def test_calibrates_across_two_hosts_and_rides_out_a_link_down(
         def reported() -> bool:  # the status names the silent cameras, after the cut
             lines = logs['status'].read_bytes()[shown_before:].decode(errors='replace')
             return time.monotonic() - t_down >= OUTAGE_S and any(
-                line.startswith('STALLED: no matched wand frame for')
-                and "camera 'cam0' silent since" in line
+                line.startswith('STALLED: no matched wand frame for') and SILENT in line
                 for line in lines.splitlines()
             )  # fmt: skip
 
@@ -148,7 +149,7 @@ def test_calibrates_across_two_hosts_and_rides_out_a_link_down(
         assert len(frames) == 600
         assert min(frames) < held_at < max(frames)
         events = [text for _, text in records.events]
-        assert any(e.startswith('stall: no matched wand frame for') and "camera 'cam0'" in e
+        assert any(e.startswith('stall: no matched wand frame for') and SILENT in e
                    for e in events), events  # fmt: skip
         assert any(e.startswith('stall over after') for e in events), events
         assert 'no matched wand frame for' in logs['live'].read_text()
