@@ -107,7 +107,7 @@ def main() -> int:
         return 1
     runs = {}
     for name, imp in (('lossless', None), ('lossy', Impairment(0.02, 0.020, 0.010, args.seed))):
-        net = Network(f'{name[:2]}{os.getpid() % 10000}', imp)
+        net = Network(f'{name[0]}{name[-1]}{os.getpid() % 10000}', imp)
         folder = (args.out / name).resolve()
         folder.mkdir(parents=True, exist_ok=True)
         try:
