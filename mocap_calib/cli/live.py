@@ -77,7 +77,12 @@ def add_status(sub: Subparsers) -> None:
 
 def add_trigger(sub: Subparsers) -> None:
     p = sub.add_parser('trigger', help='start a calibration on the running calibrator')
-    p.add_argument('--mode', choices=('full', 'refine', 'static-only'), default='full')
+    p.add_argument(
+        '--mode',
+        choices=('full', 'refine', 'static-only', 'wand-only'),
+        default='full',
+        help='full, refine, static-only, or wand-only (no static frame, no rig yet)',
+    )
     p.add_argument(
         '--wand-length',
         type=float,

@@ -170,7 +170,7 @@ class TriggerRequest:
     """A ``StartCalibration`` request (0 / '' = the calibrator's configured value).
 
     Attributes:
-        mode: ``full``, ``refine`` or ``static-only``.
+        mode: ``full``, ``refine``, ``static-only`` or ``wand-only``.
         wand_length_mm: nominal wand length, mm.
         target_wand_frames: good wand frames to collect.
         method: refinement method name.
