@@ -48,18 +48,25 @@ def ros_context() -> Iterator[Context]:
         context.try_shutdown()
 
 
+PATIENCE = float(os.environ.get('MOCAP_TEST_PATIENCE', '6'))
+"""Factor on every ``spin_until`` deadline (the environment's MOCAP_TEST_PATIENCE)."""
+
+
 @pytest.fixture
 def spin_until() -> Callable[..., bool]:
     """``spin_until(executor, predicate, timeout_s=5.0) -> bool``.
 
     Spins ``executor`` (``spin_once`` with a short timeout) until ``predicate()`` is true
-    or ``timeout_s`` has passed; returns the last value of ``predicate()``.
+    or ``timeout_s`` x :data:`PATIENCE` has passed; returns the last value of
+    ``predicate()``. A wait ends as soon as its condition holds, so the factor costs a
+    passing test nothing; it is there for a loaded machine (load 15-20 on 2 cores made a
+    resumed calibration take 46 s where the test waited 60 s for the whole of it).
     """
 
     def _spin_until(
         executor: Executor, predicate: Callable[[], bool], timeout_s: float = 5.0
     ) -> bool:
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s * PATIENCE
         while not predicate():
             remaining = deadline - time.monotonic()
             if remaining <= 0:

@@ -76,7 +76,10 @@ def test_a_per_camera_fix_holds_exactly_that_camera(small_problem, method: str) 
     out = refine(rig0, ss, ws, THREE_AXIS_FRAME, 250.03, method=method, config=cfg)
     p0 = camera_params_from_rig(rig0)
     p1 = camera_params_from_rig(out.rig)
-    assert np.array_equal(p1[1, 10:16], p0[1, 10:16])
+    # held: the translation to the bit, the rotation to the rvec -> R -> rvec round trip
+    # of the Rig (a few ulp, which differ between CPUs' libm)
+    assert np.array_equal(p1[1, 13:16], p0[1, 13:16])
+    np.testing.assert_allclose(p1[1, 10:13], p0[1, 10:13], rtol=0, atol=1e-12)
     assert p1[2, 0] == p0[2, 0]
     # everything else moved, the other cameras' poses included
     assert not np.allclose(p1[0, 10:16], p0[0, 10:16])
