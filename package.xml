@@ -32,7 +32,7 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags, mcap and tomli-w have no rosdep keys everywhere: pip install them
+  <!-- rosbags, mcap, tomli-w and numba have no rosdep keys everywhere: pip install them
        (pinned in requirements/runtime.txt). -->
 
   <test_depend>python3-pytest</test_depend>

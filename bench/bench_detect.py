@@ -1,30 +1,39 @@
-"""Benchmark the marker detector (paper section 2.2) on rendered frames.
+"""Benchmark the marker detector (paper section 2.2) on rendered moving markers.
 
 Usage::
 
-    python bench/bench_detect.py [--frames N] [--seed S] [--repeat R] [--sigmas 2,3,4,5]
+    python bench/bench_detect.py [--frames N] [--sequence L] [--seed S] [--repeat R]
+                                 [--sigmas 2,3,4,5]
     python bench/bench_detect.py --accuracy-only --frames 200   # no timing: quick, any load
 
-For each noise level (sigma 2, 3, 4, 5 DN) it renders ``N`` 1280x1024 mono8 frames with 2-10
-markers of radius 3-8 px (peak 120-230 DN over a 20 DN background, no two markers closer
-than 6 px rim to rim, at least 4 px from the image border) and runs, on one core
-(``cv2.setNumThreads(1)``):
+For each noise level (sigma 2, 3, 4, 5 DN) it renders ``N`` 1280x1024 mono8 frames as
+sequences of ``L`` frames (default 100): 2-10 markers of radius 3-8 px (peak 120-230 DN over
+a 20 DN background) moving at 0-4 px per frame with a random acceleration; a marker is in a
+frame when it is at least 4 px inside the border and 6 px rim to rim from the markers
+before it, and a third of them are hidden for 1-10 frames once (so blobs are lost, appear
+and leave). Every variant runs on every frame, on one core (``cv2.setNumThreads(1)``):
 
 * ``paper``         -- the paper's pipeline with the default weighted refinement;
 * ``paper-literal`` -- the paper's steps verbatim: Otsu without the floor and
   ``cv2.cornerSubPix`` (``refine='cornersubpix'``, ``paper_threshold_floor=False``);
 * ``paper-moments`` -- the contour moment centroid ``M10/M00, M01/M00`` unrefined;
-* ``fast``          -- strided candidates + ROI refinement (the live default).
+* ``fast``          -- strided candidates + ROI measurement (the compiled kernel);
+* ``fast-numpy``    -- the same with the numpy measurement (``MOCAP_CALIB_NUMBA=0``);
+* ``tracked``       -- ROIs predicted from the previous frames, a full fast scan when a
+  blob is lost or a new one appears (``mode='tracked'``, ``track_markers``);
+* ``tracked-numpy`` -- the same with the numpy measurement and check.
 
-Per row: frames/s (each frame is detected right after it is rendered, as a frame just
-received from the driver would be, and timed as the best of ``R`` runs; rendering is not
-timed),
-centroid RMS error (2-D, px, over matched markers), recall (markers with a detection
-within 1.5 px) and false blobs per frame (detections matching no marker). Then the
-fast/paper speed ratio of this run and the targets (RMS <= 0.03 px, recall >= 99.9 %,
-false <= 0.01 / frame, fast >= 2000 frames/s and >= 5x paper), and the time the renderer
-took per frame. ``--accuracy-only`` runs each variant once per frame, prints no speed and
-checks only the accuracy targets (for a loaded machine, where times mean nothing).
+Speed is CPU time of the detecting thread (``time.thread_time``: the machine is shared, so
+wall time would count the other processes' turns); each frame is detected right after it
+is rendered, as a frame just received from the driver would be, and its time is the best of
+``R`` runs (the tracked variants run each repeat from the same previous state). Per row:
+frames/s, centroid RMS error (2-D, px, over matched markers), recall (markers with a
+detection within 1.5 px) and false blobs per frame. Then the ratios of this run (fast and
+tracked against paper, compiled against numpy), the share of tracked frames that needed a
+full scan, and the targets: RMS <= 0.03 px, recall >= 99.9 %, false <= 0.01 / frame for
+paper, fast and tracked; fast >= 4000 frames/s and >= 10x paper; tracked >= 10,000
+frames/s. ``--accuracy-only`` runs each variant once per frame, prints no speed and checks
+only the accuracy targets.
 """
 
 from __future__ import annotations
@@ -41,8 +50,10 @@ import numpy.typing as npt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.detection.config import DetectorConfig
+from mocap_calib.core.detection import measure  # noqa: E402
+from mocap_calib.core.detection.config import DetectorConfig  # noqa: E402
 from mocap_calib.core.detection.detector import detect_markers  # noqa: E402
+from mocap_calib.core.detection.tracked import TrackState, track_markers  # noqa: E402
 from mocap_calib.lab.render import render_frame  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 1024
@@ -55,7 +66,13 @@ VARIANTS: dict[str, DetectorConfig] = {
     ),
     'paper-moments': DetectorConfig(mode='paper', refine='none'),
     'fast': DetectorConfig(mode='fast'),
+    'fast-numpy': DetectorConfig(mode='fast'),
+    'tracked': DetectorConfig(mode='tracked'),
+    'tracked-numpy': DetectorConfig(mode='tracked'),
 }
+#: Variants run with the numpy measurement instead of the compiled kernel.
+NUMPY = frozenset({'fast-numpy', 'tracked-numpy'})
+TRACKED = frozenset({'tracked', 'tracked-numpy'})
 
 
 @dataclass
@@ -68,6 +85,7 @@ class Tally:
     matched: int = 0
     false: int = 0
     squared_errors_px2: float = 0.0
+    scans: int = 0
 
     @property
     def fps(self) -> float:
@@ -86,20 +104,47 @@ class Tally:
         return self.false / self.frames
 
 
-def make_scene(
-    rng: np.random.Generator,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """2-10 non-touching markers of radius 3-8 px: ``(uv_px (N, 2), radius_px (N,))``."""
+@dataclass
+class Sequence:
+    """Markers moving over ``L`` frames: ``uv_px (L, N, 2)``, ``radius_px (N,)``,
+    ``peak_dn (N,)``, ``shown (L, N)`` bool."""
+
+    uv_px: npt.NDArray[np.float64]
+    radius_px: npt.NDArray[np.float64]
+    peak_dn: npt.NDArray[np.float64]
+    shown: npt.NDArray[np.bool_]
+
+
+def make_sequence(rng: np.random.Generator, length: int) -> Sequence:
+    """2-10 markers of radius 3-8 px moving at 0-4 px / frame over ``length`` frames."""
     n = int(rng.integers(2, 11))
-    centres: list[npt.NDArray[np.float64]] = []
-    radii: list[float] = []
-    while len(centres) < n:
-        r = float(rng.uniform(3.0, 8.0))
-        p = rng.uniform([r + 4.0, r + 4.0], [WIDTH - 1 - r - 4.0, HEIGHT - 1 - r - 4.0])
-        if all(np.hypot(*(p - q)) > r + rq + 6.0 for q, rq in zip(centres, radii, strict=True)):
-            centres.append(p)
-            radii.append(r)
-    return np.array(centres), np.array(radii)
+    radius = rng.uniform(3.0, 8.0, n)
+    peak = rng.uniform(120.0, 230.0, n)
+    pos = rng.uniform([20.0, 20.0], [WIDTH - 21.0, HEIGHT - 21.0], size=(n, 2))
+    angle = rng.uniform(0.0, 2.0 * np.pi, n)
+    speed = rng.uniform(0.0, 4.0, n)
+    vel = np.stack([speed * np.cos(angle), speed * np.sin(angle)], axis=1)
+    uv = np.empty((length, n, 2))
+    for f in range(length):
+        uv[f] = pos
+        vel += rng.normal(0.0, 0.05, size=vel.shape)
+        pos = pos + vel
+    hidden = np.zeros((length, n), dtype=bool)
+    for i in np.flatnonzero(rng.random(n) < 1.0 / 3.0):
+        start = int(rng.integers(0, length))
+        hidden[start : start + int(rng.integers(1, 11)), i] = True
+    shown = np.zeros((length, n), dtype=bool)
+    for f in range(length):
+        for i in range(n):
+            x, y = uv[f, i]
+            r = radius[i]
+            inside = r + 4.0 <= x <= WIDTH - 1 - r - 4.0 and r + 4.0 <= y <= HEIGHT - 1 - r - 4.0
+            apart = all(
+                np.hypot(*(uv[f, i] - uv[f, j])) > r + radius[j] + 6.0
+                for j in np.flatnonzero(shown[f, :i])
+            )
+            shown[f, i] = inside and apart and not hidden[f, i]
+    return Sequence(uv, radius, peak, shown)
 
 
 def score(
@@ -125,45 +170,58 @@ def score(
 
 
 def run_level(
-    sigma: float, frames: int, repeat: int, rng: np.random.Generator
+    sigma: float, frames: int, length: int, repeat: int, rng: np.random.Generator
 ) -> tuple[dict[str, Tally], float]:
-    """Render ``frames`` frames; time and score every variant on each one as it comes.
+    """Render ``frames`` frames (sequences of ``length``); time and score every variant.
 
     A frame is detected right after it is rendered (in cache, as a frame just received
-    from the driver is); each variant's time for it is the best of ``repeat`` runs.
-    Returns the tallies and the mean render time per frame, s.
+    from the driver is); each variant's CPU time for it is the best of ``repeat`` runs.
+    Returns the tallies and the mean render time per frame, s (CPU).
     """
     tallies = {name: Tally() for name in VARIANTS}
     render_s = 0.0
-    for _ in range(frames):
-        uv, radius = make_scene(rng)
-        peak = rng.uniform(120.0, 230.0, size=len(radius))
-        start = time.perf_counter()
-        image = render_frame(
-            uv,
-            radius,
-            width=WIDTH,
-            height=HEIGHT,
-            rng=rng,
-            noise_sigma=sigma,
-            background=20.0,
-            peak=peak,
-        )
-        render_s += time.perf_counter() - start
-        for name, config in VARIANTS.items():
-            best = float('inf')
-            for _ in range(repeat):
-                start = time.perf_counter()
-                det = detect_markers(image, config)
-                best = min(best, time.perf_counter() - start)
-            sq, hit, extra = score(det.uv_px, uv)
-            t = tallies[name]
-            t.seconds += best
-            t.frames += 1
-            t.markers += len(uv)
-            t.matched += hit
-            t.false += extra
-            t.squared_errors_px2 += sq
+    done = 0
+    while done < frames:
+        seq = make_sequence(rng, min(length, frames - done))
+        states: dict[str, TrackState | None] = dict.fromkeys(TRACKED)
+        for f in range(seq.uv_px.shape[0]):
+            shown = seq.shown[f]
+            uv = seq.uv_px[f, shown]
+            start = time.thread_time()
+            image = render_frame(
+                uv,
+                seq.radius_px[shown],
+                width=WIDTH,
+                height=HEIGHT,
+                rng=rng,
+                noise_sigma=sigma,
+                background=20.0,
+                peak=seq.peak_dn[shown],
+            )
+            render_s += time.thread_time() - start
+            for name, config in VARIANTS.items():
+                measure.COMPILED = name not in NUMPY
+                best = float('inf')
+                for _ in range(repeat):
+                    start = time.thread_time()
+                    if name in TRACKED:
+                        det, state = track_markers(image, config, states[name])
+                    else:
+                        det = detect_markers(image, config)
+                    best = min(best, time.thread_time() - start)
+                t = tallies[name]
+                if name in TRACKED:
+                    states[name] = state
+                    t.scans += state.scanned
+                sq, hit, extra = score(det.uv_px, uv)
+                t.seconds += best
+                t.frames += 1
+                t.markers += len(uv)
+                t.matched += hit
+                t.false += extra
+                t.squared_errors_px2 += sq
+        done += seq.uv_px.shape[0]
+    measure.COMPILED = True
     return tallies, render_s / frames
 
 
@@ -180,6 +238,7 @@ def _sigmas(text: str) -> tuple[float, ...]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--frames', type=int, default=500, help='frames per noise level')
+    parser.add_argument('--sequence', type=int, default=100, help='frames per moving sequence')
     parser.add_argument('--seed', type=int, default=0, help='seed of the rendered frames')
     parser.add_argument(
         '--repeat', type=int, default=3, help='timed runs per frame and variant (the best is kept)'
@@ -193,17 +252,22 @@ def main(argv: list[str] | None = None) -> int:
         help='one run per frame, no speed figures or speed targets',
     )
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.repeat < 1:
-        parser.error('--frames and --repeat must be >= 1')
+    if args.frames < 1 or args.repeat < 1 or args.sequence < 1:
+        parser.error('--frames, --sequence and --repeat must be >= 1')
     timed = not args.accuracy_only
     repeat = args.repeat if timed else 1
     cv2.setNumThreads(1)
     rng = np.random.default_rng(args.seed)
     runs = f'best of {repeat} runs per frame' if timed else 'accuracy only (not timed)'
     print(
-        f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level, seed {args.seed}, '
-        f'{runs}, 1 thread, OpenCV {cv2.__version__}'
+        f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level in sequences of '
+        f'{args.sequence}, seed {args.seed}, {runs}, 1 thread, CPU time, OpenCV '
+        f'{cv2.__version__}'
     )
+    # Compile the kernels (numba's cache) before anything is timed.
+    warm = np.full((64, 64), 20, dtype=np.uint8)
+    warm[30:36, 30:36] = 200
+    track_markers(warm, VARIANTS['tracked'], track_markers(warm, VARIANTS['tracked'])[1])
     header = (
         f'{"variant":<14} {"sigma":>5} {"frames/s":>9} {"RMS px":>8} {"recall %":>9} '
         f'{"false/fr":>9}'
@@ -213,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     by: dict[tuple[str, float], Tally] = {}
     render_s: list[float] = []
     for sigma in args.sigmas:
-        tallies, per_frame_s = run_level(sigma, args.frames, repeat, rng)
+        tallies, per_frame_s = run_level(sigma, args.frames, args.sequence, repeat, rng)
         render_s.append(per_frame_s)
         for name, t in tallies.items():
             by[name, sigma] = t
@@ -227,15 +291,24 @@ def main(argv: list[str] | None = None) -> int:
 
     failures = []
     for sigma in args.sigmas:
-        fast, paper = by['fast', sigma], by['paper', sigma]
+        paper = by['paper', sigma]
+        fast, tracked = by['fast', sigma], by['tracked', sigma]
         if timed:
-            ratio = fast.fps / paper.fps
-            print(f'sigma {sigma:g}: fast/paper speed ratio {ratio:.1f}x')
-            if ratio < 5.0:
-                failures.append(f'sigma {sigma:g}: fast/paper ratio {ratio:.1f}x < 5x')
-            if fast.fps < 2000.0:
-                failures.append(f'sigma {sigma:g}: fast {fast.fps:.0f} frames/s < 2000')
-        for name, t in (('fast', fast), ('paper', paper)):
+            print(
+                f'sigma {sigma:g}: fast/paper {fast.fps / paper.fps:.1f}x, '
+                f'tracked/paper {tracked.fps / paper.fps:.1f}x, '
+                f'fast/fast-numpy {fast.fps / by["fast-numpy", sigma].fps:.2f}x, '
+                f'tracked/tracked-numpy {tracked.fps / by["tracked-numpy", sigma].fps:.2f}x, '
+                f'tracked full scans {100.0 * tracked.scans / tracked.frames:.1f} %'
+            )
+            if fast.fps / paper.fps < 10.0:
+                failures.append(f'sigma {sigma:g}: fast/paper {fast.fps / paper.fps:.1f}x < 10x')
+            if fast.fps < 4000.0:
+                failures.append(f'sigma {sigma:g}: fast {fast.fps:.0f} frames/s < 4000')
+            if tracked.fps < 10000.0:
+                failures.append(f'sigma {sigma:g}: tracked {tracked.fps:.0f} frames/s < 10000')
+        for name in ('paper', 'fast', 'fast-numpy', 'tracked', 'tracked-numpy'):
+            t = by[name, sigma]
             if not t.rms_px <= 0.03:
                 failures.append(f'{name} sigma {sigma:g}: RMS {t.rms_px:.4f} > 0.03')
             if t.recall < 0.999:

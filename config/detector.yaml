@@ -13,7 +13,9 @@
     # Frames of the empty volume per camera that learn the reflection mask (0 = no mask).
     reflection_mask_frames: 0
 
-    # Pipeline: 'fast' (strided candidates, ~0.3 ms per 1280x1024 frame) or 'paper'.
+    # Pipeline: 'fast' (strided candidates, a compiled ROI measurement), 'tracked' (each
+    # camera's blobs measured where the last frames predict them, a full fast scan when
+    # one is lost or a new one appears) or 'paper' (the paper's full-frame pipeline).
     mode: fast
     refine: weighted              # weighted | cornersubpix | none
     # Blob filters (area at half maximum, px^2; circularity and aspect dimensionless).
@@ -51,3 +53,7 @@
     # Reflection mask learning (with reflection_mask_frames > 0).
     mask_min_fraction: 0.8
     mask_dilation_px: 3
+    # Tracked mode: a blob farther than this from its prediction (px) means a full scan;
+    # a full scan at least every N frames (refreshes the threshold).
+    track_max_shift_px: 1.5
+    track_rescan_frames: 240

@@ -188,6 +188,10 @@ def test_detect_command(tmp_path: Path) -> None:
     assert lines[0] == 'frame,camera,u,v' and all(r.split(',')[1] == 'cam0' for r in lines[1:])
     r = _run('detect', str(tmp_path / 'missing'), '--out', str(out))
     assert r.returncode == 1 and 'missing' in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    tracked = tmp_path / 'tracked.csv'
+    topics = ['--topics', '/mocap/cam0/image_raw']
+    assert main(['detect', str(bag), '--out', str(tracked), '--mode', 'tracked', *topics]) == 0
+    assert len(tracked.read_text().splitlines()) == len(lines)
 
 
 def _wait_for_report(stdout: str) -> None:

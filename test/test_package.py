@@ -12,13 +12,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / 'mocap_calib' / 'core'
-CORE_THIRD_PARTY = frozenset({'numpy', 'scipy', 'cv2'})
+CORE_THIRD_PARTY = frozenset({'numpy', 'scipy', 'cv2', 'numba'})
 
 
 def forbidden_imports(source: str, module: str) -> list[tuple[int, str]]:
     """Imports of ``source`` (module ``module``, inside mocap_calib.core) that break layering.
 
-    Allowed: the standard library, numpy, scipy, cv2 and mocap_calib.core itself
+    Allowed: the standard library, numpy, scipy, cv2, numba (the detector's compiled
+    kernels) and mocap_calib.core itself
     (absolute or relative). Imports under ``if TYPE_CHECKING:`` count too.
 
     Returns:
@@ -78,7 +79,7 @@ def test_core_imports_only_numpy_scipy_cv2_stdlib() -> None:
         for line, name in forbidden_imports(path.read_text(encoding='utf-8'), module):
             problems.append(f'{rel}:{line}: imports {name!r}')
     assert not problems, (
-        'mocap_calib/core may import only numpy, scipy, cv2, the standard library and '
+        'mocap_calib/core may import only numpy, scipy, cv2, numba, the standard library and '
         'mocap_calib.core:\n' + '\n'.join(problems)
     )
 
@@ -281,7 +282,7 @@ _PYTHON_KEYS = {
     'hypothesis': 'python3-hypothesis',
 }  # fmt: skip
 #: Without a rosdep key: pip-installed (package.xml says so), pinned in runtime.txt.
-_PIP_ONLY = {'rosbags': 'rosbags', 'mcap': 'mcap', 'tomli_w': 'tomli-w'}
+_PIP_ONLY = {'rosbags': 'rosbags', 'mcap': 'mcap', 'tomli_w': 'tomli-w', 'numba': 'numba'}
 
 
 def third_party_imports(source: str) -> set[str]:

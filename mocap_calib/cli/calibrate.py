@@ -125,7 +125,13 @@ def add_detect(sub: Subparsers) -> None:
     p.add_argument('bag', type=Path, help='bag directory or .mcap file')
     p.add_argument('--out', type=Path, required=True, help='observations CSV (frame,camera,u,v)')
     p.add_argument('--topics', nargs='+', help='image topics (default: every sensor_msgs/Image)')
-    p.add_argument('--mode', default='fast', help='detector mode: fast | paper (default fast)')
+    p.add_argument(
+        '--mode',
+        default='fast',
+        choices=('fast', 'tracked', 'paper'),
+        help="detector mode: fast (default), tracked (each topic's blobs followed from frame "
+        'to frame, a full scan when one is lost or appears) or paper (the paper pipeline)',
+    )
 
 
 def add_demo(sub: Subparsers) -> None:

@@ -9,6 +9,7 @@ import numpy as np
 
 from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.detection.detector import detect_markers
+from mocap_calib.core.detection.tracked import TrackState, track_markers
 from mocap_calib.core.errors import BagError, MocapCalibError, ObservationError
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.io.bags.format import CAMERA_INFO_TYPE, IMAGE_TYPE
@@ -76,6 +77,7 @@ def detect_bag(
         if camera_info_topic_of(t) in info_topics
     }
     geometry = first_sensor_geometries(path, infos)
+    tracks: dict[str, TrackState | None] = dict.fromkeys(image_topics)
     frame_stamps: set[int] = set()
     stamps: list[int] = []
     cams: list[int] = []
@@ -92,7 +94,13 @@ def detect_bag(
         if geo is not None:
             check_image_geometry(geo, int(msg.width), int(msg.height), where=where)
         try:
-            det = detect_markers(image_from_msg(msg), config, encoding=str(msg.encoding))
+            image = image_from_msg(msg)
+            if config.mode == 'tracked':  # each topic's blobs followed from frame to frame
+                det, tracks[message.topic] = track_markers(
+                    image, config, tracks[message.topic], encoding=str(msg.encoding)
+                )
+            else:
+                det = detect_markers(image, config, encoding=str(msg.encoding))
         except MocapCalibError as err:
             raise ObservationError(f'{where}: {err}') from err
         uv = det.uv_px if geo is None else geo.to_sensor_px(det.uv_px)

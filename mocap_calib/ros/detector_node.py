@@ -21,6 +21,9 @@ cameras: the matcher pairs the cameras' observations by header stamp.
 The detector parameters are the fields of
 :class:`~mocap_calib.core.detection.config.DetectorConfig`
 (declared with ranges; an update is refused unless the whole config stays valid).
+``mode: tracked`` keeps each camera's blobs from frame to frame
+(:func:`~mocap_calib.core.detection.tracked.track_markers`: ROIs predicted from the last
+frames, a full scan when a blob is lost or appears); a change of image size restarts it.
 Encodings other than mono8, mono16, bgr8, rgb8 and malformed images are counted and
 logged once per cause; a change of image size or encoding is logged once and restarts
 the reflection-mask learning (``reflection_mask_frames`` > 0: the first N frames of each
@@ -42,9 +45,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
+from mocap_calib.core.detection import kernels, measure
 from mocap_calib.core.detection.config import ENCODINGS, DetectorConfig
 from mocap_calib.core.detection.detector import detect_image, learn_reflection_mask
 from mocap_calib.core.detection.results import RejectCounts
+from mocap_calib.core.detection.tracked import TrackState, track_markers
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
@@ -79,6 +84,8 @@ _BOUNDS: dict[str, tuple[float, float]] = {
     'max_candidates': (1, 100000),
     'mask_min_fraction': (0.0, 1.0),
     'mask_dilation_px': (0, 100),
+    'track_max_shift_px': (0.0, 1000.0),
+    'track_rescan_frames': (1, 1000000),
 }
 
 
@@ -96,6 +103,8 @@ class _Camera:
     mask: Any = None
     learning: list[Any] = field(default_factory=list)
     sensor: messages.SensorGeometry | None = None  # from the driver's camera_info
+    track: TrackState | None = None
+    full_scans: int = 0
 
 
 class DetectorNode(Node):
@@ -143,6 +152,8 @@ class DetectorNode(Node):
             self, DetectorConfig, bounds=_BOUNDS, none_values={'saturation_level_dn': -1.0}
         )
         self._once = WarnOnce(self)
+        if measure.COMPILED:  # compiled (or loaded from the cache) before the first image
+            kernels.warm()
         self._cameras: dict[str, _Camera] = {}
         for name, topic in zip(cameras, topics, strict=True):
             pub = self.create_publisher(MarkerObservations, f'/mocap/{name}/markers', 100)
@@ -168,7 +179,8 @@ class DetectorNode(Node):
     @property
     def counts(self) -> dict[str, dict[str, Any]]:
         """Per camera: images received, observations published, refusals by cause, the
-        sensor geometry of its camera_info (None without one)."""
+        sensor geometry of its camera_info (None without one), and (``mode: tracked``) the
+        frames that needed a full scan."""
         return {
             c.name: {
                 'received': c.received,
@@ -177,6 +189,7 @@ class DetectorNode(Node):
                 'rejected': c.rejected.as_dict(),
                 'masked': c.mask is not None,
                 'sensor': c.sensor,
+                'full_scans': c.full_scans,
             }
             for c in self._cameras.values()
         }
@@ -210,13 +223,19 @@ class DetectorNode(Node):
                     f'{cam.name}: image changed from {cam.geometry} to '
                     f'{geometry} (width, height, encoding)'
                 )
-            cam.geometry, cam.mask, cam.learning = geometry, None, []
+            cam.geometry, cam.mask, cam.learning, cam.track = geometry, None, [], None
         config = self._params.config
         try:
             image = messages.image_from_msg(msg)
             if self._mask_frames and cam.mask is None:
                 self._learn(cam, image, msg.encoding, config)
-            det = detect_image(image, msg.encoding, config, mask=cam.mask)
+            if config.mode == 'tracked':
+                det, cam.track = track_markers(
+                    image, config, cam.track, encoding=msg.encoding, mask=cam.mask
+                )
+                cam.full_scans += cam.track.scanned
+            else:
+                det = detect_image(image, msg.encoding, config, mask=cam.mask)
         except MocapCalibError as err:
             cam.refused[f'malformed {geometry}'] += 1
             self._once(f'{cam.name} malformed {geometry}', f'{cam.name}: image refused: {err}')

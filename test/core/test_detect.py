@@ -510,7 +510,7 @@ def test_config_defaults_and_from_mapping() -> None:
 @pytest.mark.parametrize(
     ('kwargs', 'match'),
     [
-        ({'mode': 'slow'}, r"'mode': expected one of \('paper', 'fast'\), got 'slow'"),
+        ({'mode': 'slow'}, r"'mode': expected one of \('paper', 'fast', 'tracked'\), got 'slow'"),
         ({'refine': 'subpix'}, r"'refine': expected one of .*, got 'subpix'"),
         ({'merged': 'keep'}, r"'merged': expected one of .*, got 'keep'"),
         ({'threshold_mode': 'otsu'}, r"'threshold_mode': expected one of .*, got 'otsu'"),

@@ -31,6 +31,15 @@ def test_detections_match_the_recorded_markers() -> None:
         assert np.all(d < 0.5), d
 
 
+def test_tracked_mode_gives_the_fast_mode_blobs() -> None:
+    """Each topic's blobs followed from frame to frame: the same centroids as full scans."""
+    fast = detect_bag(BAG, DetectorConfig(mode='fast'), topics=['/mocap/cam1/image_raw'])
+    tracked = detect_bag(BAG, DetectorConfig(mode='tracked'), topics=['/mocap/cam1/image_raw'])
+    assert len(tracked) == len(fast) > 0
+    np.testing.assert_array_equal(tracked.frame, fast.frame)
+    np.testing.assert_allclose(tracked.uv_px, fast.uv_px, atol=0.05)
+
+
 def test_camera_names_and_errors(tmp_path: Path) -> None:
     assert camera_of_topic('/cam0/image_raw') == 'cam0'
     assert camera_of_topic('/mocap/cam3/image_raw') == 'cam3'

@@ -219,8 +219,31 @@ def test_parameters_are_validated(rig: Harness) -> None:
         [Parameter('min_area_px', value=20.0), Parameter('max_area_px', value=30.0)]
     )
     assert res.successful
-    assert node.describe_parameter('mode').additional_constraints == 'one of: paper, fast'
+    assert node.describe_parameter('mode').additional_constraints == 'one of: paper, fast, tracked'
     assert node.describe_parameter('min_area_px').description
+
+
+def test_tracked_mode_follows_each_camera(rig: Harness, spin_until: Callable[..., bool]) -> None:
+    """mode: tracked: the same centroids, full scans only on the first frames per camera."""
+    (res,) = rig.node.set_parameters([Parameter('mode', value='tracked')])
+    assert res.successful
+    rng = np.random.default_rng(5)
+    start = np.array([[100.0, 100.0], [300.0, 200.0], [500.0, 350.0]])
+    for i in range(6):
+        truth = start + i * np.array([1.5, -1.0])
+        image = render_frame(
+            truth, 4.0, width=640, height=480, rng=rng, noise_sigma=2.0, peak=200.0
+        )
+        for cam in ('cam0', 'cam1'):
+            rig.pubs[cam].publish(
+                conv.image_msg(image, encoding='mono8', stamp_ns=100 + i, frame_id=cam)
+            )
+        assert spin_until(rig.ex, lambda n=i + 1: min(map(len, rig.received.values())) == n, 5.0)
+        for cam in ('cam0', 'cam1'):
+            got = messages.observation_from_msg(rig.received[cam][-1]).uv_px
+            assert np.abs(_sorted(got) - _sorted(truth)).max() < 0.1
+    # frame 0 and frame 1 (no velocity yet) are full scans; the other four tracked
+    assert [rig.node.counts[c]['full_scans'] for c in ('cam0', 'cam1')] == [2, 2]
 
 
 def test_bad_params_file_value_fails_at_start(ros_context: Any) -> None:

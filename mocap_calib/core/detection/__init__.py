@@ -19,6 +19,10 @@ from mocap_calib.core.detection.results import (
     Detections,
     RejectCounts,
 )
+from mocap_calib.core.detection.tracked import (
+    TrackState,
+    track_markers,
+)
 
 __all__ = [
     'ENCODINGS',
@@ -30,4 +34,6 @@ __all__ = [
     'to_gray',
     'Detections',
     'RejectCounts',
+    'TrackState',
+    'track_markers',
 ]

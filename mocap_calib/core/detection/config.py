@@ -27,7 +27,7 @@ U8Image = npt.NDArray[np.uint8]
 Contours = list[npt.NDArray[np.int32]]
 GrayImage = npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
 
-Mode = Literal['paper', 'fast']
+Mode = Literal['paper', 'fast', 'tracked']
 Refiner = Literal['weighted', 'cornersubpix', 'none']
 ThresholdMode = Literal['fixed', 'adaptive']
 SaturationPolicy = Literal['plateau', 'weighted', 'reject']
@@ -65,8 +65,11 @@ class DetectorConfig:
 
     Attributes:
         mode: ``'fast'`` (strided candidates, ROI measurement; the default, for live
-            rates) or ``'paper'`` (the paper's full-frame pipeline); see the module
-            docstring. Both give the same centroids.
+            rates), ``'paper'`` (the paper's full-frame pipeline; see the module
+            docstring) or ``'tracked'`` (a stream of frames: each blob measured in the ROI
+            predicted from the previous frames, a full fast scan when a blob is lost or
+            a new one appears; :mod:`mocap_calib.core.detection.tracked`; a single frame
+            is detected as in ``'fast'``). All give the same centroids.
         refine: Centre estimator: ``'weighted'`` (background-subtracted intensity-weighted
             centroid), ``'cornersubpix'`` (the paper's literal ``cv2.cornerSubPix``) or
             ``'none'`` (raw contour-moment centroid in paper mode, strided bounding-box
@@ -119,6 +122,10 @@ class DetectorConfig:
             foreground in at least this fraction of the frames (in ``(0, 1]``).
         mask_dilation_px: :func:`learn_reflection_mask`: dilation radius of the mask
             (>= 0).
+        track_max_shift_px: Tracked mode: a blob found farther than this from its
+            predicted centre makes the frame a full scan (> 0).
+        track_rescan_frames: Tracked mode: a full scan at least every this many frames
+            (refreshes the threshold; >= 1).
     """
 
     mode: Mode = 'fast'
@@ -150,6 +157,8 @@ class DetectorConfig:
     max_candidates: int = 500
     mask_min_fraction: float = 0.8
     mask_dilation_px: int = 3
+    track_max_shift_px: float = 1.5
+    track_rescan_frames: int = 240
 
     def __post_init__(self) -> None:
         choices: dict[str, tuple[str, ...]] = {
@@ -214,6 +223,8 @@ class DetectorConfig:
         _check_int('max_candidates', self.max_candidates, low=1)
         _check_real('mask_min_fraction', self.mask_min_fraction, low=0.0, high=1.0, low_open=True)
         _check_int('mask_dilation_px', self.mask_dilation_px, low=0)
+        _check_real('track_max_shift_px', self.track_max_shift_px, low=0.0, low_open=True)
+        _check_int('track_rescan_frames', self.track_rescan_frames, low=1)
 
     @classmethod
     def from_mapping(cls, params: Mapping[str, Any]) -> DetectorConfig:

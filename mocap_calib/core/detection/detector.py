@@ -86,6 +86,7 @@ from mocap_calib.core.detection.config import (
     DetectorConfig,
     FloatArray,
     GrayImage,
+    IntArray,
     U8Image,
 )
 from mocap_calib.core.detection.images import _layout, image_from_buffer, to_gray
@@ -103,6 +104,7 @@ from mocap_calib.core.detection.threshold import (
     _find_contours,
     _full_scale,
     _paper_binary,
+    _strided_level,
 )
 from mocap_calib.core.errors import ConfigError, InputError, ObservationError
 
@@ -201,12 +203,11 @@ def detect_markers(
         binary, level = _paper_binary(gray, config)
     else:
         step = config.stride
-        small = cast(GrayImage, np.ascontiguousarray(gray[::step, ::step]))
-        level = _fast_level(small, config)
+        level = _strided_level(gray, config)
     if level >= saturation_dn:
         return Detections.empty(RejectCounts(overexposed=1), level)
-    if config.mode == 'fast':
-        binary = _compare_gt(small, level)
+    if config.mode != 'paper':
+        binary = _compare_gt(cast(GrayImage, np.ascontiguousarray(gray[::step, ::step])), level)
     n_masked = 0
     if mask is not None:
         binary, n_masked = _drop_masked(binary, mask, step)
@@ -221,7 +222,7 @@ def detect_markers(
         cands = _candidates_from_contours(
             contours, step=step, use_moments=False, extra_radius_px=1.0
         )
-    return _finish(gray, mask, cands, level, saturation_dn, config, n_masked=n_masked)
+    return _finish(gray, mask, cands, level, saturation_dn, config, n_masked=n_masked)[0]
 
 
 def _drop_masked(binary: U8Image, mask: BoolArray, step: int) -> tuple[U8Image, int]:
@@ -287,19 +288,27 @@ def _finish(
     config: DetectorConfig,
     *,
     n_masked: int = 0,
-) -> Detections:
-    """Pre-filter candidates, measure, split merged ones, refine, filter and pack."""
+) -> tuple[Detections, IntArray | None]:
+    """Pre-filter candidates, measure, split merged ones, refine, filter and pack.
+
+    Returns:
+        The detections and, per detection, the index of the candidate it was measured
+        from (``None`` when candidates were capped, dropped before measuring or split).
+    """
     counts: dict[str, int] = {'masked': n_masked} if n_masked else {}
     centre, radius = cands.centre_px, cands.radius_px
     n = centre.shape[0]
+    same_candidates = True
     if n > config.max_candidates:
         keep = np.sort(np.argsort(-radius, kind='stable')[: config.max_candidates])
         counts['too_many'] = n - config.max_candidates
         centre, radius = centre[keep], radius[keep]
+        same_candidates = False
     fits = radius <= config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0
     if not fits.all():
         counts['too_large'] = int(np.count_nonzero(~fits))
         centre, radius = centre[fits], radius[fits]
+        same_candidates = False
     if mask is not None and centre.shape[0]:
         height, width = gray.shape
         ix = np.clip(np.rint(centre[:, 0]).astype(np.intp), 0, width - 1)
@@ -308,14 +317,16 @@ def _finish(
         if masked.any():
             counts['masked'] = counts.get('masked', 0) + int(np.count_nonzero(masked))
             centre, radius = centre[~masked], radius[~masked]
+            same_candidates = False
     if centre.shape[0] == 0:
-        return Detections.empty(RejectCounts(**counts), level)
+        return Detections.empty(RejectCounts(**counts), level), None
 
     m = _measure(gray, mask, centre, radius, _half_size(radius, config), saturation_dn, config)
     elongated = m.aspect > config.max_aspect
     if elongated.any():
         parts, part_radii, split = _split_merged(gray, m, centre, radius, elongated)
         if parts:
+            same_candidates = False
             centre = np.concatenate([centre[~split], np.array(parts)])
             radius = np.concatenate([radius[~split], np.array(part_radii)])
             m = _measure(
@@ -338,6 +349,47 @@ def _finish(
         moved = np.hypot(uv[:, 0] - m.weighted_px[:, 0], uv[:, 1] - m.weighted_px[:, 1])
         sane = sane & (moved <= radius + 1.0)  # NaN compares False
 
+    if m.reason is not None and uv is m.weighted_px:
+        # The compiled measurement gave each candidate's first failed filter already.
+        idx = _count_reasons(m.reason, counts)
+    else:
+        idx = _first_failures(m, sane, elongated, saturated, config, counts)
+    order = idx[np.lexsort((uv[idx, 0], uv[idx, 1]))]
+    if _log.isEnabledFor(logging.DEBUG):
+        _log.debug('%d blobs, rejected %s, threshold %.1f DN', order.size, counts, level)
+    det = Detections(
+        uv_px=_frozen(uv[order]),
+        size_px=_frozen(np.sqrt(m.area_px[order] * (4.0 / np.pi))),
+        intensity=_frozen(m.peak_dn[order]),
+        saturated=_frozen(saturated[order]),
+        merged=_frozen(elongated[order]),
+        rejected=RejectCounts(**counts) if counts else _NO_REJECTS,
+        threshold_dn=float(level),
+    )
+    return det, (order if same_candidates else None)
+
+
+def _count_reasons(reason: IntArray, counts: dict[str, int]) -> IntArray:
+    """Add the compiled kernel's reject codes to ``counts``; the kept candidates."""
+    from mocap_calib.core.detection.kernels import REASONS
+
+    if not reason.any():
+        return np.arange(reason.size)
+    for code, count in enumerate(np.bincount(reason, minlength=len(REASONS)).tolist()):
+        if code and count:
+            counts[REASONS[code]] = counts.get(REASONS[code], 0) + count
+    return np.flatnonzero(reason == 0)
+
+
+def _first_failures(
+    m: _Measured,
+    sane: BoolArray,
+    elongated: BoolArray,
+    saturated: BoolArray,
+    config: DetectorConfig,
+    counts: dict[str, int],
+) -> IntArray:
+    """Count each rejected candidate once, under the first test it fails; the kept ones."""
     tests: list[tuple[str, BoolArray]] = [
         ('refine_failed', ~sane),
         ('border', m.border),
@@ -351,29 +403,15 @@ def _finish(
         tests.insert(6, ('saturated', saturated))
     if config.merged == 'reject':
         tests.insert(-1, ('merged', elongated))
-    # Each rejected candidate is counted once, under the first test it fails.
     failed = np.stack([bad for _, bad in tests])  # (tests, K)
     bad_any = failed.any(axis=0)
-    if bad_any.any():
-        first = np.bincount(failed.argmax(axis=0)[bad_any], minlength=len(tests))
-        for (reason, _), count in zip(tests, first.tolist(), strict=True):
-            if count:
-                counts[reason] = counts.get(reason, 0) + count
-        idx = np.flatnonzero(~bad_any)
-    else:
-        idx = np.arange(bad_any.size)
-    order = idx[np.lexsort((uv[idx, 0], uv[idx, 1]))]
-    if _log.isEnabledFor(logging.DEBUG):
-        _log.debug('%d blobs, rejected %s, threshold %.1f DN', order.size, counts, level)
-    return Detections(
-        uv_px=_frozen(uv[order]),
-        size_px=_frozen(np.sqrt(m.area_px[order] * (4.0 / np.pi))),
-        intensity=_frozen(m.peak_dn[order]),
-        saturated=_frozen(saturated[order]),
-        merged=_frozen(elongated[order]),
-        rejected=RejectCounts(**counts) if counts else _NO_REJECTS,
-        threshold_dn=float(level),
-    )
+    if not bad_any.any():
+        return np.arange(bad_any.size)
+    first = np.bincount(failed.argmax(axis=0)[bad_any], minlength=len(tests))
+    for (reason, _), count in zip(tests, first.tolist(), strict=True):
+        if count:
+            counts[reason] = counts.get(reason, 0) + count
+    return np.flatnonzero(~bad_any)
 
 
 def _half_size(radius_px: FloatArray, config: DetectorConfig) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -21,6 +22,11 @@ from mocap_calib.core.detection.config import (
 )
 
 __all__ = []
+
+#: The compiled measurement (:mod:`.kernels`) unless ``MOCAP_CALIB_NUMBA=0``; the numpy
+#: stage below is the reference it is tested against (and the fallback). Benchmarks
+#: switch it to compare the two in one run.
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 # --------------------------------------------------------------------------- candidates
@@ -86,6 +92,8 @@ class _Measured:
     border: BoolArray
     touches_mask: BoolArray
     ok: BoolArray
+    #: The compiled kernel's first failed filter (``kernels.REASONS``), ``None`` from numpy.
+    reason: IntArray | None = None
 
 
 def _lower_median(values: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
@@ -173,6 +181,8 @@ def _measure(
     Returns:
         The measurements (see :class:`_Measured`).
     """
+    if COMPILED:
+        return _measure_compiled(gray, mask, centre_px, radius_px, half, saturation_dn, config)
     height, width = gray.shape
     k = centre_px.shape[0]
     size = 2 * half + 1
@@ -293,6 +303,70 @@ def _measure(
         touches_mask=touches_mask,
         ok=ok,
     )
+
+
+def _measure_compiled(
+    gray: GrayImage,
+    mask: BoolArray | None,
+    centre_px: FloatArray,
+    radius_px: FloatArray,
+    half: int,
+    saturation_dn: float,
+    config: DetectorConfig,
+) -> _Measured:
+    """:func:`_measure` by the compiled kernel (:func:`.kernels.measure_rois`)."""
+    from mocap_calib.core.detection.kernels import N_OUT, measure_rois
+
+    k = centre_px.shape[0]
+    out = np.empty((k, N_OUT))
+    limits = _limits(config)
+    measure_rois(
+        np.ascontiguousarray(gray),
+        _NO_MASK if mask is None else mask.view(np.uint8),
+        mask is not None,
+        np.ascontiguousarray(centre_px, dtype=np.float64),
+        np.ascontiguousarray(radius_px, dtype=np.float64),
+        half,
+        float(saturation_dn),
+        float(config.weight_k_sigma),
+        int(config.border_margin_px),
+        limits,
+        out,
+    )
+    weighted = out[:, 1:3]
+    return _Measured(
+        weighted_px=weighted,
+        plateau_px=out[:, 13:15],
+        n_saturated=out[:, 12].astype(np.intp),
+        area_px=out[:, 6],
+        aspect=out[:, 17],
+        circularity=out[:, 18],
+        peak_dn=out[:, 10] + out[:, 11],
+        contrast_dn=out[:, 10],
+        border=out[:, 15] > 0.0,
+        touches_mask=out[:, 16] > 0.0,
+        ok=out[:, 19] != 1.0,
+        reason=out[:, 19].astype(np.intp),
+    )
+
+
+def _limits(config: DetectorConfig) -> FloatArray:
+    """The filter limits of :func:`.kernels.measure_rois` ``(7,)``."""
+    return np.array(
+        [
+            config.min_contrast_dn,
+            config.min_area_px,
+            config.max_area_px,
+            config.min_circularity,
+            config.max_aspect,
+            config.saturation == 'reject',
+            config.merged == 'reject',
+        ],
+        dtype=np.float64,
+    )
+
+
+_NO_MASK: npt.NDArray[np.uint8] = np.zeros((1, 1), dtype=np.uint8)
 
 
 def _corner_subpix(image: GrayImage, centre_px: FloatArray, config: DetectorConfig) -> FloatArray:

@@ -22,6 +22,25 @@ from mocap_calib.core.detection.config import (
 __all__ = []
 
 
+def _strided_level(gray: GrayImage, config: DetectorConfig) -> float:
+    """Fast mode's threshold from the ``stride`` grid of ``gray`` (:func:`_fast_level`)."""
+    from mocap_calib.core.detection import measure
+
+    if not measure.COMPILED or config.threshold_mode == 'fixed':
+        step = config.stride
+        return _fast_level(cast(GrayImage, np.ascontiguousarray(gray[::step, ::step])), config)
+    from mocap_calib.core.detection.kernels import background_stats
+
+    step = config.stride
+    median, low = background_stats(
+        np.ascontiguousarray(gray),
+        step * _STATS_SMALL_ROW_STEP,
+        step,
+        256 if gray.dtype == np.uint8 else 65536,
+    )
+    return _floor_threshold(median, max(median - low, _MIN_NOISE_DN), config)
+
+
 # --------------------------------------------------------------------------- thresholds
 
 

@@ -1,0 +1,360 @@
+"""Tracked-ROI detection: each blob measured where the previous frames predict it.
+
+A camera of a motion-capture rig sees the same few markers move a few pixels between
+frames. :func:`track_markers` predicts each blob's centre from the last two frames
+(constant velocity), measures it in a ROI around the prediction with the detector's own
+measurement and filters (:func:`detector._finish`: the same weighted centroid, area,
+circularity, aspect, border, mask and saturation tests), and checks the frame's
+``stride`` grid (fast mode's candidate samples) for foreground outside the predicted
+ROIs. It falls back to a full fast-mode scan of the frame when
+
+* no frame came before, or the image size, the config or the mask changed;
+* a sample of the grid outside the ROIs is above the threshold (a new blob);
+* a tracked blob is rejected, split, or found more than ``track_max_shift_px`` from its
+  prediction (lost, merged with another, or moving faster than predicted), or two are
+  predicted within 2 px of touching (half-maximum discs);
+* ``track_rescan_frames`` frames passed since the last full scan (the threshold is the
+  last scan's).
+
+So a frame gives the blobs a full scan gives, with the same centroids, whenever the
+tracked blobs stay inside their ROIs; ``bench/bench_detect.py`` measures both on rendered
+moving markers. The state is a frozen value: the caller keeps it per camera stream.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, cast
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from mocap_calib.core.detection.config import (
+    _WINDOW_MARGIN_PX,
+    BoolArray,
+    DetectorConfig,
+    FloatArray,
+    GrayImage,
+)
+from mocap_calib.core.detection.detector import _finish, _half_size, detect_markers
+from mocap_calib.core.detection.images import to_gray
+from mocap_calib.core.detection.measure import _NO_MASK, _Candidates, _limits
+from mocap_calib.core.detection.results import Detections, _frozen
+from mocap_calib.core.detection.threshold import _compare_gt, _full_scale
+from mocap_calib.core.errors import ConfigError
+
+__all__ = ['TrackState', 'track_markers']
+
+#: Radius bound of a tracked blob beyond its half-maximum radius (rim below half max), px.
+_RIM_PX = 2.0
+#: Two tracked blobs whose half-maximum discs come closer than this (px) make a full
+#: scan: touching markers are split or rejected as merged there, as in fast mode.
+_TOUCH_PX = 2.0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrackState:
+    """What :func:`track_markers` carries from one frame of a stream to the next.
+
+    Attributes:
+        uv_px: ``(N, 2)`` centres found in the last frame (its detections' order).
+        velocity_px: ``(N, 2)`` displacement per frame (zero for a blob first seen).
+        radius_px: ``(N,)`` radius bounds of the next ROIs.
+        threshold_dn: The last full scan's threshold.
+        shape: ``(H, W)`` of the frames.
+        config: The config the state was made with.
+        mask: The reflection mask in use (``None`` = none).
+        frames_since_scan: Frames since the last full scan (0 = this one was).
+        scanned: Whether the last frame was a full scan.
+    """
+
+    uv_px: FloatArray
+    velocity_px: FloatArray
+    radius_px: FloatArray
+    threshold_dn: float
+    shape: tuple[int, int]
+    config: DetectorConfig
+    mask: BoolArray | None
+    frames_since_scan: int
+    scanned: bool
+
+
+def track_markers(
+    image: npt.NDArray[Any],
+    config: DetectorConfig,
+    previous: TrackState | None = None,
+    *,
+    encoding: str | None = None,
+    mask: BoolArray | None = None,
+) -> tuple[Detections, TrackState]:
+    """Detect the markers of the next frame of a stream (tracked ROIs, full scan on change).
+
+    Args:
+        image: ``(H, W)`` mono8 / mono16, or ``(H, W, 3)`` with ``encoding``.
+        config: Detector parameters (any ``mode``: this function tracks).
+        previous: The state returned for the previous frame of the same stream, or
+            ``None`` for the first.
+        encoding: Image encoding; inferred for 2-D arrays.
+        mask: ``(H, W)`` bool reflection mask, as for :func:`detect_markers`.
+
+    Returns:
+        The detections (as :func:`detect_markers` returns them) and the state for the
+        next frame (``scanned`` says whether this frame needed a full scan).
+
+    Raises:
+        ObservationError: The image or mask does not have a supported shape / dtype.
+        ConfigError: ``config`` is not a :class:`DetectorConfig`.
+    """
+    if not isinstance(config, DetectorConfig):
+        raise ConfigError(f'config must be a DetectorConfig, got {type(config).__name__}')
+    gray = to_gray(image, encoding)
+    if (
+        previous is not None
+        and previous.shape == gray.shape
+        and previous.config is config
+        and previous.mask is mask
+        and previous.frames_since_scan + 1 < config.track_rescan_frames
+        and np.isfinite(previous.threshold_dn)
+        and previous.uv_px.shape[0] <= config.max_candidates
+    ):
+        tracked = _tracked_frame(gray, mask, previous, config)
+        if tracked is not None:
+            return tracked
+    return _full_scan(gray, mask, previous, config)
+
+
+def _tracked_frame(
+    gray: npt.NDArray[Any], mask: BoolArray | None, previous: TrackState, config: DetectorConfig
+) -> tuple[Detections, TrackState] | None:
+    """The frame measured at the predicted ROIs, or ``None`` when it needs a full scan."""
+    from mocap_calib.core.detection import measure
+
+    predicted = previous.uv_px + previous.velocity_px
+    if measure.COMPILED and predicted.shape[0]:
+        return _tracked_compiled(gray, mask, predicted, previous, config)
+    return _tracked_general(gray, mask, predicted, previous, config)
+
+
+def _tracked_general(
+    gray: npt.NDArray[Any],
+    mask: BoolArray | None,
+    predicted: FloatArray,
+    previous: TrackState,
+    config: DetectorConfig,
+) -> tuple[Detections, TrackState] | None:
+    """The tracked frame through the detector's own ``_finish`` (any config, numpy)."""
+    radius = previous.radius_px
+    level = previous.threshold_dn
+    if predicted.shape[0] > 1:
+        gap = np.hypot(
+            predicted[:, None, 0] - predicted[None, :, 0],
+            predicted[:, None, 1] - predicted[None, :, 1],
+        )
+        near = gap < radius[:, None] + radius[None, :] - _apart_px(config)
+        np.fill_diagonal(near, False)
+        if near.any():
+            return None
+    if _new_foreground(gray, mask, predicted, radius, level, config):
+        return None
+    if predicted.shape[0] == 0:
+        det = Detections.empty(threshold_dn=level)
+        return det, _state(
+            det, previous.uv_px[:0], previous, config, mask, previous.shape, scanned=False
+        )
+    saturation_dn = _full_scale(gray, config)
+    det, source = _finish(gray, mask, _Candidates(predicted, radius), level, saturation_dn, config)
+    if source is None or source.size != predicted.shape[0] or det.rejected.total:
+        return None
+    shift = det.uv_px - predicted[source]
+    if float(np.max(np.abs(shift))) > config.track_max_shift_px:
+        return None
+    return det, _state(
+        det, previous.uv_px[source], previous, config, mask, previous.shape, scanned=False
+    )
+
+
+def _tracked_compiled(
+    gray: npt.NDArray[Any],
+    mask: BoolArray | None,
+    predicted: FloatArray,
+    previous: TrackState,
+    config: DetectorConfig,
+) -> tuple[Detections, TrackState] | None:
+    """:func:`_tracked_frame` in one compiled call (:func:`.kernels.track_frame`).
+
+    Gives what ``_finish`` gives on the predicted candidates when all of them are kept
+    (``test/core/test_detect.py`` checks it); anything else is a full scan.
+    """
+    from mocap_calib.core.detection.kernels import N_OUT, track_frame
+
+    radius = previous.radius_px
+    if (
+        config.refine != 'weighted'
+        or config.saturation == 'plateau'
+        or float(radius.max()) > config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0
+    ):
+        return _tracked_general(gray, mask, predicted, previous, config)
+    out = np.empty((predicted.shape[0], N_OUT))
+    status = track_frame(
+        np.ascontiguousarray(gray),
+        _NO_MASK if mask is None else mask.view(np.uint8),
+        mask is not None,
+        predicted,
+        radius,
+        previous.threshold_dn,
+        config.stride,
+        _half_size(radius, config),
+        _full_scale(gray, config),
+        float(config.weight_k_sigma),
+        int(config.border_margin_px),
+        _limits_of(config),
+        float(config.track_max_shift_px),
+        _apart_px(config),
+        out,
+    )
+    if status:
+        return None
+    order = np.lexsort((out[:, 1], out[:, 2]))
+    found = out[order]
+    uv = found[:, 1:3]
+    size = np.sqrt(found[:, 6] * (4.0 / np.pi))
+    det = Detections(
+        uv_px=_frozen(uv),
+        size_px=_frozen(size),
+        intensity=_frozen(found[:, 10] + found[:, 11]),
+        saturated=_frozen(found[:, 12] > 0.0),
+        merged=_frozen(np.zeros(order.size, dtype=bool)),
+        threshold_dn=previous.threshold_dn,
+    )
+    state = TrackState(
+        uv_px=uv,
+        velocity_px=uv - previous.uv_px[order],
+        radius_px=0.5 * size + (_RIM_PX + config.track_max_shift_px),
+        threshold_dn=previous.threshold_dn,
+        shape=previous.shape,
+        config=config,
+        mask=mask,
+        frames_since_scan=previous.frames_since_scan + 1,
+        scanned=False,
+    )
+    return det, state
+
+
+def _full_scan(
+    gray: npt.NDArray[Any],
+    mask: BoolArray | None,
+    previous: TrackState | None,
+    config: DetectorConfig,
+) -> tuple[Detections, TrackState]:
+    """Fast mode over the whole frame; a blob found near a prediction gets its velocity."""
+    det = detect_markers(gray, config, mask=mask)
+    n = len(det)
+    before = np.full((n, 2), np.nan)
+    if previous is not None and previous.shape == gray.shape and n and previous.uv_px.shape[0]:
+        predicted = previous.uv_px + previous.velocity_px
+        gap = np.hypot(
+            det.uv_px[:, None, 0] - predicted[None, :, 0],
+            det.uv_px[:, None, 1] - predicted[None, :, 1],
+        )
+        nearest = gap.argmin(axis=1)
+        # Within the blob's own radius bound of its prediction: markers are farther
+        # apart than that, so the pairing is unambiguous when it is unique.
+        near = gap[np.arange(n), nearest] <= previous.radius_px[nearest]
+        unique = np.bincount(nearest[near], minlength=predicted.shape[0]) == 1
+        near &= unique[nearest]
+        before[near] = previous.uv_px[nearest[near]]
+    shape = (int(gray.shape[0]), int(gray.shape[1]))
+    return det, _state(det, before, previous, config, mask, shape, scanned=True)
+
+
+def _state(
+    det: Detections,
+    before_px: FloatArray,
+    previous: TrackState | None,
+    config: DetectorConfig,
+    mask: BoolArray | None,
+    shape: tuple[int, int],
+    *,
+    scanned: bool,
+) -> TrackState:
+    """The state after ``det``; ``before_px (N, 2)``: the same blobs a frame earlier (NaN: new).
+
+    An over-exposed frame keeps no threshold (NaN), so the next frame is a full scan.
+    """
+    velocity = det.uv_px - before_px
+    velocity[~np.isfinite(velocity)] = 0.0
+    level = float('nan') if det.rejected.overexposed else det.threshold_dn
+    return TrackState(
+        uv_px=det.uv_px,
+        velocity_px=velocity,
+        radius_px=0.5 * det.size_px + (_RIM_PX + config.track_max_shift_px),
+        threshold_dn=float(level),
+        shape=shape,
+        config=config,
+        mask=mask,
+        frames_since_scan=0 if scanned or previous is None else previous.frames_since_scan + 1,
+        scanned=scanned,
+    )
+
+
+def _apart_px(config: DetectorConfig) -> float:
+    """Radius bounds less half-maximum radii, less the touching gap (see ``_TOUCH_PX``)."""
+    return 2.0 * (_RIM_PX + config.track_max_shift_px) - _TOUCH_PX
+
+
+_LAST_LIMITS: tuple[DetectorConfig | None, FloatArray] = (None, np.zeros(0))
+
+
+def _limits_of(config: DetectorConfig) -> FloatArray:
+    """``measure._limits(config)``, kept for the last config seen (one per stream)."""
+    global _LAST_LIMITS
+    last = _LAST_LIMITS
+    if last[0] is config:
+        return last[1]
+    limits = _limits(config)
+    _LAST_LIMITS = (config, limits)
+    return limits
+
+
+def _new_foreground(
+    gray: npt.NDArray[Any],
+    mask: BoolArray | None,
+    predicted_px: FloatArray,
+    radius_px: FloatArray,
+    level: float,
+    config: DetectorConfig,
+) -> bool:
+    """Whether a sample of the ``stride`` grid above ``level`` lies outside every window.
+
+    The grid is the one fast mode thresholds, so a blob a full scan would find outside
+    the tracked windows (reach: radius bound + the measurement margin) is seen here.
+    """
+    reach = radius_px + _WINDOW_MARGIN_PX
+    step = config.stride
+    from mocap_calib.core.detection import measure
+
+    if measure.COMPILED:
+        from mocap_calib.core.detection.kernels import foreground_outside
+
+        return bool(
+            foreground_outside(
+                np.ascontiguousarray(gray),
+                step,
+                float(level),
+                predicted_px,
+                reach,
+                _NO_MASK if mask is None else mask.view(np.uint8),
+                mask is not None,
+            )
+        )
+    binary = _compare_gt(cast(GrayImage, np.ascontiguousarray(gray[::step, ::step])), level)
+    if mask is not None:
+        binary[np.ascontiguousarray(mask[::step, ::step])] = 0
+    low = np.floor(predicted_px - reach[:, None]).astype(np.int64)
+    high = np.ceil(predicted_px + reach[:, None]).astype(np.int64)
+    for (x0, y0), (x1, y1) in zip(low.tolist(), high.tolist(), strict=True):
+        binary[
+            max(-(-y0 // step), 0) : y1 // step + 1, max(-(-x0 // step), 0) : x1 // step + 1
+        ] = 0
+    return bool(cv2.countNonZero(binary))

@@ -1,0 +1,184 @@
+"""The compiled measurement against the numpy one, and the tracked-ROI mode.
+
+The compiled kernel (``detection/kernels.py``) must give what the numpy stage gives (the
+numpy stage is the reference); tracked mode must give what a full fast scan gives, frame
+after frame, and fall back to a full scan when a blob is lost, appears or jumps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from mocap_calib.core.detection import measure
+from mocap_calib.core.detection.config import DetectorConfig
+from mocap_calib.core.detection.detector import detect_markers
+from mocap_calib.core.detection.results import Detections
+from mocap_calib.core.detection.tracked import TrackState, track_markers
+from mocap_calib.core.errors import ConfigError
+from mocap_calib.lab.render import Reflection, render_frame
+
+W, H = 480, 360
+
+
+@pytest.fixture
+def numpy_measure() -> Iterator[None]:
+    """Run the test body with the numpy measurement."""
+    measure.COMPILED = False
+    try:
+        yield
+    finally:
+        measure.COMPILED = True
+
+
+def _frame(
+    rng: np.random.Generator,
+    uv: npt.ArrayLike,
+    radius: npt.ArrayLike,
+    peak: npt.ArrayLike = 180.0,
+    **kwargs: object,
+) -> npt.NDArray[np.uint8]:
+    return render_frame(
+        uv, radius, width=W, height=H, rng=rng, noise_sigma=3.0, peak=peak, **kwargs
+    )  # type: ignore[arg-type]
+
+
+def _both(
+    image: npt.NDArray[np.uint8], config: DetectorConfig, mask: npt.NDArray[np.bool_] | None
+) -> tuple[Detections, Detections]:
+    compiled = detect_markers(image, config, mask=mask)
+    measure.COMPILED = False
+    try:
+        reference = detect_markers(image, config, mask=mask)
+    finally:
+        measure.COMPILED = True
+    return compiled, reference
+
+
+@pytest.mark.parametrize(
+    'config',
+    [
+        DetectorConfig(),
+        DetectorConfig(mode='paper'),
+        DetectorConfig(saturation='reject', merged='flag'),
+        DetectorConfig(min_circularity=0.95, max_area_px=60.0),
+    ],
+    ids=['fast', 'paper', 'reject-saturated', 'tight-filters'],
+)
+def test_compiled_measurement_equals_numpy(config: DetectorConfig) -> None:
+    """Close pairs, touching pairs, saturated, border, masked and faint blobs alike."""
+    rng = np.random.default_rng(4)
+    mask = np.zeros((H, W), dtype=bool)
+    mask[100:112, 300:340] = True
+    for index in range(12):
+        uv = [
+            [60.0 + 3.3 * index, 70.0],  # a close but separate pair
+            [75.5 + 3.3 * index, 71.0],
+            [200.0, 200.0 + 0.7 * index],  # touching pair
+            [208.5, 201.0],
+            [320.0 + 0.4 * index, 114.0],  # against the mask
+            [2.0 + 0.5 * index, 300.0],  # at the border
+            [400.0, 60.0 + index],  # faint
+            [420.0, 300.0],  # saturated
+        ]
+        peak = [180.0, 160.0, 170.0, 170.0, 200.0, 190.0, 28.0, 400.0]
+        radius = [4.0, 3.5, 5.0, 5.0, 4.0, 5.0, 4.0, 6.0]
+        image = _frame(rng, uv, radius, peak, saturate=True)
+        for m in (None, mask):
+            compiled, reference = _both(image, config, m)
+            assert compiled.rejected == reference.rejected
+            np.testing.assert_allclose(compiled.uv_px, reference.uv_px, atol=1e-5)
+            np.testing.assert_allclose(compiled.size_px, reference.size_px, atol=1e-6)
+            np.testing.assert_allclose(compiled.intensity, reference.intensity, atol=1e-4)
+            np.testing.assert_array_equal(compiled.saturated, reference.saturated)
+            np.testing.assert_array_equal(compiled.merged, reference.merged)
+            assert compiled.threshold_dn == reference.threshold_dn
+
+
+def _moving(
+    frames: int, seed: int, *, hide: tuple[int, int] | None = None, enter: int | None = None
+) -> Iterator[tuple[npt.NDArray[np.uint8], npt.NDArray[np.float64]]]:
+    """Frames of 4 markers moving 0.5-2.5 px / frame (marker 0 hidden in ``hide``;
+    marker 4 shown from frame ``enter``); yields (image, true centres shown)."""
+    rng = np.random.default_rng(seed)
+    start = np.array([[80.0, 80.0], [300.0, 90.0], [120.0, 260.0], [350.0, 250.0], [240, 180]])
+    velocity = np.array([[2.0, 0.5], [-1.0, 1.5], [1.5, -1.0], [-0.5, -2.0], [0.0, 1.0]])
+    radius = np.array([4.0, 5.0, 6.0, 3.5, 4.5])
+    for f in range(frames):
+        shown = np.ones(5, dtype=bool)
+        shown[4] = enter is not None and f >= enter
+        if hide is not None and hide[0] <= f < hide[1]:
+            shown[0] = False
+        uv = start + f * velocity + 0.02 * f * f * velocity[::-1]
+        yield _frame(rng, uv[shown], radius[shown]), uv[shown]
+
+
+@pytest.mark.parametrize('compiled', [True, False], ids=['compiled', 'numpy'])
+def test_tracked_equals_a_full_scan_and_scans_on_loss_and_appearance(
+    compiled: bool, numpy_measure: None
+) -> None:
+    measure.COMPILED = compiled
+    config = DetectorConfig(mode='tracked')
+    state: TrackState | None = None
+    scanned = []
+    for f, (image, truth) in enumerate(_moving(40, 1, hide=(12, 15), enter=25)):
+        det, state = track_markers(image, config, state)
+        scanned.append(state.scanned)
+        full = detect_markers(image, DetectorConfig())
+        assert len(det) == len(full) == len(truth), f
+        np.testing.assert_allclose(det.uv_px, full.uv_px, atol=0.03)
+        err = np.hypot(*(det.uv_px[:, None, :] - truth[None, :, :]).transpose(2, 0, 1))
+        assert err.min(axis=0).max() < 0.08, f
+    # first frame and the second (no velocity yet), marker 0 lost (12), back (15) and its
+    # first move (16), a new marker (25) and its first move (26): full scans; every other
+    # frame tracked
+    assert [f for f, s in enumerate(scanned) if s] == [0, 1, 12, 15, 16, 25, 26]
+
+
+def test_tracked_scans_on_a_jump_a_new_config_mask_or_size_and_periodically() -> None:
+    config = DetectorConfig(mode='tracked', track_rescan_frames=5)
+    frames = list(_moving(12, 2))
+    state = None
+    scanned = []
+    for image, _ in frames:
+        _, state = track_markers(image, config, state)
+        scanned.append(state.scanned)
+    assert [f for f, s in enumerate(scanned) if s] == [0, 1, 6, 11]  # every 5th frame
+    assert state is not None
+    # a blob far from its prediction (the frames out of order) is a full scan
+    det, jumped = track_markers(frames[3][0], config, state)
+    assert jumped.scanned and len(det) == 4
+    # another config, a mask, another image size: full scans
+    state = None
+    for image, _ in frames[:3]:
+        _, state = track_markers(image, config, state)
+    assert state is not None and not state.scanned
+    nxt = frames[3][0]
+    assert not track_markers(nxt, config, state)[1].scanned
+    assert track_markers(nxt, DetectorConfig(mode='tracked'), state)[1].scanned
+    assert track_markers(nxt, config, state, mask=np.zeros((H, W), dtype=bool))[1].scanned
+    assert track_markers(np.ascontiguousarray(nxt[:300, :400]), config, state)[1].scanned
+
+
+def test_tracked_mask_empty_frames_and_bad_config() -> None:
+    rng = np.random.default_rng(3)
+    config = DetectorConfig(mode='tracked')
+    reflections = [Reflection(uv_px=(200.0, 150.0), radius_px=5.0, peak=230.0)]
+    mask = np.zeros((H, W), dtype=bool)
+    mask[140:161, 190:211] = True
+    state = None
+    for f in range(6):
+        image = _frame(rng, [[60.0 + 2.0 * f, 60.0]], [4.0], reflections=reflections)
+        det, state = track_markers(image, config, state, mask=mask)
+        assert len(det) == 1  # the masked reflection never triggers a scan
+        assert state.scanned == (f < 2)
+    empty = _frame(rng, np.zeros((0, 2)), np.zeros(0))
+    det, state = track_markers(empty, config, state)
+    assert len(det) == 0 and state.scanned
+    det, state = track_markers(empty, config, state)
+    assert len(det) == 0 and not state.scanned  # nothing tracked, nothing new
+    with pytest.raises(ConfigError, match='DetectorConfig'):
+        track_markers(empty, {'mode': 'tracked'}, None)  # type: ignore[arg-type]
