@@ -27,9 +27,11 @@ both switchable so the literal pipeline stays reproducible:
 thresholded (fixed ``threshold_dn``, or ``background + max(threshold_k_sigma * noise,
 min_contrast_dn)`` from the samples' histogram), border following on that small image gives
 the candidates, and each is measured at full resolution in a small ROI. No blur, Otsu or
-morphology over the full frame: 0.3-0.4 ms per 1280x1024 frame with 2-10 markers on one
-core, 7-10 times faster than the paper pipeline with the same centroids. A marker is found
+morphology over the full frame: about 0.27 ms of CPU per 1280x1024 frame with 2-10
+markers on one core, 10-11 times faster than the paper pipeline with the same centroids
+(``bench/bench_detect.py``; the measurement compiled, :mod:`.kernels`). A marker is found
 when a sample lands in its bright core, which stride 4 guarantees down to a radius of 3 px.
+``mode='tracked'`` follows a stream (:mod:`.tracked`).
 
 Measurement (vectorised over the candidates of a frame): the local background ``b`` and
 noise ``s`` are the median and MAD of the ROI's border pixels. Pixels inside the window
