@@ -46,3 +46,20 @@ def test_run_test_works_from_another_directory(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stdout + done.stderr
     assert ' passed' in done.stdout
     assert not list(tmp_path.glob('.pytest_cache'))
+
+
+def test_one_blas_thread_by_default_and_the_callers_choice_kept(tmp_path: Path) -> None:
+    """./run sets one BLAS / OpenMP thread (bench/bench_blas_threads.py) unless set."""
+    show = "import os; print([os.environ.get(k) for k in ('OPENBLAS_NUM_THREADS', " \
+           "'OMP_NUM_THREADS', 'MKL_NUM_THREADS')])"  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if not k.endswith('_NUM_THREADS')}
+    env.pop('PYTHONPATH', None)
+    done = subprocess.run([str(RUN), 'python', '-c', show], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "['1', '1', '1']"
+    env['OPENBLAS_NUM_THREADS'] = '2'
+    done = subprocess.run([str(RUN), 'python', '-c', show], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "['2', '1', '1']"
