@@ -243,15 +243,12 @@ class CalibrationSession:
         if mode == 'refine' and self.current is None:
             raise CalibrationError('refine needs a current calibration; run a full one first')
         base = self.config.pipeline
-        self._pipeline = PipelineConfig(
+        # every other setting as configured (the matcher's gates in wand lengths and the
+        # frame rate included: the same matching as offline)
+        self._pipeline = replace(
+            base,
             method=method or base.method,
             wand_length_mm=wand_length_mm or base.wand_length_mm,
-            static=base.static,
-            matcher=base.matcher,
-            refine=base.refine,
-            gates=base.gates,
-            validation_matcher=base.validation_matcher,
-            rematch=base.rematch,
         )
         self._pipeline.resolved_wand_length(self.obj)
         self._target = target_wand_frames or self.config.wand_frames_target
