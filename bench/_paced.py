@@ -20,9 +20,14 @@ def run_paced(
     rate_hz: float,
     done: Callable[[], bool],
     drain_s: float = 5.0,
+    cpu_s: list[float] | None = None,
 ) -> float:
     """Spin every node in its own thread, wait for ``ready``, call ``publish(i)`` at
     ``rate_hz`` against absolute deadlines, then wait (at most ``drain_s``) for ``done``.
+
+    ``cpu_s``, when given, receives each node's CPU seconds over the publishing and the
+    drain (``time.thread_time`` of its spin thread: its callbacks, the executor's own
+    work; the machine's other processes do not count), in ``nodes`` order.
 
     Returns:
         Seconds the publishing took.
@@ -34,11 +39,20 @@ def run_paced(
         ex.add_node(n)
         executors.append(ex)
 
-    def spin(ex: SingleThreadedExecutor) -> None:
+    started = threading.Event()
+    used = [0.0] * len(executors)
+
+    def spin(k: int, ex: SingleThreadedExecutor) -> None:
+        while not started.is_set() and not stop.is_set():
+            ex.spin_once(timeout_sec=0.01)
+        c0 = time.thread_time()
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.01)
+        used[k] = time.thread_time() - c0
 
-    threads = [threading.Thread(target=spin, args=(ex,), daemon=True) for ex in executors]
+    threads = [
+        threading.Thread(target=spin, args=(k, ex), daemon=True) for k, ex in enumerate(executors)
+    ]
     for t in threads:
         t.start()
     try:
@@ -46,6 +60,7 @@ def run_paced(
         while not ready() and time.monotonic() < deadline:
             time.sleep(0.01)
         period = 1.0 / rate_hz
+        started.set()
         t0 = time.monotonic()
         for i in range(n_frames):
             delay = t0 + i * period - time.monotonic()
@@ -60,4 +75,6 @@ def run_paced(
         stop.set()
         for t in threads:
             t.join()
+    if cpu_s is not None:
+        cpu_s[:] = used
     return elapsed

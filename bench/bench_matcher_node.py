@@ -4,11 +4,14 @@ Publishes a simulated wand take's MarkerObservations at the camera rate into the
 node (after a latched RigCalibration), and prints the groups published as MatchedFrame,
 how many had a valid wand, the synchroniser's counters (late, dropped, incomplete) and
 the resident memory of the process (node, publisher and subscriber in one) when the
-replay starts (after 10 s of warm-up, or a tenth of a shorter run) and at its end. A run
+replay starts (after 10 s of warm-up, or a tenth of a shorter run) and at its end, and
+the CPU time per rig frame of the matcher node's thread and of the bench's own
+publishing thread (``time.thread_time``: what the node costs, whatever else runs). A run
 longer than ``--take-frames`` replays the simulated take again with increasing stamps.
 
     ./run python bench/bench_matcher_node.py [--seconds 10] [--preset paper4]
     ./run python bench/bench_matcher_node.py --seconds 1800   # 30 min: memory stays flat
+    ./run python bench/bench_matcher_node.py --rate-hz 240 --seconds 5
 """
 
 from __future__ import annotations
@@ -116,6 +119,7 @@ def main() -> int:
             )
             pub.publish(conv.markers_msg(fo))
 
+    cpu: list[float] = []
     elapsed = run_paced(
         ctx,
         [node, peer],
@@ -124,6 +128,7 @@ def main() -> int:
         n_frames=n_frames,
         rate_hz=args.rate_hz,
         done=lambda: matched[0] >= n_frames,
+        cpu_s=cpu,
     )
     print(f'{len(rig)} cameras x {args.rate_hz:g} Hz, {n_frames} frames in {elapsed:.2f} s')
     print(
@@ -131,6 +136,14 @@ def main() -> int:
         f'wand valid {matched[1]}'
     )
     print(f'  node counters: {node.counts}')
+    taken = max(node.counts['sync_received'], 1) / len(pubs)
+    print(
+        f'  CPU (thread CPU time): matcher node {cpu[0]:.2f} s = '
+        f'{1e3 * cpu[0] / max(matched[0], 1):.2f} ms per MatchedFrame published, '
+        f'{1e3 * cpu[0] / taken:.2f} ms per rig frame of observations taken; bench peer '
+        f'(publishers, subscriber) {1e3 * cpu[1] / n_frames:.2f} ms per rig frame sent; '
+        f'4 x {args.rate_hz:g} Hz needs {cpu[0] / taken * args.rate_hz:.2f} cores of matcher'
+    )
     end = rss_mib()
     start = rss.get('start', float('nan'))
     print(

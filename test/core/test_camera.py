@@ -144,3 +144,19 @@ def test_camera_validation() -> None:
         Rig((cam,)).index('x')
     with pytest.raises(ValueError, match='read-only'):
         cam.K[0, 0] = 2.0
+
+
+def test_undistort_normalized_row_wise_coefficients_equal_one_camera_at_a_time() -> None:
+    from mocap_calib.core.geometry.camera import distort_normalized, undistort_normalized
+
+    rng = np.random.default_rng(8)
+    dists = np.array([[-0.2, 0.05, 1e-3, -5e-4, 0.0], [0.1, -0.02, 0.0, 2e-3, 0.01]])
+    xy = rng.uniform(-0.4, 0.4, size=(10, 2))
+    cam = np.arange(10) % 2
+    distorted = np.concatenate([distort_normalized(xy[cam == c], dists[c]) for c in (0, 1)])
+    order = np.concatenate([np.flatnonzero(cam == c) for c in (0, 1)])
+    rows = undistort_normalized(distorted, dists[cam[order]])
+    np.testing.assert_allclose(rows, xy[order], atol=1e-12)
+    for c in (0, 1):
+        one = undistort_normalized(distort_normalized(xy[cam == c], dists[c]), dists[c])
+        np.testing.assert_allclose(one, xy[cam == c], atol=1e-12)

@@ -70,14 +70,15 @@ def undistort_normalized(xy_d: Array, dist: Array) -> Array:
 
     Args:
         xy_d: (N, 2) distorted normalised coordinates.
-        dist: (5,) ``[k1, k2, p1, p2, k3]``.
+        dist: (5,) ``[k1, k2, p1, p2, k3]``, or (N, 5) one row per point (points of
+            several cameras inverted in one pass).
 
     Returns:
         (N, 2) ideal normalised coordinates ``xy`` with ``distort(xy) == xy_d``.
     """
     if not np.any(dist):
         return np.array(xy_d, dtype=np.float64)
-    k1, k2, p1, p2, k3 = dist
+    k1, k2, p1, p2, k3 = np.asarray(dist).T
     xy = np.array(xy_d, dtype=np.float64)
     for _ in range(_UNDISTORT_MAX_ITER):
         x = xy[:, 0]

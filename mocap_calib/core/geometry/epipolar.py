@@ -382,17 +382,15 @@ class RigGeometry:
 
         Same as :meth:`Camera.undistort_to_normalized` row by row; ``K^-1`` is applied to
         all rows at once and the Newton inversion of the distortion runs only for the
-        cameras that have distortion.
+        cameras that have distortion, all their rows in one pass.
         """
         K = self.K[cam]
         y = (uv_px[:, 1] - K[:, 1, 2]) / K[:, 1, 1]
         x = (uv_px[:, 0] - K[:, 0, 2] - K[:, 0, 1] * y) / K[:, 0, 0]
         xy = np.stack([x, y], axis=1)
-        if np.any(self.distorted):
-            for c in np.flatnonzero(self.distorted).tolist():
-                sel = cam == c
-                if np.any(sel):
-                    xy[sel] = undistort_normalized(xy[sel], self.cameras[c].dist)
+        sel = self.distorted[cam]
+        if np.any(sel):
+            xy[sel] = undistort_normalized(xy[sel], self.dist[cam[sel]])
         return xy
 
     def triangulate(
