@@ -132,10 +132,9 @@ def test_tracked_equals_a_full_scan_and_scans_on_loss_and_appearance(
         np.testing.assert_allclose(det.uv_px, full.uv_px, atol=0.03)
         err = np.hypot(*(det.uv_px[:, None, :] - truth[None, :, :]).transpose(2, 0, 1))
         assert err.min(axis=0).max() < 0.08, f
-    # first frame and the second (no velocity yet), marker 0 lost (12), back (15) and its
-    # first move (16), a new marker (25) and its first move (26): full scans; every other
-    # frame tracked
-    assert [f for f, s in enumerate(scanned) if s] == [0, 1, 12, 15, 16, 25, 26]
+    # the first frame, marker 0 lost (12) and back (15), a new marker (25): full scans;
+    # every other frame tracked (a blob first seen is looked for within its radius)
+    assert [f for f, s in enumerate(scanned) if s] == [0, 12, 15, 25]
 
 
 def test_tracked_scans_on_a_jump_a_new_config_mask_or_size_and_periodically() -> None:
@@ -146,7 +145,7 @@ def test_tracked_scans_on_a_jump_a_new_config_mask_or_size_and_periodically() ->
     for image, _ in frames:
         _, state = track_markers(image, config, state)
         scanned.append(state.scanned)
-    assert [f for f, s in enumerate(scanned) if s] == [0, 1, 6, 11]  # every 5th frame
+    assert [f for f, s in enumerate(scanned) if s] == [0, 5, 10]  # every 5th frame
     assert state is not None
     # a blob far from its prediction (the frames out of order) is a full scan
     det, jumped = track_markers(frames[3][0], config, state)
@@ -174,7 +173,7 @@ def test_tracked_mask_empty_frames_and_bad_config() -> None:
         image = _frame(rng, [[60.0 + 2.0 * f, 60.0]], [4.0], reflections=reflections)
         det, state = track_markers(image, config, state, mask=mask)
         assert len(det) == 1  # the masked reflection never triggers a scan
-        assert state.scanned == (f < 2)
+        assert state.scanned == (f == 0)
     empty = _frame(rng, np.zeros((0, 2)), np.zeros(0))
     det, state = track_markers(empty, config, state)
     assert len(det) == 0 and state.scanned

@@ -242,8 +242,8 @@ def test_tracked_mode_follows_each_camera(rig: Harness, spin_until: Callable[...
         for cam in ('cam0', 'cam1'):
             got = messages.observation_from_msg(rig.received[cam][-1]).uv_px
             assert np.abs(_sorted(got) - _sorted(truth)).max() < 0.1
-    # frame 0 and frame 1 (no velocity yet) are full scans; the other four tracked
-    assert [rig.node.counts[c]['full_scans'] for c in ('cam0', 'cam1')] == [2, 2]
+    # frame 0 is a full scan; the other five tracked
+    assert [rig.node.counts[c]['full_scans'] for c in ('cam0', 'cam1')] == [1, 1]
 
 
 def test_bad_params_file_value_fails_at_start(ros_context: Any) -> None:

@@ -376,14 +376,16 @@ def track_frame(
     border_m,
     limits,
     max_shift,
-    apart,
+    rim,
+    touch,
     out,
 ):
     """One tracked frame: 0 when every predicted blob is found and nothing else is.
 
-    Returns 3 (before anything else) when two predicted centres are closer than the sum
-    of their radius bounds less ``apart`` px (blobs about to touch: a full scan decides
-    whether they split or merge).
+    ``max_shift (K,)``: how far each blob may be from its prediction; its half-maximum
+    radius is ``radius - rim - max_shift``. Returns 3 (before anything else) when two
+    half-maximum discs are predicted closer than ``touch`` px (blobs about to touch: a
+    full scan decides whether they split or merge).
 
     Checks the ``step`` grid for foreground outside the predicted windows
     (:func:`foreground_outside`; returns 1), measures the blobs (:func:`measure_rois`
@@ -395,7 +397,8 @@ def track_frame(
         for j in range(i + 1, k):
             gx = predicted[i, 0] - predicted[j, 0]
             gy = predicted[i, 1] - predicted[j, 1]
-            if math.sqrt(gx * gx + gy * gy) < radius[i] + radius[j] - apart:
+            core = radius[i] - rim - max_shift[i] + radius[j] - rim - max_shift[j]
+            if math.sqrt(gx * gx + gy * gy) < core + touch:
                 return 3
     reach = radius + _WINDOW_MARGIN_PX
     if foreground_outside(gray, step, level, predicted, reach, mask, has_mask):
@@ -417,8 +420,8 @@ def track_frame(
         if out[i, 19] != 0.0 or not out[i, 17] <= limits[4]:
             return 2
         if (
-            abs(out[i, 1] - predicted[i, 0]) > max_shift
-            or abs(out[i, 2] - predicted[i, 1]) > max_shift
+            abs(out[i, 1] - predicted[i, 0]) > max_shift[i]
+            or abs(out[i, 2] - predicted[i, 1]) > max_shift[i]
         ):
             return 2
     return 0
@@ -441,5 +444,20 @@ def warm() -> None:
         background_stats(gray, 16, 4, 256 if dtype == np.uint8 else 65536)
         measure_rois(gray, mask, False, centre, radius, 10, 255.0, 3.0, 1, limits, out)
         track_frame(
-            gray, mask, True, centre, radius, 45.0, 4, 10, 255.0, 3.0, 1, limits, 1.5, 5.0, out
+            gray,
+            mask,
+            True,
+            centre,
+            radius,
+            45.0,
+            4,
+            10,
+            255.0,
+            3.0,
+            1,
+            limits,
+            radius,
+            2.0,
+            2.0,
+            out,
         )

@@ -2,8 +2,9 @@
 
 A camera of a motion-capture rig sees the same few markers move a few pixels between
 frames. :func:`track_markers` predicts each blob's centre from the last two frames
-(constant velocity), measures it in a ROI around the prediction with the detector's own
-measurement and filters (:func:`detector._finish`: the same weighted centroid, area,
+(constant velocity; a blob first seen stays where it was, in a ROI wider by its
+radius), measures it in a ROI around the prediction with the detector's own measurement
+and filters (:func:`detector._finish`: the same weighted centroid, area,
 circularity, aspect, border, mask and saturation tests), and checks the frame's
 ``stride`` grid (fast mode's candidate samples) for foreground outside the predicted
 ROIs. It falls back to a full fast-mode scan of the frame when
@@ -11,8 +12,9 @@ ROIs. It falls back to a full fast-mode scan of the frame when
 * no frame came before, or the image size, the config or the mask changed;
 * a sample of the grid outside the ROIs is above the threshold (a new blob);
 * a tracked blob is rejected, split, or found more than ``track_max_shift_px`` from its
-  prediction (lost, merged with another, or moving faster than predicted), or two are
-  predicted within 2 px of touching (half-maximum discs);
+  prediction (lost, merged with another, or moving faster than predicted; a blob first
+  seen, whose velocity is not known yet, may move up to its half-maximum radius), or two
+  are predicted within 2 px of touching (half-maximum discs);
 * ``track_rescan_frames`` frames passed since the last full scan (the threshold is the
   last scan's).
 
@@ -61,6 +63,9 @@ class TrackState:
         uv_px: ``(N, 2)`` centres found in the last frame (its detections' order).
         velocity_px: ``(N, 2)`` displacement per frame (zero for a blob first seen).
         radius_px: ``(N,)`` radius bounds of the next ROIs.
+        shift_px: ``(N,)`` how far each blob may be found from its prediction next
+            frame: ``track_max_shift_px``, or for a blob first seen (no velocity yet)
+            its half-maximum radius if larger.
         threshold_dn: The last full scan's threshold.
         shape: ``(H, W)`` of the frames.
         config: The config the state was made with.
@@ -72,6 +77,7 @@ class TrackState:
     uv_px: FloatArray
     velocity_px: FloatArray
     radius_px: FloatArray
+    shift_px: FloatArray
     threshold_dn: float
     shape: tuple[int, int]
     config: DetectorConfig
@@ -151,7 +157,8 @@ def _tracked_general(
             predicted[:, None, 0] - predicted[None, :, 0],
             predicted[:, None, 1] - predicted[None, :, 1],
         )
-        near = gap < radius[:, None] + radius[None, :] - _apart_px(config)
+        core = radius - (_RIM_PX + previous.shift_px)  # half-maximum radii
+        near = gap < core[:, None] + core[None, :] + _TOUCH_PX
         np.fill_diagonal(near, False)
         if near.any():
             return None
@@ -166,8 +173,8 @@ def _tracked_general(
     det, source = _finish(gray, mask, _Candidates(predicted, radius), level, saturation_dn, config)
     if source is None or source.size != predicted.shape[0] or det.rejected.total:
         return None
-    shift = det.uv_px - predicted[source]
-    if float(np.max(np.abs(shift))) > config.track_max_shift_px:
+    shift = np.abs(det.uv_px - predicted[source])
+    if np.any(shift > previous.shift_px[source, None]):
         return None
     return det, _state(
         det, previous.uv_px[source], previous, config, mask, previous.shape, scanned=False
@@ -209,8 +216,9 @@ def _tracked_compiled(
         float(config.weight_k_sigma),
         int(config.border_margin_px),
         _limits_of(config),
-        float(config.track_max_shift_px),
-        _apart_px(config),
+        previous.shift_px,
+        _RIM_PX,
+        _TOUCH_PX,
         out,
     )
     if status:
@@ -227,10 +235,12 @@ def _tracked_compiled(
         merged=_frozen(np.zeros(order.size, dtype=bool)),
         threshold_dn=previous.threshold_dn,
     )
+    shift = np.full(order.size, config.track_max_shift_px)
     state = TrackState(
         uv_px=uv,
         velocity_px=uv - previous.uv_px[order],
         radius_px=0.5 * size + (_RIM_PX + config.track_max_shift_px),
+        shift_px=shift,
         threshold_dn=previous.threshold_dn,
         shape=previous.shape,
         config=config,
@@ -283,12 +293,18 @@ def _state(
     An over-exposed frame keeps no threshold (NaN), so the next frame is a full scan.
     """
     velocity = det.uv_px - before_px
-    velocity[~np.isfinite(velocity)] = 0.0
+    new = ~np.isfinite(velocity).all(axis=1)
+    velocity[new] = 0.0
     level = float('nan') if det.rejected.overexposed else det.threshold_dn
+    half_max_r = 0.5 * det.size_px
+    shift = np.where(
+        new, np.maximum(half_max_r, config.track_max_shift_px), config.track_max_shift_px
+    )
     return TrackState(
         uv_px=det.uv_px,
         velocity_px=velocity,
-        radius_px=0.5 * det.size_px + (_RIM_PX + config.track_max_shift_px),
+        radius_px=half_max_r + _RIM_PX + shift,
+        shift_px=shift,
         threshold_dn=float(level),
         shape=shape,
         config=config,
@@ -296,11 +312,6 @@ def _state(
         frames_since_scan=0 if scanned or previous is None else previous.frames_since_scan + 1,
         scanned=scanned,
     )
-
-
-def _apart_px(config: DetectorConfig) -> float:
-    """Radius bounds less half-maximum radii, less the touching gap (see ``_TOUCH_PX``)."""
-    return 2.0 * (_RIM_PX + config.track_max_shift_px) - _TOUCH_PX
 
 
 _LAST_LIMITS: tuple[DetectorConfig | None, FloatArray] = (None, np.zeros(0))
