@@ -175,7 +175,8 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('inliers', 'stability'),
     ('static', 'gates', 'validation', 'advice', 'rematch'),
     ('pipeline', 'wand'),
-    ('session', 'takes', 'stall'),
+    ('session_types', 'takes', 'stall'),
+    ('session',),
 )
 """The rooms of mocap_calib.core along the data path, lowest first: a module imports only
 from its own room or from rooms of a lower layer (so no cycle between rooms)."""
@@ -249,6 +250,33 @@ def test_every_init_declares_all() -> None:
         if '__all__' not in targets:
             missing.append(str(path.relative_to(ROOT)))
     assert not missing, f'__init__.py without __all__: {missing}'
+
+
+SUBPACKAGES = (
+    'core.geometry', 'core.detection', 'core.matching', 'core.static', 'core.refine',
+    'core.wand', 'io.bags',
+)  # fmt: skip
+
+
+@pytest.mark.parametrize('package', SUBPACKAGES)
+def test_a_subpackage_exports_every_module_s_public_names(package: str) -> None:
+    """``from mocap_calib.core.refine import refine`` works for every name a module of the
+    package lists in its ``__all__`` (a module added later is covered too)."""
+    import importlib
+
+    pkg = importlib.import_module(f'mocap_calib.{package}')
+    folder = ROOT / 'mocap_calib' / package.replace('.', '/')
+    missing = []
+    for path in sorted(folder.glob('*.py')):
+        if path.name == '__init__.py':
+            continue
+        module = importlib.import_module(f'mocap_calib.{package}.{path.stem}')
+        assert hasattr(module, '__all__'), f'{path.relative_to(ROOT)} has no __all__'
+        missing += [f'{path.stem}.{n}' for n in module.__all__ if n not in pkg.__all__]
+        wrong = [n for n in module.__all__ if getattr(pkg, n) is not getattr(module, n)]
+        assert not wrong, f'mocap_calib.{package}: {wrong} are not those of {path.stem}'
+    assert not missing, f'mocap_calib.{package}.__all__ lacks {missing}'
+    assert len(pkg.__all__) == len(set(pkg.__all__)), f'{package}: a name twice in __all__'
 
 
 def _package_xml(path: Path) -> ET.Element:

@@ -133,6 +133,8 @@ def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any
     return takes['static'], takes['wand'], validation
 
 
+# Long: the calibrate verb: configs from the arguments, the pipeline, the store, the printed
+# summary, in order.
 def _run_pipeline(
     args: argparse.Namespace,
     static_obs: Any,

@@ -36,24 +36,6 @@ def wants_wand_path(args: argparse.Namespace) -> bool:
     )
 
 
-def _static_samples_of(path: Path, names: tuple[str, ...]) -> Any:
-    """The static samples a calibration stored (None when it has none)."""
-    from mocap_calib.core.samples import StaticSamples
-    from mocap_calib.io.yamlfiles import load_yaml
-
-    raw = load_yaml(path).get('static_samples')
-    if raw is None:
-        return None
-    try:
-        uv = np.asarray(raw['uv_px'], dtype=np.float64)
-        mask = np.asarray(raw['mask'], dtype=bool)
-        return StaticSamples(
-            names, uv, mask, np.zeros(mask.shape), np.zeros(len(names), dtype=np.int64)
-        )
-    except (KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f'{path}: static_samples unreadable: {err}') from err
-
-
 def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
     return {
         'before': refined.before.as_dict(),
@@ -129,6 +111,8 @@ def _write(
     return where / 'calibration.yaml'
 
 
+# Long: the wand-only and --initial paths share their arguments' checks and the written result; one
+# linear story of one verb.
 def run_wand_calibrate(args: argparse.Namespace) -> int:
     """The wand-only and ``--initial`` paths of ``mocap-calib calibrate`` (module doc)."""
     from mocap_calib import __version__
@@ -137,7 +121,11 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.validation import validate_take
     from mocap_calib.io.csvfiles import read_observations
-    from mocap_calib.io.yamlfiles import load_refine_config, read_calibration
+    from mocap_calib.io.yamlfiles import (
+        load_refine_config,
+        read_calibration,
+        read_static_samples,
+    )
 
     if args.bag is not None:
         raise ConfigError('--initial works on CSV files (--wand, --static), not a session bag')
@@ -218,7 +206,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
                     raise ConfigError(f'static object {obj.name!r} has no wand length; give '
                                       '--wand-length')  # fmt: skip
                 wand_length = obj.wand_length_mm
-            stored = _static_samples_of(args.initial, names)
+            stored = read_static_samples(args.initial, names)
             fix = parse_fix(args.fix or '', names)
             out = refine_from_rig(
                 initial, wand_obs, float(wand_length), fix=fix,

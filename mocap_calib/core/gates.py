@@ -25,6 +25,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from mocap_calib.core.checks import is_int as _is_int
+from mocap_calib.core.checks import is_real as _is_number
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px
@@ -203,12 +204,6 @@ class GateConfig:
         return cls(**kw)  # type: ignore[arg-type]
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool
-    )
-
-
 @dataclass(frozen=True, slots=True)
 class GateResult:
     """One gate: its name, the camera it concerns ('' = rig), value, limit, verdict, and
@@ -336,6 +331,8 @@ _REACH_REFINE = 4
 volume projects to a few cells of the 8 x 8 grid of a ring camera."""
 
 
+# Long: every gate in one place, in the order of the report, so that none is forgotten; each figure
+# comes from a helper.
 def evaluate_gates(
     rig: Rig,
     wand: WandSamples,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.refine.optimize import METHODS, RefineConfig, RefineResult, refine
+from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult, refine
 from mocap_calib.core.rematch import (
     MatchRefine,
     RematchConfig,
@@ -70,7 +70,8 @@ class PipelineConfig:
 
     Attributes:
         method: ``dlt`` (static frame only) or a refinement method (default ``airls``).
-        wand_length_mm: the calibration wand; None = the static object's detachable wand.
+        wand_length_mm: the calibration wand, mm; None (0 as a parameter) = the static
+            object's detachable wand.
         static, matcher, refine, gates: the stages' configs (``matcher``: the first
             matching's gates, wide for the static stage's rig).
         rematch: match, refine, re-match (:mod:`mocap_calib.core.rematch`).
@@ -83,7 +84,7 @@ class PipelineConfig:
             frames (None: 120 Hz, the paper's).
     """
 
-    method: str = 'airls'
+    method: Method = 'airls'
     wand_length_mm: float | None = None
     static: StaticConfig = field(default_factory=StaticConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
@@ -103,6 +104,20 @@ class PipelineConfig:
             raise ConfigError(
                 f'wand_length_mm must be in (0, 10000) mm, got {self.wand_length_mm}'
             )
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object]) -> PipelineConfig:
+        """From parameters (a node's): ``wand_length_mm <= 0`` means None (ROS parameters
+        cannot hold None); unknown keys are refused."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f'pipeline: unknown keys {unknown}; allowed: {sorted(known)}')
+        values = dict(data)
+        length = values.get('wand_length_mm')
+        if isinstance(length, int | float) and not isinstance(length, bool) and length <= 0:
+            values['wand_length_mm'] = None
+        return cls(**values)  # type: ignore[arg-type]
 
     def resolved_wand_length(self, obj: StaticObject) -> float:
         """The wand length to use, mm; ConfigError when neither is known."""

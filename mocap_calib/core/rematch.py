@@ -384,6 +384,7 @@ class MatchRefine(Generic[R]):
     static_obs: Observations
 
 
+# Long: the match-refine-rematch loop (module docstring) with its stopping rules in one place.
 def match_refine(
     initial: Rig,
     obs: Observations,

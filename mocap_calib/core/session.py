@@ -25,7 +25,8 @@ matched frames) is re-matched from the matched pixels it was collected with.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
+from typing import cast
 
 import numpy as np
 
@@ -33,6 +34,7 @@ from mocap_calib.core.errors import (
     CalibrationError,
     CancelledError,
     ConfigError,
+    MocapCalibError,
     ObservationError,
 )
 from mocap_calib.core.gates import GateReport
@@ -40,9 +42,17 @@ from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig, SyncGroup
 from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, wand_stage
-from mocap_calib.core.refine.optimize import RefineResult
+from mocap_calib.core.pipeline import PipelineResult, wand_stage
+from mocap_calib.core.refine.optimize import Method, RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
+from mocap_calib.core.session_types import (
+    MODES,
+    MarkersTaken,
+    SessionConfig,
+    StatusSnapshot,
+    StepKind,
+    StepOutcome,
+)
 from mocap_calib.core.states import State
 from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
@@ -53,70 +63,15 @@ from mocap_calib.core.wand.calibrate import (
     refine_from_rig,
 )
 
-__all__ = ['State', 'MODES', 'SessionConfig', 'StatusSnapshot', 'CalibrationSession']
-
-MODES = ('full', 'refine', 'static-only', 'wand-only')
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SessionConfig:
-    """Live-session settings.
-
-    Attributes:
-        static_frames: frames of the still frame to average per camera.
-        wand_frames_target: valid wand frames to collect (paper: ~1000).
-        wand_frame_stride: keep a valid wand frame only when its ``frame_index`` is at
-            least this many frames after the last one kept (1 = every frame). At 120 Hz
-            the paper's 1000 consecutive frames are 8.3 s of wanding, which covers only
-            part of the volume and of each image; 8 spreads them over ~67 s and brings
-            the simulated validation error from 1.05-1.16x to within 1.02x of its floor
-            (bench/bench_optimize.py, ``--wand-strides``).
-        pipeline: method, wand length and stage settings (shared with offline runs).
-    """
-
-    static_frames: int = 30
-    wand_frames_target: int = 1000
-    wand_frame_stride: int = 1
-    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.static_frames <= 100_000:
-            raise ConfigError(f'static_frames must be in [1, 100000], got {self.static_frames}')
-        if not 20 <= self.wand_frames_target <= 1_000_000:
-            raise ConfigError(
-                f'wand_frames_target must be in [20, 1000000], got {self.wand_frames_target}'
-            )
-        if not 1 <= self.wand_frame_stride <= 10_000:
-            raise ConfigError(
-                f'wand_frame_stride must be in [1, 10000], got {self.wand_frame_stride}'
-            )
-
-
-@dataclass(frozen=True, slots=True)
-class StatusSnapshot:
-    """What the status topic shows (CalibrationStatus fields).
-
-    ``coverage_cells`` holds, per camera in rig order, the ``coverage_rows`` x
-    ``coverage_cols`` wand-observation counts of the image cells (row-major, top row
-    first) that ``coverage_fraction`` and the ``min_coverage`` gate count.
-    """
-
-    state: State
-    mode: str
-    camera_names: tuple[str, ...]
-    static_marker_counts: tuple[int, ...]
-    wand_sample_counts: tuple[int, ...]
-    coverage_fraction: tuple[float, ...]
-    wand_frames: int
-    wand_frames_target: int
-    progress: float
-    live_wand_length_error_mm: float
-    message: str
-    coverage_cols: int = 0
-    coverage_rows: int = 0
-    coverage_cells: tuple[int, ...] = ()
-    min_samples_per_camera: int = 0
-    min_coverage: float = 0.0
+__all__ = [
+    'State',
+    'MODES',
+    'SessionConfig',
+    'StatusSnapshot',
+    'StepOutcome',
+    'MarkersTaken',
+    'CalibrationSession',
+]
 
 
 class _Rows:
@@ -176,6 +131,7 @@ class CalibrationSession:
         self.message = 'idle'
         self._pipeline = config.pipeline
         self._target = config.wand_frames_target
+        self._next_config: SessionConfig | None = None
         self._reset()
 
     def _reset(self) -> None:
@@ -214,6 +170,30 @@ class CalibrationSession:
             State.OPTIMISING,
         )
 
+    @property
+    def collecting(self) -> bool:
+        """True while wand frames are collected."""
+        return self.state == State.COLLECTING_WAND
+
+    def reconfigure(self, config: SessionConfig) -> bool:
+        """New settings (changed parameters): they apply from the next :meth:`start`.
+
+        Returns:
+            True when they apply now (idle, failed or published), False when a calibration
+            under way keeps its settings and the new ones wait for the next start.
+        """
+        self._next_config = config
+        if self.busy:
+            return False
+        self._apply_config()
+        return True
+
+    def _apply_config(self) -> None:
+        if self._next_config is not None:
+            self.config, self._next_config = self._next_config, None
+            self._pipeline = self.config.pipeline
+            self._target = self.config.wand_frames_target
+
     def start(
         self,
         mode: str,
@@ -242,12 +222,13 @@ class CalibrationSession:
             )
         if mode == 'refine' and self.current is None:
             raise CalibrationError('refine needs a current calibration; run a full one first')
+        self._apply_config()
         base = self.config.pipeline
         # every other setting as configured (the matcher's gates in wand lengths and the
         # frame rate included: the same matching as offline)
         self._pipeline = replace(
             base,
-            method=method or base.method,
+            method=cast(Method, method or base.method),  # checked by PipelineConfig
             wand_length_mm=wand_length_mm or base.wand_length_mm,
         )
         self._pipeline.resolved_wand_length(self.obj)
@@ -317,6 +298,27 @@ class CalibrationSession:
                 f'camera {name!r} {where}: centroid ({bad[0]:g}, {bad[1]:g}) outside its '
                 f'{w}x{h} image'
             )
+
+    def add_markers(
+        self, cam_idx: int, frame_index: int, uv_px: Array, *, stamp_ns: int | None = None
+    ) -> MarkersTaken:
+        """One camera's blobs of one frame, in any state: into the static capture
+        (:meth:`add_static`) or, while the wand is collected, kept for re-matching (or, for
+        ``wand-only``, for the start) (:meth:`add_wand_blobs`).
+
+        Raises:
+            ObservationError: pixels not (N, 2), not finite or outside the camera's image.
+        """
+        if self.state == State.COLLECTING_WAND:
+            kept = self.add_wand_blobs(cam_idx, frame_index, uv_px, stamp_ns=stamp_ns)
+            return 'wand' if kept else ''
+        if self.state != State.CAPTURING_STATIC:
+            return ''
+        if self.add_static(cam_idx, frame_index, uv_px):
+            return 'static'
+        # a camera with all its frames skips the rest silently
+        owes = self.static_frame_count(cam_idx) < self.config.static_frames
+        return 'repeat' if owes else ''
 
     def static_frame_count(self, cam_idx: int) -> int:
         """Frames of the still frame taken so far from camera ``cam_idx``."""
@@ -627,6 +629,35 @@ class CalibrationSession:
             self._wand_mask.rows.reshape(f, 2, c) > 0.5,
         )
 
+    def step(self) -> StepOutcome:
+        """Run the stage that is due, if any: the static calibration once every camera
+        has its frames, the optimisation once the wand collection is complete (or ended).
+
+        Never raises: an error fails the session and is the outcome (``failed``; a bug,
+        not a :class:`~mocap_calib.core.errors.MocapCalibError`, with ``internal``).
+        """
+        try:
+            if self.state == State.CAPTURING_STATIC and self.static_ready:
+                rig = self.finish_static()
+                if self.mode == 'static-only':  # validated: the static rig is the result
+                    return StepOutcome('done', self.message, rig, self.result())
+                return StepOutcome('initial', self.message, rig)
+            if self.state == State.COLLECTING_WAND and self.wand_ready:
+                refined, gates = self.optimise()
+                kind: StepKind = 'done' if gates.passed else 'candidate'
+                message = f'{refined.method}: {gates.summary()}'
+                return StepOutcome(kind, message, refined.rig, self.result())
+        except MocapCalibError as err:
+            if self.state != State.FAILED:
+                self._fail(str(err))
+            return StepOutcome('failed', f'calibration failed: {err}')
+        except Exception as err:  # a bug fails this calibration, not the caller
+            if self.state != State.FAILED:
+                self._fail(f'internal error: {type(err).__name__}: {err}')
+            text = f'calibration failed (internal error): {err!r}'
+            return StepOutcome('failed', text, internal=True)
+        return StepOutcome('none')
+
     def optimise(self) -> tuple[RefineResult, GateReport]:
         """Match, refine and re-match the collected frames, evaluate the gates (the same
         stage as offline: :func:`~mocap_calib.core.pipeline.wand_stage`).
@@ -646,13 +677,7 @@ class CalibrationSession:
                 'too few to optimise: ' + '; '.join(short)
             )
             raise CalibrationError(self.message)
-        static_samples = (
-            self.static_result.samples
-            if self.static_result is not None
-            else self.current[1]
-            if self.current is not None and not wand_only
-            else None
-        )
+        static_samples = self.static_samples()
         self.state = State.OPTIMISING
         self.message = f'optimising ({self._pipeline.method}) on {self._collected} wand frames'
         if wand_only or static_samples is None or self.initial_rig is None:
@@ -791,8 +816,20 @@ class CalibrationSession:
             timings_s={},
         )
 
-    def mark_published(self) -> None:
-        """The result has been published and written."""
+    def static_samples(self) -> StaticSamples | None:
+        """The static samples of this calibration: its static capture's, or in ``refine``
+        mode those stored with the current calibration; None without a static object
+        (``wand-only``, or a refined wand-only rig)."""
+        if self.static_result is not None:
+            return self.static_result.samples
+        if self.current is not None and self.mode != 'wand-only':
+            return self.current[1]
+        return None
+
+    def mark_published(self, rig: Rig) -> None:
+        """``rig`` (the result) has been written and published: it becomes the current
+        calibration (what ``refine`` starts from, with this calibration's static samples)."""
+        self.current = (rig, self.static_samples())
         self.state = State.PUBLISHED
         self.message = 'published: ' + self.message
 

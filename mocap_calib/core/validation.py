@@ -106,6 +106,8 @@ class TakeValidation:
         return out
 
 
+# Long: match, filter, measure and summarise one validation take in order; 25 lines are the
+# docstring.
 def validate_take(
     rig: Rig,
     obs: Observations,

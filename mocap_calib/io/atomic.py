@@ -6,11 +6,12 @@ import os
 import secrets
 import shutil
 import stat
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 
-from mocap_calib.core.errors import InputError
+from mocap_calib.core.errors import ConfigError, InputError
 
 T = TypeVar('T')
 
@@ -18,8 +19,14 @@ __all__ = [
     'atomic_write_bytes',
     'atomic_write_text',
     'backup_path',
+    'check_writable',
+    'fsync_dir',
+    'fsync_tree',
     'new_directory',
+    'path_inside',
     'remove_stale_temporaries',
+    'replace_link',
+    'temporary_name',
 ]
 
 
@@ -109,12 +116,75 @@ def remove_stale_temporaries(directory: Path) -> list[str]:
     return removed
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
+def fsync_dir(directory: Path) -> None:
+    """fsync ``directory`` (makes the renames in it durable); one that cannot be opened
+    is skipped."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def fsync_tree(folder: Path) -> None:
+    """fsync every file and directory under ``folder`` (links are not followed)."""
+    for p in folder.rglob('*'):
+        if p.is_file() and not p.is_symlink():
+            with open(p, 'rb') as fh:
+                os.fsync(fh.fileno())
+    for d in [folder, *(p for p in folder.rglob('*') if p.is_dir())]:
+        fsync_dir(d)
+
+
+def temporary_name(directory: Path, name: str) -> Path:
+    """A hidden ``.<name>.<pid>.<ns>.tmp`` path in ``directory`` (removed by a repair)."""
+    return directory / f'.{name}.{os.getpid()}.{time.monotonic_ns()}.tmp'
+
+
+def replace_link(link: Path, target: str) -> None:
+    """Make ``link`` a symbolic link to ``target`` in one rename (atomic for readers)."""
+    tmp = temporary_name(link.parent, link.name)
+    os.symlink(target, tmp)
+    try:
+        os.replace(tmp, link)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def check_writable(directory: Path, what: str) -> None:
+    """``directory`` exists (created) and can be written.
+
+    Raises:
+        ConfigError: it cannot be created or written; the message starts with ``what``
+            (e.g. ``parameter output_dir``).
+    """
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f'{what}: cannot create {directory}: {err.strerror or err}') from err
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ConfigError(f'{what}: {directory} is not writable')
+
+
+def path_inside(root: Path, name: str, what: str) -> Path:
+    """``name`` (relative to ``root``) as a resolved path that stays inside ``root``.
+
+    Raises:
+        ConfigError: the name escapes ``root`` (``..``, an absolute path elsewhere, a
+            symlink out) or is ``root`` itself; the message names ``what`` and both paths.
+    """
+    top = Path(root).resolve()
+    path = (Path(root) / name).resolve()
+    if path == top or not path.is_relative_to(top):
+        raise ConfigError(
+            f'{what}: {name!r} resolves to {path}, outside output_dir {top}; give '
+            'a file name inside output_dir'
+        )
+    return path
 
 
 def atomic_write_text(path: Path, text: str, *, keep_previous: bool = True) -> None:
@@ -150,7 +220,7 @@ def atomic_write_bytes(path: Path, data: bytes, *, keep_previous: bool = True) -
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        _fsync_dir(directory)
+        fsync_dir(directory)
     except OSError as err:
         raise InputError(f'{path}: cannot write: {err.strerror or err}') from err
 

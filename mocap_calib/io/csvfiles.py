@@ -155,6 +155,8 @@ class _Columns:
         return ints, uv
 
 
+# Long: one streaming pass over the CSV rows with per-line error messages (line numbers); the state
+# of the pass stays local.
 def _read(
     fh: io.TextIOBase,
     path: Path,

@@ -596,6 +596,8 @@ ul.advice li { margin: 0.3em 0; }
 """
 
 
+# Long: one page assembled in order (data, figures, tables); each figure is a helper already, what
+# is left is their layout.
 def write_report(
     out_dir: Path,
     result: PipelineResult | None = None,

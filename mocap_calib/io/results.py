@@ -26,7 +26,13 @@ from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.store import CalibrationStore
 from mocap_calib.io.yamlfiles import write_calibration
 
-__all__ = ['result_summary', 'write_summary', 'write_result', 'Published', 'publish_result']
+__all__ = [
+    'result_summary',
+    'write_summary',
+    'write_result',
+    'Published',
+    'publish_result',
+]
 
 
 def result_summary(result: PipelineResult) -> dict[str, Any]:
@@ -137,6 +143,8 @@ def publish_result(
     input_files: Sequence[Path] = (),
     store: CalibrationStore | None = None,
     warn: Callable[[str], None] | None = None,
+    extra: Mapping[str, Any] | None = None,
+    world_frame: Mapping[str, Any] | None = None,
 ) -> Published:
     """Write a run as one generation of ``out_dir``'s store (or as its candidate).
 
@@ -147,6 +155,9 @@ def publish_result(
     current in one rename (:meth:`CalibrationStore.stage`); a run that failed its gates
     goes to ``candidate/`` the same way. A report that cannot be drawn is no reason to
     lose the calibration: ``warn`` is told and :attr:`Published.report_error` says why.
+    ``extra`` adds keys to ``calibration.yaml`` (e.g. the calibrator's ``calibration_id``;
+    a None value leaves the key out); ``world_frame`` is the calibration's ``world_frame``
+    entry (None: the static object's), in the report too.
 
     Raises:
         StoreBusyError: another writer kept the store's lock.
@@ -157,7 +168,11 @@ def publish_result(
     if report not in ('draw', 'data', 'none'):
         raise ConfigError(f"report must be 'draw', 'data' or 'none', got {report!r}")
     store = store or CalibrationStore(out_dir)
-    extra = result_extra(result, inputs=inputs, frame=frame)
+    extra = {**result_extra(result, inputs=inputs, frame=frame), **dict(extra or {})}
+    if world_frame is not None:
+        extra['world_frame'] = dict(world_frame)
+    extra = {k: v for k, v in extra.items() if v is not None}
+    drawn = frame if world_frame is None or world_frame.get('kind') != 'camera' else None
     stage_cm = store.stage() if result.published else store.stage_candidate()
     error = ''
     html: Path | None = None
@@ -172,15 +187,17 @@ def publish_result(
                 report_data_from_result(
                     result,
                     wand_length_mm=wand_length_mm,
-                    frame=frame,
+                    frame=drawn,
                     source=f'{result.method} calibration in {out_dir}',
+                    world_frame=world_frame,
                 ),
             )
         if report == 'draw':
             try:
                 html = write_report(
-                    stage.dir, result, wand_length_mm=wand_length_mm, frame=frame, into=stage.dir
-                )
+                    stage.dir, result, wand_length_mm=wand_length_mm, frame=drawn,
+                    into=stage.dir, world_frame=world_frame,
+                )  # fmt: skip
             except Exception as err:  # a report is no reason to lose the calibration
                 error = f'{type(err).__name__}: {err}'
                 if warn is not None:

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from mocap_calib.core.errors import InputError
 from mocap_calib.core.geometry.camera import Array
 
-__all__ = ['SessionLog', 'SessionRecords', 'read_session_log']
+__all__ = ['SessionLog', 'SessionFile', 'SessionRecords', 'read_session_log', 'set_aside']
 
 _MAGIC = '# mocap_calib/session/1 '
 
@@ -120,6 +120,93 @@ class SessionLog:
             os.fsync(self._fh.fileno())
             self._fh.close()
             self._fh = None
+
+
+def set_aside(path: Path, suffix: str) -> Path:
+    """Rename ``path`` to ``path + suffix`` (``.1``, ``.2``, ... when taken); the new path."""
+    target = path.with_name(path.name + suffix)
+    n = 0
+    while target.exists():
+        n += 1
+        target = path.with_name(f'{path.name}{suffix}.{n}')
+    path.replace(target)
+    return target
+
+
+class SessionFile:
+    """The calibrator's session file over its calibrations: one :class:`SessionLog` at
+    a time at ``path``; a finished one is renamed (``.done``, ``.cancelled``), one that
+    is in the way of a new start or cannot be resumed is set aside, never deleted.
+
+    Args:
+        path: the file (``<output_dir>/session.log`` by default).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._log: SessionLog | None = None
+
+    @property
+    def open(self) -> bool:
+        """A calibration is being recorded."""
+        return self._log is not None
+
+    def begin(self, header: dict[str, Any], *, earlier: str) -> Path | None:
+        """Start a new file for a calibration started with ``header``; a file still at
+        ``path`` (a failed session, or an earlier process's not resumed) is set aside
+        with the suffix ``earlier`` first. Returns where it went (None: no file was there).
+
+        Raises:
+            InputError: the new file cannot be written (nothing is recorded).
+        """
+        self.end(None)
+        kept = set_aside(self.path, earlier) if self.path.exists() else None
+        self._log = SessionLog(self.path, header)
+        return kept
+
+    def read(self, n_cameras: int) -> SessionRecords:
+        """Read the file back (:func:`read_session_log`), to resume its session."""
+        return read_session_log(self.path, n_cameras)
+
+    def reopen(self) -> None:
+        """Append to the file from now on (its session resumed).
+
+        Raises:
+            InputError: it cannot be appended to.
+        """
+        self._log = SessionLog(self.path, None)
+
+    def set_aside(self, suffix: str) -> Path:
+        """Rename the file out of the way (:func:`set_aside`); where it went."""
+        self.end(None)
+        return set_aside(self.path, suffix)
+
+    def end(self, suffix: str | None) -> None:
+        """Close the file of the calibration under way and rename it to ``path +
+        suffix`` (None: leave it at ``path``). Nothing without one."""
+        if self._log is None:
+            return
+        self._log.close()
+        self._log = None
+        if suffix is not None:
+            self.path.replace(self.path.with_suffix(suffix))
+
+    def static(self, cam_idx: int, frame_index: int, uv_px: Array) -> None:
+        """:meth:`SessionLog.static`, while recording."""
+        if self._log is not None:
+            self._log.static(cam_idx, frame_index, uv_px)
+
+    def event(self, text: str) -> None:
+        """:meth:`SessionLog.event`, while recording."""
+        if self._log is not None:
+            self._log.event(text)
+
+    def wand(
+        self, frame_index: int, uv_px: Array, mask: npt.NDArray[np.bool_], length_mm: float | None
+    ) -> None:
+        """:meth:`SessionLog.wand`, while recording."""
+        if self._log is not None:
+            self._log.wand(frame_index, uv_px, mask, length_mm)
 
 
 def read_session_log(path: Path, n_cameras: int) -> SessionRecords:

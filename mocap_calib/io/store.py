@@ -59,14 +59,24 @@ from typing import Any
 
 import yaml
 
-from mocap_calib.core.errors import ConfigError, InputError
-from mocap_calib.io.atomic import new_directory
+from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.samples import StaticSamples
+from mocap_calib.io.atomic import (
+    fsync_dir,
+    fsync_tree,
+    new_directory,
+    replace_link,
+    temporary_name,
+)
+from mocap_calib.io.yamlfiles import read_calibration, read_static_samples
 
 __all__ = [
     'LOCK_WAIT_S',
     'RESERVED_CAMERA_NAMES',
     'StoreBusyError',
     'Generation',
+    'CurrentCalibration',
     'CalibrationStore',
     'check_camera_names',
     'is_store',
@@ -197,39 +207,26 @@ def current_generation(directory: Path) -> Generation | None:
     return generation_of(Path(directory) / target)
 
 
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+@dataclass(frozen=True, slots=True)
+class CurrentCalibration:
+    """The published calibration, as a process starting on the store finds it.
 
+    Attributes:
+        rig: the published rig.
+        static_samples: the static samples stored with it (what a ``refine`` starts
+            from), or None: none stored (a wand-only rig, refined on the wand alone) or
+            unreadable (``note`` says why).
+        note: why the stored static samples are not usable ('' when they are, or when
+            there are none).
+        path: its ``calibration.yaml``.
+        world_frame: its ``world_frame`` entry (None: the static object's).
+    """
 
-def _fsync_tree(folder: Path) -> None:
-    for p in folder.rglob('*'):
-        if p.is_file() and not p.is_symlink():
-            with open(p, 'rb') as fh:
-                os.fsync(fh.fileno())
-    for d in [folder, *(p for p in folder.rglob('*') if p.is_dir())]:
-        _fsync_dir(d)
-
-
-def _tmp_name(directory: Path, name: str) -> Path:
-    return directory / f'.{name}.{os.getpid()}.{time.monotonic_ns()}.tmp'
-
-
-def _replace_link(link: Path, target: str) -> None:
-    """Make ``link`` a symbolic link to ``target`` in one rename (atomic for readers)."""
-    tmp = _tmp_name(link.parent, link.name)
-    os.symlink(target, tmp)
-    try:
-        os.replace(tmp, link)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    rig: Rig
+    static_samples: StaticSamples | None
+    note: str
+    path: Path
+    world_frame: dict[str, Any] | None = None
 
 
 class Stage:
@@ -403,6 +400,33 @@ class CalibrationStore:
         ]
         return sorted(gens, key=lambda g: g.seq)
 
+    def load_current(self, cameras: Sequence[str]) -> CurrentCalibration | None:
+        """The published calibration for a process whose cameras are ``cameras`` (rig
+        order), or None when the store has none.
+
+        Raises:
+            InputError, ConfigError: it cannot be read, or its cameras differ from
+                ``cameras``; the message names the file.
+        """
+        gen = self.current()
+        path = (gen.path if gen is not None else self.root) / 'calibration.yaml'
+        if not path.exists():
+            return None
+        rig = read_calibration(path)
+        if list(rig.names) != list(cameras):
+            raise ConfigError(
+                f'{path}: cameras {list(rig.names)} differ from the cameras parameter'
+            )
+        try:
+            samples, note = read_static_samples(path, rig.names), ''
+        except MocapCalibError as err:
+            samples, note = None, str(err)
+        meta = _load_yaml(path)
+        world = meta.get('world_frame') if isinstance(meta, dict) else None
+        return CurrentCalibration(
+            rig, samples, note, path, world if isinstance(world, dict) else None
+        )
+
     def verify(self, gen: Generation) -> list[str]:
         """The files of ``gen`` that are missing or differ from its manifest."""
         bad = []
@@ -433,20 +457,13 @@ class CalibrationStore:
         with self.lock(wait_s):
             self.repair()
             history = self.root / HISTORY
-            stamp = time.strftime(_STAMP, time.gmtime())
-            try:
-                history.mkdir(parents=True, exist_ok=True)
-                tmp = new_directory(history, f'.{stamp}.', '.tmp')
-            except OSError as err:
-                raise InputError(f'{history}: cannot write: {err.strerror or err}') from err
+            stamp, tmp = _new_stage(history, '.', '.tmp')
             stage = Stage(tmp)
             try:
                 yield stage
                 cams = self._staged_cameras(tmp)
                 seq = max((g.seq for g in self.generations()), default=0) + 1
-                self._write_manifest(tmp, seq, cams)
-                _fsync_tree(tmp)
-                target = self._commit(tmp, history, stamp)
+                target = self._commit(tmp, history, stamp, seq, cams)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
@@ -473,21 +490,16 @@ class CalibrationStore:
         with self.lock(wait_s):
             self.repair()
             store = self.root / CANDIDATES
-            stamp = time.strftime(_STAMP, time.gmtime())
-            try:
-                store.mkdir(parents=True, exist_ok=True)
-                tmp = new_directory(store, f'{stamp}.', '')
-            except OSError as err:
-                raise InputError(f'{store}: cannot write: {err.strerror or err}') from err
+            _, tmp = _new_stage(store, '', '')
             stage = Stage(tmp)
             try:
                 yield stage
-                _fsync_tree(tmp)
+                fsync_tree(tmp)
                 link = self.root / CANDIDATE
                 if link.exists() and not link.is_symlink():
                     self._aside(link, 'older layout')
-                _replace_link(link, f'{CANDIDATES}/{tmp.name}')
-                _fsync_dir(self.root)
+                replace_link(link, f'{CANDIDATES}/{tmp.name}')
+                fsync_dir(self.root)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
@@ -526,18 +538,22 @@ class CalibrationStore:
             'cameras': list(cameras),
             'files': _hash_tree(folder),
         }
-        tmp = _tmp_name(folder, MANIFEST)
+        tmp = temporary_name(folder, MANIFEST)
         tmp.write_text(json.dumps(data, indent=1) + '\n', encoding='utf-8')
         os.replace(tmp, folder / MANIFEST)
 
-    @staticmethod
-    def _commit(tmp: Path, history: Path, stamp: str) -> Path:
-        """Rename the stage to ``history/<stamp>`` (``-2``, ``-3`` ... when taken)."""
+    def _commit(
+        self, tmp: Path, history: Path, stamp: str, seq: int, cameras: Sequence[str]
+    ) -> Path:
+        """Write the stage's manifest, fsync it, rename it to ``history/<stamp>`` (``-2``,
+        ``-3`` ... when taken)."""
+        self._write_manifest(tmp, seq, cameras)
+        fsync_tree(tmp)
         target, n = history / stamp, 1
         while True:
             try:
                 os.rename(tmp, target)  # fails when target exists (a non-empty folder)
-                _fsync_dir(history)
+                fsync_dir(history)
                 return target
             except OSError:
                 if not target.exists():
@@ -547,8 +563,8 @@ class CalibrationStore:
 
     def _switch(self, gen: Generation) -> None:
         """Make ``gen`` current (one rename), then its links in the directory."""
-        _replace_link(self.root / CURRENT, f'{HISTORY}/{gen.id}')
-        _fsync_dir(self.root)
+        replace_link(self.root / CURRENT, f'{HISTORY}/{gen.id}')
+        fsync_dir(self.root)
         self._links(gen)
 
     def _aside(self, path: Path, why: str) -> Path:
@@ -577,7 +593,7 @@ class CalibrationStore:
                 same = path.is_file() and name in gen.files and _sha256(path) == gen.files[name]
                 if not same:
                     self._aside(path, 'in the way of the published calibration')
-            _replace_link(path, target)
+            replace_link(path, target)
         for path in sorted(self.root.iterdir()):
             if path.name in want:
                 continue
@@ -586,7 +602,7 @@ class CalibrationStore:
                     path.unlink()  # what it showed is in its history entry
             elif path.suffix == '.yaml' and path.is_file() and _is_camera_info(path):
                 self._aside(path, 'a camera that is not in the published rig')
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
 
     # -- repair --------------------------------------------------------------------
 
@@ -681,9 +697,7 @@ class CalibrationStore:
         if adopt is not None:
             self._write_manifest(adopt, seq, cams)
             return f'adopted history entry {adopt.name} as the current generation'
-        stamp = time.strftime(_STAMP, time.gmtime())
-        history.mkdir(parents=True, exist_ok=True)
-        tmp = new_directory(history, f'.{stamp}.', '.tmp')
+        stamp, tmp = _new_stage(history, '.', '.tmp')
         try:
             names = ['calibration.yaml', *(f'{c}.yaml' for c in cams), *LINKED_FILES[1:]]
             for name in dict.fromkeys(names):
@@ -694,13 +708,25 @@ class CalibrationStore:
                     shutil.copytree(src, tmp / name)
                 else:
                     shutil.copy2(src, tmp / name)
-            self._write_manifest(tmp, seq, cams)
-            _fsync_tree(tmp)
-            target = self._commit(tmp, history, stamp)
+            target = self._commit(tmp, history, stamp, seq, cams)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return f'kept the calibration of the older layout as history entry {target.name}'
+
+
+def _new_stage(folder: Path, prefix: str, suffix: str) -> tuple[str, Path]:
+    """(the time stamp, a new empty folder ``<prefix><stamp>.<random><suffix>`` in ``folder``).
+
+    Raises:
+        InputError: ``folder`` cannot be written, naming it.
+    """
+    stamp = time.strftime(_STAMP, time.gmtime())
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return stamp, new_directory(folder, f'{prefix}{stamp}.', suffix)
+    except OSError as err:
+        raise InputError(f'{folder}: cannot write: {err.strerror or err}') from err
 
 
 def store_of(path: Path) -> tuple[CalibrationStore, Path | None] | None:

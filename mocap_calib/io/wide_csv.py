@@ -91,6 +91,8 @@ def _cell(text: str, where: str) -> float:
     return value
 
 
+# Long: header and rows parsed in one pass with per-line error messages; 23 lines are the
+# docstring.
 def read_wide_csv(
     path: Path,
     *,

@@ -17,6 +17,7 @@ import yaml
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
 from mocap_calib.core.geometry.camera import Camera, Rig
 from mocap_calib.core.refine.optimize import RefineConfig
+from mocap_calib.core.samples import StaticSamples
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
 
@@ -27,6 +28,7 @@ __all__ = [
     'rig_from_mapping',
     'write_calibration',
     'read_calibration',
+    'read_static_samples',
     'sync_camera_files',
     'camera_info_mapping',
     'camera_from_camera_info',
@@ -289,6 +291,29 @@ def _check_file_name(name: str, out_dir: Path) -> None:
 def read_calibration(path: Path) -> Rig:
     """Read a ``calibration.yaml``; ConfigError/InputError naming the file and camera."""
     return rig_from_mapping(load_yaml(Path(path)), source=str(path))
+
+
+def read_static_samples(path: Path, names: tuple[str, ...]) -> StaticSamples | None:
+    """The static samples a ``calibration.yaml`` stores (``static_samples``: the mean
+    marker pixels and their mask, so a later ``refine`` keeps the world frame), or None
+    when it has none.
+
+    Raises:
+        ConfigError: ``static_samples`` is there but unreadable, naming the file.
+        InputError: the file cannot be read.
+    """
+    data = load_yaml(Path(path))
+    raw = data.get('static_samples') if isinstance(data, Mapping) else None
+    if raw is None:
+        return None
+    try:
+        uv = np.asarray(raw['uv_px'], dtype=np.float64)
+        mask = np.asarray(raw['mask'], dtype=bool)
+        return StaticSamples(
+            names, uv, mask, np.zeros(mask.shape), np.zeros(len(names), dtype=np.int64)
+        )
+    except (KeyError, TypeError, ValueError, MocapCalibError) as err:
+        raise ConfigError(f'{path}: static_samples unreadable: {err}') from err
 
 
 def load_static_object(path: Path) -> StaticObject:

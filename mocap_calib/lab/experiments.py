@@ -279,6 +279,8 @@ def _table3(
     return Table3Wand(length, tuple(rows), frames)
 
 
+# Long: the three experiments of the paper in one loop over seeds sharing the simulated sessions;
+# lab code, not the product.
 def run_experiments(
     config: ExperimentConfig,
     *,

@@ -81,6 +81,7 @@ class Reflection:
             raise ConfigError(f'Reflection peak must be finite, got {self.peak!r}')
 
 
+# Long: one rendered image (spots, blur, noise); 32 lines are the docstring; lab code.
 def render_frame(
     uv_px: npt.ArrayLike,
     radius_px: npt.ArrayLike,

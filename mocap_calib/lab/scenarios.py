@@ -180,6 +180,7 @@ def _scaled_object(obj: StaticObject, s: float) -> StaticObject:
     return replace(obj, markers_w_mm=obj.markers_w_mm * s, wand_length_mm=wand)
 
 
+# Long: each fault of the bench is a branch of one scenario builder; lab code, not the product.
 def simulate_scenario(scenario: Scenario, rng: np.random.Generator) -> SimSession:
     """Simulate the static frame, the wand take and the validation takes of ``scenario``.
 

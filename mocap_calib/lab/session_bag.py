@@ -38,6 +38,8 @@ __all__ = ['write_session_bag']
 log = logging.getLogger(__name__)
 
 
+# Long: the takes written in order into one open BagWriter (one block per take, sharing its
+# counters); 39 lines are the docstring.
 def write_session_bag(
     path: Path | str,
     session: SimSession,

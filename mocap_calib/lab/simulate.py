@@ -337,6 +337,7 @@ class SimSession:
     validation: tuple[SimTake, ...]
 
 
+# Long: one pass over the frames of a simulated take (project, noise, dropout, merges); lab code.
 def observe(
     rig: Rig,
     points_w_mm: Array,

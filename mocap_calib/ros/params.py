@@ -123,6 +123,8 @@ class ConfigParameters(Generic[C]):
         on_change: called with the new config after an accepted update.
         prefix: parameter name prefix, e.g. ``'sync.'`` (a ``sync:`` mapping in YAML).
         fixed: fields given by the node rather than declared (e.g. camera names).
+        only: the fields to declare (default every field not ``fixed``); the others keep
+            the dataclass's default (e.g. the nested sections of ``RefineConfig``).
 
     Raises:
         ConfigError: the declared values (defaults or overrides) do not make a valid config.
@@ -139,6 +141,7 @@ class ConfigParameters(Generic[C]):
         on_change: Callable[[C], None] | None = None,
         prefix: str = '',
         fixed: Mapping[str, Any] | None = None,
+        only: Sequence[str] | None = None,
     ) -> None:
         self._node = node
         self._cls = config_cls
@@ -151,7 +154,7 @@ class ConfigParameters(Generic[C]):
         docs = field_descriptions(config_cls)
         self._names: list[str] = []
         for f in fields(config_cls):  # type: ignore[arg-type]
-            if f.name in self._fixed:
+            if f.name in self._fixed or (only is not None and f.name not in only):
                 continue
             if f.default is None and f.name not in none_values:
                 raise ConfigError(

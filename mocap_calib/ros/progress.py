@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+from mocap_calib.core.stall import CameraHealth
 
 __all__ = [
     'PROGRESS_TOPIC',
@@ -91,6 +93,19 @@ class NodeProgress:
     sent: Mapping[str, int] = field(default_factory=dict)
     rig_stamp_ns: int = 0
     cameras: Mapping[str, CameraCounters] = field(default_factory=dict)
+
+    def health(self, names: Collection[str]) -> dict[str, CameraHealth]:
+        """The cameras of ``names`` as :func:`~mocap_calib.core.stall.stall_message`
+        reads them: seconds silent at this message's time, frames dropped and late."""
+        return {
+            name: CameraHealth(
+                (self.stamp_ns - c.last_received_ns) * 1e-9 if c.last_received_ns else None,
+                c.dropped,
+                c.late,
+            )
+            for name, c in self.cameras.items()
+            if name in names
+        }
 
 
 def progress_from_msg(msg: Any) -> NodeProgress:

@@ -395,6 +395,8 @@ class BagReplayer:
                 warned = True
         return True
 
+    # Long: the replay's pacing loop (publish, wait for the acknowledgements, stop); its clocks and
+    # counters stay local.
     def run(
         self,
         stop: threading.Event | None = None,

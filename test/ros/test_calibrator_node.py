@@ -400,7 +400,7 @@ def test_collect_timeout_fails_naming_what_was_short(
     _feed(node, s, matched_msg, static=True, wand=range(0, 12))
     node._on_work()  # the collection's clock starts
     assert node.session.state.name == 'COLLECTING_WAND'
-    node._collect_since -= 31.0  # as if 31 s had passed
+    node.live.collect_since_s -= 31.0  # as if 31 s had passed
     node._on_work()
     assert node.session.state.name == 'FAILED'
     assert node.session.message.startswith(
@@ -435,7 +435,7 @@ def test_a_stall_and_its_end_are_in_the_status_the_log_and_the_session_file(
     assert node.session.state.name == 'COLLECTING_WAND'
     node._on_tick()
     assert shown[-1].stall == ''
-    node._last_wand -= 6.0  # as if 6 s had passed without a wand frame
+    node.live.last_wand_s -= 6.0  # as if 6 s had passed without a wand frame
     node._on_tick()
     assert shown[-1].stall.startswith('no matched wand frame for 6 s: nothing from the matcher '
                                       'on /mocap/progress')  # fmt: skip
@@ -551,7 +551,7 @@ def test_a_take_record_that_claims_more_frames_than_came_is_named_in_the_stall(
         node._on_matched(msg)
     node._on_work()
     assert node.session.state.name == 'COLLECTING_WAND'
-    node._last_wand -= 6.0
+    node.live.last_wand_s -= 6.0
     node._on_tick()
     assert (
         '; /mocap/session/takes: the wand take record claims 199 more frames after the '

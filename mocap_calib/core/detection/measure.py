@@ -158,6 +158,8 @@ def _patches(
     return gray.take(flat).astype(np.float32), inside
 
 
+# Long: the per-blob measurement in one vectorised pass over every candidate (background, window,
+# moments, shape); the stacked arrays stay local.
 def _measure(
     gray: GrayImage,
     mask: BoolArray | None,

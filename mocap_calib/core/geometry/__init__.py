@@ -2,70 +2,29 @@
 
 from __future__ import annotations
 
-from mocap_calib.core.geometry.camera import (
-    Array,
-    Camera,
-    Rig,
-    distort_normalized,
-    rotation_from_rvec,
-    rvec_from_rotation,
-    undistort_normalized,
-)
-from mocap_calib.core.geometry.dlt import (
-    camera_from_projection,
-    decompose_projection,
-    dlt_resection,
-    dlt_residual_px,
-    estimate_distortion,
-    hartley_normalization_2d,
-    hartley_normalization_3d,
-)
-from mocap_calib.core.geometry.epipolar import (
-    IMAGE_TERMS,
-    ImageTerm,
-    RigGeometry,
-    assign_gated,
-    epipolar_distance_px,
-    fundamental_from_projections,
-    fundamental_matrices,
-    image_distance_px,
-    match_pair,
-    pair_cost_px,
-)
-from mocap_calib.core.geometry.triangulate import (
-    reprojection_px,
-    triangulate,
-    triangulate_normalized,
-    undistort_views,
-)
+from mocap_calib.core.geometry import camera as _camera
+from mocap_calib.core.geometry import dlt as _dlt
+from mocap_calib.core.geometry import epipolar as _epipolar
+from mocap_calib.core.geometry import frames as _frames
+from mocap_calib.core.geometry import skew as _skew
+from mocap_calib.core.geometry import triangulate as _triangulate
+from mocap_calib.core.geometry.camera import *  # noqa: F403
+from mocap_calib.core.geometry.dlt import *  # noqa: F403
+from mocap_calib.core.geometry.epipolar import *  # noqa: F403
+from mocap_calib.core.geometry.frames import *  # noqa: F403
+from mocap_calib.core.geometry.skew import *  # noqa: F403
+from mocap_calib.core.geometry.triangulate import *  # noqa: F403
 
-__all__ = [
-    'Array',
-    'Camera',
-    'Rig',
-    'distort_normalized',
-    'undistort_normalized',
-    'rotation_from_rvec',
-    'rvec_from_rotation',
-    'hartley_normalization_2d',
-    'hartley_normalization_3d',
-    'dlt_resection',
-    'dlt_residual_px',
-    'decompose_projection',
-    'estimate_distortion',
-    'camera_from_projection',
-    'ImageTerm',
-    'IMAGE_TERMS',
-    'RigGeometry',
-    'fundamental_from_projections',
-    'fundamental_matrices',
-    'epipolar_distance_px',
-    'image_distance_px',
-    'pair_cost_px',
-    'assign_gated',
-    'match_pair',
-    'undistort_views',
-    'triangulate',
-    'triangulate_normalized',
-    'reprojection_px',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_camera.__all__,
+            *_dlt.__all__,
+            *_epipolar.__all__,
+            *_frames.__all__,
+            *_skew.__all__,
+            *_triangulate.__all__,
+        ]
+    )
+)

@@ -2,62 +2,38 @@
 
 from __future__ import annotations
 
-from mocap_calib.core.matching.config import (
-    BLOB_GHOST,
-    BLOB_MERGED,
-    BLOB_REASONS,
-    BLOB_UNMATCHED,
-    BLOB_USED,
-    MatcherConfig,
-)
-from mocap_calib.core.matching.results import (
-    FrameStats,
-    FrameStatsTable,
-    MatchedFrameResult,
-    MatchedMarker,
-    MatchResult,
-)
-from mocap_calib.core.matching.streaming import (
-    Matcher,
-    match_take,
-)
-from mocap_calib.core.matching.sync import (
-    ReleaseReason,
-    StreamSynchronizer,
-    SyncConfig,
-    SyncCounters,
-    SyncGroup,
-    SyncKey,
-    observations_from_group,
-)
-from mocap_calib.core.matching.tracking import (
-    Tracker,
-    TrackStep,
-    constant_velocity_predict,
-)
+from mocap_calib.core.matching import assignment as _assignment
+from mocap_calib.core.matching import clock as _clock
+from mocap_calib.core.matching import config as _config
+from mocap_calib.core.matching import labelled as _labelled
+from mocap_calib.core.matching import relative as _relative
+from mocap_calib.core.matching import results as _results
+from mocap_calib.core.matching import streaming as _streaming
+from mocap_calib.core.matching import sync as _sync
+from mocap_calib.core.matching import tracking as _tracking
+from mocap_calib.core.matching.assignment import *  # noqa: F403
+from mocap_calib.core.matching.clock import *  # noqa: F403
+from mocap_calib.core.matching.config import *  # noqa: F403
+from mocap_calib.core.matching.labelled import *  # noqa: F403
+from mocap_calib.core.matching.relative import *  # noqa: F403
+from mocap_calib.core.matching.results import *  # noqa: F403
+from mocap_calib.core.matching.streaming import *  # noqa: F403
+from mocap_calib.core.matching.sync import *  # noqa: F403
+from mocap_calib.core.matching.tracking import *  # noqa: F403
 
-__all__ = [
-    'BLOB_USED',
-    'BLOB_GHOST',
-    'BLOB_MERGED',
-    'BLOB_UNMATCHED',
-    'BLOB_REASONS',
-    'MatcherConfig',
-    'FrameStats',
-    'FrameStatsTable',
-    'MatchedMarker',
-    'MatchedFrameResult',
-    'MatchResult',
-    'Matcher',
-    'match_take',
-    'SyncKey',
-    'ReleaseReason',
-    'SyncConfig',
-    'SyncGroup',
-    'SyncCounters',
-    'StreamSynchronizer',
-    'observations_from_group',
-    'TrackStep',
-    'Tracker',
-    'constant_velocity_predict',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_assignment.__all__,
+            *_clock.__all__,
+            *_config.__all__,
+            *_labelled.__all__,
+            *_relative.__all__,
+            *_results.__all__,
+            *_streaming.__all__,
+            *_sync.__all__,
+            *_tracking.__all__,
+        ]
+    )
+)

@@ -175,6 +175,8 @@ def _hypothesis_index(C: int, S: int) -> tuple[IntArray, IntArray, IntArray, Int
     return out[0], out[1], out[2], out[3]
 
 
+# Long: one vectorised pass over B frames (steps 2-5 of the module docstring); split, its (B, P, S,
+# S) intermediates would be passed between helpers.
 def _dense_match(
     geo: RigGeometry, cfg: MatcherConfig, X: Array, U: Array, V: BoolArray
 ) -> tuple[BoolArray, Array, IntArray, Array, BoolArray]:

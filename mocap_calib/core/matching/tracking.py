@@ -187,6 +187,8 @@ class Tracker:
         self._id[:] = -1
         self._last_frame = None
 
+    # Long: one tracking step (predict, gate, assign, birth, fill) over arrays of tracks;
+    # 18 lines are the docstring.
     def step(
         self,
         frame: int,

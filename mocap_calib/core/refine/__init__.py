@@ -2,152 +2,44 @@
 
 from __future__ import annotations
 
-from mocap_calib.core.refine.airls import (
-    AIRLSConfig,
-    AIRLSIteration,
-    AIRLSResult,
-    airls,
-    airls_weights,
-    balancing_factor,
-    errors_from_residual,
-)
-from mocap_calib.core.refine.airls_projection import (
-    ProjectionLayout,
-    projection_jacobian,
-    projection_layout,
-    projection_residuals,
-    projections_from_rig,
-    refine_projections,
-    rig_from_projections,
-    triangulate_linear,
-)
-from mocap_calib.core.refine.cost import (
-    Jacobian,
-    error_groups,
-    jac_sparsity,
-    jacobian,
-    jacobian_matrix,
-    jmul,
-    residuals,
-    term_errors,
-    term_layout,
-)
-from mocap_calib.core.refine.cost_stats import (
-    TermStatistics,
-    static_error_values,
-    term_statistics,
-)
-from mocap_calib.core.refine.lm import (
-    DenseSystem,
-    LMConfig,
-    LMIteration,
-    LMResult,
-    NormalSystem,
-    SchurPattern,
-    SchurSystem,
-    levenberg_marquardt,
-)
-from mocap_calib.core.refine.optimize import (
-    METHODS,
-    CameraBounds,
-    Method,
-    RefineConfig,
-    RefineResult,
-    camera_bounds,
-    condition_initial_rig,
-    noise_weights,
-    refine,
-    ridge_scales,
-)
-from mocap_calib.core.refine.parameters import (
-    CAMERA_PARAMS,
-    DISTORTION,
-    INTRINSICS,
-    LENS,
-    ROTATION,
-    TERM_ORDER,
-    TRANSLATION,
-    CameraModel,
-    CostProblem,
-    CostTerms,
-    camera_params_from_rig,
-    full_camera_params,
-    initial_vector,
-    rig_from_params,
-)
-from mocap_calib.core.refine.problem import (
-    build_problem,
-)
-from mocap_calib.core.refine.projection import (
-    axis_angles,
-    frame_geometry_terms,
-    project_points,
-    static_points,
-)
+from mocap_calib.core.refine import airls as _airls
+from mocap_calib.core.refine import airls_projection as _airls_projection
+from mocap_calib.core.refine import config as _config
+from mocap_calib.core.refine import cost as _cost
+from mocap_calib.core.refine import cost_stats as _cost_stats
+from mocap_calib.core.refine import fixing as _fixing
+from mocap_calib.core.refine import lm as _lm
+from mocap_calib.core.refine import optimize as _optimize
+from mocap_calib.core.refine import parameters as _parameters
+from mocap_calib.core.refine import problem as _problem
+from mocap_calib.core.refine import projection as _projection
+from mocap_calib.core.refine.airls import *  # noqa: F403
+from mocap_calib.core.refine.airls_projection import *  # noqa: F403
+from mocap_calib.core.refine.config import *  # noqa: F403
+from mocap_calib.core.refine.cost import *  # noqa: F403
+from mocap_calib.core.refine.cost_stats import *  # noqa: F403
+from mocap_calib.core.refine.fixing import *  # noqa: F403
+from mocap_calib.core.refine.lm import *  # noqa: F403
+from mocap_calib.core.refine.optimize import *  # noqa: F403
+from mocap_calib.core.refine.parameters import *  # noqa: F403
+from mocap_calib.core.refine.problem import *  # noqa: F403
+from mocap_calib.core.refine.projection import *  # noqa: F403
 
-__all__ = [
-    'AIRLSConfig',
-    'AIRLSIteration',
-    'AIRLSResult',
-    'airls_weights',
-    'balancing_factor',
-    'errors_from_residual',
-    'airls',
-    'ProjectionLayout',
-    'projections_from_rig',
-    'rig_from_projections',
-    'projection_residuals',
-    'projection_jacobian',
-    'projection_layout',
-    'triangulate_linear',
-    'refine_projections',
-    'Jacobian',
-    'residuals',
-    'term_errors',
-    'term_layout',
-    'error_groups',
-    'jacobian',
-    'jacobian_matrix',
-    'jac_sparsity',
-    'jmul',
-    'TermStatistics',
-    'static_error_values',
-    'term_statistics',
-    'LMConfig',
-    'LMIteration',
-    'LMResult',
-    'NormalSystem',
-    'SchurPattern',
-    'SchurSystem',
-    'DenseSystem',
-    'levenberg_marquardt',
-    'METHODS',
-    'Method',
-    'CameraBounds',
-    'RefineConfig',
-    'RefineResult',
-    'refine',
-    'camera_bounds',
-    'ridge_scales',
-    'condition_initial_rig',
-    'noise_weights',
-    'CAMERA_PARAMS',
-    'INTRINSICS',
-    'DISTORTION',
-    'ROTATION',
-    'TRANSLATION',
-    'LENS',
-    'TERM_ORDER',
-    'CostTerms',
-    'CameraModel',
-    'CostProblem',
-    'camera_params_from_rig',
-    'rig_from_params',
-    'full_camera_params',
-    'initial_vector',
-    'build_problem',
-    'static_points',
-    'axis_angles',
-    'project_points',
-    'frame_geometry_terms',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_airls.__all__,
+            *_airls_projection.__all__,
+            *_config.__all__,
+            *_cost.__all__,
+            *_cost_stats.__all__,
+            *_fixing.__all__,
+            *_lm.__all__,
+            *_optimize.__all__,
+            *_parameters.__all__,
+            *_problem.__all__,
+            *_projection.__all__,
+        ]
+    )
+)

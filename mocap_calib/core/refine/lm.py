@@ -396,6 +396,7 @@ class DenseSystem:
         return self._J @ v
 
 
+# Long: the LM loop (step, gain ratio, damping, stopping rules) reads best as one loop.
 def levenberg_marquardt(
     x0: Array,
     linearize: Callable[[Array], tuple[Array, NormalSystem]],

@@ -57,9 +57,9 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields, replace
-from typing import Literal, get_args
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -73,7 +73,6 @@ from mocap_calib.core.geometry.camera import (
     rvec_from_rotation,
 )
 from mocap_calib.core.refine.airls import (
-    AIRLSConfig,
     AIRLSIteration,
     AIRLSResult,
     airls,
@@ -84,10 +83,10 @@ from mocap_calib.core.refine.airls_projection import (
     refine_projections,
     rig_from_projections,
 )
+from mocap_calib.core.refine.config import METHODS, CameraBounds, Method, RefineConfig
 from mocap_calib.core.refine.cost import Jacobian, error_groups, jacobian, residuals, term_layout
 from mocap_calib.core.refine.cost_stats import TermStatistics, term_statistics
 from mocap_calib.core.refine.lm import (
-    LMConfig,
     LMIteration,
     LMResult,
     NormalSystem,
@@ -100,7 +99,6 @@ from mocap_calib.core.refine.parameters import (
     INTRINSICS,
     ROTATION,
     TRANSLATION,
-    CameraModel,
     CostProblem,
     CostTerms,
     full_camera_params,
@@ -126,55 +124,11 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-Method = Literal['airls', 'airls-projection', 'lm', 'sba', 'reproj-wand', '3d-wand', 'dlt']
-"""A refinement method (the table in the module docstring)."""
-METHODS: tuple[Method, ...] = get_args(Method)
-"""Every :data:`Method`, in the order of the module docstring's table."""
 # LM steps per AIRLS reweighting after the first (AIRLSConfig.inner_max_iterations None):
 # on the camera model each weighted problem is nearly linear around the previous solution,
 # one warm-started step suffices (paper4, ring8, room16 need about as many reweightings
 # as with every weighted problem solved to ftol, and reach the same accuracy).
 _AIRLS_INNER_ITERATIONS = 1
-_DEFAULT_TERMS = {
-    'airls': CostTerms.COMPREHENSIVE,
-    'airls-projection': CostTerms.STATIC | CostTerms.WAND_LENGTH,
-    'lm': CostTerms.COMPREHENSIVE,
-    'sba': CostTerms.BUNDLE,
-    'reproj-wand': CostTerms.REPROJECTION_WAND,
-    '3d-wand': CostTerms.THREE_D_WAND,
-    'dlt': CostTerms.COMPREHENSIVE,
-}
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class CameraBounds:
-    """Box bounds of the camera model around the initial estimate.
-
-    Attributes:
-        focal_factor: fx, fy within ``[f0 / k, f0 * k]``.
-        principal_fraction: cx (cy) within ``+- fraction * width (height)`` of the initial.
-        skew_fraction: skew within ``+- fraction * f0``.
-        radial: k1, k2, k3 within ``+- radial``.
-        tangential: p1, p2 within ``+- tangential``.
-        rotation_rad: each rotation-vector component within ``+-`` of the initial.
-        translation_mm: each translation component within ``+-`` of the initial.
-    """
-
-    focal_factor: float = 2.0
-    principal_fraction: float = 0.25
-    skew_fraction: float = 0.05
-    radial: float = 1.0
-    tangential: float = 0.05
-    rotation_rad: float = 0.5
-    translation_mm: float = 500.0
-
-    def __post_init__(self) -> None:
-        if not self.focal_factor > 1.0:
-            raise ConfigError(f'bounds.focal_factor must be > 1, got {self.focal_factor}')
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f'bounds.{f.name} must be finite and > 0, got {v}')
 
 
 def camera_bounds(problem: CostProblem, bounds: CameraBounds) -> tuple[Array, Array]:
@@ -281,162 +235,6 @@ def condition_initial_rig(
             )
         )
     return Rig(tuple(cams))
-
-
-def _section(data: Mapping[str, object], key: str) -> Mapping[str, object]:
-    value = data.get(key, {})
-    if not isinstance(value, Mapping):
-        raise ConfigError(f'refine.{key} must be a mapping, got {value!r}')
-    return value
-
-
-def _from_section(cls: type, data: Mapping[str, object], prefix: str) -> object:
-    allowed = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ConfigError(f'{prefix}: unknown keys {unknown}; allowed: {sorted(allowed)}')
-    try:
-        return cls(**data)
-    except TypeError as err:
-        raise ConfigError(f'{prefix}: {err}') from err
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class RefineConfig:
-    """Settings of :func:`refine`, validated once.
-
-    Attributes:
-        terms: cost terms; None = the method's own (see the module table).
-        camera_model: which camera parameters are free.
-        bounds: the camera model's box.
-        ridge: Tikhonov weight toward the initial estimate, on the relative change of each
-            camera parameter (:func:`ridge_scales`); 0 disables it. AIRLS methods only.
-        airls: the reweighting loop (paper: tol 1e-6 on the total error).
-        lm: Levenberg-Marquardt of the non-reweighted methods.
-        projection_bound: +- bound on the P entries of ``airls-projection`` (paper: 10).
-        min_wand_frames: fewer usable wand frames are refused (CalibrationError).
-        condition_start: start the camera-model methods from
-            :func:`condition_initial_rig` (principal point at the image centre, zero
-            skew if fixed, PnP pose) instead of the raw DLT rig.
-        polish: ``airls`` ends with the maximum-likelihood step of the module docstring
-            (False = the paper's AIRLS result as it converged).
-        outlier_factor: in that step, an error above this many times its term's median
-            is left out (6: a Gaussian 1D error beyond ~4 sigma, a 2D one beyond ~5).
-        polish_handover_tol: with ``polish``, AIRLS stops once the total error changes by
-            at most this fraction (instead of ``airls.tol``): by then the weights have
-            settled, and the maximum-likelihood step re-solves from there (measured with
-            ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
-            about half the reweightings).
-        fixed_per_camera: ``(camera, parameter)`` pairs held at their initial value for
-            one camera only (``camera_model.fixed`` holds a parameter for every camera);
-            e.g. a camera's pose, which also fixes a wand-only cost's gauge. ``airls`` and
-            ``lm`` only (:mod:`mocap_calib.core.refine.fixing` parses ``--fix``).
-    """
-
-    terms: CostTerms | None = None
-    camera_model: CameraModel = field(default_factory=CameraModel)
-    bounds: CameraBounds = field(default_factory=CameraBounds)
-    ridge: float = 1.0
-    airls: AIRLSConfig = field(default_factory=AIRLSConfig)
-    lm: LMConfig = field(default_factory=lambda: LMConfig(max_iterations=100, ftol=1e-8))
-    projection_bound: float = 10.0
-    min_wand_frames: int = 20
-    condition_start: bool = True
-    polish: bool = True
-    outlier_factor: float = 6.0
-    polish_handover_tol: float = 1e-4
-    fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, 'fixed_per_camera', frozenset(self.fixed_per_camera))
-        bad = sorted(p for _, p in self.fixed_per_camera if p not in CAMERA_PARAMS)
-        if bad:
-            raise ConfigError(
-                f'refine.fixed_per_camera: unknown parameters {bad}; choose from '
-                f'{list(CAMERA_PARAMS)}'
-            )
-        if not (math.isfinite(self.ridge) and self.ridge >= 0):
-            raise ConfigError(f'refine.ridge must be finite and >= 0, got {self.ridge}')
-        if not (math.isfinite(self.projection_bound) and self.projection_bound > 0):
-            raise ConfigError(f'refine.projection_bound must be > 0, got {self.projection_bound}')
-        f = self.outlier_factor
-        if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
-            raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
-        h = self.polish_handover_tol
-        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < 1):
-            raise ConfigError(f'refine.polish_handover_tol must be a number in [0, 1), got {h!r}')
-        if self.min_wand_frames < 1:
-            raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
-        if self.terms is not None and not self.terms:
-            raise ConfigError('refine.terms: at least one term is needed')
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, object]) -> RefineConfig:
-        """From a parsed YAML mapping; unknown keys at any level raise ConfigError.
-
-        Keys: ``terms`` (list of names, e.g. ``[three_d, wand_length, wand_reprojection]``),
-        ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
-        (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
-        ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
-        ``polish``, ``outlier_factor``, ``polish_handover_tol``, ``fixed_per_camera``
-        (``{cam0: [rx, ry, ...]}``).
-        """
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ConfigError(f'refine: unknown keys {unknown}; allowed: {sorted(allowed)}')
-        kwargs: dict[str, object] = {}
-        if 'terms' in data and data['terms'] is not None:
-            raw = data['terms']
-            if isinstance(raw, str) or not isinstance(raw, (list, tuple)):
-                raise ConfigError(f'refine.terms must be a list of term names, got {raw!r}')
-            kwargs['terms'] = CostTerms.from_names(str(t) for t in raw)
-        if 'camera_model' in data:
-            kwargs['camera_model'] = CameraModel.from_mapping(_section(data, 'camera_model'))
-        if 'bounds' in data:
-            kwargs['bounds'] = _from_section(
-                CameraBounds, _section(data, 'bounds'), 'refine.bounds'
-            )
-        if 'lm' in data:
-            kwargs['lm'] = _from_section(LMConfig, _section(data, 'lm'), 'refine.lm')
-        if 'airls' in data:
-            sec = dict(_section(data, 'airls'))
-            if 'lm' in sec:
-                inner = sec['lm']
-                if not isinstance(inner, Mapping):
-                    raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
-                sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
-            kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
-        for key in ('ridge', 'projection_bound', 'outlier_factor', 'polish_handover_tol'):
-            if key in data:
-                try:
-                    kwargs[key] = float(data[key])  # type: ignore[arg-type]
-                except (TypeError, ValueError) as err:
-                    raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}') from err
-        for key in ('condition_start', 'polish'):
-            if key in data:
-                v = data[key]
-                if not isinstance(v, bool):
-                    raise ConfigError(f'refine.{key} must be true or false, got {v!r}')
-                kwargs[key] = v
-        if 'fixed_per_camera' in data:
-            raw = data['fixed_per_camera']
-            if not isinstance(raw, Mapping) or not all(
-                isinstance(v, (list, tuple)) for v in raw.values()
-            ):
-                raise ConfigError(
-                    'refine.fixed_per_camera must map camera names to lists of parameters, '
-                    f'got {raw!r}'
-                )
-            kwargs['fixed_per_camera'] = frozenset(
-                (str(cam), str(p)) for cam, params in raw.items() for p in params
-            )
-        if 'min_wand_frames' in data:
-            v = data['min_wand_frames']
-            if not isinstance(v, int) or isinstance(v, bool):
-                raise ConfigError(f'refine.min_wand_frames must be an integer, got {v!r}')
-            kwargs['min_wand_frames'] = v
-        return cls(**kwargs)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True, slots=True)
@@ -684,6 +482,87 @@ def _align_gauge(cp: Array, problem: CostProblem, x: Array, *, scale_from_wand: 
     return out
 
 
+@dataclass(frozen=True, slots=True)
+class _Solved:
+    """What one method's solver returns to :func:`refine`."""
+
+    rig: Rig
+    x: Array
+    cost: float
+    status: str
+    message: str
+    history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
+    iterations: int
+
+
+_Solver = Callable[[CostProblem, Array, 'RefineConfig', Rig], _Solved]
+
+
+@dataclass(frozen=True, slots=True)
+class _MethodSpec:
+    """How :func:`refine` runs one method: its default cost terms, its solver, and whether
+    it refines the camera parameters (started from the conditioned rig) or not."""
+
+    terms: CostTerms
+    solve: _Solver
+    camera_params: bool = True
+
+
+def _solve_dlt(problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig) -> _Solved:
+    """No refinement: the static stage's rig as it is."""
+    return _Solved(initial, x0, math.nan, 'initial', 'no refinement', (), 0)
+
+
+def _solve_projections(
+    problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig
+) -> _Solved:
+    """AIRLS over the flattened projection matrices (:mod:`.airls_projection`)."""
+    out = refine_projections(
+        projections_from_rig(initial), problem, bound=cfg.projection_bound, ridge=cfg.ridge,
+        config=cfg.airls,
+    )  # fmt: skip
+    rig = rig_from_projections(out.x, initial)
+    return _Solved(rig, out.x, out.cost, out.status, out.message, out.history, out.iterations)
+
+
+def _camera_solver(
+    *, airls: bool = False, ridge: bool = False, gauge: Literal['', 'frame', 'frame+wand'] = ''
+) -> _Solver:
+    """A solver over the camera parameters: AIRLS (then the ML polish) or plain LM, with
+    the ridge toward the initial rig or none, and for a cost that leaves the gauge free
+    the similarity onto the frame (and the wand's length)."""
+
+    def solve(problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig) -> _Solved:
+        out: AIRLSResult | LMResult = (
+            _run_airls(problem, x0, cfg)
+            if airls
+            else _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
+        )
+        cp = full_camera_params(out.x, problem)
+        if gauge:
+            cp = _align_gauge(cp, problem, out.x, scale_from_wand=gauge == 'frame+wand')
+        rig = rig_from_params(cp, initial)
+        return _Solved(rig, out.x, out.cost, out.status, out.message, out.history, out.iterations)
+
+    return solve
+
+
+_METHODS: dict[Method, _MethodSpec] = {
+    'airls': _MethodSpec(CostTerms.COMPREHENSIVE, _camera_solver(airls=True)),
+    'airls-projection': _MethodSpec(
+        CostTerms.STATIC | CostTerms.WAND_LENGTH, _solve_projections, camera_params=False
+    ),
+    'lm': _MethodSpec(CostTerms.COMPREHENSIVE, _camera_solver()),
+    # reprojection-only BA: its cost leaves the 7-dof gauge free, which the weak Tikhonov
+    # prior pins (the similarity then moves the result into the frame's gauge)
+    'sba': _MethodSpec(CostTerms.BUNDLE, _camera_solver(ridge=True, gauge='frame+wand')),
+    'reproj-wand': _MethodSpec(CostTerms.REPROJECTION_WAND, _camera_solver(gauge='frame')),
+    '3d-wand': _MethodSpec(CostTerms.THREE_D_WAND, _camera_solver()),
+    'dlt': _MethodSpec(CostTerms.COMPREHENSIVE, _solve_dlt, camera_params=False),
+}
+"""Every :data:`Method` and how it runs (the module docstring's table)."""
+
+
 _NO_SKEW = np.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
 
 
@@ -717,10 +596,11 @@ def refine(
         CalibrationError: too few wand frames, a camera without observations, or a
             refined camera that is not a valid camera.
     """
-    if method not in METHODS:
+    spec = _METHODS.get(method)  # type: ignore[call-overload]
+    if spec is None:
         raise ConfigError(f'refine: unknown method {method!r}; choose one of {list(METHODS)}')
     cfg = config if config is not None else RefineConfig()
-    terms = cfg.terms if cfg.terms is not None else _DEFAULT_TERMS[method]
+    terms = cfg.terms if cfg.terms is not None else spec.terms
     if method == 'airls-projection':
         terms = terms & (CostTerms.STATIC | CostTerms.WAND_LENGTH)
         if not terms:
@@ -730,11 +610,11 @@ def refine(
             )
     t0 = time.perf_counter()
     start_rig = initial_rig
-    if cfg.condition_start and method not in ('dlt', 'airls-projection'):
+    if cfg.condition_start and spec.camera_params:
         start_rig = condition_initial_rig(
             initial_rig, static_samples, static_object, zero_skew='skew' in cfg.camera_model.fixed
         )
-    elif 'skew' in cfg.camera_model.fixed and method not in ('dlt', 'airls-projection'):
+    elif 'skew' in cfg.camera_model.fixed and spec.camera_params:
         # a fixed skew is a zero skew (OpenCV, anipose, CameraInfo have none), not the DLT's
         start_rig = Rig(tuple(c.replace(K=np.array(c.K) * _NO_SKEW) for c in initial_rig.cameras))
     problem, x0 = build_problem(
@@ -747,35 +627,15 @@ def refine(
         camera_model=cfg.camera_model,
         min_wand_frames=cfg.min_wand_frames,
     )
-    history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
-    if method == 'dlt':
-        rig = initial_rig
-        x, cost_v, history, iters = x0, math.nan, (), 0
-        status, message = 'initial', 'no refinement'
-    elif method == 'airls-projection':
-        xp0 = projections_from_rig(initial_rig)
-        out = refine_projections(
-            xp0, problem, bound=cfg.projection_bound, ridge=cfg.ridge, config=cfg.airls
-        )
-        rig = rig_from_projections(out.x, initial_rig)
-        x, cost_v, status, message = out.x, out.cost, out.status, out.message
-        history, iters = out.history, out.iterations
-    else:
-        solved: AIRLSResult | LMResult
-        if method == 'airls':
-            solved = _run_airls(problem, x0, cfg)
-        else:
-            # plain LM has no regularisation, except reprojection-only BA: its cost leaves
-            # the 7-dof gauge free, which the weak Tikhonov prior pins (the similarity
-            # below then moves the result into the frame's gauge)
-            ridge = cfg.ridge if method == 'sba' else 0.0
-            solved = _run_lm(problem, x0, cfg, ridge=ridge)
-        x, cost_v, status, message = solved.x, solved.cost, solved.status, solved.message
-        history, iters = solved.history, solved.iterations
-        cp = full_camera_params(x, problem)
-        if method in ('sba', 'reproj-wand'):
-            cp = _align_gauge(cp, problem, x, scale_from_wand=(method == 'sba'))
-        rig = rig_from_params(cp, initial_rig)
+    solved = spec.solve(problem, x0, cfg, initial_rig)
+    rig, x, cost_v, status, message = (
+        solved.rig,
+        solved.x,
+        solved.cost,
+        solved.status,
+        solved.message,
+    )
+    history, iters = solved.history, solved.iterations
     elapsed = time.perf_counter() - t0
     before = term_statistics(
         initial_rig, static_samples, wand_samples, static_object, wand_length_mm

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TypeAlias
 
@@ -29,6 +29,7 @@ __all__ = [
     'TERM_ORDER',
     'CostTerms',
     'CameraModel',
+    'fixed_names',
     'CostProblem',
     'camera_params_from_rig',
     'rig_from_params',
@@ -131,6 +132,21 @@ TERM_ORDER: tuple[CostTerms, ...] = (
 )
 
 
+def fixed_names(names: Iterable[object], allowed: Sequence[str], what: str) -> frozenset[str]:
+    """``names`` (parameters held at their initial value) as a set, each one of ``allowed``.
+
+    Raises:
+        ConfigError: ``<what>: unknown fixed parameters [...]; choose from [...]``.
+    """
+    fixed = frozenset(str(n) for n in names)
+    unknown = sorted(fixed - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f'{what}: unknown fixed parameters {unknown}; choose from {list(allowed)}'
+        )
+    return fixed
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CameraModel:
     """Which camera parameters the optimiser may change (the others stay at the initial value).
@@ -144,14 +160,7 @@ class CameraModel:
     fixed: frozenset[str] = frozenset({'skew', 'k3'})
 
     def __post_init__(self) -> None:
-        fixed = frozenset(str(n) for n in self.fixed)
-        unknown = sorted(fixed - set(CAMERA_PARAMS))
-        if unknown:
-            raise ConfigError(
-                f'camera model: unknown fixed parameters {unknown}; choose from '
-                f'{list(CAMERA_PARAMS)}'
-            )
-        object.__setattr__(self, 'fixed', fixed)
+        object.__setattr__(self, 'fixed', fixed_names(self.fixed, CAMERA_PARAMS, 'camera model'))
 
     @property
     def free_index(self) -> IntArray:

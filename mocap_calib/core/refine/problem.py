@@ -28,6 +28,8 @@ __all__ = ['build_problem']
 # building a problem
 
 
+# Long: the index arrays of the cost (eq. 10-16) built in one pass over the samples; 23 lines are
+# the docstring.
 def build_problem(
     rig: Rig,
     static_samples: StaticSamples,

@@ -72,6 +72,8 @@ def _rotations(rvecs: Array) -> tuple[Array, Array]:
     return R, dR.reshape(n, 3, 3, 3)
 
 
+# Long: the projection (eq. 4-5) and its analytic Jacobian computed together, sharing their
+# intermediates.
 def project_points(
     cam_params: Array,
     cam_idx: IntArray,

@@ -2,26 +2,20 @@
 
 from __future__ import annotations
 
-from mocap_calib.core.static.calibrate import (
-    StaticCalibration,
-    StaticConfig,
-    average_static_blobs,
-    calibrate_static,
-)
-from mocap_calib.core.static.labelling import (
-    Labeling,
-    LabelingConfig,
-    batched_dlt_rms,
-    label_static_blobs,
-)
+from mocap_calib.core.static import calibrate as _calibrate
+from mocap_calib.core.static import labelling as _labelling
+from mocap_calib.core.static import resection as _resection
+from mocap_calib.core.static.calibrate import *  # noqa: F403
+from mocap_calib.core.static.labelling import *  # noqa: F403
+from mocap_calib.core.static.resection import *  # noqa: F403
 
-__all__ = [
-    'StaticConfig',
-    'StaticCalibration',
-    'average_static_blobs',
-    'calibrate_static',
-    'LabelingConfig',
-    'Labeling',
-    'label_static_blobs',
-    'batched_dlt_rms',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_calibrate.__all__,
+            *_labelling.__all__,
+            *_resection.__all__,
+        ]
+    )
+)

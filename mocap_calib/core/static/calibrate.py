@@ -189,6 +189,8 @@ def _labelled_means(obs: Observations, c: int, m: int) -> tuple[Array, BoolArray
     return uv, mask, spread, int(np.unique(rows.frame).size)
 
 
+# Long: per camera: label, resect, distortion, check, in order with a message naming the camera at
+# each step.
 def calibrate_static(
     obs: Observations,
     obj: StaticObject,

@@ -37,7 +37,7 @@ from mocap_calib.core.geometry.camera import (
     rvec_from_rotation,
 )
 from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
-from mocap_calib.core.refine.parameters import CAMERA_PARAMS
+from mocap_calib.core.refine.parameters import CAMERA_PARAMS, fixed_names
 
 __all__ = [
     'MIN_REFINE_POINTS',
@@ -76,14 +76,7 @@ class ResectionConfig:
     max_evaluations: int = 2000
 
     def __post_init__(self) -> None:
-        fixed = frozenset(str(n) for n in self.fixed)
-        unknown = sorted(fixed - set(RESECTION_PARAMS))
-        if unknown:
-            raise ConfigError(
-                f'resection: unknown fixed parameters {unknown}; choose from '
-                f'{list(RESECTION_PARAMS)}'
-            )
-        object.__setattr__(self, 'fixed', fixed)
+        object.__setattr__(self, 'fixed', fixed_names(self.fixed, RESECTION_PARAMS, 'resection'))
         if self.max_evaluations < 1:
             raise ConfigError(
                 f'resection: max_evaluations must be >= 1, got {self.max_evaluations}'

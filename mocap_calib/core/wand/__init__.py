@@ -2,62 +2,20 @@
 
 from __future__ import annotations
 
-from mocap_calib.core.wand.calibrate import (
-    WORLD_FRAME_CAMERA,
-    RigRefinement,
-    WandOnlyConfig,
-    WandOnlyResult,
-    calibrate_wand_only,
-    empty_static_samples,
-    refine_from_rig,
-    refine_on_wand,
-    wand_matcher_config,
-)
-from mocap_calib.core.wand.start import (
-    FocalScore,
-    PairGeometry,
-    WandInit,
-    WandInitConfig,
-    initial_rig_from_wand,
-    label_wand_frames,
-    pair_geometry,
-    rig_for_focal,
-    score_rig,
-    two_blob_views,
-)
-from mocap_calib.core.wand.world import (
-    FrameAlignment,
-    align_to_static,
-    camera_frame_gauge,
-    keep_world_of,
-    similarity_to_points,
-    transform_rig,
-)
+from mocap_calib.core.wand import calibrate as _calibrate
+from mocap_calib.core.wand import start as _start
+from mocap_calib.core.wand import world as _world
+from mocap_calib.core.wand.calibrate import *  # noqa: F403
+from mocap_calib.core.wand.start import *  # noqa: F403
+from mocap_calib.core.wand.world import *  # noqa: F403
 
-__all__ = [
-    'WORLD_FRAME_CAMERA',
-    'WandOnlyConfig',
-    'WandOnlyResult',
-    'calibrate_wand_only',
-    'RigRefinement',
-    'refine_from_rig',
-    'empty_static_samples',
-    'refine_on_wand',
-    'wand_matcher_config',
-    'FocalScore',
-    'PairGeometry',
-    'WandInit',
-    'WandInitConfig',
-    'initial_rig_from_wand',
-    'label_wand_frames',
-    'pair_geometry',
-    'rig_for_focal',
-    'score_rig',
-    'two_blob_views',
-    'FrameAlignment',
-    'align_to_static',
-    'camera_frame_gauge',
-    'keep_world_of',
-    'similarity_to_points',
-    'transform_rig',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_calibrate.__all__,
+            *_start.__all__,
+            *_world.__all__,
+        ]
+    )
+)

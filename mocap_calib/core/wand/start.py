@@ -691,6 +691,8 @@ def _even_subset(samples: WandSamples, limit: int) -> WandSamples:
     return samples.take(rows)
 
 
+# Long: the wand-only start in order (pairs, essential matrices, chaining, scale); its helpers are
+# local closures.
 def initial_rig_from_wand(
     obs: Observations,
     image_sizes_px: Sequence[tuple[int, int]],

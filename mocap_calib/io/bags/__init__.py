@@ -2,72 +2,26 @@
 
 from __future__ import annotations
 
-from mocap_calib.io.bags.format import (
-    CAMERA_INFO_TYPE,
-    IMAGE_TYPE,
-    INFINITE_DURATION,
-    MARKERS_TYPE,
-    MCAP_MAGIC,
-    METADATA_VERSION,
-    SESSION_START_NS,
-    TAKE_FORMAT,
-    TAKES_TOPIC,
-    TAKES_TYPE,
-    BagInfo,
-    BagMessage,
-    QosSpec,
-    TopicInfo,
-    camera_info_topic,
-    image_topic,
-    markers_topic,
-)
-from mocap_calib.io.bags.reader import (
-    BagReader,
-    bag_info,
-    iter_messages,
-)
-from mocap_calib.io.bags.session import (
-    ImageDetector,
-    TakeRecord,
-    ValidationTake,
-    read_session_bag,
-    take_records,
-    take_wand_length_mm,
-    validation_takes,
-)
-from mocap_calib.io.bags.writer import (
-    BagWriter,
-    recover_bag,
-)
+from mocap_calib.io.bags import format as _format
+from mocap_calib.io.bags import reader as _reader
+from mocap_calib.io.bags import session as _session
+from mocap_calib.io.bags import sizes as _sizes
+from mocap_calib.io.bags import writer as _writer
+from mocap_calib.io.bags.format import *  # noqa: F403
+from mocap_calib.io.bags.reader import *  # noqa: F403
+from mocap_calib.io.bags.session import *  # noqa: F403
+from mocap_calib.io.bags.sizes import *  # noqa: F403
+from mocap_calib.io.bags.writer import *  # noqa: F403
 
-__all__ = [
-    'METADATA_VERSION',
-    'MCAP_MAGIC',
-    'INFINITE_DURATION',
-    'MARKERS_TYPE',
-    'IMAGE_TYPE',
-    'CAMERA_INFO_TYPE',
-    'TAKES_TYPE',
-    'TAKES_TOPIC',
-    'TAKE_FORMAT',
-    'SESSION_START_NS',
-    'markers_topic',
-    'image_topic',
-    'camera_info_topic',
-    'QosSpec',
-    'TopicInfo',
-    'BagInfo',
-    'BagMessage',
-    'BagReader',
-    'iter_messages',
-    'bag_info',
-    'TakeRecord',
-    'take_records',
-    'ImageDetector',
-    'read_session_bag',
-    'ValidationTake',
-    'take_wand_length_mm',
-    'validation_takes',
-    'BagWriter',
-    'recover_bag',
-]
+# the public names of every module, once each (a module may re-export another's)
+__all__ = list(
+    dict.fromkeys(
+        [
+            *_format.__all__,
+            *_reader.__all__,
+            *_session.__all__,
+            *_sizes.__all__,
+            *_writer.__all__,
+        ]
+    )
+)

@@ -161,6 +161,8 @@ def take_records(bag: BagReader) -> list[tuple[int, TakeRecord]]:
     ]
 
 
+# Long: one pass over the bag (takes, observations, images) with a message naming topic and stamp;
+# 25 lines are the docstring.
 def read_session_bag(
     path: Path | str,
     *,

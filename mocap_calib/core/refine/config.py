@@ -1,0 +1,212 @@
+"""Settings of the refinement: the methods, the camera-model bounds, :class:`RefineConfig`.
+
+Apart from the solvers (:mod:`mocap_calib.core.refine.optimize`, whose module docstring
+tables the methods) so that a config file, a node's parameters and the CLI name them
+without loading the optimiser.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Literal, get_args
+
+from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.refine.airls import AIRLSConfig
+from mocap_calib.core.refine.lm import LMConfig
+from mocap_calib.core.refine.parameters import CAMERA_PARAMS, CameraModel, CostTerms
+
+__all__ = ['METHODS', 'Method', 'CameraBounds', 'RefineConfig']
+
+Method = Literal['airls', 'airls-projection', 'lm', 'sba', 'reproj-wand', '3d-wand', 'dlt']
+"""A refinement method (the table in the module docstring)."""
+METHODS: tuple[Method, ...] = get_args(Method)
+"""Every :data:`Method`, in the order of the module docstring's table."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraBounds:
+    """Box bounds of the camera model around the initial estimate.
+
+    Attributes:
+        focal_factor: fx, fy within ``[f0 / k, f0 * k]``.
+        principal_fraction: cx (cy) within ``+- fraction * width (height)`` of the initial.
+        skew_fraction: skew within ``+- fraction * f0``.
+        radial: k1, k2, k3 within ``+- radial``.
+        tangential: p1, p2 within ``+- tangential``.
+        rotation_rad: each rotation-vector component within ``+-`` of the initial.
+        translation_mm: each translation component within ``+-`` of the initial.
+    """
+
+    focal_factor: float = 2.0
+    principal_fraction: float = 0.25
+    skew_fraction: float = 0.05
+    radial: float = 1.0
+    tangential: float = 0.05
+    rotation_rad: float = 0.5
+    translation_mm: float = 500.0
+
+    def __post_init__(self) -> None:
+        if not self.focal_factor > 1.0:
+            raise ConfigError(f'bounds.focal_factor must be > 1, got {self.focal_factor}')
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f'bounds.{f.name} must be finite and > 0, got {v}')
+
+
+def _section(data: Mapping[str, object], key: str) -> Mapping[str, object]:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'refine.{key} must be a mapping, got {value!r}')
+    return value
+
+
+def _from_section(cls: type, data: Mapping[str, object], prefix: str) -> object:
+    allowed = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f'{prefix}: unknown keys {unknown}; allowed: {sorted(allowed)}')
+    try:
+        return cls(**data)
+    except TypeError as err:
+        raise ConfigError(f'{prefix}: {err}') from err
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RefineConfig:
+    """Settings of :func:`refine`, validated once.
+
+    Attributes:
+        terms: cost terms; None = the method's own (see the module table).
+        camera_model: which camera parameters are free.
+        bounds: the camera model's box.
+        ridge: Tikhonov weight toward the initial estimate, on the relative change of each
+            camera parameter (:func:`ridge_scales`); 0 disables it. AIRLS methods only.
+        airls: the reweighting loop (paper: tol 1e-6 on the total error).
+        lm: Levenberg-Marquardt of the non-reweighted methods.
+        projection_bound: +- bound on the P entries of ``airls-projection`` (paper: 10).
+        min_wand_frames: fewer usable wand frames are refused (CalibrationError).
+        condition_start: start the camera-model methods from
+            :func:`condition_initial_rig` (principal point at the image centre, zero
+            skew if fixed, PnP pose) instead of the raw DLT rig.
+        polish: ``airls`` ends with the maximum-likelihood step of the module docstring
+            (False = the paper's AIRLS result as it converged).
+        outlier_factor: in that step, an error above this many times its term's median
+            is left out (6: a Gaussian 1D error beyond ~4 sigma, a 2D one beyond ~5).
+        polish_handover_tol: with ``polish``, AIRLS stops once the total error changes by
+            at most this fraction (instead of ``airls.tol``): by then the weights have
+            settled, and the maximum-likelihood step re-solves from there (measured with
+            ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
+            about half the reweightings).
+        fixed_per_camera: ``(camera, parameter)`` pairs held at their initial value for
+            one camera only (``camera_model.fixed`` holds a parameter for every camera);
+            e.g. a camera's pose, which also fixes a wand-only cost's gauge. ``airls`` and
+            ``lm`` only (:mod:`mocap_calib.core.refine.fixing` parses ``--fix``).
+    """
+
+    terms: CostTerms | None = None
+    camera_model: CameraModel = field(default_factory=CameraModel)
+    bounds: CameraBounds = field(default_factory=CameraBounds)
+    ridge: float = 1.0
+    airls: AIRLSConfig = field(default_factory=AIRLSConfig)
+    lm: LMConfig = field(default_factory=lambda: LMConfig(max_iterations=100, ftol=1e-8))
+    projection_bound: float = 10.0
+    min_wand_frames: int = 20
+    condition_start: bool = True
+    polish: bool = True
+    outlier_factor: float = 6.0
+    polish_handover_tol: float = 1e-4
+    fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'fixed_per_camera', frozenset(self.fixed_per_camera))
+        bad = sorted(p for _, p in self.fixed_per_camera if p not in CAMERA_PARAMS)
+        if bad:
+            raise ConfigError(
+                f'refine.fixed_per_camera: unknown parameters {bad}; choose from '
+                f'{list(CAMERA_PARAMS)}'
+            )
+        if not (math.isfinite(self.ridge) and self.ridge >= 0):
+            raise ConfigError(f'refine.ridge must be finite and >= 0, got {self.ridge}')
+        if not (math.isfinite(self.projection_bound) and self.projection_bound > 0):
+            raise ConfigError(f'refine.projection_bound must be > 0, got {self.projection_bound}')
+        f = self.outlier_factor
+        if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
+            raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
+        h = self.polish_handover_tol
+        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < 1):
+            raise ConfigError(f'refine.polish_handover_tol must be a number in [0, 1), got {h!r}')
+        if self.min_wand_frames < 1:
+            raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
+        if self.terms is not None and not self.terms:
+            raise ConfigError('refine.terms: at least one term is needed')
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object]) -> RefineConfig:
+        """From a parsed YAML mapping; unknown keys at any level raise ConfigError.
+
+        Keys: ``terms`` (list of names, e.g. ``[three_d, wand_length, wand_reprojection]``),
+        ``camera_model`` (``fixed: [...]``), ``bounds``, ``ridge``, ``airls``
+        (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
+        ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
+        ``polish``, ``outlier_factor``, ``polish_handover_tol``, ``fixed_per_camera``
+        (``{cam0: [rx, ry, ...]}``).
+        """
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ConfigError(f'refine: unknown keys {unknown}; allowed: {sorted(allowed)}')
+        kwargs: dict[str, object] = {}
+        if 'terms' in data and data['terms'] is not None:
+            raw = data['terms']
+            if isinstance(raw, str) or not isinstance(raw, (list, tuple)):
+                raise ConfigError(f'refine.terms must be a list of term names, got {raw!r}')
+            kwargs['terms'] = CostTerms.from_names(str(t) for t in raw)
+        if 'camera_model' in data:
+            kwargs['camera_model'] = CameraModel.from_mapping(_section(data, 'camera_model'))
+        if 'bounds' in data:
+            kwargs['bounds'] = _from_section(
+                CameraBounds, _section(data, 'bounds'), 'refine.bounds'
+            )
+        if 'lm' in data:
+            kwargs['lm'] = _from_section(LMConfig, _section(data, 'lm'), 'refine.lm')
+        if 'airls' in data:
+            sec = dict(_section(data, 'airls'))
+            if 'lm' in sec:
+                inner = sec['lm']
+                if not isinstance(inner, Mapping):
+                    raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
+                sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
+            kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
+        for key in ('ridge', 'projection_bound', 'outlier_factor', 'polish_handover_tol'):
+            if key in data:
+                try:
+                    kwargs[key] = float(data[key])  # type: ignore[arg-type]
+                except (TypeError, ValueError) as err:
+                    raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}') from err
+        for key in ('condition_start', 'polish'):
+            if key in data:
+                v = data[key]
+                if not isinstance(v, bool):
+                    raise ConfigError(f'refine.{key} must be true or false, got {v!r}')
+                kwargs[key] = v
+        if 'fixed_per_camera' in data:
+            raw = data['fixed_per_camera']
+            if not isinstance(raw, Mapping) or not all(
+                isinstance(v, (list, tuple)) for v in raw.values()
+            ):
+                raise ConfigError(
+                    'refine.fixed_per_camera must map camera names to lists of parameters, '
+                    f'got {raw!r}'
+                )
+            kwargs['fixed_per_camera'] = frozenset(
+                (str(cam), str(p)) for cam, params in raw.items() for p in params
+            )
+        if 'min_wand_frames' in data:
+            v = data['min_wand_frames']
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ConfigError(f'refine.min_wand_frames must be an integer, got {v!r}')
+            kwargs['min_wand_frames'] = v
+        return cls(**kwargs)  # type: ignore[arg-type]
