@@ -608,6 +608,7 @@ def _dispatch(steps: Mapping[int, Callable[[int], bool]]) -> Callable[[int], boo
     return lambda t_ns: steps[t_ns](t_ns)
 
 
+# Long: the replay process's main: its try/finally owns the node, the bag and the shutdown.
 def replay_main(
     argv: Sequence[str], *, pauses: Mapping[int, Callable[[int], bool]] | None = None
 ) -> int:

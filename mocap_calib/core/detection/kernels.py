@@ -80,6 +80,8 @@ def _hidden(mask, y, x, height, width):
     return mask[min(max(y, 0), height - 1), min(max(x, 0), width - 1)] != 0
 
 
+# Long: one numba-compiled pass over every ROI, kept whole like the numpy stage it
+# mirrors (core/detection/measure.py, the reference).
 @numba.njit(cache=True, nogil=True)
 def measure_rois(
     gray, mask, has_mask, centre, radius, half, saturation_dn, weight_k, border_m, limits, out

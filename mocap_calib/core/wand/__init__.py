@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from mocap_calib.core.wand import calibrate as _calibrate
+from mocap_calib.core.wand import pairs as _pairs
 from mocap_calib.core.wand import start as _start
 from mocap_calib.core.wand import world as _world
 from mocap_calib.core.wand.calibrate import *  # noqa: F403
+from mocap_calib.core.wand.pairs import *  # noqa: F403
 from mocap_calib.core.wand.start import *  # noqa: F403
 from mocap_calib.core.wand.world import *  # noqa: F403
 
@@ -16,6 +18,7 @@ __all__ = list(
             *_calibrate.__all__,
             *_start.__all__,
             *_world.__all__,
+            *_pairs.__all__,
         ]
     )
 )
