@@ -19,16 +19,8 @@ gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 
 its stamp is the group's first stamp. Until a rig arrives, observations are counted and
 dropped (logged once, and the count again when the rig arrives).
 
-The 3D gates are relative to the wand, as offline
-(:func:`~mocap_calib.core.matching.relative.matcher_for_rig`): parameters ``gates.*``
-(the fields of :class:`~mocap_calib.core.matching.relative.RelativeGates`, in wand lengths
-``L`` and ``L`` per second) and ``rate_hz`` (the frame rate, for the gates that bound the
-motion between frames) set ``wand_length_tol_mm``, ``duplicate_radius_mm``,
-``min_depth_mm``, ``track_gate_mm`` and ``track_gate_growth_mm`` from ``wand_length_mm``
-(the wand in the rig's unit; 0 = unknown: no length gate, ``L`` is the rig's own scale;
-``length_gate`` false: no length gate, ``L`` still the wand);
-one of those five set to another value than its default is the user's, in the rig's
-unit, and kept. So a capture and rig in any unit give the same matches.
+The 3D gates are relative to the wand, as offline: the parameters and how they scale are
+:mod:`mocap_calib.ros.matcher_params`.
 
 Status: once a second on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one
 ``mocap_calib: matcher`` entry (hardware id ``matcher``): WARN ``waiting for a rig on
@@ -51,21 +43,20 @@ from mocap_calib_msgs.msg import MarkerObservations, MatchedFrame, RigCalibratio
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from mocap_calib.core.errors import ConfigError, MocapCalibError
+from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.clock import StampOffsets
 from mocap_calib.core.matching.config import MatcherConfig
-from mocap_calib.core.matching.relative import REFERENCE_RATE_HZ, RelativeGates, matcher_for_rig
+from mocap_calib.core.matching.relative import matcher_for_rig
 from mocap_calib.core.matching.streaming import Matcher
 from mocap_calib.core.matching.sync import (
     StreamSynchronizer,
-    SyncConfig,
     SyncGroup,
     observations_from_group,
 )
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
-from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
+from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import CameraCounters, ProgressPublisher
 from mocap_calib.ros.spin import spin_until_shutdown
 from mocap_calib.ros.warn_once import WarnOnce
@@ -78,40 +69,6 @@ RIG_QOS = QoSProfile(
 _POLL_PERIOD_S = 0.01
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
-# lengths in the rig's unit (any: mm, um, m): wide ranges, the config checks them
-_PX, _MM, _BIG = (0.0, 1000.0), (0.0, 1e9), 1e9
-_MATCHER_BOUNDS: dict[str, tuple[float, float]] = {
-    'expected_markers': (1, 64),
-    'wand_length_mm': _MM,
-    'wand_length_tol_mm': _MM,
-    'epipolar_gate_px': _PX,
-    'image_weight': (0.0, 100.0),
-    'reprojection_gate_px': _PX,
-    'merge_separation_px': _PX,
-    'duplicate_radius_mm': _MM,
-    'min_depth_mm': (0.0, _BIG),
-    'max_blobs_per_camera': (1, 1000),
-    'extra_candidates': (0, 100),
-    'min_views_birth': (2, 64),
-    'track_gate_mm': _MM,
-    'track_gate_growth_mm': _MM,
-    'max_gap_frames': (0, 1000),
-    'fallback_gate_px': _PX,
-    'track_alpha': (0.0, 1.0),
-    'track_beta': (0.0, 1.0),
-}
-_GATE_BOUNDS: dict[str, tuple[float, float]] = {
-    'length_tol': (0.0, 100.0),
-    'duplicate_radius': (0.0, 100.0),
-    'min_depth': (0.0, 1e6),
-    'track_speed': (0.0, 1e6),
-    'track_growth_speed': (0.0, 1e6),
-}
-_SYNC_BOUNDS: dict[str, tuple[float, float]] = {
-    'tolerance_ns': (0, 10**9),
-    'timeout_ns': (1, 10 * 10**9),
-    'max_pending': (1, 10000),
-}
 
 
 class MatcherNode(Node):
@@ -119,52 +76,10 @@ class MatcherNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('matcher', **kwargs)
-        cameras = declare_node_parameter(
-            self,
-            'cameras',
-            ['cam0', 'cam1', 'cam2', 'cam3'],
-            'Cameras whose /mocap/<cam>/markers are matched (the rig may hold more or fewer).',
-        )
-        if not cameras or len(set(cameras)) != len(cameras):
-            raise ConfigError(f'matcher: cameras must be unique and non-empty, got {cameras}')
-        self._cameras = list(cameras)
-        self._params = ConfigParameters(
-            self,
-            MatcherConfig,
-            bounds=_MATCHER_BOUNDS,
-            none_values={'wand_length_mm': 0.0},
-            on_change=self._on_config,
-        )
-        self._gate_params = ConfigParameters(
-            self, RelativeGates, prefix='gates.', bounds=_GATE_BOUNDS, on_change=self._on_config
-        )
-        self._rate_hz = float(
-            declare_node_parameter(
-                self,
-                'rate_hz',
-                REFERENCE_RATE_HZ,
-                'frame rate of the cameras, Hz: the gates that bound the motion between two '
-                'frames (gates.track_speed, gates.track_growth_speed) are divided by it',
-                bounds=(0.1, 100_000.0),
-            )
-        )
-        self._length_gate = bool(
-            declare_node_parameter(
-                self,
-                'length_gate',
-                True,
-                'gate matched wands on wand_length_mm (false: wand_length_mm only scales the '
-                "3D gates, as the offline pipeline's first matching)",
-            )
-        )
-        self._sync_params = ConfigParameters(
-            self,
-            SyncConfig,
-            prefix='sync.',
-            fixed={'camera_names': tuple(cameras)},
-            bounds=_SYNC_BOUNDS,
-            read_only=['key', 'tolerance_ns', 'timeout_ns', 'max_pending'],
-        )
+        params = MatcherParameters(self, on_change=self._on_config)
+        self._cameras, self._rate_hz = list(params.cameras), params.rate_hz
+        self._params, self._gate_params = params.matcher, params.gates
+        self._sync_params, self._length_gate = params.sync, params.length_gate
         self._matcher: Matcher | None = None
         self._sync: StreamSynchronizer[Any] | None = None
         self._world_frame = ''
@@ -230,26 +145,24 @@ class MatcherNode(Node):
     def camera_counters(self) -> dict[str, CameraCounters]:
         """Per subscribed camera: frames received, dropped, late, missing, last seen."""
         sync = self._sync.camera_counters() if self._sync else {}
-        out = {}
-        for cam in self._cameras:
-            s = sync.get(cam, {})
-            out[cam] = CameraCounters(
-                received=self._progress.counts()[0].get(f'/mocap/{cam}/markers', 0),
-                dropped=self._dropped[cam] + s.get('duplicate', 0),
-                late=s.get('late', 0),
-                missing=s.get('missing', 0),
+        received = self._progress.counts()[0]
+        return {
+            cam: CameraCounters(
+                received=received.get(f'/mocap/{cam}/markers', 0),
+                dropped=self._dropped[cam] + sync.get(cam, {}).get('duplicate', 0),
+                late=sync.get(cam, {}).get('late', 0),
+                missing=sync.get(cam, {}).get('missing', 0),
                 last_received_ns=self._last_ns.get(cam, 0),
             )
-        return out
+            for cam in self._cameras
+        }
 
     @property
     def status(self) -> tuple[int, str]:
         """(diagnostic level, message) of the ``mocap_calib: matcher`` status."""
         if self._matcher is None:
-            return WARN, (
-                f'waiting for a rig on /mocap/rig ({self._counts["before_rig"]} '
-                'observations dropped)'
-            )
+            dropped = self._counts['before_rig']
+            return WARN, f'waiting for a rig on /mocap/rig ({dropped} observations dropped)'
         return OK, f'matching with {self._rig_text}'
 
     def _publish_status(self) -> None:
@@ -259,17 +172,13 @@ class MatcherNode(Node):
             self._once(f'stamp offset {cam}', text)
         if offset and level == OK:
             level, message = WARN, '; '.join(offset.values())
-        arr = DiagnosticArray()
+        values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())]
+        status = DiagnosticStatus(
+            level=bytes([level]), name='mocap_calib: matcher', hardware_id='matcher',
+            message=message, values=values,
+        )  # fmt: skip
+        arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [
-            DiagnosticStatus(
-                level=bytes([level]),
-                name='mocap_calib: matcher',
-                hardware_id='matcher',
-                message=message,
-                values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())],
-            )
-        ]
         self._diag_pub.publish(arr)
 
     def _on_rig(self, msg: Any) -> None:
@@ -303,17 +212,12 @@ class MatcherNode(Node):
                 else ', replacing the previous rig (tracks restart)'
             )
         )
-        for extra in sorted(set(rig.names) - set(self._cameras)):
-            self._once(
-                f'unsubscribed {extra}',
-                f'rig camera {extra!r} is not in the cameras parameter: its blobs are not matched',
-            )
-        for extra in sorted(set(self._cameras) - set(rig.names)):
-            self._once(
-                f'not in rig {extra}',
-                f'camera {extra!r} is not in the rig: its '
-                'observations are counted (sync_unknown_camera) and ignored',
-            )
+        for x in sorted(set(rig.names) - set(self._cameras)):
+            self._once(f'unsubscribed {x}', f'rig camera {x!r} is not in the cameras parameter: '
+                       'its blobs are not matched')  # fmt: skip
+        for x in sorted(set(self._cameras) - set(rig.names)):
+            self._once(f'not in rig {x}', f'camera {x!r} is not in the rig: its observations '
+                       'are counted (sync_unknown_camera) and ignored')  # fmt: skip
 
     def _on_config(self, _config: object) -> None:
         if self._matcher is not None:
