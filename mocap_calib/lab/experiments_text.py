@@ -148,7 +148,8 @@ def _table3_text(res: ExperimentResults) -> list[str]:
     lines.append(
         'true rig: the validation takes triangulated with the simulated truth (the '
         'noise floor of the data); ANOVA and Tukey HSD at p < '
-        f'{res.config.alpha:g} over the trials, "," = not significant'
+        f'{res.config.alpha:g} over the trials, "," = not significant; the paper\'s '
+        'p = 0.00 (two decimals) is shown as p < 0.005'
     )
     for w in res.table3:
         paper = PAPER_TABLE3.get(w.wand_length_mm)
@@ -179,7 +180,7 @@ def _table3_text(res: ExperimentResults) -> list[str]:
                     ['', 'paper']
                     + pc
                     + [
-                        f'F = {fa:.2f}, p = {pa:.2f}',
+                        f'F = {fa:.2f}, {_paper_p(pa)}',
                         PAPER_TABLE3_POSTHOC[w.wand_length_mm][r.stat],
                         '-',
                     ]
@@ -264,3 +265,8 @@ def format_experiments(res: ExperimentResults) -> str:
         )
     parts = [head, _table1_text(res), _table2_text(res), _table3_text(res), _sensitivity_text(res)]
     return '\n\n'.join('\n'.join(p) for p in parts if p) + '\n'
+
+
+def _paper_p(p: float) -> str:
+    """A p-value the paper printed to two decimals: ``0.00`` is ``p < 0.005``."""
+    return 'p < 0.005' if p < 0.005 else f'p = {p:.2f}'

@@ -150,7 +150,9 @@ def test_quick_experiments_text_and_json(quick: ExperimentResults) -> None:
     ):
         assert heading in text
     assert text.count('| paper') >= 8 + 8
-    assert 'F = 31.98, p = 0.00' in text and '(1) > (2) > (3) > (4)' in text
+    assert 'F = 31.98, p < 0.005' in text and '(1) > (2) > (3) > (4)' in text  # paper: 0.00
+    assert ', p = 0.00 ' not in text  # no F cell says p = 0.00, ours or the paper's
+    assert 'F = 2.67, p = 0.08' in text  # the paper's other p-values as printed
     doc = quick.as_dict()
     assert set(doc) >= {'config', 'table1', 'table_s2', 'table2', 'table3', 'sensitivity'}
     assert doc['config']['seeds'] == [SEED, SEED + 1]  # type: ignore[index]
