@@ -332,7 +332,14 @@ def test_throughput_two_cameras_1280x1024(rig: Harness, spin_until: Callable[...
         stop.set()
         spinner.join()
         ex.shutdown()
+    # The node spins no more (it takes no more images): receive the observations of every
+    # image it took (a loaded machine may have left the last ones on the way).
     free_in = sum(c['received'] for c in rig.node.counts.values())
+    drain = SingleThreadedExecutor(context=rig.node.context)
+    drain.add_node(rig.peer)
+    spin_until(drain, lambda: sum(len(v) for v in rig.received.values()) >= free_in, 120.0)
+    drain.remove_node(rig.peer)
+    drain.shutdown()
     free_out = sum(len(v) for v in rig.received.values())
     print(
         f'\nfree-running: published {len(messages)} images in {t_pub:.2f} s, node received '
