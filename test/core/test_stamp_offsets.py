@@ -80,3 +80,16 @@ def test_a_draining_backlog_is_no_offset() -> None:
             s.push(cam, f * PERIOD, 3_000_000_000 + f * 1_000_000 + i * 100_000)
     assert max(abs(o) for o in s.offsets_ns().values()) < 0.5e6
     assert s.warnings() == {}
+
+
+def test_a_paced_replay_lagging_for_a_while_is_no_offset() -> None:
+    """10 s on time, then 30 s in which a paced replay publishes each frame's cameras
+    15-20 ms apart (it waits for an acknowledgement before each): the frames that came
+    on time still say the clocks agree."""
+    s = StampOffsets()
+    for f in range(40 * 120):
+        lag = f >= 10 * 120
+        for i, cam in enumerate(('cam0', 'cam1', 'cam2', 'cam3')):
+            wait = (i * 19_000_000 + (f % 7) * 300_000) if lag else i * 10_000
+            s.push(cam, f * PERIOD, f * PERIOD + DELAY + 200_000_000 * lag + wait)
+    assert s.warnings() == {}

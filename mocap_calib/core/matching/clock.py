@@ -27,7 +27,15 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ['StampOffsets']
+__all__ = ['WINDOW', 'StampOffsets']
+
+#: Messages per camera the least delay is taken over: a minute at 120 Hz. A replay paced
+#: by its subscribers' acknowledgements publishes a frame's cameras tens of milliseconds
+#: apart while a node lags (each waits for an acknowledgement), for as long as it lags:
+#: with 2 s of messages (240) hardware-synchronised cameras were called 7-19 ms off
+#: during an optimisation; a minute holds the frames that came on time before it. A
+#: clock that steps shows within a minute.
+WINDOW = 7200
 
 
 class StampOffsets:
@@ -37,7 +45,7 @@ class StampOffsets:
         window: recent messages per camera the medians are taken over.
     """
 
-    def __init__(self, window: int = 240) -> None:
+    def __init__(self, window: int = WINDOW) -> None:
         if window < 3:
             raise ValueError(f'window must be >= 3, got {window}')
         self._window = window
@@ -68,9 +76,11 @@ class StampOffsets:
         upto = min(self._stamps[c][-1] for c in heard)  # the span every camera covers
         least = {}
         for c in heard:
-            within = [d for d, t in zip(self._delay[c], self._stamps[c], strict=True) if t <= upto]
-            if within:
-                least[c] = float(min(within))
+            delay = np.fromiter(self._delay[c], dtype=np.int64, count=len(self._delay[c]))
+            stamp = np.fromiter(self._stamps[c], dtype=np.int64, count=len(self._stamps[c]))
+            within = delay[stamp <= upto]
+            if within.size:
+                least[c] = float(within.min())
         if len(least) < 2:
             return {}
         out = {}
