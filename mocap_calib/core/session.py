@@ -602,20 +602,19 @@ class CalibrationSession:
         return True
 
     def collection_shortfall(self) -> list[str]:
-        """What the collected wand samples lack against the gates on samples and image
-        coverage (per camera), and against the 20 frames any optimisation needs; empty
-        when nothing is short. Before optimising, as the status' ``gates`` column shows."""
+        """What the collected wand samples lack against the gate on samples (per camera)
+        and the 20 frames any optimisation needs; empty when nothing is short. Coverage is
+        left to the gates after optimising: ``min_coverage`` judges the image region the
+        collected volume reaches, which needs the refined rig (the image coverage of the
+        status is a warning; compared with ``min_coverage`` it refused a take that ended
+        early with 348 good frames whose 600 would have passed)."""
         snap = self.snapshot()
         short = []
         if snap.wand_frames < 20:
             short.append(f'{snap.wand_frames} wand frames < 20')
-        for name, n, cover in zip(
-            self.camera_names, snap.wand_sample_counts, snap.coverage_fraction, strict=True
-        ):
+        for name, n in zip(self.camera_names, snap.wand_sample_counts, strict=True):
             if n < snap.min_samples_per_camera:
                 short.append(f'camera {name!r}: {n} wand samples < {snap.min_samples_per_camera}')
-            if cover < snap.min_coverage:
-                short.append(f'camera {name!r}: coverage {cover:.3f} < {snap.min_coverage:.3f}')
         return short
 
     def wand_samples(self) -> WandSamples:

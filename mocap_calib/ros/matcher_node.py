@@ -88,6 +88,8 @@ class MatcherNode(Node):
         self._counts: Counter[str] = Counter()
         self._dropped: Counter[str] = Counter()  # per camera
         self._last_ns: dict[str, int] = {}  # per camera, node time of its last frame
+        self._last_index: dict[str, int] = {}  # per camera, frame_index of its last frame
+        self._lost: Counter[str] = Counter()  # per camera, frames that never came (gaps)
         self._once = WarnOnce(self)
         self._offsets = StampOffsets()  # per-camera stamp offsets (host clocks)
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
@@ -149,7 +151,9 @@ class MatcherNode(Node):
         return {
             cam: CameraCounters(
                 received=received.get(f'/mocap/{cam}/markers', 0),
-                dropped=self._dropped[cam] + sync.get(cam, {}).get('duplicate', 0),
+                dropped=self._dropped[cam]
+                + sync.get(cam, {}).get('duplicate', 0)
+                + self._lost[cam],
                 late=sync.get(cam, {}).get('late', 0),
                 missing=sync.get(cam, {}).get('missing', 0),
                 last_received_ns=self._last_ns.get(cam, 0),
@@ -241,6 +245,14 @@ class MatcherNode(Node):
             self._dropped[cam] += 1
             self._once(f'malformed {msg.camera_name}', f'observation refused: {err}')
             return
+        last = self._last_index.get(cam)
+        if last is not None and obs.frame_index > last + 1:
+            # Frames the camera numbered but that never reached this node (a queue that
+            # overflowed, a network that lost them): counted as dropped, as the operator
+            # must see them.
+            self._lost[cam] += obs.frame_index - last - 1
+            self._counts['lost'] += obs.frame_index - last - 1
+        self._last_index[cam] = obs.frame_index  # (a counter that restarts is no loss)
         if self._sync is None:
             self._dropped[cam] += 1
             self._counts['before_rig'] += 1

@@ -61,7 +61,8 @@ class CameraCounters:
 
     Attributes:
         received: frames of the camera taken.
-        dropped: frames refused (malformed, before a rig, not in the rig, a repeat).
+        dropped: frames refused (malformed, before a rig, not in the rig, a repeat), and
+            frames that never came (gaps in the camera's frame_index: lost on the way).
         late: frames that came after their rig frame had gone out without them.
         missing: rig frames that went out without this camera.
         last_received_ns: node time of the camera's last frame, ns (0 = none yet).

@@ -48,9 +48,9 @@ def test_an_ended_collection_names_what_was_short() -> None:
     short = session.collection_shortfall()
     assert short[0] == '15 wand frames < 20'
     assert "camera 'cam0': 30 wand samples < 30" not in short  # 2 x 15 samples = 30: enough
-    assert any("camera 'cam1': coverage 0.0" in s for s in short)
+    assert not any('coverage' in s for s in short)  # the gates judge it, after optimising
     with pytest.raises(CalibrationError, match=r'ended with 15 of 1000 wand frames, too few to '
-                       r"optimise: 15 wand frames < 20; camera 'cam0': coverage"):  # fmt: skip
+                       r'optimise: 15 wand frames < 20$'):  # fmt: skip
         session.optimise()
     assert session.state == State.FAILED
 

@@ -314,6 +314,23 @@ def test_a_camera_on_another_clock_is_named(
     assert spin_until(h.ex, named, 5.0)
 
 
+def test_frames_that_never_came_are_counted_dropped(
+    harness: Harness, session: SimSession, spin_until: Callable[..., bool]
+) -> None:
+    """cam2's frames 5..9 never reach the matcher (a queue that overflowed, a network
+    that lost them): the gap in its frame_index counts them dropped, as the status shows."""
+    h = harness
+    h.publish_rig(session.rig, 'static')
+    assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
+    for f in range(20):
+        cams = [c for c in CAMS if not (c == 'cam2' and 5 <= f < 10)]
+        h.publish_frame(session.wand, f, T0_NS + f * PERIOD_NS, cams=cams)
+    assert spin_until(h.ex, lambda: h.node.camera_counters()['cam2'].received == 15, 10.0)
+    counters = h.node.camera_counters()
+    assert counters['cam2'].dropped == 5 and counters['cam0'].dropped == 0
+    assert h.node.counts['lost'] == 5
+
+
 def _live_matches(
     ros_context: Any, session: SimSession, scale: float
 ) -> tuple[list[tuple[Any, ...]], np.ndarray]:
