@@ -74,16 +74,16 @@ class StampOffsets:
         if len(heard) < 2:
             return {}
         upto = min(self._stamps[c][-1] for c in heard)  # the span every camera covers
-        least = {}
+        least: dict[str, float] = {}
         for c in heard:
-            delay = np.fromiter(self._delay[c], dtype=np.int64, count=len(self._delay[c]))
-            stamp = np.fromiter(self._stamps[c], dtype=np.int64, count=len(self._stamps[c]))
-            within = delay[stamp <= upto]
+            delays = np.fromiter(self._delay[c], dtype=np.int64, count=len(self._delay[c]))
+            stamps = np.fromiter(self._stamps[c], dtype=np.int64, count=len(self._stamps[c]))
+            within = delays[stamps <= upto]
             if within.size:
                 least[c] = float(within.min())
         if len(least) < 2:
             return {}
-        out = {}
+        out: dict[str, float] = {}
         for cam, delay in least.items():
             others = [v for c, v in least.items() if c != cam]
             out[cam] = float(np.median(others)) - delay
