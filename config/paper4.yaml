@@ -49,6 +49,11 @@ calibrator:
                                   #   AIRLS result as it converged)
       outlier_factor: 6.0         # that step leaves out errors > this x their term's median
       ridge: 1.0                  # Tikhonov weight toward the initial (static) rig
+    rematch:                      # match, refine, re-match (README, Quality gates; read-only)
+      max_passes: 3               # refinements at most (1 = match once, as the paper does)
+      first_gate_px: 0.0          # the first matching's pixel gates (0 = the matcher's, 20 px)
+      first_length_gate: 0.2      # the first matching's wand-length gate, share of the wand
+      factor: 6.0                 # later gates: this x the refined rig's residuals
 
 matcher:
   ros__parameters:

@@ -81,6 +81,27 @@ def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> No
     assert 'calibrate: refinement: airls on ' in r.stderr and '\r' not in r.stderr
 
 
+def test_rematch_settings_reach_the_pipeline(sim: Path, tmp_path: Path) -> None:
+    args = ('calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv'),
+            '--out', str(tmp_path / 'o'), '--report', 'none')  # fmt: skip
+    r = _run(*args, '--rematch', 'max_passes=1,first_gate_px=25')
+    assert r.returncode == 3, r.stderr  # 50 frames: the gates refuse, as without --rematch
+    assert 're-matched with each refined rig (at most 1 passes)' in r.stderr
+    errors = json.loads((tmp_path / 'o' / 'candidate' / 'errors.json').read_text())
+    assert len(errors['matching']) == 2 and 'gates 25.00 px' in errors['matching'][0]
+    r = _run(*args, '--rematch', 'max_pases=2')
+    assert r.returncode == 1 and _error_lines(r.stderr) == [
+        "mocap-calib calibrate: error: --rematch: rematch: unknown key 'max_pases' (did you "
+        "mean 'max_passes'?); known: ['max_passes', 'factor', 'min_reprojection_gate_px', "
+        "'min_length_gate_mm', 'first_length_gate', 'first_gate_px', 'static_share', "
+        "'static_radius_px', 'min_kept', 'frame_pair_radius']"
+    ]
+    r = _run(*args, '--rematch', 'max_passes=0')
+    assert r.returncode == 1 and 'rematch.max_passes must be an integer in [1, 20], got 0' in (
+        r.stderr
+    )
+
+
 def test_static_calibration_command(sim: Path, tmp_path: Path) -> None:
     assert (
         main(

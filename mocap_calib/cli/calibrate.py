@@ -21,7 +21,12 @@ from mocap_calib.cli.common import (
     _run_pipeline,
     _validation_arg,
 )
-from mocap_calib.cli.inputs import add_csv_options, add_gate_options, add_size_options
+from mocap_calib.cli.inputs import (
+    add_csv_options,
+    add_gate_options,
+    add_rematch_option,
+    add_size_options,
+)
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['VERBS']
@@ -102,6 +107,7 @@ def add_calibrate(sub: Subparsers) -> None:
     add_size_options(p)
     add_csv_options(p)
     add_gate_options(p)
+    add_rematch_option(p)
 
 
 def add_match(sub: Subparsers) -> None:

@@ -151,7 +151,7 @@ def _run_pipeline(
     ``stages_s``: times of the stages the caller ran first (e.g. ``read``), printed with
     the others under ``-v``.
     """
-    from mocap_calib.cli.inputs import rate_hz, relative_gates
+    from mocap_calib.cli.inputs import rate_hz, relative_gates, rematch_config
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.static.calibrate import StaticConfig
@@ -168,6 +168,7 @@ def _run_pipeline(
         static=StaticConfig(refine_min_points=getattr(args, 'static_refine_points', 20)),
         match_gates=relative_gates(args),
         rate_hz=rate_hz(args),
+        rematch=rematch_config(args),
     )
     from mocap_calib.cli.progress import Progress
 

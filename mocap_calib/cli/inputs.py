@@ -87,6 +87,37 @@ def add_gate_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_rematch_option(p: argparse.ArgumentParser) -> None:
+    """``--rematch``: the settings of match, refine, re-match."""
+    p.add_argument(
+        '--rematch',
+        metavar='NAME=VALUE,...',
+        help="match, refine, re-match: max_passes (3), first_gate_px (0 = the matcher's "
+        '20 px), first_length_gate (0.2 of the wand), factor (6), min_reprojection_gate_px '
+        '(1.5), min_length_gate_mm (0.5), static_share (0.3), static_radius_px (1), '
+        'min_kept (0.8), frame_pair_radius (0.1 of the wand); see the README, Quality gates',
+    )
+
+
+def rematch_config(args: argparse.Namespace) -> Any:
+    """The :class:`~mocap_calib.core.rematch.RematchConfig` of ``--rematch``."""
+    from mocap_calib.core.rematch import RematchConfig
+
+    text = getattr(args, 'rematch', None)
+    if not text:
+        return RematchConfig()
+    items: dict[str, object] = {}
+    for item in text.split(','):
+        name, sep, value = item.partition('=')
+        if not sep or not name.strip():
+            raise ConfigError(f'--rematch: expected NAME=VALUE, got {item!r}')
+        items[name.strip()] = value.strip()
+    try:
+        return RematchConfig.from_mapping(items)
+    except ConfigError as err:
+        raise ConfigError(f'--rematch: {err}') from None
+
+
 def csv_layout(args: argparse.Namespace) -> Any:
     """The :class:`~mocap_calib.io.csv_layout.CsvLayout` of the options."""
     from mocap_calib.io.csv_layout import CsvLayout, parse_columns, parse_where

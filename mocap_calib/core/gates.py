@@ -240,6 +240,10 @@ _HINTS = {
         ' (the static frame was moved between the static and the wand take: capture the '
         'frame again)'
     ),
+    'max_frame_offset_since_calibration_px': (
+        ' (a camera or the frame moved since the calibration this run refines: if the '
+        'camera moved, run a full calibration)'
+    ),
     'max_validation_bias_ratio': (
         ' (the calibration scale is off: check wand_length_mm, the frame definition and '
         "the validation wand's length)"

@@ -34,7 +34,9 @@ from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, Refi
 from mocap_calib.core.rematch import (
     MatchRefine,
     RematchConfig,
+    frame_marker_pairs,
     frame_offsets_px,
+    match_frame_off_frame,
     match_refine,
     static_blob_rows,
 )
@@ -45,6 +47,7 @@ from mocap_calib.core.validation import ValidationResult, validate_take
 
 __all__ = [
     'ALL_METHODS',
+    'FRAME_OFFSET_SINCE',
     'PipelineConfig',
     'PipelineResult',
     'match_wand',
@@ -57,6 +60,15 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+FRAME_OFFSET_SINCE = 'max_frame_offset_since_calibration_px'
+"""The warning of a ``refine`` run whose frame markers in view moved since the stored
+calibration (a camera or the frame moved): :func:`wand_stage`."""
+
+FRAME_BLOB_RADIUS_PX = 4.0
+"""A frame whose first matching paired two of the static frame's markers is matched
+again without the blobs this close to the frame markers' projections (the static
+stage's rig reprojects them within a pixel)."""
 
 ALL_METHODS = METHODS
 """Every ``--method``: ``dlt`` (the static frame alone) and the refinement methods."""
@@ -162,16 +174,29 @@ class PipelineResult:
         return self.gates is None or self.gates.passed
 
 
-def take_matcher(config: PipelineConfig, base: MatcherConfig, wand_length: float) -> MatcherConfig:
+def take_matcher(
+    config: PipelineConfig,
+    base: MatcherConfig,
+    wand_length: float,
+    *,
+    length_gate: bool | None = None,
+) -> MatcherConfig:
     """The matcher of one take: ``base`` with its 3D gates scaled to the take's wand.
 
     See :mod:`mocap_calib.core.matching.relative`; ``config.match_gates`` None keeps
-    ``base`` as it is.
+    ``base``'s 3D gates as they are. ``length_gate`` True: the matcher knows the wand's
+    length (tracks start at it, matched wands are gated on it).
     """
     if config.match_gates is None:
+        if length_gate and base.expected_markers == 2:
+            return replace(base, wand_length_mm=float(wand_length))
         return base
     return matcher_for_wand(
-        wand_length, base=base, gates=config.match_gates, rate_hz=config.rate_hz
+        wand_length,
+        base=base,
+        gates=config.match_gates,
+        rate_hz=config.rate_hz,
+        length_gate=length_gate,
     )
 
 
@@ -253,16 +278,41 @@ def select_wand_frames(
     *,
     wand_length_mm: float,
     take: str = 'wand',
+    obj: StaticObject | None = None,
 ) -> Observations:
     """The blobs of the frames a first matching with ``rig`` finds valid (both markers
-    in >= 2 cameras): the frames the live calibrator collects from the matcher node, so
-    offline and live refine on the same frames.
+    in >= 2 cameras) and, given the static object ``obj``, whose wand is not two of its
+    markers lying in view (:func:`~mocap_calib.core.rematch.frame_marker_pairs`): the
+    frames the live calibrator collects from the matcher node, so offline and live
+    refine on the same frames.
 
     Raises:
         CalibrationError: no frame is valid.
     """
-    first = match_wand(rig, obs, take_matcher(config, config.matcher, wand_length_mm), take=take)
-    frames = first.frame[first.valid]
+    matcher = take_matcher(config, config.matcher, wand_length_mm)
+    first = match_wand(rig, obs, matcher, take=take)
+    keep = first.valid.copy()
+    if obj is not None:
+        radius = config.rematch.frame_pair_radius * wand_length_mm
+        pairs = keep & frame_marker_pairs(rig, first, obj.markers_w_mm, radius_mm=radius)
+        if np.any(pairs):
+            order = np.argsort(obs.frame, kind='stable')
+            fo = obs.frame[order]
+            for i in np.flatnonzero(pairs):
+                f = first.frame[i]
+                rows = order[np.searchsorted(fo, f) : np.searchsorted(fo, f, 'right')]
+                keep[i] = (
+                    match_frame_off_frame(
+                        rig,
+                        obs.take(np.isin(np.arange(len(obs)), rows)),
+                        matcher,
+                        obj.markers_w_mm,
+                        radius_px=FRAME_BLOB_RADIUS_PX,
+                        pair_radius_mm=radius,
+                    )
+                    is not None
+                )
+    frames = first.frame[keep]
     if frames.size == 0:
         raise CalibrationError(f'{take}: no frame has both markers seen by >= 2 cameras')
     return obs.take(np.isin(obs.frame, frames))
@@ -275,11 +325,19 @@ def wand_stage(
     obj: StaticObject,
     wand_length_mm: float,
     config: PipelineConfig,
+    *,
+    static_this_run: bool = True,
 ) -> WandStage:
     """Match, check the wand's scale, refine, re-match with the refined rig until the
     matches stop changing (:func:`~mocap_calib.core.rematch.match_refine`), then the
     quality gates on the last samples. The live calibrator and :func:`calibrate_offline`
     both call it on the raw blobs of the collected frames.
+
+    ``static_this_run`` False (the live ``refine`` mode: ``static_samples`` are the stored
+    ones of an earlier calibration): the frame's markers in view are compared with where
+    that calibration saw them, and an offset is a warning (a camera or the frame moved
+    since), not the ``max_frame_offset_px`` gate, which asks whether the frame moved
+    between this run's static and wand takes.
 
     Raises:
         ConfigError: the observations' cameras differ from the rig's.
@@ -321,7 +379,7 @@ def wand_stage(
         initial,
         wand_obs,
         wand_length_mm,
-        take_matcher(config, config.matcher, wand_length_mm),
+        take_matcher(config, config.matcher, wand_length_mm, length_gate=True),
         config.rematch,
         fit,
         lambda r: r.rig,
@@ -356,7 +414,12 @@ def wand_stage(
         for name, off in zip(initial.names, offsets, strict=True)
         if np.isfinite(off)
     )
-    report = _with_first(scale[0], report).extended(moved)
+    report = _with_first(scale[0], report)
+    if static_this_run:
+        report = report.extended(moved)
+    else:
+        since = tuple(replace(r, name=FRAME_OFFSET_SINCE) for r in moved if not r.passed)
+        report = replace(report, warnings=(*report.warnings, *since))
     return WandStage(mr.refined, report, mr.wand, mr)
 
 
@@ -417,7 +480,7 @@ def calibrate_offline(
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
         say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
-        selected = select_wand_frames(rig, wand_obs, config, wand_length_mm=length)
+        selected = select_wand_frames(rig, wand_obs, config, wand_length_mm=length, obj=obj)
         timings['matching'] = time.perf_counter() - t
         t = time.perf_counter()
         say(

@@ -29,19 +29,22 @@ give the same result (``test/ros/test_offline_equals_live.py``).
 
 from __future__ import annotations
 
+import difflib
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
 from typing import Generic, TypeVar
 
 import numpy as np
 
+from mocap_calib.core.checks import is_int, is_real
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
+from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.samples import BoolArray, WandSamples
 
@@ -57,6 +60,8 @@ __all__ = [
     'MatchRefine',
     'match_refine',
     'frame_offsets_px',
+    'frame_marker_pairs',
+    'match_frame_off_frame',
 ]
 
 
@@ -73,11 +78,17 @@ class RematchConfig:
             ``factor`` times the SD the noise predicts for each frame's length).
         first_length_gate: pass 1's wand-length gate relative to the wand's length (the
             DLT rig's lengths scatter by a few %).
+        first_gate_px: pass 1's epipolar, reprojection and fallback gates, px (wide: the
+            static stage's rig is 5-25 px off across the volume); 0 = the matcher's own.
         static_share: a pixel that holds a blob in at least this share of the frames is a
             static blob (reflection, frame marker); 0 = keep every blob.
         static_radius_px: how close blobs must be to count as the same static blob.
         min_kept: a re-matching that keeps fewer than this share of the last matching's
             frames is not taken (the last refinement stands).
+        frame_pair_radius: a matched wand whose two markers both lie within this many
+            wand lengths of markers of the static frame, where it defines the world, is
+            the frame's axes lying in view (two markers about a wand length apart), not
+            the wand: the frame is not collected (:func:`frame_marker_pairs`).
     """
 
     max_passes: int = 3
@@ -85,31 +96,132 @@ class RematchConfig:
     min_reprojection_gate_px: float = 1.5
     min_length_gate_mm: float = 0.5
     first_length_gate: float = 0.2
+    first_gate_px: float = 0.0
     static_share: float = 0.3
     static_radius_px: float = 1.0
     min_kept: float = 0.8
+    frame_pair_radius: float = 0.1
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.max_passes, int) and 1 <= self.max_passes <= 20):
+        if not (is_int(self.max_passes) and 1 <= self.max_passes <= 20):
             raise ConfigError(
                 f'rematch.max_passes must be an integer in [1, 20], got {self.max_passes!r}'
             )
-        for name in ('factor', 'min_reprojection_gate_px', 'min_length_gate_mm'):
+        for name in (
+            'factor',
+            'min_reprojection_gate_px',
+            'min_length_gate_mm',
+            'static_radius_px',
+            'frame_pair_radius',
+        ):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (is_real(v) and math.isfinite(v) and v > 0):
                 raise ConfigError(f'rematch.{name} must be a finite number > 0, got {v!r}')
-        if not 0 < self.first_length_gate < 1:
-            raise ConfigError(
-                f'rematch.first_length_gate must be in (0, 1), got {self.first_length_gate!r}'
-            )
-        if not 0 <= self.static_share <= 1:
-            raise ConfigError(f'rematch.static_share must be in [0, 1], got {self.static_share!r}')
-        if not 0 <= self.min_kept <= 1:
-            raise ConfigError(f'rematch.min_kept must be in [0, 1], got {self.min_kept!r}')
-        if not self.static_radius_px > 0:
-            raise ConfigError(
-                f'rematch.static_radius_px must be > 0, got {self.static_radius_px!r}'
-            )
+        g = self.first_gate_px
+        if not (is_real(g) and math.isfinite(g) and g >= 0):
+            raise ConfigError(f'rematch.first_gate_px must be a finite number >= 0, got {g!r}')
+        for name, low_open in (('first_length_gate', True), ('static_share', False),
+                               ('min_kept', False)):  # fmt: skip
+            v = getattr(self, name)
+            ok = is_real(v) and (0 < v < 1 if low_open else 0 <= v <= 1)
+            if not ok:
+                span = '(0, 1)' if low_open else '[0, 1]'
+                raise ConfigError(f'rematch.{name} must be in {span}, got {v!r}')
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, object]) -> RematchConfig:
+        """From ``{name: value}`` (a ``rematch:`` section of a parameters file, the node's
+        ``rematch.*`` parameters, ``calibrate --rematch NAME=VALUE,...``); text values
+        are read as numbers.
+
+        Raises:
+            ConfigError: an unknown key (the nearest known one named) or a bad value.
+        """
+        known = [f.name for f in fields(cls)]
+        values: dict[str, object] = {}
+        for key, value in data.items():
+            if key not in known:
+                near = difflib.get_close_matches(str(key), known, n=1)
+                hint = f" (did you mean '{near[0]}'?)" if near else ''
+                raise ConfigError(f'rematch: unknown key {key!r}{hint}; known: {known}')
+            if isinstance(value, str):
+                try:
+                    value = int(value) if key == 'max_passes' else float(value)
+                except ValueError:
+                    raise ConfigError(f'rematch.{key} must be a number, got {value!r}') from None
+            elif key != 'max_passes' and is_int(value):
+                value = float(value)  # type: ignore[arg-type]
+            values[key] = value
+        return cls(**values)  # type: ignore[arg-type]
+
+
+def frame_marker_pairs(
+    rig: Rig, wand: WandSamples, markers_w_mm: Array, *, radius_mm: float
+) -> BoolArray:
+    """(F,) matched wands that are two markers of the static frame lying in view.
+
+    The world is the static frame (its markers ``markers_w_mm`` (M, 3) sit at their
+    definition while it lies where it was captured), and its X axis markers are about a
+    wand length apart: a matcher whose wand left the view pairs them as a wand that
+    passes every length gate. Each marker is triangulated from all its views with
+    ``rig``; a frame whose two markers both lie within ``radius_mm`` of a frame marker is
+    such a pair (a waved wand has its two ends on two of the frame's markers at once
+    never, in practice).
+    """
+    f, _, c = wand.mask.shape
+    out = np.zeros(f, dtype=bool)
+    if f == 0:
+        return out
+    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    X = X.reshape(f, 2, 3)
+    d = np.linalg.norm(X[:, :, None, :] - np.asarray(markers_w_mm)[None, None], axis=3)
+    near = d.min(axis=2) <= radius_mm
+    return np.asarray(ok.reshape(f, 2).all(axis=1) & near.all(axis=1), dtype=bool)
+
+
+def match_frame_off_frame(
+    rig: Rig,
+    frame_obs: Observations,
+    matcher: MatcherConfig,
+    markers_w_mm: Array,
+    *,
+    radius_px: float,
+    pair_radius_mm: float,
+) -> tuple[Array, BoolArray] | None:
+    """The wand of one frame whose first matching paired two markers of the static frame
+    (:func:`frame_marker_pairs`): its blobs matched again, alone, without those within
+    ``radius_px`` of the frame markers' projections by ``rig``.
+
+    A matcher started while the frame's X axis lies in view locks onto it (two markers
+    250.02 mm apart, seen by every camera in every frame: 216 of 227 frames of a
+    simulated paper4 take); the wand's blobs are in the same frame. Live and offline
+    call this on the same blobs, frame by frame.
+
+    Returns:
+        The (2, C, 2) pixels and (2, C) mask of the frame's wand, or None when the blobs
+        left hold no valid wand (or again two frame markers).
+    """
+    keep = np.ones(len(frame_obs), dtype=bool)
+    pts = np.asarray(markers_w_mm, dtype=np.float64)
+    for c, cam in enumerate(rig.cameras):
+        rows = np.flatnonzero(frame_obs.cam_idx == c)
+        front = cam.depth_mm(pts) > 0
+        if rows.size == 0 or not np.any(front):
+            continue
+        uv = cam.project(pts[front])
+        d = np.linalg.norm(frame_obs.uv_px[rows][:, None, :] - uv[None], axis=2).min(axis=1)
+        keep[rows] = d > radius_px
+    rest = frame_obs.take(keep)
+    if len(rest) == 0:
+        return None
+    wand = match_take(rig, rest, matcher).wand
+    if wand is None or len(wand) == 0:
+        return None
+    i = int(np.argmax(wand.valid))
+    one = wand.take(np.arange(len(wand)) == i)
+    if not one.valid[0] or frame_marker_pairs(rig, one, pts, radius_mm=pair_radius_mm)[0]:
+        return None
+    return one.uv_px[0], one.mask[0]
 
 
 def static_blob_rows(obs: Observations, *, share: float, radius_px: float) -> BoolArray:
@@ -290,7 +402,9 @@ def match_checked(
     length_z: float | None = None,
     sigma_px: float | None = None,
 ) -> tuple[WandSamples, FrameCheck, IntArray, WandSamples]:
-    """Match ``obs`` with ``rig`` and check every frame (steps 2-3).
+    """Match ``obs`` with ``rig`` and check every frame (steps 2-3). A take whose blobs
+    are labelled by wand end is matched end by end
+    (:func:`~mocap_calib.core.matching.labelled.match_wand_take`), every pass.
 
     Returns:
         The checked samples' valid frames, the check (over every matched frame), the
@@ -402,7 +516,8 @@ def match_refine(
         initial: the rig of the first matching (the static stage's).
         obs: the take's blobs (unlabelled).
         wand_length_mm: the wand's length.
-        matcher: the first matching's (wide) gates; later passes tighten its pixel gates.
+        matcher: the first matching's (wide) gates (its pixel gates replaced by
+            ``config.first_gate_px`` when that is > 0); later passes tighten them.
         config: passes and gates.
         refine_fn: refines on samples (always from the same start).
         rig_of: the refined rig of ``refine_fn``'s result.
@@ -412,6 +527,9 @@ def match_refine(
     Raises:
         CalibrationError: no frame has both markers seen by >= 2 cameras.
     """
+    if config.first_gate_px > 0:
+        g = float(config.first_gate_px)
+        matcher = replace(matcher, epipolar_gate_px=g, reprojection_gate_px=g, fallback_gate_px=g)
     static = static_blob_rows(obs, share=config.static_share, radius_px=config.static_radius_px)
     still = obs.take(static)
     if np.any(static):

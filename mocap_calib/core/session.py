@@ -42,8 +42,14 @@ from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig, SyncGroup
 from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
-from mocap_calib.core.pipeline import PipelineResult, wand_stage
+from mocap_calib.core.pipeline import (
+    FRAME_BLOB_RADIUS_PX,
+    PipelineResult,
+    take_matcher,
+    wand_stage,
+)
 from mocap_calib.core.refine.optimize import Method, RefineResult
+from mocap_calib.core.rematch import frame_marker_pairs, match_frame_off_frame
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.session_types import (
     MODES,
@@ -145,6 +151,7 @@ class CalibrationSession:
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
         self._live_err: list[float] = []
+        self.frame_pairs_refused = 0  # matched wands that were two markers of the frame
         self._ended = ''  # why the wand collection ended before its target ('' = it did not)
         self.final_wand: WandSamples | None = None
         self.matching: tuple[str, ...] = ()
@@ -392,13 +399,21 @@ class CalibrationSession:
             )
         if not np.all(mask.sum(axis=1) >= 2):
             return False
+        key = int(stamp_ns) if stamp_ns is not None else int(frame_index)
+        if self._frame_pair(uv_px, mask):
+            # two markers of the frame lying in view: the wand of this frame's blobs
+            # without them, if there is one (as offline: select_wand_frames)
+            again = self._off_frame(key)
+            if again is None:
+                self.frame_pairs_refused += 1
+                return False
+            uv_px, mask = again
         last = self._wand_frame[-1] if self._wand_frame else None
         if last is not None and 0 <= int(frame_index) - last < self.config.wand_frame_stride:
             return False  # too soon after the last frame kept (a restarted count is kept)
         self._wand_uv.append(uv_px.reshape(1, -1))
         self._wand_mask.append(mask.reshape(1, -1).astype(np.float64))
         self._wand_frame.append(int(frame_index))
-        key = int(stamp_ns) if stamp_ns is not None else int(frame_index)
         self._wand_kept[key] = int(frame_index)
         for cam_idx, uv in self._raw_pending.pop(key, []):
             self._store_raw(cam_idx, int(frame_index), uv)
@@ -406,6 +421,50 @@ class CalibrationSession:
             self._live_err.append(abs(length_mm - self._pipeline.resolved_wand_length(self.obj)))
             del self._live_err[:-120]
         return True
+
+    def _frame_pair(self, uv_px: Array, mask: Array) -> bool:
+        """The matched wand is two markers of the static frame lying in view
+        (:func:`~mocap_calib.core.rematch.frame_marker_pairs`, as offline)."""
+        if self.initial_rig is None:
+            return False
+        c = len(self.camera_names)
+        one = WandSamples(
+            self.camera_names,
+            np.zeros(1, dtype=np.int64),
+            np.asarray(uv_px, dtype=np.float64).reshape(1, 2, c, 2),
+            np.asarray(mask, dtype=bool).reshape(1, 2, c),
+        )
+        radius = self._pipeline.rematch.frame_pair_radius * self.wand_length_mm
+        pair = frame_marker_pairs(self.initial_rig, one, self.obj.markers_w_mm, radius_mm=radius)
+        return bool(pair[0])
+
+    def _off_frame(self, key: int) -> tuple[Array, Array] | None:
+        """The wand of the held raw blobs of frame ``key`` without the frame's markers
+        (:func:`~mocap_calib.core.rematch.match_frame_off_frame`), or None."""
+        held = self._raw_pending.get(key, [])
+        if not held or self.initial_rig is None:
+            return None
+        cam = np.concatenate([np.full(len(uv), c, dtype=np.int64) for c, uv in held])
+        uv = np.concatenate([np.asarray(uv, dtype=np.float64).reshape(-1, 2) for _, uv in held])
+        order = np.argsort(cam, kind='stable')
+        obs = Observations(
+            self.camera_names,
+            np.zeros(cam.size, dtype=np.int64),
+            cam[order],
+            uv[order],
+            np.full(cam.size, UNLABELLED, dtype=np.int64),
+        )
+        p = self._pipeline
+        length = self.wand_length_mm
+        found = match_frame_off_frame(
+            self.initial_rig,
+            obs,
+            take_matcher(p, p.matcher, length),
+            self.obj.markers_w_mm,
+            radius_px=FRAME_BLOB_RADIUS_PX,
+            pair_radius_mm=p.rematch.frame_pair_radius * length,
+        )
+        return None if found is None else (found[0], found[1].astype(np.float64))
 
     _PENDING_FRAMES = 512
 
@@ -689,6 +748,7 @@ class CalibrationSession:
                 self.obj,
                 self._pipeline.resolved_wand_length(self.obj),
                 self._pipeline,
+                static_this_run=self.static_result is not None,
             )
         except CancelledError:
             raise

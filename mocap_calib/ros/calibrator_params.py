@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from rclpy.node import Node
@@ -25,6 +25,7 @@ from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.refine.optimize import RefineConfig
+from mocap_calib.core.rematch import RematchConfig
 from mocap_calib.core.session import MODES, SessionConfig
 from mocap_calib.core.stall import STALL_S
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
@@ -56,6 +57,12 @@ _GATE_BOUNDS = {  # the gates a live calibration is judged by (no validation tak
     'max_frame_offset_px': (1e-3, 1e4),
 }  # fmt: skip
 _REFINE_BOUNDS = {'ridge': (0.0, 1e6), 'outlier_factor': (1.0, 1e3)}
+_REMATCH_BOUNDS = {
+    'max_passes': (1, 20), 'factor': (1e-3, 1e3), 'min_reprojection_gate_px': (1e-3, 1e3),
+    'min_length_gate_mm': (1e-6, 1e6), 'first_length_gate': (1e-6, 1.0),
+    'first_gate_px': (0.0, 1e4), 'static_share': (0.0, 1.0), 'static_radius_px': (1e-3, 1e3),
+    'min_kept': (0.0, 1.0), 'frame_pair_radius': (1e-6, 10.0),
+}  # fmt: skip
 _NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 
 
@@ -162,6 +169,9 @@ class CalibratorParameters:
                              bounds=_GATE_BOUNDS, on_change=changed),
             ConfigParameters(node, RefineConfig, prefix='refine.', bounds=_REFINE_BOUNDS,
                              only=['ridge', 'polish', 'outlier_factor'], on_change=changed),
+            # match, refine, re-match (core/rematch.py): read at start-up
+            ConfigParameters(node, RematchConfig, prefix='rematch.', bounds=_REMATCH_BOUNDS,
+                             read_only=[f.name for f in fields(RematchConfig)]),
         )  # fmt: skip
         frame = load_static_object(Path(frame_file)) if frame_file else THREE_AXIS_FRAME
         self.settings = NodeSettings(
@@ -172,5 +182,8 @@ class CalibratorParameters:
 
     def session_config(self) -> SessionConfig:
         """The session settings the parameters give now (each part validated by its config)."""
-        session, pipeline, gates, refine = (c.config for c in self._configs)
-        return replace(session, pipeline=replace(pipeline, gates=gates, refine=refine))  # type: ignore[arg-type]
+        session, pipeline, gates, refine, rematch = (c.config for c in self._configs)
+        return replace(  # type: ignore[arg-type]
+            session,
+            pipeline=replace(pipeline, gates=gates, refine=refine, rematch=rematch),  # type: ignore[arg-type]
+        )

@@ -156,3 +156,35 @@ def test_a_size_column_is_read_and_written(tmp_path) -> None:  # type: ignore[no
     plain = tmp_path / 'plain.csv'
     plain.write_text('frame,camera,u,v\n0,cam0,1,2\n')
     assert read_observations(plain).size_px is None
+
+
+def test_every_rematch_pass_matches_the_labelled_ends() -> None:
+    """Match, refine, re-match on a labelled take: every pass is matched end by end, so
+    the samples the last refinement fitted hold label 0's blobs in slot 0 and label 1's
+    in slot 1 (the unlabelled matcher orders the ends by position at each track start)."""
+    from mocap_calib.core.pipeline import PipelineConfig, wand_stage
+
+    sess = simulate_session(
+        SimConfig(preset='paper4', static_frames=10, wand_frames=300, validation_frames=0),
+        np.random.default_rng(11),
+    )
+    sizes = [(c.width_px, c.height_px) for c in sess.rig.cameras]
+    static = calibrate_static(sess.static.observations, THREE_AXIS_FRAME, sizes)
+    truth = sess.wand.truth_marker
+    label = np.where(truth >= 0, truth, np.random.default_rng(0).integers(0, 2, truth.size))
+    obs = sess.wand.observations.with_labels(label)
+    stage = wand_stage(
+        static.rig, static.samples, obs, THREE_AXIS_FRAME, PAPER_WAND_LENGTH_MM, PipelineConfig()
+    )
+    assert stage.rematch.passes >= 2 and len(stage.wand) > 250
+    w = stage.wand
+    end_of = {
+        (int(f), int(c), float(u), float(v)): int(k)
+        for f, c, (u, v), k in zip(obs.frame, obs.cam_idx, obs.uv_px, obs.label, strict=True)
+    }
+    fi, slot, cam = np.nonzero(w.mask)
+    ends = [
+        end_of[(int(w.frame[i]), int(c), *map(float, w.uv_px[i, k, c]))]
+        for i, k, c in zip(fi, slot, cam, strict=True)
+    ]
+    assert np.array_equal(np.array(ends), slot)

@@ -8,6 +8,7 @@ import pytest
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
+from mocap_calib.core.pipeline import FRAME_OFFSET_SINCE, PipelineConfig, wand_stage
 from mocap_calib.core.refine.optimize import refine
 from mocap_calib.core.rematch import (
     RematchConfig,
@@ -16,7 +17,9 @@ from mocap_calib.core.rematch import (
     match_refine,
     static_blob_rows,
 )
+from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.scenarios import Scenario, simulate_scenario
 from mocap_calib.lab.simulate import (
     SimConfig,
     dlt_rig,
@@ -130,3 +133,27 @@ def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # 
 def test_rematch_config_refuses_bad_values(kw: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         RematchConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_the_frame_offset_gates_a_run_with_its_own_static_take_only() -> None:
+    """The frame moved 10 mm between the static and the wand take: a full run is refused
+    by ``max_frame_offset_px``. A ``refine`` run has no static take of its own (its static
+    samples are an earlier calibration's), so the same offset is a warning that a camera
+    or the frame moved since, not that gate."""
+    sim = SimConfig(preset='paper4', wand_frames=150, wand_stride=8, static_frames=10,
+                    validation_frames=0)  # fmt: skip
+    s = simulate_scenario(
+        Scenario(sim=sim, fault='frame_moved_mm', amount=10.0), np.random.default_rng(43)
+    )
+    sizes = [(c.width_px, c.height_px) for c in s.rig.cameras]
+    static = calibrate_static(s.static.observations, THREE_AXIS_FRAME, sizes)
+    args = (static.rig, static.samples, s.wand.observations, THREE_AXIS_FRAME, L_MM)
+    full = wand_stage(*args, PipelineConfig())
+    gate = [r for r in full.gates.results if r.name == 'max_frame_offset_px']
+    moved = {r.camera for r in gate if not r.passed}
+    assert len(gate) == len(s.rig) and moved and not full.gates.passed
+    again = wand_stage(*args, PipelineConfig(), static_this_run=False)
+    assert not [r for r in again.gates.results if r.name.startswith('max_frame_offset')]
+    warned = [r for r in again.gates.warnings if r.name == FRAME_OFFSET_SINCE]
+    assert {r.camera for r in warned} == moved
+    assert 'moved since the calibration' in warned[0].describe()

@@ -7,10 +7,11 @@ import pytest
 
 from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.gates import GateConfig
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
-from mocap_calib.lab.simulate import SimConfig, simulate_session
+from mocap_calib.lab.simulate import SimConfig, make_rig, simulate_session
 
 UV = np.full((2, 2, 2), 100.0)
 SEEN = np.ones((2, 2), dtype=bool)
@@ -24,7 +25,8 @@ def _collecting(target: int = 20) -> CalibrationSession:
     )  # fmt: skip
     session.start('full')
     session.state = State.COLLECTING_WAND  # as after the static stage
-    session.initial_rig = object()  # type: ignore[assignment]  # never reached here
+    # the paper's first two cameras: the collection triangulates each frame with it
+    session.initial_rig = Rig(make_rig('paper4', np.random.default_rng(0)).cameras[:2])
     return session
 
 
@@ -80,3 +82,36 @@ def test_an_ended_collection_optimises_what_it_has() -> None:
     assert session.collection_shortfall() == []
     result, gates = session.optimise()
     assert gates.passed and session.state == State.VALIDATED
+
+
+def test_the_frames_x_axis_lying_in_view_is_not_collected_as_a_wand() -> None:
+    """The frame's X axis markers are 250.02 mm apart, the wand's length: a matcher whose
+    wand left the view pairs them as a wand that passes every length gate. The session
+    does not collect such a frame (both markers at frame markers, where the static frame
+    defined the world); a waved wand's frame is collected, a frame whose one end passes
+    a frame marker too."""
+    s = simulate_session(SimConfig(wand_frames=30, validation_frames=5, static_frames=10),
+                         np.random.default_rng(4))  # fmt: skip
+    names = s.rig.names
+    session = CalibrationSession(
+        names, tuple((c.width_px, c.height_px) for c in s.rig.cameras), THREE_AXIS_FRAME,
+        SessionConfig(wand_frames_target=100),
+    )  # fmt: skip
+    session.start('full')
+    session.state = State.COLLECTING_WAND
+    session.initial_rig = s.rig
+    c = len(names)
+
+    def frame_of(points_w_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        uv = np.stack([cam.project(points_w_mm) for cam in s.rig.cameras], axis=1)
+        return uv, np.ones((2, c), dtype=bool)
+
+    x_axis = THREE_AXIS_FRAME.markers_w_mm[[0, 1]]
+    assert abs(np.linalg.norm(x_axis[1] - x_axis[0]) - 250.03) < 0.1
+    assert not session.add_wand(0, *frame_of(x_axis), 250.0)
+    assert session.frame_pairs_refused == 1 and not session.wand_samples().frame.size
+    wand = s.wand.points_w_mm[3]
+    assert session.add_wand(1, *frame_of(wand), 250.0)
+    one_end = np.stack([x_axis[0], x_axis[0] + (wand[1] - wand[0])])
+    assert session.add_wand(2, *frame_of(one_end), 250.0)
+    assert session.frame_pairs_refused == 1 and session.wand_samples().frame.tolist() == [1, 2]

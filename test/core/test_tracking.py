@@ -132,6 +132,33 @@ def test_ghost_candidate_is_not_associated(geo: RigGeometry) -> None:
     assert not np.any(np.all(np.isclose(out.points_w_mm, ghost), axis=1))
 
 
+def test_wand_faster_than_the_gate_is_tracked_in_full_view(geo: RigGeometry) -> None:
+    """A wand moving 300 mm a frame (a 100 mm gate: a fast wand, or one frame in 8 kept)
+    seen in 4 cameras is measured in every frame: its tracks start again at the wand's
+    length instead of coasting with the slots taken for ``max_gap_frames``."""
+    tr = tracker(geo)
+    for f in range(12):
+        out = step(tr, f, wand(30.0 * f))
+        assert out.point_measured.all(), f'frame {f}'
+        got = np.sort(np.linalg.norm(out.points_w_mm, axis=1))
+        np.testing.assert_allclose(got, np.sort(np.linalg.norm(wand(30.0 * f), axis=1)))
+    # negative control: one marker beyond its gate and the candidate off the wand's
+    # length (a ghost) does not take the slot; the track coasts on its prediction
+    tr = tracker(geo)
+    for f in range(10):
+        step(tr, f, wand(f))
+    ghost = wand(10)[0] + np.array([0.0, 0.0, 400.0])
+    out = step(tr, 10, np.stack([ghost, wand(10)[1]]))
+    assert out.point_measured.sum() == 1 and out.point_filled.sum() == 1
+    assert not out.born.any()
+    # two views only: an epipolar ghost agrees with both, so no restart on two views
+    tr = tracker(geo, min_views_birth=2)
+    for f in range(10):
+        step(tr, f, wand(f))
+    out = step(tr, 10, wand(40.0), views=2)
+    assert not out.born.any()
+
+
 def test_frames_must_increase(geo: RigGeometry) -> None:
     tr = tracker(geo)
     step(tr, 3, wand(3))

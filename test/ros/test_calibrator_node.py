@@ -339,6 +339,30 @@ def test_refine_parameters_reach_the_optimiser(
         small_calibrator(ros_context, tmp_path / 'c', {'refine.outlier_factor': 1.0})
 
 
+def test_rematch_parameters_reach_the_pipeline(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    """rematch.* (core/rematch.py) are node parameters, read-only after start-up."""
+    from rclpy.parameter import Parameter
+
+    from mocap_calib.core.errors import ConfigError
+    from mocap_calib.core.rematch import RematchConfig
+
+    default = small_calibrator(ros_context, tmp_path / 'a')
+    assert default.session.config.pipeline.rematch == RematchConfig()
+    default.destroy_node()
+    node = small_calibrator(ros_context, tmp_path / 'b', {
+        'rematch.max_passes': 5, 'rematch.first_gate_px': 30.0,
+        'rematch.first_length_gate': 0.25})  # fmt: skip
+    rm = node.session.config.pipeline.rematch
+    assert (rm.max_passes, rm.first_gate_px, rm.first_length_gate) == (5, 30.0, 0.25)
+    refused = node.set_parameters([Parameter('rematch.max_passes', value=2)])[0]
+    assert not refused.successful and node.session.config.pipeline.rematch.max_passes == 5
+    node.destroy_node()
+    with pytest.raises(ConfigError, match=r'rematch.first_length_gate must be in \(0, 1\)'):
+        small_calibrator(ros_context, tmp_path / 'c', {'rematch.first_length_gate': 1.0})
+
+
 def _take(name: str, first: int, count: int) -> Any:
     from std_msgs.msg import String
 

@@ -15,7 +15,10 @@ and:
    prediction, gated by ``gate_mm + gate_growth_mm * (gap - 1)`` (the gate opens while a
    track is unseen, as the prediction gets worse);
 3. starts tracks in free slots from unclaimed candidates seen by enough cameras, away
-   from live tracks and, for the wand, at the known length from the other marker;
+   from live tracks and, for the wand, at the known length from the other marker; a wand
+   track seen in the previous frame whose candidate is now beyond its gate gives its
+   slot to such candidates (the wand moved further than the gate: a fast wand, a low
+   frame rate) instead of coasting with the slot taken;
 4. for a live track without a candidate (the marker is seen by fewer than two cameras,
    or its candidate was lost), falls back to 2D: the blobs no candidate took are
    assigned per camera, by the Hungarian algorithm, to the projections of the
@@ -222,6 +225,7 @@ class Tracker:
             raise ObservationError(
                 f'frame {frame} arrived after frame {self._last_frame}: frames must increase'
             )
+        prev_frame = self._last_frame
         self._last_frame = frame
         m = self._m
         c_count = self._geo.n_cameras
@@ -244,6 +248,25 @@ class Tracker:
             slot_cand[act_idx[r]] = ok_idx[c]
 
         born = np.zeros(m, dtype=bool)
+        if prev_frame is not None and ok_idx.size > np.count_nonzero(slot_cand >= 0):
+            # A track measured in the previous frame and beyond its gate now, while
+            # well-seen candidates are unclaimed: the marker moved further than the gate
+            # (a fast wand, a low frame rate). The track ends and the candidates start new
+            # ones, instead of coasting for max_gap_frames with the slot taken while the
+            # wand is in full view (ring8 at 15 Hz: 53 of 400 frames lost, 1.19x the floor
+            # against 1.10x with every frame). With the wand's length known, a wand starts
+            # again only at its length; else only when every track jumped and a full set
+            # of candidates is there; a candidate needs a third view (two views of a ghost
+            # on an epipolar line agree by construction).
+            jumped = active & (slot_cand < 0) & (self._last_seen == prev_frame)
+            wand = self._m == 2 and self._length is not None
+            if jumped.any() and (wand or np.array_equal(jumped, active)):
+                active[jumped] = False
+                self._births(
+                    frame, cand_w_mm, ok_idx, cand_rows, cand_rms_px, pred, slot_cand, born,
+                    pair_only=True, min_views=max(self._min_views, 3),
+                )  # fmt: skip
+                active[jumped & ~born] = True
         if not active.all() and ok_idx.size > np.count_nonzero(slot_cand >= 0):
             self._births(frame, cand_w_mm, ok_idx, cand_rows, cand_rms_px, pred, slot_cand, born)
 
@@ -318,11 +341,19 @@ class Tracker:
         pred: Array,
         slot_cand: IntArray,
         born: BoolArray,
+        *,
+        pair_only: bool = False,
+        min_views: int | None = None,
     ) -> None:
+        """Start tracks in the free slots (step 3). ``pair_only``: a wand starts only as
+        a pair at its length (or one marker at its length from the other, live one), other
+        markers only as a full set of free slots; ``min_views`` (default
+        ``min_views_birth``) views a candidate needs."""
         active = self._active
         taken = set(slot_cand[slot_cand >= 0].tolist())
         views = np.count_nonzero(cand_rows >= 0, axis=1)
-        pool = [int(k) for k in ok_idx if int(k) not in taken and views[k] >= self._min_views]
+        need = self._min_views if min_views is None else min_views
+        pool = [int(k) for k in ok_idx if int(k) not in taken and views[k] >= need]
         live = np.flatnonzero(active)
         ref = np.zeros((live.size, 3))
         if live.size:
@@ -358,9 +389,9 @@ class Tracker:
                             best = (err, ka, kb)
                 if best is not None:
                     chosen = [best[1], best[2]]
-                else:
+                elif not pair_only:
                     chosen = pool[:1]
-        else:
+        elif not pair_only or len(pool) >= len(free):
             chosen = pool[: len(free)]
         if len(chosen) > 1:
             # Slot order by position (x, then y, z): independent of camera order.
