@@ -379,7 +379,7 @@ def wand_stage(
         initial,
         wand_obs,
         wand_length_mm,
-        take_matcher(config, config.matcher, wand_length_mm, length_gate=True),
+        take_matcher(config, config.matcher, wand_length_mm),
         config.rematch,
         fit,
         lambda r: r.rig,

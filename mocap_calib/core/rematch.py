@@ -600,6 +600,10 @@ def match_refine(
         last_flagged = flagged
         rig = rig_of(result)
         tight, rep_gate = tight_matcher(matcher, rig, wand, config)
+        if tight.expected_markers == 2:
+            # the refined rig measures the wand within a fraction of a mm: tracks start at
+            # its length (pass 1 leaves it out, the wand's scale is checked on its matches)
+            tight = replace(tight, wand_length_mm=float(wand_length_mm))
         len_gate = config.min_length_gate_mm
         sigma = noise_sigma_px(frame_errors(rig, wand, wand_length_mm), wand.mask)
     if result is None or prev is None:  # pragma: no cover - the loop refines at least once
