@@ -15,6 +15,7 @@ the wand alone; the result is compared with the generator's cameras.
 from __future__ import annotations
 
 import csv
+import json
 import re
 from pathlib import Path
 
@@ -157,7 +158,7 @@ def test_a_foreign_capture_in_cm_calibrates_from_the_wand_alone(
         '--columns', 'frame=Frame,camera=Camera,u=X,v=Y', '--where', 'Status=Raw',
         '--origin', 'matlab', '--wand-length', str(WAND_CM), '--image-size', f'{W}x{H}',
         '--validate', f'{tmp_path / "val40.csv"}:{VAL_CM}', '--out', str(out),
-        '--report', 'none',
+        '--report', 'none', '--unit', 'cm',
     ])  # fmt: skip
     printed = capsys.readouterr()
     assert code == 0, printed.err
@@ -166,6 +167,13 @@ def test_a_foreign_capture_in_cm_calibrates_from_the_wand_alone(
     assert all((c.width_px, c.height_px) == (W, H) for c in rig.cameras)
     cal = yaml.safe_load((out / 'calibration.yaml').read_text())
     assert cal['world_frame']['camera'] == 'CamA' and cal['gates_passed'] is True
+    # the millimetre gates judged in cm (5 mm = 0.5 cm), the figures labelled cm
+    gates = json.loads((out / 'errors.json').read_text())['gates']
+    limits = {g['name']: g['limit'] for g in gates['results']}
+    assert gates['unit'] == 'cm'
+    assert limits['max_wand_sd_mm'] == pytest.approx(0.5)
+    assert limits['max_wand_bias_mm'] == pytest.approx(0.05)
+    assert re.search(r'val40 +40\.0 cm ', printed.out), printed.out
     truth = Rig(tuple(c.as_camera() for c in cams))
     # the rig against the generator's cameras, after the similarity of the camera centres
     src = np.array([c.center_w_mm for c in rig.cameras])

@@ -26,6 +26,7 @@ from mocap_calib.cli.inputs import (
     add_gate_options,
     add_rematch_option,
     add_size_options,
+    add_unit_option,
 )
 from mocap_calib.core.errors import ConfigError
 
@@ -80,7 +81,9 @@ def add_calibrate(sub: Subparsers) -> None:
         metavar='CSV:LENGTH_MM',
         help='a validation take and its wand length, e.g. val390.csv:390 (repeatable)',
     )
-    p.add_argument('--wand-length', type=float, help="wand length, mm (default: the frame's)")
+    p.add_argument(
+        '--wand-length', type=float, help="wand length, in --unit (default: the frame's)"
+    )
     p.add_argument(
         '--refine',
         type=Path,
@@ -108,6 +111,7 @@ def add_calibrate(sub: Subparsers) -> None:
     add_csv_options(p)
     add_gate_options(p)
     add_rematch_option(p)
+    add_unit_option(p)
 
 
 def add_match(sub: Subparsers) -> None:
@@ -253,7 +257,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     result = _run_pipeline(
         args, static_obs, wand_obs, validation, sizes, method, inputs, stages_s=stages
     )
-    _print_validation(result.validation)
+    _print_validation(result.validation, unit=getattr(args, 'unit', 'mm'))
     return 0 if result.published else 3
 
 

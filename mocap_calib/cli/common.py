@@ -151,7 +151,7 @@ def _run_pipeline(
     ``stages_s``: times of the stages the caller ran first (e.g. ``read``), printed with
     the others under ``-v``.
     """
-    from mocap_calib.cli.inputs import rate_hz, relative_gates, rematch_config
+    from mocap_calib.cli.inputs import gate_config, rate_hz, relative_gates, rematch_config
     from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.static.calibrate import StaticConfig
@@ -167,6 +167,7 @@ def _run_pipeline(
         refine=load_refine_config(refine_file) if refine_file else RefineConfig(),
         static=StaticConfig(refine_min_points=getattr(args, 'static_refine_points', 20)),
         match_gates=relative_gates(args),
+        gates=gate_config(args),
         rate_hz=rate_hz(args),
         rematch=rematch_config(args),
     )
@@ -331,12 +332,13 @@ def _print_rig(rig: Any, truth: Any) -> None:
         print(line)
 
 
-def _print_validation(results: Sequence[Any]) -> None:
+def _print_validation(results: Sequence[Any], *, unit: str = 'mm') -> None:
     if not results:
         return
     print('  validation (paper Table 3):   mean     SD      min      max    frames')
     for v in results:
         print(
-            f'  {v.name:<8} {v.wand_length_mm:6.1f} mm      {v.stats.mean:.3f}  {v.stats.sd:.3f}  '
-            f'{v.stats.min:.3f}  {v.stats.max:.3f}  {v.frames - v.rejected_frames}/{v.frames}'
+            f'  {v.name:<8} {v.wand_length_mm:6.1f} {unit:<2}      {v.stats.mean:.3f}  '
+            f'{v.stats.sd:.3f}  {v.stats.min:.3f}  {v.stats.max:.3f}  '
+            f'{v.frames - v.rejected_frames}/{v.frames}'
         )

@@ -118,6 +118,32 @@ def rematch_config(args: argparse.Namespace) -> Any:
         raise ConfigError(f'--rematch: {err}') from None
 
 
+def add_unit_option(p: argparse.ArgumentParser) -> None:
+    """``--unit``: the capture's length unit (of the wand length, frame and rig)."""
+    from mocap_calib.core.gates import LENGTH_UNITS_MM
+
+    p.add_argument(
+        '--unit',
+        choices=list(LENGTH_UNITS_MM),
+        default='mm',
+        help="the capture's length unit (wand length, frame markers, rig; default mm): "
+        'the quality gates given in mm (max_wand_sd_mm, max_wand_max_mm, max_wand_bias_mm) '
+        'are converted into it and the lengths printed are labelled with it',
+    )
+
+
+def unit_of(args: argparse.Namespace) -> str:
+    """``--unit`` (mm when the command has none)."""
+    return str(getattr(args, 'unit', None) or 'mm')
+
+
+def gate_config(args: argparse.Namespace) -> Any:
+    """The quality :class:`~mocap_calib.core.gates.GateConfig` of the options (``--unit``)."""
+    from mocap_calib.core.gates import GateConfig
+
+    return GateConfig(unit=unit_of(args))
+
+
 def csv_layout(args: argparse.Namespace) -> Any:
     """The :class:`~mocap_calib.io.csv_layout.CsvLayout` of the options."""
     from mocap_calib.io.csv_layout import CsvLayout, parse_columns, parse_where

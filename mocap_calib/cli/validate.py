@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from mocap_calib.cli.common import Subparsers, Verb, _csv_options, _load_frame
-from mocap_calib.cli.inputs import add_csv_options, add_gate_options
+from mocap_calib.cli.inputs import add_csv_options, add_gate_options, add_unit_option
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['VERBS']
@@ -28,12 +28,13 @@ def add_validate(sub: Subparsers) -> None:
     p.add_argument(
         '--wand-length',
         type=float,
-        metavar='MM',
-        help='validation wand length, mm (with --bag default: take record / name)',
+        metavar='L',
+        help='validation wand length, in --unit (with --bag default: take record / name)',
     )
     p.add_argument('--json', type=Path, metavar='OUT', help='also write the figures as JSON')
     add_csv_options(p)
     add_gate_options(p)
+    add_unit_option(p)
 
 
 def add_report(sub: Subparsers) -> None:
@@ -73,14 +74,19 @@ def _bag_validation_takes(bag: Path, rig, wand_length_mm: float | None):  # type
 
 
 def run_validate(args: argparse.Namespace) -> int:
-    from mocap_calib.cli.inputs import csv_layout, rate_hz, relative_gates
+    from mocap_calib.cli.inputs import csv_layout, rate_hz, relative_gates, unit_of
     from mocap_calib.core.errors import CalibrationError
+    from mocap_calib.core.gates import LENGTH_UNITS_MM
     from mocap_calib.core.validation import format_validation, summarize_validation, validate_take
     from mocap_calib.io.report import write_json
     from mocap_calib.io.yamlfiles import read_calibration
 
-    if args.wand_length is not None and not 0 < args.wand_length < 10_000:
-        raise ConfigError(f'--wand-length must be in (0, 10000) mm, got {args.wand_length}')
+    unit = unit_of(args)
+    longest = 10_000 / LENGTH_UNITS_MM[unit]  # 10 m in the capture's unit
+    if args.wand_length is not None and not 0 < args.wand_length < longest:
+        raise ConfigError(
+            f'--wand-length must be in (0, {longest:g}) {unit}, got {args.wand_length}'
+        )
     gates, rate = relative_gates(args), rate_hz(args)
     rig = read_calibration(args.rig)
     results = []
@@ -89,7 +95,7 @@ def run_validate(args: argparse.Namespace) -> int:
         from mocap_calib.io.csvfiles import read_observations
 
         if args.wand_length is None:
-            raise ConfigError('--observations needs --wand-length MM (the validation wand)')
+            raise ConfigError('--observations needs --wand-length L (the validation wand)')
         sizes = [(c.width_px, c.height_px) for c in rig.cameras]
         obs = read_observations(
             args.observations,
@@ -121,7 +127,7 @@ def run_validate(args: argparse.Namespace) -> int:
             + ')'
         )
     print(f'validation of {args.rig} ({len(rig)} cameras) on {source}')
-    print(format_validation(summary))
+    print(format_validation(summary, unit=unit))
     from mocap_calib.core.advice import wand_length_hint
 
     for t in summary.takes:

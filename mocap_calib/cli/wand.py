@@ -49,6 +49,7 @@ def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
         'gates': {
             'passed': gates.passed,
             'summary': gates.summary(),
+            'unit': gates.unit,
             'results': [
                 {'name': g.name, 'camera': g.camera, 'value': g.value, 'limit': g.limit,
                  'passed': g.passed}
@@ -116,7 +117,13 @@ def _write(
 def run_wand_calibrate(args: argparse.Namespace) -> int:
     """The wand-only and ``--initial`` paths of ``mocap-calib calibrate`` (module doc)."""
     from mocap_calib import __version__
-    from mocap_calib.cli.inputs import csv_layout, print_warnings, read_csv_takes
+    from mocap_calib.cli.inputs import (
+        csv_layout,
+        gate_config,
+        print_warnings,
+        read_csv_takes,
+        unit_of,
+    )
     from mocap_calib.core.refine.fixing import parse_fix
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.core.validation import validate_take
@@ -132,7 +139,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     if args.method not in (None, 'airls'):
         raise ConfigError(f'--method {args.method}: a wand-only or --initial run uses airls')
     if args.wand_length is not None and not args.wand_length > 0:
-        raise ConfigError(f'--wand-length must be > 0 mm, got {args.wand_length:g}')
+        raise ConfigError(f'--wand-length must be > 0 {unit_of(args)}, got {args.wand_length:g}')
     if args.fix and args.initial is None:
         raise ConfigError('--fix needs --initial RIG.yaml (the rig whose parameters it holds)')
     if args.initial is not None and args.wand is None and args.static is None:
@@ -170,7 +177,8 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         if wand_length is None:
             raise ConfigError(
                 'a wand-only calibration needs --wand-length (the centre distance of the '
-                "wand's two markers, mm): without a static object nothing else sets the scale"
+                "wand's two markers, in --unit): without a static object nothing else sets the "
+                'scale'
             )
         takes, sizes = read_csv_takes(args, [args.wand, *(p for p, _ in vals)])
         wand_obs, val_obs = takes[0], takes[1:]
@@ -186,7 +194,8 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
             say(f'wand-only calibration of {len(names)} cameras {list(names)}')
             result = calibrate_wand_only(
                 wand_obs, sizes, float(wand_length), np.random.default_rng(0),
-                config=WandOnlyConfig(refine=refine_cfg), progress=say,
+                config=WandOnlyConfig(refine=refine_cfg, gates=gate_config(args)),
+                progress=say,
             )  # fmt: skip
             rig, refined, gates = result.rig, result.refined, result.gates
             out_wand = result.wand
@@ -211,7 +220,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
             out = refine_from_rig(
                 initial, wand_obs, float(wand_length), fix=fix,
                 static=(stored, obj) if stored is not None else None, config=refine_cfg,
-                progress=say,
+                gates=gate_config(args), progress=say,
             )  # fmt: skip
             rig, refined, gates = out.rig, out.refined, out.gates
             out_wand = out.wand
@@ -234,7 +243,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         from mocap_calib.core.matching.config import MatcherConfig
 
         for name, (obs, length) in validation.items():
-            say(f'validation: {name} ({length:g} mm)')
+            say(f'validation: {name} ({length:g} {unit_of(args)})')
             scores.append(
                 validate_take(rig, obs, length, name=name, matcher=MatcherConfig()).result
             )
@@ -281,7 +290,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         print(f'  {gates.summary()}')
     if not published:
         print(f'not published: kept as a candidate in {args.out / "candidate"}', file=sys.stderr)
-    _print_validation(scores)
+    _print_validation(scores, unit=unit_of(args))
     print_warnings(args)
     return 0 if published else 3
 

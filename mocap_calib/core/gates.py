@@ -53,7 +53,11 @@ __all__ = [
     'evaluate_gates',
     'evaluate_validation',
     'check_wand_scale',
+    'LENGTH_UNITS_MM',
 ]
+
+LENGTH_UNITS_MM: Mapping[str, float] = {'mm': 1.0, 'cm': 10.0, 'm': 1000.0, 'in': 25.4}
+"""The capture units a :class:`GateConfig` knows, each as its length in mm."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -122,6 +126,11 @@ class GateConfig:
             the calibration wand's mean |error| scaled by the length ratio (take /
             calibration wand): a frame or wand length off by 1 % leaves 3.9 mm on a
             390 mm wand, ten times the noise's share.
+        unit: the capture's length unit (the unit of the wand length, the frame's markers
+            and so of the rig), one of :data:`LENGTH_UNITS_MM`. The ``*_mm`` limits stay
+            millimetres; :func:`evaluate_gates` converts them into this unit, and reports
+            the figures of those gates (value and limit) in it, under the same names: a
+            capture in cm is judged against the same physical limits as one in mm.
     """
 
     max_wand_sd_mm: float = 5.0
@@ -144,8 +153,13 @@ class GateConfig:
     coverage_cells: tuple[int, int] = (8, 8)
     max_validation_error_ratio: float = 3.0
     max_validation_bias_ratio: float = 1.0
+    unit: str = 'mm'
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.unit, str) and self.unit in LENGTH_UNITS_MM):
+            raise ConfigError(
+                f'gates.unit must be one of {sorted(LENGTH_UNITS_MM)}, got {self.unit!r}'
+            )
         for name in (
             'max_wand_sd_mm',
             'max_wand_sd_ratio',
@@ -190,6 +204,11 @@ class GateConfig:
             raise ConfigError(
                 f'gates.coverage_cells must be two positive integers (cols, rows), got {cells!r}'
             )
+
+    @property
+    def unit_mm(self) -> float:
+        """The length of one capture unit, mm (1 for mm, 10 for cm)."""
+        return LENGTH_UNITS_MM[self.unit]
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, object]) -> GateConfig:
@@ -254,7 +273,8 @@ _HINTS = {
 @dataclass(frozen=True, slots=True)
 class GateReport:
     """All gates of a calibration, per-camera coverage and samples, the outlier frames
-    (worst first) and the warnings (advisory checks that failed: never a refusal)."""
+    (worst first) and the warnings (advisory checks that failed: never a refusal).
+    ``unit``: the capture's length unit, that of the ``*_mm`` gates' values and limits."""
 
     results: tuple[GateResult, ...]
     coverage: tuple[float, ...]
@@ -262,6 +282,7 @@ class GateReport:
     outliers: tuple[OutlierFrame, ...] = ()
     warnings: tuple[GateResult, ...] = ()
     image_coverage: tuple[float, ...] = ()
+    unit: str = 'mm'
 
     def extended(self, results: tuple[GateResult, ...]) -> GateReport:
         """The same report with more gate results (the same order, then ``results``)."""
@@ -272,6 +293,7 @@ class GateReport:
             self.outliers,
             self.warnings,
             self.image_coverage,
+            self.unit,
         )
 
     @property
@@ -322,8 +344,9 @@ def check_wand_scale(
     limit = config.max_wand_scale_error
     if not rel <= limit:
         raise CalibrationError(
-            f'wand: the given wand length {wand_length_mm:g} mm does not fit the static '
-            f"frame's scale: the wand measures {measured:.1f} mm in the initial rig (median of "
+            f'wand: the given wand length {wand_length_mm:g} {config.unit} does not fit the '
+            f"static frame's scale: the wand measures {measured:.1f} {config.unit} in the "
+            f'initial rig (median of '
             f'{err.size} frames; relative difference {rel:.3f} > gates.max_wand_scale_error '
             f'{limit:g}); check wand_length_mm'
         )
@@ -357,7 +380,8 @@ def evaluate_gates(
     Args:
         rig: the refined rig.
         wand: the samples it was refined on.
-        wand_length_mm: the calibration wand's length.
+        wand_length_mm: the calibration wand's length, in the capture's unit
+            (``config.unit``; mm by default), as are the rig and the errors.
         config: the limits.
         static, obj: the static frame's samples and definition.
         flagged: frame number -> reason, frames the matching stage left out or touched
@@ -397,10 +421,12 @@ def evaluate_gates(
         passed = value >= limit if low else value <= limit
         results.append(GateResult(name, camera, value, limit, bool(passed)))
 
-    gate('max_wand_sd_mm', sd, config.max_wand_sd_mm)
+    # the *_mm limits are millimetres; the errors are in the capture's unit
+    per_mm = 1.0 / config.unit_mm
+    gate('max_wand_sd_mm', sd, config.max_wand_sd_mm * per_mm)
     gate('max_wand_sd_ratio', sd_ratio, config.max_wand_sd_ratio)
-    gate('max_wand_max_mm', worst, config.max_wand_max_mm)
-    gate('max_wand_bias_mm', bias, config.max_wand_bias_mm)
+    gate('max_wand_max_mm', worst, config.max_wand_max_mm * per_mm)
+    gate('max_wand_bias_mm', bias, config.max_wand_bias_mm * per_mm)
     gate('max_outlier_share', share, config.max_outlier_share)
     static_rms: list[float] | None = None
     if static is not None and obj is not None:
@@ -467,6 +493,7 @@ def evaluate_gates(
         outliers,
         tuple(warnings),
         tuple(image_coverage),
+        config.unit,
     )
 
 

@@ -257,6 +257,7 @@ def _with_first(first: GateResult, report: GateReport) -> GateReport:
         report.outliers,
         report.warnings,
         report.image_coverage,
+        report.unit,
     )
 
 

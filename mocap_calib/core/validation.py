@@ -293,12 +293,12 @@ def _pct(part: int, whole: int) -> str:
     return f'{100.0 * part / whole:.1f} %' if whole else 'n/a'
 
 
-def format_validation(summary: ValidationSummary) -> str:
+def format_validation(summary: ValidationSummary, *, unit: str = 'mm') -> str:
     """The validation as text: Table 3 per take and over takes, reprojection per camera,
-    rejected frames and why."""
+    rejected frames and why. ``unit``: the capture's length unit, the lengths' label."""
     lines = [
-        'wand-length error, mm (paper Table 3):',
-        f'  {"take":<12} {"wand mm":>8} {"mean":>7} {"SD":>7} {"min":>7} {"max":>7}'
+        f'wand-length error, {unit} (paper Table 3):',
+        f'  {"take":<12} {"wand " + unit:>8} {"mean":>7} {"SD":>7} {"min":>7} {"max":>7}'
         f' {"frames":>7} {"rejected":>9}',
     ]
 

@@ -55,6 +55,8 @@ def result_summary(result: PipelineResult) -> dict[str, Any]:
         out['gates'] = {
             'passed': result.gates.passed,
             'summary': result.gates.summary(),
+            # the unit of the *_mm gates' value and limit (the capture's: GateConfig.unit)
+            'unit': result.gates.unit,
             'results': [
                 {
                     'name': g.name,

@@ -165,7 +165,8 @@ class CalibratorParameters:
             ConfigParameters(node, PipelineConfig, only=['method', 'wand_length_mm'],
                              bounds={'wand_length_mm': (0.0, 10_000.0)},
                              none_values={'wand_length_mm': 0.0}, on_change=changed),
-            ConfigParameters(node, GateConfig, prefix='gates.', only=list(_GATE_BOUNDS),
+            # gates.unit: the capture's length unit, the gates.*_mm limits converted into it
+            ConfigParameters(node, GateConfig, prefix='gates.', only=[*_GATE_BOUNDS, 'unit'],
                              bounds=_GATE_BOUNDS, on_change=changed),
             ConfigParameters(node, RefineConfig, prefix='refine.', bounds=_REFINE_BOUNDS,
                              only=['ridge', 'polish', 'outlier_factor'], on_change=changed),
