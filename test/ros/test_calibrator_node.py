@@ -544,6 +544,18 @@ def test_wand_only_from_the_node_then_refine_it(
     b.destroy_node()
 
 
+def test_the_gates_unit_parameter_reaches_the_gates(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    from mocap_calib.core.errors import ConfigError
+
+    node = small_calibrator(ros_context, tmp_path / 'a', {'gates.unit': 'cm'})
+    assert node.session.config.pipeline.gates.unit == 'cm'
+    node.destroy_node()
+    with pytest.raises(ConfigError, match='gates.unit must be one of'):
+        small_calibrator(ros_context, tmp_path / 'b', {'gates.unit': 'furlong'})
+
+
 def test_an_unknown_mode_parameter_is_refused(
     ros_context: Any, tmp_path: Path, small_calibrator: Any
 ) -> None:
