@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.checks import is_real as _is_number
 from mocap_calib.core.errors import CalibrationError, ConfigError
@@ -156,6 +157,7 @@ class GateConfig:
     unit: str = 'mm'
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'gates parameter')
         if not (isinstance(self.unit, str) and self.unit in LENGTH_UNITS_MM):
             raise ConfigError(
                 f'gates.unit must be one of {sorted(LENGTH_UNITS_MM)}, got {self.unit!r}'
@@ -250,6 +252,10 @@ class GateResult:
 
 
 _HINTS = {
+    'max_wand_frames': (
+        ' (the refinement used every k-th wand frame to bound its memory; raise '
+        'refine.max_wand_frames to use more)'
+    ),
     'max_frame_scale_error': (
         " (the refined rig does not keep the static frame's size: check wand_length_mm)"
     ),

@@ -18,6 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.states import State
@@ -179,6 +180,7 @@ class HealthConfig:
     window_frames: int = 120
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'health parameter')
         if not self.stale_after_s > 0:
             raise ConfigError(f'stale_after_s must be > 0, got {self.stale_after_s}')
         if not self.max_residual_px > 0:

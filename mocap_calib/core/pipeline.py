@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.gates import (
     GateConfig,
@@ -108,6 +109,7 @@ class PipelineConfig:
     rematch: RematchConfig = field(default_factory=RematchConfig)
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'pipeline parameter')
         if self.method not in ALL_METHODS:
             raise ConfigError(
                 f'method: unknown {self.method!r}; choose one of {list(ALL_METHODS)}'
@@ -350,6 +352,7 @@ def wand_stage(
             f'wand: observation cameras {list(wand_obs.camera_names)} differ from the rig '
             f'{list(initial.names)}'
         )
+    wand_obs, subsampled = limit_frames(wand_obs, config.refine.max_wand_frames)
     scale: list[GateResult] = []
 
     def first(w: WandSamples) -> None:
@@ -421,7 +424,30 @@ def wand_stage(
     else:
         since = tuple(replace(r, name=FRAME_OFFSET_SINCE) for r in moved if not r.passed)
         report = replace(report, warnings=(*report.warnings, *since))
+    if subsampled is not None:
+        report = replace(report, warnings=(*report.warnings, subsampled))
     return WandStage(mr.refined, report, mr.wand, mr)
+
+
+def limit_frames(obs: Observations, max_frames: int) -> tuple[Observations, GateResult | None]:
+    """At most ``max_frames`` frames of ``obs``: every k-th frame (k = ceil(n / max),
+    from the first) when there are more, with a warning saying how many of how many.
+
+    Deterministic: the same take gives the same frames. Returns ``(obs, None)`` when the
+    take fits.
+    """
+    frames = np.unique(obs.frame)
+    if frames.size <= max_frames:
+        return obs, None
+    step = -(-frames.size // max_frames)
+    kept = frames[::step]
+    _log.warning(
+        'wand take: %d frames, more than refine.max_wand_frames %d: refining on every %d-th '
+        'frame (%d frames, from frame %d)',
+        frames.size, max_frames, step, kept.size, int(kept[0]),
+    )  # fmt: skip
+    warning = GateResult('max_wand_frames', '', float(frames.size), float(max_frames), False)
+    return obs.take(np.isin(obs.frame, kept)), warning
 
 
 def inlier_length_errors(

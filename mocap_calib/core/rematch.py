@@ -37,7 +37,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-from mocap_calib.core.checks import is_int, is_real
+from mocap_calib.core.checks import check_field_types, is_int, is_real
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
@@ -103,6 +103,7 @@ class RematchConfig:
     frame_pair_radius: float = 0.1
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'rematch parameter')
         if not (is_int(self.max_passes) and 1 <= self.max_passes <= 20):
             raise ConfigError(
                 f'rematch.max_passes must be an integer in [1, 20], got {self.max_passes!r}'

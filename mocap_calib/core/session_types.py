@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult
@@ -49,6 +50,7 @@ class SessionConfig:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'session parameter')
         if not 1 <= self.static_frames <= 100_000:
             raise ConfigError(f'static_frames must be in [1, 100000], got {self.static_frames}')
         if not 20 <= self.wand_frames_target <= 1_000_000:

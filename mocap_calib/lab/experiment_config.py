@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.refine.airls import AIRLSConfig
 from mocap_calib.core.refine.lm import LMConfig
@@ -60,6 +61,7 @@ class ExperimentConfig:
     quick: bool = False
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'experiment parameter')
         if self.trials < 2:
             raise ConfigError(f'trials must be >= 2 (ANOVA needs them), got {self.trials}')
         if self.sensitivity not in ('all', 'reduced', 'none'):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
@@ -285,6 +286,7 @@ class SimConfig:
     static_object: StaticObject = field(default=THREE_AXIS_FRAME)
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'simulator parameter')
         if self.preset not in PRESETS:
             raise ConfigError(f'preset: unknown {self.preset!r}; choose one of {list(PRESETS)}')
         checks = [

@@ -323,9 +323,13 @@ def test_error_paths(data: tuple[SimSession, StaticSamples, WandSamples, Rig]) -
         RefineConfig(ridge=-1.0)
     with pytest.raises(ConfigError, match='airls.weight_tol must be a finite number > 0'):
         AIRLSConfig(weight_tol=0.0)
-    with pytest.raises(ConfigError, match=r"airls.max_iterations must be an integer >= 1, got 'x"):
+    with pytest.raises(
+        ConfigError, match=r"refine.airls: airls parameter 'max_iterations': expected an integer"
+    ):
         RefineConfig.from_mapping({'airls': {'max_iterations': 'x'}})
-    with pytest.raises(ConfigError, match=r"airls.tol must be a finite number >= 0, got '1e-6'"):
+    with pytest.raises(
+        ConfigError, match=r"refine.airls: airls parameter 'tol': expected a finite number"
+    ):
         RefineConfig.from_mapping({'airls': {'tol': '1e-6'}})
     with pytest.raises(ConfigError, match='inner_max_iterations must be an integer >= 0 or null'):
         RefineConfig.from_mapping({'airls': {'inner_max_iterations': -1}})

@@ -269,14 +269,24 @@ def test_bad_frame_yaml(tmp_path: Path, data: dict[str, Any], match: str) -> Non
 
 CONFIG_CASES = [
     ('gates-unknown', GateConfig, {'max_sd': 1.0}, r"gates: unknown keys \['max_sd'\]"),
-    ('gates-text', GateConfig, {'max_wand_sd_mm': 'one'}, r'max_wand_sd_mm must be a finite'),
+    (
+        'gates-text',
+        GateConfig,
+        {'max_wand_sd_mm': 'one'},
+        r"'max_wand_sd_mm': expected a finite number, got 'one'",
+    ),
     ('gates-negative', GateConfig, {'max_wand_max_mm': -1.0}, r'max_wand_max_mm must be a fin'),
     ('gates-nan', GateConfig, {'max_wand_bias_mm': float('nan')}, r'max_wand_bias_mm must be'),
     ('gates-inf', GateConfig, {'max_static_reprojection_px': float('inf')}, r'finite number'),
-    ('gates-bool', GateConfig, {'min_samples_per_camera': True}, r'must be an integer >= 0'),
-    ('gates-count-text', GateConfig, {'min_samples_per_camera': 'x'}, r'an integer >= 0'),
+    ('gates-bool', GateConfig, {'min_samples_per_camera': True}, r'expected an integer, got True'),
+    ('gates-count-text', GateConfig, {'min_samples_per_camera': 'x'}, r'expected an integer'),
     ('gates-coverage', GateConfig, {'min_coverage': 1.5}, r'min_coverage must be in \[0, 1\]'),
-    ('gates-cells', GateConfig, {'coverage_cells': 8}, r'coverage_cells must be two positive'),
+    (
+        'gates-cells',
+        GateConfig,
+        {'coverage_cells': 8},
+        r"'coverage_cells': expected a list of 2 integers, got 8",
+    ),
     ('gates-cells-0', GateConfig, {'coverage_cells': [8, 0]}, r'coverage_cells must be two'),
     ('matcher-unknown', MatcherConfig, {'gate': 1.0}, r"unknown matcher parameter 'gate'"),
     ('matcher-text', MatcherConfig, {'epipolar_gate_px': 'x'}, r'expected a finite number'),

@@ -10,7 +10,7 @@ from typing import Any, Final, Literal, cast, get_args
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.checks import ParameterChecks
+from mocap_calib.core.checks import ParameterChecks, check_field_types
 from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.checks import is_real as _is_real
 from mocap_calib.core.errors import ConfigError
@@ -161,6 +161,7 @@ class DetectorConfig:
     track_rescan_frames: int = 240
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'detector parameter')
         choices: dict[str, tuple[str, ...]] = {
             'mode': get_args(Mode),
             'refine': get_args(Refiner),

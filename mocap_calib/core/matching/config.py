@@ -10,7 +10,7 @@ from typing import Any, Final, cast, get_args
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.checks import ParameterChecks
+from mocap_calib.core.checks import ParameterChecks, check_field_types
 from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.checks import is_real as _is_real
 from mocap_calib.core.errors import ConfigError
@@ -120,6 +120,7 @@ class MatcherConfig:
     track_beta: float = 0.2
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'matcher parameter')
         _check_int('expected_markers', self.expected_markers, low=1)
         if self.wand_length_mm is not None:
             _check_real('wand_length_mm', self.wand_length_mm, low=0.0, low_open=True)

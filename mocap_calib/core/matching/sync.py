@@ -29,6 +29,7 @@ from typing import Any, Generic, Literal, TypeVar, get_args
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.checks import is_int as _is_int
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array
@@ -70,6 +71,7 @@ class SyncConfig:
     max_pending: int = 16
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'sync parameter')
         names = tuple(self.camera_names)
         object.__setattr__(self, 'camera_names', names)
         if not names or not all(isinstance(n, str) and n for n in names):

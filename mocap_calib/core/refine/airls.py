@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.refine.lm import LMConfig, NormalSystem, levenberg_marquardt
@@ -91,6 +92,7 @@ class AIRLSConfig:
     inner_max_iterations: int | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'airls parameter')
         m = self.max_iterations
         if not (isinstance(m, int) and not isinstance(m, bool) and m >= 1):
             raise ConfigError(f'airls.max_iterations must be an integer >= 1, got {m!r}')

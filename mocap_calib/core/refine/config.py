@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Literal, get_args
 
+from mocap_calib.core.checks import check_field_types, is_real
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.refine.airls import AIRLSConfig
 from mocap_calib.core.refine.lm import LMConfig
@@ -72,6 +73,8 @@ def _from_section(cls: type, data: Mapping[str, object], prefix: str) -> object:
         return cls(**data)
     except TypeError as err:
         raise ConfigError(f'{prefix}: {err}') from err
+    except ConfigError as err:
+        raise ConfigError(f'{prefix}: {err}') from None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -100,6 +103,11 @@ class RefineConfig:
             settled, and the maximum-likelihood step re-solves from there (measured with
             ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
             about half the reweightings).
+        max_wand_frames: the wand frames a refinement may use at most: its memory grows
+            linearly with them (issue 16: a 520 k-frame take grew AIRLS to 5.9 GB, ~11 kB
+            a frame). The pipeline subsamples a larger take evenly (every k-th frame, the
+            same frames every run) and says so in the gates' warnings and the log; the
+            paper uses ~1000.
         fixed_per_camera: ``(camera, parameter)`` pairs held at their initial value for
             one camera only (``camera_model.fixed`` holds a parameter for every camera);
             e.g. a camera's pose, which also fixes a wand-only cost's gauge. ``airls`` and
@@ -118,9 +126,11 @@ class RefineConfig:
     polish: bool = True
     outlier_factor: float = 6.0
     polish_handover_tol: float = 1e-4
+    max_wand_frames: int = 50_000
     fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'refine parameter')
         object.__setattr__(self, 'fixed_per_camera', frozenset(self.fixed_per_camera))
         bad = sorted(p for _, p in self.fixed_per_camera if p not in CAMERA_PARAMS)
         if bad:
@@ -138,6 +148,11 @@ class RefineConfig:
         h = self.polish_handover_tol
         if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < 1):
             raise ConfigError(f'refine.polish_handover_tol must be a number in [0, 1), got {h!r}')
+        if self.max_wand_frames < self.min_wand_frames:
+            raise ConfigError(
+                f'refine.max_wand_frames must be >= min_wand_frames {self.min_wand_frames}, '
+                f'got {self.max_wand_frames}'
+            )
         if self.min_wand_frames < 1:
             raise ConfigError(f'refine.min_wand_frames must be >= 1, got {self.min_wand_frames}')
         if self.terms is not None and not self.terms:
@@ -182,10 +197,9 @@ class RefineConfig:
             kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
         for key in ('ridge', 'projection_bound', 'outlier_factor', 'polish_handover_tol'):
             if key in data:
-                try:
-                    kwargs[key] = float(data[key])  # type: ignore[arg-type]
-                except (TypeError, ValueError) as err:
-                    raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}') from err
+                if not is_real(data[key]):
+                    raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}')
+                kwargs[key] = float(data[key])  # type: ignore[arg-type]
         for key in ('condition_start', 'polish'):
             if key in data:
                 v = data[key]
@@ -204,9 +218,10 @@ class RefineConfig:
             kwargs['fixed_per_camera'] = frozenset(
                 (str(cam), str(p)) for cam, params in raw.items() for p in params
             )
-        if 'min_wand_frames' in data:
-            v = data['min_wand_frames']
-            if not isinstance(v, int) or isinstance(v, bool):
-                raise ConfigError(f'refine.min_wand_frames must be an integer, got {v!r}')
-            kwargs['min_wand_frames'] = v
+        for key in ('min_wand_frames', 'max_wand_frames'):
+            if key in data:
+                v = data[key]
+                if not isinstance(v, int) or isinstance(v, bool):
+                    raise ConfigError(f'refine.{key} must be an integer, got {v!r}')
+                kwargs[key] = v
         return cls(**kwargs)  # type: ignore[arg-type]

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.refine.cost import Jacobian, jmul
@@ -73,6 +74,7 @@ class LMConfig:
     max_rejections: int = 12
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'lm parameter')
         if self.max_iterations < 1:
             raise ConfigError(f'lm.max_iterations must be >= 1, got {self.max_iterations}')
         for name in ('ftol', 'xtol', 'gtol', 'initial_damping'):

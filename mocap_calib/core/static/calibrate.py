@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.error_stats import ErrorStats
 from mocap_calib.core.errors import CalibrationError, ConfigError, LabelingError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
@@ -72,6 +73,7 @@ class StaticConfig:
     resection: ResectionConfig = field(default_factory=ResectionConfig)
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'static parameter')
         n = self.refine_min_points
         if not isinstance(n, int) or isinstance(n, bool) or not (n == 0 or n >= MIN_REFINE_POINTS):
             raise ConfigError(

@@ -22,6 +22,7 @@ from itertools import combinations, permutations
 import numpy as np
 import numpy.typing as npt
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import ConfigError, LabelingError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.geometry.dlt import hartley_normalization_3d
@@ -56,6 +57,7 @@ class LabelingConfig:
     max_hypotheses: int = 200_000
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'labelling parameter')
         if not self.max_rms_px > 0:
             raise ConfigError(f'labelling max_rms_px must be > 0, got {self.max_rms_px}')
         if not self.min_margin >= 1:

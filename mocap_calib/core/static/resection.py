@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.optimize
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import (
     Array,
@@ -76,6 +77,7 @@ class ResectionConfig:
     max_evaluations: int = 2000
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'resection parameter')
         object.__setattr__(self, 'fixed', fixed_names(self.fixed, RESECTION_PARAMS, 'resection'))
         if self.max_evaluations < 1:
             raise ConfigError(

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
@@ -96,6 +97,7 @@ class WandOnlyConfig:
     static_radius_px: float = _REMATCH.static_radius_px
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'wand parameter')
         if not (math.isfinite(self.static_share) and 0 <= self.static_share <= 1):
             raise ConfigError(f'static_share must be in [0, 1], got {self.static_share}')
         if not (math.isfinite(self.static_radius_px) and self.static_radius_px > 0):

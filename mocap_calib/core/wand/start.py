@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
@@ -109,6 +110,7 @@ class WandInitConfig:
     focal_step: float = 1.15
 
     def __post_init__(self) -> None:
+        check_field_types(self, 'wand start parameter')
         checks = [
             ('epipolar_gate_fraction', self.epipolar_gate_fraction, 1e-5, 0.1),
             ('swap_margin', self.swap_margin, 1.0, 100.0),
