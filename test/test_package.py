@@ -175,7 +175,7 @@ CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('inliers', 'stability'),
     ('static', 'gates', 'validation', 'advice', 'rematch'),
     ('pipeline', 'wand'),
-    ('session_types', 'takes', 'stall'),
+    ('session_types', 'takes', 'stall', 'session_collect'),
     ('session',),
 )
 """The rooms of mocap_calib.core along the data path, lowest first: a module imports only

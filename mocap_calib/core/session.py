@@ -39,8 +39,6 @@ from mocap_calib.core.errors import (
 )
 from mocap_calib.core.gates import GateReport
 from mocap_calib.core.geometry.camera import Array, Rig
-from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig, SyncGroup
-from mocap_calib.core.metrics import coverage_grid, static_errors
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.pipeline import (
     FRAME_BLOB_RADIUS_PX,
@@ -51,6 +49,13 @@ from mocap_calib.core.pipeline import (
 from mocap_calib.core.refine.optimize import Method, RefineResult
 from mocap_calib.core.rematch import frame_marker_pairs, match_frame_off_frame
 from mocap_calib.core.samples import StaticSamples, WandSamples
+from mocap_calib.core.session_collect import (
+    Rows,
+    WandOnlyFrames,
+    camera_coverage,
+    optimise_wand_terms,
+    reported_static_stage,
+)
 from mocap_calib.core.session_types import (
     MODES,
     MarkersTaken,
@@ -62,12 +67,6 @@ from mocap_calib.core.session_types import (
 from mocap_calib.core.states import State
 from mocap_calib.core.static.calibrate import StaticCalibration, calibrate_static
 from mocap_calib.core.static_object import StaticObject
-from mocap_calib.core.wand.calibrate import (
-    WandOnlyConfig,
-    calibrate_wand_only,
-    empty_static_samples,
-    refine_from_rig,
-)
 
 __all__ = [
     'State',
@@ -78,30 +77,6 @@ __all__ = [
     'MarkersTaken',
     'CalibrationSession',
 ]
-
-
-class _Rows:
-    """Append-only float64 rows in one growing array (amortised O(1) appends)."""
-
-    def __init__(self, width: int) -> None:
-        self._data = np.zeros((256, width))
-        self._n = 0
-
-    def append(self, rows: Array) -> None:
-        need = self._n + rows.shape[0]
-        if need > self._data.shape[0]:
-            grown = np.zeros((max(need, 2 * self._data.shape[0]), self._data.shape[1]))
-            grown[: self._n] = self._data[: self._n]
-            self._data = grown
-        self._data[self._n : need] = rows
-        self._n = need
-
-    @property
-    def rows(self) -> Array:
-        return self._data[: self._n]
-
-    def __len__(self) -> int:
-        return self._n
 
 
 class CalibrationSession:
@@ -141,13 +116,13 @@ class CalibrationSession:
         self._reset()
 
     def _reset(self) -> None:
-        self._static = _Rows(4)  # frame, cam, u, v
+        self._static = Rows(4)  # frame, cam, u, v
         self._static_frames: list[set[int]] = [set() for _ in self.camera_names]
-        self._wand_uv = _Rows(2 * len(self.camera_names) * 2)
-        self._wand_mask = _Rows(2 * len(self.camera_names))
+        self._wand_uv = Rows(2 * len(self.camera_names) * 2)
+        self._wand_mask = Rows(2 * len(self.camera_names))
         self._wand_frame: list[int] = []
         self._wand_kept: dict[int, int] = {}  # blob key (stamp or frame) -> frame kept
-        self._raw = _Rows(4)  # frame, cam, u, v of the kept frames
+        self._raw = Rows(4)  # frame, cam, u, v of the kept frames
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
         self._live_err: list[float] = []
@@ -160,10 +135,7 @@ class CalibrationSession:
         self.refined: RefineResult | None = None
         self.gates: GateReport | None = None
         self.world_frame: dict[str, str] | None = None  # None: the static object's
-        self._sync: StreamSynchronizer[Array] | None = None  # wand-only: raw blobs by frame
-        self._sync_frames = 0  # rig frames the synchroniser released (wand-only)
-        self._wand_only_count = 0  # frames kept for the wand-only start
-        self._last_kept = -1  # release index of the last frame kept (wand-only stride)
+        self._wand_only = WandOnlyFrames(self.camera_names, self.config.wand_frame_stride)
 
     # -- control -------------------------------------------------------------------
 
@@ -496,7 +468,10 @@ class CalibrationSession:
             if self.wand_ready:
                 return False
             self._raw_seen.add((cam_idx, f))
-            self._push_wand_only(cam_idx, frame_index, uv_px, stamp_ns)
+            for c, frame, uv in self._wand_only.push(
+                cam_idx, frame_index, uv_px, stamp_ns, full=self.wand_ready
+            ):
+                self._store_raw(c, frame, uv)
             return True
         self._raw_seen.add((cam_idx, f))
         if f in self._wand_kept:
@@ -508,45 +483,6 @@ class CalibrationSession:
                 for c, _ in self._raw_pending.pop(old):
                     self._raw_seen.discard((c, old))
         return True
-
-    def _push_wand_only(
-        self, cam_idx: int, frame_index: int, uv_px: Array, stamp_ns: int | None
-    ) -> None:
-        """Group a camera's blobs into rig frames (by stamp, else by frame index) and keep
-        the frames the wand-only start can use."""
-        if self._sync is None:
-            self._sync = StreamSynchronizer(
-                SyncConfig(
-                    camera_names=self.camera_names,
-                    key='stamp' if stamp_ns is not None else 'frame_index',
-                )
-            )
-        stamp = int(stamp_ns) if stamp_ns is not None else int(frame_index)
-        groups = self._sync.push(
-            self.camera_names[cam_idx], stamp, int(frame_index),
-            np.array(uv_px, dtype=np.float64), 0,
-        )  # fmt: skip
-        for g in groups:
-            self._keep_wand_only(g)
-
-    def _keep_wand_only(self, group: SyncGroup[Array]) -> None:
-        """Keep a released rig frame when >= 2 cameras saw exactly two blobs (a wand frame
-        the start can use; ``wand_frame_stride`` apart); every kept frame's blobs go in."""
-        index = self._sync_frames
-        self._sync_frames += 1
-        if self.wand_ready:
-            return
-        blobs = [m for m in group.messages]
-        if sum(1 for m in blobs if m is not None and m.shape[0] == 2) < 2:
-            return
-        if self._last_kept >= 0 and index - self._last_kept < self.config.wand_frame_stride:
-            return
-        self._last_kept = index
-        frame = self._wand_only_count
-        self._wand_only_count += 1
-        for c, uv in enumerate(blobs):
-            if uv is not None and uv.shape[0]:
-                self._store_raw(c, frame, uv)
 
     def _store_raw(self, cam_idx: int, frame_index: int, uv_px: Array) -> None:
         n = uv_px.shape[0]
@@ -641,7 +577,7 @@ class CalibrationSession:
     @property
     def _collected(self) -> int:
         """Wand frames collected: matched frames, or raw frames for ``wand-only``."""
-        return self._wand_only_count if self.mode == 'wand-only' else len(self._wand_frame)
+        return self._wand_only.kept if self.mode == 'wand-only' else len(self._wand_frame)
 
     def end_collection(self, reason: str) -> bool:
         """End the wand collection before its target (the recorded take ended, or the
@@ -726,9 +662,9 @@ class CalibrationSession:
         wand_only = self.mode == 'wand-only'
         if self.state != State.COLLECTING_WAND or (self.initial_rig is None and not wand_only):
             raise CalibrationError(f'cannot optimise in state {self.state.name.lower()}')
-        if wand_only and self._sync is not None:
-            for g in self._sync.flush():  # the frames still waiting for a camera
-                self._keep_wand_only(g)
+        if wand_only:  # the frames still waiting for a camera
+            for c, frame, uv in self._wand_only.flush(full=self.wand_ready):
+                self._store_raw(c, frame, uv)
         if self._ended and (short := self.collection_shortfall()):
             self._fail(
                 f'{self._ended} with {self._collected} of {self._target} wand frames, '
@@ -767,49 +703,31 @@ class CalibrationSession:
         return result, gates
 
     def _optimise_wand_terms(self) -> tuple[RefineResult, GateReport]:
-        """``wand-only`` (a rig from the wand alone), or ``refine`` of a calibration without
-        static samples (its rig refined on the wand terms, its world kept by a rigid fit)."""
-        length = self._pipeline.resolved_wand_length(self.obj)
-        obs = self.wand_observations()
+        """``wand-only``, or ``refine`` of a calibration without static samples
+        (:func:`~mocap_calib.core.session_collect.optimise_wand_terms`)."""
         try:
-            if self.mode == 'wand-only':
-                cfg = WandOnlyConfig(refine=self._pipeline.refine, gates=self._pipeline.gates)
-                res = calibrate_wand_only(
-                    obs, list(self.image_sizes_px), length, np.random.default_rng(0), config=cfg
-                )
-                assert res.init is not None  # started from nothing
-                self.initial_rig = res.init.rig
-                rig, refined, gates, wand = res.rig, res.refined, res.gates, res.wand
-                self.world_frame = res.world_frame
-            else:
-                assert self.initial_rig is not None  # refine mode
-                out = refine_from_rig(
-                    self.initial_rig, obs, length,
-                    config=self._pipeline.refine, gates=self._pipeline.gates,
-                )  # fmt: skip
-                rig, refined, gates, wand = out.rig, out.refined, out.gates, out.wand
-                self.world_frame = {
-                    'kind': 'initial_rig',
-                    'description': "the previous calibration's world frame (the refined "
-                    'camera poses fitted rigidly onto its)',
-                }
+            out = optimise_wand_terms(
+                self.mode == 'wand-only',
+                self.wand_observations(),
+                self.image_sizes_px,
+                self._pipeline.resolved_wand_length(self.obj),
+                self._pipeline,
+                self.initial_rig,
+            )
         except CancelledError:
             raise
         except Exception as err:
             self._fail(str(err))
             raise
-        # the refinement's rig in the calibration's world frame (the statistics are
-        # the same in any frame)
-        self.refined = replace(refined, rig=rig)
-        self.final_wand = wand
-        self.gates = gates
+        self.initial_rig, self.world_frame = out.initial_rig, out.world_frame
+        self.refined, self.final_wand, self.gates = out.refined, out.wand, out.gates
         self.matching = ()
-        if gates.passed:
+        if out.gates.passed:
             self.state = State.VALIDATED
-            self.message = gates.summary()
+            self.message = out.gates.summary()
         else:
-            self._fail(gates.summary())
-        return self.refined, gates
+            self._fail(out.gates.summary())
+        return out.refined, out.gates
 
     @property
     def wand_length_mm(self) -> float:
@@ -827,28 +745,10 @@ class CalibrationSession:
         Raises:
             CalibrationError: nothing is finished yet.
         """
-        rig0 = self.initial_rig
-        if self.static_result is not None:
-            static = self.static_result
-        elif rig0 is not None and (
-            self.mode == 'wand-only' or (self.current is not None and self.current[1] is None)
-        ):
-            # no static object: no static stage to report (the start's rig as its rig)
-            static = StaticCalibration(
-                rig=rig0,
-                samples=empty_static_samples(self.camera_names),
-                labelings=(None,) * len(self.camera_names),
-                errors={},
-            )
-        elif rig0 is not None and self.current is not None and self.current[1] is not None:
-            samples = self.current[1]
-            static = StaticCalibration(
-                rig=rig0,
-                samples=samples,
-                labelings=(None,) * len(self.camera_names),
-                errors=static_errors(rig0, samples, self.obj),
-            )
-        else:
+        static = reported_static_stage(
+            self.static_result, self.initial_rig, self.current, self.mode == 'wand-only', self.obj
+        )
+        if static is None:
             raise CalibrationError(f'no calibration to report in state {self.state.name.lower()}')
         if self.refined is not None:
             return PipelineResult(
@@ -903,25 +803,16 @@ class CalibrationSession:
         c = len(self.camera_names)
         static_counts = tuple(len(f) for f in self._static_frames)
         f = self._collected
-        counts: list[int] = [0] * c
-        coverage: list[float] = [0.0] * c
         gates = self._pipeline.gates
         cols, rows = gates.coverage_cells
-        grids = np.zeros((c, rows, cols), dtype=np.int64)
+        uv_by_camera = [np.zeros((0, 2))] * c
         if f and self.mode == 'wand-only':  # the raw blobs of the kept frames
             raw = self._raw.rows
-            for i, (w, h) in enumerate(self.image_sizes_px):
-                uv = raw[raw[:, 1] == i, 2:4]
-                counts[i] = int(uv.shape[0])
-                grids[i] = coverage_grid(uv, w, h, (cols, rows))
-                coverage[i] = float(np.mean(grids[i] > 0))
+            uv_by_camera = [raw[raw[:, 1] == i, 2:4] for i in range(c)]
         elif f:
-            samples = self.wand_samples()
-            for i, (w, h) in enumerate(self.image_sizes_px):
-                m = samples.mask[:, :, i]
-                counts[i] = int(m.sum())
-                grids[i] = coverage_grid(samples.uv_px[:, :, i][m], w, h, (cols, rows))
-                coverage[i] = float(np.mean(grids[i] > 0))
+            w = self.wand_samples()
+            uv_by_camera = [w.uv_px[:, :, i][w.mask[:, :, i]] for i in range(c)]
+        counts, coverage, grids = camera_coverage(uv_by_camera, self.image_sizes_px, (cols, rows))
         if self.state == State.CAPTURING_STATIC:
             progress = min(1.0, min(static_counts) / self.config.static_frames) if c else 0.0
         elif self.state == State.COLLECTING_WAND:
@@ -939,8 +830,8 @@ class CalibrationSession:
             mode=self.mode,
             camera_names=self.camera_names,
             static_marker_counts=static_counts,
-            wand_sample_counts=tuple(counts),
-            coverage_fraction=tuple(coverage),
+            wand_sample_counts=counts,
+            coverage_fraction=coverage,
             wand_frames=f,
             wand_frames_target=self._target,
             progress=progress,
