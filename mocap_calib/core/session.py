@@ -41,20 +41,20 @@ from mocap_calib.core.gates import GateReport
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.pipeline import (
-    FRAME_BLOB_RADIUS_PX,
     PipelineResult,
-    take_matcher,
     wand_stage,
 )
 from mocap_calib.core.refine.optimize import Method, RefineResult
-from mocap_calib.core.rematch import frame_marker_pairs, match_frame_off_frame
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.session_collect import (
     Rows,
     WandOnlyFrames,
     camera_coverage,
+    is_frame_pair,
     optimise_wand_terms,
+    raw_wand_observations,
     reported_static_stage,
+    wand_off_frame,
 )
 from mocap_calib.core.session_types import (
     MODES,
@@ -395,48 +395,18 @@ class CalibrationSession:
         return True
 
     def _frame_pair(self, uv_px: Array, mask: Array) -> bool:
-        """The matched wand is two markers of the static frame lying in view
-        (:func:`~mocap_calib.core.rematch.frame_marker_pairs`, as offline)."""
         if self.initial_rig is None:
             return False
-        c = len(self.camera_names)
-        one = WandSamples(
-            self.camera_names,
-            np.zeros(1, dtype=np.int64),
-            np.asarray(uv_px, dtype=np.float64).reshape(1, 2, c, 2),
-            np.asarray(mask, dtype=bool).reshape(1, 2, c),
-        )
         radius = self._pipeline.rematch.frame_pair_radius * self.wand_length_mm
-        pair = frame_marker_pairs(self.initial_rig, one, self.obj.markers_w_mm, radius_mm=radius)
-        return bool(pair[0])
+        return is_frame_pair(self.initial_rig, uv_px, mask, self.obj, radius)
 
     def _off_frame(self, key: int) -> tuple[Array, Array] | None:
-        """The wand of the held raw blobs of frame ``key`` without the frame's markers
-        (:func:`~mocap_calib.core.rematch.match_frame_off_frame`), or None."""
         held = self._raw_pending.get(key, [])
         if not held or self.initial_rig is None:
             return None
-        cam = np.concatenate([np.full(len(uv), c, dtype=np.int64) for c, uv in held])
-        uv = np.concatenate([np.asarray(uv, dtype=np.float64).reshape(-1, 2) for _, uv in held])
-        order = np.argsort(cam, kind='stable')
-        obs = Observations(
-            self.camera_names,
-            np.zeros(cam.size, dtype=np.int64),
-            cam[order],
-            uv[order],
-            np.full(cam.size, UNLABELLED, dtype=np.int64),
+        return wand_off_frame(
+            self.initial_rig, held, self.obj, self._pipeline, self.wand_length_mm
         )
-        p = self._pipeline
-        length = self.wand_length_mm
-        found = match_frame_off_frame(
-            self.initial_rig,
-            obs,
-            take_matcher(p, p.matcher, length),
-            self.obj.markers_w_mm,
-            radius_px=FRAME_BLOB_RADIUS_PX,
-            pair_radius_mm=p.rematch.frame_pair_radius * length,
-        )
-        return None if found is None else (found[0], found[1].astype(np.float64))
 
     _PENDING_FRAMES = 512
 
@@ -492,26 +462,8 @@ class CalibrationSession:
     def wand_observations(self) -> Observations:
         """The raw blobs of the collected wand frames (rig camera order), frame by frame:
         those the cameras sent, or for a frame without any, its matched pixels."""
-        rows = self._raw.rows
-        have = set(rows[:, 0].astype(np.int64).tolist()) if len(self._raw) else set()
-        parts = [rows]
-        samples = self.wand_samples()
-        for i, f in enumerate(samples.frame.tolist() if self.mode != 'wand-only' else []):
-            if f in have:
-                continue
-            k, c = np.nonzero(samples.mask[i])
-            uv = samples.uv_px[i][k, c]
-            parts.append(np.column_stack([np.full(k.size, f), c, uv]))
-        allr = np.concatenate(parts) if parts else np.zeros((0, 4))
-        order = np.lexsort((allr[:, 1], allr[:, 0]))
-        allr = allr[order]
-        return Observations(
-            self.camera_names,
-            allr[:, 0].astype(np.int64),
-            allr[:, 1].astype(np.int64),
-            allr[:, 2:4],
-            np.full(allr.shape[0], UNLABELLED, dtype=np.int64),
-        )
+        matched = None if self.mode == 'wand-only' else self.wand_samples()
+        return raw_wand_observations(self.camera_names, self._raw.rows, matched)
 
     def start_parameters(self) -> dict[str, object]:
         """What :meth:`start` was given, for the session file (JSON-serialisable)."""

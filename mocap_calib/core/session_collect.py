@@ -11,6 +11,10 @@
   from the wand alone (:func:`~mocap_calib.core.wand.calibrate.calibrate_wand_only`), or
   a rig refined on the wand terms with its world kept by a rigid fit
   (:func:`~mocap_calib.core.wand.calibrate.refine_from_rig`).
+- :func:`is_frame_pair`, :func:`wand_off_frame`: a matched "wand" that is two markers of
+  the static frame in view, and the wand matched again without the frame's markers (as
+  offline: :mod:`~mocap_calib.core.rematch`).
+- :func:`raw_wand_observations`: the collected frames' raw blobs as ``Observations``.
 - :func:`reported_static_stage`: the static stage a finished live calibration reports.
 - :func:`camera_coverage`: per camera the wand samples, the covered share of the image
   cells and the cell counts, for the status.
@@ -27,9 +31,10 @@ from mocap_calib.core.gates import GateReport
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.matching.sync import StreamSynchronizer, SyncConfig, SyncGroup
 from mocap_calib.core.metrics import coverage_grid, static_errors
-from mocap_calib.core.observations import IntArray, Observations
-from mocap_calib.core.pipeline import PipelineConfig
+from mocap_calib.core.observations import UNLABELLED, IntArray, Observations
+from mocap_calib.core.pipeline import FRAME_BLOB_RADIUS_PX, PipelineConfig, take_matcher
 from mocap_calib.core.refine.optimize import RefineResult
+from mocap_calib.core.rematch import frame_marker_pairs, match_frame_off_frame
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration
 from mocap_calib.core.static_object import StaticObject
@@ -41,6 +46,9 @@ from mocap_calib.core.wand.calibrate import (
 )
 
 __all__ = [
+    'is_frame_pair',
+    'raw_wand_observations',
+    'wand_off_frame',
     'Rows',
     'WandOnlyFrames',
     'WandTermsResult',
@@ -224,4 +232,74 @@ def reported_static_stage(
         return None
     return StaticCalibration(
         rig=initial_rig, samples=samples, labelings=(None,) * len(names), errors=errors
+    )
+
+
+def is_frame_pair(
+    rig: Rig, uv_px: Array, mask: Array, obj: StaticObject, radius_mm: float
+) -> bool:
+    """The matched wand (2, C, 2) px / (2, C) mask is two markers of the static frame
+    lying in view (:func:`~mocap_calib.core.rematch.frame_marker_pairs`, as offline)."""
+    c = len(rig)
+    one = WandSamples(
+        rig.names,
+        np.zeros(1, dtype=np.int64),
+        np.asarray(uv_px, dtype=np.float64).reshape(1, 2, c, 2),
+        np.asarray(mask, dtype=bool).reshape(1, 2, c),
+    )
+    return bool(frame_marker_pairs(rig, one, obj.markers_w_mm, radius_mm=radius_mm)[0])
+
+
+def wand_off_frame(
+    rig: Rig,
+    held: list[tuple[int, Array]],
+    obj: StaticObject,
+    pipeline: PipelineConfig,
+    wand_length: float,
+) -> tuple[Array, Array] | None:
+    """The wand (pixels, mask) of one frame's raw blobs ``held`` as (camera, (N, 2) px)
+    without the static frame's markers
+    (:func:`~mocap_calib.core.rematch.match_frame_off_frame`), or None."""
+    cam = np.concatenate([np.full(len(uv), c, dtype=np.int64) for c, uv in held])
+    uv = np.concatenate([np.asarray(uv, dtype=np.float64).reshape(-1, 2) for _, uv in held])
+    order = np.argsort(cam, kind='stable')
+    obs = Observations(
+        rig.names,
+        np.zeros(cam.size, dtype=np.int64),
+        cam[order],
+        uv[order],
+        np.full(cam.size, UNLABELLED, dtype=np.int64),
+    )
+    found = match_frame_off_frame(
+        rig,
+        obs,
+        take_matcher(pipeline, pipeline.matcher, wand_length),
+        obj.markers_w_mm,
+        radius_px=FRAME_BLOB_RADIUS_PX,
+        pair_radius_mm=pipeline.rematch.frame_pair_radius * wand_length,
+    )
+    return None if found is None else (found[0], found[1].astype(np.float64))
+
+
+def raw_wand_observations(
+    camera_names: tuple[str, ...], raw_rows: Array, matched: WandSamples | None
+) -> Observations:
+    """``(n, 4)`` rows (frame, camera, u, v) of the raw blobs as ``Observations`` sorted by
+    frame and camera; a ``matched`` frame without any raw blob gives its matched pixels."""
+    have = set(raw_rows[:, 0].astype(np.int64).tolist())
+    parts = [raw_rows]
+    if matched is not None:
+        for i, f in enumerate(matched.frame.tolist()):
+            if f in have:
+                continue
+            k, c = np.nonzero(matched.mask[i])
+            parts.append(np.column_stack([np.full(k.size, f), c, matched.uv_px[i][k, c]]))
+    allr = np.concatenate(parts)
+    allr = allr[np.lexsort((allr[:, 1], allr[:, 0]))]
+    return Observations(
+        camera_names,
+        allr[:, 0].astype(np.int64),
+        allr[:, 1].astype(np.int64),
+        allr[:, 2:4],
+        np.full(allr.shape[0], UNLABELLED, dtype=np.int64),
     )
