@@ -91,7 +91,7 @@ class CsvLayout:
 
     @property
     def is_default(self) -> bool:
-        """True for our own layout (the DESIGN.md contract)."""
+        """True for our own layout (`frame,camera,u,v`, OpenCV pixels: the README's CSV files)."""
         return (
             not self.where
             and self.origin == 'opencv'
