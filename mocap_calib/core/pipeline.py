@@ -109,11 +109,11 @@ class PipelineConfig:
     rematch: RematchConfig = field(default_factory=RematchConfig)
 
     def __post_init__(self) -> None:
-        check_field_types(self, 'pipeline parameter')
-        if self.method not in ALL_METHODS:
+        if self.method not in ALL_METHODS:  # before the type check: its message lists them
             raise ConfigError(
                 f'method: unknown {self.method!r}; choose one of {list(ALL_METHODS)}'
             )
+        check_field_types(self, 'pipeline parameter')
         if self.wand_length_mm is not None and not 0 < self.wand_length_mm < 10_000:
             raise ConfigError(
                 f'wand_length_mm must be in (0, 10000) mm, got {self.wand_length_mm}'
