@@ -528,7 +528,9 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         assert status.returncode == 0, s_out[-2000:] + s_err + log_path.read_text()[-3000:]
         assert 'calibrator: published (full)' in s_out and 'cam3' in s_out
         assert 'wand frames:' in s_out and 'live wand-length error:' in s_out
-        assert 'calibrator: collecting_wand (full)' in s_out  # a table per change, not a tty
+        # a table per change, no tty redraws (which state it shows first depends on when
+        # the status process is up: under 3 hogs the wand was collected by then)
+        assert '\x1b[' not in s_out and '\r' not in s_out
 
         # The status topic, as this process saw it: forward through the states to published,
         # the wand frames counting up on the way.
