@@ -12,7 +12,7 @@ import dataclasses
 import difflib
 import math
 import types
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass
 from functools import cache
 from typing import Any, Literal, Union, cast, get_args, get_origin, get_type_hints
@@ -23,7 +23,9 @@ from mocap_calib.core.errors import ConfigError
 
 __all__ = [
     'ParameterChecks',
+    'Span',
     'check_field_types',
+    'check_ranges',
     'is_int',
     'is_real',
     'nearest_name',
@@ -205,6 +207,76 @@ def check_field_types(config: object, what: str) -> None:
         value = getattr(config, name)
         if not check(value):
             raise ConfigError(f'{what} {name!r}: expected {expected}, got {value!r}')
+
+
+@dataclass(frozen=True, slots=True)
+class Span:
+    """The values a numeric config field may take: a finite number (an integer with
+    ``integer``; infinity too with ``finite=False``, NaN never) within the bounds;
+    ``None`` leaves that side open.
+
+    ``str(span)`` is how a message says it: ``> 0``, ``>= 1``, ``in [0, 1)``.
+
+    Attributes:
+        low, high: the bounds, or None for no bound on that side.
+        low_open, high_open: the bound itself is excluded.
+        integer: only integers (bool is none).
+        finite: refuse infinity (e.g. ``outlier_factor: .inf`` is "no outliers").
+    """
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+    finite: bool = True
+
+    def holds(self, value: object) -> bool:
+        """True when ``value`` is a finite number (integer) within the bounds."""
+        if not (is_int(value) if self.integer else is_real(value)):
+            return False
+        x = float(cast(float, value))
+        if math.isnan(x) or (self.finite and math.isinf(x)):
+            return False
+        if self.low is not None and (x < self.low or (self.low_open and x == self.low)):
+            return False
+        return self.high is None or not (x > self.high or (self.high_open and x == self.high))
+
+    def __str__(self) -> str:
+        if self.low is not None and self.high is not None:
+            left = '(' if self.low_open else '['
+            right = ')' if self.high_open else ']'
+            return f'in {left}{self.low}, {self.high}{right}'
+        if self.low is not None:
+            return f'{">" if self.low_open else ">="} {self.low}'
+        if self.high is not None:
+            return f'{"<" if self.high_open else "<="} {self.high}'
+        return 'finite'
+
+
+def check_ranges(config: object, spans: Mapping[str, Span], message: str) -> None:
+    """Check the fields ``spans`` names, in its order, against their spans.
+
+    Called in a config's ``__post_init__`` after :func:`check_field_types`, so each
+    component keeps its own wording in one template.
+
+    Args:
+        config: a dataclass instance.
+        spans: field name -> the values it may take.
+        message: a ``str.format`` template of the error; it may use ``{name}``,
+            ``{value}`` (``{value!r}``), ``{span}`` (``> 0``, ``in [0, 1]``), ``{low}``
+            and ``{high}``, e.g. ``'rematch.{name} must be a finite number {span}, got
+            {value!r}'``.
+
+    Raises:
+        ConfigError: the first field out of its span, worded by ``message``.
+    """
+    for name, span in spans.items():
+        value = getattr(config, name)
+        if not span.holds(value):
+            raise ConfigError(
+                message.format(name=name, value=value, span=span, low=span.low, high=span.high)
+            )
 
 
 def nearest_name(name: str, known: Iterable[str]) -> str | None:

@@ -24,9 +24,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from mocap_calib.core.checks import check_field_types
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.checks import is_int as _is_int
-from mocap_calib.core.checks import is_real as _is_number
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px
@@ -162,41 +161,49 @@ class GateConfig:
             raise ConfigError(
                 f'gates.unit must be one of {sorted(LENGTH_UNITS_MM)}, got {self.unit!r}'
             )
-        for name in (
-            'max_wand_sd_mm',
-            'max_wand_sd_ratio',
-            'max_wand_max_mm',
-            'max_camera_motion_d2',
-            'max_frame_offset_px',
-            'frame_search_px',
-            'max_validation_error_ratio',
-            'max_validation_bias_ratio',
-            'max_wand_bias_mm',
-            'max_reprojection_rms_px',
-            'max_static_reprojection_px',
-            'max_wand_scale_error',
-            'max_frame_scale_error',
-        ):
-            value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
-                raise ConfigError(f'gates.{name} must be a finite number > 0, got {value!r}')
-        if not (_is_int(self.min_samples_per_camera) and self.min_samples_per_camera >= 0):
-            raise ConfigError(
-                'gates.min_samples_per_camera must be an integer >= 0, got '
-                f'{self.min_samples_per_camera!r}'
-            )
-        for name in ('min_coverage', 'min_image_coverage', 'max_outlier_share'):
-            value = getattr(self, name)
-            if not (_is_number(value) and 0 <= value <= 1):
-                raise ConfigError(f'gates.{name} must be in [0, 1], got {value!r}')
-        if not (_is_number(self.max_percentile) and 50 <= self.max_percentile <= 100):
-            raise ConfigError(
-                f'gates.max_percentile must be in [50, 100], got {self.max_percentile!r}'
-            )
-        if not (_is_number(self.outlier_factor) and self.outlier_factor > 1):
-            raise ConfigError(
-                f'gates.outlier_factor must be a number > 1, got {self.outlier_factor!r}'
-            )
+        positive = Span(low=0, low_open=True)
+        check_ranges(
+            self,
+            dict.fromkeys(
+                (
+                    'max_wand_sd_mm',
+                    'max_wand_sd_ratio',
+                    'max_wand_max_mm',
+                    'max_camera_motion_d2',
+                    'max_frame_offset_px',
+                    'frame_search_px',
+                    'max_validation_error_ratio',
+                    'max_validation_bias_ratio',
+                    'max_wand_bias_mm',
+                    'max_reprojection_rms_px',
+                    'max_static_reprojection_px',
+                    'max_wand_scale_error',
+                    'max_frame_scale_error',
+                ),
+                positive,
+            ),
+            'gates.{name} must be a finite number {span}, got {value!r}',
+        )
+        check_ranges(
+            self,
+            {'min_samples_per_camera': Span(low=0, integer=True)},
+            'gates.{name} must be an integer {span}, got {value!r}',
+        )
+        check_ranges(
+            self,
+            {
+                'min_coverage': Span(0, 1),
+                'min_image_coverage': Span(0, 1),
+                'max_outlier_share': Span(0, 1),
+                'max_percentile': Span(50, 100),
+            },
+            'gates.{name} must be {span}, got {value!r}',
+        )
+        check_ranges(
+            self,
+            {'outlier_factor': Span(low=1, low_open=True, finite=False)},
+            'gates.{name} must be a number {span}, got {value!r}',
+        )
         cells = self.coverage_cells
         if not (
             isinstance(cells, tuple)

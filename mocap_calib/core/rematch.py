@@ -30,14 +30,13 @@ give the same result (``test/ros/test_offline_equals_live.py``).
 from __future__ import annotations
 
 import difflib
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Generic, TypeVar
 
 import numpy as np
 
-from mocap_calib.core.checks import check_field_types, is_int, is_real
+from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_int
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
@@ -104,30 +103,33 @@ class RematchConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self, 'rematch parameter')
-        if not (is_int(self.max_passes) and 1 <= self.max_passes <= 20):
-            raise ConfigError(
-                f'rematch.max_passes must be an integer in [1, 20], got {self.max_passes!r}'
-            )
-        for name in (
-            'factor',
-            'min_reprojection_gate_px',
-            'min_length_gate_mm',
-            'static_radius_px',
-            'frame_pair_radius',
-        ):
-            v = getattr(self, name)
-            if not (is_real(v) and math.isfinite(v) and v > 0):
-                raise ConfigError(f'rematch.{name} must be a finite number > 0, got {v!r}')
-        g = self.first_gate_px
-        if not (is_real(g) and math.isfinite(g) and g >= 0):
-            raise ConfigError(f'rematch.first_gate_px must be a finite number >= 0, got {g!r}')
-        for name, low_open in (('first_length_gate', True), ('static_share', False),
-                               ('min_kept', False)):  # fmt: skip
-            v = getattr(self, name)
-            ok = is_real(v) and (0 < v < 1 if low_open else 0 <= v <= 1)
-            if not ok:
-                span = '(0, 1)' if low_open else '[0, 1]'
-                raise ConfigError(f'rematch.{name} must be in {span}, got {v!r}')
+        check_ranges(
+            self,
+            {'max_passes': Span(1, 20, integer=True)},
+            'rematch.{name} must be an integer {span}, got {value!r}',
+        )
+        positive = Span(low=0, low_open=True)
+        check_ranges(
+            self,
+            {
+                'factor': positive,
+                'min_reprojection_gate_px': positive,
+                'min_length_gate_mm': positive,
+                'static_radius_px': positive,
+                'frame_pair_radius': positive,
+                'first_gate_px': Span(low=0),
+            },
+            'rematch.{name} must be a finite number {span}, got {value!r}',
+        )
+        check_ranges(
+            self,
+            {
+                'first_length_gate': Span(0, 1, low_open=True, high_open=True),
+                'static_share': Span(0, 1),
+                'min_kept': Span(0, 1),
+            },
+            'rematch.{name} must be {span}, got {value!r}',
+        )
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, object]) -> RematchConfig:

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from mocap_calib.core.checks import Span, check_ranges
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching.config import MatcherConfig
@@ -72,19 +73,11 @@ class RelativeGates:
     track_growth_speed: float = 10.0 * REFERENCE_RATE_HZ / _L
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            low_open = f.name != 'track_growth_speed'
-            if not (
-                isinstance(value, int | float)
-                and not isinstance(value, bool)
-                and math.isfinite(value)
-                and (value > 0 if low_open else value >= 0)
-            ):
-                bound = '> 0' if low_open else '>= 0'
-                raise ConfigError(
-                    f'matcher gate {f.name!r}: must be a number {bound}, got {value!r}'
-                )
+        check_ranges(
+            self,
+            {f.name: Span(low=0, low_open=f.name != 'track_growth_speed') for f in fields(self)},
+            'matcher gate {name!r}: must be a number {span}, got {value!r}',
+        )
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, object], *, source: str = 'gates') -> RelativeGates:

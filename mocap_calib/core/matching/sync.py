@@ -29,8 +29,7 @@ from typing import Any, Generic, Literal, TypeVar, get_args
 
 import numpy as np
 
-from mocap_calib.core.checks import check_field_types
-from mocap_calib.core.checks import is_int as _is_int
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.observations import UNLABELLED, Observations
@@ -84,12 +83,15 @@ class SyncConfig:
             raise ConfigError(
                 f"sync parameter 'key': expected one of {get_args(SyncKey)}, got {self.key!r}"
             )
-        for name, low in (('tolerance_ns', 0), ('timeout_ns', 1), ('max_pending', 1)):
-            value = getattr(self, name)
-            if not _is_int(value):
-                raise ConfigError(f'sync parameter {name!r}: expected an integer, got {value!r}')
-            if int(value) < low:
-                raise ConfigError(f'sync parameter {name!r}: must be >= {low}, got {value!r}')
+        check_ranges(
+            self,
+            {
+                'tolerance_ns': Span(low=0, integer=True),
+                'timeout_ns': Span(low=1, integer=True),
+                'max_pending': Span(low=1, integer=True),
+            },
+            'sync parameter {name!r}: must be {span}, got {value!r}',
+        )
 
     @classmethod
     def from_mapping(cls, params: Mapping[str, Any]) -> SyncConfig:

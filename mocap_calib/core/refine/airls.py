@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocap_calib.core.checks import check_field_types
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.refine.lm import LMConfig, NormalSystem, levenberg_marquardt
@@ -96,12 +96,11 @@ class AIRLSConfig:
         m = self.max_iterations
         if not (isinstance(m, int) and not isinstance(m, bool) and m >= 1):
             raise ConfigError(f'airls.max_iterations must be an integer >= 1, got {m!r}')
-        for name, low_ok in (('tol', True), ('weight_tol', False)):
-            v = getattr(self, name)
-            number = isinstance(v, int | float) and not isinstance(v, bool)
-            if not (number and math.isfinite(v) and (v >= 0 if low_ok else v > 0)):
-                limit = '>= 0' if low_ok else '> 0'
-                raise ConfigError(f'airls.{name} must be a finite number {limit}, got {v!r}')
+        check_ranges(
+            self,
+            {'tol': Span(low=0), 'weight_tol': Span(low=0, low_open=True)},
+            'airls.{name} must be a finite number {span}, got {value!r}',
+        )
         n = self.inner_max_iterations
         if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 0):
             raise ConfigError(

@@ -7,12 +7,11 @@ without loading the optimiser.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Literal, get_args
 
-from mocap_calib.core.checks import check_field_types, is_real
+from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_real
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.refine.airls import AIRLSConfig
 from mocap_calib.core.refine.lm import LMConfig
@@ -51,10 +50,11 @@ class CameraBounds:
     def __post_init__(self) -> None:
         if not self.focal_factor > 1.0:
             raise ConfigError(f'bounds.focal_factor must be > 1, got {self.focal_factor}')
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f'bounds.{f.name} must be finite and > 0, got {v}')
+        check_ranges(
+            self,
+            {f.name: Span(low=0, low_open=True) for f in fields(self)},
+            'bounds.{name} must be finite and {span}, got {value}',
+        )
 
 
 def _section(data: Mapping[str, object], key: str) -> Mapping[str, object]:
@@ -138,16 +138,22 @@ class RefineConfig:
                 f'refine.fixed_per_camera: unknown parameters {bad}; choose from '
                 f'{list(CAMERA_PARAMS)}'
             )
-        if not (math.isfinite(self.ridge) and self.ridge >= 0):
-            raise ConfigError(f'refine.ridge must be finite and >= 0, got {self.ridge}')
-        if not (math.isfinite(self.projection_bound) and self.projection_bound > 0):
-            raise ConfigError(f'refine.projection_bound must be > 0, got {self.projection_bound}')
-        f = self.outlier_factor
-        if not (isinstance(f, int | float) and math.isfinite(f) and f > 1):
-            raise ConfigError(f'refine.outlier_factor must be a number > 1, got {f!r}')
-        h = self.polish_handover_tol
-        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < 1):
-            raise ConfigError(f'refine.polish_handover_tol must be a number in [0, 1), got {h!r}')
+        check_ranges(
+            self, {'ridge': Span(low=0)}, 'refine.{name} must be finite and {span}, got {value}'
+        )
+        check_ranges(
+            self,
+            {'projection_bound': Span(low=0, low_open=True)},
+            'refine.{name} must be {span}, got {value}',
+        )
+        check_ranges(
+            self,
+            {
+                'outlier_factor': Span(low=1, low_open=True),
+                'polish_handover_tol': Span(0, 1, high_open=True),
+            },
+            'refine.{name} must be a number {span}, got {value!r}',
+        )
         if self.max_wand_frames < self.min_wand_frames:
             raise ConfigError(
                 f'refine.max_wand_frames must be >= min_wand_frames {self.min_wand_frames}, '

@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
-from mocap_calib.core.checks import check_field_types
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.refine.cost import Jacobian, jmul
@@ -77,10 +77,11 @@ class LMConfig:
         check_field_types(self, 'lm parameter')
         if self.max_iterations < 1:
             raise ConfigError(f'lm.max_iterations must be >= 1, got {self.max_iterations}')
-        for name in ('ftol', 'xtol', 'gtol', 'initial_damping'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f'lm.{name} must be finite and >= 0, got {v}')
+        check_ranges(
+            self,
+            dict.fromkeys(('ftol', 'xtol', 'gtol', 'initial_damping'), Span(low=0)),
+            'lm.{name} must be finite and {span}, got {value}',
+        )
         if self.max_rejections < 1:
             raise ConfigError(f'lm.max_rejections must be >= 1, got {self.max_rejections}')
 

@@ -22,8 +22,8 @@ from itertools import combinations, permutations
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.checks import check_field_types
-from mocap_calib.core.errors import ConfigError, LabelingError
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
+from mocap_calib.core.errors import LabelingError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.geometry.dlt import hartley_normalization_3d
 from mocap_calib.core.observations import IntArray
@@ -58,16 +58,16 @@ class LabelingConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self, 'labelling parameter')
-        if not self.max_rms_px > 0:
-            raise ConfigError(f'labelling max_rms_px must be > 0, got {self.max_rms_px}')
-        if not self.min_margin >= 1:
-            raise ConfigError(f'labelling min_margin must be >= 1, got {self.min_margin}')
-        if not 0 < self.collinear_tol < 0.5:
-            raise ConfigError(
-                f'labelling collinear_tol must be in (0, 0.5), got {self.collinear_tol}'
-            )
-        if self.max_hypotheses < 1:
-            raise ConfigError(f'labelling max_hypotheses must be >= 1, got {self.max_hypotheses}')
+        check_ranges(
+            self,
+            {
+                'max_rms_px': Span(low=0, low_open=True, finite=False),
+                'min_margin': Span(low=1, finite=False),
+                'collinear_tol': Span(0, 0.5, low_open=True, high_open=True),
+                'max_hypotheses': Span(low=1, integer=True),
+            },
+            'labelling {name} must be {span}, got {value}',
+        )
 
 
 @dataclass(frozen=True, slots=True)

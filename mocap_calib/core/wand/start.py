@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mocap_calib.core.checks import check_field_types
+from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
@@ -111,27 +111,30 @@ class WandInitConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self, 'wand start parameter')
-        checks = [
-            ('epipolar_gate_fraction', self.epipolar_gate_fraction, 1e-5, 0.1),
-            ('swap_margin', self.swap_margin, 1.0, 100.0),
-            ('focal_min_fraction', self.focal_min_fraction, 0.05, 1000.0),
-            ('focal_step', self.focal_step, 1.01, 2.0),
-        ]
-        for name, value, lo, hi in checks:
-            if not (math.isfinite(value) and lo <= value <= hi):
-                raise ConfigError(f'wand_init.{name}: {value} outside [{lo}, {hi}]')
+        check_ranges(
+            self,
+            {
+                'epipolar_gate_fraction': Span(1e-5, 0.1),
+                'swap_margin': Span(1.0, 100.0),
+                'focal_min_fraction': Span(0.05, 1000.0),
+                'focal_step': Span(1.01, 2.0),
+            },
+            'wand_init.{name}: {value} outside [{low}, {high}]',
+        )
         if not self.focal_max_fraction > self.focal_min_fraction:
             raise ConfigError(
                 f'wand_init.focal_max_fraction ({self.focal_max_fraction}) must exceed '
                 f'focal_min_fraction ({self.focal_min_fraction})'
             )
-        for name, count, least in (
-            ('ransac_iterations', self.ransac_iterations, 1),
-            ('min_pair_frames', self.min_pair_frames, 4),
-            ('max_frames', self.max_frames, 10),
-        ):
-            if not (isinstance(count, int) and count >= least):
-                raise ConfigError(f'wand_init.{name}: must be an integer >= {least}, got {count}')
+        check_ranges(
+            self,
+            {
+                'ransac_iterations': Span(low=1, integer=True),
+                'min_pair_frames': Span(low=4, integer=True),
+                'max_frames': Span(low=10, integer=True),
+            },
+            'wand_init.{name}: must be an integer {span}, got {value}',
+        )
 
 
 @dataclass(frozen=True, slots=True)
