@@ -29,7 +29,9 @@ import resource
 import statistics
 import subprocess
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,6 +71,60 @@ def child(preset: str, frames: int, seed: int, method: str) -> None:
                       'ratio_to_floor': ratio, 'src': opt.__file__}))  # fmt: skip
 
 
+def run_alternating(
+    variants: Mapping[str, tuple[Mapping[str, str], Path]], cmd: Sequence[str], runs: int
+) -> dict[str, list[dict[str, Any]]]:
+    """Run the child ``cmd`` ``runs`` times per variant, alternating, and print each run.
+
+    Args:
+        variants: name -> (environment, working directory) of its child.
+        cmd: the child's command line (it prints one JSON line last, as :func:`child`).
+        runs: runs per variant.
+
+    Returns:
+        name -> the children's JSON results, in run order.
+    """
+    got: dict[str, list[dict[str, Any]]] = {k: [] for k in variants}
+    for i in range(runs):
+        for name, (env, cwd) in variants.items():
+            out = subprocess.run(list(cmd), env=dict(env), capture_output=True, text=True, cwd=cwd)
+            if out.returncode != 0:
+                raise SystemExit(f'{name} child failed:\n{out.stderr}')
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            got[name].append(r)
+            rat = r['ratio_to_floor']
+            print(
+                f'   run {i + 1} {name:8s} wall {r["wall_s"]:6.3f} s  '
+                f'cpu {r["cpu_s"]:6.3f} s  {r["linearisations"]:3d} linearisations  '
+                f'validation 390 {rat["390"]:.5f}x 500 {rat["500"]:.5f}x  '
+                f'peak RSS {r["peak_rss_mib"]:.0f} MiB  load {os.getloadavg()[0]:.1f}',
+                flush=True,
+            )
+    return got
+
+
+def print_medians(
+    got: Mapping[str, Sequence[Mapping[str, Any]]],
+    labels: Mapping[str, str],
+    ratio: str,
+) -> None:
+    """Print the median CPU and wall time of two variants and the second / the first.
+
+    Args:
+        got: :func:`run_alternating`'s results.
+        labels: the two variants' names -> how the line calls them, the reference first.
+        ratio: how the line calls the ratio second / first, e.g. ``'default / one'``.
+    """
+    (first, first_label), (second, second_label) = labels.items()
+    parts = []
+    for key, label in (('cpu_s', 'cpu'), ('wall_s', 'wall')):
+        a = statistics.median(float(r[key]) for r in got[first])
+        b = statistics.median(float(r[key]) for r in got[second])
+        parts.append(f'median {label}: {first_label} {a:.3f} s, {second_label} {b:.3f} s, '
+                     f'{ratio} {b / a:.2f}x')  # fmt: skip
+    print('   ' + '; '.join(parts), flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument(
@@ -88,35 +144,14 @@ def main() -> int:
     base = args.baseline_src.resolve()
     if not (base / 'mocap_calib' / '__init__.py').is_file():
         raise SystemExit(f'--baseline-src {base}: no mocap_calib/ package there')
-    trees = {'new': ROOT, 'baseline': base}
+    variants = {name: (dict(os.environ, PYTHONPATH=str(tree)), tree)
+                for name, tree in (('new', ROOT), ('baseline', base))}  # fmt: skip
     for preset in args.presets.split(','):
         print(f'== {preset} x {args.frames} wand frames, {args.method}', flush=True)
-        got: dict[str, list[dict[str, object]]] = {k: [] for k in trees}
-        for i in range(args.runs):
-            for name, tree in trees.items():
-                env = dict(os.environ, PYTHONPATH=str(tree))
-                cmd = [sys.executable, __file__, '--baseline-src', str(base), '--child', preset,
-                       str(args.frames), str(args.seed), args.method]  # fmt: skip
-                out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tree)
-                if out.returncode != 0:
-                    raise SystemExit(f'{name} child failed:\n{out.stderr}')
-                r = json.loads(out.stdout.strip().splitlines()[-1])
-                got[name].append(r)
-                rat = r['ratio_to_floor']
-                print(
-                    f'   run {i + 1} {name:8s} wall {r["wall_s"]:6.3f} s  '
-                    f'cpu {r["cpu_s"]:6.3f} s  {r["linearisations"]:3d} linearisations  '
-                    f'validation 390 {rat["390"]:.5f}x 500 {rat["500"]:.5f}x  '
-                    f'peak RSS {r["peak_rss_mib"]:.0f} MiB  load {os.getloadavg()[0]:.1f}',
-                    flush=True,
-                )
-        parts = []
-        for key, label in (('cpu_s', 'cpu'), ('wall_s', 'wall')):
-            new_s = statistics.median(float(r[key]) for r in got['new'])  # type: ignore[arg-type]
-            base_s = statistics.median(float(r[key]) for r in got['baseline'])  # type: ignore[arg-type]
-            parts.append(f'median {label}: new {new_s:.3f} s, baseline {base_s:.3f} s, '
-                         f'ratio {base_s / new_s:.2f}x')  # fmt: skip
-        print('   ' + '; '.join(parts), flush=True)
+        cmd = [sys.executable, __file__, '--baseline-src', str(base), '--child', preset,
+               str(args.frames), str(args.seed), args.method]  # fmt: skip
+        got = run_alternating(variants, cmd, args.runs)
+        print_medians(got, {'new': 'new', 'baseline': 'baseline'}, 'ratio')
     return 0
 
 

@@ -18,14 +18,14 @@ ratios default / one. ``./run`` sets one thread unless the caller set the variab
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import statistics
-import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'bench'))
+from bench_ab import print_medians, run_alternating  # noqa: E402
+
 THREAD_VARS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
@@ -43,32 +43,10 @@ def main() -> int:
     print(f'{os.cpu_count()} CPUs; load {os.getloadavg()[0]:.1f}', flush=True)
     for preset in args.presets.split(','):
         print(f'== {preset} x {args.frames} wand frames, {args.method}', flush=True)
-        got: dict[str, list[dict[str, float]]] = {k: [] for k in envs}
-        for i in range(args.runs):
-            for name, env in envs.items():
-                cmd = [sys.executable, str(ROOT / 'bench' / 'bench_ab.py'), '--baseline-src',
-                       str(ROOT), '--child', preset, str(args.frames), str(args.seed),
-                       args.method]  # fmt: skip
-                out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
-                if out.returncode != 0:
-                    raise SystemExit(f'{name} child failed:\n{out.stderr}')
-                r = json.loads(out.stdout.strip().splitlines()[-1])
-                got[name].append(r)
-                rat = r['ratio_to_floor']
-                print(
-                    f'   run {i + 1} {name:8s} wall {r["wall_s"]:6.3f} s  '
-                    f'cpu {r["cpu_s"]:6.3f} s  {r["linearisations"]:3d} linearisations  '
-                    f'validation 390 {rat["390"]:.5f}x 500 {rat["500"]:.5f}x  '
-                    f'load {os.getloadavg()[0]:.1f}',
-                    flush=True,
-                )
-        parts = []
-        for key, label in (('cpu_s', 'cpu'), ('wall_s', 'wall')):
-            one = statistics.median(float(r[key]) for r in got['one'])
-            default = statistics.median(float(r[key]) for r in got['default'])
-            parts.append(f'median {label}: one thread {one:.3f} s, default {default:.3f} s, '
-                         f'default / one {default / one:.2f}x')  # fmt: skip
-        print('   ' + '; '.join(parts), flush=True)
+        cmd = [sys.executable, str(ROOT / 'bench' / 'bench_ab.py'), '--baseline-src', str(ROOT),
+               '--child', preset, str(args.frames), str(args.seed), args.method]  # fmt: skip
+        got = run_alternating({name: (env, ROOT) for name, env in envs.items()}, cmd, args.runs)
+        print_medians(got, {'one': 'one thread', 'default': 'default'}, 'default / one')
     return 0
 
 
