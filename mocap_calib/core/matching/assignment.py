@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,12 @@ from mocap_calib.core.geometry.epipolar import (
 from mocap_calib.core.matching.config import _BATCH_ELEMENTS, _KEY_SCALE, _RIDGE, MatcherConfig
 
 __all__ = []
+
+#: Frames of three or more cameras matched by the compiled kernels (:mod:`.kernels`)
+#: unless ``MOCAP_CALIB_NUMBA=0``; the numpy :func:`_dense_match` is the reference they
+#: are tested against (and the path of two-camera rigs). Benchmarks switch it to compare
+#: the two in one run.
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 # --------------------------------------------------------------------------------------
@@ -223,17 +230,7 @@ def _dense_match(
         + np.matmul(geo.pair_incidence_b.T, pv.any(axis=2).astype(np.float64))
     ) > 0
 
-    img = np.zeros((B, P, S, S))
-    if cfg.image_weight > 0 and cfg.image_term != 'none':
-        Ua = U[:, pa]
-        Ub = U[:, pb]
-        if cfg.image_term == 'centered':
-            cnt = np.maximum(V.sum(axis=2), 1)[..., None]
-            cen = (U * V[..., None]).sum(axis=2) / cnt  # (B, C, 2)
-            Ua = Ua - cen[:, pa, None, :]
-            Ub = Ub - cen[:, pb, None, :]
-        diff = Ua[..., :, None, :] - Ub[..., None, :, :]
-        img = cfg.image_weight * np.hypot(diff[..., 0], diff[..., 1])
+    img = _image_term(cfg, geo, U, V)
 
     # Two-view linear triangulation of the gated pairs (eq. 6, inhomogeneous form).
     R = geo.R_cw
@@ -407,6 +404,75 @@ def _dense_match(
     return out_ok, out_X, out_assign, out_rms, partner
 
 
+def _image_term(cfg: MatcherConfig, geo: RigGeometry, U: Array, V: BoolArray) -> Array:
+    """(B, P, S, S) weighted image term of eq. 9 of every blob pair of B frames."""
+    B, _, S, _ = U.shape
+    pa, pb = geo.pair_a, geo.pair_b
+    if not (cfg.image_weight > 0 and cfg.image_term != 'none'):
+        return np.zeros((B, int(pa.size), S, S))
+    Ua = U[:, pa]
+    Ub = U[:, pb]
+    if cfg.image_term == 'centered':
+        cnt = np.maximum(V.sum(axis=2), 1)[..., None]
+        cen = (U * V[..., None]).sum(axis=2) / cnt  # (B, C, 2)
+        Ua = Ua - cen[:, pa, None, :]
+        Ub = Ub - cen[:, pb, None, :]
+    diff = Ua[..., :, None, :] - Ub[..., None, :, :]
+    return np.asarray(cfg.image_weight * np.hypot(diff[..., 0], diff[..., 1]))
+
+
+def _dense_match_compiled(
+    geo: RigGeometry, cfg: MatcherConfig, X: Array, U: Array, V: BoolArray
+) -> tuple[BoolArray, Array, IntArray, Array, BoolArray]:
+    """:func:`_dense_match` of C >= 3 cameras by the compiled kernels, frame by frame.
+
+    Same arguments and results; only a camera where two candidates want one blob is
+    solved here, by the Hungarian algorithm on that frame's candidates.
+    """
+    from mocap_calib.core.matching.kernels import dense_candidates, dense_finish
+
+    B, C, S, _ = X.shape
+    K = cfg.max_candidates
+    gate = float(cfg.reprojection_gate_px)
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    V = np.ascontiguousarray(V, dtype=np.bool_)
+    cand_ok = np.empty((B, K), dtype=bool)
+    cand_slot = np.empty((B, K, C), dtype=np.int64)
+    n_rounds = np.empty(B, dtype=np.int64)
+    partner = np.empty((B, C, S), dtype=bool)
+    Xr = np.empty((B, K, 3))
+    vr = np.empty((B, K), dtype=bool)
+    er = np.empty((B, K, C))
+    e2 = np.empty((B, K, C, S))
+    assign = np.empty((B, K, C), dtype=np.int64)
+    conflict = np.empty((B, C), dtype=bool)
+    r2 = float(cfg.duplicate_radius_mm) ** 2
+    min_depth = float(cfg.min_depth_mm)
+    dense_candidates(
+        geo.F, geo.R_cw, geo.t_cw_mm, geo.focal_px, geo.pair_a, geo.pair_b, X, U, V,
+        _image_term(cfg, geo, U, V), float(cfg.epipolar_gate_px), gate, min_depth, r2,
+        float(_KEY_SCALE), float(_RIDGE), cand_ok, cand_slot, n_rounds, partner, Xr, vr,
+        er, e2, assign, conflict,
+    )  # fmt: skip
+    if conflict.any():
+        wide = 2.0 * gate
+        for b, c in zip(*np.nonzero(conflict), strict=True):
+            k_b = int(n_rounds[b])
+            e2w = e2[b, :k_b, c, :]
+            rr, cc = assign_gated(np.where(e2w < wide, e2w, np.inf), wide)
+            assign[b, :, c] = -1
+            assign[b, rr, c] = cc
+    out_ok = np.empty((B, K), dtype=bool)
+    out_X = np.empty((B, K, 3))
+    out_rms = np.empty((B, K))
+    dense_finish(
+        geo.R_cw, geo.t_cw_mm, geo.focal_px, X, gate, min_depth, _r2_dup(cfg), cand_slot,
+        n_rounds, Xr, vr, er, e2, assign, out_ok, out_X, out_rms,
+    )  # fmt: skip
+    return out_ok, out_X, assign, out_rms, partner
+
+
 def _r2_dup(cfg: MatcherConfig) -> float:
     """Squared duplicate radius, mm^2."""
     return float(cfg.duplicate_radius_mm) ** 2
@@ -477,7 +543,8 @@ def _cross_view(geo: RigGeometry, cfg: MatcherConfig, rows: _Rows) -> _Cands:
             Ud[b_of, cc, ss] = rows.uvi[idx]
             Vd[b_of, cc, ss] = True
             Rd[b_of, cc, ss] = idx
-            k_ok, k_X, k_slot, k_rms, k_partner = _dense_match(geo, cfg, Xd, Ud, Vd)
+            dense = _dense_match_compiled if COMPILED and C >= 3 else _dense_match
+            k_ok, k_X, k_slot, k_rms, k_partner = dense(geo, cfg, Xd, Ud, Vd)
             ok[fc] = k_ok
             Xc[fc] = k_X
             rms[fc] = k_rms

@@ -1,0 +1,652 @@
+"""Cross-camera matching of a frame compiled (numba): steps 2-5 of the matcher, per frame.
+
+:func:`dense_candidates` and :func:`dense_finish` compute, frame by frame, what the
+vectorised numpy :func:`~mocap_calib.core.matching.assignment._dense_match` computes for a
+batch of frames of three or more cameras: the same hypotheses in the same order
+(``h = (p S + i) S + j``), the same two-view triangulation of gated pairs (eq. 6), the
+same support, greedy selection, re-triangulation (one Gauss-Newton step), per-camera
+assignment, final triangulation, worst-view drop and duplicate removal, in float64 with
+the same operation order. Only the Hungarian step of a camera where two candidates want
+one blob stays in Python (``scipy``), between the two calls. The numpy function is the
+reference (``assignment.COMPILED = False``, or ``MOCAP_CALIB_NUMBA=0``): the matcher's
+results are the same (``test/core/test_matching.py``; ``bench/bench_match_live.py`` runs
+both in one process and compares every output).
+
+Why: a live frame (4 cameras, a few blobs each) is a batch of one, where the numpy path
+pays the fixed cost of ~400 array operations (~1.5 ms); compiled it costs a few tens of
+microseconds. Compiled once per machine into numba's cache (``./run setup`` warms it).
+
+Shapes: ``C`` cameras, ``P = C (C - 1) / 2`` pairs, ``S`` blob slots per camera, ``K``
+candidates (``max_candidates``), ``B`` frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__: list[str] = []
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve3(M, g, out):
+    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
+    a = np.empty((3, 3))
+    b = np.empty(3)
+    for i in range(3):
+        b[i] = g[i]
+        for j in range(3):
+            a[i, j] = M[i, j]
+    for k in range(3):
+        p = k
+        best = abs(a[k, k])
+        for i in range(k + 1, 3):
+            v = abs(a[i, k])
+            if v > best:
+                best = v
+                p = i
+        if p != k:
+            for j in range(3):
+                t = a[k, j]
+                a[k, j] = a[p, j]
+                a[p, j] = t
+            t = b[k]
+            b[k] = b[p]
+            b[p] = t
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, 3):
+            a[i, k] *= inv
+            f = a[i, k]
+            for j in range(k + 1, 3):
+                a[i, j] -= f * a[k, j]
+            b[i] -= f * b[k]
+    for i in range(2, -1, -1):
+        s = b[i]
+        for j in range(i + 1, 3):
+            s -= a[i, j] * out[j]
+        out[i] = s / a[i, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _project(R, t, X, c, min_depth, xy):
+    """Normalised projection of ``X`` (3,) into camera ``c`` into ``xy`` (2,); in front?"""
+    px = X[0] * R[c, 0, 0] + X[1] * R[c, 0, 1] + X[2] * R[c, 0, 2] + t[c, 0]
+    py = X[0] * R[c, 1, 0] + X[1] * R[c, 1, 1] + X[2] * R[c, 1, 2] + t[c, 1]
+    pz = X[0] * R[c, 2, 0] + X[1] * R[c, 2, 1] + X[2] * R[c, 2, 2] + t[c, 2]
+    front = pz > min_depth
+    z = pz if front else 1.0
+    xy[0] = px / z
+    xy[1] = py / z
+    return front
+
+
+@numba.njit(cache=True, nogil=True)
+def _triangulate(R, t, focal, xy, have, min_depth, X, err):
+    """One candidate from its views (``RigGeometry.triangulate``, one Gauss-Newton step).
+
+    Args:
+        xy: (C, 2) normalised coordinates of the views; ``have`` (C,) which are views.
+        X: (3,) written: the point (0 where not triangulated).
+        err: (C,) written: reprojection error per view, ideal px (inf: no view, behind
+            the camera or not triangulated).
+
+    Returns:
+        Valid: >= 2 views, finite, in front of every view (``min_depth`` for the error).
+    """
+    C = have.shape[0]
+    M = np.zeros((3, 3))
+    g = np.zeros(3)
+    A = np.empty(3)
+    n = 0
+    for c in range(C):
+        if not have[c]:
+            continue
+        n += 1
+        for k in range(2):
+            w = xy[c, k]
+            for i in range(3):
+                A[i] = w * R[c, 2, i] - R[c, k, i]
+            rhs = t[c, k] - w * t[c, 2]
+            for i in range(3):
+                for j in range(3):
+                    M[i, j] += A[i] * A[j]
+                g[i] += A[i] * rhs
+    for i in range(3):
+        X[i] = 0.0
+    for c in range(C):
+        err[c] = np.inf
+    if n < 2:
+        return False
+    ridge = 1e-12 * (M[0, 0] + M[1, 1] + M[2, 2])
+    for i in range(3):
+        M[i, i] += ridge
+    Xv = np.empty(3)
+    _solve3(M, g, Xv)
+    # One Gauss-Newton step on the focal-weighted reprojection error.
+    H = np.zeros((3, 3))
+    gg = np.zeros(3)
+    J = np.empty(3)
+    for c in range(C):
+        if not have[c]:
+            continue
+        wv = focal[c]
+        pc0 = Xv[0] * R[c, 0, 0] + Xv[1] * R[c, 0, 1] + Xv[2] * R[c, 0, 2] + t[c, 0]
+        pc1 = Xv[0] * R[c, 1, 0] + Xv[1] * R[c, 1, 1] + Xv[2] * R[c, 1, 2] + t[c, 1]
+        z = Xv[0] * R[c, 2, 0] + Xv[1] * R[c, 2, 1] + Xv[2] * R[c, 2, 2] + t[c, 2]
+        if abs(z) < 1e-9:
+            z = 1e-9
+        for k in range(2):
+            p = (pc0 if k == 0 else pc1) / z
+            r = (p - xy[c, k]) * wv
+            s = wv / z
+            for i in range(3):
+                J[i] = (R[c, k, i] - p * R[c, 2, i]) * s
+            for i in range(3):
+                for j in range(3):
+                    H[i, j] += J[i] * J[j]
+                gg[i] += J[i] * r
+    ridge = 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])
+    for i in range(3):
+        H[i, i] += ridge
+    step = np.empty(3)
+    _solve3(H, gg, step)
+    for i in range(3):
+        Xv[i] = Xv[i] - step[i]
+    for c in range(C):
+        if have[c]:
+            z = Xv[0] * R[c, 2, 0] + Xv[1] * R[c, 2, 1] + Xv[2] * R[c, 2, 2] + t[c, 2]
+            if not z > 0:
+                return False
+    for i in range(3):
+        if not math.isfinite(Xv[i]):
+            return False
+    for i in range(3):
+        X[i] = Xv[i]
+    valid = True
+    q = np.empty(2)
+    for c in range(C):
+        front = _project(R, t, X, c, min_depth, q)
+        if have[c]:
+            if front:
+                dx = q[0] - xy[c, 0]
+                dy = q[1] - xy[c, 1]
+                err[c] = math.sqrt(dx * dx + dy * dy) * focal[c]
+            else:
+                valid = False
+    return valid
+
+
+@numba.njit(cache=True, nogil=True)
+def _sum(a, n):
+    """``a[:n].sum()`` in numpy's order (pairwise blocks of 8 from 8 elements on, as
+    ``np.add.reduce`` of a contiguous axis up to 128 elements; sequential beyond)."""
+    if n < 8 or n > 128:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
+    r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True)
+def _support(e, h, gate, arg, sup, nsup, cost, buf):
+    """Nearest blob per camera of hypothesis ``h``, supporting cameras, count, mean error
+    (``buf`` (C,) scratch)."""
+    C = e.shape[1]
+    S = e.shape[2]
+    n = 0
+    for c in range(C):
+        m = e[h, c, 0]
+        a = 0
+        for s in range(1, S):
+            if e[h, c, s] < m:
+                m = e[h, c, s]
+                a = s
+        arg[h, c] = a
+        ok = m < gate
+        sup[h, c] = ok
+        if ok:
+            n += 1
+            buf[c] = m
+        else:
+            buf[c] = 0.0
+    nsup[h] = n
+    cost[h] = _sum(buf, C) / max(n, 1)
+
+
+# Long: steps 2-5 of one frame up to the per-camera Hungarian step, as in _dense_match.
+@numba.njit(cache=True, nogil=True)
+def dense_candidates(
+    F,
+    R,
+    t,
+    focal,
+    pa,
+    pb,
+    X,
+    U,
+    V,
+    img,
+    epi_gate,
+    gate,
+    min_depth,
+    dup_r2,
+    key_scale,
+    ridge,
+    cand_ok,
+    cand_slot,
+    n_rounds,
+    partner,
+    Xr,
+    vr,
+    er,
+    e2,
+    assign,
+    conflict,
+):
+    """Steps 2-4 and the first part of step 5 for B frames of C >= 3 cameras.
+
+    Args:
+        F: (C, C, 3, 3) fundamental matrices; ``R`` (C, 3, 3), ``t`` (C, 3) mm,
+            ``focal`` (C,) px; ``pa``, ``pb`` (P,) the pairs' cameras.
+        X: (B, C, S, 2) normalised blob coordinates; ``U`` the same in ideal px;
+            ``V`` (B, C, S) which entries are blobs; ``img`` (B, P, S, S) the weighted
+            image term of eq. 9.
+        epi_gate, gate: epipolar and reprojection gates, px; ``min_depth`` mm;
+            ``dup_r2`` squared duplicate radius, mm^2.
+
+    Outputs (written): ``cand_ok`` (B, K), ``cand_slot`` (B, K, C) the supporting blob
+    per camera, ``n_rounds`` (B,) candidates selected, ``partner`` (B, C, S); the
+    re-triangulated candidates ``Xr`` (B, K, 3), ``vr`` (B, K), ``er`` (B, K, C); the
+    reprojection errors of every blob ``e2`` (B, K, C, S); the nearest blob within twice
+    the gate ``assign`` (B, K, C) and ``conflict`` (B, C): a camera where two candidates
+    took one blob (the caller solves it by the Hungarian algorithm).
+    """
+    B, C, S, _ = X.shape
+    K = cand_ok.shape[1]
+    P = pa.shape[0]
+    H = P * S * S
+    tiny = 1e-300
+    wide = 2.0 * gate
+    lb = np.empty((S, 3))
+    la = np.empty((S, 3))
+    nb_ = np.empty(S)
+    na_ = np.empty(S)
+    pv = np.empty(H, np.bool_)
+    Xh = np.zeros((H, 3))
+    e = np.empty((H, C, S))
+    arg = np.zeros((H, C), np.int64)
+    sup = np.zeros((H, C), np.bool_)
+    nsup = np.zeros(H, np.int64)
+    cost = np.zeros(H)
+    key = np.zeros(H)
+    alive = np.empty(H, np.bool_)
+    claimed = np.empty((C, S), np.bool_)
+    M = np.empty((3, 3))
+    g = np.empty(3)
+    A1a = np.empty(3)
+    A2a = np.empty(3)
+    A1b = np.empty(3)
+    A2b = np.empty(3)
+    sol = np.empty(3)
+    q = np.empty(2)
+    xyv = np.empty((C, 2))
+    have = np.empty(C, np.bool_)
+    Xk = np.empty(3)
+    ek = np.empty(C)
+    taken = np.empty(S, np.int64)
+    for b in range(B):
+        for c in range(C):
+            for s in range(S):
+                partner[b, c, s] = False
+        # Eq. 8 for every pair of cameras and blobs; two-view triangulation of the gated.
+        for p in range(P):
+            ca = pa[p]
+            cb = pb[p]
+            for i in range(S):
+                ua = U[b, ca, i, 0]
+                va = U[b, ca, i, 1]
+                ub = U[b, cb, i, 0]
+                vb = U[b, cb, i, 1]
+                for m in range(3):
+                    lb[i, m] = ua * F[ca, cb, m, 0] + va * F[ca, cb, m, 1] + F[ca, cb, m, 2]
+                    la[i, m] = ub * F[ca, cb, 0, m] + vb * F[ca, cb, 1, m] + F[ca, cb, 2, m]
+                nb_[i] = max(math.hypot(lb[i, 0], lb[i, 1]), tiny)
+                na_[i] = max(math.hypot(la[i, 0], la[i, 1]), tiny)
+            for i in range(S):
+                for j in range(S):
+                    h = (p * S + i) * S + j
+                    r = abs(lb[i, 0] * U[b, cb, j, 0] + lb[i, 1] * U[b, cb, j, 1] + lb[i, 2])
+                    d = 0.5 * (r / nb_[i] + r / na_[j])
+                    ok = V[b, ca, i] and V[b, cb, j] and d < epi_gate
+                    pv[h] = ok
+                    if not ok:
+                        continue
+                    partner[b, ca, i] = True
+                    partner[b, cb, j] = True
+                    xa = X[b, ca, i, 0]
+                    ya = X[b, ca, i, 1]
+                    xb = X[b, cb, j, 0]
+                    yb = X[b, cb, j, 1]
+                    for m in range(3):
+                        A1a[m] = xa * R[ca, 2, m] - R[ca, 0, m]
+                        A2a[m] = ya * R[ca, 2, m] - R[ca, 1, m]
+                        A1b[m] = xb * R[cb, 2, m] - R[cb, 0, m]
+                        A2b[m] = yb * R[cb, 2, m] - R[cb, 1, m]
+                    b1a = t[ca, 0] - xa * t[ca, 2]
+                    b2a = t[ca, 1] - ya * t[ca, 2]
+                    b1b = t[cb, 0] - xb * t[cb, 2]
+                    b2b = t[cb, 1] - yb * t[cb, 2]
+                    for m in range(3):
+                        for n in range(3):
+                            M[m, n] = (
+                                A1a[m] * A1a[n]
+                                + A2a[m] * A2a[n]
+                                + A1b[m] * A1b[n]
+                                + A2b[m] * A2b[n]
+                            )
+                        g[m] = A1a[m] * b1a + A2a[m] * b2a + A1b[m] * b1b + A2b[m] * b2b
+                    tr = ridge * (M[0, 0] + M[1, 1] + M[2, 2])
+                    for m in range(3):
+                        M[m, m] += tr
+                    _solve3(M, g, sol)
+                    for m in range(3):
+                        Xh[h, m] = sol[m]
+        # Confirmation in all views: reprojection errors of every gated hypothesis.
+        for h in range(H):
+            alive[h] = False
+            if not pv[h]:
+                continue
+            for c in range(C):
+                front = _project(R, t, Xh[h], c, min_depth, q)
+                for s in range(S):
+                    if front and V[b, c, s]:
+                        ex = q[0] - X[b, c, s, 0]
+                        ey = q[1] - X[b, c, s, 1]
+                        e[h, c, s] = math.sqrt(ex * ex + ey * ey) * focal[c]
+                    else:
+                        e[h, c, s] = np.inf
+            _support(e, h, gate, arg, sup, nsup, cost, ek)
+            p = h // (S * S)
+            alive[h] = sup[h, pa[p]] and sup[h, pb[p]]
+            key[h] = nsup[h] * key_scale - (cost[h] + img[b, p, (h // S) % S, h % S])
+        # Selection: the best hypothesis claims its blobs; the others are recounted.
+        for c in range(C):
+            for s in range(S):
+                claimed[c, s] = False
+        rounds = 0
+        for k in range(K):
+            cand_ok[b, k] = False
+            for c in range(C):
+                cand_slot[b, k, c] = -1
+        for k in range(K):
+            best = -1
+            bk = -np.inf
+            for h in range(H):
+                if alive[h] and (best < 0 or key[h] > bk):
+                    best = h
+                    bk = key[h]
+            if best < 0:
+                break
+            cand_ok[b, k] = True
+            rounds = k + 1
+            for c in range(C):
+                if sup[best, c]:
+                    cand_slot[b, k, c] = arg[best, c]
+            if k == K - 1:
+                break
+            for c in range(C):
+                if sup[best, c]:
+                    claimed[c, arg[best, c]] = True
+            any_alive = False
+            for h in range(H):
+                if not alive[h]:
+                    continue
+                p = h // (S * S)
+                i = (h // S) % S
+                j = h % S
+                dx = Xh[h, 0] - Xh[best, 0]
+                dy = Xh[h, 1] - Xh[best, 1]
+                dz = Xh[h, 2] - Xh[best, 2]
+                if claimed[pa[p], i] or claimed[pb[p], j] or dx * dx + dy * dy + dz * dz < dup_r2:
+                    alive[h] = False
+                    continue
+                for c in range(C):
+                    for s in range(S):
+                        if claimed[c, s]:
+                            e[h, c, s] = np.inf
+                _support(e, h, gate, arg, sup, nsup, cost, ek)
+                key[h] = nsup[h] * key_scale - (cost[h] + img[b, p, i, j])
+                alive[h] = sup[h, pa[p]] and sup[h, pb[p]]
+                any_alive = any_alive or alive[h]
+            if not any_alive:
+                break
+        n_rounds[b] = rounds
+        # Re-triangulate every candidate from its supporting views; nearest blobs.
+        for c in range(C):
+            conflict[b, c] = False
+        for k in range(K):
+            for m in range(3):
+                Xr[b, k, m] = 0.0
+            vr[b, k] = False
+            for c in range(C):
+                er[b, k, c] = np.inf
+                assign[b, k, c] = -1
+                for s in range(S):
+                    e2[b, k, c, s] = np.inf
+            if k >= rounds:
+                continue
+            for c in range(C):
+                sl = cand_slot[b, k, c]
+                have[c] = sl >= 0
+                xyv[c, 0] = X[b, c, max(sl, 0), 0]
+                xyv[c, 1] = X[b, c, max(sl, 0), 1]
+            ok = _triangulate(R, t, focal, xyv, have, min_depth, Xk, ek)
+            ok = ok and cand_ok[b, k]
+            vr[b, k] = ok
+            for m in range(3):
+                Xr[b, k, m] = Xk[m]
+            for c in range(C):
+                er[b, k, c] = ek[c]
+            if not ok:
+                continue
+            for c in range(C):
+                front = _project(R, t, Xk, c, min_depth, q)
+                if not front:
+                    continue
+                mw = np.inf
+                a = -1
+                for s in range(S):
+                    if V[b, c, s]:
+                        ex = q[0] - X[b, c, s, 0]
+                        ey = q[1] - X[b, c, s, 1]
+                        v = math.sqrt(ex * ex + ey * ey) * focal[c]
+                        e2[b, k, c, s] = v
+                        if v < wide and v < mw:
+                            mw = v
+                            a = s
+                assign[b, k, c] = a
+        for c in range(C):
+            for s in range(S):
+                taken[s] = 0
+            for k in range(rounds):
+                if assign[b, k, c] >= 0:
+                    taken[assign[b, k, c]] += 1
+            for s in range(S):
+                if taken[s] > 1:
+                    conflict[b, c] = True
+
+
+# Long: the rest of step 5 for one frame, as in _dense_match after the Hungarian step.
+@numba.njit(cache=True, nogil=True)
+def dense_finish(
+    R,
+    t,
+    focal,
+    X,
+    gate,
+    min_depth,
+    dup_r2,
+    cand_slot,
+    n_rounds,
+    Xr,
+    vr,
+    er,
+    e2,
+    assign,
+    out_ok,
+    out_X,
+    out_rms,
+):
+    """The assignment gated, final triangulation, worst view dropped once, duplicates.
+
+    Args: as :func:`dense_candidates` wrote them (``assign`` after the caller's
+    Hungarian step). Outputs (written): ``out_ok`` (B, K), ``out_X`` (B, K, 3) mm,
+    ``assign`` (B, K, C) final (-1 = none), ``out_rms`` (B, K) ideal px.
+    """
+    B, C, S, _ = X.shape
+    K = out_ok.shape[1]
+    xyv = np.empty((C, 2))
+    have = np.empty(C, np.bool_)
+    Xk = np.empty(3)
+    ek = np.empty(C)
+    vf = np.empty(K, np.bool_)
+    okf = np.empty(K, np.bool_)
+    nvv = np.empty(K, np.int64)
+    for b in range(B):
+        rounds = n_rounds[b]
+        for k in range(K):
+            out_ok[b, k] = False
+            out_rms[b, k] = 0.0
+            for m in range(3):
+                out_X[b, k, m] = 0.0
+            vf[k] = False
+            okf[k] = False
+            nvv[k] = 0
+        for k in range(rounds):
+            changed = False
+            for c in range(C):
+                a = assign[b, k, c]
+                if e2[b, k, c, max(a, 0)] >= gate:
+                    a = -1
+                    assign[b, k, c] = -1
+                if a != cand_slot[b, k, c]:
+                    changed = True
+            vf[k] = vr[b, k]
+            if vr[b, k] and changed:
+                for c in range(C):
+                    a = assign[b, k, c]
+                    have[c] = a >= 0
+                    xyv[c, 0] = X[b, c, max(a, 0), 0]
+                    xyv[c, 1] = X[b, c, max(a, 0), 1]
+                vf[k] = _triangulate(R, t, focal, xyv, have, min_depth, Xk, ek)
+                for m in range(3):
+                    Xr[b, k, m] = Xk[m]
+                for c in range(C):
+                    er[b, k, c] = ek[c]
+            nv = 0
+            wc = 0
+            worst = -np.inf
+            for c in range(C):
+                w = er[b, k, c] if assign[b, k, c] >= 0 else -1.0
+                if assign[b, k, c] >= 0:
+                    nv += 1
+                if w > worst:
+                    worst = w
+                    wc = c
+            if worst >= gate and nv > 2 and vf[k]:
+                assign[b, k, wc] = -1
+                for c in range(C):
+                    a = assign[b, k, c]
+                    have[c] = a >= 0
+                    xyv[c, 0] = X[b, c, max(a, 0), 0]
+                    xyv[c, 1] = X[b, c, max(a, 0), 1]
+                vf[k] = _triangulate(R, t, focal, xyv, have, min_depth, Xk, ek)
+                for m in range(3):
+                    Xr[b, k, m] = Xk[m]
+                for c in range(C):
+                    er[b, k, c] = ek[c]
+            nv = 0
+            within = True
+            for c in range(C):
+                if assign[b, k, c] >= 0:
+                    nv += 1
+                    if not er[b, k, c] < gate:
+                        within = False
+            nvv[k] = nv
+            okf[k] = vf[k] and nv >= 2 and within
+        # Two candidates that converged onto one marker: keep the better supported one.
+        for k in range(rounds):
+            keep = okf[k]
+            if keep:
+                for k2 in range(rounds):
+                    if k2 == k or not okf[k2]:
+                        continue
+                    dx = Xr[b, k, 0] - Xr[b, k2, 0]
+                    dy = Xr[b, k, 1] - Xr[b, k2, 1]
+                    dz = Xr[b, k, 2] - Xr[b, k2, 2]
+                    if dx * dx + dy * dy + dz * dz < dup_r2 and (
+                        nvv[k2] > nvv[k] or (nvv[k2] == nvv[k] and k < k2)
+                    ):
+                        keep = False
+                        break
+            out_ok[b, k] = keep
+        for k in range(rounds):
+            if not out_ok[b, k]:
+                for c in range(C):
+                    assign[b, k, c] = -1
+                continue
+            nv = 0
+            for c in range(C):
+                if assign[b, k, c] >= 0:
+                    ek[c] = er[b, k, c] * er[b, k, c]
+                    nv += 1
+                else:
+                    ek[c] = 0.0
+            out_rms[b, k] = math.sqrt(_sum(ek, C) / max(nv, 1))
+            for m in range(3):
+                out_X[b, k, m] = Xr[b, k, m]
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) the kernels: a frame of three cameras.
+
+    Called with a :class:`RigGeometry`'s own arrays (read-only ones among them), so the
+    compiled signature is the one the matcher uses.
+    """
+    from mocap_calib.core.geometry.camera import Camera, Rig
+    from mocap_calib.core.geometry.epipolar import RigGeometry
+    from mocap_calib.core.matching.assignment import _dense_match_compiled
+    from mocap_calib.core.matching.config import MatcherConfig
+
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    cams = [
+        Camera(f'warm{c}', 640, 480, K, np.zeros(5), np.eye(3), np.array([x, y, 1000.0]))
+        for c, (x, y) in enumerate(((0.0, 0.0), (-200.0, 0.0), (0.0, -200.0)))
+    ]
+    geo = RigGeometry.from_rig(Rig(tuple(cams)))
+    pts = np.array([[0.0, 0.0, 0.0], [10.0, 20.0, 30.0]])
+    xy = geo.to_cameras(pts)  # (2, C, 3)
+    X = np.transpose(xy[:, :, :2] / xy[:, :, 2:], (1, 0, 2))[None]  # (1, C, S, 2)
+    U = X * 800.0 + np.array([320.0, 240.0])
+    _dense_match_compiled(geo, MatcherConfig(), X, U, np.ones((1, 3, 2), dtype=bool))

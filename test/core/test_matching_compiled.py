@@ -1,0 +1,180 @@
+"""The compiled cross-camera matching (core.matching.kernels) against the numpy reference.
+
+``assignment.COMPILED`` switches three-or-more-camera frames between the numba kernels and
+the vectorised numpy ``_dense_match``; every decision (tracks, views, blob reasons, slots)
+must be the same and every coordinate the same to rounding. Two-camera rigs always take
+the numpy path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from mocap_calib.core.geometry import epipolar
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
+from mocap_calib.core.matching import assignment
+from mocap_calib.core.matching.config import MatcherConfig
+from mocap_calib.core.matching.results import MatchResult
+from mocap_calib.core.matching.streaming import Matcher, match_take
+from mocap_calib.core.observations import Observations
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session
+
+CONFIG = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM)
+
+
+def session(preset: str, *, frames: int, seed: int = 11, **kw: float) -> SimSession:
+    cfg = SimConfig(
+        preset=preset, wand_frames=frames, validation_frames=0, validation_lengths_mm=(), **kw
+    )  # type: ignore[arg-type]
+    return simulate_session(cfg, np.random.default_rng(seed))
+
+
+def dlt_rig(sess: SimSession) -> Rig:
+    """Each camera by DLT from the static take's mean pixels of the 7 markers."""
+    obs = sess.static.observations
+    cams = []
+    for c, cam in enumerate(sess.rig.cameras):
+        uv = np.array(
+            [
+                obs.uv_px[(obs.cam_idx == c) & (sess.static.truth_marker == m)].mean(axis=0)
+                for m in range(THREE_AXIS_FRAME.n_markers)
+            ]
+        )
+        P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
+        cams.append(
+            camera_from_projection(
+                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
+            )
+        )
+    return Rig(tuple(cams))
+
+
+DISCRETE = (
+    'frame',
+    'track_id',
+    'measured',
+    'filled',
+    'point_measured',
+    'point_filled',
+    'row_track_id',
+    'row_slot',
+    'row_reason',
+)
+FLOATS = ('uv_px', 'points_w_mm', 'reprojection_rms_px', 'wand_length_mm')
+
+
+@pytest.fixture()
+def reference() -> Iterator[None]:
+    """Run the test body's matching with the numpy reference, then restore the switch."""
+    before = assignment.COMPILED
+    assignment.COMPILED = False
+    try:
+        yield
+    finally:
+        assignment.COMPILED = before
+
+
+def both(rig_session: SimSession, config: MatcherConfig) -> tuple[MatchResult, MatchResult]:
+    rig = dlt_rig(rig_session)
+    obs = rig_session.wand.observations
+    before = assignment.COMPILED
+    try:
+        assignment.COMPILED = False
+        ref = match_take(rig, obs, config)
+        assignment.COMPILED = True
+        new = match_take(rig, obs, config)
+    finally:
+        assignment.COMPILED = before
+    return ref, new
+
+
+def assert_same(ref: MatchResult, new: MatchResult) -> None:
+    for name in DISCRETE:
+        np.testing.assert_array_equal(getattr(new, name), getattr(ref, name), err_msg=name)
+    for name in FLOATS:
+        np.testing.assert_allclose(
+            getattr(new, name), getattr(ref, name), rtol=0, atol=1e-9, err_msg=name
+        )
+    np.testing.assert_array_equal(new.stats.wand_valid, ref.stats.wand_valid)
+    assert new.stats.totals() == ref.stats.totals()
+
+
+@pytest.mark.parametrize(
+    ('preset', 'changes'),
+    [
+        ('paper4', {}),
+        ('paper4', {'image_term': 'centered', 'image_weight': 1.0}),
+        ('paper4', {'image_term': 'raw', 'image_weight': 0.5, 'extra_candidates': 4}),
+        ('ring8', {}),
+    ],
+)
+def test_compiled_equals_numpy(preset: str, changes: dict[str, object]) -> None:
+    sess = session(preset, frames=150, ghost_rate=0.5, dropout=0.05, noise_px=0.2)
+    config = MatcherConfig.from_mapping({'wand_length_mm': PAPER_WAND_LENGTH_MM, **changes})
+    ref, new = both(sess, config)
+    assert int(np.count_nonzero(ref.stats.wand_valid)) > 100
+    assert_same(ref, new)
+
+
+def test_crowded_frames_take_the_hungarian_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ghost-heavy frames where two candidates want one blob: solved the same way."""
+    calls = []
+    real = epipolar.assign_gated
+
+    def counting(cost: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+        calls.append(cost.shape)
+        return real(cost, gate)
+
+    monkeypatch.setattr(assignment, 'assign_gated', counting)
+    sess = session('paper4', frames=120, ghost_rate=4.0, noise_px=0.3, seed=5)
+    config = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM, extra_candidates=4)
+    before = assignment.COMPILED
+    try:
+        assignment.COMPILED = True
+        n0 = len(calls)
+        new = match_take(dlt_rig(sess), sess.wand.observations, config)
+        assert len(calls) > n0
+        assignment.COMPILED = False
+        ref = match_take(dlt_rig(sess), sess.wand.observations, config)
+    finally:
+        assignment.COMPILED = before
+    assert_same(ref, new)
+
+
+def test_live_compiled_equals_offline_reference(reference: None) -> None:
+    """Frames pushed one by one through the compiled path equal the numpy take."""
+    sess = session('paper4', frames=120, ghost_rate=0.5)
+    rig = dlt_rig(sess)
+    obs = sess.wand.observations
+    ref = match_take(rig, obs, CONFIG)
+    assignment.COMPILED = True
+    matcher = Matcher(rig, CONFIG)
+    for i, f in enumerate(ref.frame.tolist()):
+        rows = np.flatnonzero(obs.frame == f)
+        out = matcher.push(obs.take(rows))
+        np.testing.assert_array_equal(out.track_id, ref.track_id[i])
+        np.testing.assert_array_equal(out.measured, ref.measured[i])
+        np.testing.assert_array_equal(out.row_reason, ref.row_reason[rows])
+        np.testing.assert_array_equal(out.row_slot, ref.row_slot[rows])
+        np.testing.assert_allclose(out.points_w_mm, ref.points_w_mm[i], rtol=0, atol=1e-9)
+
+
+def test_frame_without_pairs_and_empty_frame() -> None:
+    """Blobs in one camera only (no pair hypothesis), then nothing: no candidate."""
+    sess = session('paper4', frames=5)
+    rig = dlt_rig(sess)
+    matcher = Matcher(rig, CONFIG)
+    uv = np.array([[100.0, 100.0], [200.0, 220.0]])
+    one_cam = Observations(
+        rig.names, np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64), uv, np.full(2, -1)
+    )
+    out = matcher.push(one_cam)
+    assert not out.point_measured.any()
+    assert out.stats.blobs_dropped_unmatched == 2
+    out = matcher.push(Observations.empty(rig.names), frame=1)
+    assert out.stats.blobs_total == 0
