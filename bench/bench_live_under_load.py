@@ -32,23 +32,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mocap_calib.io.session_log import read_session_log  # noqa: E402
+from mocap_calib.lab.netns import stop  # noqa: E402
+from mocap_calib.ros.status_cli import frame_counters  # noqa: E402
 
 PY = sys.executable
 BAG = 'bags/paper4_session'
 CAMS = ('cam0', 'cam1', 'cam2', 'cam3')
-
-
-def _stop(proc: subprocess.Popen[bytes] | None) -> None:
-    import signal
-
-    if proc is None or proc.poll() is not None:
-        return
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        proc.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
 
 
 def one_run(folder: Path, *, target: int, timeout_s: float, hogs: int) -> dict:
@@ -90,14 +79,13 @@ def one_run(folder: Path, *, target: int, timeout_s: float, hogs: int) -> dict:
         wall = time.monotonic() - t0
     finally:
         for name in ('cameras', 'live'):
-            _stop(procs.get(name))
+            stop(procs.get(name), timeout_s=60)
         for hog in hog_procs:
             hog.kill()
             hog.wait()
     shown = status.stdout
     (folder / 'status.log').write_text(shown + status.stderr)
-    table = shown[shown.rindex('camera  static') :].splitlines()[1 : len(CAMS) + 1]
-    counters = {row.split()[0]: row.split()[-3:] for row in table}
+    counters = frame_counters(shown, len(CAMS))
     frames = re.findall(r'^wand frames: (\d+) / (\d+)', shown, re.M)
     events: list[str] = []
     for name in ('session.done', 'session.log'):
@@ -127,7 +115,7 @@ def main() -> int:
         folder = (args.out / name.replace(' ', '_')).resolve()
         r = runs[name] = one_run(folder, target=args.target, timeout_s=args.timeout_s, hogs=hogs)
         state = 'published' if r['published'] else f'NOT published ({r["why"]})'
-        cams = ', '.join(f'{c} {"/".join(v)}' for c, v in r['counters'].items())
+        cams = ', '.join(f'{c} {"/".join(map(str, v))}' for c, v in r['counters'].items())
         print(f'{name:8s}: {state} after {r["wall_s"]:.1f} s; wand frames '
               f'{"/".join(r["frames"])}; {r["stalled"]} STALLED tables; received/dropped/late '
               f'{cams}', flush=True)  # fmt: skip

@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from mocap_calib.lab.impair import Impairment  # noqa: E402
 from mocap_calib.lab.netns import Network, stop, why_not  # noqa: E402
+from mocap_calib.ros.status_cli import frame_counters  # noqa: E402
 
 PY = sys.executable
 BAG = 'bags/paper4_session'
@@ -81,8 +82,7 @@ def calibrate_across(net: Network, folder: Path, target: int, timeout_s: float) 
     if status.returncode != 0:
         raise SystemExit(f'no published calibration ({folder}): {status.stderr[-2000:]}')
     shown = status.stdout
-    table = shown[shown.rindex('camera  static') :].splitlines()[1 : len(CAMS) + 1]
-    counters = {row.split()[0]: [int(v) for v in row.split()[-3:]] for row in table}
+    counters = frame_counters(shown, len(CAMS))
     val = folder / 'validation.json'
     done = subprocess.run([PY, '-m', 'mocap_calib.cli', 'validate', '--rig',
                            str(out_dir / 'calibration.yaml'), '--bag', BAG, '--json', str(val)],

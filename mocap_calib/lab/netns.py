@@ -187,13 +187,7 @@ class Network:
         proc, self.bridge = self.bridge, None
         if proc is None:
             return ''
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
+        stop(proc, signal.SIGTERM)
         lines = self.bridge_log.read_text().splitlines() if self.bridge_log else []
         return lines[-1] if lines else ''
 
@@ -262,13 +256,19 @@ class Network:
         )  # fmt: skip
 
 
-def stop(proc: subprocess.Popen[bytes] | None) -> None:
-    """SIGINT to a process group started by :meth:`Network.run`, then SIGKILL after 30 s."""
+def stop(
+    proc: subprocess.Popen[bytes] | subprocess.Popen[str] | None,
+    sig: signal.Signals = signal.SIGINT,
+    *,
+    timeout_s: float = 30.0,
+) -> None:
+    """``sig`` to the process group of ``proc`` (started in a session of its own, as by
+    :meth:`Network.run`), then SIGKILL after ``timeout_s``; nothing when it has ended."""
     if proc is None or proc.poll() is not None:
         return
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, sig)
     try:
-        proc.wait(timeout=30)
+        proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)

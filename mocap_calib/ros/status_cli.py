@@ -16,6 +16,7 @@ names (the message itself, or a :class:`~mocap_calib.core.session.StatusSnapshot
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -33,6 +34,7 @@ __all__ = [
     'render_status',
     'GRID_CHARS',
     'coverage_grids',
+    'frame_counters',
     'TriggerRequest',
     'call_trigger',
     'call_cancel',
@@ -129,6 +131,29 @@ def render_status(status: Any, *, width: int = 20) -> str:
     if status.message:
         lines.append(f'message: {status.message}')
     return '\n'.join(lines)
+
+
+def frame_counters(shown: str, cameras: int) -> dict[str, tuple[int, int, int]]:
+    """Per camera the matcher's frames received, dropped and late, read back from the
+    last table of :func:`render_status` in ``shown`` (what ``mocap-calib status``
+    printed; for scripts and benchmarks).
+
+    Args:
+        shown: the status output, one or more tables.
+        cameras: how many camera rows follow the table's header.
+
+    Raises:
+        MocapCalibError: no table with the counter columns in ``shown``.
+    """
+    headers = list(re.finditer(r'^camera +static.* received dropped late$', shown, re.M))
+    if not headers:
+        raise MocapCalibError('no status table with frame counters in the output')
+    rows = shown[headers[-1].start() :].splitlines()[1 : cameras + 1]
+    counters = {}
+    for row in rows:
+        name, *_, received, dropped, late = row.split()
+        counters[name] = (int(received), int(dropped), int(late))
+    return counters
 
 
 #: Characters of a coverage-grid cell by wand observations: none, 1-9, 10 or more.

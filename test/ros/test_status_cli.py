@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
-from mocap_calib.ros.status_cli import coverage_grids, render_status
+from mocap_calib.ros.status_cli import coverage_grids, frame_counters, render_status
 
 W, H = 1280, 1024
 
@@ -123,6 +124,12 @@ def test_table_shows_the_matchers_counters_and_a_stall_in_words() -> None:
     cam1 = next(line for line in text if line.startswith('cam1'))
     assert cam1.split()[-3:] == ['812', '3', '41']
     assert f'STALLED: {stall}' in text
+    # read back by the benchmarks, from the last of several tables
+    earlier = SimpleNamespace(**{**vars(status), 'frames_received': [5, 5]})
+    shown = render_status(earlier) + '\n' + '\n'.join(text)
+    assert frame_counters(shown, 2) == {'cam0': (1200, 0, 0), 'cam1': (812, 3, 41)}
+    with pytest.raises(MocapCalibError, match='no status table with frame counters'):
+        frame_counters(plain, 2)
     # counters that do not fit the cameras are left out rather than shown against the wrong one
     assert 'received' not in render_status(SimpleNamespace(**{**vars(status),
                                                               'frames_late': [0]}))  # fmt: skip
