@@ -21,15 +21,12 @@ it does with the messages and files is :class:`~mocap_calib.io.live_session.Live
 
 from __future__ import annotations
 
-import sys
 import time
 from typing import Any
 
 import mocap_calib_msgs.msg as mm
-import rclpy
 from mocap_calib_msgs.srv import CancelCalibration, StartCalibration
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -37,7 +34,6 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.session import CalibrationSession
 from mocap_calib.core.stall import stall_message
@@ -46,7 +42,7 @@ from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros import progress as prog
 from mocap_calib.ros.calibrator_params import CAMERA_INFO_TOPIC, CalibratorParameters
-from mocap_calib.ros.spin import spin_until_shutdown
+from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
 __all__ = ['CalibratorNode', 'main', 'CAMERA_INFO_TOPIC']
@@ -222,14 +218,7 @@ class CalibratorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """``ros2 run mocap_calib calibrator_node`` / ``mocap-calib`` live entry point."""
-    rclpy.init(args=args)
-    try:
-        node = CalibratorNode()
-    except (MocapCalibError, ParameterException) as err:
-        print(f'calibrator_node: error: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        raise SystemExit(1) from None
-    spin_until_shutdown(node, MultiThreadedExecutor(num_threads=2))
+    run_node('calibrator_node', CalibratorNode, args, lambda: MultiThreadedExecutor(num_threads=2))
 
 
 if __name__ == '__main__':

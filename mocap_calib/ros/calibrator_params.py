@@ -32,7 +32,8 @@ from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.io.atomic import check_writable, path_inside
 from mocap_calib.io.store import check_camera_names
 from mocap_calib.io.yamlfiles import load_static_object
-from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
+from mocap_calib.ros.node_parameters import parameters_elsewhere
+from mocap_calib.ros.params import ConfigParameters, declare_node_parameter, strict_parameters
 
 __all__ = ['NodeSettings', 'CalibratorParameters', 'CAMERA_INFO_TOPIC']
 
@@ -159,21 +160,25 @@ class CalibratorParameters:
         check_writable(out_dir, 'parameter output_dir')
         log_path = path_inside(out_dir, log_name or 'session.log', 'parameter session_file')
         changed = lambda _: on_change()  # noqa: E731
+        nxt = 'from the next calibration (at once when none is under way)'
         self._configs = (
             ConfigParameters(node, SessionConfig, only=list(_SESSION_BOUNDS),
-                             bounds=_SESSION_BOUNDS, on_change=changed),
+                             bounds=_SESSION_BOUNDS, on_change=changed, applies=nxt),
             ConfigParameters(node, PipelineConfig, only=['method', 'wand_length_mm'],
                              bounds={'wand_length_mm': (0.0, 10_000.0)},
-                             none_values={'wand_length_mm': 0.0}, on_change=changed),
+                             none_values={'wand_length_mm': 0.0}, on_change=changed,
+                             applies=nxt),
             # gates.unit: the capture's length unit, the gates.*_mm limits converted into it
             ConfigParameters(node, GateConfig, prefix='gates.', only=[*_GATE_BOUNDS, 'unit'],
-                             bounds=_GATE_BOUNDS, on_change=changed),
+                             bounds=_GATE_BOUNDS, on_change=changed, applies=nxt),
             ConfigParameters(node, RefineConfig, prefix='refine.', bounds=_REFINE_BOUNDS,
-                             only=['ridge', 'polish', 'outlier_factor'], on_change=changed),
+                             only=['ridge', 'polish', 'outlier_factor'], on_change=changed,
+                             applies=nxt),
             # match, refine, re-match (core/rematch.py): read at start-up
             ConfigParameters(node, RematchConfig, prefix='rematch.', bounds=_REMATCH_BOUNDS,
                              read_only=[f.name for f in fields(RematchConfig)]),
         )  # fmt: skip
+        strict_parameters(node, parameters_elsewhere('calibrator'))
         frame = load_static_object(Path(frame_file)) if frame_file else THREE_AXIS_FRAME
         self.settings = NodeSettings(
             tuple(cams), (int(size[0]), int(size[1])), frame, out_dir, log_path, world,

@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-import rclpy
 from mocap_calib_msgs.msg import MarkerObservations
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -53,8 +52,9 @@ from mocap_calib.core.detection.tracked import TrackState, track_markers
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
-from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
-from mocap_calib.ros.spin import spin_until_shutdown
+from mocap_calib.ros.node_parameters import parameters_elsewhere
+from mocap_calib.ros.params import ConfigParameters, declare_node_parameter, strict_parameters
+from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
 __all__ = ['DetectorNode', 'main']
@@ -151,6 +151,7 @@ class DetectorNode(Node):
         self._params = ConfigParameters(
             self, DetectorConfig, bounds=_BOUNDS, none_values={'saturation_level_dn': -1.0}
         )
+        strict_parameters(self, parameters_elsewhere('detector'))
         self._once = WarnOnce(self)
         if measure.COMPILED:  # compiled (or loaded from the cache) before the first image
             kernels.warm()
@@ -277,5 +278,4 @@ class DetectorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """``ros2 run mocap_calib detector_node``."""
-    rclpy.init(args=args)
-    spin_until_shutdown(DetectorNode())
+    run_node('detector_node', DetectorNode, args)

@@ -154,7 +154,9 @@ def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
 
     Every top-level key must be a node pattern (``/**``, ``calibrator``, ``/calibrator``,
     ``/**/calibrator``, ...) naming one of :data:`NODES` or a wildcard, with a
-    ``ros__parameters`` mapping under it.
+    ``ros__parameters`` mapping under it, whose every key (``gates: {min_coverage: ..}``
+    is ``gates.min_coverage``) a node that the section feeds declares
+    (:data:`~mocap_calib.ros.node_parameters.NODE_PARAMETERS`).
 
     Returns:
         Section name -> its ``ros__parameters`` mapping.
@@ -162,7 +164,8 @@ def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
     Raises:
         ConfigError: not a mapping, a section without ``ros__parameters``, a section
             that matches none of the nodes (a typo would otherwise be ignored silently),
-            or a YAML alias (``*name``), which rcl's parameter parser refuses.
+            or a YAML alias (``*name``), which rcl's parameter parser refuses; a key
+            no node of its section declares (its line and the nearest valid name).
         InputError: the file cannot be read or is not YAML.
     """
     import yaml
@@ -187,13 +190,60 @@ def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
         extra = sorted(set(section) - {'ros__parameters'})
         if extra:
             raise ConfigError(f'{path}: section {name!r}: unknown keys {extra}')
-        if not any(_section_matches(name, node) for node in NODES):
+        matched = [node for node in NODES if _section_matches(name, node)]
+        if not matched:
             raise ConfigError(
                 f'{path}: section {name!r} matches none of the nodes {list(NODES)} '
                 "(use '/**' for all of them)"
             )
+        _check_keys(path, key, section['ros__parameters'], matched)
         out[name] = section['ros__parameters']
     return out
+
+
+def _flat_keys(params: Mapping[str, Any], prefix: str = '') -> list[str]:
+    """``{'gates': {'min_coverage': 1}}`` -> ``['gates.min_coverage']`` (rcl's nesting)."""
+    out: list[str] = []
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        out += _flat_keys(v, name + '.') if isinstance(v, Mapping) else [name]
+    return out
+
+
+def _check_keys(path: Path, section: object, params: Mapping[str, Any], nodes: list[str]) -> None:
+    """Every key of a section must be a parameter of a node the section feeds; a typo
+    is named with its line and the nearest valid name (strict parameters)."""
+    from mocap_calib.core.checks import nearest_name
+    from mocap_calib.ros.node_parameters import NODE_PARAMETERS, ROS_PARAMETERS
+
+    known = frozenset().union(*(NODE_PARAMETERS[n] for n in nodes))
+    for key in _flat_keys(params):
+        if key in known or key in ROS_PARAMETERS:
+            continue
+        near = nearest_name(key, known)
+        hint = f' (did you mean {near!r}?)' if near else ''
+        others = sorted(n for n, names in NODE_PARAMETERS.items() if key in names)
+        elsewhere = f'; it is a parameter of {", ".join(others)}' if others else ''
+        raise ConfigError(
+            f'{path}{_line_of(path, section, key)}: section {str(section)!r}: {key!r} is no '
+            f'parameter of {", ".join(nodes)}{hint}{elsewhere}'
+        )
+
+
+def _line_of(path: Path, section: object, key: str) -> str:
+    """``', line N'`` of ``key`` (dotted) under ``section``, or '' if not found."""
+    import yaml
+
+    node: Any = yaml.compose(path.read_text(encoding='utf-8'))
+    mark = None
+    for part in [str(section), 'ros__parameters', *key.split('.')]:
+        if not isinstance(node, yaml.MappingNode):
+            return ''
+        found = [(k, v) for k, v in node.value if str(k.value) == part]
+        if not found:
+            return ''
+        mark, node = found[0][0].start_mark, found[0][1]
+    return f', line {mark.line + 1}' if mark is not None else ''
 
 
 def _section_matches(section: str, node: str) -> bool:

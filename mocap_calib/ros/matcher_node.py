@@ -37,7 +37,6 @@ from collections import Counter
 from dataclasses import replace
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mocap_calib_msgs.msg import MarkerObservations, MatchedFrame, RigCalibration
 from rclpy.node import Node
@@ -58,7 +57,7 @@ from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import CameraCounters, ProgressPublisher
-from mocap_calib.ros.spin import spin_until_shutdown
+from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
 __all__ = ['MatcherNode', 'main']
@@ -306,5 +305,4 @@ class MatcherNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """``ros2 run mocap_calib matcher_node``."""
-    rclpy.init(args=args)
-    spin_until_shutdown(MatcherNode())
+    run_node('matcher_node', MatcherNode, args)

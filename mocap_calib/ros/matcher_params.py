@@ -30,7 +30,8 @@ from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.relative import REFERENCE_RATE_HZ, RelativeGates
 from mocap_calib.core.matching.sync import SyncConfig
-from mocap_calib.ros.params import ConfigParameters, declare_node_parameter
+from mocap_calib.ros.node_parameters import parameters_elsewhere
+from mocap_calib.ros.params import ConfigParameters, declare_node_parameter, strict_parameters
 
 __all__ = ['MatcherParameters']
 
@@ -129,3 +130,4 @@ class MatcherParameters:
             bounds=_SYNC_BOUNDS,
             read_only=['key', 'tolerance_ns', 'timeout_ns', 'max_pending'],
         )
+        strict_parameters(node, parameters_elsewhere('matcher'))

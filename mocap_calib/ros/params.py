@@ -11,13 +11,22 @@ config accepts the new set of values as a whole, and the node is told the new co
 Fields whose default is ``None`` are declared with a sentinel the config's
 ``from_mapping`` maps back to ``None`` (ROS parameters cannot hold ``None``), e.g.
 ``saturation_level_dn = -1.0`` or ``wand_length_mm = 0.0``.
+
+Strict parameters: :func:`strict_parameters`, called once a node has declared
+everything, refuses a ``--params-file`` or ``-p`` key the node does not declare unless
+another node of the graph declares it (a ``/**`` section feeds every node;
+:mod:`mocap_calib.ros.node_parameters`), naming the key and the nearest valid name; and
+it refuses, with a reason, a runtime change of a parameter that nothing applies (a
+:class:`ConfigParameters` applies its own fields, and the log says from when). So no
+parameter is ever accepted and ignored.
 """
 
 from __future__ import annotations
 
 import inspect
 import re
-from collections.abc import Callable, Mapping, Sequence
+import weakref
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import fields
 from typing import Any, Generic, Literal, TypeVar, get_args, get_origin, get_type_hints
 
@@ -30,9 +39,22 @@ from rcl_interfaces.msg import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from mocap_calib.core.checks import nearest_name
 from mocap_calib.core.errors import ConfigError, MocapCalibError
+from mocap_calib.ros.node_parameters import ROS_PARAMETERS
 
-__all__ = ['ConfigParameters', 'declare_node_parameter', 'field_descriptions']
+__all__ = [
+    'ConfigParameters',
+    'applied_at_runtime',
+    'declare_node_parameter',
+    'field_descriptions',
+    'parameter_names',
+    'strict_parameters',
+]
+
+#: Per node: the parameters its ConfigParameters apply at runtime -> from when (weak:
+#: nodes come and go).
+_APPLIED: weakref.WeakKeyDictionary[Node, dict[str, str]] = weakref.WeakKeyDictionary()
 
 C = TypeVar('C')
 
@@ -125,6 +147,9 @@ class ConfigParameters(Generic[C]):
         fixed: fields given by the node rather than declared (e.g. camera names).
         only: the fields to declare (default every field not ``fixed``); the others keep
             the dataclass's default (e.g. the nested sections of ``RefineConfig``).
+        applies: when an accepted change takes effect, said in the log (rclpy drops the
+            reason of a successful ``set_parameters``), e.g. ``'from the next
+            calibration'``.
 
     Raises:
         ConfigError: the declared values (defaults or overrides) do not make a valid config.
@@ -142,8 +167,10 @@ class ConfigParameters(Generic[C]):
         prefix: str = '',
         fixed: Mapping[str, Any] | None = None,
         only: Sequence[str] | None = None,
+        applies: str = 'at once',
     ) -> None:
         self._node = node
+        self._applies = applies
         self._cls = config_cls
         self._on_change = on_change
         self._prefix = prefix
@@ -176,6 +203,8 @@ class ConfigParameters(Generic[C]):
                 constraints=f'one of: {", ".join(choices)}' if choices else '',
             )
             self._names.append(f.name)
+            if f.name not in read_only:
+                _APPLIED.setdefault(node, {})[prefix + f.name] = applies
         if bounds:
             raise ConfigError(f'{config_cls.__name__}: bounds for unknown fields {sorted(bounds)}')
         self._config = self._build({})
@@ -218,6 +247,70 @@ class ConfigParameters(Generic[C]):
         if not updates:
             return
         self._config = self._build({})
-        self._node.get_logger().info(f'{self._cls.__name__} updated: {updates}')
+        self._node.get_logger().info(
+            f'{self._cls.__name__} updated: {updates}; applies {self._applies}'
+        )
         if self._on_change is not None:
             self._on_change(self._config)
+
+
+def applied_at_runtime(node: Node) -> dict[str, str]:
+    """Parameter -> when a runtime change applies, for those a ConfigParameters applies."""
+    return dict(_APPLIED.get(node, {}))
+
+
+def parameter_names(node: Node) -> frozenset[str]:
+    """The parameters ``node`` declares, less rclpy's own (:data:`ROS_PARAMETERS`)."""
+    names = node.list_parameters([], 0).names
+    return frozenset(n for n in names if n not in ROS_PARAMETERS and not _is_qos(n))
+
+
+def _is_qos(name: str) -> bool:
+    return name.startswith('qos_overrides.')
+
+
+def strict_parameters(node: Node, elsewhere: Collection[str] = ()) -> None:
+    """Refuse unknown parameter overrides; refuse runtime changes nothing applies.
+
+    Call once ``node`` has declared all its parameters (at the end of its constructor).
+
+    Args:
+        node: the node.
+        elsewhere: the parameters of the graph's other nodes (a ``/**`` section of a
+            parameters file gives every node every key: those are not this node's typos).
+
+    Raises:
+        ConfigError: an override (``--params-file``, ``-p``, ``parameter_overrides``) that
+            neither this node nor ``elsewhere`` declares, naming the key and the nearest
+            valid name: ``parameter 'methd' of /calibrator: no such parameter (did you
+            mean 'method'?)``.
+    """
+    mine = parameter_names(node)
+    known = mine | frozenset(elsewhere)
+    overrides = getattr(node, '_parameter_overrides', {})  # rclpy: the merged overrides
+    for name in sorted(overrides):
+        if name in known or name in ROS_PARAMETERS or _is_qos(name):
+            continue
+        near = nearest_name(name, mine) or nearest_name(name, known)
+        hint = f' (did you mean {near!r}?)' if near else ''
+        fqn = node.get_fully_qualified_name()
+        raise ConfigError(
+            f'parameter {name!r} of {fqn}: no such parameter{hint}; '
+            f'`ros2 param list {fqn}` lists them'
+        )
+    applied = applied_at_runtime(node)
+
+    def refuse_unapplied(params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name in applied or param.name not in mine:
+                continue  # applied by its ConfigParameters; undeclared: rclpy refuses
+            if node.describe_parameter(param.name).read_only:
+                continue  # rclpy refuses it, saying so
+            return SetParametersResult(
+                successful=False,
+                reason=f'parameter {param.name!r} is read at start-up only: restart '
+                f'{node.get_fully_qualified_name()} with the new value',
+            )
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(refuse_unapplied)

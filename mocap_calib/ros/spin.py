@@ -2,12 +2,44 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from typing import Any
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 
-__all__ = ['spin_until_shutdown']
+from mocap_calib.core.errors import MocapCalibError
+
+__all__ = ['run_node', 'spin_until_shutdown']
+
+
+def run_node(
+    name: str,
+    make: Callable[[], Any],
+    args: list[str] | None = None,
+    executor: Callable[[], Executor] | None = None,
+) -> None:
+    """A node process: init, construct, spin; a bad parameter exits 1 with one line.
+
+    Args:
+        name: the executable's name in the message (``calibrator_node``).
+        make: builds the node (after ``rclpy.init``).
+        args: the command line (None = ``sys.argv``).
+        executor: builds the executor (None = ``rclpy.spin``).
+
+    Raises:
+        SystemExit: 1 when the node refused its parameters (printed, no traceback).
+    """
+    rclpy.init(args=args)
+    try:
+        node = make()
+    except (MocapCalibError, ParameterException) as err:
+        print(f'{name}: error: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        raise SystemExit(1) from None
+    spin_until_shutdown(node, executor() if executor is not None else None)
 
 
 def spin_until_shutdown(node: Any, executor: Executor | None = None) -> None:

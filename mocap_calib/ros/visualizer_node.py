@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mocap_calib_msgs.msg import (
     CalibrationStatus,
@@ -69,9 +68,10 @@ from mocap_calib.core.monitoring import (
 from mocap_calib.core.session import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io import messages
-from mocap_calib.ros.params import declare_node_parameter
+from mocap_calib.ros.node_parameters import parameters_elsewhere
+from mocap_calib.ros.params import declare_node_parameter, strict_parameters
 from mocap_calib.ros.rviz_markers import marker_msg
-from mocap_calib.ros.spin import spin_until_shutdown
+from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
 __all__ = ['VisualizerNode', 'main']
@@ -111,6 +111,7 @@ class VisualizerNode(Node):
             window_frames=p('window_frames', 120, 'Frames of the residual and count windows.',
                             bounds=(1, 100_000)),
         )  # fmt: skip
+        strict_parameters(self, parameters_elsewhere('visualizer'))
         if not cameras or len(set(cameras)) != len(cameras):
             raise ConfigError(f'visualizer: cameras must be unique and non-empty, got {cameras}')
         if frame_file:
@@ -282,8 +283,7 @@ class VisualizerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """``ros2 run mocap_calib visualizer_node``."""
-    rclpy.init(args=args)
-    spin_until_shutdown(VisualizerNode())
+    run_node('visualizer_node', VisualizerNode, args)
 
 
 if __name__ == '__main__':
