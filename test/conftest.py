@@ -77,6 +77,45 @@ def spin_until() -> Callable[..., bool]:
     return _spin_until
 
 
+@pytest.fixture
+def call_service() -> Callable[..., object]:
+    """``call_service(node, executor, srv_type, name, request, timeout_s=10.0, *,
+    idempotent=False, started=None) -> ServiceAnswer``.
+
+    Calls a service of another process the way the product does
+    (:class:`mocap_calib.ros.service_call.ServiceCaller`): waits for it (``timeout_s`` x
+    :data:`PATIENCE`) and settles; re-sends an ``idempotent`` request whose answer DDS
+    lost; for ``started='full'`` (a ``StartCalibration`` mode) accepts the calibrator's
+    status showing the new run as the answer. Fails the test when the service does not
+    show up; raises MocapCalibError when neither answer nor proof came.
+    """
+    pytest.importorskip('mocap_calib_msgs.msg')
+    from mocap_calib.ros.service_call import ServiceCaller, started_run
+    from mocap_calib.ros.status_cli import STATUS_TOPIC
+
+    def _call(
+        node: object,
+        executor: object,
+        srv_type: object,
+        name: str,
+        request: object,
+        timeout_s: float = 10.0,
+        *,
+        idempotent: bool = False,
+        started: str | None = None,
+    ) -> object:
+        topic = STATUS_TOPIC if started is not None else None
+        caller = ServiceCaller(node, executor, srv_type, name, status_topic=topic)
+        if not caller.wait_ready(timeout_s * PATIENCE):
+            pytest.fail(f'service {name} not available after {timeout_s * PATIENCE:g} s')
+        confirm = started_run(started, STATUS_TOPIC) if started is not None else None
+        return caller.call(
+            request, timeout_s=timeout_s * PATIENCE, idempotent=idempotent, confirm=confirm
+        )
+
+    return _call
+
+
 @pytest.fixture(scope='session')
 def matched_msg():  # type: ignore[no-untyped-def]
     """``matched_msg(frame, uv (2, C, 2), mask (2, C), pts (2, 3)) -> MatchedFrame``."""

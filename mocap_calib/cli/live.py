@@ -139,18 +139,25 @@ def run_trigger(args: argparse.Namespace) -> int:
         target_wand_frames=args.target,
         method=args.method,
     )
-    response = call_trigger(request, timeout_s=args.timeout)
-    if not response.success:
-        print(f'refused: {response.message}')
+    answer = call_trigger(request, timeout_s=args.timeout)
+    if answer.response is None:  # lost by DDS; the status showed the run started
+        print(f'started {args.mode} ({answer.note})')
+        return 0
+    if not answer.response.success:
+        print(f'refused: {answer.response.message}')
         return 1
-    print(f'{response.message} (calibration id {response.calibration_id})')
+    print(f'{answer.response.message} (calibration id {answer.response.calibration_id})')
     return 0
 
 
 def run_cancel(args: argparse.Namespace) -> int:
     from mocap_calib.ros.status_cli import call_cancel
 
-    response = call_cancel(timeout_s=args.timeout)
+    answer = call_cancel(timeout_s=args.timeout)
+    if answer.response is None:  # lost by DDS; the status showed the run cancelled
+        print(f'cancelled ({answer.note})')
+        return 0
+    response = answer.response
     print(response.message if response.success else f'refused: {response.message}')
     return 0 if response.success else 1
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from mocap_calib.core.errors import CalibrationError
+from mocap_calib.core.errors import CalibrationError, MocapCalibError
 from mocap_calib.io.atomic import atomic_write_text
 
 __all__ = ['run_live_demo', 'demo_parameters']
@@ -46,35 +46,48 @@ def _trigger_when_ready(
     """Once the calibrator's service exists, start a full calibration through it; fail at
     once if ``live`` exits meanwhile. One node for both: a second process-local node
     would have to discover the calibrator again (more than 30 s once under 3 CPU hogs).
+    A response DDS loses (the server answered before it matched our response reader) is
+    made good by the status topic showing the run started
+    (:class:`~mocap_calib.ros.service_call.ServiceCaller`).
 
     Returns:
-        The ``StartCalibration`` response.
+        A :class:`~mocap_calib.ros.service_call.ServiceAnswer`.
     """
     import rclpy
     from mocap_calib_msgs.srv import StartCalibration
     from rclpy.executors import SingleThreadedExecutor
+
+    from mocap_calib.ros.service_call import ServiceCaller, started_run
+    from mocap_calib.ros.status_cli import CALIBRATE_SERVICE, STATUS_TOPIC
+
+    def alive() -> None:
+        if proc.poll() is not None:
+            tail = log_path.read_text(encoding='utf-8', errors='replace')[-600:].strip()
+            raise CalibrationError(f'mocap-calib live exited ({proc.returncode}): {tail}')
 
     rclpy.init()
     node = rclpy.create_node('mocap_calib_demo_trigger')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        client = node.create_client(StartCalibration, '/calibrator/calibrate')
+        caller = ServiceCaller(node, executor, StartCalibration, CALIBRATE_SERVICE,
+                               status_topic=STATUS_TOPIC)  # fmt: skip
         deadline = time.monotonic() + wait_s
-        while not client.wait_for_service(timeout_sec=0.1):
-            if proc.poll() is not None:
-                tail = log_path.read_text(encoding='utf-8', errors='replace')[-600:].strip()
-                raise CalibrationError(f'mocap-calib live exited ({proc.returncode}): {tail}')
-            if time.monotonic() > deadline:
-                raise CalibrationError(
-                    f'the calibrator did not come up within {wait_s:g} s; see {log_path}'
-                )
-        future = client.call_async(StartCalibration.Request(mode='full', method=method))
-        while not future.done():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise CalibrationError(f'/calibrator/calibrate did not answer; see {log_path}')
-            executor.spin_once(timeout_sec=0.1)
-        return future.result()
+        if not caller.wait_ready(wait_s, check=alive):
+            raise CalibrationError(
+                f'the calibrator did not come up within {wait_s:g} s; see {log_path}'
+            )
+        try:
+            return caller.call(
+                StartCalibration.Request(mode='full', method=method),
+                timeout_s=max(10.0, deadline - time.monotonic()),
+                confirm=started_run('full', STATUS_TOPIC),
+                check=alive,
+            )
+        except CalibrationError:
+            raise
+        except MocapCalibError as err:
+            raise CalibrationError(f'{err}; see {log_path}') from err
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -184,9 +197,14 @@ def run_live_demo(
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
             answer = _trigger_when_ready(proc, log_path, method)
-            emit(f'live: /calibrator/calibrate -> success={answer.success}: {answer.message}')
-            if not answer.success:
-                raise CalibrationError(f'the calibrator refused to start: {answer.message}')
+            if answer.response is None:  # lost by DDS; the status showed the run started
+                emit(f'live: /calibrator/calibrate -> started ({answer.note})')
+            else:
+                response = answer.response
+                emit(f'live: /calibrator/calibrate -> success={response.success}: '
+                     f'{response.message}')  # fmt: skip
+                if not response.success:
+                    raise CalibrationError(f'the calibrator refused to start: {response.message}')
             with open(os.devnull, 'w') as quiet:
                 rc = watch_status(
                     until=('published',),

@@ -219,37 +219,58 @@ class TriggerRequest:
             )
 
 
-def _call(srv_type: Any, name: str, fill: Callable[[Any], None], timeout_s: float) -> Any:
-    """Call a service from a node of its own; MocapCalibError when it does not answer."""
+def _call(
+    srv_type: Any,
+    name: str,
+    fill: Callable[[Any], None],
+    timeout_s: float,
+    confirm: Callable[[str], Any],
+) -> Any:
+    """Call a service of the calibrator from a node of its own (``mocap-calib trigger`` /
+    ``cancel``); a response DDS lost is made good by the status topic's proof that the
+    call took effect (:class:`~mocap_calib.ros.service_call.ServiceCaller`).
+
+    Returns:
+        A :class:`~mocap_calib.ros.service_call.ServiceAnswer`.
+
+    Raises:
+        MocapCalibError: the service is not there, or neither an answer nor a proof came.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from mocap_calib.ros.service_call import ServiceCaller
+
     rclpy.init()
     node = rclpy.create_node('mocap_calib_client')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        client = node.create_client(srv_type, name)
-        if not client.wait_for_service(timeout_sec=timeout_s):
+        t0 = time.monotonic()
+        caller = ServiceCaller(node, executor, srv_type, name, status_topic=STATUS_TOPIC)
+        if not caller.wait_ready(timeout_s):
             raise MocapCalibError(
                 f'service {name} not available after {timeout_s:g} s (is the calibrator '
                 'running, with the same ROS_DOMAIN_ID and discovery range?)'
             )
         request = srv_type.Request()
         fill(request)
-        future = client.call_async(request)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=timeout_s)
-        if not future.done():
-            raise MocapCalibError(f'service {name}: no answer within {timeout_s:g} s')
-        return future.result()
+        left = max(1.0, timeout_s - (time.monotonic() - t0))
+        return caller.call(request, timeout_s=left, confirm=confirm(STATUS_TOPIC))
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
 
 def call_trigger(request: TriggerRequest, *, timeout_s: float = 10.0) -> Any:
-    """Call ``/calibrator/calibrate``; returns the response (``success``, ``message``, id)."""
+    """Call ``/calibrator/calibrate``; returns a
+    :class:`~mocap_calib.ros.service_call.ServiceAnswer` (its ``response``: ``success``,
+    ``message``, calibration id; None with a ``note`` when the response was lost and the
+    status showed the run started)."""
     from mocap_calib_msgs.srv import StartCalibration
+
+    from mocap_calib.ros.service_call import started_run
 
     def fill(r: Any) -> None:
         r.mode = request.mode
@@ -257,14 +278,19 @@ def call_trigger(request: TriggerRequest, *, timeout_s: float = 10.0) -> Any:
         r.target_wand_frames = int(request.target_wand_frames)
         r.method = request.method
 
-    return _call(StartCalibration, CALIBRATE_SERVICE, fill, timeout_s)
+    return _call(StartCalibration, CALIBRATE_SERVICE, fill, timeout_s,
+                 lambda topic: started_run(request.mode, topic))  # fmt: skip
 
 
 def call_cancel(*, timeout_s: float = 10.0) -> Any:
-    """Call ``/calibrator/cancel``; returns the response (``success``, ``message``)."""
+    """Call ``/calibrator/cancel``; returns a
+    :class:`~mocap_calib.ros.service_call.ServiceAnswer` (its ``response``: ``success``,
+    ``message``; None with a ``note`` when the status showed the run cancelled)."""
     from mocap_calib_msgs.srv import CancelCalibration
 
-    return _call(CancelCalibration, CANCEL_SERVICE, lambda r: None, timeout_s)
+    from mocap_calib.ros.service_call import cancelled_run
+
+    return _call(CancelCalibration, CANCEL_SERVICE, lambda r: None, timeout_s, cancelled_run)
 
 
 #: How long ``status`` waits to discover a publisher of the status topic before it says

@@ -155,6 +155,7 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
     tmp_path: Path,
     spin_until: Callable[..., bool],
     static_marker_msgs: Any,
+    call_service: Callable[..., Any],
 ) -> None:
     exe = shutil.which('calibrator_node')
     if exe is None:
@@ -175,7 +176,6 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
     )
     marker_pubs = [peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
                    for c in CAMS]  # fmt: skip
-    client = peer.create_client(StartCalibration, '/calibrator/calibrate')
 
     def status(pred: Callable[[Any], bool], timeout_s: float = 20.0) -> bool:
         return spin_until(ex, lambda: bool(statuses) and pred(statuses[-1]), timeout_s)
@@ -199,9 +199,11 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
     first = _Calibrator(exe, out, env, tmp_path / 'first.log')
     second = None
     try:
-        assert spin_until(ex, client.service_is_ready, 20.0), first.output()
-        future = client.call_async(StartCalibration.Request(mode='full'))
-        assert spin_until(ex, future.done, 10.0) and future.result().success
+        # The product's call (a response DDS lost is made good by the status: CI lost one)
+        start = StartCalibration.Request(mode='full')
+        answer = call_service(peer, ex, StartCalibration, '/calibrator/calibrate', start, 20.0,
+                              started='full')  # fmt: skip
+        assert answer.response is None or answer.response.success, (answer, first.output())
         assert list(camera_info()[-1].k) == list(previous.cameras[0].K.ravel())
         assert spin_until(ex, lambda: all(p.get_subscription_count() for p in marker_pubs), 10.0)
         for i, m in enumerate(static):

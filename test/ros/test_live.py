@@ -12,7 +12,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -140,7 +139,7 @@ def test_plan_refuses_what_would_fail_later(tmp_path: Path) -> None:
 
 @MULTIPROCESS
 def test_a_replayed_matcher_gets_the_recording_sync_over_the_params_file(
-    tmp_path: Path, ros_context: Any, spin_until: Any
+    tmp_path: Path, ros_context: Any, call_service: Any
 ) -> None:
     """The node as `live` starts it for a replay: config/paper4.yaml sets the live 50 ms
     timeout and the overrides file must win (a -p override did not)."""
@@ -162,12 +161,10 @@ def test_a_replayed_matcher_gets_the_recording_sync_over_the_params_file(
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
-        client = node.create_client(GetParameters, '/matcher/get_parameters')
-        assert spin_until(executor, client.service_is_ready, 30.0)
-        future = client.call_async(GetParameters.Request(
-            names=['sync.timeout_ns', 'sync.max_pending', 'cameras']))  # fmt: skip
-        assert spin_until(executor, future.done, 10.0)
-        timeout, pending, cameras = future.result().values
+        request = GetParameters.Request(names=['sync.timeout_ns', 'sync.max_pending', 'cameras'])
+        answer = call_service(node, executor, GetParameters, '/matcher/get_parameters', request,
+                              30.0, idempotent=True)  # fmt: skip
+        timeout, pending, cameras = answer.response.values
         assert timeout.integer_value == RECORDING_PARAMS['matcher']['sync']['timeout_ns']
         assert pending.integer_value == RECORDING_PARAMS['matcher']['sync']['max_pending']
         assert list(cameras.string_array_value) == ['cam0', 'cam1']
@@ -419,7 +416,12 @@ def test_a_child_that_may_finish_does_not_stop_the_set(tmp_path: Path) -> None:
 # -- end to end over DDS ---------------------------------------------------------------
 
 
-def _cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+def _cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    """``mocap-calib ARGS`` in a process of its own; ``trigger`` gets a bound on its wait
+    of 120 s (the default 10 s is an operator's; a fresh process under 3 CPU hogs took more
+    than 30 s to discover the calibrator)."""
+    if args[0] == 'trigger' and '--timeout' not in args:
+        args = (*args, '--timeout', '120')
     return subprocess.run([PY, '-m', 'mocap_calib.cli', *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=timeout)  # fmt: skip
 
@@ -627,10 +629,7 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
-        deadline = time.monotonic() + 40.0
-        started = _cli('trigger', '--mode', 'full')
-        while started.returncode != 0 and time.monotonic() < deadline:  # nodes still starting
-            started = _cli('trigger', '--mode', 'full')
+        started = _cli('trigger', '--mode', 'full')  # waits for the calibrator to come up
         assert started.returncode == 0, started.stdout + started.stderr + log_path.read_text()
         assert spin_until(executor, lambda: len(infos) == 4, 300.0), (
             sorted(infos), log_path.read_text()[-4000:])  # fmt: skip
