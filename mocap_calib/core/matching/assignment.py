@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,20 +103,23 @@ def _prepare(
     """
     n = int(frame.size)
     c_count = geo.n_cameras
-    order = np.lexsort((uv_px[:, 1], uv_px[:, 0], cam, frame)).astype(np.int64)
-    frame_s = frame[order]
-    cam_s = cam[order]
-    uv_s = uv_px[order]
-    if frames is None:
-        frames_u, fpos = np.unique(frame_s, return_inverse=True)
-    elif frames.size == 1:
+    if frames is not None and frames.size == 1:  # a pushed frame: one frame number
+        order = np.lexsort((uv_px[:, 1], uv_px[:, 0], cam)).astype(np.int64)
         frames_u = frames
         fpos = np.zeros(n, dtype=np.int64)
+        start = np.array([0, n], dtype=np.int64)
     else:
-        frames_u = frames
-        fpos = np.searchsorted(frames_u, frame_s)
-    fpos = fpos.astype(np.int64).reshape(-1)
-    start = np.append(np.searchsorted(frame_s, frames_u), n).astype(np.int64)
+        order = np.lexsort((uv_px[:, 1], uv_px[:, 0], cam, frame)).astype(np.int64)
+        frame_s = frame[order]
+        if frames is None:
+            frames_u, fpos = np.unique(frame_s, return_inverse=True)
+        else:
+            frames_u = frames
+            fpos = np.searchsorted(frames_u, frame_s)
+        fpos = fpos.astype(np.int64).reshape(-1)
+        start = np.append(np.searchsorted(frame_s, frames_u), n).astype(np.int64)
+    cam_s = cam[order]
+    uv_s = uv_px[order]
     size = geo.size_px[cam_s]
     ok = np.all(uv_s >= -0.5, axis=1) & np.all(uv_s <= size - 0.5, axis=1)
     xy = np.zeros((n, 2))
@@ -500,20 +504,26 @@ def _triangulate_assigned(
     return P, valid & np.all(front | ~have, axis=-1), err
 
 
-def _cross_view(geo: RigGeometry, cfg: MatcherConfig, rows: _Rows) -> _Cands:
-    """Run :func:`_dense_match` over all frames, bucketed by blobs per camera."""
+def _batches(
+    geo: RigGeometry, rows: _Rows, okr: IntArray
+) -> Iterator[tuple[IntArray, IntArray, IntArray, int]]:
+    """Batches of :func:`_cross_view`: frames with blobs of >= 2 cameras, bucketed by S.
+
+    Yields ``(fc, idx, b_of, S)``: the batch's frame positions (B,), its ``ok`` sorted
+    rows, the batch position of each, and the most blobs of a camera in these frames.
+    """
     F = int(rows.frames.size)
-    N = int(rows.fpos.size)
     C = geo.n_cameras
-    K = cfg.max_candidates
-    ok = np.zeros((F, K), dtype=bool)
-    Xc = np.zeros((F, K, 3))
-    crows = np.full((F, K, C), -1, dtype=np.int64)
-    rms = np.zeros((F, K))
-    partner = np.zeros(N, dtype=bool)
-    okr = np.flatnonzero(rows.ok)
-    if okr.size == 0:
-        return _Cands(ok, Xc, crows, rms, partner)
+    if F == 1:  # a pushed frame: its rows are all the rows
+        counts1 = np.bincount(rows.cam[okr], minlength=C)
+        if np.count_nonzero(counts1) >= 2:
+            yield (
+                np.zeros(1, dtype=np.int64),
+                okr,
+                np.zeros(okr.size, dtype=np.int64),
+                int(counts1.max()),
+            )
+        return
     counts = np.bincount(rows.fpos[okr] * C + rows.cam[okr], minlength=F * C).reshape(F, C)
     s_f = counts.max(axis=1)
     two = np.count_nonzero(counts, axis=1) >= 2
@@ -530,26 +540,42 @@ def _cross_view(geo: RigGeometry, cfg: MatcherConfig, rows: _Rows) -> _Cands:
             idx = offs + np.arange(total)
             b_of = np.repeat(np.arange(fc.size), lens)
             keep = rows.ok[idx]
-            idx = idx[keep]
-            b_of = b_of[keep]
-            B = fc.size
-            Xd = np.zeros((B, C, s, 2))
-            Ud = np.zeros((B, C, s, 2))
-            Vd = np.zeros((B, C, s), dtype=bool)
-            Rd = np.full((B, C, s), -1, dtype=np.int64)
-            cc = rows.cam[idx]
-            ss = rows.rank[idx]
-            Xd[b_of, cc, ss] = rows.xy_n[idx]
-            Ud[b_of, cc, ss] = rows.uvi[idx]
-            Vd[b_of, cc, ss] = True
-            Rd[b_of, cc, ss] = idx
-            dense = _dense_match_compiled if COMPILED and C >= 3 else _dense_match
-            k_ok, k_X, k_slot, k_rms, k_partner = dense(geo, cfg, Xd, Ud, Vd)
-            ok[fc] = k_ok
-            Xc[fc] = k_X
-            rms[fc] = k_rms
-            bq = np.arange(B)[:, None, None]
-            cq = np.arange(C)[None, None, :]
-            crows[fc] = np.where(k_slot >= 0, Rd[bq, cq, np.maximum(k_slot, 0)], -1)
-            partner[Rd[k_partner]] = True
+            yield fc, idx[keep], b_of[keep], int(s)
+
+
+def _cross_view(geo: RigGeometry, cfg: MatcherConfig, rows: _Rows) -> _Cands:
+    """Run :func:`_dense_match` over all frames, bucketed by blobs per camera."""
+    F = int(rows.frames.size)
+    N = int(rows.fpos.size)
+    C = geo.n_cameras
+    K = cfg.max_candidates
+    ok = np.zeros((F, K), dtype=bool)
+    Xc = np.zeros((F, K, 3))
+    crows = np.full((F, K, C), -1, dtype=np.int64)
+    rms = np.zeros((F, K))
+    partner = np.zeros(N, dtype=bool)
+    okr = np.flatnonzero(rows.ok)
+    if okr.size == 0:
+        return _Cands(ok, Xc, crows, rms, partner)
+    for fc, idx, b_of, s in _batches(geo, rows, okr):
+        B = fc.size
+        Xd = np.zeros((B, C, s, 2))
+        Ud = np.zeros((B, C, s, 2))
+        Vd = np.zeros((B, C, s), dtype=bool)
+        Rd = np.full((B, C, s), -1, dtype=np.int64)
+        cc = rows.cam[idx]
+        ss = rows.rank[idx]
+        Xd[b_of, cc, ss] = rows.xy_n[idx]
+        Ud[b_of, cc, ss] = rows.uvi[idx]
+        Vd[b_of, cc, ss] = True
+        Rd[b_of, cc, ss] = idx
+        dense = _dense_match_compiled if COMPILED and C >= 3 else _dense_match
+        k_ok, k_X, k_slot, k_rms, k_partner = dense(geo, cfg, Xd, Ud, Vd)
+        ok[fc] = k_ok
+        Xc[fc] = k_X
+        rms[fc] = k_rms
+        bq = np.arange(B)[:, None, None]
+        cq = np.arange(C)[None, None, :]
+        crows[fc] = np.where(k_slot >= 0, Rd[bq, cq, np.maximum(k_slot, 0)], -1)
+        partner[Rd[k_partner]] = True
     return _Cands(ok, Xc, crows, rms, partner)
