@@ -174,6 +174,11 @@ def test_a_foreign_capture_in_cm_calibrates_from_the_wand_alone(
     assert limits['max_wand_sd_mm'] == pytest.approx(0.5)
     assert limits['max_wand_bias_mm'] == pytest.approx(0.05)
     assert re.search(r'val40 +40\.0 cm ', printed.out), printed.out
+    # the summary's error statistics too (the core labels its lengths mm), and errors.json's
+    assert re.search(r'wand_length_mm +mean \S+ cm ', printed.out), printed.out
+    assert not [line for line in printed.out.splitlines() if ' mean ' in line and ' mm ' in line]
+    after = json.loads((out / 'errors.json').read_text())['after']
+    assert after['wand_length_mm']['unit'] == 'cm'
     truth = Rig(tuple(c.as_camera() for c in cams))
     # the rig against the generator's cameras, after the similarity of the camera centres
     src = np.array([c.center_w_mm for c in rig.cameras])

@@ -68,8 +68,10 @@ def _load_frame(path: Path | None):  # type: ignore[no-untyped-def]
     return load_static_object(path)
 
 
-def _print_errors(errors: dict[str, dict[str, object]]) -> None:
-    for name, e in errors.items():
+def _print_errors(errors: dict[str, dict[str, object]], unit: str = 'mm') -> None:
+    from mocap_calib.core.error_stats import with_length_unit
+
+    for name, e in with_length_unit(errors, unit).items():
         mean, sd, worst = (float(e[k]) for k in ('mean', 'sd', 'max'))  # type: ignore[arg-type]
         print(f'  {name:<24} mean {mean:.3f} {e["unit"]}  sd {sd:.3f}  max {worst:.3f}')
 
@@ -229,10 +231,11 @@ def _run_pipeline(
     )
     if refined_static:
         _print_resections(result, obj, config.static.resection)
+    unit = result.length_unit
     if result.refined is not None:
-        _print_errors(result.refined.after.as_dict())
+        _print_errors(result.refined.after.as_dict(), unit)
     else:
-        _print_errors({k: v.as_dict() for k, v in result.static.errors.items()})
+        _print_errors({k: v.as_dict() for k, v in result.static.errors.items()}, unit)
     from mocap_calib.core.geometry.skew import skew_warning
 
     warning = skew_warning(result.rig, target='OpenCV, anipose or ROS image_geometry')
@@ -284,7 +287,9 @@ def _print_advice(result: Any) -> None:
 
     if result.gates is None:
         return
-    advice = gate_advice(result.gates.results, rig=result.rig, wand=result.wand)
+    advice = gate_advice(
+        result.gates.results, rig=result.rig, wand=result.wand, unit=result.gates.unit
+    )
     if advice:
         print('what to do:', file=sys.stderr)
     for a in advice:

@@ -131,7 +131,9 @@ def run_validate(args: argparse.Namespace) -> int:
     from mocap_calib.core.advice import wand_length_hint
 
     for t in summary.takes:
-        hint = wand_length_hint(t.result.wand_length_mm, t.result.errors_mm, take=t.result.name)
+        hint = wand_length_hint(
+            t.result.wand_length_mm, t.result.errors_mm, take=t.result.name, unit=unit
+        )
         if hint:
             print(f'warning: {hint}', file=sys.stderr)
     if args.json is not None:

@@ -37,9 +37,12 @@ def wants_wand_path(args: argparse.Namespace) -> bool:
 
 
 def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
+    from mocap_calib.core.error_stats import with_length_unit
+
     return {
-        'before': refined.before.as_dict(),
-        'after': refined.after.as_dict(),
+        'unit': gates.unit,
+        'before': with_length_unit(refined.before.as_dict(), gates.unit),
+        'after': with_length_unit(refined.after.as_dict(), gates.unit),
         'optimizer': {
             'status': refined.status,
             'message': refined.message,
@@ -281,7 +284,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         print(f'  world frame: {world.get("description", world)}')
     if refined is not None:
         after = refined.after.as_dict()
-        _print_errors({k: v for k, v in after.items() if v['count']})
+        _print_errors({k: v for k, v in after.items() if v['count']}, unit_of(args))
         length = after['wand_length_mm']
         if length['count'] and wand_length is not None:
             score = _wand_score(rig, out_wand, wand_length)
@@ -331,7 +334,7 @@ def _align(
     say: typing.Callable[[str], None],
 ) -> Any:
     """Move ``rig`` into the frame of the static object of ``--static`` (similarity)."""
-    from mocap_calib.cli.inputs import csv_layout
+    from mocap_calib.cli.inputs import csv_layout, unit_of
     from mocap_calib.core.static.calibrate import calibrate_static
     from mocap_calib.core.wand.world import align_to_static
     from mocap_calib.io.csvfiles import read_observations
@@ -350,7 +353,8 @@ def _align(
         'scale': aligned.scale,
         'residual_rms_mm': rms,
         'description': f'the frame of static object {obj.name!r} (similarity from '
-        f'{aligned.markers_used} markers, scale {aligned.scale:.6f}, residual RMS {rms:.3f} mm)',
+        f'{aligned.markers_used} markers, scale {aligned.scale:.6f}, residual RMS {rms:.3f} '
+        f'{unit_of(args)})',
     }
     extra['static_samples'] = {
         'uv_px': np.round(samples.uv_px, 6).tolist(),

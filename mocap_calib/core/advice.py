@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocap_calib.core.gates import LENGTH_UNITS_MM
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.samples import WandSamples
@@ -141,7 +142,9 @@ def _field(r: object, key: str) -> object:
     return getattr(r, key, None)
 
 
-def _advise(gate: str, cam: str, value: float, limit: float, regions: str) -> tuple[str, str]:
+def _advise(
+    gate: str, cam: str, value: float, limit: float, regions: str, unit: str
+) -> tuple[str, str]:
     v, lim = format_number(value), format_number(limit)
     who = cam or 'the rig'
     if gate == 'min_coverage':
@@ -181,17 +184,19 @@ def _advise(gate: str, cam: str, value: float, limit: float, regions: str) -> tu
             f'off the given length (limit {100 * limit:.2g} %)',
             'max_frame_scale_error': f'the refined rig sizes the static frame {v} off its true '
             f'size (limit {lim})',
-            'max_wand_bias_mm': f'the wand length is off by {v} mm on average (limit {lim} mm)',
+            'max_wand_bias_mm': f'the wand length is off by {v} {unit} on average '
+            f'(limit {lim} {unit})',
         }[gate]
         return (
             what,
             'check the wand length given (--wand-length / wand_length_mm) against the '
-            'wand actually waved, to 0.1 mm, and the frame file (config/three_axis_frame.yaml)',
+            f'wand actually waved, to {format_number(0.1 / LENGTH_UNITS_MM[unit])} {unit}, and '
+            'the frame file (config/three_axis_frame.yaml)',
         )
     if gate in ('max_wand_sd_mm', 'max_wand_max_mm'):
         what = 'SD' if gate == 'max_wand_sd_mm' else 'largest error'
         return (
-            f'wand length {what} {v} mm, limit {lim} mm',
+            f'wand length {what} {v} {unit}, limit {lim} {unit}',
             'false or swapped markers: cover reflections in the volume, check the wand for '
             'loose or dirty markers, wave more slowly (motion blur); the error-over-time '
             'plot shows when it happened',
@@ -207,6 +212,7 @@ def gate_advice(
     *,
     rig: Rig | None = None,
     wand: WandSamples | None = None,
+    unit: str = 'mm',
 ) -> tuple[Advice, ...]:
     """One :class:`Advice` per failed gate: rig-wide gates first, then the cameras in rig
     order.
@@ -217,6 +223,8 @@ def gate_advice(
         rig: the calibrated rig; with ``wand``, a failed coverage gate names the parts of
             the image the wand did not reach.
         wand: the calibration wand samples.
+        unit: the capture's length unit, that of the ``*_mm`` gates' figures
+            (``errors.json`` ``gates.unit``).
 
     Returns:
         The advice, empty when every gate passed.
@@ -248,7 +256,7 @@ def gate_advice(
                 regions = f"all over {cam}'s image, not only the {describe_regions(reached)}"
             else:
                 regions = f"in the {describe_regions(missed)} of {cam}'s image"
-        why, todo = _advise(gate, cam, value, limit, regions)
+        why, todo = _advise(gate, cam, value, limit, regions, unit)
         out.append(Advice(gate, cam, why, todo))
     return tuple(out)
 
@@ -260,13 +268,16 @@ def _float(v: object) -> float:
         return math.nan
 
 
-def wand_length_hint(wand_length_mm: float, errors_mm: Array, *, take: str = '') -> str | None:
+def wand_length_hint(
+    wand_length_mm: float, errors_mm: Array, *, take: str = '', unit: str = 'mm'
+) -> str | None:
     """A sentence when a validation take's wand length looks wrong, else None.
 
     Args:
-        wand_length_mm: the length given for the take, mm.
-        errors_mm: (V,) signed length errors of its frames (measured - given), mm.
+        wand_length_mm: the length given for the take, in the capture's unit.
+        errors_mm: (V,) signed length errors of its frames (measured - given), the same.
         take: the take's name, for the sentence.
+        unit: the capture's length unit, the sentence's label.
 
     Returns:
         E.g. ``"val500: the wand measures 499.9 mm (median of 1000 frames), 28 % more than
@@ -283,7 +294,8 @@ def wand_length_hint(wand_length_mm: float, errors_mm: Array, *, take: str = '')
         return None
     fits = f'{measured:.1f}'
     return (
-        f'{take + ": " if take else ""}the wand measures {measured:.1f} mm (median of '
+        f'{take + ": " if take else ""}the wand measures {measured:.1f} {unit} (median of '
         f'{err.size} frames), {100 * abs(rel):.0f} % {"more" if rel > 0 else "less"} than the '
-        f'{wand_length_mm:g} mm given: the length is probably wrong; --wand-length {fits} fits'
+        f'{wand_length_mm:g} {unit} given: the length is probably wrong; --wand-length {fits} '
+        'fits'
     )

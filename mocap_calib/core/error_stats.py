@@ -10,12 +10,13 @@ term_statistics`) and the validation wand lengths all use this type and its
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ['ErrorStats', 'error_stats']
+__all__ = ['ErrorStats', 'error_stats', 'with_length_unit']
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,3 +61,22 @@ def error_stats(name: str, unit: str, values: npt.ArrayLike) -> ErrorStats:
     return ErrorStats(
         name, unit, float(v.mean()), float(v.std()), float(v.min()), float(v.max()), int(v.size)
     )
+
+
+def with_length_unit(
+    stats: Mapping[str, Mapping[str, object]], unit: str
+) -> dict[str, dict[str, object]]:
+    """:meth:`ErrorStats.as_dict` mappings with the lengths labelled in the capture's unit.
+
+    The core measures lengths in the unit of its input (the capture's: the wand length,
+    the frame's markers) and labels them ``mm``; a capture in cm has its length errors
+    in cm. The names (``static_mm``, ``wand_length_mm``) stay, as the gates' do.
+
+    Args:
+        stats: name -> ``as_dict()`` mapping.
+        unit: the capture's length unit, e.g. ``'cm'``.
+
+    Returns:
+        The same mappings (copies), ``unit: mm`` replaced by ``unit``.
+    """
+    return {k: {**v, 'unit': unit} if v.get('unit') == 'mm' else dict(v) for k, v in stats.items()}

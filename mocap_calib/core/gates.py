@@ -413,6 +413,7 @@ def evaluate_gates(
         factor=config.outlier_factor,
         length_sd_mm=sd_pred,
         flagged=dict(flagged or {}),
+        unit=config.unit,
     )
     n_frames = frames if frames is not None else len(set(wand.frame.tolist()) | set(flagged or {}))
     inl = wand.take(inlier)

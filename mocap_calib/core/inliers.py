@@ -104,6 +104,7 @@ def outlier_frames(
     factor: float,
     length_sd_mm: Array | None = None,
     flagged: dict[int, str] | None = None,
+    unit: str = 'mm',
 ) -> tuple[BoolArray, tuple[OutlierFrame, ...]]:
     """The robust rule of the module docstring on frames with errors ``errors``.
 
@@ -116,6 +117,7 @@ def outlier_frames(
             per frame instead of ``factor`` times the median |length error|.
         flagged: frame number -> reason, frames the matching stage flagged already (they
             may be absent from ``frame``).
+        unit: the capture's length unit (that of ``errors.length_mm``): the reasons' label.
 
     Returns:
         (F,) inlier mask, and every outlier frame (those of ``flagged`` included), worst
@@ -142,7 +144,7 @@ def outlier_frames(
     for i in np.flatnonzero(bad_len | bad_rep):
         parts: list[str] = []
         if bad_len[i]:
-            parts.append(f'length error {le[i]:.2f} mm > {lim_len_all[i]:.2f}')
+            parts.append(f'length error {le[i]:.2f} {unit} > {lim_len_all[i]:.2f}')
         if bad_rep[i]:
             parts.append(f'reprojection {worst_rep[i]:.2f} px > {lim_rep:.2f}')
         fr = int(frame[i])

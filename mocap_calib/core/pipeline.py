@@ -158,6 +158,8 @@ class PipelineResult:
         validation: one result per validation take.
         timings_s: wall time per stage.
         matching: one line per matching of the wand take (match, refine, re-match).
+        unit: the capture's length unit (``config.gates.unit``): that of the rig, the
+            wand lengths and the length errors, which the statistics label ``mm``.
     """
 
     rig: Rig
@@ -169,6 +171,13 @@ class PipelineResult:
     validation: tuple[ValidationResult, ...]
     timings_s: dict[str, float]
     matching: tuple[str, ...] = ()
+    unit: str = 'mm'
+
+    @property
+    def length_unit(self) -> str:
+        """The capture's length unit: the gates' (they say it in the live session too),
+        else :attr:`unit`."""
+        return self.gates.unit if self.gates is not None else self.unit
 
     @property
     def published(self) -> bool:
@@ -388,6 +397,7 @@ def wand_stage(
         fit,
         lambda r: r.rig,
         before_first=first,
+        unit=config.gates.unit,
     )
     for line in mr.history:
         _log.info('%s', line)
@@ -526,7 +536,7 @@ def calibrate_offline(
         vm = config.validation_matcher or config.matcher
         rm = config.rematch
         for name, (obs, length_mm) in validation.items():
-            say(f'validation: {name} ({length_mm:g} mm)')
+            say(f'validation: {name} ({length_mm:g} {config.gates.unit})')
             vm_take = take_matcher(config, vm, length_mm)
             still = static_blob_rows(obs, share=rm.static_share, radius_px=rm.static_radius_px)
             take = obs.take(~still)
@@ -548,4 +558,5 @@ def calibrate_offline(
         validation=tuple(vals),
         timings_s=timings,
         matching=matching,
+        unit=config.gates.unit,
     )

@@ -38,6 +38,7 @@ import numpy as np
 
 from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_int
 from mocap_calib.core.errors import CalibrationError, ConfigError
+from mocap_calib.core.gates import LENGTH_UNITS_MM
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
@@ -74,7 +75,8 @@ class RematchConfig:
             reprojection error / median |wand-length error| of the kept frames.
         min_reprojection_gate_px: floor of a later pass's reprojection and epipolar gates.
         min_length_gate_mm: floor of a later pass's wand-length gate (its gate is
-            ``factor`` times the SD the noise predicts for each frame's length).
+            ``factor`` times the SD the noise predicts for each frame's length), mm:
+            :func:`match_refine` converts it into the capture's unit (its ``unit``).
         first_length_gate: pass 1's wand-length gate relative to the wand's length (the
             DLT rig's lengths scatter by a few %).
         first_gate_px: pass 1's epipolar, reprojection and fallback gates, px (wide: the
@@ -512,6 +514,7 @@ def match_refine(
     rig_of: Callable[[R], Rig],
     *,
     before_first: Callable[[WandSamples], object] | None = None,
+    unit: str = 'mm',
 ) -> MatchRefine[R]:
     """Steps 1-5 of the module docstring on the raw blobs ``obs`` of the wand take.
 
@@ -526,6 +529,9 @@ def match_refine(
         rig_of: the refined rig of ``refine_fn``'s result.
         before_first: called with the first matching's valid samples as matched (before
             the consistency check) before the first refinement (the wand-scale check).
+        unit: the capture's length unit (that of the rig and ``wand_length_mm``), one of
+            :data:`~mocap_calib.core.gates.LENGTH_UNITS_MM`: ``config.min_length_gate_mm``
+            is converted into it, and the history says the length gate in it.
 
     Raises:
         CalibrationError: no frame has both markers seen by >= 2 cameras.
@@ -574,7 +580,7 @@ def match_refine(
             )
         history.append(
             f'matching {passes + 1}: {len(wand)} frames, gates {rep_gate:.2f} px / '
-            f'{len_gate:.2f} mm, {int(check.dropped_views.sum())} views dropped, '
+            f'{len_gate:.3g} {unit}, {int(check.dropped_views.sum())} views dropped, '
             f'{int(check.rejected.sum())} frames rejected, '
             f'{int((unexplained > 0).sum())} with unexplained views'
         )
@@ -607,7 +613,7 @@ def match_refine(
             # the refined rig measures the wand within a fraction of a mm: tracks start at
             # its length (pass 1 leaves it out, the wand's scale is checked on its matches)
             tight = replace(tight, wand_length_mm=float(wand_length_mm))
-        len_gate = config.min_length_gate_mm
+        len_gate = config.min_length_gate_mm / LENGTH_UNITS_MM[unit]
         sigma = noise_sigma_px(frame_errors(rig, wand, wand_length_mm), wand.mask)
     if result is None or prev is None:  # pragma: no cover - the loop refines at least once
         raise CalibrationError('wand: nothing was refined')

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from mocap_calib.core.advice import Advice, format_number, gate_advice
+from mocap_calib.core.error_stats import with_length_unit
 from mocap_calib.core.errors import InputError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import triangulate
@@ -115,6 +116,16 @@ class ReportData:
     frame: StaticObject | None = THREE_AXIS_FRAME
     world: str = ''
     static_frame: bool = True
+
+    @property
+    def unit(self) -> str:
+        """The capture's length unit, that of the rig and every length shown
+        (``errors.json``'s ``unit``, else its ``gates.unit``; mm for older files)."""
+        gates = self.summary.get('gates')
+        unit = self.summary.get('unit') or (
+            gates.get('unit') if isinstance(gates, Mapping) else ''
+        )
+        return str(unit or 'mm')
 
 
 def validation_takes(results: Sequence[ValidationResult]) -> tuple[_Take, ...]:
@@ -271,15 +282,16 @@ def _wand_points(data: ReportData) -> Array | None:
 def _length_series(data: ReportData) -> tuple[str, list[tuple[str, Array]]]:
     if data.validation:
         return 'validation', [
-            (f'{t.name} ({t.wand_length_mm:g} mm)', t.errors_mm) for t in data.validation
+            (f'{t.name} ({t.wand_length_mm:g} {data.unit})', t.errors_mm) for t in data.validation
         ]
     if data.wand is not None and data.wand_length_mm is not None:
         err, _ = wand_length_errors(data.rig, data.wand, data.wand_length_mm)
-        return 'calibration wand', [(f'calibration wand ({data.wand_length_mm:g} mm)', err)]
+        label = f'calibration wand ({data.wand_length_mm:g} {data.unit})'
+        return 'calibration wand', [(label, err)]
     return '', []
 
 
-def _plot_length_hist(kind: str, series: Sequence[tuple[str, Array]]) -> bytes:
+def _plot_length_hist(kind: str, series: Sequence[tuple[str, Array]], unit: str) -> bytes:
     fig = _figure(7.0, 3.8)
     ax = fig.add_subplot()
     allv = np.concatenate([s for _, s in series]) if series else np.zeros(0)
@@ -288,21 +300,21 @@ def _plot_length_hist(kind: str, series: Sequence[tuple[str, Array]]) -> bytes:
     for label, s in series:
         ax.hist(s, bins=bins, alpha=0.6, label=f'{label}: n={s.size}')
     ax.axvline(0.0, color='k', lw=0.8)
-    ax.set_xlabel('wand length error (mm), measured - true')
+    ax.set_xlabel(f'wand length error ({unit}), measured - true')
     ax.set_ylabel('frames')
     ax.set_title(f'wand-length error, {kind}')
     ax.legend(fontsize=8)
     return _png(fig)
 
 
-def _plot_length_time(kind: str, series: Sequence[tuple[str, Array]]) -> bytes:
+def _plot_length_time(kind: str, series: Sequence[tuple[str, Array]], unit: str) -> bytes:
     fig = _figure(7.0, 3.8)
     ax = fig.add_subplot()
     for label, s in series:
         ax.plot(np.arange(s.size), s, '.', ms=2, label=label)
     ax.axhline(0.0, color='k', lw=0.8)
     ax.set_xlabel('accepted frame (take order)')
-    ax.set_ylabel('wand length error (mm)')
+    ax.set_ylabel(f'wand length error ({unit})')
     ax.set_title(f'wand-length error over time, {kind}')
     ax.legend(fontsize=8, markerscale=4)
     return _png(fig)
@@ -375,10 +387,18 @@ def _html_table(
     return '\n'.join(out)
 
 
+def _in_unit(stats: object, unit: str) -> object:
+    """``errors.json`` statistics with lengths labelled ``unit`` (files written before it
+    said the capture's unit label them mm)."""
+    if not isinstance(stats, Mapping):
+        return stats
+    return with_length_unit({k: v for k, v in stats.items() if isinstance(v, Mapping)}, unit)
+
+
 def _errors_table(data: ReportData) -> str:
-    before = data.summary.get('before')
-    after = data.summary.get('after')
-    static = data.summary.get('static_stage')
+    before = _in_unit(data.summary.get('before'), data.unit)
+    after = _in_unit(data.summary.get('after'), data.unit)
+    static = _in_unit(data.summary.get('static_stage'), data.unit)
     if isinstance(after, Mapping):
         rows = []
         for term, a in after.items():
@@ -438,7 +458,17 @@ def _validation_table(data: ReportData) -> str:
             ]
         )
     return _html_table(
-        ['take', 'wand (mm)', 'mean (mm)', 'SD', 'min', 'max', 'frames', 'rejected'], rows
+        [
+            'take',
+            f'wand ({data.unit})',
+            f'mean ({data.unit})',
+            'SD',
+            'min',
+            'max',
+            'frames',
+            'rejected',
+        ],
+        rows,
     )
 
 
@@ -478,7 +508,7 @@ def _gates_table(data: ReportData) -> str:
             f'{html.escape(str(g.get("summary", "")))}</p>'
         )
     header = ['gate', 'camera', 'value', 'limit', 'test', 'verdict']
-    return head + _html_table(header, rows, classes) + _outliers_html(g)
+    return head + _html_table(header, rows, classes) + _outliers_html(g, data.unit)
 
 
 def _world_section(data: ReportData) -> list[str]:
@@ -501,7 +531,9 @@ def _world_section(data: ReportData) -> list[str]:
 
 def _advice_section(data: ReportData) -> list[str]:
     """Why the calibration failed, per camera, and what to do: the report's first section."""
-    advice: tuple[Advice, ...] = gate_advice(_gates(data), rig=data.rig, wand=data.wand)
+    advice: tuple[Advice, ...] = gate_advice(
+        _gates(data), rig=data.rig, wand=data.wand, unit=data.unit
+    )
     if not advice:
         return []
     out = ['<h2 id="why-failed">Why it failed, and what to do</h2>', '<ul class="advice">']
@@ -515,8 +547,9 @@ def _advice_section(data: ReportData) -> list[str]:
     return out
 
 
-def _outliers_html(g: object) -> str:
-    """The warnings and the worst outlier frames the wand gates left out."""
+def _outliers_html(g: object, unit: str) -> str:
+    """The warnings and the worst outlier frames the wand gates left out (``unit``: the
+    capture's, of the length errors)."""
     if not isinstance(g, Mapping):
         return ''
     parts = []
@@ -539,7 +572,9 @@ def _outliers_html(g: object) -> str:
         parts.append(
             f'<p>{n} wand frames left out of the gates as outliers; the worst '
             f'{len(rows)}:</p>'
-            + _html_table(['frame', 'why', '|length error| mm', 'worst reprojection px'], rows)
+            + _html_table(
+                ['frame', 'why', f'|length error| {unit}', 'worst reprojection px'], rows
+            )
         )
     return ''.join(parts)
 
@@ -575,7 +610,7 @@ def _cameras_table(data: ReportData) -> str:
             'p1',
             'p2',
             'k3',
-            'centre (mm)',
+            f'centre ({data.unit})',
         ],
         rows,
     )
@@ -663,7 +698,7 @@ def write_report(
         if frame is not None:
             data = dataclasses.replace(data, frame=frame)
     plots: list[tuple[str, str, bytes | None, str]] = []
-    layout = plot_rig(data.rig, _wand_points(data), data.frame)
+    layout = plot_rig(data.rig, _wand_points(data), data.frame, unit=data.unit)
     plots.append(('camera_layout.png', 'Cameras and capture volume', layout, ''))
     title = 'Reprojection residuals and coverage per camera'
     if data.wand is not None and len(data.wand):
@@ -685,7 +720,7 @@ def write_report(
             (
                 'wand_length_hist.png',
                 'Wand-length error histogram',
-                _plot_length_hist(kind, series),
+                _plot_length_hist(kind, series, data.unit),
                 '',
             )
         )
@@ -693,7 +728,7 @@ def write_report(
             (
                 'wand_length_time.png',
                 'Wand-length error over time',
-                _plot_length_time(kind, series),
+                _plot_length_time(kind, series, data.unit),
                 '',
             )
         )

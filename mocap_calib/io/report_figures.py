@@ -69,8 +69,9 @@ def frustum_corners_w_mm(cam: Camera, depth_mm: float) -> Array:
     return np.asarray((p_cam - cam.t_cw_mm) @ cam.R_cw)  # R^T (p - t), row-wise
 
 
-def covered_hull(points_w_mm: Array) -> tuple[Array, float] | None:
-    """The convex hull of the wand markers: (T, 3, 3) triangles (world mm) and its volume, m^3.
+def covered_hull(points_w_mm: Array, unit_mm: float = 1.0) -> tuple[Array, float] | None:
+    """The convex hull of the wand markers: (T, 3, 3) triangles (world, in the capture's
+    unit, ``unit_mm`` mm long) and its volume, m^3.
 
     None for fewer than 4 points or points on a plane or a line.
     """
@@ -84,7 +85,7 @@ def covered_hull(points_w_mm: Array) -> tuple[Array, float] | None:
         hull = ConvexHull(pts)
     except QhullError:
         return None
-    return pts[hull.simplices], float(hull.volume) * 1e-9
+    return pts[hull.simplices], float(hull.volume) * (unit_mm * 1e-3) ** 3
 
 
 def _frustum_depth_mm(rig: Rig, centre_w_mm: Array) -> float:
@@ -92,22 +93,27 @@ def _frustum_depth_mm(rig: Rig, centre_w_mm: Array) -> float:
     return 0.35 * float(np.median(d)) if d and np.median(d) > 0 else 500.0
 
 
-def plot_rig(rig: Rig, points_w_mm: Array | None, frame: StaticObject | None) -> bytes:
+def plot_rig(
+    rig: Rig, points_w_mm: Array | None, frame: StaticObject | None, *, unit: str = 'mm'
+) -> bytes:
     """The rig in 3D and from above: frustums with names, the frame, the covered volume.
 
     Args:
         rig: the calibration.
         points_w_mm: (N, 3) triangulated calibration wand markers, or None.
         frame: the static object (its markers are drawn), or None.
+        unit: the capture's length unit (that of the rig and the points): the axes' label.
     """
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from mocap_calib.core.gates import LENGTH_UNITS_MM
 
     pts = None if points_w_mm is None or len(points_w_mm) == 0 else np.asarray(points_w_mm)
     centres = np.array([cam.center_w_mm for cam in rig.cameras])
     centre = np.median(pts, axis=0) if pts is not None else np.zeros(3)
     depth = _frustum_depth_mm(rig, centre)
     frusta = [frustum_corners_w_mm(cam, depth) for cam in rig.cameras]
-    hull = covered_hull(pts) if pts is not None else None
+    hull = covered_hull(pts, LENGTH_UNITS_MM[unit]) if pts is not None else None
     colours = [f'C{i % 10}' for i in range(len(rig))]
 
     fig = figure(12.0, 6.0)
@@ -171,14 +177,14 @@ def plot_rig(rig: Rig, points_w_mm: Array | None, frame: StaticObject | None) ->
     ax3.set_ylim(mid[1] - half, mid[1] + half)
     ax3.set_zlim(mid[2] - half, mid[2] + half)
     ax3.set_box_aspect((1, 1, 1))
-    ax3.set_xlabel('X (mm)')
-    ax3.set_ylabel('Y (mm)')
-    ax3.set_zlabel('Z (mm)')
+    ax3.set_xlabel(f'X ({unit})')
+    ax3.set_ylabel(f'Y ({unit})')
+    ax3.set_zlabel(f'Z ({unit})')
     ax3.set_title('cameras (frustums) and covered volume')
     ax3.legend(loc='upper left', fontsize=8)
     ax2.set_aspect('equal', adjustable='datalim')
-    ax2.set_xlabel('X (mm)')
-    ax2.set_ylabel('Y (mm)')
+    ax2.set_xlabel(f'X ({unit})')
+    ax2.set_ylabel(f'Y ({unit})')
     ax2.set_title('from above (world Z up)')
     ax2.grid(True, lw=0.3)
     if hull is not None:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mocap_calib import __version__
+from mocap_calib.core.error_stats import with_length_unit
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.static_object import StaticObject
@@ -37,14 +38,19 @@ __all__ = [
 
 def result_summary(result: PipelineResult) -> dict[str, Any]:
     """The figures of a run as plain data (errors before/after, gates, validation)."""
+    unit = result.length_unit
     out: dict[str, Any] = {
         'method': result.method,
+        # the capture's length unit: that of every length below (the names end in _mm)
+        'unit': unit,
         'timings_s': {k: round(v, 4) for k, v in result.timings_s.items()},
-        'static_stage': {k: v.as_dict() for k, v in result.static.errors.items()},
+        'static_stage': with_length_unit(
+            {k: v.as_dict() for k, v in result.static.errors.items()}, unit
+        ),
     }
     if result.refined is not None:
-        out['before'] = result.refined.before.as_dict()
-        out['after'] = result.refined.after.as_dict()
+        out['before'] = with_length_unit(result.refined.before.as_dict(), unit)
+        out['after'] = with_length_unit(result.refined.after.as_dict(), unit)
         out['optimizer'] = {
             'status': result.refined.status,
             'message': result.refined.message,
