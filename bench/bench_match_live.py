@@ -6,13 +6,15 @@ Usage::
     git archive 195bab5 | tar -x -C /tmp/base     # a version before the compiled matcher
     python bench/bench_match_live.py --baseline-src /tmp/base [--frames 2000] [--runs 3]
                                      [--preset paper4] [--ghosts 1.0] [--seed 1]
+                                     [--rig dlt|truth]
 
 One child process per run and variant, alternating ``new, numpy, baseline, new, ...`` so
 that all see the same load: ``new`` is this checkout, ``numpy`` this checkout with
 ``MOCAP_CALIB_NUMBA=0`` (the numpy reference of the cross-camera matching), ``baseline``
 the tree of ``--baseline-src`` (left out without it). Each child simulates the same take
 (default paper4: 4 cameras, the wand's 2 markers, ``--ghosts`` ghost blobs per frame on
-average, 0.15 px noise, 3 % dropout), builds the rig from the static frame by DLT, pushes
+average, 0.15 px noise, 3 % dropout), builds the rig from the static frame by DLT (no
+distortion; ``--rig truth``: the simulator's rig, with lens distortion), pushes
 200 frames to warm up and then ``--frames`` frames, timed by ``time.process_time`` (CPU
 of this single-threaded process: robust to a shared machine). Printed per run: CPU per
 frame, frames/s on one core, the load average, and digests of the results: ``decisions``
@@ -36,7 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def child(preset: str, frames: int, seed: int, ghosts: float) -> None:
+def child(preset: str, frames: int, seed: int, ghosts: float, rig_kind: str) -> None:
     """Run in a child process (``PYTHONPATH`` chooses the tree): print one JSON line."""
     import time
 
@@ -78,7 +80,7 @@ def child(preset: str, frames: int, seed: int, ghosts: float) -> None:
                 P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
             )
         )
-    rig = Rig(tuple(cams))
+    rig = Rig(tuple(cams)) if rig_kind == 'dlt' else session.rig
     wand = session.wand.observations
     starts = np.searchsorted(wand.frame, np.arange(frames + warm + 1))
     pushes = [
@@ -124,11 +126,18 @@ def main() -> int:
     ap.add_argument('--runs', type=int, default=3)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--ghosts', type=float, default=1.0, help='ghost blobs per frame')
-    ap.add_argument('--child', nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument(
+        '--rig',
+        default='dlt',
+        choices=('dlt', 'truth'),
+        help='the static DLT rig (no distortion, as while the wand is collected) or the '
+        'true rig (lens distortion, as after a calibration)',
+    )
+    ap.add_argument('--child', nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        preset, frames, seed, ghosts = args.child
-        child(preset, int(frames), int(seed), float(ghosts))
+        preset, frames, seed, ghosts, rig_kind = args.child
+        child(preset, int(frames), int(seed), float(ghosts), rig_kind)
         return 0
     variants: dict[str, dict[str, str]] = {
         'new': dict(os.environ, PYTHONPATH=str(ROOT)),
@@ -144,11 +153,11 @@ def main() -> int:
             env.setdefault(var, '1')
     print(
         f'== {args.preset}, Matcher.push of {args.frames} frames (after 200 to warm up), '
-        f'{args.ghosts:g} ghost blobs per frame, seed {args.seed}',
+        f'{args.ghosts:g} ghost blobs per frame, {args.rig} rig, seed {args.seed}',
         flush=True,
     )
     cmd = [sys.executable, __file__, '--child', args.preset, str(args.frames),
-           str(args.seed), str(args.ghosts)]  # fmt: skip
+           str(args.seed), str(args.ghosts), args.rig]  # fmt: skip
     got: dict[str, list[dict[str, Any]]] = {k: [] for k in variants}
     for i in range(args.runs):
         for name, env in variants.items():

@@ -79,17 +79,19 @@ def reference() -> Iterator[None]:
         assignment.COMPILED = before
 
 
-def both(rig_session: SimSession, config: MatcherConfig) -> tuple[MatchResult, MatchResult]:
-    rig = dlt_rig(rig_session)
+def both(
+    rig_session: SimSession, config: MatcherConfig, rig: Rig | None = None
+) -> tuple[MatchResult, MatchResult]:
+    rig = dlt_rig(rig_session) if rig is None else rig
     obs = rig_session.wand.observations
-    before = assignment.COMPILED
+    before = assignment.COMPILED, epipolar.COMPILED
     try:
-        assignment.COMPILED = False
+        assignment.COMPILED = epipolar.COMPILED = False
         ref = match_take(rig, obs, config)
-        assignment.COMPILED = True
+        assignment.COMPILED = epipolar.COMPILED = True
         new = match_take(rig, obs, config)
     finally:
-        assignment.COMPILED = before
+        assignment.COMPILED, epipolar.COMPILED = before
     return ref, new
 
 
@@ -119,6 +121,49 @@ def test_compiled_equals_numpy(preset: str, changes: dict[str, object]) -> None:
     ref, new = both(sess, config)
     assert int(np.count_nonzero(ref.stats.wand_valid)) > 100
     assert_same(ref, new)
+
+
+def test_distorted_rig_compiled_equals_numpy() -> None:
+    """The true rig has lens distortion: undistortion compiled too, the same results."""
+    sess = session('paper4', frames=150, ghost_rate=0.5)
+    assert any(np.any(c.dist != 0) for c in sess.rig.cameras)
+    ref, new = both(sess, CONFIG, rig=sess.rig)
+    assert int(np.count_nonzero(ref.stats.wand_valid)) > 100
+    assert_same(ref, new)
+
+
+def test_undistortion_equal_to_the_last_bit() -> None:
+    """The compiled Newton iteration is numpy's, operation for operation."""
+    rng = np.random.default_rng(3)
+    n = 500
+    dist = np.column_stack(
+        [
+            rng.uniform(-0.4, 0.2, n),
+            rng.uniform(-0.1, 0.2, n),
+            rng.uniform(-2e-3, 2e-3, n),
+            rng.uniform(-2e-3, 2e-3, n),
+            rng.uniform(-0.05, 0.05, n),
+        ]
+    )
+    xy_d = rng.uniform(-0.6, 0.6, (n, 2))
+    from mocap_calib.core.geometry.camera import undistort_normalized
+    from mocap_calib.core.geometry.kernels import undistort_rows
+
+    want = undistort_normalized(xy_d, dist)
+    got = np.empty((n, 2))
+    undistort_rows(xy_d, dist, 50, 1e-15, got)
+    np.testing.assert_array_equal(got, want)
+    sess = session('ring8', frames=5)
+    geo = epipolar.RigGeometry.from_rig(sess.rig)
+    obs = sess.wand.observations
+    before = epipolar.COMPILED
+    try:
+        epipolar.COMPILED = False
+        ref = geo.undistort(obs.cam_idx, obs.uv_px)
+        epipolar.COMPILED = True
+        np.testing.assert_array_equal(geo.undistort(obs.cam_idx, obs.uv_px), ref)
+    finally:
+        epipolar.COMPILED = before
 
 
 def test_crowded_frames_take_the_hungarian_step(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -15,6 +15,7 @@ uses.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
@@ -24,7 +25,14 @@ import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
 from mocap_calib.core.errors import ConfigError, ObservationError
-from mocap_calib.core.geometry.camera import Array, Camera, Rig, undistort_normalized
+from mocap_calib.core.geometry.camera import (
+    _UNDISTORT_MAX_ITER,
+    _UNDISTORT_TOL,
+    Array,
+    Camera,
+    Rig,
+    undistort_normalized,
+)
 
 __all__ = [
     'ImageTerm',
@@ -38,6 +46,10 @@ __all__ = [
     'assign_gated',
     'match_pair',
 ]
+
+#: :meth:`RigGeometry.undistort` by the compiled :mod:`.kernels` unless
+#: ``MOCAP_CALIB_NUMBA=0`` (the same results to the last bit; benchmarks switch it).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 IntArray: TypeAlias = npt.NDArray[np.int64]
 BoolArray: TypeAlias = npt.NDArray[np.bool_]
@@ -390,7 +402,16 @@ class RigGeometry:
         xy = np.stack([x, y], axis=1)
         sel = self.distorted[cam]
         if np.any(sel):
-            xy[sel] = undistort_normalized(xy[sel], self.dist[cam[sel]])
+            if COMPILED:
+                from mocap_calib.core.geometry.kernels import undistort_rows
+
+                out = np.empty((int(np.count_nonzero(sel)), 2))
+                undistort_rows(
+                    xy[sel], self.dist[cam[sel]], _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, out
+                )
+                xy[sel] = out
+            else:
+                xy[sel] = undistort_normalized(xy[sel], self.dist[cam[sel]])
         return xy
 
     def triangulate(
