@@ -43,6 +43,28 @@ def setup(ros_context: Any, tmp_path: Path, small_calibrator: Any):  # type: ign
     peer.destroy_node()
 
 
+@pytest.fixture(scope='module')
+def sim() -> Any:
+    """The session most tests feed (12 static frames, 400 wand frames, seed 4), simulated
+    once: the tests only read it."""
+    return simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+
+
+@pytest.fixture
+def stalling(ros_context: Any, tmp_path: Path, small_calibrator: Any):  # type: ignore[no-untyped-def]
+    """A calibrator with stall_s 5 s writing into ``tmp_path``, started (mode full), and
+    the status messages it publishes, in a list."""
+    node = small_calibrator(ros_context, tmp_path, {'stall_s': 5.0})
+    shown: list[Any] = []
+    node.status_pub.publish = shown.append  # type: ignore[method-assign]
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    yield node, shown
+    node.destroy_node()
+
+
 def _call(ex: Any, spin_until: Any, client: Any, request: Any) -> Any:
     assert spin_until(ex, client.service_is_ready, 10.0)
     future = client.call_async(request)
@@ -50,11 +72,9 @@ def _call(ex: Any, spin_until: Any, client: Any, request: Any) -> Any:
     return future.result()
 
 
-def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg) -> None:  # type: ignore[no-untyped-def]
+def test_full_calibration_busy_and_cancel(setup, spin_until, matched_msg, sim) -> None:  # type: ignore[no-untyped-def]
     node, peer, ex, out = setup
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     start = peer.create_client(StartCalibration, '/calibrator/calibrate')
     cancel = peer.create_client(CancelCalibration, '/calibrator/cancel')
     infos: dict[str, Any] = {}
@@ -196,11 +216,9 @@ def _assert_report(out: Path, method: str, *, plots: int) -> None:
 
 
 def test_failed_gates_get_a_candidate_report(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     node = small_calibrator(ros_context, tmp_path, {'gates.max_reprojection_rms_px': 0.001})
     assert node._on_calibrate(
         StartCalibration.Request(mode='full'), StartCalibration.Response()
@@ -215,11 +233,9 @@ def test_failed_gates_get_a_candidate_report(
 
 
 def test_resume_after_a_crash_gives_the_same_calibration(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     req = StartCalibration.Request(mode='full')
     # Uninterrupted run.
     a = small_calibrator(ros_context, tmp_path / 'a')
@@ -373,14 +389,12 @@ def _take(name: str, first: int, count: int) -> Any:
 
 
 def test_the_recorded_end_of_the_wand_take_ends_the_collection(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
     """290 valid wand frames of a 300 target, then the frame the take record calls its
     last (no valid wand in it): the collection ends there and the calibration goes on
     with the 290, instead of waiting for frames that will never come."""
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     node = small_calibrator(ros_context, tmp_path, {'gates.min_coverage': 0.03})
     assert node._on_calibrate(StartCalibration.Request(mode='full'),
                               StartCalibration.Response()).success  # fmt: skip
@@ -413,11 +427,9 @@ def test_the_recorded_end_of_the_wand_take_ends_the_collection(
 
 
 def test_collect_timeout_fails_naming_what_was_short(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     node = small_calibrator(ros_context, tmp_path, {'collect_timeout_s': 30.0})
     assert node._on_calibrate(StartCalibration.Request(mode='full'),
                               StartCalibration.Response()).success  # fmt: skip
@@ -441,19 +453,13 @@ def test_collect_timeout_fails_naming_what_was_short(
 
 
 def test_a_stall_and_its_end_are_in_the_status_the_log_and_the_session_file(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    tmp_path: Path, matched_msg: Any, sim: Any, stalling: Any
 ) -> None:
     """No wand frame for longer than stall_s: the status says why (here no matcher on
     /mocap/progress at all), the node logs it and the session file keeps it, and its end
     when frames come again. No clock is waited on: the last frame is set back."""
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
-    node = small_calibrator(ros_context, tmp_path, {'stall_s': 5.0})
-    shown: list[Any] = []
-    node.status_pub.publish = shown.append  # type: ignore[method-assign]
-    assert node._on_calibrate(StartCalibration.Request(mode='full'),
-                              StartCalibration.Response()).success  # fmt: skip
+    s = sim
+    node, shown = stalling
     _feed(node, s, matched_msg, static=True, wand=range(0, 12))
     node._on_work()
     assert node.session.state.name == 'COLLECTING_WAND'
@@ -474,7 +480,6 @@ def test_a_stall_and_its_end_are_in_the_status_the_log_and_the_session_file(
     assert len(events) == 2
     assert events[0] == f'stall: {shown[-2].stall}'
     assert events[1].startswith('stall over after ') and events[1].endswith(': wand frames again')
-    node.destroy_node()
 
 
 def _feed_markers(node: CalibratorNode, obs: Any, frames: Any) -> None:
@@ -566,18 +571,12 @@ def test_an_unknown_mode_parameter_is_refused(
 
 
 def test_a_take_record_that_claims_more_frames_than_came_is_named_in_the_stall(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    tmp_path: Path, matched_msg: Any, sim: Any, stalling: Any
 ) -> None:
     """The record says frames 10..409, the frames stop at 210 (a recording cut short, or
     a record that lies): the stall says how many frames the record still claims."""
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
-    node = small_calibrator(ros_context, tmp_path, {'stall_s': 5.0})
-    shown: list[Any] = []
-    node.status_pub.publish = shown.append  # type: ignore[method-assign]
-    assert node._on_calibrate(StartCalibration.Request(mode='full'),
-                              StartCalibration.Response()).success  # fmt: skip
+    s = sim
+    node, shown = stalling
     _feed(node, s, matched_msg, static=True, wand=range(0, 0))
     node._on_take(_take('wand', 10, 400))
     w = truth_wand_samples(s.wand)
@@ -596,4 +595,3 @@ def test_a_take_record_that_claims_more_frames_than_came_is_named_in_the_stall(
     assert shown[-1].stall.endswith(
         'a recording cut short, or a record that claims more frames than it has?'
     ), shown[-1].stall
-    node.destroy_node()
