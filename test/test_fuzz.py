@@ -220,6 +220,7 @@ def test_session_log_mutations(small: SimSession, tmp_path: Path, edits: list[Ed
     for c in range(4):
         log.static(c, 0, small.static.observations.for_camera(c).uv_px[:7])
     log.wand(3, np.full((2, 4, 2), 5.0), np.ones((2, 4), dtype=bool), 250.0)
+    log.wand(4, np.full((2, 4, 2), 6.0), np.ones((2, 4), dtype=bool), None, 8_333_333)
     log.close()
     path = tmp_path / 'session.log'
     path.write_bytes(mutate(seed_path.read_bytes(), edits))

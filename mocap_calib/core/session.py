@@ -122,6 +122,8 @@ class CalibrationSession:
         self._wand_mask = Rows(2 * len(self.camera_names))
         self._wand_frame: list[int] = []
         self._wand_kept: dict[int, int] = {}  # blob key (stamp or frame) -> frame kept
+        self._wand_stamps: set[int] = set()  # stamps of the wand frames kept
+        self.repeated_wand_frames = 0  # frames dropped as taken already (by stamp)
         self._raw = Rows(4)  # frame, cam, u, v of the kept frames
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
@@ -349,9 +351,14 @@ class CalibrationSession:
     ) -> bool:
         """One matched wand frame: (2, C, 2) pixels and (2, C) measured mask.
 
+        A frame is identified by ``stamp_ns`` when given: one whose stamp was taken
+        already is dropped (counted in :attr:`repeated_wand_frames`), so a restarted
+        replay or matcher, whose frame indices start again, counts no frame twice. A
+        restarted camera gives new stamps: its frames count.
+
         Returns:
-            True when the frame was taken (collecting, both markers in >= 2 cameras, and
-            ``wand_frame_stride`` frames after the last one taken).
+            True when the frame was taken (collecting, both markers in >= 2 cameras, not
+            taken before, and ``wand_frame_stride`` frames after the last one taken).
 
         Raises:
             ObservationError: shapes do not fit the rig, or a measured pixel is not finite
@@ -371,6 +378,9 @@ class CalibrationSession:
             )
         if not np.all(mask.sum(axis=1) >= 2):
             return False
+        if stamp_ns is not None and int(stamp_ns) in self._wand_stamps:
+            self.repeated_wand_frames += 1
+            return False
         key = int(stamp_ns) if stamp_ns is not None else int(frame_index)
         if self._frame_pair(uv_px, mask):
             # two markers of the frame lying in view: the wand of this frame's blobs
@@ -387,6 +397,8 @@ class CalibrationSession:
         self._wand_mask.append(mask.reshape(1, -1).astype(np.float64))
         self._wand_frame.append(int(frame_index))
         self._wand_kept[key] = int(frame_index)
+        if stamp_ns is not None:
+            self._wand_stamps.add(int(stamp_ns))
         for cam_idx, uv in self._raw_pending.pop(key, []):
             self._store_raw(cam_idx, int(frame_index), uv)
         if length_mm is not None and np.isfinite(length_mm):
@@ -479,12 +491,15 @@ class CalibrationSession:
         self,
         parameters: dict[str, object],
         static: Sequence[tuple[int, int, Array]],
-        wand: Sequence[tuple[int, Array, Array, float | None]],
+        wand: Sequence[tuple[int, Array, Array, float | None, int | None]],
     ) -> None:
         """Rebuild an interrupted session from its session file (see ``io.session_log``).
 
         The records are replayed in their original order, so the result equals that of
-        the uninterrupted session.
+        the uninterrupted session. Wand records carry their frame's stamp (None in files
+        written before stamps were recorded, or for a frame without one): a frame that
+        arrives again after the restart is dropped (:meth:`add_wand`), and the raw blobs
+        sent again for it are paired with it by that stamp.
 
         Raises:
             ConfigError: the file belongs to a different camera list, or its start
@@ -517,8 +532,8 @@ class CalibrationSession:
             self.add_static(cam_idx, frame_index, uv)
         if self.state == State.CAPTURING_STATIC and self.static_ready and wand:
             self.finish_static()
-        for frame_index, uv, mask, length in wand:
-            self.add_wand(frame_index, uv, mask, length)
+        for frame_index, uv, mask, length, stamp_ns in wand:
+            self.add_wand(frame_index, uv, mask, length, stamp_ns=stamp_ns)
         self.message = f'resumed: {self.message}'
 
     @property

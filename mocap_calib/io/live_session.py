@@ -190,9 +190,16 @@ class LiveCalibration:
                 names = self.session.camera_names
                 uv, mask, length = messages.wand_sample_from_matched(msg, names)
                 frame = int(msg.frame_index)
-                if self.session.add_wand(frame, uv, mask, length, stamp_ns=stamp_ns):
+                repeated = self.session.repeated_wand_frames
+                # a stamp of 0 is none set: the frame index is all there is
+                stamp = stamp_ns or None
+                if self.session.add_wand(frame, uv, mask, length, stamp_ns=stamp):
                     self.last_wand_s = now_s
-                    self.file.wand(frame, uv, mask, length)
+                    self.file.wand(frame, uv, mask, length, stamp)
+                elif self.session.repeated_wand_frames > repeated:
+                    self._once('matched:repeat', f'wand frame {frame} (stamp {stamp} ns) was '
+                               'taken already: dropped (a restarted replay or matcher sends '
+                               'frames again; each counts once)')  # fmt: skip
         except MocapCalibError as err:
             self._once('matched', f'dropped matched frame: {err}')
         # the frame that reaches the recorded end of the wand take ends it

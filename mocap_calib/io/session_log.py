@@ -6,10 +6,15 @@ bit-identical data and gives the same calibration as an uninterrupted one::
 
     # mocap_calib/session/1 {"mode": "full", "cameras": [...], ...}
     S <cam_idx> <frame_index> <u> <v> <u> <v> ...          static-frame blobs
-    W <frame_index> <length_mm|nan> <mask bits> <u> <v> ...   a matched wand frame
+    W <frame_index>[:<stamp_ns>] <length_mm|nan> <mask bits> <u> <v> ...
+                                                            a matched wand frame
     E <UTC time> <text>                                     an event, in words (a stall
                                                             of the wand collection and its
                                                             end, a take ended early and why)
+
+The wand frame's stamp identifies it when the session resumes (a restarted replay sends
+the frames again, numbered again by a restarted matcher, with their stamps); files
+without it still read.
 
 A torn last line (the process died while writing it) is ignored on reading.
 """
@@ -41,14 +46,15 @@ class SessionRecords:
     Attributes:
         header: the session's start parameters (mode, cameras, method, ...).
         static: (cam_idx, frame_index, uv_px (N, 2)) per static record, in file order.
-        wand: (frame_index, uv_px (2, C, 2), mask (2, C), length_mm | None) per wand record.
+        wand: (frame_index, uv_px (2, C, 2), mask (2, C), length_mm | None, stamp_ns |
+            None) per wand record.
         torn_lines: lines dropped because they were cut short.
         events: (UTC time ``YYYY-MM-DDTHH:MM:SS.fffZ``, text) per event record.
     """
 
     header: dict[str, Any]
     static: tuple[tuple[int, int, Array], ...]
-    wand: tuple[tuple[int, Array, npt.NDArray[np.bool_], float | None], ...]
+    wand: tuple[tuple[int, Array, npt.NDArray[np.bool_], float | None, int | None], ...]
     torn_lines: int
     events: tuple[tuple[str, str], ...] = ()
 
@@ -96,13 +102,19 @@ class SessionLog:
         self._write(f'S {cam_idx} {frame_index} {vals}'.rstrip())
 
     def wand(
-        self, frame_index: int, uv_px: Array, mask: npt.NDArray[np.bool_], length_mm: float | None
+        self,
+        frame_index: int,
+        uv_px: Array,
+        mask: npt.NDArray[np.bool_],
+        length_mm: float | None,
+        stamp_ns: int | None = None,
     ) -> None:
-        """Record one matched wand frame."""
+        """Record one matched wand frame (with its stamp, which identifies it)."""
         bits = ''.join('1' if b else '0' for b in mask.reshape(-1))
         vals = ' '.join(repr(float(x)) for x in uv_px.reshape(-1))
         length = 'nan' if length_mm is None else repr(float(length_mm))
-        self._write(f'W {frame_index} {length} {bits} {vals}')
+        frame = f'{frame_index}' if stamp_ns is None else f'{frame_index}:{int(stamp_ns)}'
+        self._write(f'W {frame} {length} {bits} {vals}')
 
     def event(self, text: str, *, wall_s: float | None = None) -> None:
         """Record an event in words (one line: newlines become spaces), stamped with the
@@ -202,11 +214,16 @@ class SessionFile:
             self._log.event(text)
 
     def wand(
-        self, frame_index: int, uv_px: Array, mask: npt.NDArray[np.bool_], length_mm: float | None
+        self,
+        frame_index: int,
+        uv_px: Array,
+        mask: npt.NDArray[np.bool_],
+        length_mm: float | None,
+        stamp_ns: int | None = None,
     ) -> None:
         """:meth:`SessionLog.wand`, while recording."""
         if self._log is not None:
-            self._log.wand(frame_index, uv_px, mask, length_mm)
+            self._log.wand(frame_index, uv_px, mask, length_mm, stamp_ns)
 
 
 def read_session_log(path: Path, n_cameras: int) -> SessionRecords:
@@ -232,7 +249,7 @@ def read_session_log(path: Path, n_cameras: int) -> SessionRecords:
     complete = lines[1:-1]  # every complete record ends with a newline
     torn = 1 if lines[-1] != '' else 0
     static: list[tuple[int, int, Array]] = []
-    wand: list[tuple[int, Array, npt.NDArray[np.bool_], float | None]] = []
+    wand: list[tuple[int, Array, npt.NDArray[np.bool_], float | None, int | None]] = []
     events: list[tuple[str, str]] = []
     for lineno, line in enumerate(complete, start=2):
         parts = line.split(' ')
@@ -249,7 +266,11 @@ def read_session_log(path: Path, n_cameras: int) -> SessionRecords:
                     2, n_cameras, 2
                 )
                 length = float(parts[2])
-                wand.append((_frame(parts[1]), uv, mask, None if np.isnan(length) else length))
+                frame, _, stamp = parts[1].partition(':')
+                wand.append((
+                    _frame(frame), uv, mask, None if np.isnan(length) else length,
+                    _frame(stamp) if stamp else None,
+                ))  # fmt: skip
             elif parts[0] == 'E':
                 if len(parts) < 3:
                     raise ValueError('event without time and text')

@@ -181,8 +181,22 @@ def test_camera_info_topic_is_a_parameter(
         small_calibrator(ros_context, tmp_path / 'b', {'camera_info_topic': '/rig/info'})
 
 
-def _feed(node: CalibratorNode, s: Any, make: Any, *, static: bool, wand: range) -> None:
-    """Drive the session directly through the node's callbacks (the message path)."""
+def _feed(
+    node: CalibratorNode,
+    s: Any,
+    make: Any,
+    *,
+    static: bool,
+    wand: range,
+    stamped: bool = False,
+    first_index: int | None = None,
+) -> None:
+    """Drive the session directly through the node's callbacks (the message path).
+
+    ``stamped``: wand frame i is stamped 100 s + i * 8333333 ns (a recording's stamps)
+    and its cameras' raw blobs go before it, with the same stamp; ``first_index``: the
+    matched frames are numbered from this one on, as a restarted matcher numbers them
+    (default: their simulation index)."""
     obs = s.static.observations
     if static:
         for f in range(10):
@@ -195,8 +209,21 @@ def _feed(node: CalibratorNode, s: Any, make: Any, *, static: bool, wand: range)
         node._on_work()
     w = truth_wand_samples(s.wand)
     valid = np.flatnonzero(w.valid)
-    for i in valid[wand.start : wand.stop]:
-        node._on_matched(make(int(i), w.uv_px[i], w.mask[i], s.wand.points_w_mm[i]))
+    wobs = s.wand.observations
+    for j, i in enumerate(valid[wand.start : wand.stop]):
+        index = int(i) if first_index is None else first_index + j
+        msg = make(index, w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        if stamped:
+            stamp = 100_000_000_000 + int(i) * 8_333_333
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            for ci, c in enumerate(CAMS):
+                rows = (wobs.frame == i) & (wobs.cam_idx == ci)
+                fo = messages.FrameObservation(
+                    c, int(i), stamp, wobs.uv_px[rows], np.full(int(rows.sum()), np.nan),
+                    1280, 1024,
+                )  # fmt: skip
+                node._on_markers(conv.markers_msg(fo))
+        node._on_matched(msg)
 
 
 def _assert_report(out: Path, method: str, *, plots: int) -> None:
@@ -261,6 +288,45 @@ def test_resume_after_a_crash_gives_the_same_calibration(
     yb = load_yaml(tmp_path / 'b' / 'calibration.yaml')['cameras']
     assert ya == yb  # to the last digit
     assert (tmp_path / 'b' / 'session.done').exists()
+
+
+def test_a_restarted_replay_after_resume_counts_no_frame_twice(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+) -> None:
+    """Issue 16: after kill -9 and resume, a replay started again sends the first frames
+    again, numbered from 0 by a restarted matcher (or further on by a running one): they
+    are known by their stamps (recorded in the session file) and dropped, their raw blobs
+    sent again are paired with them by stamp, and the calibration is the uninterrupted
+    one to the last digit."""
+    s = simulate_session(
+        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
+    )
+    req = StartCalibration.Request(mode='full')
+    a = small_calibrator(ros_context, tmp_path / 'a')
+    assert a._on_calibrate(req, StartCalibration.Response()).success
+    _feed(a, s, matched_msg, static=True, wand=range(0, 300), stamped=True)
+    a._on_work()
+    assert a.session.state.name == 'PUBLISHED', a.session.message
+    a.destroy_node()
+    ya = load_yaml(tmp_path / 'a' / 'calibration.yaml')['cameras']
+    for name, first_index in (('restarted', 0), ('running', 5000)):
+        out = tmp_path / name
+        b = small_calibrator(ros_context, out)
+        assert b._on_calibrate(req, StartCalibration.Response()).success
+        _feed(b, s, matched_msg, static=True, wand=range(0, 150), stamped=True)
+        b.destroy_node()  # killed
+        wand = read_session_log(out / 'session.log', len(CAMS)).wand
+        assert len(wand) == 150 and all(r[4] is not None for r in wand)  # stamps recorded
+        c = small_calibrator(ros_context, out, {'resume': True})
+        assert c.session.snapshot().wand_frames == 150
+        # The replay from its start: the static take again, then every wand frame.
+        _feed(c, s, matched_msg, static=True, wand=range(0, 300), stamped=True,
+              first_index=first_index)  # fmt: skip
+        assert c.session.repeated_wand_frames == 150
+        c._on_work()
+        assert c.session.state.name == 'PUBLISHED', c.session.message
+        c.destroy_node()
+        assert load_yaml(out / 'calibration.yaml')['cameras'] == ya, name  # to the last digit
 
 
 def test_refine_and_static_only_modes(
