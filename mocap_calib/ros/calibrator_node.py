@@ -179,7 +179,10 @@ class CalibratorNode(Node):
         if gates_passed:
             for cam in rig.cameras:
                 self.info_pubs[cam.name].publish(conv.camera_info_msg(cam, stamp_ns=now))
-            self.tf_pub.publish(conv.tf_message(rig, stamp_ns=now, world_frame=self.world))
+            self.tf_pub.publish(conv.tf_message(
+                rig, stamp_ns=now, world_frame=self.world,
+                unit_mm=self.session.config.pipeline.gates.unit_mm,  # metres on /tf
+            ))  # fmt: skip
 
     def _on_tick(self) -> None:
         msg = conv.status_msg(self.session.snapshot(), stamp_ns=self.get_clock().now().nanoseconds)

@@ -168,14 +168,15 @@ def quaternion_from_rotation(R: Array) -> tuple[float, float, float, float]:
     return float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])
 
 
-def tf_message(rig: Rig, *, stamp_ns: int, world_frame: str) -> Any:
+def tf_message(rig: Rig, *, stamp_ns: int, world_frame: str, unit_mm: float = 1.0) -> Any:
     """Camera poses as ``tf2_msgs/TFMessage``, two transforms per camera (REP 103 / 105).
 
     ``world_frame`` -> ``<cam>`` (the body frame: x forward, y left, z up) at the camera
     centre, in metres, rotation ``R_wc R_bo^T``; ``<cam>`` -> ``<cam>_optical_frame`` (z
     forward, x right, y down: the OpenCV camera frame), no translation, rotation ``R_bo``
     (:data:`~mocap_calib.core.geometry.frames.R_BODY_OPTICAL`). World -> optical is thus
-    ``R_wc = R_cw^T``.
+    ``R_wc = R_cw^T``. ``unit_mm``: the length of the rig's unit (the capture's), mm: 10
+    for a capture in cm (``GateConfig.unit_mm``).
     """
     from geometry_msgs.msg import TransformStamped
     from tf2_msgs.msg import TFMessage
@@ -198,7 +199,8 @@ def tf_message(rig: Rig, *, stamp_ns: int, world_frame: str) -> Any:
     for cam in rig.cameras:
         body = body_frame_id(cam.name)
         R_wb = cam.R_cw.T @ R_BODY_OPTICAL.T
-        msg.transforms.append(transform(world_frame, body, R_wb, cam.center_w_mm / 1000.0))
+        centre_m = cam.center_w_mm * (unit_mm / 1000.0)
+        msg.transforms.append(transform(world_frame, body, R_wb, centre_m))
         msg.transforms.append(
             transform(body, optical_frame_id(cam.name), R_BODY_OPTICAL, np.zeros(3))
         )

@@ -38,6 +38,16 @@ def test_tf_has_a_body_and_an_optical_frame_per_camera() -> None:
         np.testing.assert_allclose(R_wb[:, 0], cam.R_cw[2], atol=1e-9)
 
 
+def test_tf_is_in_metres_whatever_the_captures_unit() -> None:
+    rig = make_rig('paper4', np.random.default_rng(3))
+    in_cm = type(rig)(tuple(c.replace(t_cw_mm=c.t_cw_mm * 0.1) for c in rig.cameras))
+    mm = conv.tf_message(rig, stamp_ns=5, world_frame='w').transforms
+    cm = conv.tf_message(in_cm, stamp_ns=5, world_frame='w', unit_mm=10.0).transforms
+    for a, b in zip(mm, cm, strict=True):
+        ta, tb = a.transform.translation, b.transform.translation
+        np.testing.assert_allclose([tb.x, tb.y, tb.z], [ta.x, ta.y, ta.z], atol=1e-12)
+
+
 def test_camera_info_is_in_the_optical_frame() -> None:
     cam = make_rig('paper4', np.random.default_rng(3)).cameras[1]
     assert conv.camera_info_msg(cam, stamp_ns=1).header.frame_id == 'cam1_optical_frame'
