@@ -728,6 +728,7 @@ class CalibrationSession:
                 validation=(),
                 timings_s={'refinement': self.refined.time_s},
                 matching=self.matching,
+                unit=self._pipeline.gates.unit,
             )
         if self.mode != 'static-only' or self.static_result is None:
             raise CalibrationError(f'no calibration to report in state {self.state.name.lower()}')
@@ -740,6 +741,7 @@ class CalibrationSession:
             gates=None,
             validation=(),
             timings_s={},
+            unit=self._pipeline.gates.unit,
         )
 
     def static_samples(self) -> StaticSamples | None:

@@ -616,12 +616,21 @@ def test_wand_only_from_the_node_then_refine_it(
 
 
 def test_the_gates_unit_parameter_reaches_the_gates(
-    ros_context: Any, tmp_path: Path, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, small_calibrator: Any, matched_msg: Any, sim: Any
 ) -> None:
     from mocap_calib.core.errors import ConfigError
 
     node = small_calibrator(ros_context, tmp_path / 'a', {'gates.unit': 'cm'})
     assert node.session.config.pipeline.gates.unit == 'cm'
+    # and labels the lengths of errors.json, a static-only calibration's too (no gates)
+    assert node._on_calibrate(
+        StartCalibration.Request(mode='static-only'), StartCalibration.Response()
+    ).success
+    _feed(node, sim, matched_msg, static=True, wand=range(0))
+    assert node.session.state.name == 'PUBLISHED', node.session.message
+    errors = json.loads((tmp_path / 'a' / 'errors.json').read_text())
+    assert errors['unit'] == 'cm' and 'gates' not in errors
+    assert {e['unit'] for e in errors['static_stage'].values()} <= {'cm', 'px', 'deg'}
     node.destroy_node()
     with pytest.raises(ConfigError, match='gates.unit must be one of'):
         small_calibrator(ros_context, tmp_path / 'b', {'gates.unit': 'furlong'})
