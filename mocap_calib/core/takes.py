@@ -7,13 +7,20 @@ has ended, not only at a frame count: a frame whose stamp reaches the take's las
 (within half a frame period) ends it, whether or not every frame before it made a valid
 wand frame. Records that contradict each other (a take that claims frames past the start
 of the next one) are reported, and the earlier end is used.
+
+A replay also says when it has ended (``/mocap/replay/end``, after every node it is paced
+by took all of it): frames that have not come by then never will (a recording cut short,
+frames lost before the recording). :func:`recording_drained` says when the matched
+frames of the whole recording are in, and :meth:`TakeEnds.recording_ended` why that ends
+the collection; the calibrator then optimises what it has or fails naming what was short,
+instead of waiting for frames that cannot come.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ['TakeSpan', 'TakeEnds']
+__all__ = ['TakeSpan', 'TakeEnds', 'recording_drained']
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +122,17 @@ class TakeEnds:
             f'{span.first_frame + span.frame_count - 1}, last stamp {end})'
         )
 
+    def recording_ended(self, last_stamp_ns: int | None) -> str:
+        """Why the end of the replayed recording ends the collection (never empty).
+
+        Args:
+            last_stamp_ns: stamp of the last matched frame that came, ns (None: none).
+        """
+        note = self.stall_note(last_stamp_ns)
+        return 'the replayed recording ended and every frame of it was matched' + (
+            f' ({note})' if note else ''
+        )
+
     def stall_note(self, last_stamp_ns: int | None) -> str:
         """What the records say about a collection that stalled ('' = nothing to add).
 
@@ -138,3 +156,39 @@ class TakeEnds:
             f'(stamp {last_stamp_ns}; its end {end}): a recording cut short, or a record that '
             'claims more frames than it has?'
         )
+
+
+def recording_drained(
+    *,
+    ends_heard: int,
+    matched_taken: int,
+    matcher_ends_taken: int | None,
+    matcher_matched_sent: int | None,
+) -> bool:
+    """Whether every matched frame of a replayed recording has come (pure counting).
+
+    The replay says it ended only after the matcher took every observation of it; the
+    matcher then releases the frames it still held for late cameras, and counts the end
+    it took only after they went out. So once the matcher's progress counts as many ends
+    as this node heard, and this node took as many matched frames as that progress says
+    the matcher sent, nothing of the recording is on the way. Without a matcher that
+    counts the ends (``matcher_ends_taken`` None), its sent frames alone are waited for;
+    without any progress of a matcher nothing says what is on the way, and the collection
+    is not ended (its frame target and ``collect_timeout_s`` still end it).
+
+    Args:
+        ends_heard: replay ends this node heard.
+        matched_taken: matched frames this node took since it started.
+        matcher_ends_taken: replay ends the matcher's latest progress says it took (None:
+            it does not count them).
+        matcher_matched_sent: matched frames that progress says it sent since it started
+            (None: no progress of a matcher heard: False).
+
+    Returns:
+        True when the recording's matched frames are all in (False without an end).
+    """
+    if ends_heard < 1 or matcher_matched_sent is None:
+        return False
+    if matcher_ends_taken is not None and matcher_ends_taken < ends_heard:
+        return False
+    return matched_taken >= matcher_matched_sent

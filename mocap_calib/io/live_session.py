@@ -30,7 +30,7 @@ from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State, StepOutcome
 from mocap_calib.core.static_object import StaticObject
-from mocap_calib.core.takes import TakeEnds, TakeSpan
+from mocap_calib.core.takes import TakeEnds, TakeSpan, recording_drained
 from mocap_calib.io import messages
 from mocap_calib.io.bags import TAKES_TOPIC, TakeRecord
 from mocap_calib.io.report import write_report
@@ -97,6 +97,8 @@ class LiveCalibration:
         self.running = False  # a run is under way: restore the previous one if it fails
         self._takes = TakeEnds('wand')
         self._last_stamp_ns: int | None = None  # stamp of the last matched frame
+        self.recording_ends = 0  # replay ends heard (/mocap/replay/end)
+        self._ends_at_start = 0  # ... when the calibration under way started
         self.collect_since_s: float | None = None  # when the wand collection began
         self.last_wand_s: float | None = None  # when the last wand frame was taken
 
@@ -247,6 +249,28 @@ class LiveCalibration:
                       f'{r.first_frame + r.frame_count - 1}; the collection ends with it or at '
                       'the frame target')  # fmt: skip
 
+    def on_recording_end(self) -> None:
+        """The replay said it ended (``/mocap/replay/end``): see :meth:`end_of_recording`."""
+        self.recording_ends += 1
+
+    def end_of_recording(
+        self, matched_taken: int, matcher_ends: int | None, matcher_sent: int | None
+    ) -> None:
+        """End a wand collection whose replayed recording ended, once its matched frames
+        are all in (:func:`~mocap_calib.core.takes.recording_drained`: this node's count of
+        ``/mocap/matched`` against the matcher's latest progress). Frames that have not
+        come then never will: the collection ends with what it has (optimised, or failed
+        naming what was short) instead of waiting for them."""
+        if not self.session.collecting or self.recording_ends <= self._ends_at_start:
+            return
+        if not recording_drained(ends_heard=self.recording_ends,
+                                 matched_taken=matched_taken,
+                                 matcher_ends_taken=matcher_ends,
+                                 matcher_matched_sent=matcher_sent):  # fmt: skip
+            return
+        if self.session.end_collection(self._takes.recording_ended(self._last_stamp_ns)):
+            self._ended_early(self.session.message)
+
     # -- requests ------------------------------------------------------------------
 
     def start(
@@ -262,6 +286,7 @@ class LiveCalibration:
         self.calibration_id = time.strftime('%Y%m%dT%H%M%S')
         self._takes = TakeEnds('wand')  # the records of this calibration's recording only
         self._last_stamp_ns = None
+        self._ends_at_start = self.recording_ends  # a replay that ended before does not count
         earlier = '.failed' if before == State.FAILED else '.abandoned'
         try:
             kept = self.file.begin(self.session.start_parameters(), earlier=earlier)

@@ -1,6 +1,9 @@
 """Calibrator node: drives a :class:`CalibrationSession` from topics and services.
 
-Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand);
+Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand), the
+take records of a replayed session (``/mocap/session/takes``) and the end of a replay
+(``/mocap/replay/end``: once the matcher's progress says every matched frame of it went
+out and they all came, a wand collection still under way ends with what it has);
 publishes ``/mocap/rig`` (RigCalibration), ``/mocap/calibration/<cam>/camera_info``
 (``camera_info_topic``: not the camera driver's ``/mocap/<cam>/camera_info``) and
 ``/tf_static`` (all transient local) and ``/mocap/calibration/status``; serves
@@ -73,7 +76,7 @@ class CalibratorNode(Node):
         markers = [f'/mocap/{c}/markers' for c in cams]
         # What the callbacks took, on /mocap/progress: a replay paces itself by it.
         self.progress = prog.ProgressPublisher(
-            self, inputs=[*markers, '/mocap/matched', TAKES_TOPIC]
+            self, inputs=[*markers, '/mocap/matched', TAKES_TOPIC, prog.REPLAY_END_TOPIC]
         )
         self._stalled = ''  # the stall last shown (logged when it begins and ends)
         self._stall_began: float | None = None  # monotonic time it began
@@ -90,6 +93,10 @@ class CalibratorNode(Node):
             mm.StreamProgress, prog.PROGRESS_TOPIC, self._on_progress, prog.progress_qos()
         )
         self.create_subscription(String, TAKES_TOPIC, self._took(TAKES_TOPIC, self._on_take), 10)
+        self.create_subscription(
+            String, prog.REPLAY_END_TOPIC,
+            self._took(prog.REPLAY_END_TOPIC, self._on_replay_end), 10,
+        )  # fmt: skip
         for topic in markers:
             self.create_subscription(
                 mm.MarkerObservations, topic, self._took(topic, self._on_markers), 100
@@ -145,6 +152,9 @@ class CalibratorNode(Node):
     def _on_take(self, msg: Any) -> None:
         self.live.on_take(msg.data)
 
+    def _on_replay_end(self, _msg: Any) -> None:
+        self.live.on_recording_end()
+
     def _on_progress(self, msg: Any) -> None:
         if msg.node == 'matcher':
             self._matcher = (time.monotonic(), prog.progress_from_msg(msg))
@@ -167,6 +177,13 @@ class CalibratorNode(Node):
     # -- outputs -------------------------------------------------------------------
 
     def _on_work(self) -> None:
+        if self.live.recording_ends:  # a replay ended: are its matched frames all in?
+            matcher = self._matcher[1] if self._matcher is not None else None
+            self.live.end_of_recording(
+                self.progress.counts()[0].get('/mocap/matched', 0),
+                None if matcher is None else matcher.received.get(prog.REPLAY_END_TOPIC),
+                None if matcher is None else matcher.sent.get('/mocap/matched', 0),
+            )
         self.live.work(time.monotonic(), self._collect_timeout_s)
 
     def _publish(self, rig: Rig, gates_passed: bool, message: str) -> None:

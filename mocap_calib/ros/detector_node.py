@@ -12,7 +12,10 @@ Per camera ``<cam>`` of the ``cameras`` parameter:
   (cameras that publish no camera_info) the image stands for the sensor;
 * publishes ``/mocap/<cam>/markers``, ``mocap_calib_msgs/MarkerObservations`` (reliable,
   depth 100, as the matcher and calibrator subscribe), with the image's header stamp and
-  frame id.
+  frame id;
+* publishes what it took and sent on ``/mocap/progress`` (per image topic, per markers
+  topic; :mod:`mocap_calib.ros.progress`): a replay of images is paced by it, so that no
+  image waits in a queue it could be lost from, and ends only when every image was taken.
 
 ``frame_index`` is a per-camera counter of the images received on the camera's topic
 (0 = the first), so a gap in it shows a refused image. It is *not* shared across
@@ -54,6 +57,7 @@ from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.node_parameters import parameters_elsewhere
 from mocap_calib.ros.params import ConfigParameters, declare_node_parameter, strict_parameters
+from mocap_calib.ros.progress import ProgressPublisher
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -95,6 +99,7 @@ class _Camera:
 
     name: str
     publisher: Any
+    topic: str = ''
     received: int = 0
     published: int = 0
     refused: Counter[str] = field(default_factory=Counter)
@@ -156,9 +161,13 @@ class DetectorNode(Node):
         if measure.COMPILED:  # compiled (or loaded from the cache) before the first image
             kernels.warm()
         self._cameras: dict[str, _Camera] = {}
+        # What the callbacks took and published, on /mocap/progress: a replay paces by it.
+        self._progress = ProgressPublisher(
+            self, inputs=topics, outputs=[f'/mocap/{c}/markers' for c in cameras]
+        )
         for name, topic in zip(cameras, topics, strict=True):
             pub = self.create_publisher(MarkerObservations, f'/mocap/{name}/markers', 100)
-            cam = self._cameras[name] = _Camera(name, pub)
+            cam = self._cameras[name] = _Camera(name, pub, topic)
             group = MutuallyExclusiveCallbackGroup()
             self.create_subscription(
                 Image, topic, partial(self._on_image, cam), image_qos, callback_group=group
@@ -207,6 +216,12 @@ class DetectorNode(Node):
         cam.sensor = sensor
 
     def _on_image(self, cam: _Camera, msg: Any) -> None:
+        try:
+            self._detect(cam, msg)
+        finally:  # taken, whatever became of it (the acknowledgement a replay waits for)
+            self._progress.took(cam.topic)
+
+    def _detect(self, cam: _Camera, msg: Any) -> None:
         index = cam.received
         cam.received += 1
         if msg.encoding not in ENCODINGS:
@@ -264,6 +279,7 @@ class DetectorNode(Node):
             conv.markers_msg(obs, intensity=det.intensity, frame_id=msg.header.frame_id)
         )
         cam.published += 1
+        self._progress.sent(f'/mocap/{cam.name}/markers')
 
     def _learn(self, cam: _Camera, image: Any, encoding: str, config: DetectorConfig) -> None:
         cam.learning.append(image)

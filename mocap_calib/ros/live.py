@@ -282,7 +282,11 @@ RECORDING_PARAMS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
 
 
 #: The nodes a replay is paced by (their ``/mocap/progress``): every frame of the
-#: recording reaches them whatever the load (:mod:`mocap_calib.ros.progress`).
+#: recording reaches them whatever the load (:mod:`mocap_calib.ros.progress`), and the
+#: replay ends only once they took all of it. The detector too when it is fed: unpaced, it
+#: queued the images its DDS reader had acknowledged, and the replay's end lost the last
+#: of them (the image demo at load 17: 28-30 of 230 images per camera never detected,
+#: the wand take never reached its end, the calibrator waited in collecting_wand).
 PACED_BY = ('matcher', 'calibrator')
 
 
@@ -363,7 +367,8 @@ def plan(config: LiveConfig, overrides_file: Path | None = None) -> tuple[Proces
         argv = [config.python, '-m', _MODULE, 'replay', str(bag),
                 '--rate', repr(rate), '--start', config.replay_start,
                 '--wait-topic', wait_topic, '--wait-count', str(wait_count),
-                '--paced-by', *PACED_BY, '--topics', *feed]  # fmt: skip
+                '--paced-by', *PACED_BY, *(['detector'] if detector else []),
+                '--topics', *feed]  # fmt: skip
         if _TAKES_TOPIC in topics:
             argv.append(_TAKES_TOPIC)
         replay = ProcessSpec('replay', tuple(argv), may_finish=True)

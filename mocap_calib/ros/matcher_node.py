@@ -6,6 +6,8 @@ Topics:
   depth 100) for every camera of the ``cameras`` parameter;
 * subscribes ``/mocap/rig`` (``RigCalibration``, reliable, transient local, depth 1); a
   new rig replaces the matcher's (its tracks restart);
+* subscribes ``/mocap/replay/end`` (``std_msgs/String``): a replay ended, the frames held
+  for late cameras go out at once;
 * publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 100): camera order of
   the rig, positions in mm in the rig's world frame, ``filled`` flags, blob counters.
 
@@ -41,6 +43,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mocap_calib_msgs.msg import MarkerObservations, MatchedFrame, RigCalibration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
@@ -56,7 +59,7 @@ from mocap_calib.core.matching.sync import (
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros.matcher_params import MatcherParameters
-from mocap_calib.ros.progress import CameraCounters, ProgressPublisher
+from mocap_calib.ros.progress import REPLAY_END_TOPIC, CameraCounters, ProgressPublisher
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -94,11 +97,16 @@ class MatcherNode(Node):
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self._progress = ProgressPublisher(
             self,
-            inputs=[*(f'/mocap/{c}/markers' for c in self._cameras), '/mocap/rig'],
+            inputs=[
+                *(f'/mocap/{c}/markers' for c in self._cameras),
+                '/mocap/rig',
+                REPLAY_END_TOPIC,
+            ],
             outputs=['/mocap/matched'],
             cameras=self.camera_counters,
         )
         self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
+        self.create_subscription(String, REPLAY_END_TOPIC, self._on_replay_end, 10)
         for cam in self._cameras:
             topic = f'/mocap/{cam}/markers'
             self.create_subscription(
@@ -265,6 +273,14 @@ class MatcherNode(Node):
             self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
         )
         self._offsets.push(cam, obs.stamp_ns, now)
+
+    def _on_replay_end(self, _msg: Any) -> None:
+        # Nothing more comes: the frames held for late cameras go out now, before the end
+        # is counted (the calibrator waits for the frames sent up to the counted end).
+        try:
+            self._flush()
+        finally:
+            self._progress.took(REPLAY_END_TOPIC)
 
     def _poll(self) -> None:
         if self._sync is not None:

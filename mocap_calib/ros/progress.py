@@ -29,6 +29,7 @@ from mocap_calib.core.stall import CameraHealth
 
 __all__ = [
     'PROGRESS_TOPIC',
+    'REPLAY_END_TOPIC',
     'progress_qos',
     'CameraCounters',
     'ProgressPublisher',
@@ -38,6 +39,10 @@ __all__ = [
 ]
 
 PROGRESS_TOPIC = '/mocap/progress'
+#: A replay says on it that it ended (``std_msgs/String``, reliable; published once every
+#: node it is paced by took all of it): the matcher releases the frames it holds for late
+#: cameras, the calibrator ends a wand collection whose frames are then all in.
+REPLAY_END_TOPIC = '/mocap/replay/end'
 #: Publication period while counts change, s (the replay's acknowledgement latency).
 PROGRESS_PERIOD_S = 0.05
 #: Publication period while nothing changes, s.
@@ -279,6 +284,11 @@ class AckWindow:
                     produced = sum(producers)
                 out[(name, topic)] = produced - (taken - base.received.get(topic, 0))
         return out
+
+    def undrained(self, published: Mapping[str, int]) -> dict[tuple[str, str], int]:
+        """The (node, topic) backlogs still above zero (empty: every paced node took all
+        that was produced for it; the end of a replay waits for it)."""
+        return {k: v for k, v in self.backlog(published).items() if v > 0}
 
     def blocked(self, published: Mapping[str, int]) -> dict[tuple[str, str], int]:
         """The (node, topic) backlogs at or above the window (empty: go on)."""

@@ -219,6 +219,7 @@ class BagReplayer:
         self.window: AckWindow | None = None
         """The acknowledgement bookkeeping of a paced replay (None when not paced)."""
         self._executor: Any = None
+        self._end_pub: Any = None
         if self.config.paced_by:
             from rclpy.executors import SingleThreadedExecutor
 
@@ -226,6 +227,11 @@ class BagReplayer:
 
             self.window = AckWindow(self.config.paced_by, window=self.config.window)
             window = self.window
+            from std_msgs.msg import String
+
+            from mocap_calib.ros.progress import REPLAY_END_TOPIC
+
+            self._end_pub = node.create_publisher(String, REPLAY_END_TOPIC, 10)
             node.create_subscription(
                 _progress_msg(), PROGRESS_TOPIC,
                 lambda m: window.update(progress_from_msg(m)), progress_qos(),
@@ -247,6 +253,9 @@ class BagReplayer:
         for pub in self.publishers.values():
             self.node.destroy_publisher(pub)
         self.publishers.clear()
+        if self._end_pub is not None:
+            self.node.destroy_publisher(self._end_pub)
+            self._end_pub = None
         if self._executor is not None:
             self._executor.remove_node(self.node)
             self._executor.shutdown()
@@ -314,6 +323,62 @@ class BagReplayer:
             self.spin_once(0.02)
             blocked = window.blocked(counts)
         return time.monotonic() - t0
+
+    def _drain(
+        self, counts: Mapping[str, int], stop: threading.Event, *, extra: Any = None
+    ) -> float:
+        """At the end: until the subscribers acknowledged every message and every paced
+        node took all that is on the way to it (:meth:`AckWindow.drained`).
+
+        Returning earlier lost the tail of a replay whose nodes lagged (the process ends
+        and its writers with it): the last up to ``window`` messages per topic never
+        reached a lagging node, and a take the recording says ended never ended.
+
+        Returns:
+            Seconds waited; -1 when ``stop`` was set while waiting.
+        """
+        t0 = time.monotonic()
+        from rclpy.duration import Duration
+
+        step = Duration(seconds=0.2)
+        pubs = [(t, p) for t, p in self.publishers.items() if counts.get(t)]
+        if extra is not None:
+            pubs.append((extra.topic_name, extra))
+        for topic, pub in pubs:
+            if not self._wait_acked(pub, topic, step, stop):
+                return -1.0
+        window = self.window
+        if window is None:
+            return time.monotonic() - t0
+        warn_at = t0 + STALL_WARN_S
+        while left := window.undrained(counts):
+            if stop.is_set():
+                return -1.0
+            now = time.monotonic()
+            if now >= warn_at:
+                log.warning(
+                    '%s: replayed; waiting %.0f s for %s to take their last messages (a '
+                    'node that stopped or hangs holds it)', self.bag, now - t0,
+                    ', '.join(f'{node} ({n} on {topic})' for (node, topic), n in left.items()),
+                )  # fmt: skip
+                warn_at = now + STALL_WARN_S
+            self.spin_once(0.02)
+        return time.monotonic() - t0
+
+    def _announce_end(self, counts: Mapping[str, int], stop: threading.Event) -> float:
+        """Say on :data:`~mocap_calib.ros.progress.REPLAY_END_TOPIC` that the replay
+        ended (once every paced node took all of it), and wait until they took that too.
+
+        Returns:
+            Seconds waited; -1 when ``stop`` was set while waiting.
+        """
+        from std_msgs.msg import String
+
+        from mocap_calib.ros.progress import REPLAY_END_TOPIC
+
+        self._end_pub.publish(String(data=f'{self.bag}: replayed {sum(counts.values())} '
+                                          'messages'))  # fmt: skip
+        return self._drain({**counts, REPLAY_END_TOPIC: 1}, stop, extra=self._end_pub)
 
     def wait_for_subscribers(
         self,
@@ -507,6 +572,14 @@ class BagReplayer:
                 loops += 1
             if not cfg.loop or t_bag0 is None:
                 break
+        if not stopped:
+            drained = self._drain(counts, stop)
+            stopped = drained < 0
+            paced_wait += max(drained, 0.0)
+        if not stopped and self._end_pub is not None:
+            drained = self._announce_end(counts, stop)
+            stopped = drained < 0
+            paced_wait += max(drained, 0.0)
         return ReplayStats(
             messages=sum(counts.values()),
             per_topic=MappingProxyType(counts),

@@ -56,3 +56,19 @@ def test_what_the_records_say_about_a_stalled_collection() -> None:
         f'{stamp(829)}; its end {stamp(1029)}): a recording cut short, or a record that claims '
         'more frames than it has?'
     )
+
+
+def test_the_end_of_a_recording_counts_what_the_matcher_sent() -> None:
+    from mocap_calib.core.takes import recording_drained
+
+    def drained(ends: int, taken: int, m_ends: int | None, m_sent: int | None) -> bool:
+        return recording_drained(ends_heard=ends, matched_taken=taken,
+                                 matcher_ends_taken=m_ends, matcher_matched_sent=m_sent)  # fmt: skip
+
+    assert not drained(0, 10, 1, 10)  # no end heard
+    assert not drained(1, 10, 1, None)  # no matcher progress: nothing says what is on the way
+    assert not drained(1, 10, 0, 10)  # the matcher has not taken the end: it may hold frames
+    assert not drained(1, 10, 1, 11)  # it flushed one more than came so far
+    assert drained(1, 11, 1, 11)
+    assert drained(2, 30, 2, 30) and not drained(2, 30, 1, 30)  # a second replay's end
+    assert drained(1, 11, None, 11)  # a matcher that does not count ends: its frames alone

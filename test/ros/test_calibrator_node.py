@@ -670,3 +670,55 @@ def test_a_take_record_that_claims_more_frames_than_came_is_named_in_the_stall(
     assert shown[-1].stall.endswith(
         'a recording cut short, or a record that claims more frames than it has?'
     ), shown[-1].stall
+
+
+def test_the_end_of_a_replay_ends_a_take_whose_last_frames_never_came(
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
+) -> None:
+    """The image demo at load 17: the take record says frames 10..409, 251 valid frames
+    come and then none (the replay's tail was lost), and the calibrator waited in collecting_wand for
+    frames that could not come. Now the replay's end ends the collection, once the
+    matcher's progress says it took the end (its held frames went out) and every frame it
+    sent has come; the calibration goes on with what was collected. Counts only: no clock."""
+    from mocap_calib.ros.progress import REPLAY_END_TOPIC, NodeProgress
+
+    s = sim
+    node = small_calibrator(ros_context, tmp_path, {'gates.min_coverage': 0.03})
+    assert node._on_calibrate(StartCalibration.Request(mode='full'),
+                              StartCalibration.Response()).success  # fmt: skip
+    _feed(node, s, matched_msg, static=True, wand=range(0, 0))
+    node._on_take(_take('wand', 10, 400))
+    w = truth_wand_samples(s.wand)
+    valid = np.flatnonzero(w.valid)
+
+    def matched(k: int) -> None:
+        i = int(valid[k])
+        msg = matched_msg(i, w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod((10 + i) * 8_333_333, 10**9)
+        node.progress.took('/mocap/matched')
+        node._on_matched(msg)
+
+    for k in range(250):
+        matched(k)
+    node._on_replay_end(None)
+    node._on_work()  # no matcher progress counted the end yet: it may still hold frames
+    node._matcher = (0.0, NodeProgress('matcher', received={REPLAY_END_TOPIC: 0},
+                                       sent={'/mocap/matched': 250}))  # fmt: skip
+    node._on_work()
+    assert node.session.state.name == 'COLLECTING_WAND' and not node.session.wand_ready
+    # the matcher took the end and flushed one frame it held: not yet here
+    node._matcher = (0.0, NodeProgress('matcher', received={REPLAY_END_TOPIC: 1},
+                                       sent={'/mocap/matched': 251}))  # fmt: skip
+    node._on_work()
+    assert node.session.state.name == 'COLLECTING_WAND' and not node.session.wand_ready
+    matched(250)
+    node._on_work()  # ends the collection, and optimises what it has
+    assert node.session.state.name == 'PUBLISHED', node.session.message
+    assert node.session.snapshot().wand_frames == 251
+    events = [text for _, text in read_session_log(tmp_path / 'session.done', 4).events]
+    assert len(events) == 1 and events[0].startswith(
+        'wand collection ended early: the replayed recording ended and every frame of it was '
+        'matched (the wand take record claims '
+    ), events
+    assert events[0].endswith('): 251 of 300 wand frames collected')
+    node.destroy_node()

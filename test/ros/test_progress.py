@@ -145,7 +145,8 @@ def test_a_paced_replay_loses_nothing_to_a_slow_node(
             assert spin_until(consumer.ex, lambda: len(consumer.got) == N, 60.0), (
                 f'got {len(consumer.got)} of {N}'
             )
-            thread.join(30.0)
+            # it ends once it heard that the consumer took the last (spun meanwhile)
+            assert spin_until(consumer.ex, lambda: not thread.is_alive(), 60.0)
             assert 'error' not in result, result.get('error')
             assert consumer.got == [f'msg {i}' for i in range(N)]
             assert result['stats'].messages == N and result['stats'].paced_wait_s > 0
@@ -174,3 +175,45 @@ def test_a_paced_replay_names_the_node_it_never_heard_from(
     finally:
         replayer.destroy()
         node.destroy_node()
+
+
+def test_a_paced_replay_ends_only_when_its_nodes_took_everything(
+    ros_context: Any, tmp_path: Path
+) -> None:
+    """The image demo at load 17 lost the last images of every camera: the replay ended
+    (and its writers with it) while up to a window of messages was still on the way to a
+    lagging node. Here the consumer is stopped by construction one message short of the
+    end (the test spins it one callback at a time): the replay must still be running,
+    and it ends once the last message is taken. Nothing here depends on timing: with the
+    drain the replay cannot end before the last message is taken, however long it waits."""
+    consumer = SlowConsumer(ros_context)
+    node = rclpy.create_node('replay', context=ros_context)
+    cfg = ReplayConfig(rate=0.0, wait_for_subscribers=1, wait_timeout_s=10.0,
+                       paced_by=('consumer',), window=3)  # fmt: skip
+    replayer = BagReplayer(node, _bag(tmp_path / 'b'), cfg)
+    try:
+        thread, result = _replay_in_thread(replayer)
+        while len(consumer.got) < N - 1:  # one callback at a time: stops at N - 1 exactly
+            consumer.ex.spin_once(timeout_sec=0.05)
+            assert 'error' not in result, result.get('error')
+        for _ in range(1200):  # until the replay published all (1 on the way < window)
+            if replayer.published == N or not thread.is_alive():
+                break
+            consumer.progress.publish(*consumer.progress.counts(), 0)  # not spun: no take
+            thread.join(0.05)
+        assert replayer.published == N, f'published {replayer.published} of {N}'
+        thread.join(3.0)
+        assert thread.is_alive(), (
+            f'the replay ended with {N - len(consumer.got)} message(s) not taken by the node '
+            'it is paced by'
+        )
+        while thread.is_alive():
+            consumer.ex.spin_once(timeout_sec=0.05)
+        assert 'error' not in result, result.get('error')
+        assert consumer.got == [f'msg {i}' for i in range(N)]
+        assert result['stats'].messages == N and not result['stats'].stopped
+    finally:
+        replayer.destroy()
+        node.destroy_node()
+        consumer.ex.shutdown()
+        consumer.node.destroy_node()
