@@ -446,17 +446,19 @@ class BagReplayer:
         Returns:
             False when ``stop`` was set while waiting.
         """
-        deadline = time.monotonic() + ACK_WAIT_S
+        t0 = time.monotonic()
         warned = False
         while not pub.wait_for_all_acked(step):
             if stop.is_set():
                 return False
-            if time.monotonic() >= deadline:
+            waited = time.monotonic() - t0
+            if waited >= ACK_WAIT_S:
                 log.warning('%s: %s: no acknowledgement for %g s; going on (messages may be '
                             'lost)', self.bag, topic, ACK_WAIT_S)  # fmt: skip
                 return True
-            if not warned:
-                log.warning('%s: %s: subscribers slow to acknowledge; waiting', self.bag, topic)
+            if not warned and waited >= STALL_WARN_S:  # a busy node's seconds are no news
+                log.warning('%s: %s: subscribers slow to acknowledge for %.0f s; waiting',
+                            self.bag, topic, waited)  # fmt: skip
                 warned = True
         return True
 
