@@ -62,8 +62,10 @@ def test_the_end_of_a_recording_counts_what_the_matcher_sent() -> None:
     from mocap_calib.core.takes import recording_drained
 
     def drained(ends: int, taken: int, m_ends: int | None, m_sent: int | None) -> bool:
-        return recording_drained(ends_heard=ends, matched_taken=taken,
-                                 matcher_ends_taken=m_ends, matcher_matched_sent=m_sent)  # fmt: skip
+        return recording_drained(
+            ends_heard=ends, matched_taken=taken, matcher_ends_taken=m_ends,
+            matcher_matched_sent=m_sent,
+        )  # fmt: skip
 
     assert not drained(0, 10, 1, 10)  # no end heard
     assert not drained(1, 10, 1, None)  # no matcher progress: nothing says what is on the way

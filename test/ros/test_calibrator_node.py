@@ -676,10 +676,11 @@ def test_the_end_of_a_replay_ends_a_take_whose_last_frames_never_came(
     ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
     """The image demo at load 17: the take record says frames 10..409, 251 valid frames
-    come and then none (the replay's tail was lost), and the calibrator waited in collecting_wand for
-    frames that could not come. Now the replay's end ends the collection, once the
-    matcher's progress says it took the end (its held frames went out) and every frame it
-    sent has come; the calibration goes on with what was collected. Counts only: no clock."""
+    come and then none (the replay's tail was lost), and the calibrator waited in
+    collecting_wand for frames that could not come. Now the replay's end ends the
+    collection, once the matcher's progress says it took the end (its held frames went
+    out) and every frame it sent has come; the calibration goes on with what was
+    collected. Counts only: no clock."""
     from mocap_calib.ros.progress import REPLAY_END_TOPIC, NodeProgress
 
     s = sim
