@@ -426,7 +426,8 @@ class _LiveProgress:
         state = str(msg.state_name)
         if state != self.state:
             self.state = state
-            self.progress.stage(state, str(msg.message))
+            # 'published: published: all 27 ...': the session's message may begin with it
+            self.progress.stage(state, str(msg.message).removeprefix(f'{state}: '))
         if state == 'collecting_wand' and msg.wand_frames_target:
             err = float(msg.live_wand_length_error_mm)
             detail = f'wand length error {err:.2f} mm' if np.isfinite(err) else ''

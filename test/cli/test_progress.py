@@ -106,3 +106,21 @@ def test_progress_environment_overrides_the_terminal_check(monkeypatch):
 )
 def test_format_duration(seconds, text):
     assert format_duration(seconds) == text
+
+
+def test_the_live_demo_says_a_state_once_in_its_stage_line():
+    """The image demo printed 'live: published: published: all 27 quality gates passed':
+    the session's message of the published state begins with the state's name."""
+    import io
+    from types import SimpleNamespace
+
+    from mocap_calib.cli.calibrate import _LiveProgress
+
+    live = _LiveProgress()
+    out = io.StringIO()
+    live.progress = Progress(out, tty=False, prefix='live: ')
+    for state, message in [('validated', 'all 27 quality gates passed'),
+                           ('published', 'published: all 27 quality gates passed')]:  # fmt: skip
+        live.status(SimpleNamespace(state_name=state, message=message, wand_frames_target=0))
+    lines = out.getvalue().splitlines()
+    assert lines[-1] == 'live: published: all 27 quality gates passed ...', lines
