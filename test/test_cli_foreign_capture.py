@@ -179,6 +179,20 @@ def test_a_foreign_capture_in_cm_calibrates_from_the_wand_alone(
     assert not [line for line in printed.out.splitlines() if ' mean ' in line and ' mm ' in line]
     after = json.loads((out / 'errors.json').read_text())['after']
     assert after['wand_length_mm']['unit'] == 'cm'
+    # calibration.yaml says its unit; a tool taking the rig in another unit is refused
+    assert cal['units'] == 'cm'
+    val_args = ['validate', '--rig', str(out / 'calibration.yaml'), '--observations',
+                str(tmp_path / 'val40.csv'), '--columns', 'frame=Frame,camera=Camera,u=X,v=Y',
+                '--where', 'Status=Raw', '--origin', 'matlab',
+                '--wand-length', str(VAL_CM)]  # fmt: skip
+    assert main(val_args) == 1
+    refused = capsys.readouterr().err
+    assert 'the rig is in cm (its units), the capture in mm (--unit): give --unit cm' in refused
+    assert main([*val_args, '--unit', 'cm']) == 0, capsys.readouterr().err
+    assert main(['export', '--rig', str(out / 'calibration.yaml'), '--format', 'opencv',
+                 '--out', str(tmp_path / 'cv.yaml')]) == 0  # fmt: skip
+    assert '(units: cm)' in capsys.readouterr().out
+    assert 'units: cm' in (tmp_path / 'cv.yaml').read_text()
     truth = Rig(tuple(c.as_camera() for c in cams))
     # the rig against the generator's cameras, after the similarity of the camera centres
     src = np.array([c.center_w_mm for c in rig.cameras])

@@ -55,11 +55,12 @@ def add_import_wide(sub: Subparsers) -> None:
 def run_export(args: argparse.Namespace) -> int:
     from mocap_calib.core.geometry.skew import skew_warning
     from mocap_calib.io.export import export_rig
-    from mocap_calib.io.yamlfiles import read_calibration
+    from mocap_calib.io.yamlfiles import calibration_unit, read_calibration
 
     rig = read_calibration(args.rig)
-    path = export_rig(rig, args.format, args.out, origin=args.origin)
-    print(f'{args.format}: {len(rig)} cameras {list(rig.names)} -> {path} (units: mm)')
+    unit = calibration_unit(args.rig)
+    path = export_rig(rig, args.format, args.out, origin=args.origin, unit=unit)
+    print(f'{args.format}: {len(rig)} cameras {list(rig.names)} -> {path} (units: {unit})')
     if args.format != 'dlt':  # the DLT coefficients keep the skew; the others cannot
         warning = skew_warning(rig, target={'opencv': 'OpenCV', 'anipose': 'anipose'}[args.format])
         if warning:

@@ -79,7 +79,7 @@ def run_validate(args: argparse.Namespace) -> int:
     from mocap_calib.core.gates import LENGTH_UNITS_MM
     from mocap_calib.core.validation import format_validation, summarize_validation, validate_take
     from mocap_calib.io.report import write_json
-    from mocap_calib.io.yamlfiles import read_calibration
+    from mocap_calib.io.yamlfiles import check_calibration_unit, read_calibration
 
     unit = unit_of(args)
     longest = 10_000 / LENGTH_UNITS_MM[unit]  # 10 m in the capture's unit
@@ -88,6 +88,7 @@ def run_validate(args: argparse.Namespace) -> int:
             f'--wand-length must be in (0, {longest:g}) {unit}, got {args.wand_length}'
         )
     gates, rate = relative_gates(args), rate_hz(args)
+    check_calibration_unit(args.rig, unit)
     rig = read_calibration(args.rig)
     results = []
     bag = args.bag or args.bag_arg

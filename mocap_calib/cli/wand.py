@@ -78,6 +78,7 @@ def _write(
     in the background, before returning, or none)."""
     import dataclasses
 
+    from mocap_calib.cli.inputs import unit_of
     from mocap_calib.io.atomic import atomic_write_text
     from mocap_calib.io.report import REPORT_HTML, write_report, write_report_data
     from mocap_calib.io.store import CalibrationStore
@@ -91,7 +92,7 @@ def _write(
         atomic_write_text(
             stage.dir / 'errors.json', json.dumps(summary, indent=2, default=float) + '\n'
         )
-        write_calibration(stage.dir, rig, extra=extra)
+        write_calibration(stage.dir, rig, extra=extra, unit=unit_of(args))
         if mode != 'none':
             write_report_data(stage.dir, dataclasses.replace(report, summary=summary))
         if mode == 'wait':
@@ -132,6 +133,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.core.validation import validate_take
     from mocap_calib.io.csvfiles import read_observations
     from mocap_calib.io.yamlfiles import (
+        check_calibration_unit,
         load_refine_config,
         read_calibration,
         read_static_samples,
@@ -161,6 +163,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     wand_length = args.wand_length
     vals = list(args.validate or [])
     if args.initial is not None:
+        check_calibration_unit(args.initial, unit_of(args))
         initial = read_calibration(args.initial)
         inputs['initial'] = str(args.initial)
         names = initial.names

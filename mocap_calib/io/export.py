@@ -89,13 +89,14 @@ OPENCV_FORMAT = 'mocap_calib/opencv/1'
 ExportFormat = Literal['opencv', 'anipose', 'dlt']
 
 
-def opencv_yaml_text(rig: Rig) -> str:
-    """The rig as OpenCV FileStorage YAML text (layout in the module docstring)."""
+def opencv_yaml_text(rig: Rig, unit: str = 'mm') -> str:
+    """The rig as OpenCV FileStorage YAML text (layout in the module docstring); ``unit``:
+    the rig's length unit (``units``)."""
     import cv2
 
     fs = cv2.FileStorage('.yaml', cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
     fs.write('format', OPENCV_FORMAT)
-    fs.write('units', 'mm')
+    fs.write('units', unit)
     fs.write('camera_count', len(rig))
     fs.startWriteStruct('cameras', cv2.FILE_NODE_SEQ)
     for cam in rig.cameras:
@@ -115,8 +116,9 @@ def opencv_yaml_text(rig: Rig) -> str:
     return str(fs.releaseAndGetString())
 
 
-def anipose_toml_text(rig: Rig) -> str:
-    """The rig as an anipose ``calibration.toml`` (layout in the module docstring)."""
+def anipose_toml_text(rig: Rig, unit: str = 'mm') -> str:
+    """The rig as an anipose ``calibration.toml`` (layout in the module docstring); ``unit``:
+    the rig's length unit (``metadata.units``)."""
     import tomli_w
 
     doc: dict[str, object] = {}
@@ -130,7 +132,7 @@ def anipose_toml_text(rig: Rig) -> str:
             'translation': [float(v) for v in cam.t_cw_mm],
         }
     doc['metadata'] = {
-        'units': 'mm',
+        'units': unit,
         'source': 'mocap_calib',
         'convention': 'x_cam = R(rotation) X + translation; world = the three-axis frame',
     }
@@ -172,7 +174,9 @@ def dlt_csv_text(rig: Rig, *, origin: str = 'opencv') -> str:
     return ''.join(','.join(repr(float(v)) for v in coefs[:, k]) + '\n' for k in range(11))
 
 
-def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str | None = None) -> Path:
+def export_rig(
+    rig: Rig, fmt: str, out: Path, *, origin: str | None = None, unit: str = 'mm'
+) -> Path:
     """Write ``rig`` in format ``fmt`` to ``out`` atomically; returns ``out``.
 
     Args:
@@ -181,6 +185,8 @@ def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str | None = None) -> P
         out: the file.
         origin: the pixel convention: required for ``dlt`` (that of the tool reading it),
             ``opencv`` (or None) for the others.
+        unit: the rig's length unit (its ``calibration.yaml`` ``units``), said by the
+            opencv and anipose files.
 
     Raises:
         ConfigError: an unknown format, ``dlt`` without an origin, or an origin other than
@@ -204,9 +210,9 @@ def export_rig(rig: Rig, fmt: str, out: Path, *, origin: str | None = None) -> P
             'applies to the dlt format only'
         )
     if fmt == 'opencv':
-        text = opencv_yaml_text(rig)
+        text = opencv_yaml_text(rig, unit)
     elif fmt == 'anipose':
-        text = anipose_toml_text(rig)
+        text = anipose_toml_text(rig, unit)
     else:
         text = dlt_csv_text(rig, origin=origin)
     atomic_write_text(Path(out), text, keep_previous=False)

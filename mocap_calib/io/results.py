@@ -186,7 +186,7 @@ def publish_result(
     html: Path | None = None
     with stage_cm as stage:
         write_summary(stage.dir, result)
-        write_calibration(stage.dir, result.rig, extra=extra)
+        write_calibration(stage.dir, result.rig, extra=extra, unit=result.length_unit)
         for path in input_files:
             stage.add_file(Path(path))
         if report == 'data':

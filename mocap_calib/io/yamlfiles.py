@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
+from mocap_calib.core.gates import LENGTH_UNITS_MM
 from mocap_calib.core.geometry.camera import Camera, Rig
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.samples import StaticSamples
@@ -88,8 +89,12 @@ def _floats(values: Any, n: int, where: str) -> list[float]:
     return out
 
 
-def rig_to_mapping(rig: Rig, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The ``mocap_calib/rig/1`` mapping of a rig; ``extra`` keys are added at the top."""
+def rig_to_mapping(
+    rig: Rig, extra: Mapping[str, Any] | None = None, *, unit: str = 'mm'
+) -> dict[str, Any]:
+    """The ``mocap_calib/rig/1`` mapping of a rig; ``extra`` keys are added at the top.
+    ``unit``: the rig's length unit (the capture's), its ``units`` key; the keys keep
+    their ``_mm`` names."""
     cams = []
     for c in rig.cameras:
         cams.append(
@@ -106,7 +111,7 @@ def rig_to_mapping(rig: Rig, extra: Mapping[str, Any] | None = None) -> dict[str
                 'center_mm': [float(v) for v in c.center_w_mm],
             }
         )
-    out: dict[str, Any] = {'format': RIG_FORMAT, 'units': 'mm', 'cameras': cams}
+    out: dict[str, Any] = {'format': RIG_FORMAT, 'units': unit, 'cameras': cams}
     if extra:
         out.update(extra)
     return out
@@ -116,8 +121,10 @@ def rig_from_mapping(data: Any, *, source: str) -> Rig:
     """Parse a ``mocap_calib/rig/1`` mapping; errors name ``source`` and the camera."""
     if not isinstance(data, Mapping):
         raise ConfigError(f'{source}: expected a mapping with format {RIG_FORMAT!r}')
-    if data.get('units', 'mm') != 'mm':
-        raise ConfigError(f"{source}: units must be 'mm', got {data.get('units')!r}")
+    if data.get('units', 'mm') not in LENGTH_UNITS_MM:
+        raise ConfigError(
+            f'{source}: units must be one of {sorted(LENGTH_UNITS_MM)}, got {data.get("units")!r}'
+        )
     if data.get('format') != RIG_FORMAT:
         if 'camera_matrix' in data and 'camera_name' in data:
             raise ConfigError(
@@ -224,8 +231,11 @@ def _dump(data: Any) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
 
 
-def write_calibration(out_dir: Path, rig: Rig, *, extra: Mapping[str, Any] | None = None) -> Path:
-    """Write ``out_dir/calibration.yaml`` and ``out_dir/<camera>.yaml`` atomically.
+def write_calibration(
+    out_dir: Path, rig: Rig, *, extra: Mapping[str, Any] | None = None, unit: str = 'mm'
+) -> Path:
+    """Write ``out_dir/calibration.yaml`` and ``out_dir/<camera>.yaml`` atomically
+    (``unit``: the rig's length unit, ``calibration.yaml``'s ``units``).
 
     Existing files are kept as ``*.prev`` (see :func:`atomic_write_text`). The camera_info
     files are written first and the calibration last, so a complete ``calibration.yaml``
@@ -240,7 +250,7 @@ def write_calibration(out_dir: Path, rig: Rig, *, extra: Mapping[str, Any] | Non
     for cam in rig.cameras:
         atomic_write_text(out_dir / f'{cam.name}.yaml', _dump(camera_info_mapping(cam)))
     path = out_dir / 'calibration.yaml'
-    atomic_write_text(path, _dump(rig_to_mapping(rig, extra)))
+    atomic_write_text(path, _dump(rig_to_mapping(rig, extra, unit=unit)))
     return path
 
 
@@ -291,6 +301,28 @@ def _check_file_name(name: str, out_dir: Path) -> None:
 def read_calibration(path: Path) -> Rig:
     """Read a ``calibration.yaml``; ConfigError/InputError naming the file and camera."""
     return rig_from_mapping(load_yaml(Path(path)), source=str(path))
+
+
+def calibration_unit(path: Path) -> str:
+    """The length unit a ``calibration.yaml`` says its rig is in (``units``; mm when it
+    has none)."""
+    data = load_yaml(Path(path))
+    unit = data.get('units', 'mm') if isinstance(data, Mapping) else 'mm'
+    return str(unit)
+
+
+def check_calibration_unit(path: Path, unit: str, option: str = '--unit') -> None:
+    """Refuse a rig file whose ``units`` is not ``unit`` (the capture's, e.g. ``--unit``).
+
+    Raises:
+        ConfigError: naming the file, both units and what to give.
+    """
+    have = calibration_unit(path)
+    if have != unit:
+        raise ConfigError(
+            f'{path}: the rig is in {have} (its units), the capture in {unit} ({option}): '
+            f'give {option} {have}, or a rig in {unit}'
+        )
 
 
 def read_static_samples(path: Path, names: tuple[str, ...]) -> StaticSamples | None:

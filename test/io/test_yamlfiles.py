@@ -13,6 +13,8 @@ from mocap_calib.core.errors import ConfigError, InputError
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.io import atomic
 from mocap_calib.io.yamlfiles import (
+    calibration_unit,
+    check_calibration_unit,
     load_static_object,
     read_calibration,
     rig_to_mapping,
@@ -111,6 +113,7 @@ def test_failed_write_leaves_old_file(tmp_path: Path, monkeypatch: pytest.Monkey
         (lambda d: d['cameras'][0].update(distortion_model='fisheye'), 'must be plumb_bob'),
         (lambda d: d['cameras'][2].update(name='cam0'), 'repeated'),
         (lambda d: d.update(cameras=[]), 'non-empty list'),
+        (lambda d: d.update(units='furlong'), r"units must be one of \['cm', 'in', 'm', 'mm'\]"),
     ],
 )
 def test_bad_calibration_file(tmp_path: Path, mutate, match: str) -> None:  # type: ignore[no-untyped-def]
@@ -146,3 +149,13 @@ def test_config_frame_matches_the_paper() -> None:
     assert obj.axes == THREE_AXIS_FRAME.axes and obj.wand_length_mm == 250.03
     z = obj.markers_w_mm[6] - obj.markers_w_mm[5]
     assert abs(np.linalg.norm(z) - 250.03) < 0.01
+
+
+def test_calibration_says_its_unit(tmp_path: Path) -> None:
+    rig = make_rig('paper4', np.random.default_rng(0))
+    path = write_calibration(tmp_path, rig, unit='cm')
+    assert calibration_unit(path) == 'cm' and read_calibration(path).names == rig.names
+    check_calibration_unit(path, 'cm')
+    with pytest.raises(ConfigError, match=r'the rig is in cm \(its units\), the capture in mm'):
+        check_calibration_unit(path, 'mm')
+    assert calibration_unit(write_calibration(tmp_path / 'mm', rig)) == 'mm'
