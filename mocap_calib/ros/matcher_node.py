@@ -28,7 +28,9 @@ Status: once a second on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``),
 ``mocap_calib: matcher`` entry (hardware id ``matcher``): WARN ``waiting for a rig on
 /mocap/rig`` until the first rig, then OK with the rig in use, or WARN naming a camera
 whose stamps are more than half a frame period off the others' (its host clock: frames
-cannot pair by stamp; :mod:`mocap_calib.core.matching.clock`); its values are
+cannot pair by stamp; :mod:`mocap_calib.core.matching.clock`) and which is missing from at
+least 10 % of the rig frames released (a camera whose frames only arrive late, as in a
+replay paced by a lagging detector, still pairs); its values are
 :attr:`MatcherNode.counts` (observations dropped before the rig, malformed, frames
 published, wand-valid frames, the synchroniser's counters).
 """
@@ -71,6 +73,9 @@ RIG_QOS = QoSProfile(
 _POLL_PERIOD_S = 0.01
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
+#: Share of the released rig frames a camera must be missing from before its stamp offset
+#: is called a clock (frames that do not pair), not an arrival delay.
+UNPAIRED_SHARE = 0.1
 
 
 class MatcherNode(Node):
@@ -176,9 +181,18 @@ class MatcherNode(Node):
             return WARN, f'waiting for a rig on /mocap/rig ({dropped} observations dropped)'
         return OK, f'matching with {self._rig_text}'
 
+    def _unpaired(self) -> set[str]:
+        """Cameras missing from at least :data:`UNPAIRED_SHARE` of the rig frames released
+        (their frames do not pair by stamp; a camera that only arrives late is not one)."""
+        released = self._counts['published'] + self._counts['match_errors']
+        return {
+            cam for cam, c in self.camera_counters().items()
+            if released and c.missing >= UNPAIRED_SHARE * released
+        }  # fmt: skip
+
     def _publish_status(self) -> None:
         level, message = self.status
-        offset = self._offsets.warnings()
+        offset = self._offsets.warnings(self._unpaired())
         for cam, text in offset.items():  # logged once per camera; the status says it on
             self._once(f'stamp offset {cam}', text)
         if offset and level == OK:

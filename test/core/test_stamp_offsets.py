@@ -93,3 +93,17 @@ def test_a_paced_replay_lagging_for_a_while_is_no_offset() -> None:
             wait = (i * 19_000_000 + (f % 7) * 300_000) if lag else i * 10_000
             s.push(cam, f * PERIOD, f * PERIOD + DELAY + 200_000_000 * lag + wait)
     assert s.warnings() == {}
+
+
+def test_a_camera_that_arrives_late_but_pairs_is_no_clock() -> None:
+    """A replay paced by a lagging detector: cam2's frames, stamped on the same clock,
+    reach the matcher 400 ms after the others' for the whole take. By the arrival delays
+    it looks 400 ms off; its frames still pair by stamp (the synchroniser misses none),
+    so it is not named. A camera that does miss its rig frames still is."""
+    s = StampOffsets()
+    for f in range(50):
+        for cam, late in (('cam0', 0), ('cam1', 0), ('cam2', 400_000_000), ('cam3', 0)):
+            s.push(cam, f * PERIOD, f * PERIOD + DELAY + late)
+    assert list(s.warnings()) == ['cam2']  # the arrival delays alone
+    assert s.warnings(unpaired=set()) == {}
+    assert list(s.warnings(unpaired={'cam2'})) == ['cam2']

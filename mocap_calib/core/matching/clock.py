@@ -24,6 +24,7 @@ exposures, or none.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Collection
 
 import numpy as np
 
@@ -89,10 +90,20 @@ class StampOffsets:
             out[cam] = float(np.median(others)) - delay
         return out
 
-    def warnings(self) -> dict[str, str]:
-        """Camera -> a warning, for the cameras offset by more than half a frame period."""
+    def warnings(self, unpaired: Collection[str] | None = None) -> dict[str, str]:
+        """Camera -> a warning, for the cameras offset by more than half a frame period.
+
+        Args:
+            unpaired: the cameras whose frames do miss their rig frames (None: any). An
+                arrival delay is not a clock: a replay paced by a lagging detector delivers
+                one camera's frames seconds after the others' for a whole take, and the
+                synchroniser still pairs them all by stamp (the image demo at load 13:
+                169 of 172 rig frames complete, every camera called 0.1-1.4 s off).
+        """
         out = {}
         for cam, off in self.offsets_ns().items():
+            if unpaired is not None and cam not in unpaired:
+                continue
             period = self.period_ns(cam)
             if period is not None and abs(off) > period / 2:
                 out[cam] = (
