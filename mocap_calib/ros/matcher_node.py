@@ -48,7 +48,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from mocap_calib.core.errors import MocapCalibError
+from mocap_calib.core.geometry import epipolar
 from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.matching import assignment
 from mocap_calib.core.matching.clock import StampOffsets
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.relative import matcher_for_rig
@@ -78,6 +80,19 @@ OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
 UNPAIRED_SHARE = 0.1
 
 
+def _warm_kernels() -> None:
+    """Compile (or load from numba's cache) the matcher's kernels before the first frame,
+    not on it (10-80 s when the cache is cold: an install that skipped ``./run setup``)."""
+    if assignment.COMPILED:
+        from mocap_calib.core.matching import kernels
+
+        kernels.warm()
+    if epipolar.COMPILED:
+        from mocap_calib.core.geometry import kernels as geometry_kernels
+
+        geometry_kernels.warm()
+
+
 class MatcherNode(Node):
     """Node ``matcher``; keyword arguments go to :class:`rclpy.node.Node`."""
 
@@ -99,6 +114,7 @@ class MatcherNode(Node):
         self._lost: Counter[str] = Counter()  # per camera, frames that never came (gaps)
         self._once = WarnOnce(self)
         self._offsets = StampOffsets()  # per-camera stamp offsets (host clocks)
+        _warm_kernels()
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self._progress = ProgressPublisher(
             self,
