@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.gates import LENGTH_UNITS_MM
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.samples import WandSamples
+from mocap_calib.core.units import LENGTH_UNITS_MM
 
 __all__ = [
     'Advice',

@@ -45,6 +45,7 @@ from mocap_calib.core.metrics import (
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.stability import camera_motion
 from mocap_calib.core.static_object import StaticObject
+from mocap_calib.core.units import LENGTH_UNITS_MM
 
 __all__ = [
     'GateConfig',
@@ -55,9 +56,6 @@ __all__ = [
     'check_wand_scale',
     'LENGTH_UNITS_MM',
 ]
-
-LENGTH_UNITS_MM: Mapping[str, float] = {'mm': 1.0, 'cm': 10.0, 'm': 1000.0, 'in': 25.4}
-"""The capture units a :class:`GateConfig` knows, each as its length in mm."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

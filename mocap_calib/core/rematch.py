@@ -38,7 +38,6 @@ import numpy as np
 
 from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_int
 from mocap_calib.core.errors import CalibrationError, ConfigError
-from mocap_calib.core.gates import LENGTH_UNITS_MM
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
@@ -47,6 +46,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import IntArray, Observations
 from mocap_calib.core.samples import BoolArray, WandSamples
+from mocap_calib.core.units import LENGTH_UNITS_MM
 
 __all__ = [
     'RematchConfig',
