@@ -291,16 +291,14 @@ def test_resume_after_a_crash_gives_the_same_calibration(
 
 
 def test_a_restarted_replay_after_resume_counts_no_frame_twice(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
     """Issue 16: after kill -9 and resume, a replay started again sends the first frames
     again, numbered from 0 by a restarted matcher (or further on by a running one): they
     are known by their stamps (recorded in the session file) and dropped, their raw blobs
     sent again are paired with them by stamp, and the calibration is the uninterrupted
     one to the last digit."""
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     req = StartCalibration.Request(mode='full')
     a = small_calibrator(ros_context, tmp_path / 'a')
     assert a._on_calibrate(req, StartCalibration.Response()).success
