@@ -328,11 +328,9 @@ def test_a_restarted_replay_after_resume_counts_no_frame_twice(
 
 
 def test_refine_and_static_only_modes(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
 ) -> None:
-    s = simulate_session(
-        SimConfig(wand_frames=400, validation_frames=5, static_frames=12), np.random.default_rng(4)
-    )
+    s = sim
     a = small_calibrator(ros_context, tmp_path)
     refused = a._on_calibrate(StartCalibration.Request(mode='refine'), StartCalibration.Response())
     assert not refused.success and 'needs a current calibration' in refused.message
