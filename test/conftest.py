@@ -52,6 +52,25 @@ PATIENCE = float(os.environ.get('MOCAP_TEST_PATIENCE', '6'))
 """Factor on every ``spin_until`` deadline (the environment's MOCAP_TEST_PATIENCE)."""
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """pytest-timeout's bound of a whole test (setup.cfg ``timeout``, 300 s: an idle
+    machine's, with room) x ``max(1, PATIENCE / 2)`` (900 s by default) for the tests that
+    set none of their own. A hung test still fails, within minutes; a loaded one is not
+    cut short: under 3 CPU hogs at load 15, test_crash_resume took 342 s and was stopped
+    at 300 s while it waited, within its spin_until deadline, for the published result.
+    """
+    try:
+        base = float(config.getini('timeout') or 0)
+    except (ValueError, KeyError):  # pytest-timeout not installed
+        return
+    if base <= 0:
+        return
+    scaled = pytest.mark.timeout(base * max(1.0, PATIENCE / 2))
+    for item in items:
+        if item.get_closest_marker('timeout') is None:
+            item.add_marker(scaled)
+
+
 @pytest.fixture
 def spin_until() -> Callable[..., bool]:
     """``spin_until(executor, predicate, timeout_s=5.0) -> bool``.

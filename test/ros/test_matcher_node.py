@@ -35,6 +35,7 @@ class Harness:
     rig_pub: Any
     pubs: dict[str, Any]
     matched: list[Any]
+    clock_pub: Any = None  # /clock, made by _set_clock
 
     def publish_frame(self, take: Any, f: int, stamp_ns: int, cams: list[str] = CAMS) -> None:
         """Every camera's blobs of simulated frame ``f`` (an empty message where none)."""
@@ -68,14 +69,12 @@ def session() -> SimSession:
     )
 
 
-@pytest.fixture
-def harness(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harness]:
+def _harness(
+    ros_context: Any, spin_until: Callable[..., bool], *overrides: Parameter
+) -> Iterator[Harness]:
     node = MatcherNode(
         context=ros_context,
-        parameter_overrides=[
-            Parameter('cameras', value=CAMS),
-            Parameter('sync.timeout_ns', value=100_000_000),
-        ],
+        parameter_overrides=[Parameter('cameras', value=CAMS), *overrides],
     )
     peer = rclpy.create_node('peer', context=ros_context)
     matched: list[Any] = []
@@ -106,6 +105,23 @@ def harness(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harne
     h.ex.shutdown()
     node.destroy_node()
     peer.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harness]:
+    """The matcher on the wall clock. Its groups are released complete, never by the
+    timeout (10 s, the longest allowed): with a short one, a loaded machine that delays a
+    camera's message of a frame past it releases the frame incomplete."""
+    yield from _harness(ros_context, spin_until, Parameter('sync.timeout_ns', value=10**10))
+
+
+@pytest.fixture
+def sim_harness(ros_context: Any, spin_until: Callable[..., bool]) -> Iterator[Harness]:
+    """The matcher on a simulated clock (``use_sim_time``, /clock published by the test),
+    with a 100 ms timeout: a group times out when the test moves the clock, never because
+    the machine was slow."""
+    yield from _harness(ros_context, spin_until, Parameter('sync.timeout_ns', value=100_000_000),
+                        Parameter('use_sim_time', value=True))  # fmt: skip
 
 
 def _check_positions(session: SimSession, matched: list[Any], base_ns: int) -> int:
@@ -196,11 +212,30 @@ def test_waits_for_rig_then_matches_the_take(
     assert counts['published'] == n and counts['before_rig'] == 12
 
 
+def _set_clock(h: Harness, spin_until: Callable[..., bool], t_ns: int) -> None:
+    """Move the matcher's simulated clock to ``t_ns`` (re-sent until the node has it: its
+    clock subscription is best effort)."""
+    from rosgraph_msgs.msg import Clock
+
+    if h.clock_pub is None:
+        h.clock_pub = h.peer.create_publisher(Clock, '/clock', 10)
+    pub = h.clock_pub
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10**9)
+
+    def arrived() -> bool:
+        pub.publish(msg)
+        return bool(h.node.get_clock().now().nanoseconds == t_ns)
+
+    assert spin_until(h.ex, arrived, 10.0), f'the matcher clock is not at {t_ns} ns'
+
+
 def test_new_rig_replaces_the_old_and_timeout_releases(
-    harness: Harness, session: SimSession, spin_until: Callable[..., bool]
+    sim_harness: Harness, session: SimSession, spin_until: Callable[..., bool]
 ) -> None:
-    h = harness
+    h = sim_harness
     take = session.wand
+    _set_clock(h, spin_until, T0_NS)  # stands still until the timeout is tested
     h.publish_rig(session.rig, 'static')
     assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
     for f in range(10):
@@ -222,6 +257,9 @@ def test_new_rig_replaces_the_old_and_timeout_releases(
 
     # A frame one camera never delivers is released by the timer after sync.timeout_ns.
     h.publish_frame(take, 30, T0_NS + 30 * PERIOD_NS, cams=['cam0', 'cam1', 'cam2'])
+    assert spin_until(h.ex, lambda: h.node.camera_counters()['cam2'].received == 31, 10.0)
+    assert len(h.matched) == 30  # the clock stands still: it waits for cam3
+    _set_clock(h, spin_until, T0_NS + 100_000_000)
     assert spin_until(h.ex, lambda: len(h.matched) == 31, 5.0)
     last = h.matched[-1]
     seen = {

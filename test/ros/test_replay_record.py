@@ -332,12 +332,14 @@ def test_record_process_keeps_its_bag_on_sigterm(
         )
         for i in range(20):
             pub.publish(String(data=f'm{i}'))
-        assert pub.wait_for_all_acked(Duration(seconds=5.0))
+        # every message acknowledged by the recorder (bounded by PATIENCE, not 5 s: a
+        # loaded machine may keep the recorder process off the CPU for longer)
+        assert spin_until(ex, lambda: pub.wait_for_all_acked(Duration(seconds=0.05)), 10.0)
         mcap = out / 'sig_0.mcap'
         # Wait until a flush put the messages on disk, then stop the recorder.
         assert spin_until(ex, lambda: mcap.is_file() and mcap.stat().st_size > 300, 10.0)
         proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=15.0)
+        stdout, stderr = proc.communicate(timeout=120.0)  # a bound, not an expectation
     finally:
         if proc.poll() is None:
             proc.kill()
