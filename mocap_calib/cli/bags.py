@@ -39,6 +39,14 @@ def add_replay(sub: Subparsers) -> None:
         metavar='N',
         help='paced: messages allowed on the way per node and topic (50)',
     )
+    p.add_argument(
+        '--paced-timeout',
+        type=float,
+        default=60.0,
+        metavar='S',
+        help='paced: a node that takes none of its waiting messages for S s: they are '
+        'counted lost, named, and the replay goes on (60)',
+    )
 
 
 def add_record(sub: Subparsers) -> None:
@@ -61,6 +69,7 @@ def run_replay(args: argparse.Namespace) -> int:
         wait_timeout_s=args.wait_timeout,
         paced_by=tuple(args.paced_by),
         window=args.window,
+        paced_timeout_s=args.paced_timeout,
     )
     stats = run_replay(args.bag, cfg)
     state = 'stopped' if stats.stopped else 'done'
@@ -73,6 +82,9 @@ def run_replay(args: argparse.Namespace) -> int:
             else ''
         )
     )
+    if stats.paced_lost:
+        print('given up as lost after --paced-timeout: '
+              + ', '.join(f'{n} to {key}' for key, n in stats.paced_lost.items()))  # fmt: skip
     return 0
 
 

@@ -684,6 +684,7 @@ def replay_main(
     p.add_argument('--wait-count', type=int, default=1)
     p.add_argument('--wait-timeout', type=float, default=60.0)
     p.add_argument('--paced-by', nargs='*', default=[])
+    p.add_argument('--paced-timeout', type=float, help='s (default 60: ReplayConfig)')
     args = p.parse_args(list(argv))
 
     import threading
@@ -708,6 +709,7 @@ def replay_main(
             wait_topics=(args.wait_topic,),
             wait_timeout_s=args.wait_timeout,
             paced_by=tuple(args.paced_by),
+            **({} if args.paced_timeout is None else {'paced_timeout_s': args.paced_timeout}),
         )
         replayer = BagReplayer(node, args.bag, cfg)
         hold_at: list[int] = []
@@ -772,6 +774,9 @@ def replay_main(
         stats = replayer.run(stop, hold_at_ns=hold_at, hold=hold)
         logger.info(f'replayed {stats.messages} messages in {stats.wall_s:.1f} s'
                     + (' (stopped)' if stats.stopped else ''))  # fmt: skip
+        if stats.paced_lost:
+            logger.warning('messages given up as lost (paced_timeout_s): ' + ', '.join(
+                f'{n} to {key}' for key, n in stats.paced_lost.items()))  # fmt: skip
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0

@@ -240,6 +240,7 @@ class AckWindow:
         self.window = int(window)
         self._base: dict[str, NodeProgress] = {}
         self._latest: dict[str, NodeProgress] = {}
+        self._lost: dict[tuple[str, str], int] = {}
 
     def update(self, progress: NodeProgress) -> None:
         """The latest progress of a node (others are ignored)."""
@@ -260,6 +261,17 @@ class AckWindow:
     def latest(self, node: str) -> NodeProgress | None:
         """The latest progress of ``node``, or None."""
         return self._latest.get(node)
+
+    def give_up(self, node: str, topic: str, count: int) -> None:
+        """Count ``count`` messages on the way to ``node`` on ``topic`` as lost: they no
+        longer hold the window (a paced replay that waited its ``paced_timeout_s``)."""
+        key = (node, topic)
+        self._lost[key] = self._lost.get(key, 0) + int(count)
+
+    @property
+    def lost(self) -> dict[tuple[str, str], int]:
+        """(node, topic) -> messages given up as lost (:meth:`give_up`)."""
+        return dict(self._lost)
 
     def backlog(self, published: Mapping[str, int]) -> dict[tuple[str, str], int]:
         """(node, topic) -> messages on the way to that node on that topic.
@@ -282,7 +294,8 @@ class AckWindow:
                     if not producers:
                         continue
                     produced = sum(producers)
-                out[(name, topic)] = produced - (taken - base.received.get(topic, 0))
+                lost = self._lost.get((name, topic), 0)
+                out[(name, topic)] = produced - (taken - base.received.get(topic, 0)) - lost
         return out
 
     def undrained(self, published: Mapping[str, int]) -> dict[tuple[str, str], int]:

@@ -16,6 +16,10 @@ the way to each named node on each topic, counted from what the nodes say they t
 the replay wait instead of overflowing its queue: every message arrives, whatever the
 load, and the recorded timing is kept whenever the nodes keep up. A node silent for
 :data:`STALL_WARN_S` while messages wait is named in a warning (and again every time).
+A message truly lost on the way (a host gone, a node that dropped it) would hold the
+window for ever: once a node has taken none of its messages for ``paced_timeout_s``, they
+are counted lost, named in a warning (node, topic, the oldest one's number and log time)
+and in :attr:`ReplayStats.paced_lost`, and the replay goes on.
 
 Header stamps inside the messages are left as recorded (also when looping).
 """
@@ -75,6 +79,9 @@ class ReplayConfig:
             of each before it starts. Empty: not paced.
         window: messages allowed on the way per node and topic when paced (below the
             subscribers' queue depth).
+        paced_timeout_s: paced: a node that takes none of the messages waiting for it
+            this long, s: they are counted lost (a warning names them) and the replay goes
+            on, instead of waiting for ever.
     """
 
     rate: float = 1.0
@@ -86,6 +93,7 @@ class ReplayConfig:
     qos_depth: int = 100
     paced_by: tuple[str, ...] = ()
     window: int = 50
+    paced_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate) and self.rate >= 0.0):
@@ -100,6 +108,8 @@ class ReplayConfig:
             raise ConfigError(f'wait_timeout_s must be > 0, got {self.wait_timeout_s}')
         if not 1 <= self.qos_depth <= 100_000:
             raise ConfigError(f'qos_depth must be in [1, 100000], got {self.qos_depth}')
+        if not (math.isfinite(self.paced_timeout_s) and self.paced_timeout_s > 0.0):
+            raise ConfigError(f'paced_timeout_s must be > 0, got {self.paced_timeout_s}')
         if not 1 <= self.window <= 100_000:
             raise ConfigError(f'window must be in [1, 100000], got {self.window}')
         object.__setattr__(self, 'paced_by', tuple(self.paced_by))
@@ -125,6 +135,8 @@ class ReplayStats:
             rate 0).
         stopped: the replay was stopped before the end.
         paced_wait_s: time spent waiting for paced nodes to take their messages, s.
+        paced_lost: ``'node topic'`` -> messages given up as lost after
+            ``paced_timeout_s`` (empty: none).
     """
 
     messages: int
@@ -135,6 +147,7 @@ class ReplayStats:
     max_lateness_s: float = 0.0
     stopped: bool = False
     paced_wait_s: float = 0.0
+    paced_lost: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
 
 
 def message_class(msgtype: str) -> Any:
@@ -220,6 +233,9 @@ class BagReplayer:
         """The acknowledgement bookkeeping of a paced replay (None when not paced)."""
         self._executor: Any = None
         self._end_pub: Any = None
+        self._log_times: dict[str, dict[int, int]] = {}
+        """Paced: per topic, message number (1-based) -> log time, ns, of the latest
+        ``window + qos_depth`` published (to name a message given up as lost)."""
         if self.config.paced_by:
             from rclpy.executors import SingleThreadedExecutor
 
@@ -309,10 +325,12 @@ class BagReplayer:
             return 0.0
         t0 = time.monotonic()
         warn_at = t0 + STALL_WARN_S
+        since = {key: (n, t0) for key, n in blocked.items()}  # backlog, when it last fell
         while blocked:
             if stop.is_set():
                 return -1.0
             now = time.monotonic()
+            self._give_up_stuck(blocked, since, counts, now)
             if now >= warn_at:
                 log.warning(
                     '%s: waiting %.0f s for %s to take their messages (the replay is paced '
@@ -351,10 +369,12 @@ class BagReplayer:
         if window is None:
             return time.monotonic() - t0
         warn_at = t0 + STALL_WARN_S
+        since: dict[tuple[str, str], tuple[int, float]] = {}
         while left := window.undrained(counts):
             if stop.is_set():
                 return -1.0
             now = time.monotonic()
+            self._give_up_stuck(left, since, counts, now)
             if now >= warn_at:
                 log.warning(
                     '%s: replayed; waiting %.0f s for %s to take their last messages (a '
@@ -379,6 +399,41 @@ class BagReplayer:
         self._end_pub.publish(String(data=f'{self.bag}: replayed {sum(counts.values())} '
                                           'messages'))  # fmt: skip
         return self._drain({**counts, REPLAY_END_TOPIC: 1}, stop, extra=self._end_pub)
+
+    def _give_up_stuck(
+        self,
+        waiting: Mapping[tuple[str, str], int],
+        since: dict[tuple[str, str], tuple[int, float]],
+        counts: Mapping[str, int],
+        now: float,
+    ) -> None:
+        """Give up (:meth:`_give_up`) the messages waiting for a (node, topic) whose
+        backlog has not fallen for ``paced_timeout_s``; ``since`` keeps, per key, the
+        backlog and when it last fell (updated here)."""
+        for key, n in waiting.items():
+            if key not in since or n < since[key][0]:
+                since[key] = (n, now)
+            elif now - since[key][1] >= self.config.paced_timeout_s:
+                self._give_up(key, n, counts, now - since[key][1])
+                since.pop(key)
+
+    def _give_up(
+        self, key: tuple[str, str], n: int, counts: Mapping[str, int], waited_s: float
+    ) -> None:
+        """Count the ``n`` messages on the way to ``key`` = (node, topic) lost, say which."""
+        if self.window is None:  # (only a paced replay waits)
+            return
+        node, topic = key
+        self.window.give_up(node, topic, n)
+        what = f'{n} message(s) waiting for it on {topic}'
+        if topic in counts:  # one of ours: the oldest is the first not taken
+            first = counts[topic] - n + 1
+            stamp = self._log_times.get(topic, {}).get(first)
+            at = f', log time {stamp * 1e-9:.3f} s' if stamp is not None else ''
+            what += f' (from message {first} of {topic} in this replay{at})'
+        log.warning('%s: %s took none of the %s for %.0f s (paced_timeout_s %g): counted '
+                    'lost, going on', self.bag, node, what, waited_s,
+                    self.config.paced_timeout_s)  # fmt: skip
 
     def wait_for_subscribers(
         self,
@@ -568,6 +623,10 @@ class BagReplayer:
                     last_wall = now
                     counts[msg.topic] += 1
                     self.published += 1
+                    if self.window is not None:
+                        recent = self._log_times.setdefault(msg.topic, {})
+                        recent[counts[msg.topic]] = msg.log_time_ns
+                        recent.pop(counts[msg.topic] - cfg.window - cfg.qos_depth, None)
             if t_bag0 is not None:
                 bag_s += (last_t - t_bag0) * 1e-9
             if not stopped:
@@ -591,6 +650,9 @@ class BagReplayer:
             max_lateness_s=lateness,
             stopped=stopped,
             paced_wait_s=paced_wait,
+            paced_lost=MappingProxyType(
+                {f'{n} {t}': c for (n, t), c in (self.window.lost if self.window else {}).items()}
+            ),
         )
 
 

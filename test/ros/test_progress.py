@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from mocap_calib.core.errors import MocapCalibError  # noqa: E402
+from mocap_calib.core.errors import ConfigError, MocapCalibError  # noqa: E402
 from mocap_calib.io.bags import BagWriter  # noqa: E402
 from mocap_calib.io.typestore import make_typestore  # noqa: E402
 from mocap_calib.ros.progress import (  # noqa: E402
@@ -95,16 +95,18 @@ class SlowConsumer:
     """A node with a 5-message queue that takes messages only when the test spins it, and
     says what it took on /mocap/progress (as the matcher and the calibrator do)."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, lose: range = range(0), depth: int = 5) -> None:
         self.node = rclpy.create_node('consumer', context=context)
         self.got: list[str] = []
         self.progress = ProgressPublisher(self.node, inputs=[TOPIC])
 
         def take(m: Any) -> None:
+            if int(m.data.split()[1]) in lose:  # lost on the way: never taken
+                return
             self.progress.took(TOPIC)
             self.got.append(m.data)
 
-        qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         self.sub = self.node.create_subscription(String, TOPIC, take, qos)
         self.ex = SingleThreadedExecutor(context=context)
         self.ex.add_node(self.node)
@@ -156,6 +158,43 @@ def test_a_paced_replay_loses_nothing_to_a_slow_node(
             spin_until(consumer.ex, lambda: len(consumer.got) >= N, 2.0)
             assert 0 < len(consumer.got) < N  # the queue kept only its newest messages
             assert consumer.got[-1] == f'msg {N - 1}'
+    finally:
+        replayer.destroy()
+        node.destroy_node()
+        consumer.ex.shutdown()
+        consumer.node.destroy_node()
+
+
+@pytest.mark.parametrize('lose', [range(10, 13), range(37, 40)], ids=['mid', 'end'])
+def test_a_paced_replay_gives_up_on_messages_truly_lost_and_says_which(
+    ros_context: Any, spin_until: Callable[..., bool], tmp_path: Path,
+    caplog: pytest.LogCaptureFixture, lose: range,
+) -> None:  # fmt: skip
+    """Three messages never reach the consumer (dropped on the way: it neither takes nor
+    counts them). Mid-replay they hold the window of 3 for good, at the end the replay's
+    wait for its nodes to take everything; after paced_timeout_s the replay counts them
+    lost, names the node, topic and first message, and delivers the rest."""
+    consumer = SlowConsumer(ros_context, lose=lose, depth=100)
+    node = rclpy.create_node('replay', context=ros_context)
+    cfg = ReplayConfig(rate=0.0, wait_for_subscribers=1, wait_timeout_s=10.0,
+                       paced_by=('consumer',), window=3, paced_timeout_s=1.0)  # fmt: skip
+    replayer = BagReplayer(node, _bag(tmp_path / 'b', 40), cfg)
+    try:
+        with caplog.at_level('WARNING', logger='mocap_calib.ros.replay'):
+            thread, result = _replay_in_thread(replayer)
+            assert spin_until(consumer.ex, lambda: not thread.is_alive(), 60.0)
+        assert 'error' not in result, result.get('error')
+        stats = result['stats']
+        assert stats.messages == 40
+        # every message that was not lost arrives, in order
+        assert spin_until(consumer.ex, lambda: len(consumer.got) >= 37, 10.0), consumer.got
+        assert consumer.got == [f'msg {i}' for i in range(40) if i not in lose]
+        # the 3 lost, and any in flight when the wait gave up (a loaded machine)
+        assert stats.paced_lost[f'consumer {TOPIC}'] >= 3, stats.paced_lost
+        text = caplog.text
+        assert 'consumer took none of the ' in text and f'waiting for it on {TOPIC}' in text
+        assert 'from message ' in text and 'log time 1700000000.0' in text
+        assert 'paced_timeout_s 1): counted lost, going on' in text
     finally:
         replayer.destroy()
         node.destroy_node()
@@ -217,3 +256,9 @@ def test_a_paced_replay_ends_only_when_its_nodes_took_everything(
         node.destroy_node()
         consumer.ex.shutdown()
         consumer.node.destroy_node()
+
+
+@pytest.mark.parametrize('value', [0.0, -1.0, float('nan'), float('inf')])
+def test_the_paced_timeout_must_be_a_positive_number(value: float) -> None:
+    with pytest.raises(ConfigError, match=f'paced_timeout_s must be > 0, got {value}'):
+        ReplayConfig(paced_by=('matcher',), paced_timeout_s=value)
