@@ -10,6 +10,13 @@ link), with multicast discovery routed over the link and the other host as a sta
 peer: what two machines on a switch see. Needs root and ``ip netns``
 (:func:`why_not` says what is missing).
 
+Nothing is left behind when the process is stopped: a network that is up is removed by
+:meth:`Network.down` (the processes :meth:`Network.run` started, the bridge, the
+namespaces) from the caller's ``finally``, and at interpreter exit what is still up. A
+SIGTERM or SIGHUP would end the process without either (``bench/under_load.sh`` stopping
+its command, pytest, a benchmark), so while a network is up they raise
+``KeyboardInterrupt`` instead, where the process had no handler of its own.
+
 The test ``test/ros/test_several_hosts.py`` and the benchmark
 ``bench/bench_lossy_link.py`` use it; a user can try a rig's graph the same way::
 
@@ -19,6 +26,7 @@ The test ``test/ros/test_several_hosts.py`` and the benchmark
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import shutil
 import signal
@@ -65,6 +73,32 @@ def _ip(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=60)
 
 
+_UP: dict[int, Network] = {}  # the networks up in this process (id -> network)
+_GUARDED: list[bool] = []
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f'signal {signum}: removing the network namespaces')
+
+
+def _down_all() -> None:
+    for net in list(_UP.values()):
+        net.down()
+
+
+def _guard() -> None:
+    """Once per process: remove what is up at exit; SIGTERM / SIGHUP (where nothing
+    handles them) raise KeyboardInterrupt, so that ``finally`` blocks and exit run."""
+    if _GUARDED:
+        return
+    _GUARDED.append(True)
+    atexit.register(_down_all)
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            if signal.getsignal(sig) == signal.SIG_DFL:
+                signal.signal(sig, _interrupt)
+
+
 def why_not() -> str:
     """Why namespaces cannot be made here ('' when they can)."""
     if shutil.which('ip') is None:
@@ -100,6 +134,7 @@ class Network:
         self.python = python
         self.bridge: subprocess.Popen[str] | None = None
         self.bridge_log: Path | None = None
+        self._procs: list[subprocess.Popen[bytes]] = []  # started by run()
 
     @property
     def namespaces(self) -> tuple[str, ...]:
@@ -151,6 +186,8 @@ class Network:
             MocapCalibError: an ``ip`` step failed (the message names it); what was made
                 is removed again.
         """
+        _guard()
+        _UP[id(self)] = self
         try:
             for step in self._steps():
                 done = _ip(*step)
@@ -192,11 +229,16 @@ class Network:
         return lines[-1] if lines else ''
 
     def down(self) -> str:
-        """Remove everything (the bridge, the namespaces and so their links); the
-        bridge's counts line ('' without one)."""
+        """Remove everything (the processes :meth:`run` started, the bridge, the
+        namespaces and so their links); the bridge's counts line ('' without one). Again
+        after a first time: nothing."""
+        procs, self._procs = self._procs, []
+        for proc in procs:  # a namespace is gone only once no process is left in it
+            stop(proc, signal.SIGTERM, timeout_s=10.0)
         counts = self.stop_bridge()
-        for ns in self.namespaces:  # deleting a namespace deletes its ends of the links
-            _ip('netns', 'del', ns)
+        if _UP.pop(id(self), None) is not None:
+            for ns in self.namespaces:  # deleting a namespace deletes its ends of the links
+                _ip('netns', 'del', ns)
         return counts
 
     def link_down(self) -> None:
@@ -241,10 +283,12 @@ class Network:
     ) -> subprocess.Popen[bytes]:
         """Start ``argv`` in namespace ``ns``, its output (both streams) into ``out``."""
         with Path(out).open('wb') as log:
-            return subprocess.Popen(
+            proc = subprocess.Popen(
                 ['ip', 'netns', 'exec', ns, *argv], cwd=cwd, env=env, stdout=log,
                 stderr=subprocess.STDOUT, start_new_session=True,
             )  # fmt: skip
+        self._procs.append(proc)
+        return proc
 
     def exec(
         self, ns: str, argv: Sequence[str], env: dict[str, str], *, cwd: Path, timeout_s: float
