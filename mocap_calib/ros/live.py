@@ -260,20 +260,26 @@ def _bag_topics(bag: Path) -> list[str]:
     return [t.name for t in bag_info(bag).topics]
 
 
-#: How long a frame's group waits for its late cameras when a recording is replayed, ns
-#: (the matcher's upper bound).
-RECORDING_SYNC_TIMEOUT_NS = 10_000_000_000
-#: Frames the matcher holds open meanwhile (10 s at 120 Hz).
+#: How long a frame's group waits for its late cameras when a recording is replayed, ns:
+#: an hour (the matcher's upper bound), i.e. no time limit. In a paced replay one camera
+#: lags the others by up to the pacing window (50 frames) of the detector's time, not by
+#: a time: at load 12 with one CPU hog, cam0 was silent for 14 s while the detector took
+#: the other cameras' images, and with 10 s its frames came late for 38 of the 200 wand
+#: frames (162 collected). A group a camera never completes still goes out when a newer
+#: group completes (superseded), at ``max_pending``, or at the replay's end (flushed).
+RECORDING_SYNC_TIMEOUT_NS = 3600 * 1_000_000_000
+#: Frames the matcher holds open meanwhile (a camera may lag by the pacing window).
 RECORDING_SYNC_MAX_PENDING = 1200
 
 #: Parameters of the nodes fed by a replayed recording (``ros__parameters`` per node), so
 #: that they lose none of it. The detector takes every image, queued while it is busy
-#: (``image_reliable``). The matcher waits up to 10 s instead of the live 50 ms for a
-#: frame's late cameras, and holds up to 1200 frames open instead of 16: a node that lags
-#: the replay (one detector for every camera, a loaded machine) handles a frame's messages
-#: far apart in its own time although they were recorded together, and with the live
-#: values their groups go out before the last cameras (the image bag on a loaded machine,
-#: target 120 wand frames: 24 of 178 groups complete and 108 wand frames with 50 ms).
+#: (``image_reliable``). The matcher waits for a frame's late cameras without a time
+#: limit instead of the live 50 ms, and holds up to 1200 frames open instead of 16: a
+#: node that lags the replay (one detector for every camera, a loaded machine) handles a
+#: frame's messages far apart in its own time although they were recorded together, and
+#: with the live values their groups go out before the last cameras (the image bag on a
+#: loaded machine, target 120 wand frames: 24 of 178 groups complete and 108 wand frames
+#: with 50 ms).
 RECORDING_PARAMS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'matcher': {'sync': {'timeout_ns': RECORDING_SYNC_TIMEOUT_NS,
                          'max_pending': RECORDING_SYNC_MAX_PENDING}},

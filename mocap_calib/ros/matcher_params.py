@@ -66,7 +66,7 @@ _GATE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 _SYNC_BOUNDS: dict[str, tuple[float, float]] = {
     'tolerance_ns': (0, 10**9),
-    'timeout_ns': (1, 10 * 10**9),
+    'timeout_ns': (1, 3600 * 10**9),  # an hour: a replayed recording's (ros.live)
     'max_pending': (1, 10000),
 }
 

@@ -165,6 +165,9 @@ def test_wrong_encoding_and_size_change_keep_running(
         assert np.abs(_sorted(_uv(last)) - _sorted(truth)).max() < 0.1
     assert [m.frame_index for m in rig.received['cam0']] == [4, 5, 6]
     assert rig.node.counts['cam0']['published'] == 3
+    # what a replay is paced by (/mocap/progress): every image taken, refused ones too
+    taken, sent = rig.node._progress.counts()
+    assert taken['/mocap/cam0/image_raw'] == 7 and sent['/mocap/cam0/markers'] == 3
 
 
 def test_camera_info_binning_and_roi_give_sensor_pixels(
