@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocap_calib.core.errors import MocapCalibError
+from mocap_calib.core.errors import BagError, MocapCalibError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.observations import UNLABELLED, Observations
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State
@@ -305,6 +305,25 @@ def test_damaged_qos_profile_is_a_bag_error(bag_bytes: bytes, tmp_path: Path) ->
     path = tmp_path / 'q.mcap'
     path.write_bytes(bag_bytes.replace(marker, b'nsec: inf775807', 1))
     only_our_errors(lambda: bag_info(path))
+
+
+@pytest.mark.parametrize('value', [b'.inf', b'.nan', b'1e400', b'[1]'])
+def test_damaged_qos_in_metadata_yaml_is_a_bag_error(
+    bag_dir: Path, tmp_path: Path, value: bytes
+) -> None:
+    """The fuzz found ``lifespan: {sec: .inf}`` in metadata.yaml an OverflowError."""
+    import shutil
+
+    from mocap_calib.io.bags.session import read_session_bag
+
+    case = tmp_path / 'b'
+    shutil.copytree(bag_dir, case)
+    meta = case / 'metadata.yaml'
+    marker = b'sec: 9223372036'
+    assert marker in meta.read_bytes()
+    meta.write_bytes(meta.read_bytes().replace(marker, b'sec: ' + value, 1))
+    with pytest.raises(BagError, match=r"topic '/.*': its offered QoS profile is damaged"):
+        read_session_bag(case)
 
 
 # -------------------------------------------------------------------------- messages

@@ -195,7 +195,13 @@ class BagReader:
         reader = self._reader
         topics = []
         for conn in reader.connections:
-            qos = tuple(QosSpec.from_rosbags(q) for q in conn.ext.offered_qos_profiles)
+            try:
+                qos = tuple(QosSpec.from_rosbags(q) for q in conn.ext.offered_qos_profiles)
+            except (ArithmeticError, AttributeError, TypeError, ValueError) as exc:
+                raise BagError(
+                    f'{self.path}: topic {conn.topic!r}: its offered QoS profile is damaged '
+                    f'({type(exc).__name__}: {exc}); re-record the bag or fix its metadata'
+                ) from exc
             topics.append(
                 TopicInfo(conn.topic, conn.msgtype, int(conn.msgcount), qos, conn.digest)
             )
