@@ -212,6 +212,7 @@ def run_live_demo(
                     out=quiet,
                     live=False,
                     on_status=on_status,
+                    raise_interrupt=True,  # Ctrl-C: 'interrupted', not 'no calibration'
                 )
             if _INTERRUPTED:
                 raise KeyboardInterrupt('interrupted before a calibration was published')

@@ -318,6 +318,7 @@ def watch_status(
     out: TextIO | None = None,
     live: bool | None = None,
     on_status: Callable[[Any], None] | None = None,
+    raise_interrupt: bool = False,
 ) -> int:
     """Show the calibrator's status (the ``mocap-calib status`` command).
 
@@ -330,6 +331,8 @@ def watch_status(
         out: output stream (default stdout).
         live: redraw in place (default: when ``out`` is a terminal).
         on_status: called with every status message received (e.g. to show progress).
+        raise_interrupt: let a Ctrl-C (KeyboardInterrupt) through to the caller, which
+            must not take it for a state reached (the demo); by default it ends the watch.
 
     Returns:
         0 when done (``once``, a state of ``until`` reached, or Ctrl-C), 1 on timeout, an
@@ -385,7 +388,9 @@ def watch_status(
             if until and state == 'failed':
                 print(f'calibration failed: {msg.message}', file=sys.stderr)
                 return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        if raise_interrupt:
+            raise KeyboardInterrupt(f'interrupted while waiting on {STATUS_TOPIC}') from exc
         return 0
     finally:
         node.destroy_node()

@@ -133,3 +133,40 @@ def test_table_shows_the_matchers_counters_and_a_stall_in_words() -> None:
     # counters that do not fit the cameras are left out rather than shown against the wrong one
     assert 'received' not in render_status(SimpleNamespace(**{**vars(status),
                                                               'frames_late': [0]}))  # fmt: skip
+
+
+class _QuietNode:
+    """The few calls watch_status makes of its node, with nothing on the graph."""
+
+    def create_subscription(self, *args: object) -> None:
+        return None
+
+    def count_publishers(self, topic: str) -> int:
+        return 0
+
+    def destroy_node(self) -> None:
+        return None
+
+
+@pytest.mark.parametrize('raise_interrupt', [False, True])
+def test_ctrl_c_ends_the_watch_or_reaches_the_demo(
+    monkeypatch: pytest.MonkeyPatch, raise_interrupt: bool
+) -> None:
+    """A Ctrl-C ends ``status`` with 0; the demo asks for it, so that an interrupted demo
+    says 'interrupted', not 'no published calibration within 600 s'."""
+    rclpy = pytest.importorskip('rclpy')
+    pytest.importorskip('mocap_calib_msgs.msg')
+    from mocap_calib.ros.status_cli import watch_status
+
+    def interrupted(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rclpy, 'init', lambda *a, **k: None)
+    monkeypatch.setattr(rclpy, 'try_shutdown', lambda *a, **k: None)
+    monkeypatch.setattr(rclpy, 'create_node', lambda *a, **k: _QuietNode())
+    monkeypatch.setattr(rclpy, 'spin_once', interrupted)
+    if raise_interrupt:
+        with pytest.raises(KeyboardInterrupt, match='interrupted while waiting on'):
+            watch_status(until=('published',), timeout_s=600.0, raise_interrupt=True)
+    else:
+        assert watch_status(until=('published',), timeout_s=600.0) == 0
