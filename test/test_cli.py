@@ -79,6 +79,12 @@ def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> No
                    for line in advice), advice  # fmt: skip
     # stages, one line each (not a terminal): no bar, no redraw
     assert 'calibrate: refinement: airls on ' in r.stderr and '\r' not in r.stderr
+    # a line at the end of each solver pass, not one per AIRLS reweighting iteration
+    ends = [ln for ln in r.stderr.splitlines() if ln.startswith('calibrate: refinement 1: ')]
+    assert len(ends) == 2, ends
+    assert ends[0].startswith('calibrate: refinement 1: AIRLS ') and ' iterations  [' in ends[0]
+    assert ends[1].startswith('calibrate: refinement 1: maximum-likelihood LM pass: ')
+    assert not any('AIRLS 1/' in ln for ln in r.stderr.splitlines())
 
 
 def test_rematch_settings_reach_the_pipeline(sim: Path, tmp_path: Path) -> None:

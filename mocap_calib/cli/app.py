@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from mocap_calib import __version__
 from mocap_calib.cli import bags, calibrate, formats, history, lab, live, validate
 from mocap_calib.cli.common import Handler, Verb
+from mocap_calib.cli.progress import clear_lines
 from mocap_calib.core.errors import MocapCalibError
 
 __all__ = ['COMMANDS', 'build_parser', 'main']
@@ -85,12 +86,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except MocapCalibError as err:
+        clear_lines()
         print(f'mocap-calib {args.command}: error: {err}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        clear_lines()
         print(f'mocap-calib {args.command}: interrupted', file=sys.stderr)
         return 130
     except Exception as err:  # a bug, not bad input: one line, the traceback on request
+        clear_lines()
         if args.verbose:
             raise
         print(

@@ -107,11 +107,15 @@ def _csv_options(args: argparse.Namespace) -> dict[str, Any]:
         max_cameras=args.max_cameras,
     )
 
-    def progress(msg: str) -> None:
-        if getattr(args, 'verbose', False) or sys.stderr.isatty():
-            print(msg, file=sys.stderr)
+    return {'limits': limits, 'progress': _read_progress(args)}
 
-    return {'limits': limits, 'progress': progress}
+
+def _read_progress(args: argparse.Namespace) -> Any:
+    """The ``progress`` of ``read_observations`` for this command: a stage per large file
+    (``<command>: reading wand.csv (195 MB) ...``), a bar of the bytes read on a terminal."""
+    from mocap_calib.cli.progress import FileProgress, Progress
+
+    return FileProgress(Progress(prefix=f'{getattr(args, "command", None) or "calibrate"}: '))
 
 
 def _bag_takes(bag: Path, source: str = 'auto') -> tuple[Any, Any, dict[str, Any]]:
@@ -173,11 +177,18 @@ def _run_pipeline(
         rate_hz=rate_hz(args),
         rematch=rematch_config(args),
     )
-    from mocap_calib.cli.progress import Progress
+    from mocap_calib.cli.progress import Progress, SolverProgress
 
     progress = Progress(prefix=f'{getattr(args, "command", None) or "calibrate"}: ')
     result = calibrate_offline(
-        static_obs, wand_obs, obj, sizes, config, validation=validation, progress=progress.step
+        static_obs,
+        wand_obs,
+        obj,
+        sizes,
+        config,
+        validation=validation,
+        progress=progress.step,
+        solver_progress=SolverProgress(progress),
     )
     progress.finish()
     mode = getattr(args, 'report', 'wait')

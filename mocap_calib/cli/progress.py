@@ -21,10 +21,19 @@ from __future__ import annotations
 import os
 import sys
 import time
+import weakref
 from collections.abc import Callable
+from pathlib import Path
 from typing import TextIO
 
-__all__ = ['Progress', 'ProgressCallback', 'format_duration']
+__all__ = [
+    'FileProgress',
+    'Progress',
+    'SolverProgress',
+    'ProgressCallback',
+    'clear_lines',
+    'format_duration',
+]
 
 ProgressCallback = Callable[..., None]
 """``progress(text, done=None, total=None)``: a step of the work, ``done`` of ``total``
@@ -32,6 +41,15 @@ steps when known (as the core reports it)."""
 
 _REDRAW_S = 0.1
 _BAR = 24
+#: Every Progress that may have a redrawn line on screen (cleared before an error).
+_LIVE: weakref.WeakSet[Progress] = weakref.WeakSet()
+
+
+def clear_lines() -> None:
+    """Clear any bar left on a terminal (a read or a solve stopped by an error), so that
+    the error message starts a line of its own."""
+    for p in list(_LIVE):
+        p._clear()
 
 
 def format_duration(seconds: float) -> str:
@@ -82,6 +100,7 @@ class Progress:
         self._drawn = 0.0
         self._width = 0
         self._run_t0: float | None = None
+        _LIVE.add(self)
 
     # -- stages ------------------------------------------------------------------------
 
@@ -132,17 +151,25 @@ class Progress:
         self._line(text)
         self._drawn = -1e9
 
-    def step(self, text: str, done: float | None = None, total: float | None = None) -> None:
+    def step(
+        self,
+        text: str,
+        done: float | None = None,
+        total: float | None = None,
+        *,
+        t0: float | None = None,
+    ) -> None:
         """One step of a run of steps, ``done`` of ``total`` (overall counts, if known).
 
         On a terminal the step replaces the previous one on the same line, after a bar of
         the run with the time since the first step and the time left; in a pipe each step
-        is a line of its own, the counts and times in brackets after it.
+        is a line of its own, the counts and times in brackets after it. ``t0`` (a time of
+        ``clock``): where the counts started, if not at the first step.
         """
         now = self.clock()
         if self._run_t0 is None:
             self._run_t0 = now
-        elapsed = now - self._run_t0
+        elapsed = now - (self._run_t0 if t0 is None else t0)
         times = format_duration(elapsed)
         if done is not None and total:
             frac = min(max(done / total, 0.0), 1.0)
@@ -209,3 +236,56 @@ class Progress:
 
 def _count(x: float) -> str:
     return f'{x:.0f}' if float(x).is_integer() else f'{x:.1f}'
+
+
+#: Files smaller than this are read without a word (a second or less).
+FILE_PROGRESS_MIN_BYTES = 8 << 20
+
+
+class FileProgress:
+    """``progress(text, done_bytes, total_bytes)`` of a file reader (e.g.
+    :func:`mocap_calib.io.csvfiles.read_observations`) shown by a :class:`Progress`: a
+    stage per file (``reading <file> (<MB>) ...`` and ``... done in <s>; <n> blobs
+    read``), and on a terminal a bar of the bytes read with the elapsed and remaining
+    time. Files under ``min_bytes`` are read quietly.
+    """
+
+    def __init__(self, progress: Progress, *, min_bytes: int = FILE_PROGRESS_MIN_BYTES) -> None:
+        self.progress = progress
+        self.min_bytes = min_bytes
+        self._open = False
+
+    def __call__(self, text: str, done: int, total: int) -> None:
+        if total < self.min_bytes:
+            return
+        name, _, detail = text.rpartition(': ')
+        if done == 0 or not self._open:
+            self.progress.stage(f'reading {Path(name).name} ({total / 2**20:.0f} MB)')
+            self._open = True
+            if done == 0:
+                return
+        if done >= total:
+            self.progress.end(detail)
+            self._open = False
+            return
+        self.progress.update(done / 2**20, total / 2**20, detail)
+
+
+class SolverProgress:
+    """``progress(text, done, total)`` of the refinement's solver (a pass ``done`` of at
+    most ``total``, 0 at its start, ``done == total`` at its end) shown as steps of a
+    :class:`Progress`: on a terminal each AIRLS reweighting iteration redraws the line
+    (the pass's bar, its elapsed time and the time left at most); in a pipe only the end
+    of each pass is a line, so a log gets a few lines per refinement, not one per
+    iteration.
+    """
+
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+        self._t0: float | None = None
+
+    def __call__(self, text: str, done: int, total: int) -> None:
+        if done == 0 or self._t0 is None:
+            self._t0 = self.progress.clock()
+        if self.progress.tty or done >= total:
+            self.progress.step(text, done, total, t0=self._t0)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from mocap_calib.cli.common import _load_frame, _print_errors, _print_validation
+from mocap_calib.cli.common import _load_frame, _print_errors, _print_validation, _read_progress
 from mocap_calib.core.errors import ConfigError
 
 __all__ = ['wants_wand_path', 'run_wand_calibrate']
@@ -171,12 +171,24 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         rig = initial
         layout = csv_layout(args)
         wand_obs = (
-            read_observations(args.wand, camera_names=names, image_sizes_px=sizes, layout=layout)
+            read_observations(
+                args.wand,
+                camera_names=names,
+                image_sizes_px=sizes,
+                layout=layout,
+                progress=_read_progress(args),
+            )
             if args.wand is not None
             else None
         )
         val_obs = [
-            read_observations(p, camera_names=names, image_sizes_px=sizes, layout=layout)
+            read_observations(
+                p,
+                camera_names=names,
+                image_sizes_px=sizes,
+                layout=layout,
+                progress=_read_progress(args),
+            )
             for p, _ in vals
         ]
     else:
@@ -343,7 +355,11 @@ def _align(
     from mocap_calib.io.csvfiles import read_observations
 
     static_obs = read_observations(
-        args.static, camera_names=names, image_sizes_px=sizes, layout=csv_layout(args)
+        args.static,
+        camera_names=names,
+        image_sizes_px=sizes,
+        layout=csv_layout(args),
+        progress=_read_progress(args),
     )
     say(f'world frame: labelling {obj.name!r} in {args.static}')
     samples = calibrate_static(static_obs, obj, sizes).samples

@@ -330,6 +330,17 @@ def select_wand_frames(
     return obs.take(np.isin(obs.frame, frames))
 
 
+def _prefixed(
+    report: Callable[[str, int, int], None], prefix: str
+) -> Callable[[str, int, int], None]:
+    """``report`` with ``prefix`` before every text."""
+
+    def said(text: str, done: int, total: int) -> None:
+        report(prefix + text, done, total)
+
+    return said
+
+
 def wand_stage(
     initial: Rig,
     static_samples: StaticSamples,
@@ -339,11 +350,16 @@ def wand_stage(
     config: PipelineConfig,
     *,
     static_this_run: bool = True,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> WandStage:
     """Match, check the wand's scale, refine, re-match with the refined rig until the
     matches stop changing (:func:`~mocap_calib.core.rematch.match_refine`), then the
     quality gates on the last samples. The live calibrator and :func:`calibrate_offline`
     both call it on the raw blobs of the collected frames.
+
+    ``progress``: ``progress(text, done, total)`` per pass of the solver of each
+    refinement (:func:`~mocap_calib.core.refine.optimize.refine`), the text after
+    ``refinement <n>: ``.
 
     ``static_this_run`` False (the live ``refine`` mode: ``static_samples`` are the stored
     ones of an earlier calibration): the frame's markers in view are compared with where
@@ -370,19 +386,21 @@ def wand_stage(
     done: list[RefineResult] = []
 
     def fit(w: WandSamples) -> RefineResult:
+        said = None if progress is None else _prefixed(progress, f'refinement {len(done) + 1}: ')
+
         # The first refinement starts from the static stage's rig; a later one from the
         # last refined rig, as it is (a few iterations instead of a whole refinement),
         # with the statistics before refinement kept those of the static stage's rig.
         if not done:
             out = refine(
                 initial, static_samples, w, obj, wand_length_mm,
-                method=config.method, config=config.refine,
+                method=config.method, config=config.refine, progress=said,
             )  # fmt: skip
         else:
             again = replace(config.refine, condition_start=False)
             out = refine(
                 done[-1].rig, static_samples, w, obj, wand_length_mm,
-                method=config.method, config=again,
+                method=config.method, config=again, progress=said,
             )  # fmt: skip
             out = replace(out, before=done[0].before)
         done.append(out)
@@ -479,6 +497,7 @@ def calibrate_offline(
     *,
     validation: Mapping[str, tuple[Observations, float]] | None = None,
     progress: Progress | None = None,
+    solver_progress: Callable[[str, int, int], None] | None = None,
 ) -> PipelineResult:
     """Run the whole calibration on recorded observations.
 
@@ -490,6 +509,9 @@ def calibrate_offline(
         config: stage settings.
         validation: take name -> (observations, true wand length mm).
         progress: called with a short line as each stage starts.
+        solver_progress: ``progress(text, done, total)`` per pass of the refinement's
+            solver (each AIRLS reweighting iteration, the LM polish), see
+            :func:`wand_stage`.
 
     Raises:
         ConfigError, ObservationError, LabelingError, CalibrationError: from the stages,
@@ -524,7 +546,9 @@ def calibrate_offline(
             f'refinement: {config.method} on {int(np.unique(selected.frame).size)} wand frames, '
             f're-matched with each refined rig (at most {config.rematch.max_passes} passes)'
         )
-        stage = wand_stage(rig, static.samples, selected, obj, length, config)
+        stage = wand_stage(
+            rig, static.samples, selected, obj, length, config, progress=solver_progress
+        )
         refined, gates, wand = stage.refined, stage.gates, stage.wand
         matching = stage.rematch.history
         timings['refinement'] = time.perf_counter() - t

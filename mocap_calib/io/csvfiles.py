@@ -59,8 +59,8 @@ class CsvLimits:
 
 #: Rows parsed into Python objects before they are packed into arrays.
 _CHUNK_ROWS = 65_536
-#: Rows between two progress messages.
-_PROGRESS_ROWS = 1_000_000
+#: Rows between two progress reports (about 2.5 MB of a typical file).
+_PROGRESS_ROWS = 65_536
 
 
 def read_observations(
@@ -70,7 +70,7 @@ def read_observations(
     image_sizes_px: Sequence[tuple[int, int]] | None = None,
     layout: CsvLayout | None = None,
     limits: CsvLimits | None = None,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> Observations:
     """Read the CSV contract (or another tool's long form) into an :class:`Observations` table.
 
@@ -87,7 +87,12 @@ def read_observations(
         layout: another tool's column names, row filters and pixel origin
             (:mod:`mocap_calib.io.csv_layout`); default ours.
         limits: the largest file accepted (default :class:`CsvLimits`).
-        progress: called with a message every million rows.
+        progress: ``progress(text, done_bytes, total_bytes)``, the bytes of the file read
+            so far of its size: once before the first row (0), every 65536 rows (less
+            than the size), and once after the last (``total_bytes``) when the file was
+            read and checked whole; ``text`` says
+            the blobs read (``<path>: <n> blobs read``). The command shows it
+            (:mod:`mocap_calib.cli.progress`).
 
     Raises:
         ObservationError: naming the file and line (missing column, text in a number,
@@ -164,8 +169,12 @@ def _read(
     image_sizes_px: Sequence[tuple[int, int]] | None,
     layout: CsvLayout | None,
     limits: CsvLimits,
-    progress: Callable[[str], None] | None,
+    progress: Callable[[str, int, int], None] | None,
 ) -> Observations:
+    fd = fh.fileno()
+    total_bytes = os.fstat(fd).st_size
+    if progress is not None:
+        progress(f'{path}: 0 blobs read', 0, total_bytes)
     reader = csv.reader(fh)
     try:
         header = [h.strip() for h in next(reader)]
@@ -279,7 +288,10 @@ def _read(
                 _check_duplicates(path, ints, uv)
                 _check_frames(path, ints, names, limits, final=False)
             if progress is not None and out.count % _PROGRESS_ROWS == 0:
-                progress(f'{path}: {out.count} blobs read (line {lineno})')
+                # the file offset: how far the buffered reader has read (within 8 kB);
+                # below the size, which only the last report (all read and checked) says
+                done = min(os.lseek(fd, 0, os.SEEK_CUR), total_bytes - 1)
+                progress(f'{path}: {out.count} blobs read (line {lineno})', done, total_bytes)
     except csv.Error as err:
         raise ObservationError(f'{path}:{reader.line_num}: {err}') from err
     out.pack()
@@ -296,6 +308,8 @@ def _read(
     out.uv = []
     _check_duplicates(path, ints, uv_px)
     _check_frames(path, ints, names, limits, final=True)
+    if progress is not None:
+        progress(f'{path}: {len(ints)} blobs read', total_bytes, total_bytes)
     return Observations(
         tuple(names),
         np.ascontiguousarray(ints[:, 1]),

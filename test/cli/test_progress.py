@@ -124,3 +124,107 @@ def test_the_live_demo_says_a_state_once_in_its_stage_line():
         live.status(SimpleNamespace(state_name=state, message=message, wand_frames_target=0))
     lines = out.getvalue().splitlines()
     assert lines[-1] == 'live: published: all 27 quality gates passed ...', lines
+
+
+def _csv_progress(tmp_path, monkeypatch, tty: bool) -> str:
+    import io
+
+    from mocap_calib.cli.progress import FileProgress
+    from mocap_calib.io import csvfiles
+
+    path = tmp_path / 'wand.csv'
+    path.write_text(
+        'frame,camera,u,v\n'
+        + ''.join(
+            f'{f},cam{c},{f % 90 + 1.5},{c + 2.5}\n' for f in range(400) for c in range(2)
+        )  # fmt: skip
+    )
+    monkeypatch.setattr(csvfiles, '_PROGRESS_ROWS', 100)
+    stream = io.StringIO()
+    clock = _Clock()
+
+    def tick() -> float:  # every reading of the clock is 1 s later: no real time involved
+        clock.t += 1.0
+        return clock.t
+
+    shown = FileProgress(Progress(stream, tty=tty, prefix='calibrate: ', clock=tick), min_bytes=0)
+    obs = csvfiles.read_observations(path, progress=shown)
+    assert len(obs.frame) == 800
+    return stream.getvalue()
+
+
+def test_reading_a_csv_on_a_terminal_shows_the_bytes_read_and_the_time_left(tmp_path, monkeypatch):
+    out = _csv_progress(tmp_path, monkeypatch, tty=True)
+    lines = out.split('\n')
+    assert lines[0] == 'calibrate: reading wand.csv (0 MB) ...'
+    bars = [
+        seg for seg in out.split('\r') if seg.startswith('calibrate: reading wand.csv (0 MB)  [')
+    ]
+    assert len(bars) >= 1 and all(' left  ' in b and 'blobs read (line ' in b for b in bars)
+    assert 'calibrate: reading wand.csv (0 MB) done in ' in out and out.endswith(
+        '; 800 blobs read\n'
+    )
+
+
+def test_reading_a_csv_in_a_pipe_writes_two_stage_lines_only(tmp_path, monkeypatch):
+    out = _csv_progress(tmp_path, monkeypatch, tty=False)
+    assert '\r' not in out
+    lines = out.splitlines()
+    assert len(lines) == 2
+    assert lines[0] == 'calibrate: reading wand.csv (0 MB) ...'
+    assert lines[1].startswith('calibrate: reading wand.csv (0 MB) done in ')
+    assert lines[1].endswith('; 800 blobs read')
+
+
+def test_a_small_file_is_read_quietly():
+    import io
+
+    from mocap_calib.cli.progress import FileProgress
+
+    stream = io.StringIO()
+    shown = FileProgress(Progress(stream, tty=True), min_bytes=1000)
+    for done in (0, 500, 999):
+        shown('x.csv: 3 blobs read', done, 999)
+    assert stream.getvalue() == ''
+
+
+def _solver_run(tty: bool) -> str:
+    import io
+
+    from mocap_calib.cli.progress import SolverProgress
+
+    stream = io.StringIO()
+    clock = _Clock()
+    shown = SolverProgress(Progress(stream, tty=tty, prefix='calibrate: ', clock=clock))
+    for n in (1, 2):  # two refinements (re-matched), as the core reports them
+        shown(f'refinement {n}: AIRLS: total error 9 before reweighting', 0, 30)
+        for k in range(1, 4):
+            clock.t += 1.0
+            shown(f'refinement {n}: AIRLS {k}/30: total error {9 - k}', k, 30)
+        shown(f'refinement {n}: AIRLS converged after 3 iterations', 3, 3)
+        clock.t += 0.5
+        shown(f'refinement {n}: maximum-likelihood LM pass: ftol after 4 iterations', 3, 3)
+    return stream.getvalue()
+
+
+def test_solver_passes_on_a_terminal_redraw_one_line_with_the_time_left():
+    out = _solver_run(tty=True)
+    assert '\n' not in out  # all redrawn in place
+    # 2 of 30 iterations after 2 s: at most 28 s left; the time counts from the pass's start
+    assert (
+        '\rcalibrate: [##......................] 2/30, 2.0 s, 28.0 s left  refinement 2: ' in out
+    )
+    assert out.count('\r') == 2 * 6
+
+
+def test_solver_passes_in_a_pipe_write_a_line_per_pass_end():
+    out = _solver_run(tty=False)
+    assert '\r' not in out
+    assert out.splitlines() == [
+        'calibrate: refinement 1: AIRLS converged after 3 iterations  [3/3, 3.0 s, 0.0 s left]',
+        'calibrate: refinement 1: maximum-likelihood LM pass: ftol after 4 iterations  '
+        '[3/3, 3.5 s, 0.0 s left]',
+        'calibrate: refinement 2: AIRLS converged after 3 iterations  [3/3, 3.0 s, 0.0 s left]',
+        'calibrate: refinement 2: maximum-likelihood LM pass: ftol after 4 iterations  '
+        '[3/3, 3.5 s, 0.0 s left]',
+    ]

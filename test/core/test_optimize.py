@@ -367,3 +367,25 @@ def test_config_from_mapping_round_trip() -> None:
     assert cfg.airls.tol == 1e-5 and cfg.airls.lm.max_iterations == 20
     assert cfg.airls.inner_max_iterations == 2
     assert set(METHODS) >= {'airls', 'airls-projection', 'lm', 'sba', 'dlt'}
+
+
+def test_refine_reports_each_airls_reweighting_and_the_polish(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """``progress`` is called once before AIRLS, once per reweighting iteration (its
+    history), once at AIRLS's end and once for the maximum-likelihood pass, and leaves the
+    result as it is; plain LM reports its one pass."""
+    _, ss, ws, rig0 = data
+    sub = ws.take(np.arange(150))
+    said: list[tuple[str, int, int]] = []
+    out = refine(rig0, ss, sub, FRAME, L_MM, progress=lambda *a: said.append(a))
+    assert out.history == refine(rig0, ss, sub, FRAME, L_MM).history
+    k, cap = len(out.history), AIRLSConfig().max_iterations
+    assert [(d, t) for _, d, t in said] == [(0, cap), *((i, cap) for i in range(1, k + 1)),
+                                           (k, k), (k, k)]  # fmt: skip
+    assert said[1][0].startswith(f'AIRLS 1/{cap}: total error ')
+    assert said[-2][0] == f'AIRLS {out.status} after {k} iterations'
+    assert said[-1][0].startswith('maximum-likelihood LM pass: ')
+    lm_said: list[tuple[str, int, int]] = []
+    refine(rig0, ss, sub, FRAME, L_MM, method='lm', progress=lambda *a: lm_said.append(a))
+    assert len(lm_said) == 1 and lm_said[0][0].startswith('LM pass: ') and lm_said[0][1:] == (1, 1)

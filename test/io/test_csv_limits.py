@@ -75,8 +75,8 @@ def test_chunked_reading_equals_one_chunk(tmp_path: Path, monkeypatch: pytest.Mo
     whole = read_observations(path)
     monkeypatch.setattr(csvfiles, '_CHUNK_ROWS', 7)
     monkeypatch.setattr(csvfiles, '_PROGRESS_ROWS', 50)
-    said: list[str] = []
-    chunked = read_observations(path, progress=said.append)
+    said: list[tuple[str, int, int]] = []
+    chunked = read_observations(path, progress=lambda *a: said.append(a))
     assert chunked.camera_names == whole.camera_names
     for a, b in zip(
         (chunked.frame, chunked.cam_idx, chunked.uv_px, chunked.label),
@@ -84,7 +84,18 @@ def test_chunked_reading_equals_one_chunk(tmp_path: Path, monkeypatch: pytest.Mo
         strict=True,
     ):
         np.testing.assert_array_equal(a, b)
-    assert said == [f'{path}: 50 blobs read (line 51)', f'{path}: 100 blobs read (line 101)']
+    size = path.stat().st_size
+    assert [t for t, _, _ in said] == [
+        f'{path}: 0 blobs read',
+        f'{path}: 50 blobs read (line 51)',
+        f'{path}: 100 blobs read (line 101)',
+        f'{path}: 120 blobs read',
+    ]
+    # bytes read of the file's size: from 0 to the whole file, never backwards
+    done = [d for _, d, _ in said]
+    assert done[0] == 0 and done[-1] == size and done == sorted(done)
+    assert all(d < size for d in done[:-1])  # only the last report says all read
+    assert all(total == size for _, _, total in said)
 
 
 def test_a_file_far_beyond_max_blobs_is_refused_before_reading(

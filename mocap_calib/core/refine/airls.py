@@ -188,6 +188,7 @@ def airls(
     lower: Array | None = None,
     upper: Array | None = None,
     config: AIRLSConfig | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> AIRLSResult:
     """Run AIRLS (eq. 17-21) from ``x0``.
 
@@ -200,6 +201,9 @@ def airls(
         is_dynamic: (E,) True for dynamic (wand) errors.
         lower, upper: (n,) bounds.
         config: settings.
+        progress: ``progress(text, k, max_iterations)`` before the first reweighting
+            iteration (``k`` 0) and after each iteration ``k`` (its total error, balancing
+            factor and LM pass); at the end ``progress(text, n, n)``.
 
     Returns:
         The result; ``history`` has one entry per reweighting iteration.
@@ -219,6 +223,8 @@ def airls(
         inner = dataclasses.replace(cfg.lm, max_iterations=cap)
     lm_cfg = cfg.lm
     mu = cfg.lm.initial_damping
+    if progress is not None:
+        progress(f'AIRLS: total error {total:.6g} before reweighting', 0, cfg.max_iterations)
     for k in range(1, cfg.max_iterations + 1):
         b = balancing_factor(e, is_dynamic) if cfg.balance else 1.0
         scale = np.sqrt(w) * np.where(is_dynamic, b, 1.0)
@@ -257,6 +263,13 @@ def airls(
             out.status,
             out.iterations,
         )
+        if progress is not None:
+            progress(
+                f'AIRLS {k}/{cfg.max_iterations}: total error {new_total:.6g}, b={b:.4g}, '
+                f'LM {out.status} after {out.iterations} iterations',
+                k,
+                cfg.max_iterations,
+            )
         w = airls_weights(e, cfg.weight_tol)
         change = abs(new_total - total)
         total = new_total
@@ -264,6 +277,8 @@ def airls(
             status = 'converged'
             message = f'total error changed by {change:.3g} <= {cfg.tol:g} * {total:.6g}'
             break
+    if progress is not None:
+        progress(f'AIRLS {status} after {len(history)} iterations', len(history), len(history))
     return AIRLSResult(
         x=x,
         cost=cost,

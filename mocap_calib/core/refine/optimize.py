@@ -383,7 +383,9 @@ def _fixed_ridge_and_bounds(
     return rs, lo, hi
 
 
-def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResult:
+def _run_airls(
+    problem: CostProblem, x0: Array, cfg: RefineConfig, progress: _Report | None = None
+) -> AIRLSResult:
     """AIRLS from ``x0``, then (``cfg.polish``) the maximum-likelihood LM step; the
     result's x, cost and message are the last solve's, status and history AIRLS's."""
     ridge_sqrt, lo, hi = _fixed_ridge_and_bounds(
@@ -400,8 +402,9 @@ def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResul
     ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
     comp, dyn = error_groups(problem)
     out = airls(
-        x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg
-    )
+        x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg,
+        progress=progress,
+    )  # fmt: skip
     if not cfg.polish:
         return out
     sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
@@ -410,6 +413,12 @@ def _run_airls(problem: CostProblem, x0: Array, cfg: RefineConfig) -> AIRLSResul
     # the Jacobian at out.x from AIRLS's memo
     mu = min(out.damping, cfg.lm.initial_damping)
     ml = _run_lm(problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo)
+    if progress is not None:
+        progress(
+            f'maximum-likelihood LM pass: {ml.status} after {ml.iterations} iterations',
+            out.iterations,
+            out.iterations,
+        )
     message = (
         f'{out.message}; maximum-likelihood step: {ml.status} after '
         f'{ml.iterations} LM iterations, {summary}'
@@ -495,7 +504,9 @@ class _Solved:
     iterations: int
 
 
-_Solver = Callable[[CostProblem, Array, 'RefineConfig', Rig], _Solved]
+_Solver = Callable[[CostProblem, Array, 'RefineConfig', Rig, '_Report | None'], _Solved]
+_Report = Callable[[str, int, int], None]
+"""``progress(text, done, total)``: a pass of the solver, ``done`` of at most ``total``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -508,13 +519,23 @@ class _MethodSpec:
     camera_params: bool = True
 
 
-def _solve_dlt(problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig) -> _Solved:
+def _solve_dlt(
+    problem: CostProblem,
+    x0: Array,
+    cfg: RefineConfig,
+    initial: Rig,
+    progress: _Report | None = None,
+) -> _Solved:
     """No refinement: the static stage's rig as it is."""
     return _Solved(initial, x0, math.nan, 'initial', 'no refinement', (), 0)
 
 
 def _solve_projections(
-    problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig
+    problem: CostProblem,
+    x0: Array,
+    cfg: RefineConfig,
+    initial: Rig,
+    progress: _Report | None = None,
 ) -> _Solved:
     """AIRLS over the flattened projection matrices (:mod:`.airls_projection`)."""
     out = refine_projections(
@@ -532,12 +553,20 @@ def _camera_solver(
     the ridge toward the initial rig or none, and for a cost that leaves the gauge free
     the similarity onto the frame (and the wand's length)."""
 
-    def solve(problem: CostProblem, x0: Array, cfg: RefineConfig, initial: Rig) -> _Solved:
-        out: AIRLSResult | LMResult = (
-            _run_airls(problem, x0, cfg)
-            if airls
-            else _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
-        )
+    def solve(
+        problem: CostProblem,
+        x0: Array,
+        cfg: RefineConfig,
+        initial: Rig,
+        progress: _Report | None = None,
+    ) -> _Solved:
+        out: AIRLSResult | LMResult
+        if airls:
+            out = _run_airls(problem, x0, cfg, progress)
+        else:
+            out = _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
+            if progress is not None:
+                progress(f'LM pass: {out.status} after {out.iterations} iterations', 1, 1)
         cp = full_camera_params(out.x, problem)
         if gauge:
             cp = _align_gauge(cp, problem, out.x, scale_from_wand=gauge == 'frame+wand')
@@ -575,6 +604,7 @@ def refine(
     *,
     method: str = 'airls',
     config: RefineConfig | None = None,
+    progress: _Report | None = None,
 ) -> RefineResult:
     """Refine an initial rig on the static frame and the wand (paper section 2.3.2).
 
@@ -586,6 +616,9 @@ def refine(
         wand_length_mm: the wand's centre distance (eq. 15).
         method: one of :data:`METHODS`.
         config: settings (defaults: :class:`RefineConfig`).
+        progress: ``progress(text, done, total)`` per pass of the solver: each AIRLS
+            reweighting iteration (eq. 17-21, ``done`` of ``max_iterations``), the
+            maximum-likelihood polish, an LM solve.
 
     Returns:
         The refined rig with before/after statistics, history, status and timing.
@@ -627,7 +660,7 @@ def refine(
         camera_model=cfg.camera_model,
         min_wand_frames=cfg.min_wand_frames,
     )
-    solved = spec.solve(problem, x0, cfg, initial_rig)
+    solved = spec.solve(problem, x0, cfg, initial_rig, progress)
     rig, x, cost_v, status, message = (
         solved.rig,
         solved.x,
