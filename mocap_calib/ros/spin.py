@@ -7,6 +7,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 
@@ -58,6 +59,14 @@ def spin_until_shutdown(node: Any, executor: Executor | None = None) -> None:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # SIGINT / SIGTERM shut the context down while the executor was between two waits:
+        # rclpy then fails to make its next wait set ('the given context is not valid')
+        # instead of raising ExternalShutdownException. A stop, not a failure (it made the
+        # calibrator exit 1 after a published calibration under 3 CPU hogs); an rcl error
+        # while the context is valid propagates.
+        if node.context.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -117,7 +117,8 @@ class _Calibrator:
         self.proc = subprocess.Popen(args, env=env, stdout=self._fh, stderr=subprocess.STDOUT)
 
     def output(self) -> str:
-        self._fh.flush()
+        if not self._fh.closed:  # (stop() closes it; the log is still there)
+            self._fh.flush()
         return self.log.read_text()
 
     def stop(self, sig: int = signal.SIGINT) -> int:
