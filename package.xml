@@ -39,6 +39,8 @@
   <test_depend>python3-hypothesis</test_depend>
   <!-- setup.cfg's `timeout` (a hung DDS test fails instead of blocking) -->
   <test_depend>python3-pytest-timeout</test_depend>
+  <!-- test/ros/test_matcher_node.py drives the matcher's simulated clock (/clock) -->
+  <test_depend>rosgraph_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
