@@ -82,8 +82,13 @@ class LiveCalibration:
         self.store = CalibrationStore(self.out_dir, purpose=purpose, on_wait=warn, log=warn)
         self.file = SessionFile(self.log_path)
         self._default_mode = default_mode
+        self._unit = config.pipeline.gates.unit  # the capture's (gates.unit)
         loaded = self._load_current(cameras)
         self.previous = loaded.rig if loaded else None  # published until a new one passes
+        # the unit of the rig refine starts from, and its file (None: no previous one)
+        self._previous_unit = (loaded.unit, loaded.path) if loaded else None
+        if self._unit_mismatch():
+            self._log('warning', self._unit_mismatch())
         self._current_world = loaded.world_frame if loaded else None
         # refine starts from it: with its static samples, or none stored (a wand-only rig)
         usable = loaded is not None and (loaded.static_samples is not None or not loaded.note)
@@ -123,8 +128,22 @@ class LiveCalibration:
             self._log('warning', f'previous calibration not usable for refine: {current.note}')
         return current
 
+    def _unit_mismatch(self) -> str:
+        """Why ``refine`` cannot start from the previous calibration: its rig's unit is
+        not the capture's (``gates.unit``), so every length would be read in the wrong
+        unit ('' = the units agree, or there is no previous calibration)."""
+        if self._previous_unit is None or self._previous_unit[0] == self._unit:
+            return ''
+        have, path = self._previous_unit
+        return (
+            f'{path}: the previous calibration is in {have} (its units), the capture in '
+            f'{self._unit} (gates.unit): refine would read its rig in the wrong unit and is '
+            f'refused; set the parameter gates.unit to {have}, or run a full calibration'
+        )
+
     def reconfigure(self, config: SessionConfig) -> None:
         """New settings from the next calibration on (:meth:`CalibrationSession.reconfigure`)."""
+        self._unit = config.pipeline.gates.unit
         self._new = lambda: CalibrationSession(
             self.session.camera_names, self.session.image_sizes_px, self.session.obj, config,
             current=self.session.current,
@@ -278,6 +297,10 @@ class LiveCalibration:
     ) -> tuple[bool, str]:
         """Start a calibration (the service's fields); (started, message)."""
         before = self.session.state
+        mismatch = self._unit_mismatch()
+        if (mode or self._default_mode) == 'refine' and not self.session.busy and mismatch:
+            self._log('error', f'{mismatch} (not started)')
+            return False, f'{mismatch} (not started)'
         try:
             self.session.start(mode or self._default_mode, wand_length_mm=wand_length_mm,
                                target_wand_frames=target_wand_frames, method=method)  # fmt: skip
@@ -373,6 +396,7 @@ class LiveCalibration:
             return
         self.previous, self.running = out.rig, False
         path = published.calibration
+        self._previous_unit = (result.length_unit, path)  # what a later refine starts from
         self._publish(out.rig, True, f'{result.method} calibration, written to {path}')
         # The report (seconds of plotting) after the rig is out, before the 'published'
         # status (which ends a demo); it joins the generation just published.

@@ -220,6 +220,7 @@ class CurrentCalibration:
             there are none).
         path: its ``calibration.yaml``.
         world_frame: its ``world_frame`` entry (None: the static object's).
+        unit: its rig's length unit (``units``; mm when it has none).
     """
 
     rig: Rig
@@ -227,6 +228,7 @@ class CurrentCalibration:
     note: str
     path: Path
     world_frame: dict[str, Any] | None = None
+    unit: str = 'mm'
 
 
 class Stage:
@@ -423,8 +425,9 @@ class CalibrationStore:
             samples, note = None, str(err)
         meta = _load_yaml(path)
         world = meta.get('world_frame') if isinstance(meta, dict) else None
+        unit = str(meta.get('units', 'mm')) if isinstance(meta, dict) else 'mm'
         return CurrentCalibration(
-            rig, samples, note, path, world if isinstance(world, dict) else None
+            rig, samples, note, path, world if isinstance(world, dict) else None, unit
         )
 
     def verify(self, gen: Generation) -> list[str]:
