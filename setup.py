@@ -46,7 +46,7 @@ setup(
     maintainer_email='maintainers@mocap-calib.invalid',
     description='Multi-camera motion-capture rig calibration (ROS 2 Jazzy nodes and offline)',
     license='Apache-2.0',
-    python_requires='>=3.10',
+    python_requires='>=3.11',
     entry_points={
         'console_scripts': [
             'mocap-calib = mocap_calib.cli:main',
