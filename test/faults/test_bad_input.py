@@ -172,7 +172,8 @@ def _cam(i: int, key: str, value: Any) -> Any:
 RIG_CASES = [
     ('not-a-mapping', lambda d: d.clear(), r"format must be 'mocap_calib/rig/1', got None"),
     ('wrong-format', lambda d: d.update(format='rig/0'), r"format must be 'mocap_calib/rig/1'"),
-    ('units-metres', lambda d: d.update(units='m'), r"units must be 'mm', got 'm'"),
+    ('units-metres', lambda d: d.update(units='metres'), r"units must be one of .*, got 'metres'"),
+    ('units-number', lambda d: d.update(units=1000), r'units must be one of .*, got 1000'),
     ('cameras-not-list', lambda d: d.update(cameras={'a': 1}), r'cameras must be a non-empty'),
     ('missing-key', lambda d: d['cameras'][1].pop('rotation'), r"camera 'cam1': missing key"),
     ('width-text', _cam(0, 'image_width', 'wide'), r"camera 'cam0': image_width must be an int"),
