@@ -58,31 +58,16 @@ def session() -> Any:
     )
 
 
-def _wand_msgs(s: Any) -> list[Any]:
+def _wand_msgs(s: Any, matched_msg: Callable[..., Any]) -> list[Any]:
+    """The first 300 valid wand frames as MatchedFrame messages (conftest's matched_msg)."""
     w = truth_wand_samples(s.wand)
-    out = []
-    for i in np.flatnonzero(w.valid)[:300]:
-        m = msgs.MatchedFrame()
-        m.frame_index = int(i)
-        m.camera_names = CAMS
-        for k in range(2):
-            mk = msgs.MatchedMarker()
-            mk.track_id = k
-            cams = np.flatnonzero(w.mask[i, k])
-            mk.camera_indices = [int(c) for c in cams]
-            mk.u_px = [float(w.uv_px[i, k, c, 0]) for c in cams]
-            mk.v_px = [float(w.uv_px[i, k, c, 1]) for c in cams]
-            mk.filled = [False] * len(cams)
-            p = s.wand.points_w_mm[i, k]
-            mk.position_mm.x, mk.position_mm.y, mk.position_mm.z = (float(x) for x in p)
-            mk.position_valid = True
-            m.markers.append(mk)
-        m.wand_valid = True
-        out.append(m)
-    return out
+    return [
+        matched_msg(int(i), w.uv_px[i], w.mask[i], s.wand.points_w_mm[i])
+        for i in np.flatnonzero(w.valid)[:300]
+    ]
 
 
-def _uninterrupted(ctx: Context, s: Any, out: Path, static: list[Any]) -> list[Any]:
+def _uninterrupted(ctx: Context, out: Path, static: list[Any], wand: list[Any]) -> list[Any]:
     """The reference: the same node and inputs in-process, never interrupted."""
     node = CalibratorNode(
         context=ctx,
@@ -96,7 +81,7 @@ def _uninterrupted(ctx: Context, s: Any, out: Path, static: list[Any]) -> list[A
         for m in static:
             node._on_markers(m)
         node._on_work()
-        for m in _wand_msgs(s):
+        for m in wand:
             node._on_matched(m)
         node._on_work()
         assert node.session.state.name == 'PUBLISHED', node.session.message
@@ -157,13 +142,14 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
     spin_until: Callable[..., bool],
     static_marker_msgs: Any,
     call_service: Callable[..., Any],
+    matched_msg: Callable[..., Any],
 ) -> None:
     exe = shutil.which('calibrator_node')
     if exe is None:
         pytest.skip('calibrator_node is not installed')
     ctx, env = dds
-    static, wand = static_marker_msgs(session), _wand_msgs(session)
-    reference = _uninterrupted(ros_context, session, tmp_path / 'reference', static)
+    static, wand = static_marker_msgs(session), _wand_msgs(session, matched_msg)
+    reference = _uninterrupted(ros_context, tmp_path / 'reference', static, wand)
     out = tmp_path / 'crash'
     previous = Rig(tuple(c.replace(K=c.K + np.diag([3.0, 3.0, 0.0])) for c in session.rig.cameras))
     write_calibration(out, previous)  # the calibration in force before this session
