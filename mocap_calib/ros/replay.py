@@ -324,22 +324,10 @@ class BagReplayer:
         if not blocked:
             return 0.0
         t0 = time.monotonic()
-        warn_at = t0 + STALL_WARN_S
-        since = {key: (n, t0) for key, n in blocked.items()}  # backlog, when it last fell
-        while blocked:
-            if stop.is_set():
-                return -1.0
-            now = time.monotonic()
-            self._give_up_stuck(blocked, since, counts, now)
-            if now >= warn_at:
-                log.warning(
-                    '%s: waiting %.0f s for %s to take their messages (the replay is paced '
-                    'by them; a node that stopped or hangs holds it)', self.bag, now - t0,
-                    ', '.join(f'{node} ({n} on {topic})' for (node, topic), n in blocked.items()),
-                )  # fmt: skip
-                warn_at = now + STALL_WARN_S
-            self.spin_once(0.02)
-            blocked = window.blocked(counts)
+        warning = ('%s: waiting %.0f s for %s to take their messages (the replay is paced by '
+                   'them; a node that stopped or hangs holds it)')  # fmt: skip
+        if not self._wait_taken(lambda: window.blocked(counts), counts, stop, t0, warning):
+            return -1.0
         return time.monotonic() - t0
 
     def _drain(
@@ -368,22 +356,40 @@ class BagReplayer:
         window = self.window
         if window is None:
             return time.monotonic() - t0
+        warning = ('%s: replayed; waiting %.0f s for %s to take their last messages (a node '
+                   'that stopped or hangs holds it)')  # fmt: skip
+        if not self._wait_taken(lambda: window.undrained(counts), counts, stop, t0, warning):
+            return -1.0
+        return time.monotonic() - t0
+
+    def _wait_taken(
+        self,
+        waiting: Callable[[], Mapping[tuple[str, str], int]],
+        counts: Mapping[str, int],
+        stop: threading.Event,
+        t0: float,
+        warning: str,
+    ) -> bool:
+        """Spin until ``waiting()`` (the (node, topic) backlogs still to be taken, on the
+        latest progress heard) is empty: a backlog that does not fall for
+        ``paced_timeout_s`` is given up (:meth:`_give_up_stuck`), and every
+        :data:`STALL_WARN_S` ``warning`` (``bag``, seconds since ``t0``, the backlogs) is
+        logged. False when ``stop`` was set while waiting."""
         warn_at = t0 + STALL_WARN_S
-        since: dict[tuple[str, str], tuple[int, float]] = {}
-        while left := window.undrained(counts):
+        since: dict[tuple[str, str], tuple[int, float]] = {}  # backlog, when it last fell
+        while left := waiting():
             if stop.is_set():
-                return -1.0
+                return False
             now = time.monotonic()
             self._give_up_stuck(left, since, counts, now)
             if now >= warn_at:
-                log.warning(
-                    '%s: replayed; waiting %.0f s for %s to take their last messages (a '
-                    'node that stopped or hangs holds it)', self.bag, now - t0,
-                    ', '.join(f'{node} ({n} on {topic})' for (node, topic), n in left.items()),
-                )  # fmt: skip
+                backlogs = ', '.join(
+                    f'{node} ({n} on {topic})' for (node, topic), n in left.items()
+                )
+                log.warning(warning, self.bag, now - t0, backlogs)
                 warn_at = now + STALL_WARN_S
             self.spin_once(0.02)
-        return time.monotonic() - t0
+        return True
 
     def _announce_end(self, counts: Mapping[str, int], stop: threading.Event) -> float:
         """Say on :data:`~mocap_calib.ros.progress.REPLAY_END_TOPIC` that the replay
