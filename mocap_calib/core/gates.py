@@ -85,8 +85,10 @@ class GateConfig:
             the robust rule, or touched by the last matching's consistency check).
         max_camera_motion_d2: per camera, the Mahalanobis distance of the poses fitted on
             two segments of the take (:mod:`mocap_calib.core.stability`; chi-square with 6
-            degrees of freedom without motion: 6-20 on good simulated sessions, hundreds
-            for a camera bumped 2 mm or 0.1 degree mid-take).
+            degrees of freedom without motion: 2-15 on good simulated sessions, hundreds
+            for a camera bumped 2 mm or 0.1 degree mid-take). The camera above it with
+            the largest d2 is held out of the others' tests, until none left exceeds it:
+            only a camera that moved is named.
         max_static_reprojection_px: per camera, RMS reprojection of the static frame's
             true markers by the refined rig (eq. 14): a camera moved (bumped) between
             the static capture and the wanding cannot fit both and is named here.
@@ -458,7 +460,7 @@ def evaluate_gates(
     cols, rows = config.coverage_cells
     fine = (cols * _REACH_REFINE, rows * _REACH_REFINE)
     reach, _ = reachable_coverage(rig, inl, fe.points_w_mm[inlier], fine)
-    motion = camera_motion(rig, inl)
+    motion = camera_motion(rig, inl, limit=config.max_camera_motion_d2)
     coverage = []
     image_coverage = []
     samples = []

@@ -25,7 +25,8 @@ import numpy as np
 
 from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.core.geometry.triangulate import triangulate
-from mocap_calib.core.samples import WandSamples
+from mocap_calib.core.observations import IntArray
+from mocap_calib.core.samples import BoolArray, WandSamples
 
 __all__ = ['CameraMotion', 'camera_motion']
 
@@ -43,6 +44,7 @@ class CameraMotion:
             (NaN: too few samples to test).
         frame: the first frame of the second segment at that split.
         rotation_deg, translation_mm: the poses' difference at that split.
+        held: the cameras left out of the triangulation (found moved before this test).
     """
 
     camera: str
@@ -50,6 +52,7 @@ class CameraMotion:
     frame: int
     rotation_deg: float
     translation_mm: float
+    held: tuple[str, ...] = ()
 
 
 def _pose(
@@ -73,57 +76,103 @@ def _pose(
     return np.concatenate([rvec.ravel(), tvec.ravel()]), cov
 
 
-def camera_motion(rig: Rig, wand: WandSamples) -> tuple[CameraMotion, ...]:
+def _test_camera(
+    rig: Rig,
+    c: int,
+    uv_all: Array,
+    mask_all: BoolArray,
+    frames: IntArray,
+    held: frozenset[int],
+) -> CameraMotion:
+    """The two-segment pose test of camera ``c``, its points triangulated by the other
+    cameras except ``held`` (those found moved)."""
+    cam = rig.cameras[c]
+    held_names = tuple(rig.cameras[h].name for h in sorted(held))
+    nan = CameraMotion(cam.name, float('nan'), -1, float('nan'), float('nan'), held_names)
+    others = mask_all.copy()
+    others[:, c] = False
+    for h in held:
+        others[:, h] = False
+    rows = np.flatnonzero(mask_all[:, c] & (others.sum(axis=1) >= 2))
+    if rows.size < 2 * _MIN_SEGMENT:
+        return nan
+    X, ok = triangulate(rig.cameras, uv_all[rows], others[rows])
+    rows, X = rows[ok], X[ok]
+    uv = uv_all[rows, c]
+    K = np.array(cam.K)
+    dist = np.array(cam.dist)
+    rvec0 = rvec_from_rotation(cam.R_cw).reshape(3, 1)
+    tvec0 = np.array(cam.t_cw_mm).reshape(3, 1)
+    best = nan
+    for q in _SPLITS:
+        k = int(round(q * rows.size))
+        if k < _MIN_SEGMENT or rows.size - k < _MIN_SEGMENT:
+            continue
+        a = _pose(X[:k], uv[:k], K, dist, rvec0, tvec0)
+        b = _pose(X[k:], uv[k:], K, dist, rvec0, tvec0)
+        if a is None or b is None:
+            continue
+        d = a[0] - b[0]
+        try:
+            d2 = float(d @ np.linalg.solve(a[1] + b[1], d))
+        except np.linalg.LinAlgError:
+            continue
+        if not np.isnan(best.d2) and d2 <= best.d2:
+            continue
+        Ra, _ = cv2.Rodrigues(a[0][:3])
+        Rb, _ = cv2.Rodrigues(b[0][:3])
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+        ca = -Ra.T @ a[0][3:]
+        cb = -Rb.T @ b[0][3:]
+        best = CameraMotion(
+            cam.name, d2, int(frames[rows[k]]), ang, float(np.linalg.norm(ca - cb)), held_names
+        )
+    return best
+
+
+def camera_motion(
+    rig: Rig, wand: WandSamples, *, limit: float | None = None
+) -> tuple[CameraMotion, ...]:
     """The two-segment pose test of every camera of ``rig`` (module docstring).
+
+    A moved camera spoils the points the others are tested on: with its one refined pose
+    it triangulates the wand off by a share of its move, one way before the bump and the
+    other way after, so the cameras that share its points see their own two segments
+    differ too (simulated 2 mm bumps: the moved camera's d2 625-1332, innocent cameras
+    120-270). With ``limit``, the test is therefore repeated with the cameras found
+    moved held out: the camera with the largest ``d2`` above ``limit`` is taken as
+    moved, the others are tested again on points triangulated without it, and so on
+    until no camera left exceeds ``limit`` (at most all but three are held, so that each
+    camera tested keeps two to triangulate its points).
 
     Args:
         rig: the refined rig.
         wand: the samples it was refined on, in frame order.
+        limit: the ``d2`` above which a camera is taken as moved (None: one pass, every
+            camera tested on points triangulated by all the others).
+
+    Returns:
+        Per camera (rig order) its test; a moved camera's is that of the pass that found
+        it, the others' that of the last pass (``held`` names the cameras left out).
     """
     f, _, c_count = wand.mask.shape
     order = np.argsort(wand.frame, kind='stable')
     uv_all = wand.uv_px[order].reshape(f * 2, c_count, 2)
     mask_all = wand.mask[order].reshape(f * 2, c_count)
     frames = np.repeat(wand.frame[order], 2)
-    out = []
-    for c, cam in enumerate(rig.cameras):
-        rows = np.flatnonzero(mask_all[:, c] & (mask_all.sum(axis=1) >= 3))
-        nan = CameraMotion(cam.name, float('nan'), -1, float('nan'), float('nan'))
-        if rows.size < 2 * _MIN_SEGMENT:
-            out.append(nan)
-            continue
-        others = mask_all[rows].copy()
-        others[:, c] = False
-        X, ok = triangulate(rig.cameras, uv_all[rows], others)
-        rows, X = rows[ok], X[ok]
-        uv = uv_all[rows, c]
-        K = np.array(cam.K)
-        dist = np.array(cam.dist)
-        rvec0 = rvec_from_rotation(cam.R_cw).reshape(3, 1)
-        tvec0 = np.array(cam.t_cw_mm).reshape(3, 1)
-        best = nan
-        for q in _SPLITS:
-            k = int(round(q * rows.size))
-            if k < _MIN_SEGMENT or rows.size - k < _MIN_SEGMENT:
-                continue
-            a = _pose(X[:k], uv[:k], K, dist, rvec0, tvec0)
-            b = _pose(X[k:], uv[k:], K, dist, rvec0, tvec0)
-            if a is None or b is None:
-                continue
-            d = a[0] - b[0]
-            try:
-                d2 = float(d @ np.linalg.solve(a[1] + b[1], d))
-            except np.linalg.LinAlgError:
-                continue
-            if not np.isnan(best.d2) and d2 <= best.d2:
-                continue
-            Ra, _ = cv2.Rodrigues(a[0][:3])
-            Rb, _ = cv2.Rodrigues(b[0][:3])
-            ang = float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
-            ca = -Ra.T @ a[0][3:]
-            cb = -Rb.T @ b[0][3:]
-            best = CameraMotion(
-                cam.name, d2, int(frames[rows[k]]), ang, float(np.linalg.norm(ca - cb))
-            )
-        out.append(best)
-    return tuple(out)
+    held: frozenset[int] = frozenset()
+    result: dict[int, CameraMotion] = {}
+    while True:
+        tests = {
+            c: _test_camera(rig, c, uv_all, mask_all, frames, held)
+            for c in range(c_count)
+            if c not in held
+        }
+        result.update(tests)
+        if limit is None or len(held) >= c_count - 3:
+            break
+        over = [(m.d2, c) for c, m in tests.items() if m.d2 > limit]
+        if not over:
+            break
+        held = held | {max(over)[1]}
+    return tuple(result[c] for c in range(c_count))

@@ -87,6 +87,8 @@ def test_offline_and_live_give_the_same_verdict(
     assert off.published == published  # the validation takes agree on these
     if gate:
         assert gate in {name for name, _ in off_fail}
+    if fault.startswith('bump'):  # the camera that moved, and only it (#15)
+        assert {cam for name, cam in off_fail if name == 'max_camera_motion_d2'} == {'cam1'}
     # the same stage on the same blobs: the same rig
     assert live.refined is not None
     for a, b in zip(off.rig.cameras, live.refined.rig.cameras, strict=True):
