@@ -4,7 +4,7 @@
 Usage::
 
     python bench/bench_gates.py [--quick] [--cases PATTERN[,PATTERN...]] [--list]
-                                [--no-live] [--json out.json]
+                                [--live] [--no-reference] [--cache DIR] [--json out.json]
 
 Good sessions (``good-*``): the three rig presets, 0.1-0.3 px centroid noise, 0-5 %
 dropout, 0-2 ghost blobs per 100 camera-frames, five wand trajectories with different
@@ -15,8 +15,9 @@ sideways by 2 mm or turned by 0.1 degree in the middle of the wand take, a wand 
 the wand frames with two cameras' blobs swapped, a camera with 20 wand samples, and the
 frame moved by 10 mm between the static and the wand take.
 
-Each session is calibrated offline (``calibrate_offline`` with its validation takes) and
-live (the calibrator's :class:`~mocap_calib.core.session.CalibrationSession` fed the
+Each session is calibrated offline (``calibrate_offline`` with its validation takes) and,
+with ``--live``, live (the calibrator's
+:class:`~mocap_calib.core.session.CalibrationSession` fed the
 static frame's blobs and the matched wand frames as the nodes deliver them; the live
 graph has no validation takes, so its verdict leaves out the validation gates and is
 compared with the offline verdict without them). Printed per case: published or refused
@@ -26,13 +27,22 @@ with the simulator's true rig, the larger of the two) and the same ratio of a re
 bundle adjustment (``lm`` from the same DLT rig on the truth-matched samples: what
 matching without a single error would give). Target: good ones within
 max(1.05, reference) of the floor.
+
+Live is off by default: ``test/core/test_offline_live_verdict.py`` checks the same
+verdict offline and live (a good session, a bumped camera, a moved frame), and the live
+session doubles a case's time. The reference BA's ratio is cached (``--cache``, default
+``~/.cache/mocap_calib/bench_gates``), keyed by the case, its frame counts and a hash of
+the sources it depends on (the refinement, the simulator, the triangulation): a second
+run of a case costs only the pipeline.
 """
 
 from __future__ import annotations
 
 import argparse
 import fnmatch
+import hashlib
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -230,6 +240,61 @@ def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
     return live.state == State.VALIDATED, '; '.join(r.describe() for r in failures)
 
 
+_REFERENCE_SOURCES = (
+    'mocap_calib/core/refine',
+    'mocap_calib/core/geometry',
+    'mocap_calib/core/samples.py',
+    'mocap_calib/lab',
+    'bench/bench_gates.py',
+)
+
+
+def reference_key(case: Case) -> str:
+    """The reference BA cache's key: the case, its frame counts, the seed and a hash of
+    every source the reference ratio depends on."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for part in _REFERENCE_SOURCES:
+        p = root / part
+        for f in sorted(p.rglob('*.py')) if p.is_dir() else [p]:
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    sim = case.scenario.sim
+    frames = f'{sim.wand_frames}:{sim.validation_frames}'
+    return f'{case.name}:{case.seed}:{frames}:{h.hexdigest()[:16]}'
+
+
+def reference_ratio(session: SimSession, floor: list[float]) -> float:
+    """The validation ratio of ``lm`` from the DLT rig on the truth-matched samples."""
+    ss = truth_static_samples(session)
+    ws = truth_wand(session.wand, len(session.rig))
+    ref = refine(
+        dlt_rig(session, ss),
+        ss,
+        ws.take(ws.valid),
+        session.config.static_object,
+        float(session.wand.wand_length_mm or 0.0),
+        method='lm',
+    )
+    return ratio(ref.rig, session, floor)
+
+
+def load_cache(path: Path) -> dict[str, float]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): float(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
+
+def save_cache(path: Path, cache: dict[str, float]) -> None:
+    """Atomic: a second bench writing at the same time leaves one whole file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
+    tmp.write_text(json.dumps(cache, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='400 wand frames, 300 validation')
@@ -237,10 +302,20 @@ def main() -> int:
         '--cases', default='*', help='comma-separated name patterns (fnmatch), e.g. "good-0*"'
     )
     ap.add_argument('--list', action='store_true', help='list the cases and exit')
-    ap.add_argument('--no-live', action='store_true', help='offline only')
+    ap.add_argument('--live', action='store_true', help='also the live session (same verdict?)')
+    ap.add_argument('--no-live', action='store_true', help='offline only (the default)')
     ap.add_argument('--no-reference', action='store_true', help='skip the reference BA')
+    ap.add_argument(
+        '--cache',
+        type=Path,
+        default=Path.home() / '.cache' / 'mocap_calib' / 'bench_gates',
+        help="the reference BA's cache folder",
+    )
     ap.add_argument('--json', type=Path, default=None)
     args = ap.parse_args()
+    live = args.live and not args.no_live
+    cache_file = args.cache / 'reference.json'
+    ref_cache = load_cache(cache_file)
     pats = [p.strip() for p in args.cases.split(',') if p.strip()]
     todo = [c for c in cases(args.quick) if any(fnmatch.fnmatch(c.name, p) for p in pats)]
     if args.list:
@@ -260,24 +335,18 @@ def main() -> int:
         floor = validation_error(session.rig, session)
         if res is not None:
             row['ratio'] = ratio(res.rig, session, floor)
-        if not args.no_live:
+        if live:
             off_wand, off_why = verdict(res, err, validation=False)
             live_pub, live_why = run_live(session, config)
             row['live_published'] = live_pub
             row['live_gates'] = live_why
             row['live_agrees'] = live_pub == off_wand
         if case.good and not args.no_reference:
-            ss = truth_static_samples(session)
-            ws = truth_wand(session.wand, len(session.rig))
-            ref = refine(
-                dlt_rig(session, ss),
-                ss,
-                ws.take(ws.valid),
-                session.config.static_object,
-                float(session.wand.wand_length_mm or 0.0),
-                method='lm',
-            )
-            row['reference_ratio'] = ratio(ref.rig, session, floor)
+            key = reference_key(case)
+            if key not in ref_cache:
+                ref_cache[key] = reference_ratio(session, floor)
+                save_cache(cache_file, ref_cache)
+            row['reference_ratio'] = ref_cache[key]
         row['time_s'] = time.perf_counter() - t0
         rows.append(row)
         mark = 'published' if published else 'refused  '
@@ -289,7 +358,7 @@ def main() -> int:
                 target = max(1.05, float(row['reference_ratio']))  # type: ignore[arg-type]
                 flag = '' if float(row['ratio']) <= target else ' OVER'  # type: ignore[arg-type]
                 line += f' (reference {row["reference_ratio"]:.3f}){flag}'
-        if not args.no_live:
+        if live:
             line += ' live ' + ('same' if row['live_agrees'] else f'DIFFERS ({row["live_gates"]})')
         line += f'  [{row["time_s"]:.0f} s]'
         if why:
@@ -311,7 +380,7 @@ def main() -> int:
         print(
             f'good published within max(1.05, reference) of the floor: {len(within)}/{len(good)}'
         )
-    if not args.no_live:
+    if live:
         agree = sum(1 for r in rows if r['live_agrees'])
         print(f'live verdict equals offline (without validation gates): {agree}/{len(rows)}')
     print(f'total {time.perf_counter() - t_all:.0f} s')
