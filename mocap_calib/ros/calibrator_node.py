@@ -45,6 +45,7 @@ from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros import progress as prog
 from mocap_calib.ros.calibrator_params import CAMERA_INFO_TOPIC, CalibratorParameters
+from mocap_calib.ros.drain import Drain
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -97,13 +98,15 @@ class CalibratorNode(Node):
             String, prog.REPLAY_END_TOPIC,
             self._took(prog.REPLAY_END_TOPIC, self._on_replay_end), 10,
         )  # fmt: skip
-        for topic in markers:
-            self.create_subscription(
-                mm.MarkerObservations, topic, self._took(topic, self._on_markers), 100
-            )
-        self.create_subscription(
-            mm.MatchedFrame, '/mocap/matched', self._took('/mocap/matched', self._on_matched), 100
-        )
+        # The camera streams (up to 4 x 240 Hz of blobs and 240 Hz of matched frames): one
+        # executor wake-up takes what every one of them queued meanwhile (drain).
+        streams = [
+            *((mm.MarkerObservations, t, self._took(t, self._on_markers)) for t in markers),
+            (mm.MatchedFrame, '/mocap/matched', self._took('/mocap/matched', self._on_matched)),
+        ]
+        self._drain = Drain(lambda k, msg: streams[k][2](msg))
+        for k, (kind, topic, _) in enumerate(streams):
+            self._drain.add(self.create_subscription(kind, topic, self._drain.callback(k), 100))
         self.create_service(StartCalibration, '~/calibrate', self._on_calibrate)
         self.create_service(CancelCalibration, '~/cancel', self._on_cancel)
         self.create_timer(1.0 / cfg.status_rate_hz, self._on_tick)

@@ -8,6 +8,7 @@ importing this module needs no ROS installation.
 
 from __future__ import annotations
 
+import array
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -35,6 +36,16 @@ __all__ = [
 ]
 
 
+def _typed(values: Sequence[float] | Array, typecode: str) -> array.array[Any]:
+    """``values`` as an ``array.array`` of ``typecode`` (``'d'`` float64, ``'f'`` float32,
+    ``'H'`` uint16), built from the numpy buffer in one copy: a message's array field takes
+    it as is (a list is checked element by element in Python, 30-100 us per message)."""
+    dtype = {'d': '=f8', 'f': '=f4', 'H': '=u2'}[typecode]
+    out = array.array(typecode)
+    out.frombytes(np.ascontiguousarray(values, dtype=dtype).tobytes())
+    return out
+
+
 def _header(msg_header: Any, stamp_ns: int, frame_id: str) -> None:
     sec, nsec = ns_to_stamp_fields(stamp_ns)
     msg_header.stamp.sec = sec
@@ -56,11 +67,11 @@ def markers_msg(
     _header(msg.header, obs.stamp_ns, frame_id or obs.camera_name)
     msg.camera_name = obs.camera_name
     msg.frame_index = int(obs.frame_index)
-    msg.u_px = [float(x) for x in obs.uv_px[:, 0]]
-    msg.v_px = [float(x) for x in obs.uv_px[:, 1]]
+    msg.u_px = _typed(obs.uv_px[:, 0], 'd')
+    msg.v_px = _typed(obs.uv_px[:, 1], 'd')
     if np.all(np.isfinite(obs.size_px)):
-        msg.size_px = [float(x) for x in obs.size_px]
-    msg.intensity = [float(x) for x in intensity]
+        msg.size_px = _typed(obs.size_px, 'f')
+    msg.intensity = _typed(intensity, 'f')
     msg.image_width = int(obs.width_px)
     msg.image_height = int(obs.height_px)
     return msg
@@ -272,10 +283,10 @@ def matched_frame_msg(result: MatchedFrameResult, *, stamp_ns: int, world_frame:
     for m in result.markers:
         mm = MarkerMsg()
         mm.track_id = int(m.track_id)
-        mm.camera_indices = [int(c) for c in m.camera_indices]
-        mm.u_px = [float(x) for x in m.uv_px[:, 0]]
-        mm.v_px = [float(x) for x in m.uv_px[:, 1]]
-        mm.filled = [bool(f) for f in m.filled]
+        mm.camera_indices = _typed(m.camera_indices, 'H')
+        mm.u_px = _typed(m.uv_px[:, 0], 'd')
+        mm.v_px = _typed(m.uv_px[:, 1], 'd')
+        mm.filled = np.asarray(m.filled, dtype=bool).tolist()
         mm.position_valid = bool(m.position_valid)
         if m.position_valid:
             p = m.position_w_mm

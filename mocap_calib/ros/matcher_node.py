@@ -14,7 +14,8 @@ Topics:
 The streams are grouped into rig frames by
 :class:`~mocap_calib.core.matching.sync.StreamSynchronizer`
 (parameters ``sync.*``, read-only); incomplete groups are released after
-``sync.timeout_ns`` by a ROS timer. Each group goes through the incremental
+``sync.timeout_ns``, checked at every message and by a ROS timer every half timeout
+(10 ms to 1 s: the streams stopped). Each group goes through the incremental
 :class:`~mocap_calib.core.matching.streaming.Matcher` (parameters = the fields of
 :class:`~mocap_calib.core.matching.config.MatcherConfig`; ``wand_length_mm`` <= 0 = no length
 gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 = first),
@@ -62,6 +63,7 @@ from mocap_calib.core.matching.sync import (
 )
 from mocap_calib.io import messages
 from mocap_calib.ros import conversions as conv
+from mocap_calib.ros.drain import Drain
 from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import REPLAY_END_TOPIC, CameraCounters, ProgressPublisher
 from mocap_calib.ros.spin import run_node
@@ -72,7 +74,9 @@ __all__ = ['MatcherNode', 'main']
 RIG_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
-_POLL_PERIOD_S = 0.01
+#: Bounds of the timer that releases timed-out groups when no message comes, s (its period
+#: is half ``sync.timeout_ns``; while messages come, each one checks the timeouts).
+_POLL_PERIOD_S = (0.01, 1.0)
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
 #: Share of the released rig frames a camera must be missing from before its stamp offset
@@ -128,12 +132,16 @@ class MatcherNode(Node):
         )
         self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
         self.create_subscription(String, REPLAY_END_TOPIC, self._on_replay_end, 10)
-        for cam in self._cameras:
-            topic = f'/mocap/{cam}/markers'
-            self.create_subscription(
-                MarkerObservations, topic, lambda m, t=topic: self._on_markers(m, t), 100
+        # One wake-up of the executor takes what every camera queued meanwhile (drain).
+        topics = [f'/mocap/{cam}/markers' for cam in self._cameras]
+        self._drain = Drain(lambda k, m: self._on_markers(m, topics[k]))
+        for k, topic in enumerate(topics):
+            self._drain.add(
+                self.create_subscription(MarkerObservations, topic, self._drain.callback(k), 100)
             )
-        self.create_timer(_POLL_PERIOD_S, self._poll)
+        low, high = _POLL_PERIOD_S
+        poll_s = min(max(0.5e-9 * self._sync_params.config.timeout_ns, low), high)
+        self.create_timer(poll_s, self._poll)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(_STATUS_PERIOD_S, self._publish_status)
         self.get_logger().info(
@@ -302,6 +310,7 @@ class MatcherNode(Node):
         self._match(
             self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
         )
+        self._match(self._sync.poll(now))  # the groups timed out meanwhile (no timer wake-up)
         self._offsets.push(cam, obs.stamp_ns, now)
 
     def _on_replay_end(self, _msg: Any) -> None:
