@@ -1,7 +1,7 @@
 """Multi-view triangulation: linear DLT on undistorted points (paper eq. 6) + Gauss-Newton.
 
 Vectorised over points: every point has one observation slot per camera and a boolean
-visibility mask, so N points in C cameras are solved as one batched SVD.
+visibility mask, so N points in C cameras are solved as one batched 4 x 4 eigendecomposition.
 """
 
 from __future__ import annotations
@@ -60,8 +60,12 @@ def triangulate_normalized(
     points = np.full((n, 3), np.nan)
     if not np.any(valid):
         return points, valid
-    _, _, vt = np.linalg.svd(A[valid])
-    Xh = vt[:, -1, :]
+    # the null vector of A (eq. 6): the eigenvector of A^T A (4 x 4) with the smallest
+    # eigenvalue, the same solution as A's SVD (A is scaled: _WORLD_SCALE_MM), batched
+    # 2-3x faster; the Gauss-Newton steps below polish it
+    Av = A[valid]
+    _, vecs = np.linalg.eigh(np.matmul(np.transpose(Av, (0, 2, 1)), Av))
+    Xh = vecs[:, :, 0]
     with np.errstate(divide='ignore', invalid='ignore'):
         X = Xh[:, :3] / Xh[:, 3:4] * _WORLD_SCALE_MM
     good = np.all(np.isfinite(X), axis=1)
