@@ -4,7 +4,7 @@
 Usage::
 
     python bench/bench_cli.py [--presets paper4,ring8,room16] [--runs 3] [--seed 1]
-                              [--baseline-report wait]
+                              [--baseline-report wait | --baseline-src DIR]
 
 Per preset (4 and 8 cameras at 1280x1024, 16 at 2048x1536; 1000 wand frames, 0.15 px
 noise, 3 % dropout, 1 % ghosts) the session is simulated once into CSV files, then the
@@ -14,7 +14,10 @@ imports included) ``--runs`` times in each of two variants, alternating:
 - ``new``: the command as a user runs it (the report drawn by a background process after
   the calibration is written and published);
 - ``baseline``: the same command with ``--report wait`` (the report drawn before the
-  command returns, as it was before the background report).
+  command returns, as it was before the background report); or, with ``--baseline-src
+  DIR`` (e.g. ``git archive main | tar -x -C DIR``), the same command as ``new`` run by
+  the code of another source tree (``DIR`` first on ``PYTHONPATH``), and the two
+  calibrations compared (the largest difference of a camera parameter, of a centre).
 
 Printed per run: wall and CPU seconds of the command's own process (children excluded:
 the background report is not the command's), the calibration time it reports, and the
@@ -35,6 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 _CALIBRATION_S = re.compile(r'calibration of \d+ cameras in ([0-9.]+) s')
 _BACKGROUND_PID = re.compile(r'in the background, pid (\d+)')
@@ -50,12 +55,14 @@ def _wait_gone(pid: int) -> None:
         time.sleep(0.02)
 
 
-def _run(cmd: list[str]) -> tuple[float, float, float, float | None]:
+def _run(
+    cmd: list[str], env: dict[str, str] | None = None, cwd: Path | None = None
+) -> tuple[float, float, float, float | None]:
     """(wall s, CPU s of the process itself, calibration s it printed, s until its
     background report was drawn or None). The next run starts after that report."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     # the detached report is no child of ours: RUSAGE_CHILDREN counts the command only
@@ -72,7 +79,20 @@ def _run(cmd: list[str]) -> tuple[float, float, float, float | None]:
     return wall, cpu, float(m.group(1)), ready
 
 
-def bench_preset(preset: str, runs: int, seed: int, tmp: Path, baseline: str) -> None:
+def _compare(a: Path, b: Path) -> str:
+    """The largest differences between two calibration.yaml files, in words."""
+    from mocap_calib.io.yamlfiles import read_calibration
+
+    pairs = list(zip(read_calibration(a).cameras, read_calibration(b).cameras, strict=True))
+    k = max(float(np.max(np.abs(x.K - y.K))) for x, y in pairs)
+    d = max(float(np.max(np.abs(x.dist - y.dist))) for x, y in pairs)
+    c = max(float(np.linalg.norm(x.center_w_mm - y.center_w_mm)) for x, y in pairs)
+    return f'K {k:.2e} px, distortion {d:.2e}, centre {c:.2e} mm'
+
+
+def bench_preset(
+    preset: str, runs: int, seed: int, tmp: Path, baseline: str, baseline_src: Path | None
+) -> None:
     data = tmp / preset
     size = '2048x1536' if preset == 'room16' else '1280x1024'
     py = [sys.executable, '-m', 'mocap_calib.cli']
@@ -87,12 +107,29 @@ def bench_preset(preset: str, runs: int, seed: int, tmp: Path, baseline: str) ->
         'new': [*base, '--out', str(tmp / f'{preset}_new')],
         'baseline': [*base, '--out', str(tmp / f'{preset}_base'), '--report', baseline],
     }
+    envs: dict[str, dict[str, str] | None] = {'new': None, 'baseline': None}
+    cwds: dict[str, Path | None] = {'new': ROOT, 'baseline': ROOT}
+    if baseline_src is not None:
+        variants['baseline'] = [*base, '--out', str(tmp / f'{preset}_base')]
+        env = dict(os.environ)
+        env['PYTHONPATH'] = os.pathsep.join(
+            [str(baseline_src), *filter(None, [os.environ.get('PYTHONPATH')])]
+        )
+        envs['baseline'] = env
+        # python -m puts the working directory first on sys.path: the tree's own
+        cwds['baseline'] = baseline_src
+        for name in variants:
+            where = subprocess.run(
+                [sys.executable, '-c', 'import mocap_calib; print(mocap_calib.__file__)'],
+                capture_output=True, text=True, env=envs[name], cwd=cwds[name], check=True,
+            ).stdout.strip()  # fmt: skip
+            print(f'   {name}: {where}', flush=True)
     walls: dict[str, list[float]] = {k: [] for k in variants}
     cpus: dict[str, list[float]] = {k: [] for k in variants}
     print(f'== {preset} ({size}), 1000 wand frames', flush=True)
     for i in range(runs):
         for name, cmd in variants.items():
-            wall, cpu, calib, ready = _run(cmd)
+            wall, cpu, calib, ready = _run(cmd, envs[name], cwds[name])
             walls[name].append(wall)
             cpus[name].append(cpu)
             load = os.getloadavg()[0]
@@ -105,6 +142,11 @@ def bench_preset(preset: str, runs: int, seed: int, tmp: Path, baseline: str) ->
           f'ratio {med["baseline"] / med["new"]:.2f}x; median CPU: new {cpu["new"]:.2f} s, '
           f'baseline {cpu["baseline"]:.2f} s, ratio {cpu["baseline"] / cpu["new"]:.2f}x',
           flush=True)  # fmt: skip
+    if baseline_src is not None:
+        diff = _compare(
+            tmp / f'{preset}_new' / 'calibration.yaml', tmp / f'{preset}_base' / 'calibration.yaml'
+        )
+        print(f'   calibrations new - baseline: {diff}', flush=True)
 
 
 def main() -> int:
@@ -113,10 +155,15 @@ def main() -> int:
     ap.add_argument('--runs', type=int, default=3)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--baseline-report', default='wait', help='--report of the baseline (wait)')
+    ap.add_argument(
+        '--baseline-src', type=Path, help='baseline: this command from another source tree'
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix='bench_cli_') as tmp:
         for preset in args.presets.split(','):
-            bench_preset(preset, args.runs, args.seed, Path(tmp), args.baseline_report)
+            bench_preset(
+                preset, args.runs, args.seed, Path(tmp), args.baseline_report, args.baseline_src
+            )
     return 0
 
 
