@@ -1,48 +1,85 @@
-"""Does the matcher node keep up with 4 cameras x 120 Hz of wand observations?
+"""Do the matcher and calibrator nodes keep up with 4 cameras x 120 (or 240) Hz of centroids?
 
-Publishes a simulated wand take's MarkerObservations at the camera rate into the matcher
-node (after a latched RigCalibration), and prints the groups published as MatchedFrame,
-how many had a valid wand, the synchroniser's counters (late, dropped, incomplete) and
-the resident memory of the process (node, publisher and subscriber in one) when the
-replay starts (after 10 s of warm-up, or a tenth of a shorter run) and at its end, and
-the CPU time per rig frame of the matcher node's thread and of the bench's own
-publishing thread (``time.thread_time``: what the node costs, whatever else runs). A run
-longer than ``--take-frames`` replays the simulated take again with increasing stamps.
+The live graph as ``mocap-calib live`` runs it: the matcher and (unless
+``--no-calibrator``) the calibrator as processes of their own, with
+``config/paper4.yaml``'s parameters (live synchroniser: 50 ms, 16 open frames); the
+calibrator (its ``output_dir`` in a fresh temporary folder) is started in ``wand-only``
+mode with a frame target above the run's frames, so it collects the whole run (its raw
+blobs and matched frames) and never optimises. This process publishes a latched truth
+rig and then a simulated wand take's ``MarkerObservations`` at the camera rate against
+absolute deadlines (the messages are built before the clock starts: a camera does not
+pay for our conversion), and counts the ``MatchedFrame`` it receives.
 
-    ./run python bench/bench_matcher_node.py [--seconds 10] [--preset paper4]
-    ./run python bench/bench_matcher_node.py --seconds 1800   # 30 min: memory stays flat
+It prints, for the sending window and the drain after it (at most 10 s):
+
+* the sender: frames sent, its actual rate, the worst lateness against the deadlines and
+  its thread CPU per rig frame (whether the bench itself keeps up);
+* the matcher: MatchedFrame published (received here) of the frames sent, the frames its
+  counters say never came (``lost``: its queues overflowed) and its synchroniser counts;
+* the calibrator: the matched frames and marker messages its callbacks took (its
+  ``/mocap/progress``);
+* per node, CPU per rig frame (user + system time of the whole process from
+  ``/proc/<pid>/stat``, every thread of it, over the window) and the cores that
+  rate needs, beside the budget: 2 cores / rate;
+* the load average at the start and the end (the machine is shared: drops at a high
+  load are the machine's; CPU per frame is about the same at any load).
+
+A run longer than ``--take-frames`` replays the simulated take again with new stamps.
+
+    ./run python bench/bench_matcher_node.py [--seconds 10] [--rate-hz 120]
     ./run python bench/bench_matcher_node.py --rate-hz 240 --seconds 5
+    ./run python bench/bench_matcher_node.py --seconds 1800   # 30 min: memory stays flat
+    ./run python bench/bench_matcher_node.py --rate-hz 240 --src /tmp/base  # the baseline
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
 import mocap_calib_msgs.msg as msgs
 import numpy as np
 import rclpy
-from _paced import run_paced
-from rclpy.context import Context
-from rclpy.parameter import Parameter
+from diagnostic_msgs.msg import DiagnosticArray
+from mocap_calib_msgs.srv import StartCalibration
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from mocap_calib.io import messages
 from mocap_calib.lab.simulate import SimConfig, simulate_session
 from mocap_calib.ros import conversions as conv
-from mocap_calib.ros.matcher_node import MatcherNode
+from mocap_calib.ros import progress as prog
 
+ROOT = Path(__file__).resolve().parents[1]
 LATCHED = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
+TICKS = os.sysconf('SC_CLK_TCK')
 
 
-def rss_mib() -> float:
-    """Resident set size of this process, MiB (VmRSS of /proc/self/status)."""
-    for line in Path('/proc/self/status').read_text().splitlines():
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (all its threads)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def rss_mib(pid: int) -> float:
+    """Resident set size of process ``pid``, MiB."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024.0
     return float('nan')
+
+
+def load() -> str:
+    """The 1-minute load average."""
+    return Path('/proc/loadavg').read_text().split()[0]
 
 
 def main() -> int:
@@ -51,12 +88,16 @@ def main() -> int:
     parser.add_argument('--rate-hz', type=float, default=120.0)
     parser.add_argument('--preset', default='paper4')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--no-calibrator', action='store_true', help='the matcher alone')
     parser.add_argument(
-        '--take-frames',
-        type=int,
-        default=12_000,
+        '--src', type=Path, default=None,
+        help='the nodes import mocap_calib from this tree (a baseline checkout, e.g. '
+        '`git worktree add --detach /tmp/base main`); default: this checkout',
+    )  # fmt: skip
+    parser.add_argument(
+        '--take-frames', type=int, default=12_000,
         help='frames simulated; a longer run replays them again',
-    )
+    )  # fmt: skip
     args = parser.parse_args()
     n_frames = int(args.seconds * args.rate_hz)
     n_take = max(1, min(n_frames, args.take_frames))
@@ -64,95 +105,175 @@ def main() -> int:
         SimConfig(preset=args.preset, wand_frames=n_take, validation_frames=1, static_frames=1),
         np.random.default_rng(args.seed),
     )
-    rig = session.rig
-    obs = session.wand.observations
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = MatcherNode(
-        context=ctx, parameter_overrides=[Parameter('cameras', value=list(rig.names))]
-    )
-    peer = rclpy.create_node('bench_peer', context=ctx)
+    rig, obs = session.rig, session.wand.observations
+    period_ns = int(1e9 / args.rate_hz)
+    order = np.argsort(obs.frame, kind='stable')
+    starts = np.searchsorted(obs.frame[order], np.arange(n_take + 1))
+    rows = [order[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
+
+    def frame_msgs(i: int) -> list[object]:
+        take_rows = rows[i % n_take]
+        out = []
+        for c in range(len(rig)):
+            sel = take_rows[obs.cam_idx[take_rows] == c]
+            fo = messages.FrameObservation(
+                rig.names[c], i, 10**9 + i * period_ns, obs.uv_px[sel],
+                np.full(sel.size, np.nan), rig.cameras[c].width_px, rig.cameras[c].height_px,
+            )  # fmt: skip
+            out.append(conv.markers_msg(fo))
+        return out
+
+    built = [frame_msgs(i) for i in range(n_frames)] if n_frames <= 100_000 else None
+
+    tmp = Path(tempfile.mkdtemp(prefix='bench_matcher_node_'))
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    if args.src is not None:
+        env['PYTHONPATH'] = os.pathsep.join([str(args.src.resolve()), env.get('PYTHONPATH', '')])
+    cams = '[' + ','.join(rig.names) + ']'
+    names = ['matcher'] + ([] if args.no_calibrator else ['calibrator'])
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    for name in names:
+        extra = ['-p', f'rate_hz:={float(args.rate_hz)!r}'] if name == 'matcher' else []
+        with (tmp / f'{name}.log').open('wb') as log:
+            procs[name] = subprocess.Popen(
+                [sys.executable, '-m', 'mocap_calib.ros.live', 'node', name, '--ros-args',
+                 '--params-file', str(ROOT / 'config/paper4.yaml'), '-p', f'cameras:={cams}',
+                 *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp,
+            )  # fmt: skip
+
+    rclpy.init()
+    peer = rclpy.create_node('bench_sender')
     rig_pub = peer.create_publisher(msgs.RigCalibration, '/mocap/rig', LATCHED)
-    rig_pub.publish(
-        conv.rig_msg(
-            rig,
-            stamp_ns=0,
-            world_frame='world',
-            calibration_id='bench',
-            method='truth',
-            gates_passed=True,
-            message='',
-        )
-    )
+    rig_pub.publish(conv.rig_msg(
+        rig, stamp_ns=10**9, world_frame='world', calibration_id='bench', method='truth',
+        gates_passed=True, message='',
+    ))  # fmt: skip
     pubs = [
         peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
         for c in rig.names
     ]
-    matched = [0, 0]  # MatchedFrame received, of them wand-valid (counts: no growing list)
+    matched = [0, 0]  # MatchedFrame received, of them wand-valid
+    progress: dict[str, prog.NodeProgress] = {}
+    diag: dict[str, str] = {}
 
     def on_matched(msg: msgs.MatchedFrame) -> None:
         matched[0] += 1
         matched[1] += int(msg.wand_valid)
 
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.hardware_id == 'matcher':
+                diag.update({kv.key: kv.value for kv in st.values})
+
     peer.create_subscription(msgs.MatchedFrame, '/mocap/matched', on_matched, 1000)
-    period_ns = int(1e9 / args.rate_hz)
-    order = np.argsort(obs.frame, kind='stable')
-    starts = np.searchsorted(obs.frame[order], np.arange(n_take + 1))
-    rows = [order[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
-    rss: dict[str, float] = {}
-    warm = min(int(10 * args.rate_hz), n_frames // 10)
+    peer.create_subscription(
+        msgs.StreamProgress, prog.PROGRESS_TOPIC,
+        lambda m: progress.__setitem__(m.node, prog.progress_from_msg(m)), prog.progress_qos(),
+    )  # fmt: skip
+    peer.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    client = peer.create_client(StartCalibration, '/calibrator/calibrate')
+    ex = SingleThreadedExecutor()
+    ex.add_node(peer)
+    stop = threading.Event()
 
-    def publish(i: int) -> None:
-        if i == warm:
-            rss['start'] = rss_mib()
-        take_rows = rows[i % n_take]
-        for c, pub in enumerate(pubs):
-            sel = take_rows[obs.cam_idx[take_rows] == c]
-            fo = messages.FrameObservation(
-                rig.names[c],
-                i,
-                10**9 + i * period_ns,
-                obs.uv_px[sel],
-                np.full(sel.size, np.nan),
-                0,
-                0,
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    try:
+        deadline = time.monotonic() + 120.0
+        need = len(names)  # every camera topic has the matcher (and the calibrator) on it
+
+        def wait(what: str, cond: object) -> None:
+            while not cond():  # type: ignore[operator]
+                if time.monotonic() > deadline or any(
+                    p.poll() is not None for p in procs.values()
+                ):
+                    raise SystemExit(f'bench: {what} not ready; logs in {tmp}')
+                time.sleep(0.05)
+
+        wait('subscribers', lambda: all(p.get_subscription_count() >= need for p in pubs))
+        wait('matcher rig', lambda: 'matcher' in progress and progress['matcher'].rig_stamp_ns)
+        if not args.no_calibrator:
+            wait('calibrator service', lambda: client.service_is_ready())
+            req = StartCalibration.Request(
+                mode='wand-only', target_wand_frames=min(n_frames + 1000, 1_000_000)
             )
-            pub.publish(conv.markers_msg(fo))
+            fut = client.call_async(req)
+            wait('calibration start', fut.done)
+            if not fut.result().success:
+                raise SystemExit(f'bench: calibrator refused the start: {fut.result().message}')
+        time.sleep(1.0)  # the discovery settles
+        base = {n: progress.get(n) for n in names}
+        load0 = load()
+        cpu0 = {n: cpu_s(p.pid) for n, p in procs.items()}
+        rss0 = {n: rss_mib(p.pid) for n, p in procs.items()}
+        c0, t0, late = time.thread_time(), time.monotonic(), 0.0
+        for i in range(n_frames):
+            delay = t0 + i / args.rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                late = max(late, -delay)
+            for p, m in zip(pubs, built[i] if built is not None else frame_msgs(i), strict=True):
+                p.publish(m)
+        elapsed, sender_cpu = time.monotonic() - t0, time.thread_time() - c0
+        end = time.monotonic() + 10.0
+        while matched[0] < n_frames and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the last progress and status
+        cpu = {n: cpu_s(p.pid) - cpu0[n] for n, p in procs.items()}
+        rss = {n: rss_mib(p.pid) for n, p in procs.items()}
+        load1 = load()
+    finally:
+        stop.set()
+        spinner.join()
+        for p in procs.values():
+            p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        peer.destroy_node()
+        rclpy.try_shutdown()
 
-    cpu: list[float] = []
-    elapsed = run_paced(
-        ctx,
-        [node, peer],
-        ready=lambda: all(p.get_subscription_count() for p in pubs) and not node.waiting_for_rig,
-        publish=publish,
-        n_frames=n_frames,
-        rate_hz=args.rate_hz,
-        done=lambda: matched[0] >= n_frames,
-        cpu_s=cpu,
-    )
-    print(f'{len(rig)} cameras x {args.rate_hz:g} Hz, {n_frames} frames in {elapsed:.2f} s')
-    print(
-        f'  MatchedFrame published: {matched[0]} ({100.0 * matched[0] / n_frames:.2f} %), '
-        f'wand valid {matched[1]}'
-    )
-    print(f'  node counters: {node.counts}')
-    taken = max(node.counts['sync_received'], 1) / len(pubs)
-    print(
-        f'  CPU (thread CPU time): matcher node {cpu[0]:.2f} s = '
-        f'{1e3 * cpu[0] / max(matched[0], 1):.2f} ms per MatchedFrame published, '
-        f'{1e3 * cpu[0] / taken:.2f} ms per rig frame of observations taken; bench peer '
-        f'(publishers, subscriber) {1e3 * cpu[1] / n_frames:.2f} ms per rig frame sent; '
-        f'4 x {args.rate_hz:g} Hz needs {cpu[0] / taken * args.rate_hz:.2f} cores of matcher'
-    )
-    end = rss_mib()
-    start = rss.get('start', float('nan'))
-    print(
-        f'  RSS at frame {warm}: {start:.1f} MiB, at the end: {end:.1f} MiB '
-        f'(change {end - start:+.1f} MiB)'
-    )
-    node.destroy_node()
-    peer.destroy_node()
-    ctx.try_shutdown()
+    rate = args.rate_hz
+    src = args.src or ROOT
+    print(f'nodes: mocap_calib of {src}')
+    print(f'{len(rig)} cameras x {rate:g} Hz, {n_frames} frames; load average {load0} at the '
+          f'start, {load1} at the end (2 cores)')  # fmt: skip
+    print(f'  sender: {n_frames} frames in {elapsed:.2f} s ({n_frames / elapsed:.1f} Hz), worst '
+          f'{1e3 * late:.1f} ms late, thread CPU {1e3 * sender_cpu / n_frames:.3f} ms per rig '
+          'frame')  # fmt: skip
+    lost = diag.get('lost', '0')
+    print(f'  matcher: MatchedFrame published {matched[0]} of {n_frames} '
+          f'({100.0 * matched[0] / n_frames:.2f} %), wand valid {matched[1]}; frames lost '
+          f'(queue overflow) {lost}; sync complete {diag.get("sync_complete")}, incomplete '
+          f'{diag.get("sync_incomplete")}, late {diag.get("sync_late")}')  # fmt: skip
+    if 'calibrator' in procs:
+        p1, p0 = progress.get('calibrator'), base.get('calibrator')
+
+        def took(topic: str) -> int:
+            if p1 is None:
+                return 0
+            return p1.received.get(topic, 0) - (p0.received.get(topic, 0) if p0 else 0)
+
+        marks = sum(took(f'/mocap/{c}/markers') for c in rig.names)
+        print(f'  calibrator: took {took("/mocap/matched")} MatchedFrame of {matched[0]} and '
+              f'{marks} of {len(rig) * n_frames} MarkerObservations')  # fmt: skip
+    budget = 2e3 / rate
+    total = sum(cpu.values()) + sender_cpu
+    for n in procs:
+        per = 1e3 * cpu[n] / n_frames
+        print(f'  CPU {n}: {per:.2f} ms per rig frame sent (process, all threads; '
+              f'{1e3 * cpu[n] / max(matched[0], 1):.2f} per MatchedFrame published) = '
+              f'{per * rate / 1e3:.2f} cores at {rate:g} Hz; RSS {rss0[n]:.0f} -> '
+              f'{rss[n]:.0f} MiB')  # fmt: skip
+    print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '
+          f'sender used {1e3 * total / n_frames:.2f} ms')  # fmt: skip
     return 0 if matched[0] == n_frames else 1
 
 
