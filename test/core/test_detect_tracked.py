@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -16,6 +17,7 @@ import pytest
 from mocap_calib.core.detection import measure
 from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.detection.detector import detect_markers
+from mocap_calib.core.detection.kernels import strided_boxes
 from mocap_calib.core.detection.results import Detections
 from mocap_calib.core.detection.tracked import TrackState, track_markers
 from mocap_calib.core.errors import ConfigError
@@ -96,6 +98,24 @@ def test_compiled_measurement_equals_numpy(config: DetectorConfig) -> None:
             np.testing.assert_array_equal(compiled.saturated, reference.saturated)
             np.testing.assert_array_equal(compiled.merged, reference.merged)
             assert compiled.threshold_dn == reference.threshold_dn
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_compiled_components_equal_opencvs(seed: int) -> None:
+    """kernels.strided_boxes gives cv2's 8-connected components of the strided binary."""
+    rng = np.random.default_rng(seed)
+    height, width = int(rng.integers(5, 90)), int(rng.integers(5, 90))
+    step = int(rng.integers(1, 5))
+    image = (rng.random((height, width)) < rng.uniform(0.05, 0.6)).astype(np.uint8) * 200
+    image[rng.integers(0, height), :] = 200  # a full row, rings and diagonals by chance
+    small = np.ascontiguousarray(image[::step, ::step] > 100).astype(np.uint8)
+    _, _, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8, ltype=cv2.CV_32S)
+    expected = {(x, y, x + w - 1, y + h - 1) for x, y, w, h in stats[1:, :4].tolist()}
+    n_fg, boxes = strided_boxes(image, step, 100.0, 1e9)
+    assert n_fg == int(small.sum())
+    assert sorted(map(tuple, boxes.tolist())) == sorted(expected)
+    stopped, none = strided_boxes(image, step, 100.0, n_fg - 1)
+    assert stopped > n_fg - 1 and none.shape == (0, 4)
 
 
 def _moving(

@@ -25,11 +25,13 @@ both switchable so the literal pipeline stays reproducible:
 
 ``mode='fast'`` is for live rates: every ``stride``-th pixel of every ``stride``-th row is
 thresholded (fixed ``threshold_dn``, or ``background + max(threshold_k_sigma * noise,
-min_contrast_dn)`` from the samples' histogram), border following on that small image gives
-the candidates, and each is measured at full resolution in a small ROI. No blur, Otsu or
-morphology over the full frame: about 0.27 ms of CPU per 1280x1024 frame with 2-10
-markers on one core, 10-11 times faster than the paper pipeline with the same centroids
-(``bench/bench_detect.py``; the measurement compiled, :mod:`.kernels`). A marker is found
+min_contrast_dn)`` from the samples' histogram), the 8-connected components of those
+samples are the candidates, and each is measured at full resolution in a small ROI. No
+blur, Otsu or morphology over the full frame, and without a mask one compiled call from the
+threshold to the sorted detections (:func:`.kernels.fast_frame`: sampled rows read in
+place, a row without foreground costs one contiguous max): about 0.1 ms of CPU per
+1280x1024 frame with 2-10 markers on one core, with the paper pipeline's centroids
+(``bench/bench_detect.py`` prints the ratio). A marker is found
 when a sample lands in its bright core, which stride 4 guarantees down to a radius of 3 px.
 ``mode='tracked'`` follows a stream (:mod:`.tracked`).
 
@@ -82,6 +84,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from mocap_calib.core.detection import measure
 from mocap_calib.core.detection.config import (
     _WINDOW_MARGIN_PX,
     BoolArray,
@@ -94,8 +97,10 @@ from mocap_calib.core.detection.config import (
 from mocap_calib.core.detection.images import _layout, image_from_buffer, to_gray
 from mocap_calib.core.detection.measure import (
     _Candidates,
+    _candidates_from_components,
     _candidates_from_contours,
     _corner_subpix,
+    _limits_of,
     _measure,
     _Measured,
 )
@@ -209,22 +214,84 @@ def detect_markers(
     if level >= saturation_dn:
         return Detections.empty(RejectCounts(overexposed=1), level)
     if config.mode != 'paper':
+        if mask is None and measure.COMPILED and _compiled_finish(config):
+            return _fast_compiled(gray, level, saturation_dn, config)
         binary = _compare_gt(cast(GrayImage, np.ascontiguousarray(gray[::step, ::step])), level)
     n_masked = 0
     if mask is not None:
         binary, n_masked = _drop_masked(binary, mask, step)
     if cv2.countNonZero(binary) > config.max_foreground_fraction * binary.size:
         return Detections.empty(RejectCounts(overexposed=1), level)
-    contours = _find_contours(binary)
     if config.mode == 'paper':
         cands = _candidates_from_contours(
-            contours, step=1, use_moments=True, extra_radius_px=1.0 + 2.0 * config.blur_sigma_px
+            _find_contours(binary),
+            step=1,
+            use_moments=True,
+            extra_radius_px=1.0 + 2.0 * config.blur_sigma_px,
         )
     else:
-        cands = _candidates_from_contours(
-            contours, step=step, use_moments=False, extra_radius_px=1.0
-        )
+        cands = _candidates_from_components(binary, step=step)
     return _finish(gray, mask, cands, level, saturation_dn, config, n_masked=n_masked)[0]
+
+
+def _compiled_finish(config: DetectorConfig) -> bool:
+    """Whether the compiled measurement's results are the detections (weighted centroid)."""
+    return config.refine == 'weighted' and config.saturation != 'plateau'
+
+
+def _fast_compiled(
+    gray: GrayImage, level: float, saturation_dn: float, config: DetectorConfig
+) -> Detections:
+    """Fast mode without a mask in one compiled call (:func:`.kernels.fast_frame`).
+
+    Candidates, cap, measurement and filters as the general stage (``_finish``) does
+    them; a frame with too many or too large candidates or an elongated one (to be split
+    or flagged) goes through ``_finish`` with the same candidates.
+    """
+    from mocap_calib.core.detection.kernels import fast_frame
+
+    step = config.stride
+    samples = (-(-gray.shape[0] // step)) * (-(-gray.shape[1] // step))
+    status, centre, radius, out = fast_frame(
+        np.ascontiguousarray(gray),
+        step,
+        float(level),
+        config.max_foreground_fraction * samples,
+        1.0,
+        config.max_candidates,
+        config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0,
+        config.roi_half_size_px,
+        float(saturation_dn),
+        float(config.weight_k_sigma),
+        int(config.border_margin_px),
+        _limits_of(config),
+    )
+    if status == 1:
+        return Detections.empty(RejectCounts(overexposed=1), level)
+    if status != 0:
+        return _finish(gray, None, _Candidates(centre, radius), level, saturation_dn, config)[0]
+    return _packed(out, level)
+
+
+def _packed(out: FloatArray, level: float) -> Detections:
+    """The detections of the compiled measurement ``out (K, N_OUT)``, none elongated."""
+    from mocap_calib.core.detection.kernels import REASONS, pack
+
+    uv, size, intensity, saturated, counts = pack(out)
+    rejected = _NO_REJECTS
+    if counts[0] != out.shape[0]:
+        rejected = RejectCounts(
+            **{REASONS[c]: n for c, n in enumerate(counts.tolist()) if c and n}
+        )
+    return Detections(
+        uv_px=_frozen(uv),
+        size_px=_frozen(size),
+        intensity=_frozen(intensity),
+        saturated=_frozen(saturated),
+        merged=_frozen(np.zeros(saturated.shape[0], dtype=bool)),
+        rejected=rejected,
+        threshold_dn=float(level),
+    )
 
 
 def _drop_masked(binary: U8Image, mask: BoolArray, step: int) -> tuple[U8Image, int]:
@@ -302,7 +369,8 @@ def _finish(
     n = centre.shape[0]
     same_candidates = True
     if n > config.max_candidates:
-        keep = np.sort(np.argsort(-radius, kind='stable')[: config.max_candidates])
+        # the largest, ties by position: the same whatever order the candidates came in
+        keep = np.sort(np.lexsort((centre[:, 0], centre[:, 1], -radius))[: config.max_candidates])
         counts['too_many'] = n - config.max_candidates
         centre, radius = centre[keep], radius[keep]
         same_candidates = False

@@ -8,6 +8,10 @@ to 1e-6 px (``test/core/test_detect.py``). It is 5-8x faster per frame
 (``bench/bench_detect.py`` prints both). Compiled once per machine into numba's cache
 (``./run setup`` warms it: the first compilation takes 5-15 s).
 
+Fast mode's whole frame without a mask is one call too (:func:`fast_frame`: the strided
+components of :func:`strided_boxes`, their measurement and :func:`pack`); the numpy
+stage makes the same components with ``cv2.connectedComponentsWithStats``.
+
 Outputs, ``out (K, 17)`` float64, per candidate: ``0`` total weight, ``1-2`` weighted
 centre ``(u, v)``, ``3-5`` weighted central moments ``c_xx, c_yy, c_xy``, ``6`` area of the
 half-maximum set (px), ``7-9`` its central moments, ``10`` peak contrast (DN above the
@@ -296,13 +300,29 @@ def background_stats(gray, row_step, col_step, bins):
     The same quantiles as ``threshold._background_stats`` (the first level whose
     cumulative count reaches 15.87 % and 50 % of the samples).
     """
-    hist = np.zeros(bins, np.int64)
+    # Four histograms summed at the end: a background frame hits the same few bins, and
+    # one histogram would make each increment wait for the previous one's store.
+    # (mono16: one, the histogram itself is larger than the samples)
+    split = bins <= 4096
+    parts = np.zeros((4 if split else 1, bins), np.int32)
     height, width = gray.shape
     n = 0
     for y in range(0, height, row_step):
-        for x in range(0, width, col_step):
-            hist[gray[y, x]] += 1
-            n += 1
+        row = gray[y]
+        x = 0
+        while split and x + 3 * col_step < width:
+            parts[0, row[x]] += 1
+            parts[1, row[x + col_step]] += 1
+            parts[2, row[x + 2 * col_step]] += 1
+            parts[3, row[x + 3 * col_step]] += 1
+            x += 4 * col_step
+        while x < width:
+            parts[0, row[x]] += 1
+            x += col_step
+        n += (width + col_step - 1) // col_step
+    hist = parts[0].copy()
+    for p in range(1, parts.shape[0]):
+        hist += parts[p]
     low_target = n * 0.1587
     mid_target = n * 0.5
     low = -1
@@ -314,6 +334,240 @@ def background_stats(gray, row_step, col_step, bins):
         if total >= mid_target:
             return float(level), float(low)
     return float(bins - 1), float(max(low, 0))
+
+
+@numba.njit(cache=True, nogil=True)
+def _root(parent, a):
+    """Root of ``a`` in the union-find forest ``parent`` (path halving)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _grown(values, size):
+    bigger = np.empty(size, values.dtype)
+    bigger[: values.size] = values
+    return bigger
+
+
+@numba.njit(cache=True, nogil=True)
+def strided_boxes(gray, step, level, max_foreground):
+    """8-connected components of the samples ``gray[::step, ::step] > level``.
+
+    What ``cv2.connectedComponentsWithStats(connectivity=8)`` gives on that strided binary
+    image, without making it: each sampled row is read as runs of foreground samples
+    (a row whose pixels are all at or below ``level``, nearly every row, costs one
+    contiguous max), runs touching a run of the row above (8-neighbourhood) are joined in
+    a union-find forest whose roots are the first run of each component.
+
+    Args:
+        gray: ``(H, W)`` uint8 or uint16 image.
+        step: Sampling step (fast mode's ``stride``).
+        level: Threshold, DN (a sample is foreground when above it).
+        max_foreground: Stop when more samples than this are foreground.
+
+    Returns:
+        ``(n_foreground, boxes)``: the foreground samples counted (above
+        ``max_foreground``: stopped, no boxes) and ``boxes (K, 4)`` int64 ``(j0, i0, j1,
+        i1)``, first and last sample column and row of each component, in the raster
+        order of the components' first samples.
+    """
+    height, width = gray.shape
+    above = int(math.floor(level))  # grey levels are integers: x > level is x > floor(level)
+    cap = 64
+    run_j0 = np.empty(cap, np.int64)
+    run_j1 = np.empty(cap, np.int64)
+    run_i = np.empty(cap, np.int64)
+    parent = np.empty(cap, np.int64)
+    n_runs = 0
+    prev0 = 0  # the runs of the previous sampled row: [prev0, prev1)
+    prev1 = 0
+    n_fg = 0
+    cols = (width + step - 1) // step
+    starts = np.empty(cols // 2 + 1, np.int64)
+    ends = np.empty(cols // 2 + 1, np.int64)
+    i = 0
+    for y in range(0, height, step):
+        row = gray[y]
+        top = row[0]
+        for x in range(1, width):
+            top = max(top, row[x])
+        first = n_runs
+        if int(top) > above:
+            # this row's runs of foreground samples, then their links to the row above
+            m = 0
+            inside = False
+            for j in range(cols):
+                fg = row[j * step] > above
+                if fg and not inside:
+                    starts[m] = j
+                    inside = True
+                elif inside and not fg:
+                    ends[m] = j - 1
+                    m += 1
+                    inside = False
+            if inside:
+                ends[m] = cols - 1
+                m += 1
+            p = prev0
+            for r in range(m):
+                start = starts[r]
+                end = ends[r]
+                n_fg += end - start + 1
+                if n_fg > max_foreground:
+                    return n_fg, np.empty((0, 4), np.int64)
+                if n_runs == cap:
+                    cap *= 2
+                    run_j0 = _grown(run_j0, cap)
+                    run_j1 = _grown(run_j1, cap)
+                    run_i = _grown(run_i, cap)
+                    parent = _grown(parent, cap)
+                run_j0[n_runs] = start
+                run_j1[n_runs] = end
+                run_i[n_runs] = i
+                parent[n_runs] = n_runs
+                # runs of the row above ending left of this one's neighbourhood are done
+                while p < prev1 and run_j1[p] < start - 1:
+                    p += 1
+                q = p
+                while q < prev1 and run_j0[q] <= end + 1:
+                    a = _root(parent, q)
+                    b = _root(parent, n_runs)
+                    if a < b:
+                        parent[b] = a
+                    elif b < a:
+                        parent[a] = b
+                    q += 1
+                n_runs += 1
+        prev0 = first
+        prev1 = n_runs
+        i += 1
+    component = np.empty(n_runs, np.int64)
+    boxes = np.empty((n_runs, 4), np.int64)
+    n = 0
+    for r in range(n_runs):
+        root = _root(parent, r)
+        if root == r:  # the first run of its component (roots are the smallest index)
+            component[r] = n
+            boxes[n, 0] = run_j0[r]
+            boxes[n, 1] = run_i[r]
+            boxes[n, 2] = run_j1[r]
+            boxes[n, 3] = run_i[r]
+            n += 1
+        else:
+            c = component[root]
+            component[r] = c
+            boxes[c, 0] = min(boxes[c, 0], run_j0[r])
+            boxes[c, 2] = max(boxes[c, 2], run_j1[r])
+            boxes[c, 3] = max(boxes[c, 3], run_i[r])
+    return n_fg, boxes[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def fast_frame(
+    gray,
+    step,
+    level,
+    max_foreground,
+    extra_radius,
+    max_candidates,
+    max_radius,
+    roi_half,
+    saturation_dn,
+    weight_k,
+    border_m,
+    limits,
+):
+    """Fast mode's candidates and their measurement in one call (no reflection mask).
+
+    The candidates are the components of :func:`strided_boxes`: centre the box's centre
+    and radius bound ``0.5 (max(w, h) - 1) step + step - 1 + extra_radius`` (full
+    resolution), as ``measure._candidates_from_components`` computes them. They are
+    measured (:func:`measure_rois`, the ROI half-size of ``detector._half_size``) when
+    there are at most ``max_candidates`` and every radius bound is at most
+    ``max_radius``.
+
+    Returns:
+        ``(status, centre (K, 2), radius (K,), out (K, N_OUT))``: status 0 measured,
+        1 too much foreground (``out`` empty), 2 not measured (too many or too large
+        candidates: the caller's general stage caps and filters them), 3 measured with
+        an elongated candidate (``aspect > limits[4]``: to be split or flagged).
+    """
+    n_fg, boxes = strided_boxes(gray, step, level, max_foreground)
+    k = boxes.shape[0]
+    centre = np.empty((k, 2))
+    radius = np.empty(k)
+    if n_fg > max_foreground:
+        return 1, centre, radius, np.empty((0, N_OUT))
+    largest = 0.0
+    for c in range(k):
+        w = boxes[c, 2] - boxes[c, 0] + 1
+        h = boxes[c, 3] - boxes[c, 1] + 1
+        centre[c, 0] = (boxes[c, 0] + 0.5 * (w - 1)) * step
+        centre[c, 1] = (boxes[c, 1] + 0.5 * (h - 1)) * step
+        radius[c] = 0.5 * (max(w, h) - 1) * step + step - 1 + extra_radius
+        largest = max(largest, radius[c])
+    if k > max_candidates or largest > max_radius:
+        return 2, centre, radius, np.empty((0, N_OUT))
+    out = np.empty((k, N_OUT))
+    if k:
+        half = min(roi_half, int(math.ceil(largest + _WINDOW_MARGIN_PX)) + 2)
+        no_mask = np.zeros((1, 1), np.uint8)
+        measure_rois(
+            gray,
+            no_mask,
+            False,
+            centre,
+            radius,
+            half,
+            saturation_dn,
+            weight_k,
+            border_m,
+            limits,
+            out,
+        )
+    for c in range(k):
+        if out[c, 17] > limits[4]:
+            return 3, centre, radius, out
+    return 0, centre, radius, out
+
+
+@numba.njit(cache=True, nogil=True)
+def pack(out):
+    """The kept candidates of ``out (K, N_OUT)`` as detections, sorted by ``v`` then ``u``.
+
+    Returns:
+        ``(uv (N, 2), size (N,), intensity (N,), saturated (N,), counts)``: the centres,
+        equivalent diameters ``2 sqrt(area / pi)`` of the half-maximum sets, peak grey
+        levels, saturation flags, and ``counts (len(REASONS),)`` of the rejected
+        candidates by reason (``counts[0]`` = kept).
+    """
+    k = out.shape[0]
+    counts = np.zeros(len(REASONS), np.int64)
+    for c in range(k):
+        counts[int(out[c, 19])] += 1
+    kept = np.empty(counts[0], np.intp)
+    n = 0
+    for c in range(k):
+        if out[c, 19] == 0.0:
+            kept[n] = c
+            n += 1
+    by_u = kept[np.argsort(out[kept, 1], kind='mergesort')]
+    order = by_u[np.argsort(out[by_u, 2], kind='mergesort')]  # lexsort((u, v))
+    uv = np.empty((n, 2))
+    size = np.empty(n)
+    intensity = np.empty(n)
+    saturated = np.empty(n, np.bool_)
+    for r in range(n):
+        c = order[r]
+        uv[r, 0] = out[c, 1]
+        uv[r, 1] = out[c, 2]
+        size[r] = math.sqrt(out[c, 6] * (4.0 / math.pi))
+        intensity[r] = out[c, 10] + out[c, 11]
+        saturated[r] = out[c, 12] > 0.0
+    return uv, size, intensity, saturated, counts
 
 
 @numba.njit(cache=True, nogil=True)
@@ -445,6 +699,10 @@ def warm() -> None:
         out = np.empty((1, N_OUT))
         background_stats(gray, 16, 4, 256 if dtype == np.uint8 else 65536)
         measure_rois(gray, mask, False, centre, radius, 10, 255.0, 3.0, 1, limits, out)
+        status, _, _, found = fast_frame(
+            gray, 4, 45.0, 1e9, 1.0, 500, 20.0, 24, 255.0, 3.0, 1, limits
+        )
+        pack(found if status == 0 else out)
         track_frame(
             gray,
             mask,

@@ -74,6 +74,22 @@ def _candidates_from_contours(
     )
 
 
+def _candidates_from_components(binary: npt.NDArray[np.uint8], *, step: int) -> _Candidates:
+    """Fast mode's candidates: the 8-connected components of a strided binary image.
+
+    Sample ``(i, j)`` of ``binary`` is pixel ``(step * i, step * j)``. Each component's
+    bounding box gives the centre (the box's centre) and the radius bound, as
+    :func:`_candidates_from_contours` does for a contour (plus 1 px of rim below the
+    threshold); the compiled :func:`.kernels.fast_frame` computes the same.
+    """
+    _, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=cv2.CV_32S)
+    box = stats[1:, :4].astype(np.float64)  # (K, 4): x, y, w, h in samples
+    x, y, w, h = box[:, 0], box[:, 1], box[:, 2], box[:, 3]
+    centre = np.stack([(x + 0.5 * (w - 1)) * step, (y + 0.5 * (h - 1)) * step], axis=1)
+    radius = 0.5 * (np.maximum(w, h) - 1) * step + step - 1 + 1.0
+    return _Candidates(centre.reshape(-1, 2), radius)
+
+
 # --------------------------------------------------------------------------- measurement
 
 
@@ -366,6 +382,20 @@ def _limits(config: DetectorConfig) -> FloatArray:
         ],
         dtype=np.float64,
     )
+
+
+_LAST_LIMITS: tuple[DetectorConfig | None, FloatArray] = (None, np.zeros(0))
+
+
+def _limits_of(config: DetectorConfig) -> FloatArray:
+    """:func:`_limits` of ``config``, kept for the last config seen (one per stream)."""
+    global _LAST_LIMITS
+    last = _LAST_LIMITS
+    if last[0] is config:
+        return last[1]
+    limits = _limits(config)
+    _LAST_LIMITS = (config, limits)
+    return limits
 
 
 _NO_MASK: npt.NDArray[np.uint8] = np.zeros((1, 1), dtype=np.uint8)

@@ -41,7 +41,7 @@ from mocap_calib.core.detection.config import (
 )
 from mocap_calib.core.detection.detector import _finish, _half_size, detect_markers
 from mocap_calib.core.detection.images import to_gray
-from mocap_calib.core.detection.measure import _NO_MASK, _Candidates, _limits
+from mocap_calib.core.detection.measure import _NO_MASK, _Candidates, _limits_of
 from mocap_calib.core.detection.results import Detections, _frozen
 from mocap_calib.core.detection.threshold import _compare_gt, _full_scale
 from mocap_calib.core.errors import ConfigError
@@ -312,20 +312,6 @@ def _state(
         frames_since_scan=0 if scanned or previous is None else previous.frames_since_scan + 1,
         scanned=scanned,
     )
-
-
-_LAST_LIMITS: tuple[DetectorConfig | None, FloatArray] = (None, np.zeros(0))
-
-
-def _limits_of(config: DetectorConfig) -> FloatArray:
-    """``measure._limits(config)``, kept for the last config seen (one per stream)."""
-    global _LAST_LIMITS
-    last = _LAST_LIMITS
-    if last[0] is config:
-        return last[1]
-    limits = _limits(config)
-    _LAST_LIMITS = (config, limits)
-    return limits
 
 
 def _new_foreground(
