@@ -111,7 +111,6 @@ def measure_rois(
     k = centre.shape[0]
     size = 2 * half + 1
     sbuf = np.empty((size, size), np.float32)
-    win = np.empty((size, size), np.bool_)
     ring = np.empty(4 * size, np.float32)
     close = np.empty(k, np.intp)
     reach = radius + _WINDOW_MARGIN_PX
@@ -172,12 +171,13 @@ def measure_rois(
                         if own > math.sqrt(oy * oy + ox * ox) - radius[j]:
                             inside = False
                             break
-                win[r, c] = inside
                 if inside:
                     s = np.float32(gray[y, x]) - bg
                     sbuf[r, c] = s
                     if s > peak:
                         peak = s
+                else:  # outside the window: passes none of the tests below
+                    sbuf[r, c] = -np.inf
         cut = np.float32(weight_k) * noise
         half_max = np.float32(0.5) * peak
         solid = max(np.float32(_BORDER_FRACTION) * peak, cut)
@@ -192,8 +192,6 @@ def measure_rois(
             dy = float(y) - cy
             edge_y = y < border_m or y > height - 1 - border_m
             for c in range(c0, c1 + 1):
-                if not win[r, c]:
-                    continue
                 s = sbuf[r, c]
                 dx = float(x0 + c) - cx
                 w = s - cut
@@ -337,6 +335,22 @@ def background_stats(gray, row_step, col_step, bins):
 
 
 @numba.njit(cache=True, nogil=True)
+def _row_max(row, start, stop):
+    """Largest of ``row[start:stop]`` (``stop > start``).
+
+    A select over a slice indexed from 1, which the compiler vectorises: indexing ``row``
+    itself by ``start + i`` would be checked for negative indices element by element
+    (10-15x slower).
+    """
+    segment = row[start:stop]
+    top = segment[0]
+    for x in range(1, segment.size):
+        v = segment[x]
+        top = v if v > top else top
+    return top
+
+
+@numba.njit(cache=True, nogil=True)
 def _root(parent, a):
     """Root of ``a`` in the union-find forest ``parent`` (path halving)."""
     while parent[a] != a:
@@ -391,11 +405,8 @@ def strided_boxes(gray, step, level, max_foreground):
     i = 0
     for y in range(0, height, step):
         row = gray[y]
-        top = row[0]
-        for x in range(1, width):
-            top = max(top, row[x])
         first = n_runs
-        if int(top) > above:
+        if int(_row_max(row, 0, width)) > above:
             # this row's runs of foreground samples, then their links to the row above
             m = 0
             inside = False
@@ -535,15 +546,8 @@ def fast_frame(
 
 
 @numba.njit(cache=True, nogil=True)
-def pack(out):
-    """The kept candidates of ``out (K, N_OUT)`` as detections, sorted by ``v`` then ``u``.
-
-    Returns:
-        ``(uv (N, 2), size (N,), intensity (N,), saturated (N,), counts)``: the centres,
-        equivalent diameters ``2 sqrt(area / pi)`` of the half-maximum sets, peak grey
-        levels, saturation flags, and ``counts (len(REASONS),)`` of the rejected
-        candidates by reason (``counts[0]`` = kept).
-    """
+def _packed_rows(out):
+    """:func:`pack`, and ``order (N,)``: the row of ``out`` of each detection."""
     k = out.shape[0]
     counts = np.zeros(len(REASONS), np.int64)
     for c in range(k):
@@ -567,6 +571,20 @@ def pack(out):
         size[r] = math.sqrt(out[c, 6] * (4.0 / math.pi))
         intensity[r] = out[c, 10] + out[c, 11]
         saturated[r] = out[c, 12] > 0.0
+    return uv, size, intensity, saturated, order, counts
+
+
+@numba.njit(cache=True, nogil=True)
+def pack(out):
+    """The kept candidates of ``out (K, N_OUT)`` as detections, sorted by ``v`` then ``u``.
+
+    Returns:
+        ``(uv (N, 2), size (N,), intensity (N,), saturated (N,), counts)``: the centres,
+        equivalent diameters ``2 sqrt(area / pi)`` of the half-maximum sets, peak grey
+        levels, saturation flags, and ``counts (len(REASONS),)`` of the rejected
+        candidates by reason (``counts[0]`` = kept).
+    """
+    uv, size, intensity, saturated, _, counts = _packed_rows(out)
     return uv, size, intensity, saturated, counts
 
 
@@ -591,29 +609,29 @@ def foreground_outside(gray, step, level, centre, reach, mask, has_mask):
         boxes[q, 1] = int(math.floor(centre[q, 1] - reach[q]))
         boxes[q, 2] = int(math.ceil(centre[q, 0] + reach[q]))
         boxes[q, 3] = int(math.ceil(centre[q, 1] + reach[q]))
+    order = np.argsort(boxes[:, 0], kind='mergesort')
+    cover = np.empty(k, np.int64)
     height, width = gray.shape
-    k = boxes.shape[0]
-    # Grey levels are integers: x > level is x > floor(level). A row none of whose
-    # pixels is above it (nearly all) costs one contiguous (vectorised) max.
+    # Grey levels are integers: x > level is x > floor(level). Each sampled row is read
+    # as the segments between the boxes covering it; a segment none of whose pixels is
+    # above the level (nearly all) costs one contiguous (vectorised) max.
     above = int(math.floor(level))
     for y in range(0, height, step):
         row = gray[y]
-        top = row[0]
-        for x in range(1, width):
-            top = max(top, row[x])
-        if int(top) <= above:
-            continue
-        for x in range(0, width, step):
-            if row[x] > above:
-                if has_mask and mask[y, x] != 0:
-                    continue
-                covered = False
-                for q in range(k):
-                    if boxes[q, 0] <= x <= boxes[q, 2] and boxes[q, 1] <= y <= boxes[q, 3]:
-                        covered = True
-                        break
-                if not covered:
-                    return True
+        n = 0
+        for q in order:
+            if boxes[q, 1] <= y <= boxes[q, 3]:
+                cover[n] = q
+                n += 1
+        start = 0
+        for e in range(n + 1):
+            stop = width if e == n else min(max(boxes[cover[e], 0], 0), width)
+            if stop > start and int(_row_max(row, start, stop)) > above:
+                for x in range(start + (-start) % step, stop, step):
+                    if row[x] > above and not (has_mask and mask[y, x] != 0):
+                        return True
+            if e < n:
+                start = max(start, boxes[cover[e], 2] + 1)
     return False
 
 
@@ -683,6 +701,81 @@ def track_frame(
     return 0
 
 
+@numba.njit(cache=True, nogil=True)
+def track_step(
+    gray,
+    mask,
+    has_mask,
+    before,
+    velocity,
+    radius,
+    level,
+    step,
+    roi_half,
+    saturation_dn,
+    weight_k,
+    border_m,
+    limits,
+    max_shift,
+    rim,
+    touch,
+    track_shift,
+):
+    """One tracked frame from the last state to the next (:func:`track_frame`, packed).
+
+    The blobs are predicted at ``before + velocity`` (``(K, 2)`` each), measured by
+    :func:`track_frame` (ROI half-size of ``detector._half_size``) and, when it returns
+    0, packed as :func:`pack` packs them, with the next frame's velocities, radius
+    bounds (half-maximum radius ``+ rim + track_shift``) and allowed shifts
+    (``track_shift``).
+
+    Returns:
+        ``(status, uv, size, intensity, saturated, velocity, radius, shift)``: the
+        status of :func:`track_frame` (the arrays are empty unless it is 0) and the
+        sorted detections with the next state's arrays.
+    """
+    k = before.shape[0]
+    predicted = before + velocity
+    largest = 0.0
+    for i in range(k):
+        largest = max(largest, radius[i])
+    half = min(roi_half, int(math.ceil(largest + _WINDOW_MARGIN_PX)) + 2)
+    out = np.empty((k, N_OUT))
+    status = track_frame(
+        gray,
+        mask,
+        has_mask,
+        predicted,
+        radius,
+        level,
+        step,
+        half,
+        saturation_dn,
+        weight_k,
+        border_m,
+        limits,
+        max_shift,
+        rim,
+        touch,
+        out,
+    )
+    if status:
+        none = np.empty(0)
+        return (
+            status, np.empty((0, 2)), none, none, np.empty(0, np.bool_), np.empty((0, 2)),
+            none, none,
+        )  # fmt: skip
+    uv, size, intensity, saturated, order, _ = _packed_rows(out)
+    moved = np.empty((uv.shape[0], 2))
+    next_radius = np.empty(uv.shape[0])
+    for r in range(uv.shape[0]):
+        moved[r, 0] = uv[r, 0] - before[order[r], 0]
+        moved[r, 1] = uv[r, 1] - before[order[r], 1]
+        next_radius[r] = 0.5 * size[r] + (rim + track_shift)
+    shift = np.full(uv.shape[0], track_shift)
+    return 0, uv, size, intensity, saturated, moved, next_radius, shift
+
+
 def warm() -> None:
     """Compile (or load from numba's cache) every kernel for mono8 and mono16 images.
 
@@ -703,15 +796,16 @@ def warm() -> None:
             gray, 4, 45.0, 1e9, 1.0, 500, 20.0, 24, 255.0, 3.0, 1, limits
         )
         pack(found if status == 0 else out)
-        track_frame(
+        track_step(
             gray,
             mask,
             True,
             centre,
+            np.zeros_like(centre),
             radius,
             45.0,
             4,
-            10,
+            24,
             255.0,
             3.0,
             1,
@@ -719,5 +813,5 @@ def warm() -> None:
             radius,
             2.0,
             2.0,
-            out,
+            1.5,
         )

@@ -39,7 +39,7 @@ from mocap_calib.core.detection.config import (
     FloatArray,
     GrayImage,
 )
-from mocap_calib.core.detection.detector import _finish, _half_size, detect_markers
+from mocap_calib.core.detection.detector import _finish, detect_markers
 from mocap_calib.core.detection.images import to_gray
 from mocap_calib.core.detection.measure import _NO_MASK, _Candidates, _limits_of
 from mocap_calib.core.detection.results import Detections, _frozen
@@ -136,9 +136,9 @@ def _tracked_frame(
     """The frame measured at the predicted ROIs, or ``None`` when it needs a full scan."""
     from mocap_calib.core.detection import measure
 
+    if measure.COMPILED and previous.uv_px.shape[0]:
+        return _tracked_compiled(gray, mask, previous, config)
     predicted = previous.uv_px + previous.velocity_px
-    if measure.COMPILED and predicted.shape[0]:
-        return _tracked_compiled(gray, mask, predicted, previous, config)
     return _tracked_general(gray, mask, predicted, previous, config)
 
 
@@ -184,16 +184,15 @@ def _tracked_general(
 def _tracked_compiled(
     gray: npt.NDArray[Any],
     mask: BoolArray | None,
-    predicted: FloatArray,
     previous: TrackState,
     config: DetectorConfig,
 ) -> tuple[Detections, TrackState] | None:
-    """:func:`_tracked_frame` in one compiled call (:func:`.kernels.track_frame`).
+    """:func:`_tracked_frame` in one compiled call (:func:`.kernels.track_step`).
 
     Gives what ``_finish`` gives on the predicted candidates when all of them are kept
     (``test/core/test_detect.py`` checks it); anything else is a full scan.
     """
-    from mocap_calib.core.detection.kernels import N_OUT, track_frame
+    from mocap_calib.core.detection.kernels import track_step
 
     radius = previous.radius_px
     if (
@@ -201,17 +200,18 @@ def _tracked_compiled(
         or config.saturation == 'plateau'
         or float(radius.max()) > config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0
     ):
+        predicted = previous.uv_px + previous.velocity_px
         return _tracked_general(gray, mask, predicted, previous, config)
-    out = np.empty((predicted.shape[0], N_OUT))
-    status = track_frame(
+    status, uv, size, intensity, saturated, velocity, next_radius, shift = track_step(
         np.ascontiguousarray(gray),
         _NO_MASK if mask is None else mask.view(np.uint8),
         mask is not None,
-        predicted,
+        previous.uv_px,
+        previous.velocity_px,
         radius,
         previous.threshold_dn,
         config.stride,
-        _half_size(radius, config),
+        config.roi_half_size_px,
         _full_scale(gray, config),
         float(config.weight_k_sigma),
         int(config.border_margin_px),
@@ -219,27 +219,22 @@ def _tracked_compiled(
         previous.shift_px,
         _RIM_PX,
         _TOUCH_PX,
-        out,
+        float(config.track_max_shift_px),
     )
     if status:
         return None
-    order = np.lexsort((out[:, 1], out[:, 2]))
-    found = out[order]
-    uv = found[:, 1:3]
-    size = np.sqrt(found[:, 6] * (4.0 / np.pi))
     det = Detections(
         uv_px=_frozen(uv),
         size_px=_frozen(size),
-        intensity=_frozen(found[:, 10] + found[:, 11]),
-        saturated=_frozen(found[:, 12] > 0.0),
-        merged=_frozen(np.zeros(order.size, dtype=bool)),
+        intensity=_frozen(intensity),
+        saturated=_frozen(saturated),
+        merged=_frozen(np.zeros(saturated.shape[0], dtype=bool)),
         threshold_dn=previous.threshold_dn,
     )
-    shift = np.full(order.size, config.track_max_shift_px)
     state = TrackState(
         uv_px=uv,
-        velocity_px=uv - previous.uv_px[order],
-        radius_px=0.5 * size + (_RIM_PX + config.track_max_shift_px),
+        velocity_px=velocity,
+        radius_px=next_radius,
         shift_px=shift,
         threshold_dn=previous.threshold_dn,
         shape=previous.shape,
