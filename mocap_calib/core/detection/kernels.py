@@ -152,11 +152,21 @@ def measure_rois(
         c0 = max(0, int(math.floor(cx - reach[i])) - x0, -x0)
         c1 = min(size - 1, int(math.ceil(cx + reach[i])) - x0, width - 1 - x0)
         peak = np.float32(0.0)
+        cut = np.float32(weight_k) * noise
+        # the box of the pixels above the weight cut (the only ones counted below when
+        # the half maximum and the saturation level are above the cut too)
+        br0 = size
+        br1 = -1
+        bc0 = size
+        bc1 = -1
+        # (rows as slices indexed from 0: no check for negative indices per pixel)
         for r in range(r0, r1 + 1):
             y = y0 + r
             dy = np.float32(y - cy)
-            for c in range(c0, c1 + 1):
-                x = x0 + c
+            g_row = gray[y, x0 + c0 : x0 + c1 + 1]
+            s_row = sbuf[r, c0 : c1 + 1]
+            for cc in range(c1 - c0 + 1):
+                x = x0 + c0 + cc
                 dx = np.float32(x - cx)
                 d2 = dy * dy + dx * dx
                 inside = bool(d2 <= reach2)
@@ -172,16 +182,23 @@ def measure_rois(
                             inside = False
                             break
                 if inside:
-                    s = np.float32(gray[y, x]) - bg
-                    sbuf[r, c] = s
+                    s = np.float32(g_row[cc]) - bg
+                    s_row[cc] = s
                     if s > peak:
                         peak = s
+                    if s > cut:
+                        c = c0 + cc
+                        br0 = min(br0, r)
+                        br1 = max(br1, r)
+                        bc0 = min(bc0, c)
+                        bc1 = max(bc1, c)
                 else:  # outside the window: passes none of the tests below
-                    sbuf[r, c] = -np.inf
-        cut = np.float32(weight_k) * noise
+                    s_row[cc] = -np.inf
         half_max = np.float32(0.5) * peak
         solid = max(np.float32(_BORDER_FRACTION) * peak, cut)
         sat_level = np.float32(saturation_dn) - bg
+        if half_max >= cut and sat_level > cut:
+            r0, r1, c0, c1 = br0, br1, bc0, bc1
         w0 = wx = wy = wxx = wyy = wxy = 0.0
         h0 = hx = hy = hxx = hyy = hxy = 0.0
         s0 = sx = sy = 0.0
@@ -191,8 +208,10 @@ def measure_rois(
             y = y0 + r
             dy = float(y) - cy
             edge_y = y < border_m or y > height - 1 - border_m
-            for c in range(c0, c1 + 1):
-                s = sbuf[r, c]
+            s_row = sbuf[r, c0 : c1 + 1]
+            for cc in range(c1 - c0 + 1):
+                c = c0 + cc
+                s = s_row[cc]
                 dx = float(x0 + c) - cx
                 w = s - cut
                 if w > 0.0:
