@@ -23,7 +23,10 @@ and leave). Every variant runs on every frame, on one core (``cv2.setNumThreads(
   blob is lost or a new one appears (``mode='tracked'``, ``track_markers``);
 * ``tracked-numpy`` -- the same with the numpy measurement and check.
 
-Speed is CPU time of the detecting thread (``time.thread_time``: the machine is shared, so
+Each frame reaches the detector as the detector node gets it: the bytes of a
+``sensor_msgs/Image``, viewed as an array (``image_from_buffer``, as ``image_from_msg``
+does) and given to ``detect_image`` or ``track_markers`` with its encoding; both are
+timed. Speed is CPU time of the detecting thread (``time.thread_time``: the machine is shared, so
 wall time would count the other processes' turns); each frame is detected right after it
 is rendered, as a frame just received from the driver would be, and its time is the best of
 ``R`` runs (the tracked variants run each repeat from the same previous state). Per row:
@@ -52,7 +55,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mocap_calib.core.detection import measure  # noqa: E402
 from mocap_calib.core.detection.config import DetectorConfig  # noqa: E402
-from mocap_calib.core.detection.detector import detect_markers  # noqa: E402
+from mocap_calib.core.detection.detector import detect_image  # noqa: E402
+from mocap_calib.core.detection.images import image_from_buffer  # noqa: E402
 from mocap_calib.core.detection.tracked import TrackState, track_markers  # noqa: E402
 from mocap_calib.lab.render import render_frame  # noqa: E402
 
@@ -199,15 +203,20 @@ def run_level(
                 peak=seq.peak_dn[shown],
             )
             render_s += time.thread_time() - start
+            data = bytearray(image.tobytes())  # a message's buffer (rclpy: array('B'))
             for name, config in VARIANTS.items():
                 measure.COMPILED = name not in NUMPY
                 best = float('inf')
                 for _ in range(repeat):
+                    # what the detector node does with a message: view its buffer, detect
                     start = time.thread_time()
+                    frame = image_from_buffer(
+                        data, encoding='mono8', width=WIDTH, height=HEIGHT, step=WIDTH
+                    )
                     if name in TRACKED:
-                        det, state = track_markers(image, config, states[name])
+                        det, state = track_markers(frame, config, states[name], encoding='mono8')
                     else:
-                        det = detect_markers(image, config)
+                        det = detect_image(frame, 'mono8', config)
                     best = min(best, time.thread_time() - start)
                 t = tallies[name]
                 if name in TRACKED:

@@ -749,9 +749,10 @@ def track_step(
     (``track_shift``).
 
     Returns:
-        ``(status, uv, size, intensity, saturated, velocity, radius, shift)``: the
-        status of :func:`track_frame` (the arrays are empty unless it is 0) and the
-        sorted detections with the next state's arrays.
+        ``(status, uv (N, 2), velocity (N, 2), rows (5, N))``: the status of
+        :func:`track_frame` (the arrays are empty unless it is 0), the sorted centres,
+        their velocities and, row by row, size, intensity, saturated (1/0), the next
+        radius bound and shift.
     """
     k = before.shape[0]
     predicted = before + velocity
@@ -779,20 +780,20 @@ def track_step(
         out,
     )
     if status:
-        none = np.empty(0)
-        return (
-            status, np.empty((0, 2)), none, none, np.empty(0, np.bool_), np.empty((0, 2)),
-            none, none,
-        )  # fmt: skip
+        return status, np.empty((0, 2)), np.empty((0, 2)), np.empty((5, 0))
     uv, size, intensity, saturated, order, _ = _packed_rows(out)
-    moved = np.empty((uv.shape[0], 2))
-    next_radius = np.empty(uv.shape[0])
-    for r in range(uv.shape[0]):
+    n = uv.shape[0]
+    moved = np.empty((n, 2))
+    rows = np.empty((5, n))  # (fewer arrays to hand back: each costs its own object)
+    for r in range(n):
         moved[r, 0] = uv[r, 0] - before[order[r], 0]
         moved[r, 1] = uv[r, 1] - before[order[r], 1]
-        next_radius[r] = 0.5 * size[r] + (rim + track_shift)
-    shift = np.full(uv.shape[0], track_shift)
-    return 0, uv, size, intensity, saturated, moved, next_radius, shift
+        rows[0, r] = size[r]
+        rows[1, r] = intensity[r]
+        rows[2, r] = 1.0 if saturated[r] else 0.0
+        rows[3, r] = 0.5 * size[r] + (rim + track_shift)
+        rows[4, r] = track_shift
+    return 0, uv, moved, rows
 
 
 def warm() -> None:

@@ -202,7 +202,7 @@ def _tracked_compiled(
     ):
         predicted = previous.uv_px + previous.velocity_px
         return _tracked_general(gray, mask, predicted, previous, config)
-    status, uv, size, intensity, saturated, velocity, next_radius, shift = track_step(
+    status, uv, velocity, rows = track_step(
         np.ascontiguousarray(gray),
         _NO_MASK if mask is None else mask.view(np.uint8),
         mask is not None,
@@ -225,17 +225,17 @@ def _tracked_compiled(
         return None
     det = Detections(
         uv_px=_frozen(uv),
-        size_px=_frozen(size),
-        intensity=_frozen(intensity),
-        saturated=_frozen(saturated),
-        merged=_frozen(np.zeros(saturated.shape[0], dtype=bool)),
+        size_px=_frozen(rows[0]),
+        intensity=_frozen(rows[1]),
+        saturated=_frozen(rows[2] > 0.0),
+        merged=_frozen(np.zeros(uv.shape[0], dtype=bool)),
         threshold_dn=previous.threshold_dn,
     )
     state = TrackState(
         uv_px=uv,
         velocity_px=velocity,
-        radius_px=next_radius,
-        shift_px=shift,
+        radius_px=rows[3],
+        shift_px=rows[4],
         threshold_dn=previous.threshold_dn,
         shape=previous.shape,
         config=config,
