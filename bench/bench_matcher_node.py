@@ -15,7 +15,8 @@ It prints, for the sending window and the drain after it (at most 10 s):
 * the sender: frames sent, its actual rate, the worst lateness against the deadlines and
   its thread CPU per rig frame (whether the bench itself keeps up);
 * the matcher: MatchedFrame published (received here) of the frames sent, the frames its
-  counters say never came (``lost``: its queues overflowed) and its synchroniser counts;
+  counters say never came (``lost``: its queues overflowed) and its synchroniser counts
+  (both as of its last ``/diagnostics`` status, once a second);
 * the calibrator: the matched frames and marker messages its callbacks took (its
   ``/mocap/progress``);
 * per node, CPU per rig frame (user + system time of the whole process from
@@ -24,7 +25,9 @@ It prints, for the sending window and the drain after it (at most 10 s):
 * the load average at the start and the end (the machine is shared: drops at a high
   load are the machine's; CPU per frame is about the same at any load).
 
-A run longer than ``--take-frames`` replays the simulated take again with new stamps.
+Exit 0 when every frame was published (the temporary folder is removed), else 1 (it is
+kept, with each node's log). A run longer than ``--take-frames`` replays the simulated
+take again with new stamps.
 
     ./run python bench/bench_matcher_node.py [--seconds 10] [--rate-hz 120]
     ./run python bench/bench_matcher_node.py --rate-hz 240 --seconds 5
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -251,8 +255,9 @@ def main() -> int:
     lost = diag.get('lost', '0')
     print(f'  matcher: MatchedFrame published {matched[0]} of {n_frames} '
           f'({100.0 * matched[0] / n_frames:.2f} %), wand valid {matched[1]}; frames lost '
-          f'(queue overflow) {lost}; sync complete {diag.get("sync_complete")}, incomplete '
-          f'{diag.get("sync_incomplete")}, late {diag.get("sync_late")}')  # fmt: skip
+          f'(queue overflow) {lost}; at its last status (1 Hz): sync complete '
+          f'{diag.get("sync_complete")}, incomplete {diag.get("sync_incomplete")}, late '
+          f'{diag.get("sync_late")}')  # fmt: skip
     if 'calibrator' in procs:
         p1, p0 = progress.get('calibrator'), base.get('calibrator')
 
@@ -274,7 +279,11 @@ def main() -> int:
               f'{rss[n]:.0f} MiB')  # fmt: skip
     print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '
           f'sender used {1e3 * total / n_frames:.2f} ms')  # fmt: skip
-    return 0 if matched[0] == n_frames else 1
+    if matched[0] == n_frames:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 0
+    print(f'  node logs and the calibrator output kept in {tmp}')
+    return 1
 
 
 if __name__ == '__main__':
