@@ -388,21 +388,15 @@ def wand_stage(
     def fit(w: WandSamples) -> RefineResult:
         said = None if progress is None else _prefixed(progress, f'refinement {len(done) + 1}: ')
 
-        # The first refinement starts from the static stage's rig; a later one from the
-        # last refined rig, as it is (a few iterations instead of a whole refinement),
-        # with the statistics before refinement kept those of the static stage's rig.
-        if not done:
-            out = refine(
-                initial, static_samples, w, obj, wand_length_mm,
-                method=config.method, config=config.refine, progress=said,
-            )  # fmt: skip
-        else:
-            again = replace(config.refine, condition_start=False)
-            out = refine(
-                done[-1].rig, static_samples, w, obj, wand_length_mm,
-                method=config.method, config=again, progress=said,
-            )  # fmt: skip
-            out = replace(out, before=done[0].before)
+        # Every refinement starts from the static stage's rig: the result is a function of
+        # its samples alone. A later pass started from the last refined rig, as it was (a
+        # few iterations), drifted: good-16 of bench_gates (ring8, 0.25 px) came out at
+        # 1.108x its floor where a refinement from the start on the same samples gives
+        # 1.040x (the reference BA 1.097x).
+        out = refine(
+            initial, static_samples, w, obj, wand_length_mm,
+            method=config.method, config=config.refine, progress=said,
+        )  # fmt: skip
         done.append(out)
         return out
 
