@@ -84,6 +84,35 @@ def _hidden(mask, y, x, height, width):
     return mask[min(max(y, 0), height - 1), min(max(x, 0), width - 1)] != 0
 
 
+@numba.njit(cache=True, nogil=True)
+def _disc_run(first_x, n, cx, dy, reach2):
+    """``(lo, hi)``: the run of ``x = first_x + lo .. first_x + hi`` (of ``n``) inside the
+    window, ``dy * dy + dx * dx <= reach2`` in float32 with ``dx = float32(x - cx)``
+    (empty: ``lo > hi``). The same test as the per-pixel loop, so the same pixels."""
+    rest = float(reach2) - float(dy) * float(dy)
+    half = math.sqrt(rest) if rest > 0.0 else 0.0
+    lo = min(max(int(math.ceil(cx - half)) - first_x, 0), n - 1)
+    hi = min(max(int(math.floor(cx + half)) - first_x, 0), n - 1)
+    while lo > 0 and _in_disc(first_x + lo - 1, cx, dy, reach2):
+        lo -= 1
+    while lo < n and not _in_disc(first_x + lo, cx, dy, reach2):
+        lo += 1
+    if lo >= n:
+        return n, n - 1
+    hi = max(hi, lo)
+    while hi < n - 1 and _in_disc(first_x + hi + 1, cx, dy, reach2):
+        hi += 1
+    while hi > lo and not _in_disc(first_x + hi, cx, dy, reach2):
+        hi -= 1
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _in_disc(x, cx, dy, reach2):
+    dx = np.float32(x - cx)
+    return dy * dy + dx * dx <= reach2
+
+
 # Long: one numba-compiled pass over every ROI, kept whole like the numpy stage it
 # mirrors (core/detection/measure.py, the reference).
 @numba.njit(cache=True, nogil=True)
@@ -165,7 +194,26 @@ def measure_rois(
             dy = np.float32(y - cy)
             g_row = gray[y, x0 + c0 : x0 + c1 + 1]
             s_row = sbuf[r, c0 : c1 + 1]
-            for cc in range(c1 - c0 + 1):
+            width_r = c1 - c0 + 1
+            if nclose == 0 and not has_mask and width_r > 0:
+                # The window's pixels of this row are one run: d2 grows with |x - cx|
+                # (rounding is monotonic), so find its ends and read only them between.
+                lo, hi = _disc_run(x0 + c0, width_r, cx, dy, reach2)
+                s_row[:lo] = -np.inf
+                s_row[hi + 1 :] = -np.inf
+                for cc in range(lo, hi + 1):
+                    s = np.float32(g_row[cc]) - bg
+                    s_row[cc] = s
+                    if s > peak:
+                        peak = s
+                    if s > cut:
+                        c = c0 + cc
+                        br0 = min(br0, r)
+                        br1 = max(br1, r)
+                        bc0 = min(bc0, c)
+                        bc1 = max(bc1, c)
+                continue
+            for cc in range(width_r):
                 x = x0 + c0 + cc
                 dx = np.float32(x - cx)
                 d2 = dy * dy + dx * dx
