@@ -17,9 +17,14 @@ WHY_NOT = why_not()
 
 # A user of Network as the tests and benchmarks are: up, a process on host a, a finally.
 CHILD = textwrap.dedent("""
-    import os, sys, time
+    import os, signal, sys, time
     from pathlib import Path
     from mocap_calib.lab.netns import Network
+
+    # as a shell in a terminal starts it: under nohup SIGHUP is inherited ignored, and
+    # netns rightly leaves an ignored signal alone (the child would sleep on)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
 
     folder = Path(sys.argv[2])
     net = Network(sys.argv[1])
