@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, cast
+import sys
+from typing import Any, Final, cast
 
 import cv2
 import numpy as np
@@ -15,6 +16,10 @@ __all__ = ['image_from_buffer', 'to_gray']
 
 
 # --------------------------------------------------------------------------- encodings
+
+
+#: Whether this machine stores multi-byte pixels big-endian.
+_BIG_ENDIAN_HOST: Final = sys.byteorder == 'big'
 
 
 def image_from_buffer(
@@ -57,13 +62,14 @@ def image_from_buffer(
             f'image {encoding!r}: {buf.size} bytes, need '
             f'{step * (height - 1) + row} for {width}x{height} step {step}'
         )
+    shape = (height, width) if channels == 1 else (height, width, channels)
+    if step == row and (itemsize == 1 or is_bigendian == _BIG_ENDIAN_HOST):
+        # packed rows in this machine's byte order (the usual message): a view, made
+        # without as_strided (its array-interface object costs more than the view)
+        return buf[: row * height].view(dtype).reshape(shape)
     rows = np.lib.stride_tricks.as_strided(buf, shape=(height, row), strides=(step, 1))
     typed = np.dtype(dtype).newbyteorder('>' if is_bigendian else '<')
-    image = (
-        np.ascontiguousarray(rows)
-        .view(typed)
-        .reshape((height, width) if channels == 1 else (height, width, channels))
-    )
+    image = np.ascontiguousarray(rows).view(typed).reshape(shape)
     return image.astype(dtype, copy=False)  # native byte order; copies only if swapped
 
 

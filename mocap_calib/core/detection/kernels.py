@@ -768,46 +768,69 @@ def track_frame(
     return 0
 
 
+#: Entries of the ``params`` array of :func:`track_step` (:func:`step_params`).
+P_STRIDE, P_ROI_HALF, P_SATURATION, P_WEIGHT_K, P_BORDER, P_RIM, P_TOUCH, P_SHIFT, P_MAX_R = range(
+    9
+)
+#: ``params[P_LIMITS:]`` are the filter limits of :func:`measure_rois`.
+P_LIMITS: Final = 9
+#: Columns of a tracked state's ``track (K, T_COLS)``: centre ``(u, v)``, velocity
+#: ``(du, dv)`` per frame, radius bound, allowed shift (px).
+T_COLS: Final = 6
+
+
+def step_params(
+    stride: int,
+    roi_half: int,
+    saturation_dn: float,
+    weight_k: float,
+    border_m: int,
+    rim: float,
+    touch: float,
+    track_shift: float,
+    max_radius: float,
+    limits: np.ndarray,
+) -> np.ndarray:
+    """The constants of :func:`track_step` as one read-only ``(P_LIMITS + 7,)`` float64
+    array (one argument to hand over per frame instead of sixteen)."""
+    head = [stride, roi_half, saturation_dn, weight_k, border_m, rim, touch, track_shift]
+    params = np.array([*head, max_radius, *limits], dtype=np.float64)
+    params.setflags(write=False)
+    return params
+
+
 @numba.njit(cache=True, nogil=True)
-def track_step(
-    gray,
-    mask,
-    has_mask,
-    before,
-    velocity,
-    radius,
-    level,
-    step,
-    roi_half,
-    saturation_dn,
-    weight_k,
-    border_m,
-    limits,
-    max_shift,
-    rim,
-    touch,
-    track_shift,
-):
+def track_step(gray, mask, has_mask, track, level, params):
     """One tracked frame from the last state to the next (:func:`track_frame`, packed).
 
-    The blobs are predicted at ``before + velocity`` (``(K, 2)`` each), measured by
-    :func:`track_frame` (ROI half-size of ``detector._half_size``) and, when it returns
-    0, packed as :func:`pack` packs them, with the next frame's velocities, radius
-    bounds (half-maximum radius ``+ rim + track_shift``) and allowed shifts
-    (``track_shift``).
+    The blobs of ``track (K, T_COLS)`` are predicted at ``centre + velocity``, measured
+    by :func:`track_frame` (ROI half-size of ``detector._half_size``) and, when it
+    returns 0, packed as :func:`pack` packs them, with the next frame's velocities,
+    radius bounds (half-maximum radius ``+ rim + track_shift``) and allowed shifts
+    (``track_shift``). ``params``: :func:`step_params`.
 
     Returns:
-        ``(status, uv (N, 2), velocity (N, 2), rows (5, N))``: the status of
-        :func:`track_frame` (the arrays are empty unless it is 0), the sorted centres,
-        their velocities and, row by row, size, intensity, saturated (1/0), the next
-        radius bound and shift.
+        ``(status, values, flags)``: the status of :func:`track_frame`, or 4 (nothing
+        measured) when a radius bound exceeds ``params[P_MAX_R]`` (the ROI cannot hold
+        it: the caller's general path decides). Unless the status is 0 both arrays are
+        empty; else, for the ``N = K`` blobs sorted by ``v`` then ``u``: ``values
+        (10 N,)`` float64 = centres ``(N, 2)``, the next ``track (N, T_COLS)``,
+        sizes ``(N,)``, intensities ``(N,)``; ``flags (2 N,)`` bool = saturated
+        ``(N,)``, merged ``(N,)`` (all false: a merged blob is a full scan).
     """
-    k = before.shape[0]
-    predicted = before + velocity
+    k = track.shape[0]
     largest = 0.0
     for i in range(k):
-        largest = max(largest, radius[i])
-    half = min(roi_half, int(math.ceil(largest + _WINDOW_MARGIN_PX)) + 2)
+        largest = max(largest, track[i, 4])
+    if largest > params[P_MAX_R]:
+        return 4, np.empty(0), np.empty(0, np.bool_)
+    predicted = np.empty((k, 2))
+    for i in range(k):
+        predicted[i, 0] = track[i, 0] + track[i, 2]
+        predicted[i, 1] = track[i, 1] + track[i, 3]
+    radius = np.ascontiguousarray(track[:, 4])
+    max_shift = np.ascontiguousarray(track[:, 5])
+    half = min(int(params[P_ROI_HALF]), int(math.ceil(largest + _WINDOW_MARGIN_PX)) + 2)
     out = np.empty((k, N_OUT))
     status = track_frame(
         gray,
@@ -816,32 +839,40 @@ def track_step(
         predicted,
         radius,
         level,
-        step,
+        int(params[P_STRIDE]),
         half,
-        saturation_dn,
-        weight_k,
-        border_m,
-        limits,
+        params[P_SATURATION],
+        params[P_WEIGHT_K],
+        int(params[P_BORDER]),
+        params[P_LIMITS:],
         max_shift,
-        rim,
-        touch,
+        params[P_RIM],
+        params[P_TOUCH],
         out,
     )
     if status:
-        return status, np.empty((0, 2)), np.empty((0, 2)), np.empty((5, 0))
+        return status, np.empty(0), np.empty(0, np.bool_)
     uv, size, intensity, saturated, order, _ = _packed_rows(out)
     n = uv.shape[0]
-    moved = np.empty((n, 2))
-    rows = np.empty((5, n))  # (fewer arrays to hand back: each costs its own object)
+    values = np.empty(10 * n)
+    flags = np.zeros(2 * n, np.bool_)
+    t0 = 2 * n  # the next track, (n, T_COLS) row-major
+    bound = params[P_RIM] + params[P_SHIFT]
     for r in range(n):
-        moved[r, 0] = uv[r, 0] - before[order[r], 0]
-        moved[r, 1] = uv[r, 1] - before[order[r], 1]
-        rows[0, r] = size[r]
-        rows[1, r] = intensity[r]
-        rows[2, r] = 1.0 if saturated[r] else 0.0
-        rows[3, r] = 0.5 * size[r] + (rim + track_shift)
-        rows[4, r] = track_shift
-    return 0, uv, moved, rows
+        c = order[r]
+        values[2 * r] = uv[r, 0]
+        values[2 * r + 1] = uv[r, 1]
+        row = t0 + T_COLS * r
+        values[row] = uv[r, 0]
+        values[row + 1] = uv[r, 1]
+        values[row + 2] = uv[r, 0] - track[c, 0]
+        values[row + 3] = uv[r, 1] - track[c, 1]
+        values[row + 4] = 0.5 * size[r] + bound
+        values[row + 5] = params[P_SHIFT]
+        values[8 * n + r] = size[r]
+        values[9 * n + r] = intensity[r]
+        flags[r] = saturated[r]
+    return 0, values, flags
 
 
 def warm() -> None:
@@ -864,22 +895,7 @@ def warm() -> None:
             gray, 4, 45.0, 1e9, 1.0, 500, 20.0, 24, 255.0, 3.0, 1, limits
         )
         pack(found if status == 0 else out)
-        track_step(
-            gray,
-            mask,
-            True,
-            centre,
-            np.zeros_like(centre),
-            radius,
-            45.0,
-            4,
-            24,
-            255.0,
-            3.0,
-            1,
-            limits,
-            radius,
-            2.0,
-            2.0,
-            1.5,
-        )
+        params = step_params(4, 24, 255.0, 3.0, 1, 2.0, 2.0, 1.5, 20.0, limits)
+        track = np.array([[14.5, 14.5, 0.0, 0.0, 5.0, 1.5]])
+        track.setflags(write=False)  # a state's arrays are read-only
+        track_step(gray, mask, True, track, 45.0, params)

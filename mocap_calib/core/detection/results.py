@@ -96,6 +96,15 @@ class Detections:
 
     def __post_init__(self) -> None:
         n = self.uv_px.shape[0]
+        one = (n,)
+        if (
+            self.uv_px.shape == (n, 2)
+            and self.size_px.shape == one
+            and self.intensity.shape == one
+            and self.saturated.shape == one
+            and self.merged.shape == one
+        ):
+            return  # (the usual case, checked once: a tracked frame costs microseconds)
         if self.uv_px.shape != (n, 2):
             raise InputError(f'Detections: uv_px must have shape (N, 2), got {self.uv_px.shape}')
         for name in ('size_px', 'intensity', 'saturated', 'merged'):

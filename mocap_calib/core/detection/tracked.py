@@ -25,13 +25,16 @@ moving markers. The state is a frozen value: the caller keeps it per camera stre
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any, cast
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from mocap_calib.core.detection import measure
 from mocap_calib.core.detection.config import (
     _WINDOW_MARGIN_PX,
     BoolArray,
@@ -42,7 +45,7 @@ from mocap_calib.core.detection.config import (
 from mocap_calib.core.detection.detector import _finish, detect_markers
 from mocap_calib.core.detection.images import to_gray
 from mocap_calib.core.detection.measure import _NO_MASK, _Candidates, _limits_of
-from mocap_calib.core.detection.results import Detections, _frozen
+from mocap_calib.core.detection.results import _NO_REJECTS, Detections
 from mocap_calib.core.detection.threshold import _compare_gt, _full_scale
 from mocap_calib.core.errors import ConfigError
 
@@ -60,30 +63,51 @@ class TrackState:
     """What :func:`track_markers` carries from one frame of a stream to the next.
 
     Attributes:
-        uv_px: ``(N, 2)`` centres found in the last frame (its detections' order).
-        velocity_px: ``(N, 2)`` displacement per frame (zero for a blob first seen).
-        radius_px: ``(N,)`` radius bounds of the next ROIs.
-        shift_px: ``(N,)`` how far each blob may be found from its prediction next
-            frame: ``track_max_shift_px``, or for a blob first seen (no velocity yet)
-            its half-maximum radius if larger.
+        track: ``(N, 6)`` read-only float64, one row per blob found in the last frame
+            (its detections' order): centre ``(u, v)``, displacement per frame ``(du,
+            dv)`` (zero for a blob first seen), the radius bound of its next ROI, and
+            how far it may be found from its prediction next frame
+            (``track_max_shift_px``, or for a blob first seen, whose velocity is not
+            known yet, its half-maximum radius if larger), px. One array, so the
+            compiled step takes and gives one.
         threshold_dn: The last full scan's threshold.
         shape: ``(H, W)`` of the frames.
         config: The config the state was made with.
         mask: The reflection mask in use (``None`` = none).
         frames_since_scan: Frames since the last full scan (0 = this one was).
         scanned: Whether the last frame was a full scan.
+        dtype: The frames' pixel type (a threshold of mono8 frames means nothing
+            on mono16 ones).
     """
 
-    uv_px: FloatArray
-    velocity_px: FloatArray
-    radius_px: FloatArray
-    shift_px: FloatArray
+    track: FloatArray
     threshold_dn: float
     shape: tuple[int, int]
     config: DetectorConfig
     mask: BoolArray | None
     frames_since_scan: int
     scanned: bool
+    dtype: np.dtype[Any]
+
+    @property
+    def uv_px(self) -> FloatArray:
+        """``(N, 2)`` centres found in the last frame."""
+        return self.track[:, 0:2]
+
+    @property
+    def velocity_px(self) -> FloatArray:
+        """``(N, 2)`` displacement per frame (zero for a blob first seen)."""
+        return self.track[:, 2:4]
+
+    @property
+    def radius_px(self) -> FloatArray:
+        """``(N,)`` radius bounds of the next ROIs."""
+        return self.track[:, 4]
+
+    @property
+    def shift_px(self) -> FloatArray:
+        """``(N,)`` how far each blob may be found from its prediction next frame."""
+        return self.track[:, 5]
 
 
 def track_markers(
@@ -120,9 +144,10 @@ def track_markers(
         and previous.shape == gray.shape
         and previous.config is config
         and previous.mask is mask
+        and previous.dtype == gray.dtype
         and previous.frames_since_scan + 1 < config.track_rescan_frames
-        and np.isfinite(previous.threshold_dn)
-        and previous.uv_px.shape[0] <= config.max_candidates
+        and math.isfinite(previous.threshold_dn)
+        and previous.track.shape[0] <= config.max_candidates
     ):
         tracked = _tracked_frame(gray, mask, previous, config)
         if tracked is not None:
@@ -134,9 +159,7 @@ def _tracked_frame(
     gray: npt.NDArray[Any], mask: BoolArray | None, previous: TrackState, config: DetectorConfig
 ) -> tuple[Detections, TrackState] | None:
     """The frame measured at the predicted ROIs, or ``None`` when it needs a full scan."""
-    from mocap_calib.core.detection import measure
-
-    if measure.COMPILED and previous.uv_px.shape[0]:
+    if measure.COMPILED and previous.track.shape[0]:
         return _tracked_compiled(gray, mask, previous, config)
     predicted = previous.uv_px + previous.velocity_px
     return _tracked_general(gray, mask, predicted, previous, config)
@@ -167,7 +190,14 @@ def _tracked_general(
     if predicted.shape[0] == 0:
         det = Detections.empty(threshold_dn=level)
         return det, _state(
-            det, previous.uv_px[:0], previous, config, mask, previous.shape, scanned=False
+            det,
+            previous.uv_px[:0],
+            previous,
+            config,
+            mask,
+            previous.shape,
+            previous.dtype,
+            scanned=False,
         )
     saturation_dn = _full_scale(gray, config)
     det, source = _finish(gray, mask, _Candidates(predicted, radius), level, saturation_dn, config)
@@ -177,7 +207,14 @@ def _tracked_general(
     if np.any(shift > previous.shift_px[source, None]):
         return None
     return det, _state(
-        det, previous.uv_px[source], previous, config, mask, previous.shape, scanned=False
+        det,
+        previous.uv_px[source],
+        previous,
+        config,
+        mask,
+        previous.shape,
+        previous.dtype,
+        scanned=False,
     )
 
 
@@ -190,60 +227,88 @@ def _tracked_compiled(
     """:func:`_tracked_frame` in one compiled call (:func:`.kernels.track_step`).
 
     Gives what ``_finish`` gives on the predicted candidates when all of them are kept
-    (``test/core/test_detect.py`` checks it); anything else is a full scan.
+    (``test/core/test_detect.py`` checks it); anything else is a full scan. Lean: a
+    frame costs one call with six arguments and two arrays back, of which the
+    detections and the next state are read-only views.
     """
-    from mocap_calib.core.detection.kernels import track_step
-
-    radius = previous.radius_px
-    if (
-        config.refine != 'weighted'
-        or config.saturation == 'plateau'
-        or float(radius.max()) > config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0
-    ):
-        predicted = previous.uv_px + previous.velocity_px
-        return _tracked_general(gray, mask, predicted, previous, config)
-    status, uv, velocity, rows = track_step(
-        np.ascontiguousarray(gray),
+    params = _step_params(config, gray)
+    if params is None:
+        return _tracked_general(
+            gray, mask, previous.uv_px + previous.velocity_px, previous, config
+        )
+    status, values, flags = _kernels().track_step(
+        gray if gray.flags.c_contiguous else np.ascontiguousarray(gray),
         _NO_MASK if mask is None else mask.view(np.uint8),
         mask is not None,
-        previous.uv_px,
-        previous.velocity_px,
-        radius,
+        previous.track,
         previous.threshold_dn,
-        config.stride,
-        config.roi_half_size_px,
-        _full_scale(gray, config),
-        float(config.weight_k_sigma),
-        int(config.border_margin_px),
-        _limits_of(config),
-        previous.shift_px,
-        _RIM_PX,
-        _TOUCH_PX,
-        float(config.track_max_shift_px),
+        params,
     )
     if status:
+        if status == 4:  # a ROI too large for the compiled measurement
+            predicted = previous.uv_px + previous.velocity_px
+            return _tracked_general(gray, mask, predicted, previous, config)
         return None
+    n = previous.track.shape[0]
+    values.setflags(write=False)
+    flags.setflags(write=False)
     det = Detections(
-        uv_px=_frozen(uv),
-        size_px=_frozen(rows[0]),
-        intensity=_frozen(rows[1]),
-        saturated=_frozen(rows[2] > 0.0),
-        merged=_frozen(np.zeros(uv.shape[0], dtype=bool)),
-        threshold_dn=previous.threshold_dn,
+        values[: 2 * n].reshape(n, 2),
+        values[8 * n : 9 * n],
+        values[9 * n :],
+        flags[:n],
+        flags[n:],
+        _NO_REJECTS,
+        previous.threshold_dn,
     )
     state = TrackState(
-        uv_px=uv,
-        velocity_px=velocity,
-        radius_px=rows[3],
-        shift_px=rows[4],
-        threshold_dn=previous.threshold_dn,
-        shape=previous.shape,
-        config=config,
-        mask=mask,
-        frames_since_scan=previous.frames_since_scan + 1,
-        scanned=False,
+        values[2 * n : 8 * n].reshape(n, 6),
+        previous.threshold_dn,
+        previous.shape,
+        config,
+        mask,
+        previous.frames_since_scan + 1,
+        False,
+        previous.dtype,
     )
     return det, state
+
+
+_LAST_PARAMS: tuple[DetectorConfig | None, Any, FloatArray | None] = (None, None, None)
+
+
+def _step_params(config: DetectorConfig, gray: npt.NDArray[Any]) -> FloatArray | None:
+    """:func:`.kernels.step_params` of ``config`` for ``gray``'s pixel type (kept for the
+    last pair seen: one config per node), or ``None`` when the compiled step does not
+    apply (a refiner other than ``'weighted'``, or ``saturation='plateau'``)."""
+    global _LAST_PARAMS
+    last_config, last_dtype, params = _LAST_PARAMS
+    if last_config is config and last_dtype == gray.dtype:
+        return params
+    if config.refine != 'weighted' or config.saturation == 'plateau':
+        params = None
+    else:
+        params = _kernels().step_params(
+            config.stride,
+            config.roi_half_size_px,
+            _full_scale(gray, config),
+            float(config.weight_k_sigma),
+            int(config.border_margin_px),
+            _RIM_PX,
+            _TOUCH_PX,
+            float(config.track_max_shift_px),
+            config.roi_half_size_px - _WINDOW_MARGIN_PX - 1.0,
+            _limits_of(config),
+        )
+    _LAST_PARAMS = (config, gray.dtype, params)
+    return params
+
+
+def _kernels() -> ModuleType:
+    """The compiled kernels (imported on first use: numba loads only when tracking)."""
+    from mocap_calib.core.detection import kernels
+
+    return kernels
 
 
 def _full_scan(
@@ -270,7 +335,7 @@ def _full_scan(
         near &= unique[nearest]
         before[near] = previous.uv_px[nearest[near]]
     shape = (int(gray.shape[0]), int(gray.shape[1]))
-    return det, _state(det, before, previous, config, mask, shape, scanned=True)
+    return det, _state(det, before, previous, config, mask, shape, gray.dtype, scanned=True)
 
 
 def _state(
@@ -280,6 +345,7 @@ def _state(
     config: DetectorConfig,
     mask: BoolArray | None,
     shape: tuple[int, int],
+    dtype: np.dtype[Any],
     *,
     scanned: bool,
 ) -> TrackState:
@@ -295,17 +361,21 @@ def _state(
     shift = np.where(
         new, np.maximum(half_max_r, config.track_max_shift_px), config.track_max_shift_px
     )
+    track = np.empty((len(det), 6))
+    track[:, 0:2] = det.uv_px
+    track[:, 2:4] = velocity
+    track[:, 4] = half_max_r + _RIM_PX + shift
+    track[:, 5] = shift
+    track.setflags(write=False)
     return TrackState(
-        uv_px=det.uv_px,
-        velocity_px=velocity,
-        radius_px=half_max_r + _RIM_PX + shift,
-        shift_px=shift,
+        track=track,
         threshold_dn=float(level),
         shape=shape,
         config=config,
         mask=mask,
         frames_since_scan=0 if scanned or previous is None else previous.frames_since_scan + 1,
         scanned=scanned,
+        dtype=dtype,
     )
 
 
@@ -324,13 +394,9 @@ def _new_foreground(
     """
     reach = radius_px + _WINDOW_MARGIN_PX
     step = config.stride
-    from mocap_calib.core.detection import measure
-
     if measure.COMPILED:
-        from mocap_calib.core.detection.kernels import foreground_outside
-
         return bool(
-            foreground_outside(
+            _kernels().foreground_outside(
                 np.ascontiguousarray(gray),
                 step,
                 float(level),
