@@ -201,3 +201,29 @@ def test_tracked_mask_empty_frames_and_bad_config() -> None:
     assert len(det) == 0 and not state.scanned  # nothing tracked, nothing new
     with pytest.raises(ConfigError, match='DetectorConfig'):
         track_markers(empty, {'mode': 'tracked'}, None)  # type: ignore[arg-type]
+
+
+def test_compiled_scan_pairing_equals_numpy() -> None:
+    """The state after a full scan: the compiled pairing gives the numpy one, bit for bit,
+    with blobs new, paired, out of reach and two found near one prediction."""
+    from mocap_calib.core.detection.kernels import scan_track
+    from mocap_calib.core.detection.tracked import _read_only, _scan_track
+
+    rng = np.random.default_rng(7)
+    for trial in range(50):
+        k = int(rng.integers(0, 8))
+        last = np.empty((k, 6))
+        last[:, 0:2] = rng.uniform(0.0, 60.0, (k, 2))
+        last[:, 2:4] = rng.normal(0.0, 2.0, (k, 2)) * (trial % 2)
+        last[:, 5] = rng.choice([1.5, 3.0], k)
+        last[:, 4] = rng.uniform(2.0, 8.0, k) + 2.0 + last[:, 5]
+        n = int(rng.integers(0, 9))
+        near = last[rng.integers(0, k, n), 0:2] + rng.normal(0.0, 3.0, (n, 2)) if k else None
+        uv = near if near is not None else rng.uniform(0.0, 60.0, (n, 2))
+        size = rng.uniform(2.0, 14.0, n)
+        last.setflags(write=False)
+        compiled = scan_track(_read_only(uv), _read_only(size), last, 2.0, 1.5)
+        reference = _scan_track(uv, size, last, 1.5)
+        np.testing.assert_array_equal(compiled, reference)
+        paired = compiled[:, 2:4].any(axis=1)
+        assert np.all(compiled[~paired, 5] >= 1.5)

@@ -875,6 +875,53 @@ def track_step(gray, mask, has_mask, track, level, params):
     return 0, values, flags
 
 
+@numba.njit(cache=True, nogil=True)
+def scan_track(uv, size, previous, rim, track_shift):
+    """The ``track (N, T_COLS)`` after a full scan (``tracked._scan_track``, the reference).
+
+    Each of the ``N`` blobs found (``uv (N, 2)``, ``size (N,)`` half-maximum diameters)
+    takes the velocity from the blob of ``previous (K, T_COLS)`` whose prediction
+    (centre + velocity) is nearest, when that is within the previous blob's radius
+    bound and no other blob found takes the same one; the others are new (velocity 0,
+    shift ``max(half-maximum radius, track_shift)``). Radius bound: half-maximum radius
+    ``+ rim + shift``.
+    """
+    n = uv.shape[0]
+    k = previous.shape[0]
+    nearest = np.full(n, -1, np.int64)
+    takers = np.zeros(k, np.int64)
+    for i in range(n):
+        best = np.inf
+        for j in range(k):
+            gx = uv[i, 0] - (previous[j, 0] + previous[j, 2])
+            gy = uv[i, 1] - (previous[j, 1] + previous[j, 3])
+            gap = math.hypot(gx, gy)
+            if gap < best:  # the first of equal gaps, as argmin
+                best = gap
+                nearest[i] = j
+        if k and best <= previous[nearest[i], 4]:
+            takers[nearest[i]] += 1
+        else:
+            nearest[i] = -1
+    track = np.empty((n, T_COLS))
+    for i in range(n):
+        j = nearest[i]
+        half_max_r = 0.5 * size[i]
+        track[i, 0] = uv[i, 0]
+        track[i, 1] = uv[i, 1]
+        if j >= 0 and takers[j] == 1:
+            track[i, 2] = uv[i, 0] - previous[j, 0]
+            track[i, 3] = uv[i, 1] - previous[j, 1]
+            shift = track_shift
+        else:
+            track[i, 2] = 0.0
+            track[i, 3] = 0.0
+            shift = max(half_max_r, track_shift)
+        track[i, 4] = half_max_r + rim + shift
+        track[i, 5] = shift
+    return track
+
+
 def warm() -> None:
     """Compile (or load from numba's cache) every kernel for mono8 and mono16 images.
 
@@ -899,3 +946,6 @@ def warm() -> None:
         track = np.array([[14.5, 14.5, 0.0, 0.0, 5.0, 1.5]])
         track.setflags(write=False)  # a state's arrays are read-only
         track_step(gray, mask, True, track, 45.0, params)
+        found = np.array([[14.0, 15.0]])
+        found.setflags(write=False)  # as a Detections' arrays
+        scan_track(found, found[0], track, 2.0, 1.5)

@@ -189,16 +189,7 @@ def _tracked_general(
         return None
     if predicted.shape[0] == 0:
         det = Detections.empty(threshold_dn=level)
-        return det, _state(
-            det,
-            previous.uv_px[:0],
-            previous,
-            config,
-            mask,
-            previous.shape,
-            previous.dtype,
-            scanned=False,
-        )
+        return det, _state(det, previous.uv_px[:0], previous, config, mask)
     saturation_dn = _full_scale(gray, config)
     det, source = _finish(gray, mask, _Candidates(predicted, radius), level, saturation_dn, config)
     if source is None or source.size != predicted.shape[0] or det.rejected.total:
@@ -206,16 +197,7 @@ def _tracked_general(
     shift = np.abs(det.uv_px - predicted[source])
     if np.any(shift > previous.shift_px[source, None]):
         return None
-    return det, _state(
-        det,
-        previous.uv_px[source],
-        previous,
-        config,
-        mask,
-        previous.shape,
-        previous.dtype,
-        scanned=False,
-    )
+    return det, _state(det, previous.uv_px[source], previous, config, mask)
 
 
 def _tracked_compiled(
@@ -317,65 +299,110 @@ def _full_scan(
     previous: TrackState | None,
     config: DetectorConfig,
 ) -> tuple[Detections, TrackState]:
-    """Fast mode over the whole frame; a blob found near a prediction gets its velocity."""
+    """Fast mode over the whole frame; a blob found near a prediction gets its velocity.
+
+    An over-exposed frame keeps no threshold (NaN), so the next frame is a full scan.
+    """
     det = detect_markers(gray, config, mask=mask)
-    n = len(det)
+    last = _NO_TRACK if previous is None or previous.shape != gray.shape else previous.track
+    if measure.COMPILED:
+        track = _kernels().scan_track(
+            _read_only(det.uv_px),
+            _read_only(det.size_px),
+            last,
+            _RIM_PX,
+            float(config.track_max_shift_px),
+        )
+    else:
+        track = _scan_track(det.uv_px, det.size_px, last, config.track_max_shift_px)
+    track.setflags(write=False)
+    level = float('nan') if det.rejected.overexposed else det.threshold_dn
+    shape = (int(gray.shape[0]), int(gray.shape[1]))
+    return det, TrackState(track, float(level), shape, config, mask, 0, True, gray.dtype)
+
+
+#: The track of no blobs (read-only, as every state's).
+_NO_TRACK: FloatArray = np.zeros((0, 6))
+_NO_TRACK.setflags(write=False)
+
+
+def _read_only(array: FloatArray) -> FloatArray:
+    """``array`` as the compiled kernels take a state's arrays: C-contiguous, read-only
+    (one compiled version for all; a copy only for arrays not made so)."""
+    if array.flags.c_contiguous and not array.flags.writeable:
+        return array
+    copy = np.ascontiguousarray(array, dtype=np.float64).copy()
+    copy.setflags(write=False)
+    return copy
+
+
+def _scan_track(
+    uv_px: FloatArray, size_px: FloatArray, last: FloatArray, track_shift_px: float
+) -> FloatArray:
+    """The ``track (N, 6)`` after a full scan (numpy; :func:`.kernels.scan_track` compiled).
+
+    ``uv_px (N, 2)``, ``size_px (N,)``: the blobs found; ``last (K, 6)``: the previous
+    state's track. A blob found within the radius bound of a previous blob's
+    prediction, the nearest, that no other blob found is paired with, takes its
+    velocity; the others are new (velocity 0, a shift of their half-maximum radius if
+    that is larger than ``track_shift_px``).
+    """
+    n = uv_px.shape[0]
     before = np.full((n, 2), np.nan)
-    if previous is not None and previous.shape == gray.shape and n and previous.uv_px.shape[0]:
-        predicted = previous.uv_px + previous.velocity_px
+    if n and last.shape[0]:
+        predicted = last[:, 0:2] + last[:, 2:4]
         gap = np.hypot(
-            det.uv_px[:, None, 0] - predicted[None, :, 0],
-            det.uv_px[:, None, 1] - predicted[None, :, 1],
+            uv_px[:, None, 0] - predicted[None, :, 0],
+            uv_px[:, None, 1] - predicted[None, :, 1],
         )
         nearest = gap.argmin(axis=1)
         # Within the blob's own radius bound of its prediction: markers are farther
         # apart than that, so the pairing is unambiguous when it is unique.
-        near = gap[np.arange(n), nearest] <= previous.radius_px[nearest]
+        near = gap[np.arange(n), nearest] <= last[nearest, 4]
         unique = np.bincount(nearest[near], minlength=predicted.shape[0]) == 1
         near &= unique[nearest]
-        before[near] = previous.uv_px[nearest[near]]
-    shape = (int(gray.shape[0]), int(gray.shape[1]))
-    return det, _state(det, before, previous, config, mask, shape, gray.dtype, scanned=True)
+        before[near] = last[nearest[near], 0:2]
+    return _track_of(uv_px, size_px, before, track_shift_px)
+
+
+def _track_of(
+    uv_px: FloatArray, size_px: FloatArray, before_px: FloatArray, track_shift_px: float
+) -> FloatArray:
+    """``track (N, 6)`` of blobs at ``uv_px (N, 2)`` of half-maximum diameters ``size_px
+    (N,)`` that were at ``before_px (N, 2)`` a frame earlier (NaN: new)."""
+    velocity = uv_px - before_px
+    new = ~np.isfinite(velocity).all(axis=1)
+    velocity[new] = 0.0
+    half_max_r = 0.5 * size_px
+    shift = np.where(new, np.maximum(half_max_r, track_shift_px), track_shift_px)
+    track = np.empty((uv_px.shape[0], 6))
+    track[:, 0:2] = uv_px
+    track[:, 2:4] = velocity
+    track[:, 4] = half_max_r + _RIM_PX + shift
+    track[:, 5] = shift
+    return track
 
 
 def _state(
     det: Detections,
     before_px: FloatArray,
-    previous: TrackState | None,
+    previous: TrackState,
     config: DetectorConfig,
     mask: BoolArray | None,
-    shape: tuple[int, int],
-    dtype: np.dtype[Any],
-    *,
-    scanned: bool,
 ) -> TrackState:
-    """The state after ``det``; ``before_px (N, 2)``: the same blobs a frame earlier (NaN: new).
-
-    An over-exposed frame keeps no threshold (NaN), so the next frame is a full scan.
-    """
-    velocity = det.uv_px - before_px
-    new = ~np.isfinite(velocity).all(axis=1)
-    velocity[new] = 0.0
-    level = float('nan') if det.rejected.overexposed else det.threshold_dn
-    half_max_r = 0.5 * det.size_px
-    shift = np.where(
-        new, np.maximum(half_max_r, config.track_max_shift_px), config.track_max_shift_px
-    )
-    track = np.empty((len(det), 6))
-    track[:, 0:2] = det.uv_px
-    track[:, 2:4] = velocity
-    track[:, 4] = half_max_r + _RIM_PX + shift
-    track[:, 5] = shift
+    """The state after a tracked frame's ``det`` (numpy path); ``before_px (N, 2)``: the
+    same blobs a frame earlier."""
+    track = _track_of(det.uv_px, det.size_px, before_px, config.track_max_shift_px)
     track.setflags(write=False)
     return TrackState(
-        track=track,
-        threshold_dn=float(level),
-        shape=shape,
-        config=config,
-        mask=mask,
-        frames_since_scan=0 if scanned or previous is None else previous.frames_since_scan + 1,
-        scanned=scanned,
-        dtype=dtype,
+        track,
+        det.threshold_dn,
+        previous.shape,
+        config,
+        mask,
+        previous.frames_since_scan + 1,
+        False,
+        previous.dtype,
     )
 
 
