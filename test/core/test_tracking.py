@@ -219,3 +219,42 @@ def test_tracker_rejects_bad_parameters(geo: RigGeometry) -> None:
         tracker(geo, n_slots=0)
     with pytest.raises(ConfigError, match=r'beta must be in \(0, 1\]'):
         tracker(geo, beta=0.0)
+
+
+def test_tracked_frames_shortcut_equals_the_general_step(
+    geo: RigGeometry, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The shortcut for a frame in which every live track gets its candidate
+    (``_step_tracked``) gives what the general path gives, bit for bit, over a take with
+    ghosts, a hidden marker, a gap and a jump; and it is taken on the plain frames."""
+    rng = np.random.default_rng(3)
+    frames: list[np.ndarray] = []
+    for f in range(80):
+        pts = wand(f) + rng.normal(0.0, 0.3, (2, 3))
+        if f % 7 == 3:
+            pts = np.vstack([pts, pts[1] + np.array([0.0, 400.0, 0.0])])  # a ghost
+        if 20 <= f < 24:
+            pts = pts[:1]  # marker 1 hidden: filled
+        if f == 50:
+            pts = pts + np.array([300.0, 0.0, 0.0])  # the wand jumps beyond the gate
+        frames.append(pts if not 60 <= f < 63 else pts[:0])  # a gap: nothing seen
+    shortcut = Tracker._step_tracked
+    taken = [0]
+
+    def counted(self: Tracker, *args: object) -> TrackStep | None:
+        out = shortcut(self, *args)  # type: ignore[arg-type]
+        taken[0] += out is not None
+        return out
+
+    def run() -> list[TrackStep]:
+        tr = tracker(geo)
+        return [step(tr, f, pts) for f, pts in enumerate(frames)]
+
+    monkeypatch.setattr(Tracker, '_step_tracked', counted)
+    fast = run()
+    monkeypatch.setattr(Tracker, '_step_tracked', lambda *args: None)
+    general = run()
+    assert taken[0] >= 60
+    for a, b in zip(fast, general, strict=True):
+        for name in TrackStep.__slots__:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)

@@ -226,6 +226,10 @@ class Tracker:
                 f'frame {frame} arrived after frame {self._last_frame}: frames must increase'
             )
         prev_frame = self._last_frame
+        if prev_frame is not None and self._active.all():
+            tracked = self._step_tracked(frame, cand_w_mm, cand_ok, cand_rows, cand_rms_px)
+            if tracked is not None:
+                return tracked
         self._last_frame = frame
         m = self._m
         c_count = self._geo.n_cameras
@@ -329,6 +333,58 @@ class Tracker:
             point_filled=filled,
             reprojection_rms_px=rms,
             born=born,
+        )
+
+    def _step_tracked(
+        self,
+        frame: int,
+        cand_w_mm: Array,
+        cand_ok: BoolArray,
+        cand_rows: IntArray,
+        cand_rms_px: Array,
+    ) -> TrackStep | None:
+        """:meth:`step` when every slot is live and each gets a candidate within its gate.
+
+        The common frame of a take (the wand in view, tracked): no expiry, no birth, no
+        fallback, no fill. The same operations on the same values as :meth:`step`'s
+        general path, so the same result bit for bit; ``None`` (nothing changed) when the
+        frame is not such a frame, and :meth:`step` takes the general path.
+        """
+        m = self._m
+        gap = frame - self._last_seen
+        if int(gap.max()) - 1 > self._max_gap:
+            return None
+        ok_idx = np.flatnonzero(cand_ok)
+        if ok_idx.size < m:
+            return None
+        pred = constant_velocity_predict(self._last, self._vel, gap)
+        gate = self._gate + self._growth * (gap - 1).astype(np.float64)
+        diff = pred[:, None, :] - cand_w_mm[ok_idx][None, :, :]
+        dist = np.sqrt(np.einsum('tkd,tkd->tk', diff, diff)) / gate[:, None]
+        r, c = assign_gated(dist, 1.0)
+        if r.size < m:
+            return None
+        # r is 0..m-1 (assign_gated orders by row)
+        sel = ok_idx[c]
+        points = cand_w_mm[sel]
+        dt = gap.astype(np.float64)[:, None]
+        resid = points - pred
+        first = (self._updates == 0)[:, None]
+        self._vel[:] = np.where(
+            first, (points - self._last) / dt, self._vel + self._beta * resid / dt
+        )
+        self._last[:] = np.where(first, points, pred + self._alpha * resid)
+        self._last_seen[:] = frame
+        self._updates += 1
+        self._last_frame = frame
+        return TrackStep(
+            track_id=self._id.copy(),
+            rows=cand_rows[sel],
+            points_w_mm=points,
+            point_measured=np.ones(m, dtype=bool),
+            point_filled=np.zeros(m, dtype=bool),
+            reprojection_rms_px=cand_rms_px[sel],
+            born=np.zeros(m, dtype=bool),
         )
 
     def _births(
