@@ -194,25 +194,27 @@ def predicted_length_sd(
     by every observed coordinate, by finite differences of ``step_px``.
     """
     f, _, c = wand.mask.shape
-    mask = wand.mask.reshape(f * 2, c)
-
-    def lengths(uv: Array) -> Array:
-        X, _ = triangulate(rig.cameras, uv.reshape(f * 2, c, 2), mask)
-        X = X.reshape(f, 2, 3)
-        return np.asarray(np.linalg.norm(X[:, 1] - X[:, 0], axis=1))
-
-    base = lengths(wand.uv_px)
+    X0, _ = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    X0 = X0.reshape(f, 2, 3)
+    base = np.linalg.norm(X0[:, 1] - X0[:, 0], axis=1)
     var = np.zeros(f)
     for k in range(2):
         for cam in range(c):
-            seen = wand.mask[:, k, cam]
-            if not np.any(seen):
+            seen = np.flatnonzero(wand.mask[:, k, cam])
+            if not seen.size:
                 continue
+            # a step moves one marker of the frames the camera saw it in: only that
+            # marker is triangulated again (per point, so the same as the whole frame's
+            # triangulation), both coordinates' steps in one call
+            uv = np.concatenate([wand.uv_px[seen, k], wand.uv_px[seen, k]])  # (2S, C, 2)
+            uv[: seen.size, cam, 0] += step_px
+            uv[seen.size :, cam, 1] += step_px
+            X, _ = triangulate(rig.cameras, uv, np.concatenate([wand.mask[seen, k]] * 2))
+            other = X0[seen, 1 - k]
             for a in range(2):
-                uv = wand.uv_px.copy()
-                uv[seen, k, cam, a] += step_px
-                d = (lengths(uv) - base) / step_px
-                var += np.where(seen & np.isfinite(d), d**2, 0.0)
+                Xa = X[a * seen.size : (a + 1) * seen.size]
+                d = (np.linalg.norm(Xa - other, axis=1) - base[seen]) / step_px
+                var[seen] += np.where(np.isfinite(d), d**2, 0.0)
     return np.asarray(sigma_px * np.sqrt(var))
 
 

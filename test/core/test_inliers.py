@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.inliers import (
     frame_errors,
     noise_sigma_px,
@@ -46,6 +47,38 @@ def test_the_noise_and_the_length_sd_it_predicts_match_the_true_ones(session) ->
     z = fe.length_mm / sd
     assert np.std(z) == pytest.approx(1.0, rel=0.15)  # the errors are as wide as predicted
     assert np.std(predicted_length_sd(session.rig, w, 0.4) / sd) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_predicted_length_sd_is_the_whole_frames_finite_difference(session) -> None:  # type: ignore[no-untyped-def]
+    """Only the stepped marker is triangulated again: the same SD as stepping the whole
+    frame's triangulation (the definition), with views missing and a frame seen once."""
+    w = _wand(session)
+    mask = w.mask.copy()
+    mask[::3, 0, 1] = False
+    mask[::5, 1, 3] = False
+    mask[4, 1, :] = False
+    mask[4, 1, 2] = True  # one view: no length
+    w = WandSamples(w.camera_names, w.frame, w.uv_px, mask)
+    f, _, c = mask.shape
+
+    def lengths(uv: np.ndarray) -> np.ndarray:
+        X, _ = triangulate(session.rig.cameras, uv.reshape(f * 2, c, 2), mask.reshape(f * 2, c))
+        X = X.reshape(f, 2, 3)
+        return np.asarray(np.linalg.norm(X[:, 1] - X[:, 0], axis=1))
+
+    base = lengths(w.uv_px)
+    var = np.zeros(f)
+    for k in range(2):
+        for cam in range(c):
+            for a in range(2):
+                uv = w.uv_px.copy()
+                uv[mask[:, k, cam], k, cam, a] += 0.01
+                d = (lengths(uv) - base) / 0.01
+                var += np.where(mask[:, k, cam] & np.isfinite(d), d**2, 0.0)
+    want = 0.2 * np.sqrt(var)
+    got = predicted_length_sd(session.rig, w, 0.2)
+    assert got[4] == 0.0 and np.all(want[np.arange(f) != 4] > 0.0)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=0.0)
 
 
 def test_an_outlier_frame_is_left_out_and_listed_first(session) -> None:  # type: ignore[no-untyped-def]
