@@ -186,16 +186,28 @@ def noise_sigma_px(errors: FrameErrors, mask: BoolArray) -> float:
 
 
 def predicted_length_sd(
-    rig: Rig, wand: WandSamples, sigma_px: float, *, step_px: float = 0.01
+    rig: Rig,
+    wand: WandSamples,
+    sigma_px: float,
+    *,
+    step_px: float = 0.01,
+    points_w_mm: Array | None = None,
 ) -> Array:
     """(F,) SD of each frame's wand length that centroid noise ``sigma_px`` alone gives.
 
     First-order propagation through the triangulation (eq. 6): the length's derivative
-    by every observed coordinate, by finite differences of ``step_px``.
+    by every observed coordinate, by finite differences of ``step_px``. ``points_w_mm``:
+    (F, 2, 3) the markers of ``wand`` triangulated under ``rig`` already, mm (None =
+    triangulated here).
     """
     f, _, c = wand.mask.shape
-    X0, _ = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
-    X0 = X0.reshape(f, 2, 3)
+    if points_w_mm is None:
+        X0, _ = triangulate(
+            rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c)
+        )
+        X0 = X0.reshape(f, 2, 3)
+    else:
+        X0 = points_w_mm
     base = np.linalg.norm(X0[:, 1] - X0[:, 0], axis=1)
     var = np.zeros(f)
     for k in range(2):

@@ -279,11 +279,14 @@ class FrameCheck:
             masks cleared (same frames, same order).
         dropped_views: (F,) views dropped per frame.
         rejected: (F,) frames rejected (wand length off, or a marker left with < 2 views).
+        points_w_mm: (F, 2, 3) the markers of the valid frames of ``wand`` triangulated
+            from their kept views (eq. 6), mm; NaN elsewhere.
     """
 
     wand: WandSamples
     dropped_views: IntArray
     rejected: BoolArray
+    points_w_mm: Array
 
 
 def check_frames(
@@ -316,11 +319,17 @@ def check_frames(
     seen = mask.any(axis=1)
     dropped = np.zeros(f * 2, dtype=np.int64)
     active = seen & (mask.sum(axis=1) >= 2)
+    # each marker's last triangulation in the loop is that of its views after it (the
+    # valid frames' points, reused: triangulate is per point): a marker leaves the loop
+    # when none of its views is dropped, or with < 2 views (a marker still in it after
+    # C passes would have lost C views)
+    X_all = np.full((f * 2, 3), np.nan)
     for _ in range(c):
         rows = np.flatnonzero(active)
         if rows.size == 0:
             break
         X, ok = triangulate(rig.cameras, uv[rows], mask[rows])
+        X_all[rows] = X
         err = reprojection_px(rig.cameras, X, uv[rows], mask[rows] & ok[:, None])
         err = np.where(np.isfinite(err), err, -1.0)
         worst = np.argmax(err, axis=1)
@@ -337,24 +346,22 @@ def check_frames(
     rejected = lost.any(axis=1) & (dropped.reshape(f, 2).sum(axis=1) > 0)
     valid = np.all(per_frame.sum(axis=2) >= 2, axis=1)
     idx = np.flatnonzero(valid)
+    points = np.full((f, 2, 3), np.nan)
     if idx.size:
-        X, ok = triangulate(
-            rig.cameras,
-            uv.reshape(f, 2, c, 2)[idx].reshape(-1, c, 2),
-            per_frame[idx].reshape(-1, c),
-        )
-        X = X.reshape(-1, 2, 3)
+        X = X_all.reshape(f, 2, 3)[idx]
+        points[idx] = X
         length = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
         gate = np.full(idx.size, length_gate_mm)
         if length_z is not None and sigma_px is not None and np.isfinite(sigma_px):
             kept = WandSamples(wand.camera_names, wand.frame[idx], wand.uv_px[idx], per_frame[idx])
-            sd = predicted_length_sd(rig, kept, sigma_px)
+            sd = predicted_length_sd(rig, kept, sigma_px, points_w_mm=X)
             gate = np.maximum(gate, length_z * np.where(np.isfinite(sd), sd, np.inf))
         off = ~(np.abs(length - wand_length_mm) <= gate)
         rejected[idx[off]] = True
     per_frame[rejected] = False
+    points[rejected] = np.nan
     out = WandSamples(wand.camera_names, wand.frame, wand.uv_px, per_frame)
-    return FrameCheck(out, dropped.reshape(f, 2).sum(axis=1), rejected)
+    return FrameCheck(out, dropped.reshape(f, 2).sum(axis=1), rejected, points)
 
 
 def tight_matcher(
@@ -429,14 +436,18 @@ def match_checked(
         length_z=length_z,
         sigma_px=sigma_px,
     )
-    unexplained = unexplained_views(rig, obs, check.wand)
+    unexplained = unexplained_views(rig, obs, check.wand, points_w_mm=check.points_w_mm)
     return check.wand.take(check.wand.valid), check, unexplained, result.wand
 
 
-def unexplained_views(rig: Rig, obs: Observations, wand: WandSamples) -> IntArray:
+def unexplained_views(
+    rig: Rig, obs: Observations, wand: WandSamples, *, points_w_mm: Array | None = None
+) -> IntArray:
     """(F,) per frame of ``wand``: cameras that should have seen the wand (its frame is
     valid and both triangulated markers project into the camera's image, in front of
-    it), saw >= 2 blobs in ``obs`` and gave the wand none of them."""
+    it), saw >= 2 blobs in ``obs`` and gave the wand none of them. ``points_w_mm``:
+    (F, 2, 3) the valid frames' markers triangulated under ``rig`` already, mm
+    (:attr:`FrameCheck.points_w_mm`; None = triangulated here)."""
     f, _, c = wand.mask.shape
     out = np.zeros(f, dtype=np.int64)
     if f == 0:
@@ -448,9 +459,15 @@ def unexplained_views(rig: Rig, obs: Observations, wand: WandSamples) -> IntArra
     np.add.at(counts, (pos[inside], obs.cam_idx[inside]), 1)
     used: BoolArray = np.asarray(wand.mask.any(axis=1), dtype=bool)
     valid = np.asarray(wand.valid, dtype=bool)
-    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
-    X = X.reshape(f, 2, 3)
-    both = np.asarray(ok.reshape(f, 2).all(axis=1), dtype=bool) & valid
+    if points_w_mm is None:
+        X, ok = triangulate(
+            rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c)
+        )
+        X = X.reshape(f, 2, 3)
+        both = np.asarray(ok.reshape(f, 2).all(axis=1), dtype=bool) & valid
+    else:
+        X = points_w_mm
+        both = np.isfinite(X).all(axis=(1, 2)) & valid
     for cam_i, cam in enumerate(rig.cameras):
         rows = np.flatnonzero(both & (counts[:, cam_i] >= 2) & ~used[:, cam_i])
         if rows.size == 0:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.pipeline import FRAME_OFFSET_SINCE, PipelineConfig, wand_stage
@@ -16,6 +17,7 @@ from mocap_calib.core.rematch import (
     frames_equal,
     match_refine,
     static_blob_rows,
+    unexplained_views,
 )
 from mocap_calib.core.static.calibrate import calibrate_static
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
@@ -76,6 +78,41 @@ def test_the_frame_check_drops_a_wrong_view_and_rejects_a_wrong_length(session) 
         session.rig, wand, L_MM + 20.0, reprojection_gate_px=3.0, length_gate_mm=5.0
     )
     assert np.all(short.rejected) and not np.any(short.wand.valid)
+
+
+def test_the_checks_points_are_its_kept_views_triangulation(session) -> None:  # type: ignore[no-untyped-def]
+    """FrameCheck.points_w_mm (reused for the length SD and the unexplained views) is the
+    triangulation of the valid frames from their kept views, views dropped in the first
+    and the second pass among them; NaN for the rejected and invalid frames."""
+    wand = truth_wand_samples(session.wand)
+    wand = wand.take(wand.mask.all(axis=(1, 2)))  # every camera sees both markers
+    uv = wand.uv_px.copy()
+    uv[3, 0, 1] += 15.0  # dropped in the first pass
+    uv[5, 1, 0] += 15.0
+    uv[5, 1, 2] += 40.0  # two bad views: the second dropped in the second pass
+    mask = wand.mask.copy()
+    mask[7, 0, 2:] = False
+    uv[7, 0, 1] += 40.0  # two views, one bad: marker 0 lost, the frame rejected
+    bad = type(wand)(wand.camera_names, wand.frame, uv, mask)
+    check = check_frames(
+        session.rig, bad, L_MM, reprojection_gate_px=3.0, length_gate_mm=50.0, length_z=4.0,
+        sigma_px=0.15,
+    )  # fmt: skip
+    assert check.dropped_views[3] == 1 and check.dropped_views[5] == 2 and check.rejected[7]
+    f, _, c = mask.shape
+    want, _ = triangulate(
+        session.rig.cameras, uv.reshape(f * 2, c, 2), check.wand.mask.reshape(f * 2, c)
+    )
+    want = want.reshape(f, 2, 3)
+    valid = check.wand.valid
+    assert valid[3] and valid[5] and not valid[7]
+    np.testing.assert_allclose(check.points_w_mm[valid], want[valid], rtol=0, atol=1e-9)
+    assert np.all(np.isnan(check.points_w_mm[~valid]))
+    obs = session.wand.observations
+    np.testing.assert_array_equal(
+        unexplained_views(session.rig, obs, check.wand, points_w_mm=check.points_w_mm),
+        unexplained_views(session.rig, obs, check.wand),
+    )
 
 
 def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # type: ignore[no-untyped-def]
