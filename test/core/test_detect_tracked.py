@@ -7,6 +7,7 @@ after frame, and fall back to a full scan when a blob is lost, appears or jumps.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 
 import cv2
@@ -88,8 +89,9 @@ def test_compiled_measurement_equals_numpy(config: DetectorConfig) -> None:
         ]
         peak = [180.0, 160.0, 170.0, 170.0, 200.0, 190.0, 28.0, 400.0]
         radius = [4.0, 3.5, 5.0, 5.0, 4.0, 5.0, 4.0, 6.0]
-        image = _frame(rng, uv, radius, peak, saturate=True)
-        for m in (None, mask):
+        image8 = _frame(rng, uv, radius, peak, saturate=True)
+        # mono8 (ring medians counted) and mono16 (selected)
+        for image, m in itertools.product((image8, image8.astype(np.uint16) * 257), (None, mask)):
             compiled, reference = _both(image, config, m)
             assert compiled.rejected == reference.rejected
             np.testing.assert_allclose(compiled.uv_px, reference.uv_px, atol=1e-5)

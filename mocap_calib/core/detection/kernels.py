@@ -80,6 +80,26 @@ def _lower_median(values, n):
 
 
 @numba.njit(cache=True, nogil=True)
+def _lower_median_counted(values, n, counts):
+    """:func:`_lower_median` of float32 ``values[:n]`` that are integers 0-255 (mono8 grey
+    levels and their distances), by counting: the same value, a few times faster on a
+    ROI's ring. ``counts (256,)`` int32 is zero before and after."""
+    for j in range(n):
+        counts[int(values[j])] += 1
+    kth = (n - 1) // 2
+    total = 0
+    level = 0
+    while True:
+        total += counts[level]
+        if total > kth:
+            break
+        level += 1
+    for j in range(n):
+        counts[int(values[j])] = 0
+    return np.float32(level)
+
+
+@numba.njit(cache=True, nogil=True)
 def _hidden(mask, y, x, height, width):
     return mask[min(max(y, 0), height - 1), min(max(x, 0), width - 1)] != 0
 
@@ -141,6 +161,8 @@ def measure_rois(
     size = 2 * half + 1
     sbuf = np.empty((size, size), np.float32)
     ring = np.empty(4 * size, np.float32)
+    small = gray.itemsize == 1  # mono8: the ring's medians by counting
+    counts = np.zeros(256, np.int32)
     close = np.empty(k, np.intp)
     reach = radius + _WINDOW_MARGIN_PX
     for i in range(k):
@@ -160,10 +182,17 @@ def measure_rois(
             ring[n] = gray[yc, min(max(x0, 0), width - 1)]
             ring[n + 1] = gray[yc, min(max(x0 + size - 1, 0), width - 1)]
             n += 2
-        bg = _lower_median(ring, n)
-        for j in range(n):
-            ring[j] = abs(ring[j] - bg)
-        noise = max(np.float32(1.4826) * _lower_median(ring, n), np.float32(_MIN_NOISE_DN))
+        if small:  # grey levels and their distances to bg: integers 0-255
+            bg = _lower_median_counted(ring, n, counts)
+            for j in range(n):
+                ring[j] = abs(ring[j] - bg)
+            spread = _lower_median_counted(ring, n, counts)
+        else:
+            bg = _lower_median(ring, n)
+            for j in range(n):
+                ring[j] = abs(ring[j] - bg)
+            spread = _lower_median(ring, n)
+        noise = max(np.float32(1.4826) * spread, np.float32(_MIN_NOISE_DN))
         nclose = 0
         for j in range(k):
             if j != i:
@@ -252,11 +281,26 @@ def measure_rois(
         s0 = sx = sy = 0.0
         border = False
         touches = False
+        # A pixel can be saturated only when the peak is; it can touch the border
+        # margin or the mask only when the box reaches them (else those tests are skipped).
+        any_sat = peak >= sat_level
+        check_solid = (
+            has_mask
+            or y0 + r0 < border_m
+            or y0 + r1 > height - 1 - border_m
+            or x0 + c0 < border_m
+            or x0 + c1 > width - 1 - border_m
+        )
         for r in range(r0, r1 + 1):
             y = y0 + r
             dy = float(y) - cy
             edge_y = y < border_m or y > height - 1 - border_m
             s_row = sbuf[r, c0 : c1 + 1]
+            # The row's sums over x first, then its dy once: 3 products a pixel for each
+            # set of moments instead of 6 (the same sums, up to rounding).
+            rw0 = rwx = rwxx = 0.0
+            rh0 = rhx = rhxx = 0.0
+            rs0 = rsx = 0.0
             for cc in range(c1 - c0 + 1):
                 c = c0 + cc
                 s = s_row[cc]
@@ -264,24 +308,18 @@ def measure_rois(
                 w = s - cut
                 if w > 0.0:
                     wf = float(w)
-                    w0 += wf
-                    wx += wf * dx
-                    wy += wf * dy
-                    wxx += wf * dx * dx
-                    wyy += wf * dy * dy
-                    wxy += wf * dx * dy
+                    wdx = wf * dx
+                    rw0 += wf
+                    rwx += wdx
+                    rwxx += wdx * dx
                 if s > half_max:
-                    h0 += 1.0
-                    hx += dx
-                    hy += dy
-                    hxx += dx * dx
-                    hyy += dy * dy
-                    hxy += dx * dy
-                if s >= sat_level:
-                    s0 += 1.0
-                    sx += dx
-                    sy += dy
-                if s > solid:
+                    rh0 += 1.0
+                    rhx += dx
+                    rhxx += dx * dx
+                if any_sat and s >= sat_level:
+                    rs0 += 1.0
+                    rsx += dx
+                if check_solid and s > solid:
                     x = x0 + c
                     if edge_y or x < border_m or x > width - 1 - border_m:
                         border = True
@@ -292,6 +330,21 @@ def measure_rois(
                             or (c > 0 and _hidden(mask, y, x - 1, height, width))
                             or (c < size - 1 and _hidden(mask, y, x + 1, height, width))
                         )
+            w0 += rw0
+            wx += rwx
+            wy += rw0 * dy
+            wxx += rwxx
+            wyy += rw0 * dy * dy
+            wxy += rwx * dy
+            h0 += rh0
+            hx += rhx
+            hy += rh0 * dy
+            hxx += rhxx
+            hyy += rh0 * dy * dy
+            hxy += rhx * dy
+            s0 += rs0
+            sx += rsx
+            sy += rs0 * dy
         out[i, 0] = w0
         if w0 > 0.0:
             mx = wx / w0
