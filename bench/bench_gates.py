@@ -211,6 +211,8 @@ def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
     try:
         rig0 = calibrate_static(st, session.config.static_object, sizes, config=config.static).rig
         matched = match_wand(rig0, obs, config.matcher, take='wand')
+        # the matcher node sends every frame: those without a valid wand too
+        lost = np.setdiff1d(np.unique(obs.frame), matched.frame[matched.valid])
         matched = matched.take(matched.valid)
         cfg = SessionConfig(
             static_frames=int(np.unique(st.frame).size),
@@ -226,13 +228,16 @@ def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
         live.finish_static()
         order = np.argsort(obs.frame, kind='stable')
         fo, co, uo = obs.frame[order], obs.cam_idx[order], obs.uv_px[order]
-        bounds = np.searchsorted(fo, matched.frame), np.searchsorted(fo, matched.frame, 'right')
-        for i in range(len(matched)):
-            f = int(matched.frame[i])
-            lo, hi = int(bounds[0][i]), int(bounds[1][i])
+        index = {int(f): i for i, f in enumerate(matched.frame.tolist())}
+        for f in sorted({*index, *lost.tolist()}):
+            lo, hi = int(np.searchsorted(fo, f)), int(np.searchsorted(fo, f, 'right'))
             for c in range(len(names)):
                 live.add_wand_blobs(c, f, uo[lo:hi][co[lo:hi] == c])
-            live.add_wand(f, matched.uv_px[i], matched.mask[i], None)
+            if f in index:
+                i = index[f]
+                live.add_wand(f, matched.uv_px[i], matched.mask[i], None)
+            else:
+                live.add_unmatched(f)
         _, gates = live.optimise()
     except MocapCalibError as err:
         return False, f'error: {err}'

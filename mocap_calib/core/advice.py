@@ -207,6 +207,19 @@ def _advise(
     )
 
 
+def _frame_offset_advice(cam: str, value: float, limit: float, note: str) -> tuple[str, str]:
+    why = (
+        f"the static frame's markers in view lie {format_number(value)} px off where the "
+        f'static take saw them (limit {format_number(limit)} px)'
+    )
+    if note:  # one camera alone (pipeline.camera_alone_moved)
+        return why + f', in {cam} only', note[0].upper() + note[1:]
+    return why, (
+        'the static frame was moved between the static and the wand take (or every camera '
+        'was): put the frame back and calibrate again from the static take'
+    )
+
+
 def gate_advice(
     results: Sequence[object],
     *,
@@ -256,7 +269,11 @@ def gate_advice(
                 regions = f"all over {cam}'s image, not only the {describe_regions(reached)}"
             else:
                 regions = f"in the {describe_regions(missed)} of {cam}'s image"
-        why, todo = _advise(gate, cam, value, limit, regions, unit)
+        note = str(_field(r, 'note') or '')
+        if gate == 'max_frame_offset_px':
+            why, todo = _frame_offset_advice(cam, value, limit, note)
+        else:
+            why, todo = _advise(gate, cam, value, limit, regions, unit)
         out.append(Advice(gate, cam, why, todo))
     return tuple(out)
 

@@ -234,8 +234,9 @@ class GateConfig:
 
 @dataclass(frozen=True, slots=True)
 class GateResult:
-    """One gate: its name, the camera it concerns ('' = rig), value, limit, verdict, and
-    the validation take it concerns ('' = none)."""
+    """One gate: its name, the camera it concerns ('' = rig), value, limit, verdict, the
+    validation take it concerns ('' = none), and a note said instead of the gate's usual
+    hint when it failed ('' = the usual: e.g. one camera alone off the static frame)."""
 
     name: str
     camera: str
@@ -243,6 +244,7 @@ class GateResult:
     limit: float
     passed: bool
     take: str = ''
+    note: str = ''
 
     def describe(self) -> str:
         """One line, e.g. ``camera 'cam2': reprojection_rms_px 1.40 > 1.00``."""
@@ -254,7 +256,9 @@ class GateResult:
         else:
             op = '<=' if self.passed else '>'
         fmt = '.3f' if self.limit >= 0.01 else '.2e'
-        hint = '' if self.passed else _HINTS.get(self.name, '')
+        hint = (
+            '' if self.passed else (f' ({self.note})' if self.note else _HINTS.get(self.name, ''))
+        )
         return f'{where}{self.name} {self.value:{fmt}} {op} {self.limit:{fmt}}{hint}'
 
 

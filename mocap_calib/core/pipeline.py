@@ -57,6 +57,8 @@ __all__ = [
     'WandStage',
     'wand_stage',
     'select_wand_frames',
+    'select_wand_take',
+    'camera_alone_moved',
     'calibrate_offline',
 ]
 
@@ -296,7 +298,27 @@ def select_wand_frames(
     in >= 2 cameras) and, given the static object ``obj``, whose wand is not two of its
     markers lying in view (:func:`~mocap_calib.core.rematch.frame_marker_pairs`): the
     frames the live calibrator collects from the matcher node, so offline and live
-    refine on the same frames.
+    refine on the same frames (:func:`select_wand_take` without the rest).
+
+    Raises:
+        CalibrationError: no frame is valid.
+    """
+    return select_wand_take(rig, obs, config, wand_length_mm=wand_length_mm, take=take, obj=obj)[0]
+
+
+def select_wand_take(
+    rig: Rig,
+    obs: Observations,
+    config: PipelineConfig,
+    *,
+    wand_length_mm: float,
+    take: str = 'wand',
+    obj: StaticObject | None = None,
+) -> tuple[Observations, Observations]:
+    """The blobs of the frames :func:`select_wand_frames` keeps, and those of the rest:
+    the frames in which the first matching found no valid wand, or only two markers of
+    the frame lying in view (``wand_stage``'s ``unmatched``; live the frames the matcher
+    node sent without a wand and those the calibrator refused as the frame).
 
     Raises:
         CalibrationError: no frame is valid.
@@ -327,7 +349,8 @@ def select_wand_frames(
     frames = first.frame[keep]
     if frames.size == 0:
         raise CalibrationError(f'{take}: no frame has both markers seen by >= 2 cameras')
-    return obs.take(np.isin(obs.frame, frames))
+    kept = np.isin(obs.frame, frames)
+    return obs.take(kept), obs.take(~kept)
 
 
 def _prefixed(
@@ -351,6 +374,7 @@ def wand_stage(
     *,
     static_this_run: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
+    unmatched: Observations | None = None,
 ) -> WandStage:
     """Match, check the wand's scale, refine, re-match with the refined rig until the
     matches stop changing (:func:`~mocap_calib.core.rematch.match_refine`), then the
@@ -366,6 +390,13 @@ def wand_stage(
     that calibration saw them, and an offset is a warning (a camera or the frame moved
     since), not the ``max_frame_offset_px`` gate, which asks whether the frame moved
     between this run's static and wand takes.
+
+    ``unmatched``: the raw blobs of the take's frames in which the first matching found
+    no wand but the frame's markers or none (offline :func:`select_wand_take`, live the
+    frames the matcher node sent without one and those refused as the frame); a frame of
+    them that >= 3 cameras saw with >= 2 blobs and that gives no wand with the refined
+    rig either is an outlier of ``max_outlier_share``
+    (:func:`~mocap_calib.core.rematch.lost_frames`).
 
     Raises:
         ConfigError: the observations' cameras differ from the rig's.
@@ -410,6 +441,7 @@ def wand_stage(
         lambda r: r.rig,
         before_first=first,
         unit=config.gates.unit,
+        unmatched=unmatched,
     )
     for line in mr.history:
         _log.info('%s', line)
@@ -440,6 +472,7 @@ def wand_stage(
         for name, off in zip(initial.names, offsets, strict=True)
         if np.isfinite(off)
     )
+    moved = camera_alone_moved(moved)
     report = _with_first(scale[0], report)
     if static_this_run:
         report = report.extended(moved)
@@ -449,6 +482,23 @@ def wand_stage(
     if subsampled is not None:
         report = replace(report, warnings=(*report.warnings, subsampled))
     return WandStage(mr.refined, report, mr.wand, mr)
+
+
+def camera_alone_moved(offsets: tuple[GateResult, ...]) -> tuple[GateResult, ...]:
+    """``max_frame_offset_px`` results, the one failure noted as the camera's when a single
+    camera sees the frame's markers off and >= 2 others see them where the static take
+    did: the frame stayed, that camera moved (a bump between the takes moves every
+    frame marker in its image alike; paper4 cam0 bumped 2 mm mid-take: 0.508 px)."""
+    failed = [r for r in offsets if not r.passed]
+    if len(failed) != 1 or len(offsets) - 1 < 2:
+        return offsets
+    cam = failed[0].camera
+    note = (
+        f"only {cam} sees the static frame's markers moved, the other {len(offsets) - 1} "
+        f'cameras see them where the static take did: {cam} itself moved (bumped), not '
+        f'the frame; fix {cam} and calibrate again from the static take'
+    )
+    return tuple(replace(r, note=note) if r is failed[0] else r for r in offsets)
 
 
 def limit_frames(obs: Observations, max_frames: int) -> tuple[Observations, GateResult | None]:
@@ -533,7 +583,9 @@ def calibrate_offline(
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
         say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
-        selected = select_wand_frames(rig, wand_obs, config, wand_length_mm=length, obj=obj)
+        selected, unmatched = select_wand_take(
+            rig, wand_obs, config, wand_length_mm=length, obj=obj
+        )
         timings['matching'] = time.perf_counter() - t
         t = time.perf_counter()
         say(
@@ -541,8 +593,9 @@ def calibrate_offline(
             f're-matched with each refined rig (at most {config.rematch.max_passes} passes)'
         )
         stage = wand_stage(
-            rig, static.samples, selected, obj, length, config, progress=solver_progress
-        )
+            rig, static.samples, selected, obj, length, config,
+            progress=solver_progress, unmatched=unmatched,
+        )  # fmt: skip
         refined, gates, wand = stage.refined, stage.gates, stage.wand
         matching = stage.rematch.history
         timings['refinement'] = time.perf_counter() - t

@@ -57,6 +57,8 @@ __all__ = [
     'frames_equal',
     'unexplained_views',
     'match_checked',
+    'UNMATCHED_MIN_CAMERAS',
+    'lost_frames',
     'MatchRefine',
     'match_refine',
     'frame_offsets_px',
@@ -489,6 +491,66 @@ def unexplained_views(
     return out
 
 
+UNMATCHED_MIN_CAMERAS = 3
+"""A frame that this many cameras saw with >= 2 moving blobs each ought to hold a wand."""
+
+
+def lost_frames(
+    rig: Rig,
+    obs: Observations,
+    matcher: MatcherConfig,
+    wand_length_mm: float,
+    *,
+    reprojection_gate_px: float,
+    length_gate_mm: float,
+    length_z: float | None,
+    sigma_px: float | None,
+    min_cameras: int = UNMATCHED_MIN_CAMERAS,
+) -> tuple[int, dict[int, str]]:
+    """The frames of ``obs`` (blobs of frames the first matching found no wand in, or
+    only two markers of the frame lying in view; static blobs left out) that ought to
+    hold a wand and still give none with ``rig``.
+
+    A frame ought to hold one when >= ``min_cameras`` cameras saw >= 2 blobs in it. It is
+    matched again with ``rig`` and the last pass's gates (:func:`match_checked`); it is
+    lost unless that gives a valid wand the consistency check left whole, without an
+    unexplained view. Two of four cameras' blobs swapped in a frame (a mislabelled
+    stream) leave no wand in it at all: without this count the frame is simply dropped
+    and a session with 5 % of its frames swapped looks clean.
+
+    Returns:
+        The frames that ought to hold a wand, and frame number -> reason for the lost ones.
+    """
+    if len(obs) == 0:
+        return 0, {}
+    key = obs.frame * len(obs.camera_names) + obs.cam_idx
+    cams, per_cam = np.unique(key, return_counts=True)
+    frames, seen = np.unique(cams[per_cam >= 2] // len(obs.camera_names), return_counts=True)
+    ought = frames[seen >= min_cameras]
+    if ought.size == 0:
+        return 0, {}
+    cameras = dict(zip(frames.tolist(), seen.tolist(), strict=True))
+    take = obs.take(np.isin(obs.frame, ought))
+    wand, check, unexplained, _ = match_checked(
+        rig,
+        take,
+        matcher,
+        wand_length_mm,
+        reprojection_gate_px=reprojection_gate_px,
+        length_gate_mm=length_gate_mm,
+        length_z=length_z,
+        sigma_px=sigma_px,
+    )
+    whole = check.wand.valid & ~check.rejected & (check.dropped_views == 0) & (unexplained == 0)
+    clean = set(check.wand.frame[whole].tolist())
+    lost = {
+        int(f): f'no wand matched though {cameras[int(f)]} cameras saw >= 2 blobs'
+        for f in ought.tolist()
+        if int(f) not in clean
+    }
+    return int(ought.size), lost
+
+
 R = TypeVar('R')
 
 
@@ -532,6 +594,7 @@ def match_refine(
     *,
     before_first: Callable[[WandSamples], object] | None = None,
     unit: str = 'mm',
+    unmatched: Observations | None = None,
 ) -> MatchRefine[R]:
     """Steps 1-5 of the module docstring on the raw blobs ``obs`` of the wand take.
 
@@ -549,6 +612,11 @@ def match_refine(
         unit: the capture's length unit (that of the rig and ``wand_length_mm``), one of
             :data:`~mocap_calib.core.gates.LENGTH_UNITS_MM`: ``config.min_length_gate_mm``
             is converted into it, and the history says the length gate in it.
+        unmatched: the blobs of the take's frames in which the first matching found no
+            wand, or only two of the frame's markers (not collected); those that ought
+            to hold one and still give none with the last refined rig
+            (:func:`lost_frames`) are flagged, and every one that ought to hold one
+            counts in ``frames``.
 
     Raises:
         CalibrationError: no frame has both markers seen by >= 2 cameras.
@@ -557,6 +625,13 @@ def match_refine(
         g = float(config.first_gate_px)
         matcher = replace(matcher, epipolar_gate_px=g, reprojection_gate_px=g, fallback_gate_px=g)
     static = static_blob_rows(obs, share=config.static_share, radius_px=config.static_radius_px)
+    extra = unmatched if unmatched is not None else Observations.empty(obs.camera_names)
+    if len(extra):  # static blobs judged over every frame; those of ``obs`` as without
+        both = Observations.concatenate([obs, extra])
+        still_all = static_blob_rows(
+            both, share=config.static_share, radius_px=config.static_radius_px
+        )
+        extra = extra.take(~still_all[len(obs) :])
     still = obs.take(static)
     if np.any(static):
         obs = obs.take(~static)
@@ -636,13 +711,29 @@ def match_refine(
         raise CalibrationError('wand: nothing was refined')
     if not converged:
         flagged = last_flagged
+    ought, lost = lost_frames(
+        rig,
+        extra,
+        tight,
+        wand_length_mm,
+        reprojection_gate_px=rep_gate,
+        length_gate_mm=len_gate,
+        length_z=config.factor,
+        sigma_px=sigma,
+    )
+    if ought:
+        history.append(
+            f'{ought} frames without a wand in the first matching were seen by >= '
+            f'{UNMATCHED_MIN_CAMERAS} cameras with >= 2 blobs: {len(lost)} give none with '
+            f'the refined rig either'
+        )
     return MatchRefine(
         refined=result,
         wand=prev,
         passes=passes,
         converged=converged,
-        flagged=flagged,
-        frames=int(len(check.wand)),
+        flagged={**flagged, **lost},
+        frames=int(len(check.wand)) + ought,
         history=tuple(history),
         static_rows=int(np.count_nonzero(static)),
         static_obs=still,

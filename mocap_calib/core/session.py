@@ -48,6 +48,7 @@ from mocap_calib.core.refine.optimize import Method, RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.session_collect import (
     Rows,
+    UnmatchedFrames,
     WandOnlyFrames,
     camera_coverage,
     is_frame_pair,
@@ -127,6 +128,7 @@ class CalibrationSession:
         self._raw = Rows(4)  # frame, cam, u, v of the kept frames
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
+        self._unmatched = UnmatchedFrames(self.config.wand_frame_stride)
         self._live_err: list[float] = []
         self.frame_pairs_refused = 0  # matched wands that were two markers of the frame
         self._ended = ''  # why the wand collection ended before its target ('' = it did not)
@@ -388,6 +390,8 @@ class CalibrationSession:
             again = self._off_frame(key)
             if again is None:
                 self.frame_pairs_refused += 1
+                # no wand but the frame's markers: unmatched, as offline (select_wand_take)
+                self._unmatched.add(key, int(frame_index), self._raw_pending.pop(key, []))
                 return False
             uv_px, mask = again
         last = self._wand_frame[-1] if self._wand_frame else None
@@ -419,6 +423,23 @@ class CalibrationSession:
         return wand_off_frame(
             self.initial_rig, held, self.obj, self._pipeline, self.wand_length_mm
         )
+
+    def add_unmatched(self, frame_index: int, *, stamp_ns: int | None = None) -> bool:
+        """A frame the matcher sent without a valid wand while the wand is collected: its
+        raw blobs are kept, and :meth:`optimise` counts it as an outlier when it ought to
+        hold a wand and holds none with the refined rig either (as offline, see
+        :func:`~mocap_calib.core.pipeline.wand_stage`'s ``unmatched``).
+
+        Returns:
+            True when the frame was taken (collecting, not taken before, not a kept wand
+            frame, ``wand_frame_stride`` after the last unmatched one).
+        """
+        if self.state != State.COLLECTING_WAND or self.wand_ready or self.mode == 'wand-only':
+            return False
+        key = int(stamp_ns) if stamp_ns is not None else int(frame_index)
+        if key in self._wand_kept:
+            return False
+        return self._unmatched.add(key, int(frame_index), self._raw_pending.pop(key, []))
 
     _PENDING_FRAMES = 512
 
@@ -458,6 +479,8 @@ class CalibrationSession:
         self._raw_seen.add((cam_idx, f))
         if f in self._wand_kept:
             self._store_raw(cam_idx, self._wand_kept[f], uv_px)
+            return True
+        if self._unmatched.blobs(f, cam_idx, np.array(uv_px, dtype=np.float64)):
             return True
         self._raw_pending.setdefault(f, []).append((cam_idx, np.array(uv_px, dtype=np.float64)))
         if len(self._raw_pending) > self._PENDING_FRAMES:
@@ -652,6 +675,7 @@ class CalibrationSession:
                 self._pipeline.resolved_wand_length(self.obj),
                 self._pipeline,
                 static_this_run=self.static_result is not None,
+                unmatched=self._unmatched.observations(self.camera_names),
             )
         except CancelledError:
             raise

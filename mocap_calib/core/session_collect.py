@@ -15,6 +15,9 @@
   the static frame in view, and the wand matched again without the frame's markers (as
   offline: :mod:`~mocap_calib.core.rematch`).
 - :func:`raw_wand_observations`: the collected frames' raw blobs as ``Observations``.
+- :class:`UnmatchedFrames`: the frames the matcher sent without a wand, with their raw
+  blobs (``wand_stage``'s ``unmatched``: frames that ought to hold a wand and hold none
+  are outliers, as offline).
 - :func:`reported_static_stage`: the static stage a finished live calibration reports.
 - :func:`camera_coverage`: per camera the wand samples, the covered share of the image
   cells and the cell counts, for the status.
@@ -50,6 +53,7 @@ __all__ = [
     'raw_wand_observations',
     'wand_off_frame',
     'Rows',
+    'UnmatchedFrames',
     'WandOnlyFrames',
     'WandTermsResult',
     'camera_coverage',
@@ -80,6 +84,53 @@ class Rows:
 
     def __len__(self) -> int:
         return self._n
+
+
+class UnmatchedFrames:
+    """The frames the matcher sent without a valid wand while the wand is collected, and
+    their raw blobs: offline :func:`~mocap_calib.core.pipeline.select_wand_take`'s
+    second part, so that :func:`~mocap_calib.core.pipeline.wand_stage` counts the same
+    frames that ought to hold a wand and hold none (two cameras' blobs swapped).
+
+    A frame is identified by its key (stamp, else frame index) and counts once; at a
+    ``stride`` above 1 one is taken only ``stride`` frame indices after the last one
+    taken, as the session takes its wand frames, so the share stays that of the take.
+    """
+
+    def __init__(self, stride: int) -> None:
+        self._stride = int(stride)
+        self._frame: dict[int, int] = {}  # key -> frame index
+        self._last: int | None = None
+        self._rows = Rows(4)  # frame, cam, u, v
+
+    def add(self, key: int, frame_index: int, held: list[tuple[int, Array]]) -> bool:
+        """One unmatched frame with the blobs ``held`` for it so far (camera, (N, 2)
+        pixels); False when it was taken already or comes too soon after the last."""
+        if key in self._frame:
+            return False
+        if self._last is not None and 0 <= frame_index - self._last < self._stride:
+            return False
+        self._frame[key] = frame_index
+        self._last = frame_index
+        for cam_idx, uv in held:
+            self.blobs(key, cam_idx, uv)
+        return True
+
+    def blobs(self, key: int, cam_idx: int, uv_px: Array) -> bool:
+        """One camera's blobs of a frame; True when the frame is one of these."""
+        frame = self._frame.get(key)
+        if frame is None:
+            return False
+        n = uv_px.shape[0]
+        self._rows.append(np.column_stack([np.full(n, frame), np.full(n, cam_idx), uv_px]))
+        return True
+
+    def __len__(self) -> int:
+        return len(self._frame)
+
+    def observations(self, camera_names: tuple[str, ...]) -> Observations:
+        """Their blobs, sorted by frame and camera."""
+        return raw_wand_observations(camera_names, self._rows.rows, None)
 
 
 def camera_coverage(

@@ -221,6 +221,8 @@ class LiveCalibration:
                     self._once('matched:repeat', f'wand frame {frame} (stamp {stamp} ns) was '
                                'taken already: dropped (a restarted replay or matcher sends '
                                'frames again; each counts once)')  # fmt: skip
+            else:  # kept: a frame that ought to hold a wand and holds none is an outlier
+                self.session.add_unmatched(int(msg.frame_index), stamp_ns=stamp_ns or None)
         except MocapCalibError as err:
             self._once('matched', f'dropped matched frame: {err}')
         # the frame that reaches the recorded end of the wand take ends it

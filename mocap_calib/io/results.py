@@ -84,6 +84,8 @@ def result_summary(result: PipelineResult) -> dict[str, Any]:
         for item, g in zip(out['gates']['results'], result.gates.results, strict=True):
             if g.take:
                 item['take'] = g.take
+            if g.note:
+                item['note'] = g.note
     if result.matching:
         out['matching'] = list(result.matching)
     if result.validation:

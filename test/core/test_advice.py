@@ -12,7 +12,9 @@ from mocap_calib.core.advice import (
     image_regions,
     wand_length_hint,
 )
+from mocap_calib.core.gates import GateResult
 from mocap_calib.core.geometry.camera import Camera, Rig
+from mocap_calib.core.pipeline import camera_alone_moved
 from mocap_calib.core.samples import WandSamples
 
 
@@ -156,3 +158,24 @@ def test_gate_advice_names_the_missed_parts_of_the_image():
         'wave the wand in the top, top-right, centre, right, bottom and bottom-right of '
         "cam1's image, then calibrate again"
     )
+
+
+def test_one_camera_alone_off_the_static_frame_is_said_to_have_moved():
+    def offset(cam: str, value: float) -> GateResult:
+        return GateResult('max_frame_offset_px', cam, value, 0.5, value <= 0.5)
+
+    alone = camera_alone_moved((offset('cam0', 0.51), offset('cam1', 0.05), offset('cam2', 0.07)))
+    assert alone[1:] == (offset('cam1', 0.05), offset('cam2', 0.07))
+    text = alone[0].describe()
+    assert 'only cam0 sees' in text and 'cam0 itself moved' in text
+    assert 'static frame was moved' not in text
+    (advice,) = gate_advice(alone)
+    assert advice.camera == 'cam0' and 'in cam0 only' in advice.why
+    assert 'fix cam0' in advice.todo
+    # every camera off: the frame moved, as the usual hint says
+    every = camera_alone_moved(tuple(offset(f'cam{i}', 4.0 + i) for i in range(3)))
+    assert all(not r.note for r in every)
+    assert 'static frame was moved' in every[0].describe()
+    assert all('frame was moved' in a.todo for a in gate_advice(every))
+    # two cameras: one alone off is not told from the frame moving
+    assert not camera_alone_moved((offset('cam0', 0.9), offset('cam1', 0.1)))[0].note

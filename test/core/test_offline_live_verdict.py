@@ -43,11 +43,14 @@ def _live(session, config: PipelineConfig):  # type: ignore[no-untyped-def]
     rig0 = live.finish_static()
     length = config.resolved_wand_length(obj)
     matched = match_wand(rig0, obs, take_matcher(config, config.matcher, length), take='wand')
-    for i in np.flatnonzero(matched.valid):
-        f = int(matched.frame[i])
+    valid = {int(matched.frame[i]): i for i in np.flatnonzero(matched.valid)}
+    for f in np.unique(obs.frame).tolist():  # the matcher sends every frame, wand or none
         for c in range(len(names)):
             live.add_wand_blobs(c, f, obs.uv_px[(obs.frame == f) & (obs.cam_idx == c)])
-        live.add_wand(f, matched.uv_px[i], matched.mask[i], None)
+        if f in valid:
+            live.add_wand(f, matched.uv_px[valid[f]], matched.mask[valid[f]], None)
+        else:
+            live.add_unmatched(f)
     live.optimise()  # every frame the matcher delivered is in (the target is the take's)
     return live
 
@@ -75,6 +78,9 @@ def _verdicts(scenario: Scenario, seed: int):  # type: ignore[no-untyped-def]
         ('', 0.0, True, ''),
         ('bump_mm', 2.0, False, 'max_camera_motion_d2'),
         ('frame_moved_mm', 10.0, False, 'max_frame_offset_px'),
+        # two cameras' blobs swapped in 5 % of the frames leave no wand in them: counted
+        # as outliers offline and live alike (bench_gates' swap 5 % on paper4)
+        ('swap_share', 0.05, False, 'max_outlier_share'),
     ],
 )
 def test_offline_and_live_give_the_same_verdict(

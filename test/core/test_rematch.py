@@ -15,6 +15,7 @@ from mocap_calib.core.rematch import (
     RematchConfig,
     check_frames,
     frames_equal,
+    lost_frames,
     match_refine,
     static_blob_rows,
     unexplained_views,
@@ -63,6 +64,32 @@ def test_static_blobs_are_found_and_moving_ones_kept(session) -> None:  # type: 
     assert np.all(flagged[len(obs) :])
     assert np.count_nonzero(flagged[: len(obs)]) <= 2  # a wand blob passing by, at most
     assert not np.any(static_blob_rows(both, share=0.0, radius_px=1.0))
+
+
+def test_a_frame_with_two_cameras_swapped_is_lost_and_a_whole_one_is_not(session) -> None:  # type: ignore[no-untyped-def]
+    obs = session.wand.observations
+    wand = truth_wand_samples(session.wand)
+    frames = [int(f) for f in wand.frame[wand.mask.all(axis=(1, 2))][:3]]
+    assert len(frames) == 3  # three frames every camera saw both markers in
+    take = obs.take(np.isin(obs.frame, frames))
+    cam = take.cam_idx.copy()
+    swap = take.frame == frames[0]  # cameras 0 and 1 swapped in the first frame
+    cam[swap & (take.cam_idx == 0)], cam[swap & (take.cam_idx == 1)] = 1, 0
+    few = (take.frame == frames[2]) & (take.cam_idx >= 2)  # the third: two cameras only
+    take = Observations(take.camera_names, take.frame, cam, take.uv_px, take.label).take(~few)
+    config = MatcherConfig()
+    ought, lost = lost_frames(
+        session.rig, take, config, L_MM,
+        reprojection_gate_px=2.0, length_gate_mm=2.0, length_z=None, sigma_px=None,
+    )  # fmt: skip
+    assert ought == 2  # the third frame is not one that ought to hold a wand
+    assert set(lost) == {frames[0]}
+    assert 'cameras saw >= 2 blobs' in lost[frames[0]]
+    empty = Observations.empty(obs.camera_names)
+    assert lost_frames(
+        session.rig, empty, config, L_MM,
+        reprojection_gate_px=2.0, length_gate_mm=2.0, length_z=None, sigma_px=None,
+    ) == (0, {})  # fmt: skip
 
 
 def test_the_frame_check_drops_a_wrong_view_and_rejects_a_wrong_length(session) -> None:  # type: ignore[no-untyped-def]
