@@ -40,7 +40,12 @@ from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_in
 from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
-from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
+from mocap_calib.core.inliers import (
+    FrameErrors,
+    frame_errors,
+    noise_sigma_px,
+    predicted_length_sd,
+)
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.streaming import match_take
@@ -367,19 +372,24 @@ def check_frames(
 
 
 def tight_matcher(
-    base: MatcherConfig, rig: Rig, wand: WandSamples, config: RematchConfig
+    base: MatcherConfig,
+    rig: Rig,
+    wand: WandSamples,
+    config: RematchConfig,
+    *,
+    errors: FrameErrors | None = None,
 ) -> tuple[MatcherConfig, float]:
     """The matcher for a later pass: pixel gates at ``factor`` times the median
     reprojection error of ``wand`` under ``rig`` (floored, never wider than ``base``).
+    ``errors``: :func:`~mocap_calib.core.inliers.frame_errors` of ``wand`` under ``rig``
+    when computed already (None = computed here).
 
     Returns:
         The config and the gate, px.
     """
-    f, _, c = wand.mask.shape
-    uv = wand.uv_px.reshape(f * 2, c, 2)
-    mask = wand.mask.reshape(f * 2, c)
-    X, ok = triangulate(rig.cameras, uv, mask)
-    err = reprojection_px(rig.cameras, X, uv, mask & ok[:, None])
+    if errors is None:
+        errors = frame_errors(rig, wand, 0.0)
+    err = errors.reprojection_px
     e = err[np.isfinite(err)]
     if e.size == 0:
         raise CalibrationError('wand: no observation reprojects; nothing to re-match with')
@@ -700,13 +710,14 @@ def match_refine(
         prev = wand
         last_flagged = flagged
         rig = rig_of(result)
-        tight, rep_gate = tight_matcher(matcher, rig, wand, config)
+        errors = frame_errors(rig, wand, wand_length_mm)
+        tight, rep_gate = tight_matcher(matcher, rig, wand, config, errors=errors)
         if tight.expected_markers == 2:
             # the refined rig measures the wand within a fraction of a mm: tracks start at
             # its length (pass 1 leaves it out, the wand's scale is checked on its matches)
             tight = replace(tight, wand_length_mm=float(wand_length_mm))
         len_gate = config.min_length_gate_mm / LENGTH_UNITS_MM[unit]
-        sigma = noise_sigma_px(frame_errors(rig, wand, wand_length_mm), wand.mask)
+        sigma = noise_sigma_px(errors, wand.mask)
     if result is None or prev is None:  # pragma: no cover - the loop refines at least once
         raise CalibrationError('wand: nothing was refined')
     if not converged:
