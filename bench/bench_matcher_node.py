@@ -20,8 +20,10 @@ It prints, for the sending window and the drain after it (at most 10 s):
 * the calibrator: the matched frames and marker messages its callbacks took (its
   ``/mocap/progress``);
 * per node, CPU per rig frame (user + system time of the whole process from
-  ``/proc/<pid>/stat``, every thread of it, over the window) and the cores that
-  rate needs, beside the budget: 2 cores / rate;
+  ``/proc/<pid>/stat``, every thread of it, over the window), per MatchedFrame published
+  and per message its callbacks took (its ``/mocap/progress``: a figure that frames lost
+  to a starved node do not inflate) and the cores that rate needs, beside the budget:
+  2 cores / rate;
 * the load average at the start and the end (the machine is shared: drops at a high
   load are the machine's; CPU per frame is about the same at any load).
 
@@ -271,10 +273,18 @@ def main() -> int:
               f'{marks} of {len(rig) * n_frames} MarkerObservations')  # fmt: skip
     budget = 2e3 / rate
     total = sum(cpu.values()) + sender_cpu
+
+    def taken(node: str) -> int:  # messages its callbacks took in the window (/mocap/progress)
+        p1, p0 = progress.get(node), base.get(node)
+        if p1 is None:
+            return 0
+        return sum(v - (p0.received.get(k, 0) if p0 else 0) for k, v in p1.received.items())
+
     for n in procs:
         per = 1e3 * cpu[n] / n_frames
         print(f'  CPU {n}: {per:.2f} ms per rig frame sent (process, all threads; '
-              f'{1e3 * cpu[n] / max(matched[0], 1):.2f} per MatchedFrame published) = '
+              f'{1e3 * cpu[n] / max(matched[0], 1):.2f} per MatchedFrame published, '
+              f'{1e3 * cpu[n] / max(taken(n), 1):.3f} per message taken of {taken(n)}) = '
               f'{per * rate / 1e3:.2f} cores at {rate:g} Hz; RSS {rss0[n]:.0f} -> '
               f'{rss[n]:.0f} MiB')  # fmt: skip
     print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '

@@ -31,7 +31,7 @@ from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State, StepOutcome
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.core.takes import TakeEnds, TakeSpan, recording_drained
-from mocap_calib.io import messages
+from mocap_calib.io import cdr, messages
 from mocap_calib.io.bags import TAKES_TOPIC, TakeRecord
 from mocap_calib.io.report import write_report
 from mocap_calib.io.results import publish_result
@@ -179,15 +179,23 @@ class LiveCalibration:
 
     # -- messages ------------------------------------------------------------------
 
-    def on_markers(self, msg: Any) -> None:
-        """A ``MarkerObservations``: static capture, or raw blobs while the wand is collected."""
+    def on_markers(self, msg: Any, *, topic: str = '') -> None:
+        """A ``MarkerObservations`` (a message object, or its serialized bytes from
+        ``topic``): static capture, or raw blobs while the wand is collected."""
         if self.session.state not in (State.CAPTURING_STATIC, State.COLLECTING_WAND):
             return
-        name = msg.camera_name
+        raw = isinstance(msg, bytes)
+        name = topic.split('/')[2] if raw and topic.count('/') >= 3 else ''  # /mocap/<cam>/..
+        if not raw:
+            name = msg.camera_name
         try:
-            obs = messages.observation_from_msg(msg, topic=f'/mocap/{name}/markers')
+            if raw:
+                obs = cdr.observation_from_cdr(msg, topic=topic or 'markers')
+            else:
+                obs = messages.observation_from_msg(msg, topic=f'/mocap/{name}/markers')
             if obs.camera_name not in self._index:
-                self._once(f'markers:{name}', f'dropped observations of camera {name!r}: not '
+                self._once(f'markers:{obs.camera_name}', 'dropped observations of camera '
+                           f'{obs.camera_name!r}: not '
                            f'in the cameras parameter {list(self._index)}')  # fmt: skip
                 return
             c = self._index[obs.camera_name]

@@ -29,6 +29,7 @@ __all__ = [
     'sensor_geometry_from_camera_info',
     'check_image_geometry',
     'observation_from_msg',
+    'frame_observation',
     'rig_from_msg',
     'wand_sample_from_matched',
     'image_from_msg',
@@ -96,30 +97,56 @@ def observation_from_msg(msg: Any, *, topic: str = '') -> FrameObservation:
             f'{topic or "markers"}: a {kind} message is not a MarkerObservations '
             f'(no {", ".join(missing)})'
         )
-    where = f'{topic or "markers"}: camera {msg.camera_name!r} frame {int(msg.frame_index)}'
-    if not msg.camera_name:
+    return frame_observation(
+        str(msg.camera_name), int(msg.frame_index), stamp_to_ns(msg.header.stamp),
+        np.asarray(msg.u_px, dtype=np.float64), np.asarray(msg.v_px, dtype=np.float64),
+        np.asarray(msg.size_px, dtype=np.float64), int(msg.image_width), int(msg.image_height),
+        topic=topic,
+    )  # fmt: skip
+
+
+def frame_observation(
+    camera_name: str,
+    frame_index: int,
+    stamp_ns: int,
+    u_px: Array,
+    v_px: Array,
+    size_px: Array,
+    width_px: int,
+    height_px: int,
+    *,
+    topic: str = '',
+) -> FrameObservation:
+    """The fields of one MarkerObservations -> :class:`FrameObservation`, checked as
+    :func:`observation_from_msg` says (the typed and the serialized readers share it).
+
+    Raises:
+        ObservationError: u/v of different lengths, non-finite or negative pixels, pixels
+            outside the image, an empty camera name.
+    """
+    where = f'{topic or "markers"}: camera {camera_name!r} frame {frame_index}'
+    if not camera_name:
         raise ObservationError(f'{topic or "markers"}: message without camera_name')
-    u = np.asarray(msg.u_px, dtype=np.float64)
-    v = np.asarray(msg.v_px, dtype=np.float64)
+    u = np.asarray(u_px, dtype=np.float64)
+    v = np.asarray(v_px, dtype=np.float64)
     if u.shape != v.shape:
         raise ObservationError(f'{where}: {u.size} u_px but {v.size} v_px values')
     uv = np.column_stack([u, v]) if u.size else np.zeros((0, 2))
     if not np.all(np.isfinite(uv)):
         raise ObservationError(f'{where}: non-finite centroid')
-    w = int(msg.image_width)
-    h = int(msg.image_height)
+    w, h = width_px, height_px
     if uv.size and (
         uv.min() < -0.5 or (w and uv[:, 0].max() > w - 0.5) or (h and uv[:, 1].max() > h - 0.5)
     ):
         raise ObservationError(f'{where}: centroid outside the {w}x{h} image')
-    size = np.array(msg.size_px, dtype=np.float64)
+    size = np.array(size_px, dtype=np.float64)
     if size.size != u.size:
         size = np.full(u.size, np.nan)
     size[~(np.isfinite(size) & (size >= 0))] = np.nan  # a bogus diameter is an unknown one
     return FrameObservation(
-        camera_name=str(msg.camera_name),
-        frame_index=int(msg.frame_index),
-        stamp_ns=stamp_to_ns(msg.header.stamp),
+        camera_name=camera_name,
+        frame_index=frame_index,
+        stamp_ns=stamp_ns,
         uv_px=uv,
         size_px=size,
         width_px=w,

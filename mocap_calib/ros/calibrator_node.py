@@ -1,6 +1,8 @@
 """Calibrator node: drives a :class:`CalibrationSession` from topics and services.
 
-Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand), the
+Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand; both
+taken by a thread of their own, :mod:`mocap_calib.ros.intake`, the markers as serialized
+bytes, :mod:`mocap_calib.io.cdr`), the
 take records of a replayed session (``/mocap/session/takes``) and the end of a replay
 (``/mocap/replay/end``: once the matcher's progress says every matched frame of it went
 out and they all came, a wand collection still under way ends with what it has);
@@ -24,6 +26,7 @@ it does with the messages and files is :class:`~mocap_calib.io.live_session.Live
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any
 
@@ -45,7 +48,7 @@ from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros import progress as prog
 from mocap_calib.ros.calibrator_params import CAMERA_INFO_TOPIC, CalibratorParameters
-from mocap_calib.ros.drain import Drain
+from mocap_calib.ros.intake import Intake
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -61,7 +64,13 @@ class CalibratorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('calibrator', **kwargs)
-        self._params = CalibratorParameters(self, on_change=self._reconfigure)
+        # The camera streams and matched frames are taken by a thread of their own
+        # (intake); the executor's callbacks of the default group hold its lock (serial),
+        # so they stay mutually exclusive with the streams; the work timer runs beside them.
+        self._streams: list[Any] = []
+        self._intake = Intake(self, lambda k, msg: self._streams[k](msg), threading.Lock())
+        serial = self._intake.serialised
+        self._params = CalibratorParameters(self, on_change=serial(self._reconfigure))
         cfg = self._params.settings
         cams, self.out_dir, self.world = cfg.cameras, cfg.output_dir, cfg.world_frame
         self._collect_timeout_s, self._stall_s = cfg.collect_timeout_s, cfg.stall_s
@@ -91,32 +100,39 @@ class CalibratorNode(Node):
         )  # fmt: skip
         self.log_path = self.live.log_path
         self.create_subscription(
-            mm.StreamProgress, prog.PROGRESS_TOPIC, self._on_progress, prog.progress_qos()
+            mm.StreamProgress, prog.PROGRESS_TOPIC, serial(self._on_progress),
+            prog.progress_qos(),
+        )  # fmt: skip
+        self.create_subscription(
+            String, TAKES_TOPIC, serial(self._took(TAKES_TOPIC, self._on_take)), 10
         )
-        self.create_subscription(String, TAKES_TOPIC, self._took(TAKES_TOPIC, self._on_take), 10)
         self.create_subscription(
             String, prog.REPLAY_END_TOPIC,
-            self._took(prog.REPLAY_END_TOPIC, self._on_replay_end), 10,
+            serial(self._took(prog.REPLAY_END_TOPIC, self._on_replay_end)), 10,
         )  # fmt: skip
-        # The camera streams (up to 4 x 240 Hz of blobs and 240 Hz of matched frames): one
-        # executor wake-up takes what every one of them queued meanwhile (drain).
-        streams = [
-            *((mm.MarkerObservations, t, self._took(t, self._on_markers)) for t in markers),
-            (mm.MatchedFrame, '/mocap/matched', self._took('/mocap/matched', self._on_matched)),
-        ]
-        self._drain = Drain(lambda k, msg: streams[k][2](msg))
-        for k, (kind, topic, _) in enumerate(streams):
-            self._drain.add(self.create_subscription(kind, topic, self._drain.callback(k), 100))
-        self.create_service(StartCalibration, '~/calibrate', self._on_calibrate)
-        self.create_service(CancelCalibration, '~/cancel', self._on_cancel)
-        self.create_timer(1.0 / cfg.status_rate_hz, self._on_tick)
+        # The camera streams (up to 4 x 240 Hz of blobs, as bytes: io/cdr.py) and 240 Hz of
+        # matched frames.
+        for t in markers:
+            self._streams.append(self._took(t, lambda msg, t=t: self._on_markers(msg, t)))
+            self._intake.add(mm.MarkerObservations, t, 100, raw=True)
+        self._streams.append(self._took('/mocap/matched', self._on_matched))
+        self._intake.add(mm.MatchedFrame, '/mocap/matched', 100)
+        self.create_service(StartCalibration, '~/calibrate', serial(self._on_calibrate))
+        self.create_service(CancelCalibration, '~/cancel', serial(self._on_cancel))
+        self.create_timer(1.0 / cfg.status_rate_hz, serial(self._on_tick))
         self.create_timer(0.05, self._on_work, callback_group=MutuallyExclusiveCallbackGroup())
         self.live.start_up(resume=cfg.resume)
+        self._intake.start()
         self.get_logger().info(
             f'ready: cameras {list(cams)}, results in {self.out_dir.resolve()}; state '
             f'{self.session.state.name.lower()}; start a calibration with ~/calibrate '
             f'({self.get_fully_qualified_name()}/calibrate)'
         )
+
+    def destroy_node(self) -> None:
+        """Stop the stream intake, then destroy the node."""
+        self._intake.stop()
+        super().destroy_node()
 
     @property
     def session(self) -> CalibrationSession:
@@ -146,8 +162,8 @@ class CalibratorNode(Node):
 
         return counted
 
-    def _on_markers(self, msg: Any) -> None:
-        self.live.on_markers(msg)
+    def _on_markers(self, msg: Any, topic: str = '') -> None:
+        self.live.on_markers(msg, topic=topic)
 
     def _on_matched(self, msg: Any) -> None:
         self.live.on_matched(msg, time.monotonic())

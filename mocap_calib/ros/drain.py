@@ -71,13 +71,15 @@ class Drain:
                 return
             self._busy = True
             try:
-                self._take_queued()
+                self.take_queued()
             finally:
                 self._busy = False
 
         return on_message
 
-    def _take_queued(self) -> None:
+    def take_queued(self) -> int:
+        """Handle what the members queued, in turns (at most :data:`MAX_PER_WAKE`);
+        returns how many messages."""
         taken = 0
         while taken < MAX_PER_WAKE:
             more = 0
@@ -87,5 +89,6 @@ class Drain:
                     self._handle(k, msg)
                     more += 1
             if not more:
-                return
+                break
             taken += more
+        return taken

@@ -3,12 +3,15 @@
 Topics:
 
 * subscribes ``/mocap/<cam>/markers`` (``mocap_calib_msgs/MarkerObservations``, reliable,
-  depth 100) for every camera of the ``cameras`` parameter;
+  depth 100) for every camera of the ``cameras`` parameter, taken as serialized bytes
+  (:mod:`mocap_calib.io.cdr`) by a thread of their own outside the executor
+  (:mod:`mocap_calib.ros.intake`; the executor's callbacks hold its lock);
 * subscribes ``/mocap/rig`` (``RigCalibration``, reliable, transient local, depth 1); a
   new rig replaces the matcher's (its tracks restart);
 * subscribes ``/mocap/replay/end`` (``std_msgs/String``): a replay ended, the frames held
   for late cameras go out at once;
-* publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 100): camera order of
+* publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 100; serialized by
+  :func:`mocap_calib.io.cdr.matched_frame_cdr`): camera order of
   the rig, positions in mm in the rig's world frame, ``filled`` flags, blob counters.
 
 The streams are grouped into rig frames by
@@ -38,6 +41,7 @@ published, wand-valid frames, the synchroniser's counters).
 
 from __future__ import annotations
 
+import threading
 from collections import Counter
 from dataclasses import replace
 from typing import Any
@@ -61,9 +65,8 @@ from mocap_calib.core.matching.sync import (
     SyncGroup,
     observations_from_group,
 )
-from mocap_calib.io import messages
-from mocap_calib.ros import conversions as conv
-from mocap_calib.ros.drain import Drain
+from mocap_calib.io import cdr, messages
+from mocap_calib.ros.intake import Intake
 from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import REPLAY_END_TOPIC, CameraCounters, ProgressPublisher
 from mocap_calib.ros.spin import run_node
@@ -102,8 +105,14 @@ class MatcherNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('matcher', **kwargs)
-        params = MatcherParameters(self, on_change=self._on_config)
+        # The camera streams are taken by a thread of their own (intake); the executor's
+        # callbacks that share their state hold its lock (serial).
+        self._intake = Intake(self, lambda k, m: self._on_markers(m, self._topics[k]),
+                              threading.Lock())  # fmt: skip
+        serial = self._intake.serialised
+        params = MatcherParameters(self, on_change=serial(self._on_config))
         self._cameras, self._rate_hz = list(params.cameras), params.rate_hz
+        self._topics = [f'/mocap/{cam}/markers' for cam in self._cameras]
         self._params, self._gate_params = params.matcher, params.gates
         self._sync_params, self._length_gate = params.sync, params.length_gate
         self._matcher: Matcher | None = None
@@ -128,25 +137,26 @@ class MatcherNode(Node):
                 REPLAY_END_TOPIC,
             ],
             outputs=['/mocap/matched'],
-            cameras=self.camera_counters,
+            cameras=serial(self.camera_counters),
         )
-        self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
-        self.create_subscription(String, REPLAY_END_TOPIC, self._on_replay_end, 10)
-        # One wake-up of the executor takes what every camera queued meanwhile (drain).
-        topics = [f'/mocap/{cam}/markers' for cam in self._cameras]
-        self._drain = Drain(lambda k, m: self._on_markers(m, topics[k]))
-        for k, topic in enumerate(topics):
-            self._drain.add(
-                self.create_subscription(MarkerObservations, topic, self._drain.callback(k), 100)
-            )
+        self.create_subscription(RigCalibration, '/mocap/rig', serial(self._on_rig), RIG_QOS)
+        self.create_subscription(String, REPLAY_END_TOPIC, serial(self._on_replay_end), 10)
+        for topic in self._topics:
+            self._intake.add(MarkerObservations, topic, 100, raw=True)  # bytes: io/cdr.py
         low, high = _POLL_PERIOD_S
         poll_s = min(max(0.5e-9 * self._sync_params.config.timeout_ns, low), high)
-        self.create_timer(poll_s, self._poll)
+        self.create_timer(poll_s, serial(self._poll))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(_STATUS_PERIOD_S, self._publish_status)
+        self.create_timer(_STATUS_PERIOD_S, serial(self._publish_status))
+        self._intake.start()
         self.get_logger().info(
             f'matching {self._cameras} -> /mocap/matched; waiting for a rig on /mocap/rig'
         )
+
+    def destroy_node(self) -> None:
+        """Stop the camera intake, then destroy the node."""
+        self._intake.stop()
+        super().destroy_node()
 
     @property
     def waiting_for_rig(self) -> bool:
@@ -283,12 +293,16 @@ class MatcherNode(Node):
             self._progress.took(topic)
 
     def _on_observation(self, msg: Any, cam: str, now: int) -> None:
-        try:
-            obs = messages.observation_from_msg(msg)
+        try:  # serialized (the intake's) or a message object
+            obs = (
+                cdr.observation_from_cdr(msg, topic=f'/mocap/{cam}/markers')
+                if isinstance(msg, bytes)
+                else messages.observation_from_msg(msg)
+            )
         except MocapCalibError as err:
             self._counts['malformed'] += 1
             self._dropped[cam] += 1
-            self._once(f'malformed {msg.camera_name}', f'observation refused: {err}')
+            self._once(f'malformed {cam}', f'observation refused: {err}')
             return
         last = self._last_index.get(cam)
         if last is not None and obs.frame_index > last + 1:
@@ -348,8 +362,8 @@ class MatcherNode(Node):
                 continue
             finally:
                 self._frame += 1
-            self._pub.publish(
-                conv.matched_frame_msg(
+            self._pub.publish(  # serialized here (io/cdr.py): the typed writer is conv's
+                cdr.matched_frame_cdr(
                     result, stamp_ns=group.stamp_ns, world_frame=self._world_frame
                 )
             )

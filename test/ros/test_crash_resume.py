@@ -210,10 +210,14 @@ def test_kill_9_mid_wanding_then_resume_gives_the_same_calibration(
         statuses.clear()
 
         second = _Calibrator(exe, out, env, tmp_path / 'second.log', resume=True)
+        # (a status the killed process sent before it died may still come in: not this)
         assert status(
-            lambda st: st.state_name == 'collecting_wand' and st.wand_frames == KILL_AT
+            lambda st: (
+                st.state_name == 'collecting_wand'
+                and st.wand_frames == KILL_AT
+                and 'resumed' in st.message
+            )
         ), second.output()
-        assert 'resumed' in statuses[-1].message
         # Still the previous calibration for anyone who joins now.
         assert list(camera_info()[-1].k) == list(previous.cameras[0].K.ravel())
         # A fresh publisher, matched with the new process's subscription (the killed one's

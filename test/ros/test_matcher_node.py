@@ -14,6 +14,7 @@ msgs = pytest.importorskip('mocap_calib_msgs.msg')
 
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
@@ -385,8 +386,8 @@ def _live_matches(
     published: list[Any] = []
 
     class Pub:
-        def publish(self, msg: Any) -> None:
-            published.append(msg)
+        def publish(self, msg: Any) -> None:  # the node publishes serialized frames
+            published.append(deserialize_message(msg, msgs.MatchedFrame))
 
     node._pub = Pub()  # type: ignore[assignment]
     rig = Rig(tuple(c.replace(t_cw_mm=c.t_cw_mm * scale) for c in session.rig.cameras))

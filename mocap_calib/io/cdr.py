@@ -1,0 +1,191 @@
+"""Our own stream messages read from and written to their serialized (CDR) bytes.
+
+At 4 cameras x 240 Hz the matcher and calibrator spend more on rosidl's Python message
+objects than on the data: turning one ``MarkerObservations`` into a Python object and
+that into a :class:`~mocap_calib.io.messages.FrameObservation` costs ~80 us of CPU, one
+``MatchedFrame`` built field by field and converted for publishing more. The nodes take
+their camera streams as bytes (``raw=True`` subscriptions) and publish matched frames as
+bytes; this module reads and writes those bytes for the two fixed layouts of
+``msg_defs/`` directly:
+
+* :func:`observation_from_cdr`: ``MarkerObservations`` -> ``FrameObservation``, with the
+  checks of :func:`~mocap_calib.io.messages.observation_from_msg` (the typed path: both
+  give the same observation, ``test/io/test_cdr.py``);
+* :func:`matched_frame_cdr`: a matcher result -> ``MatchedFrame`` bytes, the fields of
+  :func:`mocap_calib.ros.conversions.matched_frame_msg` (which stays the typed writer).
+
+The encoding is the one ROS 2 Jazzy's middleware uses: a 4-byte encapsulation header
+(``00 01``: plain CDR, little endian) then each field aligned to its own size (8 at most)
+counted from the end of that header; a sequence is its uint32 length then its elements
+(aligned only when there is one). Bytes of another encapsulation are refused, naming the
+topic. No rclpy here: the layout is ROS-free data.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+
+from mocap_calib.core.errors import ObservationError
+from mocap_calib.core.matching.results import MatchedFrameResult
+
+__all__ = ['CDR_LE', 'observation_from_cdr', 'matched_frame_cdr']
+
+#: Encapsulation header of plain little-endian CDR.
+CDR_LE = b'\x00\x01\x00\x00'
+
+_U32 = struct.Struct('<I')
+_STAMP = struct.Struct('<iI')
+_U64 = struct.Struct('<Q')
+_SIZE = struct.Struct('<II')
+
+
+class _Reader:
+    """Reads fields of a CDR body; any overrun is an ObservationError naming ``where``."""
+
+    __slots__ = ('data', 'pos', 'where')
+
+    def __init__(self, data: bytes, where: str) -> None:
+        if data[:2] != CDR_LE[:2]:
+            raise ObservationError(
+                f'{where}: serialized message with encapsulation {data[:2].hex() or "none"}, '
+                f'not little-endian CDR ({CDR_LE[:2].hex()})'
+            )
+        self.data, self.pos, self.where = data, 4, where
+
+    def _align(self, n: int) -> None:
+        self.pos += -(self.pos - 4) % n
+
+    def _need(self, n: int) -> int:
+        start = self.pos
+        if start + n > len(self.data):
+            raise ObservationError(
+                f'{self.where}: serialized message truncated ({len(self.data)} bytes, a field '
+                f'needs {start + n})'
+            )
+        self.pos = start + n
+        return start
+
+    def u32(self) -> int:
+        self._align(4)
+        return int(_U32.unpack_from(self.data, self._need(4))[0])
+
+    def u64(self) -> int:
+        self._align(8)
+        return int(_U64.unpack_from(self.data, self._need(8))[0])
+
+    def stamp_ns(self) -> int:
+        self._align(4)
+        sec, nsec = _STAMP.unpack_from(self.data, self._need(8))
+        return int(sec) * 1_000_000_000 + int(nsec)
+
+    def string(self) -> str:
+        n = self.u32()
+        start = self._need(n)
+        return self.data[start : start + max(n - 1, 0)].decode('utf-8', errors='replace')
+
+    def array(self, dtype: str, itemsize: int) -> np.ndarray[Any, Any]:
+        n = self.u32()
+        if n == 0:
+            return np.zeros(0, dtype=dtype)
+        self._align(itemsize)
+        start = self._need(n * itemsize)
+        return np.frombuffer(self.data, dtype=dtype, count=n, offset=start)
+
+
+def observation_from_cdr(data: bytes, *, topic: str = '') -> Any:
+    """Serialized ``MarkerObservations`` -> :class:`~mocap_calib.io.messages.FrameObservation`.
+
+    Raises:
+        ObservationError: not little-endian CDR, truncated, or what
+            :func:`~mocap_calib.io.messages.observation_from_msg` refuses (naming the
+            topic, camera and frame).
+    """
+    from mocap_calib.io.messages import frame_observation
+
+    r = _Reader(bytes(data), topic or 'markers')
+    stamp_ns = r.stamp_ns()
+    r.string()  # header.frame_id
+    name = r.string()
+    frame_index = r.u64()
+    u = r.array('<f8', 8)
+    v = r.array('<f8', 8)
+    size = r.array('<f4', 4)
+    r.array('<f4', 4)  # intensity
+    r._align(4)
+    w, h = _SIZE.unpack_from(r.data, r._need(8))
+    return frame_observation(name, frame_index, stamp_ns, u, v, size, int(w), int(h), topic=topic)
+
+
+def _pad(out: bytearray, n: int) -> None:
+    out += bytes(-(len(out) - 4) % n)
+
+
+def _string(out: bytearray, text: str) -> None:
+    raw = text.encode()
+    _pad(out, 4)
+    out += _U32.pack(len(raw) + 1)
+    out += raw
+    out += b'\x00'
+
+
+def _sequence(out: bytearray, values: np.ndarray[Any, Any], itemsize: int) -> None:
+    _pad(out, 4)
+    out += _U32.pack(values.size)
+    if values.size:
+        _pad(out, itemsize)
+        out += values.tobytes()
+
+
+_F64 = struct.Struct('<d')
+_COUNTS = struct.Struct('<IIIII')
+
+
+def matched_frame_cdr(result: MatchedFrameResult, *, stamp_ns: int, world_frame: str) -> bytes:
+    """Matcher result of one frame -> serialized ``mocap_calib_msgs/MatchedFrame`` (the
+    fields :func:`mocap_calib.ros.conversions.matched_frame_msg` writes: one marker per
+    live slot, ``position_mm`` and ``reprojection_rms_px`` only where triangulated this
+    frame, 0 otherwise)."""
+    out = bytearray(CDR_LE)
+    out += _STAMP.pack(int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000))
+    _string(out, world_frame)
+    _pad(out, 8)
+    out += _U64.pack(int(result.frame))
+    _pad(out, 4)
+    out += _U32.pack(len(result.camera_names))
+    for name in result.camera_names:
+        _string(out, name)
+    _pad(out, 4)
+    live = np.flatnonzero(result.track_id >= 0).tolist()
+    out += _U32.pack(len(live))
+    for k in live:  # as MatchedFrameResult.markers, without its copies
+        cams = np.flatnonzero(result.measured[k] | result.filled[k])
+        _pad(out, 4)
+        out += _U32.pack(int(result.track_id[k]))
+        _sequence(out, cams.astype('<u2'), 2)
+        uv = result.uv_px[k, cams].astype('<f8')
+        _sequence(out, np.ascontiguousarray(uv[:, 0]), 8)
+        _sequence(out, np.ascontiguousarray(uv[:, 1]), 8)
+        _sequence(out, result.filled[k, cams].astype(np.uint8), 1)
+        _pad(out, 8)
+        valid = bool(result.point_measured[k])
+        if valid:
+            out += result.points_w_mm[k].astype('<f8').tobytes()
+        else:
+            out += bytes(24)
+        out.append(1 if valid else 0)
+        _pad(out, 8)
+        out += _F64.pack(float(result.reprojection_rms_px[k]) if valid else 0.0)
+    st = result.stats
+    _pad(out, 4)
+    out += _COUNTS.pack(
+        int(st.blobs_total),
+        int(st.blobs_used),
+        int(st.blobs_dropped_ghost),
+        int(st.blobs_dropped_merged),
+        int(st.blobs_dropped_unmatched),
+    )
+    out.append(1 if st.wand_valid else 0)
+    return bytes(out)

@@ -1,0 +1,169 @@
+"""A node's high-rate streams taken by a thread of their own, outside the executor.
+
+rclpy's executors rebuild their whole wait set at every wake-up and wrap each callback
+in a task: one empty ``spin_once`` of the matcher node (6 subscriptions, 3 timers, 7
+parameter services, 20 event handlers) costs 0.36 ms of CPU on our 2-core machine, and a
+wake-up comes for every rig frame at 4 cameras x 240 Hz, so the executor cost more than
+the matching and the node fell behind. An :class:`Intake` owns the stream subscriptions
+(in a callback group the executor never runs: they are not in its wait set), waits on a
+wait set of only them, and at each wake-up takes every queued message of them in turns
+(:class:`~mocap_calib.ros.drain.Drain`) under the node's lock. The executor keeps the
+rest (the rig, services, timers, the streams' QoS events); the node's callbacks that touch
+what the stream handler touches hold the same lock (:meth:`Intake.serialised`).
+
+A handler that raises is logged (with the message's topic) and the intake goes on: a bad
+message must not stop a live node's streams.
+"""
+
+from __future__ import annotations
+
+import threading
+import traceback
+from collections.abc import Callable
+from contextlib import ExitStack
+from typing import Any, TypeVar
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.guard_condition import GuardCondition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from mocap_calib.ros.drain import Drain
+
+__all__ = ['Intake']
+
+#: Longest wait between two checks that the context is still up, ns.
+WAIT_NS = 100_000_000
+
+F = TypeVar('F', bound=Callable[..., Any])
+
+
+class _Outside(CallbackGroup):
+    """A callback group the executor never runs (its entities are not in the wait set)."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        return None
+
+
+def _never(_msg: Any) -> None:  # the executor never calls it (group _Outside)
+    raise AssertionError('an intake subscription was run by the executor')
+
+
+class Intake:
+    """Stream subscriptions of ``node`` served by one thread: ``handle(index, message)``
+    for each message of member ``index`` (order of :meth:`add`), under ``lock``.
+
+    Create the members with :meth:`add`, then :meth:`start`; :meth:`stop` (from the
+    node's ``destroy_node``) ends the thread.
+
+    Args:
+        node: the rclpy node (its logger, context and default callback group).
+        handle: ``(member index, message)`` -> None.
+        lock: held while messages are handled; the node's other callbacks that share
+            state with ``handle`` hold it too (:meth:`serialised`).
+    """
+
+    def __init__(self, node: Any, handle: Callable[[int, Any], None], lock: Any) -> None:
+        self._node = node
+        self._lock = lock
+        self._topics: list[str] = []
+        self._drain = Drain(self._guarded(handle))
+        self._group = _Outside()
+        self._guard = GuardCondition(None, self._group, node.context)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.errors = 0  # messages whose handler raised (logged)
+
+    def add(self, msg_type: Any, topic: str, qos: Any, *, raw: bool = False) -> Any:
+        """Subscribe member ``len(members)`` to ``topic`` (``raw``: its messages are handed
+        over as their serialized bytes); returns the subscription. Its QoS events (an
+        incompatible publisher, ...) stay with the executor, as any other's."""
+        sub = self._node.create_subscription(
+            msg_type, topic, _never, qos, callback_group=self._group, raw=raw
+        )
+        for handler in sub.event_handlers:  # the default warnings, as for any subscription
+            handler.callback_group = self._node.default_callback_group
+            self._node.default_callback_group.add_entity(handler)
+        self._drain.add(sub)
+        self._topics.append(topic)
+        return sub
+
+    @property
+    def members(self) -> tuple[Any, ...]:
+        """The subscriptions, in index order."""
+        return tuple(self._drain.members)
+
+    def serialised(self, fn: F) -> F:
+        """``fn`` holding the intake's lock (a callback of the executor sharing state with
+        the handler)."""
+
+        def locked(*args: Any, **kwargs: Any) -> Any:
+            with self._lock:
+                return fn(*args, **kwargs)
+
+        return locked  # type: ignore[return-value]
+
+    def take_queued(self) -> int:
+        """Handle every message queued now on the members (in turns, at most
+        :data:`~mocap_calib.ros.drain.MAX_PER_WAKE`); returns how many."""
+        with self._lock:
+            return self._drain.take_queued()
+
+    def start(self) -> None:
+        """Start the thread (once)."""
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._run, name=f'{self._node.get_name()} intake', daemon=True
+            )
+            self._thread.start()
+
+    def stop(self) -> None:
+        """End the thread (returns once it has, or after 5 s)."""
+        self._stop.set()
+        try:
+            self._guard.trigger()
+        except Exception:  # noqa: S110 - destroyed with the context: the wait times out
+            pass
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    def _guarded(self, handle: Callable[[int, Any], None]) -> Callable[[int, Any], None]:
+        def guarded(k: int, msg: Any) -> None:
+            try:
+                handle(k, msg)
+            except Exception as err:  # logged; the next messages are handled
+                self.errors += 1
+                self._node.get_logger().error(
+                    f'{self._topics[k]}: message not handled (internal error): {err!r}\n'
+                    + traceback.format_exc()
+                )
+
+        return guarded
+
+    def _run(self) -> None:
+        context = self._node.context
+        subs = self._drain.members
+        try:
+            with ExitStack() as stack:  # the handles stay valid while the thread waits
+                for sub in subs:
+                    stack.enter_context(sub.handle)
+                stack.enter_context(self._guard.handle)
+                stack.enter_context(context.handle)
+                wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, context.handle)
+                while not self._stop.is_set() and context.ok():
+                    wait_set.clear_entities()
+                    for sub in subs:
+                        wait_set.add_subscription(sub.handle)
+                    wait_set.add_guard_condition(self._guard.handle)
+                    wait_set.wait(WAIT_NS)
+                    if not self._stop.is_set():
+                        self.take_queued()
+        except Exception as err:  # the context went down meanwhile: a stop, else a bug
+            if context.ok() and not self._stop.is_set():
+                self._node.get_logger().error(f'stream intake stopped: {err!r}')
+                raise

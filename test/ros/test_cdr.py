@@ -1,0 +1,92 @@
+"""The serialized readers and writers (io/cdr.py) against rclpy's own serialization."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+msgs = pytest.importorskip('mocap_calib_msgs.msg')
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from mocap_calib.core.errors import ObservationError  # noqa: E402
+from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
+from mocap_calib.core.matching.streaming import Matcher  # noqa: E402
+from mocap_calib.core.observations import Observations  # noqa: E402
+from mocap_calib.io import cdr, messages  # noqa: E402
+from mocap_calib.lab.simulate import SimConfig, simulate_session  # noqa: E402
+from mocap_calib.ros import conversions as conv  # noqa: E402
+
+
+def _markers(n: int, *, name: str = 'cam0', frame_id: str = '', sizes: bool = True) -> Any:
+    rng = np.random.default_rng(n)
+    m = msgs.MarkerObservations(
+        camera_name=name, frame_index=2**40 + n, image_width=1280, image_height=1024
+    )
+    m.header.stamp.sec, m.header.stamp.nanosec = 1_700_000_000 + n, 123_456_789
+    m.header.frame_id = frame_id
+    m.u_px = rng.uniform(0, 1279, n).tolist()
+    m.v_px = rng.uniform(0, 1023, n).tolist()
+    if sizes:
+        m.size_px = rng.uniform(1, 9, n).astype(np.float32).tolist()
+        m.intensity = rng.uniform(0, 255, n).astype(np.float32).tolist()
+    return m
+
+
+def _same(a: messages.FrameObservation, b: messages.FrameObservation) -> None:
+    assert (a.camera_name, a.frame_index, a.stamp_ns) == (b.camera_name, b.frame_index, b.stamp_ns)
+    assert (a.width_px, a.height_px) == (b.width_px, b.height_px)
+    np.testing.assert_array_equal(a.uv_px, b.uv_px)
+    np.testing.assert_array_equal(a.size_px, b.size_px)
+
+
+@pytest.mark.parametrize('n', [0, 1, 2, 3, 17])
+@pytest.mark.parametrize(
+    ('name', 'frame_id'), [('cam0', ''), ('c', 'cam0_optical'), ('k9x', 'ab')]
+)
+def test_serialized_markers_read_as_the_typed_message(n: int, name: str, frame_id: str) -> None:
+    m = _markers(n, name=name, frame_id=frame_id, sizes=n != 2)
+    _same(cdr.observation_from_cdr(serialize_message(m)), messages.observation_from_msg(m))
+
+
+def test_serialized_markers_refused_as_the_typed_ones_naming_the_topic() -> None:
+    m = _markers(3)
+    m.v_px = [1.0, 2.0]
+    for read in (
+        lambda: messages.observation_from_msg(m, topic='/mocap/cam0/markers'),
+        lambda: cdr.observation_from_cdr(serialize_message(m), topic='/mocap/cam0/markers'),
+    ):
+        with pytest.raises(ObservationError, match=r'/mocap/cam0/markers: camera .cam0. frame'):
+            read()
+    data = serialize_message(_markers(3))
+    with pytest.raises(ObservationError, match='/t: serialized message truncated'):
+        cdr.observation_from_cdr(data[:40], topic='/t')
+    with pytest.raises(ObservationError, match='not little-endian CDR'):
+        cdr.observation_from_cdr(b'\x00\x00' + data[2:], topic='/t')
+
+
+def test_serialized_matched_frames_read_back_as_the_typed_writer_writes_them() -> None:
+    session = simulate_session(
+        SimConfig(preset='paper4', wand_frames=40, validation_frames=1, static_frames=1),
+        np.random.default_rng(3),
+    )
+    rig, obs = session.rig, session.wand.observations
+    matcher = Matcher(rig, MatcherConfig())
+    kinds: set[tuple[bool, bool]] = set()
+    for f in np.unique(obs.frame).tolist():
+        sel = obs.frame == f
+        frame_obs = Observations(
+            obs.camera_names, obs.frame[sel], obs.cam_idx[sel], obs.uv_px[sel], obs.label[sel]
+        )
+        result = matcher.push(frame_obs, frame=f)
+        stamp = 10**9 * 7 + 1234 * f
+        typed = conv.matched_frame_msg(result, stamp_ns=stamp, world_frame='world')
+        raw = deserialize_message(
+            cdr.matched_frame_cdr(result, stamp_ns=stamp, world_frame='world'), msgs.MatchedFrame
+        )
+        assert raw == typed, f'frame {f}'
+        kinds.update((bool(any(m.filled)), bool(m.position_valid)) for m in typed.markers)
+    assert (False, True) in kinds  # measured markers were written
