@@ -1,0 +1,61 @@
+"""Intake: a node's streams taken by a thread of their own, outside the executor."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from mocap_calib.ros.intake import Intake  # noqa: E402
+
+
+def test_streams_are_handled_in_order_off_the_executor_and_a_bad_message_is_logged(
+    ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    node = rclpy.create_node('intake_test', context=ros_context)
+    peer = rclpy.create_node('intake_peer', context=ros_context)
+    got: list[tuple[int, str, str]] = []
+
+    def handle(k: int, msg: Any) -> None:
+        if msg.data == 'bad':
+            raise ValueError('a bug in the handler')
+        got.append((k, msg.data, threading.current_thread().name))
+
+    lock = threading.Lock()
+    intake = Intake(node, handle, lock)
+    subs = [intake.add(String, f'/intake_test/s{k}', 100) for k in range(2)]
+    assert intake.members == tuple(subs)
+    assert all(s in node.subscriptions and not s.callback_group.can_execute(s) for s in subs)
+    # (so never in the executor's wait set)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer)
+    pubs = [peer.create_publisher(String, f'/intake_test/s{k}', 100) for k in range(2)]
+    intake.start()
+    try:
+        assert spin_until(ex, lambda: all(p.get_subscription_count() == 1 for p in pubs), 10.0)
+        for text in ('a', 'bad', 'b', 'c'):
+            pubs[0].publish(String(data=text))
+        pubs[1].publish(String(data='x'))
+        assert spin_until(ex, lambda: len(got) == 4, 10.0), got
+        assert [m for k, m, _ in got if k == 0] == ['a', 'b', 'c']
+        assert [m for k, m, _ in got if k == 1] == ['x']
+        assert {t for *_, t in got} == {'intake_test intake'}
+        assert intake.errors == 1  # logged, and the messages after it were handled
+        with lock:  # what the node's serialised callbacks hold: the intake waits for it
+            pubs[1].publish(String(data='y'))
+            assert not spin_until(ex, lambda: len(got) == 5, 0.2)
+        assert spin_until(ex, lambda: len(got) == 5, 10.0)
+        assert intake.serialised(lambda a, b=0: (a, b, lock.locked()))(1, b=2) == (1, 2, True)
+    finally:
+        intake.stop()
+        node.destroy_node()
+        peer.destroy_node()
+    assert not any(t.name == 'intake_test intake' for t in threading.enumerate())
