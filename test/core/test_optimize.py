@@ -13,7 +13,7 @@ from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.refine.airls import AIRLSConfig, airls_weights, balancing_factor
-from mocap_calib.core.refine.cost import jacobian, jacobian_matrix, residuals, term_layout
+from mocap_calib.core.refine.cost import jacobian, jacobian_matrix, residuals
 from mocap_calib.core.refine.lm import SchurSystem
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, noise_weights, refine
 from mocap_calib.core.refine.parameters import CostTerms, camera_params_from_rig
@@ -259,32 +259,6 @@ def test_noise_weights_scale_each_term_by_its_noise_and_drop_far_errors(
     e3 = np.linalg.norm(r[:n3].reshape(-1, 3), axis=1)
     np.testing.assert_allclose(sw[:n3], 1.0 / np.sqrt(np.mean(e3**2) / 3), rtol=1e-12)
     assert 'wand_length' in summary and '(1 out)' in summary and 'three_d' in summary
-
-
-def test_noise_weights_leave_out_distance_and_angle_beside_the_3d_term(
-    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
-) -> None:
-    """Distance and angle (eq. 11-13) are functions of the 3D term's markers: beside the 3D
-    term they get weight 0 (counted once, not three times); without it they are weighted
-    by their own noise."""
-    session, ss, ws, rig0 = data
-    sub = ws.take(np.arange(40))
-    static = CostTerms.DISTANCE | CostTerms.ANGLE | CostTerms.WAND_LENGTH
-    for terms in (static | CostTerms.THREE_D, static):
-        problem, x0 = build_problem(rig0, ss, sub, FRAME, L_MM, terms=terms)
-        r = residuals(x0, problem)
-        sw, summary = noise_weights(problem, r, outlier_factor=6.0)
-        layout = term_layout(problem)
-        for term in (CostTerms.DISTANCE, CostTerms.ANGLE):
-            rows = sw[layout[term][0]]
-            name = str(term.name).lower()
-            if terms & CostTerms.THREE_D:
-                assert np.all(rows == 0.0)
-                assert f'{name} left out' in summary
-            else:
-                assert np.any(rows > 0.0)
-                assert f'{name} left out' not in summary
-        assert np.all(sw[layout[CostTerms.WAND_LENGTH][0]] > 0.0)
 
 
 def test_polish_false_is_the_airls_loop_as_it_converged(

@@ -28,11 +28,10 @@ settled (the total error changes by at most ``polish_handover_tol``, 1e-4, inste
 paper's 1e-6: the reweightings after that move the validation errors by < 1e-4
 relative), the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
 wand frames, mismatches) are dropped, every other residual is divided by its term's
-noise level (the RMS of the term's kept errors per component; the distance and angle
-terms, functions of the 3D term's markers, are left out beside it: :func:`noise_weights`)
-and LM minimises that weighted sum of squares from the AIRLS solution (warm-started at
-AIRLS's last damping and Jacobian), without the ridge: the maximum likelihood under
-Gaussian noise of the observations AIRLS accepted. Measured with
+noise level (the RMS of the term's kept errors per component) and LM minimises that
+weighted sum of squares from the AIRLS solution (warm-started at AIRLS's last damping
+and Jacobian), without the ridge: the maximum
+likelihood under Gaussian noise of the observations AIRLS accepted. Measured with
 ``bench/bench_optimize.py`` (5 seeds, 1000 wand frames one in 8): the validation error
 drops by 0.1-1 % against AIRLS alone and against ``lm``.
 
@@ -318,14 +317,6 @@ def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> t
     ``e > outlier_factor * median(e)`` gets weight 0, the others ``1 / sigma`` with
     ``sigma = sqrt(mean(e_kept^2) / k)``, the term's noise per component.
 
-    When the 3D term (eq. 10) is in the cost, the distance and angle terms (eq. 11-13)
-    get weight 0: they are functions of the same reconstructed frame markers as the 3D
-    term, so they add no observation, only weight: with them the likelihood counted the
-    frame's seven markers three times against the wand. Measured with
-    ``bench/bench_gates.py``'s good cases (truth-matched samples, 400 wand frames): the
-    validation ratio to the floor of ring8 tumble 1.096 -> 1.091, room16 center 1.098 ->
-    1.069, paper4 slab 1.226 -> 1.167 (the reference BA 1.091, 1.074, 1.212).
-
     Args:
         problem: the cost problem.
         r: (M,) unweighted residual of :func:`mocap_calib.core.refine.cost.residuals`.
@@ -340,15 +331,8 @@ def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> t
     w = np.zeros(e.size)
     parts: list[str] = []
     offset = 0
-    redundant = (
-        CostTerms.DISTANCE | CostTerms.ANGLE if problem.terms & CostTerms.THREE_D else CostTerms(0)
-    )
     for term, (sl, k) in term_layout(problem).items():
         n = (sl.stop - sl.start) // k
-        if term & redundant:
-            parts.append(f'{str(term.name).lower()} left out (the 3D term has its markers)')
-            offset += n
-            continue
         et = e[offset : offset + n]
         kept = et <= outlier_factor * float(np.median(et))
         # noiseless data (a test, a golden case) has sigma 0: any common sigma will do
