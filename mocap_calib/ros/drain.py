@@ -1,14 +1,12 @@
-"""Take the messages already queued on a node's subscriptions in one executor wake-up.
+"""Take every message already queued on a group of subscriptions, in turns.
 
 rclpy's executors rebuild their wait set and wrap each callback in a task for every
 message they hand over: 0.5-1.5 ms of Python per message on our 2-core machine, more than
-the matching itself at 4 cameras x 240 Hz (960 messages/s). A callback that, once given
-one message, also takes what waits on its sibling subscriptions (:class:`Drain`) pays
-that once per wake-up, however many messages came meanwhile: the busier the node, the
-more each wake-up serves, so it keeps up where one message per wake-up fell behind and
-the subscription queues overflowed. A subscription whose queue was emptied this way is
-still flagged ready in the executor's current wait set; its take then finds nothing and
-rclpy skips the callback.
+the matching itself at 4 cameras x 240 Hz (960 messages/s). The intake thread of a node
+(:class:`~mocap_calib.ros.intake.Intake`) instead wakes once for whatever came, and a
+:class:`Drain` takes all of it: the busier the node, the more each wake-up serves, so it
+keeps up where one message per wake-up fell behind and the subscription queues
+overflowed.
 
 The order stays each subscription's own order (all a node needs of the per-camera
 streams); across subscriptions, the messages are taken in turns, one from each.
@@ -21,7 +19,7 @@ from typing import Any
 
 __all__ = ['take_one', 'Drain']
 
-#: Messages taken at most per wake-up (then the executor runs its timers and the rest).
+#: Messages taken at most per wake-up (then the thread checks the context and waits again).
 MAX_PER_WAKE = 256
 
 
@@ -37,11 +35,10 @@ def take_one(subscription: Any) -> Any | None:
 
 
 class Drain:
-    """Callbacks that take every message queued on a group of subscriptions.
+    """Takes every message queued on a group of subscriptions (its members).
 
-    ``callback(index)`` gives the subscription callback of member ``index``: it handles
-    its message with ``handle(index, msg)``, then takes the members' queued messages in
-    turns (at most :data:`MAX_PER_WAKE`) and handles each the same way. Register the
+    :meth:`take_queued` takes the members' queued messages in turns (at most
+    :data:`MAX_PER_WAKE`) and handles each with ``handle(index, msg)``. Register the
     members with :meth:`add` once they are created.
 
     Args:
@@ -51,31 +48,15 @@ class Drain:
     def __init__(self, handle: Callable[[int, Any], None]) -> None:
         self._handle = handle
         self._subs: list[Any] = []
-        self._busy = False
 
     def add(self, subscription: Any) -> None:
-        """Member ``len(members)``: a subscription whose callback is ``callback(index)``."""
+        """Member ``len(members)``: a subscription whose messages :meth:`take_queued` takes."""
         self._subs.append(subscription)
 
     @property
     def members(self) -> Sequence[Any]:
         """The subscriptions, in index order."""
         return tuple(self._subs)
-
-    def callback(self, index: int) -> Callable[[Any], None]:
-        """The subscription callback of member ``index``."""
-
-        def on_message(msg: Any) -> None:
-            self._handle(index, msg)
-            if self._busy:  # a callback re-entered from handle (never from the executor)
-                return
-            self._busy = True
-            try:
-                self.take_queued()
-            finally:
-                self._busy = False
-
-        return on_message
 
     def take_queued(self) -> int:
         """Handle what the members queued, in turns (at most :data:`MAX_PER_WAKE`);

@@ -1,4 +1,4 @@
-"""Drain: one callback takes what its sibling subscriptions queued (fake subscriptions)."""
+"""Drain: one wake-up takes what its subscriptions queued, in turns (fake subscriptions)."""
 
 from __future__ import annotations
 
@@ -40,8 +40,8 @@ def test_one_wake_up_takes_every_queue_in_turns_each_in_its_order() -> None:
     subs = [_Sub('a1', 'a2', 'a3'), _Sub('b1'), _Sub('c1', 'c2')]
     for s in subs:
         d.add(s)
-    d.callback(1)('b0')  # the executor took b0 from member 1
-    assert got == [(1, 'b0'), (0, 'a1'), (1, 'b1'), (2, 'c1'), (0, 'a2'), (2, 'c2'), (0, 'a3')]
+    assert d.take_queued() == 6
+    assert got == [(0, 'a1'), (1, 'b1'), (2, 'c1'), (0, 'a2'), (2, 'c2'), (0, 'a3')]
     assert all(not s.queue for s in subs)
     assert d.members == tuple(subs)
 
@@ -52,9 +52,9 @@ def test_a_wake_up_takes_at_most_max_per_wake(monkeypatch: Any) -> None:
     d = Drain(lambda k, m: got.append(m))
     sub = _Sub(*(f'm{i}' for i in range(10)))
     d.add(sub)
-    d.callback(0)('first')
-    assert got == ['first', 'm0', 'm1', 'm2', 'm3']
-    assert len(sub.queue) == 6  # left for the executor's next wake-up
+    assert d.take_queued() == 4
+    assert got == ['m0', 'm1', 'm2', 'm3']
+    assert len(sub.queue) == 6  # left for the next wake-up
 
 
 def test_a_handler_that_raises_leaves_the_rest_queued_and_the_drain_usable() -> None:
@@ -66,15 +66,16 @@ def test_a_handler_that_raises_leaves_the_rest_queued_and_the_drain_usable() -> 
         got.append(m)
 
     d = Drain(handle)
-    sub = _Sub('bad', 'x')
+    sub = _Sub('ok', 'bad', 'x')
     d.add(sub)
     try:
-        d.callback(0)('ok')
+        d.take_queued()
     except ValueError:
         pass
     assert got == ['ok'] and list(sub.queue) == ['x']
-    d.callback(0)('again')  # not stuck as busy
-    assert got == ['ok', 'again', 'x']
+    sub.queue.append('again')
+    assert d.take_queued() == 2
+    assert got == ['ok', 'x', 'again']
 
 
 def test_a_destroyed_subscription_takes_nothing() -> None:

@@ -109,6 +109,26 @@ class TrackState:
         """``(N,)`` how far each blob may be found from its prediction next frame."""
         return self.track[:, 5]
 
+    def after_tracked(
+        self,
+        track: FloatArray,
+        threshold_dn: float,
+        config: DetectorConfig,
+        mask: BoolArray | None,
+    ) -> TrackState:
+        """The state after a frame tracked (not scanned) from this one, with its
+        ``track`` rows (read-only ``(N, 6)``, as :attr:`track`)."""
+        return TrackState(
+            track,
+            threshold_dn,
+            self.shape,
+            config,
+            mask,
+            self.frames_since_scan + 1,
+            False,
+            self.dtype,
+        )
+
 
 def track_markers(
     image: npt.NDArray[Any],
@@ -243,15 +263,8 @@ def _tracked_compiled(
         _NO_REJECTS,
         previous.threshold_dn,
     )
-    state = TrackState(
-        values[2 * n : 8 * n].reshape(n, 6),
-        previous.threshold_dn,
-        previous.shape,
-        config,
-        mask,
-        previous.frames_since_scan + 1,
-        False,
-        previous.dtype,
+    state = previous.after_tracked(
+        values[2 * n : 8 * n].reshape(n, 6), previous.threshold_dn, config, mask
     )
     return det, state
 
@@ -394,16 +407,7 @@ def _state(
     same blobs a frame earlier."""
     track = _track_of(det.uv_px, det.size_px, before_px, config.track_max_shift_px)
     track.setflags(write=False)
-    return TrackState(
-        track,
-        det.threshold_dn,
-        previous.shape,
-        config,
-        mask,
-        previous.frames_since_scan + 1,
-        False,
-        previous.dtype,
-    )
+    return previous.after_tracked(track, det.threshold_dn, config, mask)
 
 
 def _new_foreground(
