@@ -31,7 +31,8 @@ class CameraHealth:
 
     Attributes:
         silent_s: seconds since the camera's last frame reached the matcher (matcher
-            clock), or None when none ever did.
+            clock) when the matcher sent the report, or None when none ever did;
+            :func:`stall_message` adds the report's age.
         dropped: frames refused so far.
         late: frames that came after their rig frame had gone out.
     """
@@ -82,11 +83,13 @@ def stall_message(
             f'the matcher silent since {_clock(now_wall_s - matcher_age_s)} '
             f'({matcher_age_s:.0f} s; host or link down?)'
         )
-    quiet = {n: c.silent_s for n, c in cameras.items() if c.silent_s is not None}
+    # silent now = silent when the matcher reported + the report's age: a report up to a
+    # heartbeat old must not call a camera that went quiet with the wand delivering
+    quiet = {n: c.silent_s + matcher_age_s for n, c in cameras.items() if c.silent_s is not None}
     if len(cameras) > 1 and len(quiet) == len(cameras) and min(quiet.values()) >= stall_s:
         if max(quiet.values()) - min(quiet.values()) <= TOGETHER_S:  # one cause, all at once
             waited = min(quiet.values())
-            since = _clock(now_wall_s - matcher_age_s - waited)
+            since = _clock(now_wall_s - waited)
             names = ', '.join(repr(n) for n in cameras)
             return head + (
                 f'cameras {names} silent since {since} ({waited:.0f} s), all at once: their '
@@ -96,9 +99,9 @@ def stall_message(
     for name, cam in cameras.items():
         if cam.silent_s is None:
             silent.append(f'camera {name!r} never heard from')
-        elif cam.silent_s >= stall_s:
-            since = _clock(now_wall_s - matcher_age_s - cam.silent_s)
-            silent.append(f'camera {name!r} silent since {since} ({cam.silent_s:.0f} s)')
+        elif quiet[name] >= stall_s:
+            since = _clock(now_wall_s - quiet[name])
+            silent.append(f'camera {name!r} silent since {since} ({quiet[name]:.0f} s)')
     if silent:
         return head + '; '.join(silent)
     return head + (

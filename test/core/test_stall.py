@@ -35,6 +35,21 @@ def test_a_silent_matcher_and_a_wand_out_of_view() -> None:
     assert busy.startswith('no matched wand frame for 6 s: every camera delivers frames; is the')
 
 
+def test_a_camera_silent_is_judged_now_not_when_the_matcher_reported() -> None:
+    """The matcher reports once a second when nothing changes: a report 0.8 s old saying a
+    camera was quiet for 0.4 s means 1.2 s of silence now, over a 1 s stall threshold
+    (a camera host's link cut: it was called 'every camera delivers frames')."""
+    cams = {'cam0': CameraHealth(0.4), 'cam1': CameraHealth(0.45)}
+    text = stall_message(waited_s=1.1, cameras=cams, matcher_age_s=0.8, now_wall_s=NOW, stall_s=1)
+    assert text == (
+        "no matched wand frame for 1 s: cameras 'cam0', 'cam1' silent since 12:01:08 UTC "
+        '(1 s), all at once: their host, its link or its publisher down?'
+    )
+    fresh = {'cam0': CameraHealth(0.01), 'cam1': CameraHealth(0.02)}
+    busy = stall_message(waited_s=1.1, cameras=fresh, matcher_age_s=0.8, now_wall_s=NOW, stall_s=1)
+    assert 'every camera delivers frames' in busy
+
+
 def test_the_matcher_counts_as_silent_only_after_three_of_its_heartbeats() -> None:
     """With its cameras silent the matcher publishes once a second: a stall threshold of
     1 s must still name the cameras, not the matcher."""
