@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterator
+from contextlib import ExitStack
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -80,16 +81,29 @@ def spin_until() -> Callable[..., bool]:
     ``predicate()``. A wait ends as soon as its condition holds, so the factor costs a
     passing test nothing; it is there for a loaded machine (load 15-20 on 2 cores made a
     resumed calibration take 46 s where the test waited 60 s for the whole of it).
+
+    The predicate is read holding the stream-intake lock of every node of ``executor``
+    that has one (:class:`mocap_calib.ros.intake.Intake`, its own thread): a condition
+    such as "cam3's 20th frame received" then holds only once the handler of that frame
+    has finished, not while it is halfway (the camera's clock offset not yet noted).
     """
+
+    def _holds(executor: Executor, predicate: Callable[[], bool]) -> bool:
+        with ExitStack() as stack:
+            for node in executor.get_nodes():
+                intake = getattr(node, '_intake', None)
+                if intake is not None:
+                    stack.enter_context(intake.lock)
+            return predicate()
 
     def _spin_until(
         executor: Executor, predicate: Callable[[], bool], timeout_s: float = 5.0
     ) -> bool:
         deadline = time.monotonic() + timeout_s * PATIENCE
-        while not predicate():
+        while not _holds(executor, predicate):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                return predicate()
+                return _holds(executor, predicate)
             executor.spin_once(timeout_sec=min(0.05, remaining))
         return True
 

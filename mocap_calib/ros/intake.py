@@ -94,6 +94,12 @@ class Intake:
         return sub
 
     @property
+    def lock(self) -> Any:
+        """The lock held while messages are handled: hold it to read the state the
+        handler writes between two messages, never in the middle of one."""
+        return self._lock
+
+    @property
     def members(self) -> tuple[Any, ...]:
         """The subscriptions, in index order."""
         return tuple(self._drain.members)
