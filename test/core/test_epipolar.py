@@ -117,6 +117,37 @@ def test_assign_gated_leaves_unpartnered_points_unmatched() -> None:
     assert rows.size == 0 and cols.size == 0
 
 
+@pytest.mark.parametrize('compiled', [True, False])
+def test_assignment_is_scipys_even_among_ties(
+    compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The compiled Hungarian step gives scipy's assignment, ties and rectangles included."""
+    from scipy.optimize import linear_sum_assignment
+
+    from mocap_calib.core.geometry import epipolar
+
+    monkeypatch.setattr(epipolar, 'COMPILED', compiled)
+    rng = np.random.default_rng(7)
+    for trial in range(3000):
+        n1, n2 = (int(k) for k in rng.integers(1, 8, size=2))
+        if trial % 3 == 0:  # small integers: many equal costs, several optimal assignments
+            cost = rng.integers(0, 4, size=(n1, n2)).astype(np.float64)
+        elif trial % 3 == 1:  # clipped at a gate: the rest of a row ties at the gate
+            cost = np.minimum(rng.uniform(0.0, 2.0, size=(n1, n2)), 1.0)
+        else:
+            cost = rng.normal(size=(n1, n2))
+        want_rows, want_cols = linear_sum_assignment(cost)
+        rows, cols = epipolar._linear_sum_assignment(cost)
+        assert rows.dtype == np.int64 and cols.dtype == np.int64
+        assert rows.tolist() == want_rows.tolist(), (trial, cost)
+        assert cols.tolist() == want_cols.tolist(), (trial, cost)
+    for bad in (np.nan, -np.inf):
+        with pytest.raises(ObservationError, match=r'\(2, 2\) cost matrix'):
+            epipolar._linear_sum_assignment(np.array([[1.0, bad], [0.0, 2.0]]))
+    with pytest.raises(ConfigError, match='gate'):
+        assign_gated(np.ones((2, 2)), np.inf)
+
+
 def test_match_pair_noiseless_and_with_a_ghost(rig: Rig) -> None:
     rng = np.random.default_rng(3)
     X = _points(rng, 6)

@@ -15,6 +15,7 @@ uses.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,7 +23,6 @@ from typing import Literal, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import (
@@ -47,8 +47,9 @@ __all__ = [
     'match_pair',
 ]
 
-#: :meth:`RigGeometry.undistort` by the compiled :mod:`.kernels` unless
-#: ``MOCAP_CALIB_NUMBA=0`` (the same results to the last bit; benchmarks switch it).
+#: :meth:`RigGeometry.undistort` and :func:`assign_gated` by the compiled :mod:`.kernels`
+#: unless ``MOCAP_CALIB_NUMBA=0`` (the same results to the last bit; benchmarks switch it;
+#: the assignment is then scipy's).
 COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 IntArray: TypeAlias = npt.NDArray[np.int64]
@@ -229,6 +230,37 @@ def pair_cost_px(
     return d + image_weight * image_distance_px(uv1_px, uv2_px, image_term), d
 
 
+def _linear_sum_assignment(cost: Array) -> tuple[IntArray, IntArray]:
+    """Minimum-cost assignment of the smaller side of ``cost`` (N1, N2), rows ascending.
+
+    The compiled :func:`~mocap_calib.core.geometry.kernels.assign_rows` (the same
+    algorithm and tie-breaking as ``scipy.optimize.linear_sum_assignment``, whose import
+    it spares), or scipy's with ``MOCAP_CALIB_NUMBA=0``.
+
+    Raises:
+        ObservationError: a cost is NaN or ``-inf``.
+    """
+    if not COMPILED:
+        from scipy.optimize import linear_sum_assignment
+
+        try:
+            rows, cols = linear_sum_assignment(cost)
+        except ValueError as exc:
+            raise ObservationError(f'assignment of a {cost.shape} cost matrix: {exc}') from exc
+        return rows.astype(np.int64), cols.astype(np.int64)
+    from mocap_calib.core.geometry.kernels import assign_rows
+
+    transposed = cost.shape[0] > cost.shape[1]
+    m = np.ascontiguousarray(cost.T if transposed else cost)
+    col4row = np.empty(m.shape[0], dtype=np.int64)
+    if not assign_rows(m, col4row):
+        raise ObservationError(f'assignment of a {cost.shape} cost matrix: a cost is NaN or -inf')
+    if transposed:
+        order = np.argsort(col4row)
+        return col4row[order], order.astype(np.int64)
+    return np.arange(m.shape[0], dtype=np.int64), col4row
+
+
 def assign_gated(cost: Array, gate: float) -> tuple[IntArray, IntArray]:
     """Optimal one-to-one assignment (Hungarian algorithm) in which no pair exceeds a gate.
 
@@ -245,12 +277,14 @@ def assign_gated(cost: Array, gate: float) -> tuple[IntArray, IntArray]:
     Returns:
         ``(rows, cols)``: matched index pairs, ordered by row.
     """
+    if not 0 < gate < math.inf:
+        raise ConfigError(f'assignment gate must be finite and > 0, got {gate}')
     cost = np.asarray(cost, dtype=np.float64)
     if cost.size == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
     clipped = np.where(cost < gate, cost, gate)
-    rows, cols = linear_sum_assignment(clipped)
+    rows, cols = _linear_sum_assignment(clipped)
     keep = cost[rows, cols] < gate
     return rows[keep].astype(np.int64), cols[keep].astype(np.int64)
 

@@ -1,4 +1,5 @@
-"""The matcher's undistortion compiled (numba): :func:`undistort_rows`.
+"""The matcher's undistortion and assignment compiled (numba): :func:`undistort_rows`,
+:func:`assign_rows`.
 
 The same Newton iteration as :func:`~mocap_calib.core.geometry.camera.undistort_normalized`
 with one coefficient row per point, element by element in the same float64 operations
@@ -7,9 +8,21 @@ tolerance (as the numpy batch stops): the results are equal to the last bit
 (``test/core/test_matching_compiled.py``). A live frame of a distorted rig pays ~60 numpy
 operations per Newton step in numpy, a few microseconds compiled. Used by
 :meth:`RigGeometry.undistort` unless ``MOCAP_CALIB_NUMBA=0`` (``epipolar.COMPILED``).
+
+:func:`assign_rows` is the Hungarian step of :func:`~mocap_calib.core.geometry.epipolar.
+assign_gated` (a calibration solves ~4000 small ones): the shortest augmenting path
+algorithm of Jonker & Volgenant as described by Crouse (*On implementing 2D rectangular
+assignment algorithms*, IEEE TAES 52(4), 2016), the method of
+``scipy.optimize.linear_sum_assignment``, with its order of the columns searched and its
+tie-breaking (a column yet unassigned first among equal path costs), so that the same
+assignment comes out even where several are optimal (``test/core/test_epipolar.py``
+against scipy). Compiled, it spares the command importing ``scipy.optimize`` (~0.2 s of
+CPU at start-up); with ``MOCAP_CALIB_NUMBA=0`` scipy's solves instead.
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -66,8 +79,92 @@ def undistort_rows(xy_d, dist, max_iter, tol, out):
             break
 
 
+@numba.njit(cache=True, nogil=True)
+def assign_rows(cost, col4row):
+    """Minimum-cost assignment of every row of ``cost`` to a distinct column.
+
+    Args:
+        cost: (R, C) float64 costs, ``R <= C``, finite (the gated costs of
+            :func:`~mocap_calib.core.geometry.epipolar.assign_gated`).
+        col4row: (R,) int64, written: the column of each row.
+
+    Returns:
+        False when no finite assignment exists (a NaN or infinite cost), True otherwise.
+    """
+    nr, nc = cost.shape
+    for r in range(nr):
+        for j in range(nc):
+            if not math.isfinite(cost[r, j]):
+                return False
+    u = np.zeros(nr)
+    v = np.zeros(nc)
+    shortest = np.empty(nc)
+    path = np.full(nc, -1, dtype=np.int64)
+    row4col = np.full(nc, -1, dtype=np.int64)
+    remaining = np.empty(nc, dtype=np.int64)
+    in_rows = np.zeros(nr, dtype=np.bool_)
+    in_cols = np.zeros(nc, dtype=np.bool_)
+    for r in range(nr):
+        col4row[r] = -1
+    for cur in range(nr):
+        # Dijkstra from row `cur` over reduced costs to the nearest free column.
+        for j in range(nc):
+            remaining[j] = nc - 1 - j
+            shortest[j] = np.inf
+            in_cols[j] = False
+        for r in range(nr):
+            in_rows[r] = False
+        n_left = nc
+        min_val = 0.0
+        i = cur
+        sink = -1
+        while sink == -1:
+            in_rows[i] = True
+            index = -1
+            lowest = np.inf
+            for it in range(n_left):
+                j = remaining[it]
+                reduced = min_val + cost[i, j] - u[i] - v[j]
+                if reduced < shortest[j]:
+                    path[j] = i
+                    shortest[j] = reduced
+                if shortest[j] < lowest or (shortest[j] == lowest and row4col[j] == -1):
+                    lowest = shortest[j]
+                    index = it
+            min_val = lowest
+            if index == -1:
+                return False
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            in_cols[j] = True
+            n_left -= 1
+            remaining[index] = remaining[n_left]
+        # Dual update, then the augmentation along the path.
+        u[cur] += min_val
+        for r in range(nr):
+            if in_rows[r] and r != cur:
+                u[r] += min_val - shortest[col4row[r]]
+        for j in range(nc):
+            if in_cols[j]:
+                v[j] -= min_val - shortest[j]
+        j = sink
+        while True:
+            i = path[j]
+            row4col[j] = i
+            previous = col4row[i]
+            col4row[i] = j
+            j = previous
+            if i == cur:
+                break
+    return True
+
+
 def warm() -> None:
-    """Compile (or load from numba's cache) :func:`undistort_rows`."""
+    """Compile (or load from numba's cache) :func:`undistort_rows` and :func:`assign_rows`."""
     xy = np.array([[0.1, -0.2], [0.3, 0.05]])
     dist = np.array([[-0.2, 0.05, 0.001, -0.001, 0.0]] * 2)
     undistort_rows(xy, dist, 50, 1e-15, np.empty((2, 2)))
+    assign_rows(np.array([[1.0, 2.0, 0.5], [0.2, 3.0, 1.0]]), np.empty(2, dtype=np.int64))

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
-import scipy.optimize
 
 from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError
@@ -233,6 +232,10 @@ def refine_resection(
         p = p0.copy()
         p[free] = q
         return (_project(p, points_w_mm) - uv_px).ravel()
+
+    # Imported here: a 7-marker frame never gets this far, and the command need not pay
+    # scipy.optimize's import (~0.2 s of CPU).
+    import scipy.optimize
 
     sol = scipy.optimize.least_squares(
         residual, p0[free], method='lm', x_scale='jac', max_nfev=cfg.max_evaluations
