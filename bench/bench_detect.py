@@ -7,7 +7,8 @@ Usage::
     python bench/bench_detect.py --accuracy-only --frames 200   # no timing: quick, any load
 
 For each noise level (sigma 2, 3, 4, 5 DN) it renders ``N`` 1280x1024 mono8 frames as
-sequences of ``L`` frames (default 100): 2-10 markers of radius 3-8 px (peak 120-230 DN over
+sequences of ``L`` frames (default 100), the same moving markers at every level (only the
+sensor noise differs, so the levels compare): 2-10 markers of radius 3-8 px (peak 120-230 DN over
 a 20 DN background) moving at 0-4 px per frame with a random acceleration; a marker is in a
 frame when it is at least 4 px inside the border and 6 px rim to rim from the markers
 before it, and a third of them are hidden for 1-10 frames once (so blobs are lost, appear
@@ -23,17 +24,20 @@ and leave). Every variant runs on every frame, on one core (``cv2.setNumThreads(
   blob is lost or a new one appears (``mode='tracked'``, ``track_markers``);
 * ``tracked-numpy`` -- the same with the numpy measurement and check.
 
-Each frame reaches the detector as the detector node gets it: the bytes of a
-``sensor_msgs/Image``, viewed as an array (``image_from_buffer``, as ``image_from_msg``
-does) and given to ``detect_image`` or ``track_markers`` with its encoding; both are
-timed. Speed is CPU time of the detecting thread (``time.thread_time``: the machine is shared, so
-wall time would count the other processes' turns); each frame is detected right after it
-is rendered, as a frame just received from the driver would be, and its time is the best of
-``R`` runs (the tracked variants run each repeat from the same previous state). Per row:
+Each frame reaches the detector as the detector node gets it: a ``sensor_msgs/Image``
+(its fields as rclpy gives them, the pixels an ``array('B')``) read by the node's
+``image_from_msg`` (a view of the buffer) and given to ``detect_image`` or
+``track_markers`` with its encoding; both are timed. Speed is CPU time of the detecting
+thread (``time.thread_time``: the machine is shared, so wall time would count the other
+processes' turns); each frame is detected right after it is rendered, as a frame just
+received from the driver would be, and its time is the best of ``R`` runs (the tracked
+variants run each repeat from the same previous state). Per row:
 frames/s, centroid RMS error (2-D, px, over matched markers), recall (markers with a
 detection within 1.5 px) and false blobs per frame. Then the ratios of this run (fast and
 tracked against paper, compiled against numpy), the share of tracked frames that needed a
-full scan, and the targets: RMS <= 0.03 px, recall >= 99.9 %, false <= 0.01 / frame for
+full scan, where the tracked variant's time went (its full scans by cause,
+``TrackState.scan_cause``; CPU per full-scan frame and per tracked frame; blobs per
+frame), and the targets: RMS <= 0.03 px, recall >= 99.9 %, false <= 0.01 / frame for
 paper, fast and tracked; fast >= 4000 frames/s and >= 10x paper; tracked >= 10,000
 frames/s. ``--accuracy-only`` runs each variant once per frame, prints no speed and checks
 only the accuracy targets.
@@ -44,7 +48,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from array import array
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -56,8 +62,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mocap_calib.core.detection import measure  # noqa: E402
 from mocap_calib.core.detection.config import DetectorConfig  # noqa: E402
 from mocap_calib.core.detection.detector import detect_image  # noqa: E402
-from mocap_calib.core.detection.images import image_from_buffer  # noqa: E402
 from mocap_calib.core.detection.tracked import TrackState, track_markers  # noqa: E402
+from mocap_calib.io.messages import image_from_msg  # noqa: E402
 from mocap_calib.lab.render import render_frame  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 1024
@@ -90,6 +96,9 @@ class Tally:
     false: int = 0
     squared_errors_px2: float = 0.0
     scans: int = 0
+    scan_seconds: float = 0.0
+    blobs: int = 0
+    causes: Counter[str] = field(default_factory=Counter)
 
     @property
     def fps(self) -> float:
@@ -106,6 +115,19 @@ class Tally:
     @property
     def false_per_frame(self) -> float:
         return self.false / self.frames
+
+
+@dataclass(frozen=True)
+class ImageMessage:
+    """The fields of a ``sensor_msgs/Image`` that the detector node reads, as rclpy gives
+    them (``data`` an ``array('B')``)."""
+
+    data: array[int]
+    encoding: str
+    width: int
+    height: int
+    step: int
+    is_bigendian: int = 0
 
 
 @dataclass
@@ -174,19 +196,26 @@ def score(
 
 
 def run_level(
-    sigma: float, frames: int, length: int, repeat: int, rng: np.random.Generator
+    sigma: float,
+    frames: int,
+    length: int,
+    repeat: int,
+    motion: np.random.Generator,
+    noise: np.random.Generator,
 ) -> tuple[dict[str, Tally], float]:
     """Render ``frames`` frames (sequences of ``length``); time and score every variant.
 
-    A frame is detected right after it is rendered (in cache, as a frame just received
-    from the driver is); each variant's CPU time for it is the best of ``repeat`` runs.
-    Returns the tallies and the mean render time per frame, s (CPU).
+    ``motion`` draws the sequences (the same seed at every level gives the same markers),
+    ``noise`` the sensor noise. A frame is detected right after it is rendered (in cache,
+    as a frame just received from the driver is); each variant's CPU time for it is the
+    best of ``repeat`` runs. Returns the tallies and the mean render time per frame, s
+    (CPU).
     """
     tallies = {name: Tally() for name in VARIANTS}
     render_s = 0.0
     done = 0
     while done < frames:
-        seq = make_sequence(rng, min(length, frames - done))
+        seq = make_sequence(motion, min(length, frames - done))
         states: dict[str, TrackState | None] = dict.fromkeys(TRACKED)
         for f in range(seq.uv_px.shape[0]):
             shown = seq.shown[f]
@@ -197,31 +226,35 @@ def run_level(
                 seq.radius_px[shown],
                 width=WIDTH,
                 height=HEIGHT,
-                rng=rng,
+                rng=noise,
                 noise_sigma=sigma,
                 background=20.0,
                 peak=seq.peak_dn[shown],
             )
             render_s += time.thread_time() - start
-            data = bytearray(image.tobytes())  # a message's buffer (rclpy: array('B'))
+            msg = ImageMessage(array('B', image.tobytes()), 'mono8', WIDTH, HEIGHT, WIDTH)
             for name, config in VARIANTS.items():
                 measure.COMPILED = name not in NUMPY
                 best = float('inf')
                 for _ in range(repeat):
                     # what the detector node does with a message: view its buffer, detect
                     start = time.thread_time()
-                    frame = image_from_buffer(
-                        data, encoding='mono8', width=WIDTH, height=HEIGHT, step=WIDTH
-                    )
+                    frame = image_from_msg(msg)
                     if name in TRACKED:
-                        det, state = track_markers(frame, config, states[name], encoding='mono8')
+                        det, state = track_markers(
+                            frame, config, states[name], encoding=msg.encoding
+                        )
                     else:
-                        det = detect_image(frame, 'mono8', config)
+                        det = detect_image(frame, msg.encoding, config)
                     best = min(best, time.thread_time() - start)
                 t = tallies[name]
                 if name in TRACKED:
                     states[name] = state
-                    t.scans += state.scanned
+                    if state.scanned:
+                        t.scans += 1
+                        t.scan_seconds += best
+                        t.causes[state.scan_cause] += 1
+                t.blobs += len(det)
                 sq, hit, extra = score(det.uv_px, uv)
                 t.seconds += best
                 t.frames += 1
@@ -266,7 +299,6 @@ def main(argv: list[str] | None = None) -> int:
     timed = not args.accuracy_only
     repeat = args.repeat if timed else 1
     cv2.setNumThreads(1)
-    rng = np.random.default_rng(args.seed)
     runs = f'best of {repeat} runs per frame' if timed else 'accuracy only (not timed)'
     print(
         f'{args.frames} frames of {WIDTH}x{HEIGHT} mono8 per noise level in sequences of '
@@ -285,8 +317,15 @@ def main(argv: list[str] | None = None) -> int:
     print('-' * len(header))
     by: dict[tuple[str, float], Tally] = {}
     render_s: list[float] = []
-    for sigma in args.sigmas:
-        tallies, per_frame_s = run_level(sigma, args.frames, args.sequence, repeat, rng)
+    for level, sigma in enumerate(args.sigmas):
+        tallies, per_frame_s = run_level(
+            sigma,
+            args.frames,
+            args.sequence,
+            repeat,
+            np.random.default_rng(args.seed),
+            np.random.default_rng([args.seed, level]),
+        )
         render_s.append(per_frame_s)
         for name, t in tallies.items():
             by[name, sigma] = t
@@ -309,6 +348,16 @@ def main(argv: list[str] | None = None) -> int:
                 f'fast/fast-numpy {fast.fps / by["fast-numpy", sigma].fps:.2f}x, '
                 f'tracked/tracked-numpy {tracked.fps / by["tracked-numpy", sigma].fps:.2f}x, '
                 f'tracked full scans {100.0 * tracked.scans / tracked.frames:.1f} %'
+            )
+            kept = tracked.frames - tracked.scans
+            causes = ', '.join(f'{c} {k}' for c, k in sorted(tracked.causes.items()))
+            per_scan = 1e6 * tracked.scan_seconds / max(tracked.scans, 1)
+            per_kept = 1e6 * (tracked.seconds - tracked.scan_seconds) / max(kept, 1)
+            share = 100.0 * tracked.scan_seconds / tracked.seconds
+            print(
+                f'  tracked: {tracked.scans} full scans ({causes}) at {per_scan:.0f} us each, '
+                f'{share:.0f} % of its time; {kept} tracked frames at {per_kept:.1f} us; '
+                f'{tracked.blobs / tracked.frames:.1f} blobs per frame'
             )
             if fast.fps / paper.fps < 10.0:
                 failures.append(f'sigma {sigma:g}: fast/paper {fast.fps / paper.fps:.1f}x < 10x')

@@ -20,7 +20,7 @@ from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.detection.detector import detect_markers
 from mocap_calib.core.detection.kernels import strided_boxes
 from mocap_calib.core.detection.results import Detections
-from mocap_calib.core.detection.tracked import TrackState, track_markers
+from mocap_calib.core.detection.tracked import SCAN_CAUSES, TrackState, track_markers
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.lab.render import Reflection, render_frame
 
@@ -146,9 +146,11 @@ def test_tracked_equals_a_full_scan_and_scans_on_loss_and_appearance(
     config = DetectorConfig(mode='tracked')
     state: TrackState | None = None
     scanned = []
+    causes = []
     for f, (image, truth) in enumerate(_moving(40, 1, hide=(12, 15), enter=25)):
         det, state = track_markers(image, config, state)
         scanned.append(state.scanned)
+        causes.append(state.scan_cause)
         full = detect_markers(image, DetectorConfig())
         assert len(det) == len(full) == len(truth), f
         np.testing.assert_allclose(det.uv_px, full.uv_px, atol=0.03)
@@ -157,21 +159,26 @@ def test_tracked_equals_a_full_scan_and_scans_on_loss_and_appearance(
     # the first frame, marker 0 lost (12) and back (15), a new marker (25): full scans;
     # every other frame tracked (a blob first seen is looked for within its radius)
     assert [f for f, s in enumerate(scanned) if s] == [0, 12, 15, 25]
+    # and why, the compiled step and the numpy path alike
+    assert [causes[f] for f in (0, 12, 15, 25)] == ['first', 'lost', 'new blob', 'new blob']
+    assert set(causes) <= {'', *SCAN_CAUSES}
 
 
 def test_tracked_scans_on_a_jump_a_new_config_mask_or_size_and_periodically() -> None:
     config = DetectorConfig(mode='tracked', track_rescan_frames=5)
     frames = list(_moving(12, 2))
     state = None
-    scanned = []
+    causes = []
     for image, _ in frames:
         _, state = track_markers(image, config, state)
-        scanned.append(state.scanned)
-    assert [f for f, s in enumerate(scanned) if s] == [0, 5, 10]  # every 5th frame
+        causes.append(state.scan_cause)
+    assert [f for f, s in enumerate(causes) if s] == [0, 5, 10]  # every 5th frame
+    assert [causes[f] for f in (0, 5, 10)] == ['first', 'rescan', 'rescan']
     assert state is not None
-    # a blob far from its prediction (the frames out of order) is a full scan
+    # a blob far from its prediction (the frames out of order) is a full scan: it shows
+    # on the grid outside the ROIs before its ROI is measured
     det, jumped = track_markers(frames[3][0], config, state)
-    assert jumped.scanned and len(det) == 4
+    assert jumped.scan_cause == 'new blob' and len(det) == 4
     # another config, a mask, another image size: full scans
     state = None
     for image, _ in frames[:3]:
@@ -179,9 +186,11 @@ def test_tracked_scans_on_a_jump_a_new_config_mask_or_size_and_periodically() ->
     assert state is not None and not state.scanned
     nxt = frames[3][0]
     assert not track_markers(nxt, config, state)[1].scanned
-    assert track_markers(nxt, DetectorConfig(mode='tracked'), state)[1].scanned
-    assert track_markers(nxt, config, state, mask=np.zeros((H, W), dtype=bool))[1].scanned
-    assert track_markers(np.ascontiguousarray(nxt[:300, :400]), config, state)[1].scanned
+    assert track_markers(nxt, DetectorConfig(mode='tracked'), state)[1].scan_cause == 'changed'
+    masked = track_markers(nxt, config, state, mask=np.zeros((H, W), dtype=bool))[1]
+    assert masked.scan_cause == 'changed'
+    cut = np.ascontiguousarray(nxt[:300, :400])
+    assert track_markers(cut, config, state)[1].scan_cause == 'changed'
 
 
 def test_tracked_mask_empty_frames_and_bad_config() -> None:

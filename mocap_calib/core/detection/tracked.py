@@ -18,7 +18,9 @@ ROIs. It falls back to a full fast-mode scan of the frame when
 * ``track_rescan_frames`` frames passed since the last full scan (the threshold is the
   last scan's).
 
-So a frame gives the blobs a full scan gives, with the same centroids, whenever the
+Each state says why its frame was a full scan (:attr:`TrackState.scan_cause`, one of
+:data:`SCAN_CAUSES`; ``''`` for a tracked frame), so a node or a benchmark can count the
+causes. So a frame gives the blobs a full scan gives, with the same centroids, whenever the
 tracked blobs stay inside their ROIs; ``bench/bench_detect.py`` measures both on rendered
 moving markers. The state is a frozen value: the caller keeps it per camera stream.
 """
@@ -49,13 +51,30 @@ from mocap_calib.core.detection.results import _NO_REJECTS, Detections
 from mocap_calib.core.detection.threshold import _compare_gt, _full_scale
 from mocap_calib.core.errors import ConfigError
 
-__all__ = ['TrackState', 'track_markers']
+__all__ = ['SCAN_CAUSES', 'TrackState', 'track_markers']
 
 #: Radius bound of a tracked blob beyond its half-maximum radius (rim below half max), px.
 _RIM_PX = 2.0
 #: Two tracked blobs whose half-maximum discs come closer than this (px) make a full
 #: scan: touching markers are split or rejected as merged there, as in fast mode.
 _TOUCH_PX = 2.0
+#: Why a frame was a full scan (:attr:`TrackState.scan_cause`): no previous frame; the
+#: image size, pixel type, config or mask changed; ``track_rescan_frames`` passed; the
+#: last scan kept no threshold (over-exposed); more blobs tracked than ``max_candidates``;
+#: foreground on the grid outside the ROIs (a new blob); a tracked blob rejected, split or
+#: farther from its prediction than allowed (lost); two blobs about to touch.
+SCAN_CAUSES: tuple[str, ...] = (
+    'first',
+    'changed',
+    'rescan',
+    'no threshold',
+    'too many',
+    'new blob',
+    'lost',
+    'touching',
+)
+#: The compiled step's statuses (:func:`.kernels.track_frame`) as causes.
+_CAUSE_OF_STATUS = {1: 'new blob', 2: 'lost', 3: 'touching'}
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -75,7 +94,8 @@ class TrackState:
         config: The config the state was made with.
         mask: The reflection mask in use (``None`` = none).
         frames_since_scan: Frames since the last full scan (0 = this one was).
-        scanned: Whether the last frame was a full scan.
+        scan_cause: Why the last frame was a full scan (one of :data:`SCAN_CAUSES`), or
+            ``''`` when it was tracked.
         dtype: The frames' pixel type (a threshold of mono8 frames means nothing
             on mono16 ones).
     """
@@ -86,8 +106,13 @@ class TrackState:
     config: DetectorConfig
     mask: BoolArray | None
     frames_since_scan: int
-    scanned: bool
+    scan_cause: str
     dtype: np.dtype[Any]
+
+    @property
+    def scanned(self) -> bool:
+        """Whether the last frame was a full scan."""
+        return bool(self.scan_cause)
 
     @property
     def uv_px(self) -> FloatArray:
@@ -125,7 +150,7 @@ class TrackState:
             config,
             mask,
             self.frames_since_scan + 1,
-            False,
+            '',
             self.dtype,
         )
 
@@ -150,7 +175,8 @@ def track_markers(
 
     Returns:
         The detections (as :func:`detect_markers` returns them) and the state for the
-        next frame (``scanned`` says whether this frame needed a full scan).
+        next frame (``scanned`` says whether this frame needed a full scan, ``scan_cause``
+        why).
 
     Raises:
         ObservationError: The image or mask does not have a supported shape / dtype.
@@ -159,26 +185,46 @@ def track_markers(
     if not isinstance(config, DetectorConfig):
         raise ConfigError(f'config must be a DetectorConfig, got {type(config).__name__}')
     gray = to_gray(image, encoding)
-    if (
-        previous is not None
-        and previous.shape == gray.shape
-        and previous.config is config
-        and previous.mask is mask
-        and previous.dtype == gray.dtype
-        and previous.frames_since_scan + 1 < config.track_rescan_frames
-        and math.isfinite(previous.threshold_dn)
-        and previous.track.shape[0] <= config.max_candidates
-    ):
+    cause = _cause_before(gray, mask, previous, config)
+    if not cause:
+        assert previous is not None  # (no previous frame is a cause)
         tracked = _tracked_frame(gray, mask, previous, config)
-        if tracked is not None:
+        if not isinstance(tracked, str):
             return tracked
-    return _full_scan(gray, mask, previous, config)
+        cause = tracked
+    return _full_scan(gray, mask, previous, config, cause)
+
+
+def _cause_before(
+    gray: npt.NDArray[Any],
+    mask: BoolArray | None,
+    previous: TrackState | None,
+    config: DetectorConfig,
+) -> str:
+    """Why this frame is a full scan before it is looked at (``''``: try tracking it)."""
+    if previous is None:
+        return 'first'
+    if (
+        previous.shape != gray.shape
+        or previous.config is not config
+        or previous.mask is not mask
+        or previous.dtype != gray.dtype
+    ):
+        return 'changed'
+    if previous.frames_since_scan + 1 >= config.track_rescan_frames:
+        return 'rescan'
+    if not math.isfinite(previous.threshold_dn):
+        return 'no threshold'
+    if previous.track.shape[0] > config.max_candidates:
+        return 'too many'
+    return ''
 
 
 def _tracked_frame(
     gray: npt.NDArray[Any], mask: BoolArray | None, previous: TrackState, config: DetectorConfig
-) -> tuple[Detections, TrackState] | None:
-    """The frame measured at the predicted ROIs, or ``None`` when it needs a full scan."""
+) -> tuple[Detections, TrackState] | str:
+    """The frame measured at the predicted ROIs, or why it needs a full scan (one of
+    :data:`SCAN_CAUSES`)."""
     if measure.COMPILED and previous.track.shape[0]:
         return _tracked_compiled(gray, mask, previous, config)
     predicted = previous.uv_px + previous.velocity_px
@@ -191,8 +237,9 @@ def _tracked_general(
     predicted: FloatArray,
     previous: TrackState,
     config: DetectorConfig,
-) -> tuple[Detections, TrackState] | None:
-    """The tracked frame through the detector's own ``_finish`` (any config, numpy)."""
+) -> tuple[Detections, TrackState] | str:
+    """The tracked frame through the detector's own ``_finish`` (any config, numpy), or
+    why it needs a full scan (the compiled step's checks, in its order)."""
     radius = previous.radius_px
     level = previous.threshold_dn
     if predicted.shape[0] > 1:
@@ -204,19 +251,19 @@ def _tracked_general(
         near = gap < core[:, None] + core[None, :] + _TOUCH_PX
         np.fill_diagonal(near, False)
         if near.any():
-            return None
+            return 'touching'
     if _new_foreground(gray, mask, predicted, radius, level, config):
-        return None
+        return 'new blob'
     if predicted.shape[0] == 0:
         det = Detections.empty(threshold_dn=level)
         return det, _state(det, previous.uv_px[:0], previous, config, mask)
     saturation_dn = _full_scale(gray, config)
     det, source = _finish(gray, mask, _Candidates(predicted, radius), level, saturation_dn, config)
     if source is None or source.size != predicted.shape[0] or det.rejected.total:
-        return None
+        return 'lost'
     shift = np.abs(det.uv_px - predicted[source])
     if np.any(shift > previous.shift_px[source, None]):
-        return None
+        return 'lost'
     return det, _state(det, previous.uv_px[source], previous, config, mask)
 
 
@@ -225,7 +272,7 @@ def _tracked_compiled(
     mask: BoolArray | None,
     previous: TrackState,
     config: DetectorConfig,
-) -> tuple[Detections, TrackState] | None:
+) -> tuple[Detections, TrackState] | str:
     """:func:`_tracked_frame` in one compiled call (:func:`.kernels.track_step`).
 
     Gives what ``_finish`` gives on the predicted candidates when all of them are kept
@@ -250,7 +297,7 @@ def _tracked_compiled(
         if status == 4:  # a ROI too large for the compiled measurement
             predicted = previous.uv_px + previous.velocity_px
             return _tracked_general(gray, mask, predicted, previous, config)
-        return None
+        return _CAUSE_OF_STATUS[status]
     n = previous.track.shape[0]
     values.setflags(write=False)
     flags.setflags(write=False)
@@ -311,8 +358,10 @@ def _full_scan(
     mask: BoolArray | None,
     previous: TrackState | None,
     config: DetectorConfig,
+    cause: str,
 ) -> tuple[Detections, TrackState]:
     """Fast mode over the whole frame; a blob found near a prediction gets its velocity.
+    ``cause``: why (one of :data:`SCAN_CAUSES`), kept in the state.
 
     An over-exposed frame keeps no threshold (NaN), so the next frame is a full scan.
     """
@@ -331,7 +380,7 @@ def _full_scan(
     track.setflags(write=False)
     level = float('nan') if det.rejected.overexposed else det.threshold_dn
     shape = (int(gray.shape[0]), int(gray.shape[1]))
-    return det, TrackState(track, float(level), shape, config, mask, 0, True, gray.dtype)
+    return det, TrackState(track, float(level), shape, config, mask, 0, cause, gray.dtype)
 
 
 #: The track of no blobs (read-only, as every state's).
