@@ -238,3 +238,22 @@ def test_compiled_scan_pairing_equals_numpy() -> None:
         np.testing.assert_array_equal(compiled, reference)
         paired = compiled[:, 2:4].any(axis=1)
         assert np.all(compiled[~paired, 5] >= 1.5)
+
+
+@pytest.mark.parametrize('compiled', [True, False], ids=['compiled', 'numpy'])
+def test_tracked_scans_when_two_blobs_are_about_to_touch(
+    compiled: bool, numpy_measure: None
+) -> None:
+    """Two markers closing 3 px a frame: tracked until their predicted half-maximum discs
+    come within 2 px, then a full scan whose cause says so."""
+    measure.COMPILED = compiled
+    rng = np.random.default_rng(5)
+    config = DetectorConfig(mode='tracked')
+    state: TrackState | None = None
+    causes = []
+    for f in range(12):
+        uv = [[100.0 + 1.5 * f, 100.0], [140.0 - 1.5 * f, 101.0]]
+        det, state = track_markers(_frame(rng, uv, [4.0, 4.0]), config, state)
+        causes.append(state.scan_cause)
+        assert len(det) == (2 if f < 11 else 0), f  # touching at 11: rejected as merged
+    assert causes == ['first', *[''] * 10, 'touching']
