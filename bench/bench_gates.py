@@ -55,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mocap_calib.core.errors import MocapCalibError  # noqa: E402
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.core.geometry.triangulate import triangulate  # noqa: E402
+from mocap_calib.core.matching.relative import matcher_for_rig  # noqa: E402
 from mocap_calib.core.pipeline import (  # noqa: E402
     PipelineConfig,
     PipelineResult,
@@ -182,6 +183,13 @@ def verdict(result: PipelineResult | None, error: str, *, validation: bool) -> t
     return (not failures, '; '.join(r.describe() for r in failures))
 
 
+def failed_gates(result: PipelineResult | None) -> frozenset[tuple[str, str]]:
+    """The (gate, camera) pairs that refused ``result``, the validation takes' left out."""
+    if result is None or result.gates is None:
+        return frozenset()
+    return frozenset((r.name, r.camera or '') for r in result.gates.failures if not r.take)
+
+
 def run_offline(session: SimSession, config: PipelineConfig) -> tuple[PipelineResult | None, str]:
     sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
     val = {t.name: (t.observations, float(t.wand_length_mm or 0.0)) for t in session.validation}
@@ -199,7 +207,9 @@ def run_offline(session: SimSession, config: PipelineConfig) -> tuple[PipelineRe
     return res, ''
 
 
-def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
+def run_live(
+    session: SimSession, config: PipelineConfig
+) -> tuple[bool, str, frozenset[tuple[str, str]]]:
     """The calibrator's session fed as the nodes feed it: the static frame's blobs, then
     per wand frame every camera's blobs and the matcher's matched frame (the streaming
     matcher runs the same pipeline as ``match_take``, test_matching proves it)."""
@@ -210,7 +220,12 @@ def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
     live = None
     try:
         rig0 = calibrate_static(st, session.config.static_object, sizes, config=config.static).rig
-        matched = match_wand(rig0, obs, config.matcher, take='wand')
+        # the matcher node's matcher on the static rig it receives (its 3D gates in the
+        # rig's scale, no length gate: the node's defaults)
+        node_matcher = matcher_for_rig(
+            rig0, config.matcher, gates=config.match_gates, rate_hz=config.rate_hz
+        )
+        matched = match_wand(rig0, obs, node_matcher, take='wand')
         # the matcher node sends every frame: those without a valid wand too
         lost = np.setdiff1d(np.unique(obs.frame), matched.frame[matched.valid])
         matched = matched.take(matched.valid)
@@ -240,9 +255,10 @@ def run_live(session: SimSession, config: PipelineConfig) -> tuple[bool, str]:
                 live.add_unmatched(f)
         _, gates = live.optimise()
     except MocapCalibError as err:
-        return False, f'error: {err}'
+        return False, f'error: {err}', frozenset()
     failures = [r for r in gates.failures if not r.take]
-    return live.state == State.VALIDATED, '; '.join(r.describe() for r in failures)
+    named = frozenset((r.name, r.camera or '') for r in failures)
+    return live.state == State.VALIDATED, '; '.join(r.describe() for r in failures), named
 
 
 _REFERENCE_SOURCES = (
@@ -342,10 +358,11 @@ def main() -> int:
             row['ratio'] = ratio(res.rig, session, floor)
         if live:
             off_wand, off_why = verdict(res, err, validation=False)
-            live_pub, live_why = run_live(session, config)
+            live_pub, live_why, live_named = run_live(session, config)
             row['live_published'] = live_pub
             row['live_gates'] = live_why
-            row['live_agrees'] = live_pub == off_wand
+            # the same verdict and the same failing gates on the same cameras
+            row['live_agrees'] = live_pub == off_wand and live_named == failed_gates(res)
         if case.good and not args.no_reference:
             key = reference_key(case)
             if key not in ref_cache:

@@ -218,3 +218,38 @@ def test_a_foreign_capture_in_cm_calibrates_from_the_wand_alone(
     assert np.abs(f_rel).max() < 0.01
     assert err < 0.05  # 0.5 mm on a 40 cm wand, never seen by the calibration
     assert score < 0.2
+
+
+def test_a_wrong_wand_length_is_refused_by_the_validation_take(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """#15: the validation takes are gates in a wand-only calibration too. The wand said
+    1 % too long scales the whole rig 1 %: every gate of the wand passes (it is
+    self-consistent), only the 40 cm validation wand, 0.4 cm off, shows it."""
+    rng = np.random.default_rng(2025)
+    cams = _cameras()
+    _write_foreign(tmp_path / 'wand.csv', cams, _wand(600, WAND_CM, rng, 0.0), rng)
+    _write_foreign(tmp_path / 'val40.csv', cams, _wand(300, VAL_CM, rng, 1.3), rng)
+    common = ['calibrate', '--wand', str(tmp_path / 'wand.csv'),
+              '--columns', 'frame=Frame,camera=Camera,u=X,v=Y', '--where', 'Status=Raw',
+              '--origin', 'matlab', '--image-size', f'{W}x{H}', '--report', 'none',
+              '--unit', 'cm', '--validate', f'{tmp_path / "val40.csv"}:{VAL_CM}']  # fmt: skip
+    assert (
+        main([*common, '--wand-length', str(WAND_CM * 1.01), '--out', str(tmp_path / 'bad')]) == 3
+    )
+    printed = capsys.readouterr()
+    assert "take 'val40': max_validation_bias_ratio" in printed.out, printed.out
+    assert 'not published' in printed.err
+    assert not (tmp_path / 'bad' / 'calibration.yaml').exists()
+    gates = json.loads((tmp_path / 'bad' / 'candidate' / 'errors.json').read_text())['gates']
+    failed = {(g['name'], g['take']) for g in gates['results'] if not g['passed']}
+    assert failed == {
+        ('max_validation_error_ratio', 'val40'),
+        ('max_validation_bias_ratio', 'val40'),
+    }
+    assert gates['outlier_count'] >= 0 and 'outlier_frames' in gates  # as a static run's
+    # the right length: the same take passes its gates and the rig is published
+    assert main([*common, '--wand-length', str(WAND_CM), '--out', str(tmp_path / 'good')]) == 0
+    gates = json.loads((tmp_path / 'good' / 'errors.json').read_text())['gates']
+    takes = {g['name']: g['value'] for g in gates['results'] if g.get('take') == 'val40'}
+    assert takes['max_validation_error_ratio'] < 3.0 and takes['max_validation_bias_ratio'] < 1.0

@@ -38,6 +38,7 @@ def wants_wand_path(args: argparse.Namespace) -> bool:
 
 def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
     from mocap_calib.core.error_stats import with_length_unit
+    from mocap_calib.io.results import gates_summary
 
     return {
         'unit': gates.unit,
@@ -49,16 +50,7 @@ def _summary(refined: Any, gates: Any, validation: Any) -> dict[str, Any]:
             'iterations': refined.iterations,
             'time_s': round(refined.time_s, 4),
         },
-        'gates': {
-            'passed': gates.passed,
-            'summary': gates.summary(),
-            'unit': gates.unit,
-            'results': [
-                {'name': g.name, 'camera': g.camera, 'value': g.value, 'limit': g.limit,
-                 'passed': g.passed}
-                for g in gates.results
-            ],
-        },
+        'gates': gates_summary(gates),
         'validation': [v.as_dict() for v in validation],
     }  # fmt: skip
 
@@ -130,7 +122,6 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     )
     from mocap_calib.core.refine.fixing import parse_fix
     from mocap_calib.core.refine.optimize import RefineConfig
-    from mocap_calib.core.validation import validate_take
     from mocap_calib.io.csvfiles import read_observations
     from mocap_calib.io.yamlfiles import (
         check_calibration_unit,
@@ -255,16 +246,19 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     assert rig is not None
     if args.static is not None:
         rig = _align(args, rig, names, sizes, obj, extra, inputs, say)
-    published = gates is None or gates.passed
-    scores = []
+    scores: list[Any] = []
     if validation:
-        from mocap_calib.core.matching.config import MatcherConfig
+        from mocap_calib.core.pipeline import PipelineConfig, validation_stage
 
-        for name, (obs, length) in validation.items():
-            say(f'validation: {name} ({length:g} {unit_of(args)})')
-            scores.append(
-                validate_take(rig, obs, length, name=name, matcher=MatcherConfig()).result
-            )
+        # matched and gated as calibrate --static --wand does: the take's matcher in the
+        # capture's unit, its still blobs left out, and its error against the wand's
+        found, gates = validation_stage(
+            rig, validation, PipelineConfig(gates=gate_config(args)), wand=out_wand,
+            gates=gates, wand_length_mm=None if wand_length is None else float(wand_length),
+            progress=say,
+        )  # fmt: skip
+        scores = list(found)
+    published = gates is None or gates.passed
     extra.update({
         'method': method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),

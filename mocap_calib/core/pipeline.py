@@ -59,6 +59,7 @@ __all__ = [
     'select_wand_frames',
     'select_wand_take',
     'camera_alone_moved',
+    'validation_stage',
     'calibrate_offline',
 ]
 
@@ -532,6 +533,56 @@ def inlier_length_errors(
     return err
 
 
+def validation_stage(
+    rig: Rig,
+    validation: Mapping[str, tuple[Observations, float]],
+    config: PipelineConfig,
+    *,
+    wand: WandSamples | None = None,
+    gates: GateReport | None = None,
+    wand_length_mm: float | None = None,
+    progress: Progress | None = None,
+) -> tuple[tuple[ValidationResult, ...], GateReport | None]:
+    """Validate ``rig`` on each validation take and gate the results (paper Table 3).
+
+    Every take is matched with the take's matcher (:func:`take_matcher`: the 3D gates
+    scaled to the take's wand, in the capture's unit) after its still blobs are left
+    out, as the calibration wand is. With ``gates``, ``wand`` (the calibration wand's
+    samples) and ``wand_length_mm``, the validation gates of every take
+    (:func:`~mocap_calib.core.gates.evaluate_validation`) are added to ``gates``: the
+    calibrations of ``calibrate_offline`` and the wand-only and refine-from-rig ones of
+    the CLI are judged alike.
+
+    Args:
+        rig: the calibrated rig (lengths in the capture's unit).
+        validation: take name -> (observations, the take's true wand length).
+        config: the matchers, the still-blob rule and the gate limits.
+        wand: the calibration wand's samples (the inliers of ``gates`` are read).
+        gates: the calibration's gate report.
+        wand_length_mm: the calibration wand's length, the capture's unit.
+        progress: called with one line per take.
+
+    Returns:
+        (one result per take, ``gates`` with the validation gates; ``gates`` as given
+        when it, ``wand`` or ``wand_length_mm`` is None).
+    """
+    say = progress or (lambda _msg: None)
+    vm = config.validation_matcher or config.matcher
+    rm = config.rematch
+    vals = []
+    for name, (obs, length_mm) in validation.items():
+        say(f'validation: {name} ({length_mm:g} {config.gates.unit})')
+        vm_take = take_matcher(config, vm, length_mm)
+        still = static_blob_rows(obs, share=rm.static_share, radius_px=rm.static_radius_px)
+        take = obs.take(~still)
+        vals.append(validate_take(rig, take, length_mm, name=name, matcher=vm_take).result)
+    if gates is not None and wand is not None and wand_length_mm is not None:
+        calib = inlier_length_errors(rig, wand, gates, wand_length_mm)
+        takes = [(v.name, v.wand_length_mm, v.errors_mm) for v in vals]
+        gates = gates.extended(evaluate_validation(takes, calib, wand_length_mm, config.gates))
+    return tuple(vals), gates
+
+
 def calibrate_offline(
     static_obs: Observations,
     wand_obs: Observations | None,
@@ -601,23 +652,15 @@ def calibrate_offline(
         timings['refinement'] = time.perf_counter() - t
         rig = refined.rig
         _log.info('%s: %s', config.method, gates.summary())
-    vals = []
+    vals: tuple[ValidationResult, ...] = ()
     if validation:
         t = time.perf_counter()
-        vm = config.validation_matcher or config.matcher
-        rm = config.rematch
-        for name, (obs, length_mm) in validation.items():
-            say(f'validation: {name} ({length_mm:g} {config.gates.unit})')
-            vm_take = take_matcher(config, vm, length_mm)
-            still = static_blob_rows(obs, share=rm.static_share, radius_px=rm.static_radius_px)
-            take = obs.take(~still)
-            vals.append(validate_take(rig, take, length_mm, name=name, matcher=vm_take).result)
+        val_length = config.resolved_wand_length(obj) if wand is not None else None
+        vals, gates = validation_stage(
+            rig, validation, config, wand=wand, gates=gates, wand_length_mm=val_length,
+            progress=say,
+        )  # fmt: skip
         timings['validation'] = time.perf_counter() - t
-        if gates is not None and wand is not None:
-            length = config.resolved_wand_length(obj)
-            calib = inlier_length_errors(rig, wand, gates, length)
-            takes = [(v.name, v.wand_length_mm, v.errors_mm) for v in vals]
-            gates = gates.extended(evaluate_validation(takes, calib, length, config.gates))
     timings['total'] = time.perf_counter() - t0
     return PipelineResult(
         rig=rig,
@@ -626,7 +669,7 @@ def calibrate_offline(
         wand=wand,
         refined=refined,
         gates=gates,
-        validation=tuple(vals),
+        validation=vals,
         timings_s=timings,
         matching=matching,
         unit=config.gates.unit,

@@ -21,6 +21,7 @@ import numpy as np
 from mocap_calib import __version__
 from mocap_calib.core.error_stats import with_length_unit
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.gates import GateReport
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.io.atomic import atomic_write_text
@@ -28,12 +29,48 @@ from mocap_calib.io.store import CalibrationStore
 from mocap_calib.io.yamlfiles import write_calibration
 
 __all__ = [
+    'gates_summary',
     'result_summary',
     'write_summary',
     'write_result',
     'Published',
     'publish_result',
 ]
+
+
+def gates_summary(gates: GateReport) -> dict[str, Any]:
+    """errors.json's ``gates``: every gate's value and limit (with the validation take or
+    the note it has), coverage, warnings and the worst outlier frames; the same for
+    every kind of calibration (static frame and wand, wand-only, refined from a rig)."""
+    out: dict[str, Any] = {
+        'passed': gates.passed,
+        'summary': gates.summary(),
+        # the unit of the *_mm gates' value and limit (the capture's: GateConfig.unit)
+        'unit': gates.unit,
+        'results': [
+            {
+                'name': g.name,
+                'camera': g.camera,
+                'value': g.value,
+                'limit': g.limit,
+                'passed': g.passed,
+            }
+            for g in gates.results
+        ],
+        'coverage': list(gates.coverage),
+        'image_coverage': list(gates.image_coverage),
+        'samples': list(gates.samples),
+        'warnings': [w.describe() for w in gates.warnings],
+        # the outlier frames the wand gates left out, worst first (at most 50)
+        'outlier_frames': [o.as_dict() for o in gates.outliers[:50]],
+        'outlier_count': len(gates.outliers),
+    }
+    for item, g in zip(out['results'], gates.results, strict=True):
+        if g.take:
+            item['take'] = g.take
+        if g.note:
+            item['note'] = g.note
+    return out
 
 
 def result_summary(result: PipelineResult) -> dict[str, Any]:
@@ -58,34 +95,7 @@ def result_summary(result: PipelineResult) -> dict[str, Any]:
             'time_s': round(result.refined.time_s, 4),
         }
     if result.gates is not None:
-        out['gates'] = {
-            'passed': result.gates.passed,
-            'summary': result.gates.summary(),
-            # the unit of the *_mm gates' value and limit (the capture's: GateConfig.unit)
-            'unit': result.gates.unit,
-            'results': [
-                {
-                    'name': g.name,
-                    'camera': g.camera,
-                    'value': g.value,
-                    'limit': g.limit,
-                    'passed': g.passed,
-                }
-                for g in result.gates.results
-            ],
-            'coverage': list(result.gates.coverage),
-            'image_coverage': list(result.gates.image_coverage),
-            'samples': list(result.gates.samples),
-            'warnings': [w.describe() for w in result.gates.warnings],
-            # the outlier frames the wand gates left out, worst first (at most 50)
-            'outlier_frames': [o.as_dict() for o in result.gates.outliers[:50]],
-            'outlier_count': len(result.gates.outliers),
-        }
-        for item, g in zip(out['gates']['results'], result.gates.results, strict=True):
-            if g.take:
-                item['take'] = g.take
-            if g.note:
-                item['note'] = g.note
+        out['gates'] = gates_summary(result.gates)
     if result.matching:
         out['matching'] = list(result.matching)
     if result.validation:
