@@ -31,7 +31,13 @@ import numpy as np
 from mocap_calib.core.errors import ObservationError
 from mocap_calib.core.matching.results import MatchedFrameResult
 
-__all__ = ['CDR_LE', 'observation_from_cdr', 'matched_frame_cdr']
+__all__ = [
+    'CDR_LE',
+    'read_observation',
+    'topic_camera',
+    'observation_from_cdr',
+    'matched_frame_cdr',
+]
 
 #: Encapsulation header of plain little-endian CDR.
 CDR_LE = b'\x00\x01\x00\x00'
@@ -95,8 +101,35 @@ class _Reader:
         return np.frombuffer(self.data, dtype=dtype, count=n, offset=start)
 
 
+def topic_camera(topic: str) -> str:
+    """The camera of a stream topic ``/mocap/<cam>/markers`` ('' for another shape)."""
+    return topic.split('/')[2] if topic.count('/') >= 3 else ''
+
+
+def read_observation(msg: Any, *, topic: str = '') -> Any:
+    """A ``MarkerObservations`` as a :class:`~mocap_calib.io.messages.FrameObservation`,
+    whether it came as its serialized bytes (a node's raw subscription) or as a message
+    object (a typed subscription, a bag, a test): the one reader of the live nodes.
+
+    Raises:
+        ObservationError: what :func:`observation_from_cdr` or
+            :func:`~mocap_calib.io.messages.observation_from_msg` refuses, naming
+            ``topic`` (the typed message's camera topic when none is given).
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        return observation_from_cdr(msg, topic=topic)
+    from mocap_calib.io.messages import observation_from_msg
+
+    name = getattr(msg, 'camera_name', '')
+    return observation_from_msg(msg, topic=topic or (f'/mocap/{name}/markers' if name else ''))
+
+
 def observation_from_cdr(data: bytes, *, topic: str = '') -> Any:
     """Serialized ``MarkerObservations`` -> :class:`~mocap_calib.io.messages.FrameObservation`.
+
+    The fixed layout read in one pass of offsets (a live node reads ~1000 of these a
+    second: every Python call counts), then checked by
+    :func:`~mocap_calib.io.messages.frame_observation`.
 
     Raises:
         ObservationError: not little-endian CDR, truncated, or what
@@ -105,18 +138,60 @@ def observation_from_cdr(data: bytes, *, topic: str = '') -> Any:
     """
     from mocap_calib.io.messages import frame_observation
 
-    r = _Reader(bytes(data), topic or 'markers')
-    stamp_ns = r.stamp_ns()
-    r.string()  # header.frame_id
-    name = r.string()
-    frame_index = r.u64()
-    u = r.array('<f8', 8)
-    v = r.array('<f8', 8)
-    size = r.array('<f4', 4)
-    r.array('<f4', 4)  # intensity
+    data = bytes(data)
+    where = topic or 'markers'
+    if data[:2] != CDR_LE[:2]:
+        _Reader(data, where)  # raises, naming the encapsulation
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        n = _U32.unpack_from(data, 12)[0]  # header.frame_id, skipped
+        pos = 16 + n
+        pos += -pos % 4  # offsets count from byte 4: 4-alignment is the same
+        n = _U32.unpack_from(data, pos)[0]
+        name = data[pos + 4 : pos + 3 + n].decode('utf-8', errors='replace') if n else ''
+        pos += 4 + n
+        pos += -(pos - 4) % 8
+        frame_index = _U64.unpack_from(data, pos)[0]
+        pos += 8
+        arrays = []
+        for dtype, size in _OBS_ARRAYS:
+            pos += -pos % 4
+            n = _U32.unpack_from(data, pos)[0]
+            pos += 4
+            if n:
+                pos += -(pos - 4) % size
+                arrays.append(np.frombuffer(data, dtype=dtype, count=n, offset=pos))
+                pos += n * size
+            else:
+                arrays.append(_EMPTY[dtype])
+        pos += -pos % 4
+        w, h = _SIZE.unpack_from(data, pos)
+    except (struct.error, ValueError):  # an offset beyond the end
+        _observation_slow(data, where)  # raises, naming the field that overran
+        raise ObservationError(f'{where}: serialized message truncated') from None
+    u, v, size = arrays[0], arrays[1], arrays[2]
+    return frame_observation(
+        name, int(frame_index), sec * 1_000_000_000 + nsec, u, v, size, w, h, topic=topic
+    )
+
+
+#: The four sequences of ``MarkerObservations`` after ``frame_index``: u, v, size,
+#: intensity (dtype, item size).
+_OBS_ARRAYS = (('<f8', 8), ('<f8', 8), ('<f4', 4), ('<f4', 4))
+_EMPTY = {dtype: np.zeros(0, dtype=dtype) for dtype, _ in _OBS_ARRAYS}
+
+
+def _observation_slow(data: bytes, where: str) -> None:
+    """Read ``data`` field by field to raise the ObservationError naming what overran."""
+    r = _Reader(data, where)
+    r.stamp_ns()
+    r.string()
+    r.string()
+    r.u64()
+    for dtype, size in _OBS_ARRAYS:
+        r.array(dtype, size)
     r._align(4)
-    w, h = _SIZE.unpack_from(r.data, r._need(8))
-    return frame_observation(name, frame_index, stamp_ns, u, v, size, int(w), int(h), topic=topic)
+    r._need(8)
 
 
 def _pad(out: bytearray, n: int) -> None:

@@ -184,15 +184,10 @@ class LiveCalibration:
         ``topic``): static capture, or raw blobs while the wand is collected."""
         if self.session.state not in (State.CAPTURING_STATIC, State.COLLECTING_WAND):
             return
-        raw = isinstance(msg, bytes)
-        name = topic.split('/')[2] if raw and topic.count('/') >= 3 else ''  # /mocap/<cam>/..
-        if not raw:
-            name = msg.camera_name
+        # the topic's camera, else the message's (for the warnings of a refused one)
+        name = cdr.topic_camera(topic) or str(getattr(msg, 'camera_name', ''))
         try:
-            if raw:
-                obs = cdr.observation_from_cdr(msg, topic=topic or 'markers')
-            else:
-                obs = messages.observation_from_msg(msg, topic=f'/mocap/{name}/markers')
+            obs = cdr.read_observation(msg, topic=topic)
             if obs.camera_name not in self._index:
                 self._once(f'markers:{obs.camera_name}', 'dropped observations of camera '
                            f'{obs.camera_name!r}: not '

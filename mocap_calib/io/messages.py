@@ -124,25 +124,30 @@ def frame_observation(
         ObservationError: u/v of different lengths, non-finite or negative pixels, pixels
             outside the image, an empty camera name.
     """
-    where = f'{topic or "markers"}: camera {camera_name!r} frame {frame_index}'
     if not camera_name:
         raise ObservationError(f'{topic or "markers"}: message without camera_name')
     u = np.asarray(u_px, dtype=np.float64)
     v = np.asarray(v_px, dtype=np.float64)
-    if u.shape != v.shape:
-        raise ObservationError(f'{where}: {u.size} u_px but {v.size} v_px values')
-    uv = np.column_stack([u, v]) if u.size else np.zeros((0, 2))
-    if not np.all(np.isfinite(uv)):
-        raise ObservationError(f'{where}: non-finite centroid')
+    n = u.size
     w, h = width_px, height_px
-    if uv.size and (
-        uv.min() < -0.5 or (w and uv[:, 0].max() > w - 0.5) or (h and uv[:, 1].max() > h - 0.5)
-    ):
+    if u.shape != v.shape or u.ndim != 1:
+        where = f'{topic or "markers"}: camera {camera_name!r} frame {frame_index}'
+        raise ObservationError(f'{where}: {u.size} u_px but {v.size} v_px values')
+    uv = np.empty((n, 2))
+    uv[:, 0] = u
+    uv[:, 1] = v
+    # One pass for the usual case: every centroid finite and inside the image (a NaN
+    # fails both comparisons; an unknown size bounds only by the largest float).
+    if n and not ((uv >= -0.5) & (uv <= _upper_px(w, h))).all():
+        where = f'{topic or "markers"}: camera {camera_name!r} frame {frame_index}'
+        if not np.all(np.isfinite(uv)):
+            raise ObservationError(f'{where}: non-finite centroid')
         raise ObservationError(f'{where}: centroid outside the {w}x{h} image')
     size = np.array(size_px, dtype=np.float64)
-    if size.size != u.size:
-        size = np.full(u.size, np.nan)
-    size[~(np.isfinite(size) & (size >= 0))] = np.nan  # a bogus diameter is an unknown one
+    if size.size != n:
+        size = np.full(n, np.nan)
+    elif n and not ((size >= 0) & (size < np.inf)).all():
+        size[~(np.isfinite(size) & (size >= 0))] = np.nan  # a bogus diameter is an unknown one
     return FrameObservation(
         camera_name=camera_name,
         frame_index=frame_index,
@@ -152,6 +157,17 @@ def frame_observation(
         width_px=w,
         height_px=h,
     )
+
+
+def _upper_px(width_px: int, height_px: int) -> Array:
+    """(2,) the largest centroid (u, v) inside a ``width_px`` x ``height_px`` image (0 =
+    unknown: the largest finite float)."""
+    return np.array(
+        [width_px - 0.5 if width_px else _BIG_PX, height_px - 0.5 if height_px else _BIG_PX]
+    )
+
+
+_BIG_PX = float(np.finfo(np.float64).max)
 
 
 def rig_from_msg(msg: Any) -> Rig:

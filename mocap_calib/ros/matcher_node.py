@@ -14,7 +14,8 @@ Topics:
   :func:`mocap_calib.io.cdr.matched_frame_cdr`): camera order of
   the rig, positions in mm in the rig's world frame, ``filled`` flags, blob counters.
 
-The streams are grouped into rig frames by
+What the node does with the streams between messages (no ROS) is
+:class:`~mocap_calib.io.live_matching.LiveMatching`. The streams are grouped into rig frames by
 :class:`~mocap_calib.core.matching.sync.StreamSynchronizer`
 (parameters ``sync.*``, read-only); incomplete groups are released after
 ``sync.timeout_ns``, checked at every message and by a ROS timer every half timeout
@@ -42,7 +43,6 @@ published, wand-valid frames, the synchroniser's counters).
 from __future__ import annotations
 
 import threading
-from collections import Counter
 from dataclasses import replace
 from typing import Any
 
@@ -56,16 +56,11 @@ from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.core.geometry import epipolar
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.matching import assignment
-from mocap_calib.core.matching.clock import StampOffsets
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.relative import matcher_for_rig
 from mocap_calib.core.matching.streaming import Matcher
-from mocap_calib.core.matching.sync import (
-    StreamSynchronizer,
-    SyncGroup,
-    observations_from_group,
-)
 from mocap_calib.io import cdr, messages
+from mocap_calib.io.live_matching import LiveMatching, Matched
 from mocap_calib.ros.intake import Intake
 from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import REPLAY_END_TOPIC, CameraCounters, ProgressPublisher
@@ -82,9 +77,6 @@ RIG_QOS = QoSProfile(
 _POLL_PERIOD_S = (0.01, 1.0)
 _STATUS_PERIOD_S = 1.0
 OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
-#: Share of the released rig frames a camera must be missing from before its stamp offset
-#: is called a clock (frames that do not pair), not an arrival delay.
-UNPAIRED_SHARE = 0.1
 
 
 def _warm_kernels() -> None:
@@ -109,24 +101,17 @@ class MatcherNode(Node):
         # callbacks that share their state hold its lock (serial).
         self._intake = Intake(self, lambda k, m: self._on_markers(m, self._topics[k]),
                               threading.Lock())  # fmt: skip
+        self._once = WarnOnce(self)
         serial = self._intake.serialised
         params = MatcherParameters(self, on_change=serial(self._on_config))
         self._cameras, self._rate_hz = list(params.cameras), params.rate_hz
         self._topics = [f'/mocap/{cam}/markers' for cam in self._cameras]
         self._params, self._gate_params = params.matcher, params.gates
         self._sync_params, self._length_gate = params.sync, params.length_gate
-        self._matcher: Matcher | None = None
-        self._sync: StreamSynchronizer[Any] | None = None
+        self._live = LiveMatching(self._cameras, self._once)  # io/live_matching.py
+        self._offsets = self._live.offsets  # per-camera stamp offsets (host clocks)
         self._world_frame = ''
         self._rig_text = ''
-        self._frame = 0
-        self._counts: Counter[str] = Counter()
-        self._dropped: Counter[str] = Counter()  # per camera
-        self._last_ns: dict[str, int] = {}  # per camera, node time of its last frame
-        self._last_index: dict[str, int] = {}  # per camera, frame_index of its last frame
-        self._lost: Counter[str] = Counter()  # per camera, frames that never came (gaps)
-        self._once = WarnOnce(self)
-        self._offsets = StampOffsets()  # per-camera stamp offsets (host clocks)
         _warm_kernels()
         self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
         self._progress = ProgressPublisher(
@@ -161,12 +146,12 @@ class MatcherNode(Node):
     @property
     def waiting_for_rig(self) -> bool:
         """No rig has arrived yet."""
-        return self._matcher is None
+        return self._live.matcher is None
 
     @property
     def rig(self) -> Rig | None:
         """The rig matched against (None before the first)."""
-        return self._matcher.rig if self._matcher else None
+        return self._live.matcher.rig if self._live.matcher else None
 
     @property
     def config(self) -> MatcherConfig:
@@ -187,46 +172,34 @@ class MatcherNode(Node):
     @property
     def counts(self) -> dict[str, int]:
         """Observations before the rig, malformed ones, frames published, synchroniser counts."""
-        sync = self._sync.counters.as_dict() if self._sync else {}
-        return {**self._counts, **{f'sync_{k}': v for k, v in sync.items()}}
+        sync = self._live.sync.counters.as_dict() if self._live.sync else {}
+        return {**self._live.counts, **{f'sync_{k}': v for k, v in sync.items()}}
 
     def camera_counters(self) -> dict[str, CameraCounters]:
         """Per subscribed camera: frames received, dropped, late, missing, last seen."""
-        sync = self._sync.camera_counters() if self._sync else {}
         received = self._progress.counts()[0]
         return {
             cam: CameraCounters(
                 received=received.get(f'/mocap/{cam}/markers', 0),
-                dropped=self._dropped[cam]
-                + sync.get(cam, {}).get('duplicate', 0)
-                + self._lost[cam],
-                late=sync.get(cam, {}).get('late', 0),
-                missing=sync.get(cam, {}).get('missing', 0),
-                last_received_ns=self._last_ns.get(cam, 0),
-            )
-            for cam in self._cameras
+                dropped=c.dropped,
+                late=c.late,
+                missing=c.missing,
+                last_received_ns=c.last_received_ns,
+            )  # fmt: skip
+            for cam, c in self._live.camera_counts().items()
         }
 
     @property
     def status(self) -> tuple[int, str]:
         """(diagnostic level, message) of the ``mocap_calib: matcher`` status."""
-        if self._matcher is None:
-            dropped = self._counts['before_rig']
+        if self._live.matcher is None:
+            dropped = self._live.counts['before_rig']
             return WARN, f'waiting for a rig on /mocap/rig ({dropped} observations dropped)'
         return OK, f'matching with {self._rig_text}'
 
-    def _unpaired(self) -> set[str]:
-        """Cameras missing from at least :data:`UNPAIRED_SHARE` of the rig frames released
-        (their frames do not pair by stamp; a camera that only arrives late is not one)."""
-        released = self._counts['published'] + self._counts['match_errors']
-        return {
-            cam for cam, c in self.camera_counters().items()
-            if released and c.missing >= UNPAIRED_SHARE * released
-        }  # fmt: skip
-
     def _publish_status(self) -> None:
         level, message = self.status
-        offset = self._offsets.warnings(self._unpaired())
+        offset = self._offsets.warnings(self._live.unpaired())
         for cam, text in offset.items():  # logged once per camera; the status says it on
             self._once(f'stamp offset {cam}', text)
         if offset and level == OK:
@@ -255,18 +228,16 @@ class MatcherNode(Node):
                 f'cameras {self._cameras}), keeping the previous rig: {err}'
             )
             return
-        if self._sync is None or self._sync.config != sync_cfg:
-            self._flush()
-            self._sync = StreamSynchronizer(sync_cfg)
-        first = self._matcher is None
-        self._matcher = matcher
+        first = self._live.matcher is None
+        self._publish(self._live.use(matcher, sync_cfg))  # frames held by another sync
         self._progress.rig(messages.stamp_to_ns(msg.header.stamp))
         self._world_frame = msg.header.frame_id
         self._rig_text = f'rig {msg.calibration_id!r} ({msg.method}, {len(rig)} cameras)'
         self.get_logger().info(
             f'rig {msg.calibration_id!r} ({msg.method}, cameras {list(rig.names)}) in use'
             + (
-                f'; {self._counts["before_rig"]} observations were dropped while waiting for it'
+                f'; {self._live.counts["before_rig"]} observations were dropped while waiting '
+                'for it'
                 if first
                 else ', replacing the previous rig (tracks restart)'
             )
@@ -279,53 +250,16 @@ class MatcherNode(Node):
                        'are counted (sync_unknown_camera) and ignored')  # fmt: skip
 
     def _on_config(self, _config: object) -> None:
-        if self._matcher is not None:
-            rig = self._matcher.rig
-            self._matcher = Matcher(rig, self.matcher_config(rig))
+        live = self._live
+        if live.matcher is not None and live.sync is not None:
+            rig = live.matcher.rig
+            live.use(Matcher(rig, self.matcher_config(rig)), live.sync.config)
 
     def _on_markers(self, msg: Any, topic: str) -> None:
-        cam = topic.split('/')[2]  # the topic's camera (a message may name another)
-        now = self.get_clock().now().nanoseconds
-        self._last_ns[cam] = now
-        try:
-            self._on_observation(msg, cam, now)
+        try:  # serialized (the intake's) or a message object: io/cdr.read_observation
+            self._publish(self._live.observe(msg, topic, self.get_clock().now().nanoseconds))
         finally:  # taken, whatever became of it (the acknowledgement a replay waits for)
             self._progress.took(topic)
-
-    def _on_observation(self, msg: Any, cam: str, now: int) -> None:
-        try:  # serialized (the intake's) or a message object
-            obs = (
-                cdr.observation_from_cdr(msg, topic=f'/mocap/{cam}/markers')
-                if isinstance(msg, bytes)
-                else messages.observation_from_msg(msg)
-            )
-        except MocapCalibError as err:
-            self._counts['malformed'] += 1
-            self._dropped[cam] += 1
-            self._once(f'malformed {cam}', f'observation refused: {err}')
-            return
-        last = self._last_index.get(cam)
-        if last is not None and obs.frame_index > last + 1:
-            # Frames the camera numbered but that never reached this node (a queue that
-            # overflowed, a network that lost them): counted as dropped, as the operator
-            # must see them.
-            self._lost[cam] += obs.frame_index - last - 1
-            self._counts['lost'] += obs.frame_index - last - 1
-        self._last_index[cam] = obs.frame_index  # (a counter that restarts is no loss)
-        if self._sync is None:
-            self._dropped[cam] += 1
-            self._counts['before_rig'] += 1
-            self._once(
-                'no rig',
-                'no rig yet (waiting on /mocap/rig): observations are '
-                'counted and dropped until it arrives',
-            )
-            return
-        self._match(
-            self._sync.push(obs.camera_name, obs.stamp_ns, obs.frame_index, obs.uv_px, now)
-        )
-        self._match(self._sync.poll(now))  # the groups timed out meanwhile (no timer wake-up)
-        self._offsets.push(cam, obs.stamp_ns, now)
 
     def _on_replay_end(self, _msg: Any) -> None:
         # Nothing more comes: the frames held for late cameras go out now, before the end
@@ -336,40 +270,17 @@ class MatcherNode(Node):
             self._progress.took(REPLAY_END_TOPIC)
 
     def _poll(self) -> None:
-        if self._sync is not None:
-            self._match(self._sync.poll(self.get_clock().now().nanoseconds))
+        self._publish(self._live.poll(self.get_clock().now().nanoseconds))
 
     def _flush(self) -> None:
-        if self._sync is not None:
-            self._match(self._sync.flush())
+        self._publish(self._live.flush())
 
-    def _match(self, groups: list[SyncGroup[Any]]) -> None:
-        sync, matcher = self._sync, self._matcher
-        if sync is None or matcher is None:  # groups come only from a synchroniser
-            return
-        for group in groups:
-            obs = observations_from_group(group, sync.config.camera_names, frame=self._frame)
-            try:
-                result = matcher.push(obs, frame=self._frame)
-            except MocapCalibError as err:
-                self._counts['match_errors'] += 1
-                self._once(f'match {type(err).__name__}', f'frame {self._frame} refused: {err}')
-                continue
-            except Exception as err:  # a bug must not stop the matching of later frames
-                self._counts['match_errors'] += 1
-                what = f'frame {self._frame} not matched (internal error): {err!r}'
-                self._once(f'match internal {type(err).__name__}', what)
-                continue
-            finally:
-                self._frame += 1
+    def _publish(self, frames: list[Matched]) -> None:
+        for m in frames:
             self._pub.publish(  # serialized here (io/cdr.py): the typed writer is conv's
-                cdr.matched_frame_cdr(
-                    result, stamp_ns=group.stamp_ns, world_frame=self._world_frame
-                )
+                cdr.matched_frame_cdr(m.result, stamp_ns=m.stamp_ns, world_frame=self._world_frame)
             )
             self._progress.sent('/mocap/matched')
-            self._counts['published'] += 1
-            self._counts['wand_valid'] += int(result.stats.wand_valid)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -68,6 +68,28 @@ def test_serialized_markers_refused_as_the_typed_ones_naming_the_topic() -> None
         cdr.observation_from_cdr(b'\x00\x00' + data[2:], topic='/t')
 
 
+def test_one_reader_for_bytes_and_messages_naming_the_topic() -> None:
+    """read_observation gives the same observation for the bytes and the message, and a
+    refused message names its topic (the camera's, when none is given)."""
+    m = _markers(3, name='cam2')
+    _same(cdr.read_observation(serialize_message(m)), cdr.read_observation(m))
+    m.u_px = [1.0, float('nan'), 3.0]
+    for msg, topic in ((m, ''), (m, '/mocap/cam2/markers'), (serialize_message(m), '/x/cam2/m')):
+        where = topic or '/mocap/cam2/markers'
+        with pytest.raises(ObservationError, match=f'{where}: camera .cam2. frame .*non-finite'):
+            cdr.read_observation(msg, topic=topic)
+    assert cdr.topic_camera('/mocap/cam7/markers') == 'cam7'
+    assert cdr.topic_camera('markers') == ''
+
+
+def test_every_truncation_of_serialized_markers_is_refused() -> None:
+    """The one-pass reader refuses each prefix of a message as truncated, naming the topic."""
+    data = bytes(serialize_message(_markers(3, frame_id='optical')))
+    for n in range(2, len(data)):
+        with pytest.raises(ObservationError, match='/t: serialized message truncated'):
+            cdr.observation_from_cdr(data[:n], topic='/t')
+
+
 def test_serialized_matched_frames_read_back_as_the_typed_writer_writes_them() -> None:
     session = simulate_session(
         SimConfig(preset='paper4', wand_frames=40, validation_frames=1, static_frames=1),

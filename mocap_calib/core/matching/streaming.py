@@ -270,7 +270,10 @@ def _merged_views(
     if not np.any(live.sum(axis=1) >= 2):
         return merged
     meas = slots.rows >= 0
-    if not meas.any():  # no blob measured (a frame without blobs: no rows to index)
+    views = np.count_nonzero(meas, axis=1)  # (F, C) slots measured in each camera
+    if not np.any((views > 0) & (views < M)):
+        # every camera measured all slots or none: no marker lost its blob to another's
+        # (the usual frame; also a frame without blobs, with no rows to index)
         return merged
     blob = rows.xy_n[np.maximum(slots.rows, 0)]  # (F, M, C, 2)
     f = geo.focal_px
