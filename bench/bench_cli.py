@@ -45,6 +45,18 @@ _CALIBRATION_S = re.compile(r'calibration of \d+ cameras in ([0-9.]+) s')
 _BACKGROUND_PID = re.compile(r'in the background, pid (\d+)')
 
 
+def _user_env() -> dict[str, str]:
+    """This environment as a user's: bytecode written (``PYTHONDONTWRITEBYTECODE`` unset).
+
+    With it set (some CI and sandbox shells), every run compiles the package's sources
+    again: ~0.2 s of CPU and up to 1 s of wall at load per process, which no installed
+    package pays. The first run of each side writes the ``.pyc`` files.
+    """
+    env = dict(os.environ)
+    env.pop('PYTHONDONTWRITEBYTECODE', None)
+    return env
+
+
 def _wait_gone(pid: int) -> None:
     """Wait until process ``pid`` (not our child: the command's detached report) ended."""
     while True:
@@ -107,11 +119,11 @@ def bench_preset(
         'new': [*base, '--out', str(tmp / f'{preset}_new')],
         'baseline': [*base, '--out', str(tmp / f'{preset}_base'), '--report', baseline],
     }
-    envs: dict[str, dict[str, str] | None] = {'new': None, 'baseline': None}
+    envs: dict[str, dict[str, str] | None] = {'new': _user_env(), 'baseline': _user_env()}
     cwds: dict[str, Path | None] = {'new': ROOT, 'baseline': ROOT}
     if baseline_src is not None:
         variants['baseline'] = [*base, '--out', str(tmp / f'{preset}_base')]
-        env = dict(os.environ)
+        env = _user_env()
         env['PYTHONPATH'] = os.pathsep.join(
             [str(baseline_src), *filter(None, [os.environ.get('PYTHONPATH')])]
         )

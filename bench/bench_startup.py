@@ -16,7 +16,10 @@ interpreter start, how many ``scipy`` / ``numba`` modules it holds, and the load
 then the medians and the ratio baseline / new. With ``--baseline-src DIR`` (e.g.
 ``git worktree add --detach DIR main``) the same runs alternate with that tree's code
 (``DIR`` first on ``PYTHONPATH``, run from ``DIR``); without, the two sides are this tree
-(a noise check: the ratio should be ~1). The machine may be shared: compare the ratios.
+(a noise check: the ratio should be ~1). The children write and use ``.pyc`` files, as
+an installed package does, even where ``PYTHONDONTWRITEBYTECODE`` is set (``--no-bytecode``
+keeps it: every run compiles the sources again, ~0.2 s of CPU more). The machine may be
+shared: compare the ratios.
 """
 
 from __future__ import annotations
@@ -77,12 +80,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--runs', type=int, default=8)
     ap.add_argument('--baseline-src', type=Path, default=None)
+    ap.add_argument(
+        '--no-bytecode',
+        action='store_true',
+        help='keep PYTHONDONTWRITEBYTECODE as set (the sources compiled in every run)',
+    )
     args = ap.parse_args()
     base_src = (args.baseline_src or ROOT).resolve()
     sides = {'new': ROOT, 'baseline': base_src}
     envs = {}
     for name, src in sides.items():
         env = dict(os.environ)
+        if not args.no_bytecode:  # as a user's: an installed package has its .pyc files
+            env.pop('PYTHONDONTWRITEBYTECODE', None)
         env['PYTHONPATH'] = os.pathsep.join([str(src), *filter(None, [env.get('PYTHONPATH')])])
         envs[name] = env
         _child(env, src)  # warm: numba's cache and the OS's file cache
