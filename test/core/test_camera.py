@@ -160,3 +160,41 @@ def test_undistort_normalized_row_wise_coefficients_equal_one_camera_at_a_time()
     for c in (0, 1):
         one = undistort_normalized(distort_normalized(xy[cam == c], dists[c]), dists[c])
         np.testing.assert_allclose(one, xy[cam == c], atol=1e-12)
+
+
+@pytest.mark.parametrize('preset', ['paper4', 'room16'])
+def test_compiled_triangulation_equals_the_numpy_batch(
+    preset: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The compiled triangulation gives the numpy batch's points to rounding and the same
+    validity: points seen once or never, a camera's view missing, noise, distortion."""
+    import importlib
+
+    tri = importlib.import_module('mocap_calib.core.geometry.triangulate')
+    rng = np.random.default_rng(3)
+    cams = list(make_rig(preset, rng).cameras)
+    n = 400
+    X = np.column_stack([rng.uniform(-800, 800, (n, 2)), rng.uniform(0, 1500, n)])
+    uv = np.stack([c.project(X) for c in cams], axis=1) + rng.normal(0, 0.2, (n, len(cams), 2))
+    mask = rng.random((n, len(cams))) < 0.7
+    mask[:3] = False
+    mask[3:6] = False
+    mask[3:6, 1] = True
+    xy = tri.undistort_views(cams, uv, mask)
+    results = {}
+    for compiled in (False, True):
+        monkeypatch.setattr(tri, 'COMPILED', compiled)
+        for iterations in (0, 3):
+            results[compiled, iterations] = tri.triangulate_normalized(
+                cams, xy, mask, refine_iterations=iterations
+            )
+    for iterations in (0, 3):
+        want, want_valid = results[False, iterations]
+        got, got_valid = results[True, iterations]
+        np.testing.assert_array_equal(got_valid, want_valid)
+        assert not got_valid[:6].any() and np.isnan(got[:6]).all()
+        tol = 1e-9 if iterations else 1e-6  # the linear solution alone: eigenvector rounding
+        np.testing.assert_allclose(got[got_valid], want[want_valid], rtol=0, atol=tol)
+    # and the refined points are the least-squares points: near the truth
+    err = np.linalg.norm(results[True, 3][0] - X, axis=1)[results[True, 3][1]]
+    assert np.median(err) < 1.0

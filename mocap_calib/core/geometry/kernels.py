@@ -162,9 +162,197 @@ def assign_rows(cost, col4row):
     return True
 
 
+@numba.njit(cache=True, nogil=True)
+def _smallest_eigenvector4(M, v):
+    """The unit eigenvector of the symmetric (4, 4) ``M`` (overwritten) with the smallest
+    eigenvalue, into ``v`` (4,): cyclic Jacobi rotations until the off-diagonal is zero to
+    rounding (Golub & Van Loan, *Matrix Computations*, 8.5)."""
+    V = np.eye(4)
+    for _ in range(60):
+        off = 0.0
+        scale = 0.0
+        for p in range(4):
+            scale += M[p, p] * M[p, p]
+            for q in range(p + 1, 4):
+                off += M[p, q] * M[p, q]
+        if off <= 1e-32 * scale:
+            break
+        for p in range(3):
+            for q in range(p + 1, 4):
+                apq = M[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (M[q, q] - M[p, p]) / (2.0 * apq)
+                tan = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    tan = -tan
+                cos = 1.0 / math.sqrt(tan * tan + 1.0)
+                sin = tan * cos
+                for k in range(4):  # M <- M J (columns p, q)
+                    mkp = M[k, p]
+                    mkq = M[k, q]
+                    M[k, p] = cos * mkp - sin * mkq
+                    M[k, q] = sin * mkp + cos * mkq
+                for k in range(4):  # M <- J^T M (rows p, q)
+                    mpk = M[p, k]
+                    mqk = M[q, k]
+                    M[p, k] = cos * mpk - sin * mqk
+                    M[q, k] = sin * mpk + cos * mqk
+                M[p, q] = 0.0
+                M[q, p] = 0.0
+                for k in range(4):
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = cos * vkp - sin * vkq
+                    V[k, q] = sin * vkp + cos * vkq
+    best = 0
+    for p in range(1, 4):
+        if M[p, p] < M[best, best]:
+            best = p
+    for k in range(4):
+        v[k] = V[k, best]
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve3(H, g, out):
+    """``out = H^-1 g`` for a (3, 3) ``H`` (Gaussian elimination, partial pivoting)."""
+    a = H.copy()
+    b = g.copy()
+    for k in range(3):
+        piv = k
+        for i in range(k + 1, 3):
+            if abs(a[i, k]) > abs(a[piv, k]):
+                piv = i
+        if piv != k:
+            for j in range(3):
+                tmp = a[k, j]
+                a[k, j] = a[piv, j]
+                a[piv, j] = tmp
+            tmp = b[k]
+            b[k] = b[piv]
+            b[piv] = tmp
+        for i in range(k + 1, 3):
+            m = a[i, k] / a[k, k]
+            for j in range(k, 3):
+                a[i, j] -= m * a[k, j]
+            b[i] -= m * b[k]
+    for i in range(2, -1, -1):
+        acc = b[i]
+        for j in range(i + 1, 3):
+            acc -= a[i, j] * out[j]
+        out[i] = acc / a[i, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
+    """Triangulate N points from ideal normalised views, point by point (paper eq. 6).
+
+    What :func:`~mocap_calib.core.geometry.triangulate.triangulate_normalized` computes
+    batched in numpy: the null vector of the (2 C, 4) DLT system (the smallest
+    eigenvector of its ``A^T A``, world coordinates scaled by ``world_scale``), then
+    ``iterations`` Gauss-Newton steps on the focal-weighted normalised reprojection error
+    (``H + 1e-12 tr(H) I``); the same points to rounding (~1e-12 mm).
+
+    Args:
+        R: (C, 3, 3) world-to-camera rotations; t: (C, 3) translations, mm; f: (C,) mean
+            focal lengths, px (the weights).
+        xy: (N, C, 2) ideal normalised coordinates; mask: (N, C) which are seen.
+        iterations: Gauss-Newton steps.
+        world_scale: the linear system's length unit, mm.
+        out: (N, 3) written: points, mm (NaN where not valid).
+        valid: (N,) written: seen by >= 2 cameras with a finite linear solution.
+    """
+    n = xy.shape[0]
+    c_count = R.shape[0]
+    M = np.empty((4, 4))
+    Xh = np.empty(4)
+    a = np.empty(4)
+    X = np.empty(3)
+    H = np.empty((3, 3))
+    g = np.empty(3)
+    jx = np.empty(3)
+    jy = np.empty(3)
+    step = np.empty(3)
+    for i in range(n):
+        seen = 0
+        for c in range(c_count):
+            if mask[i, c]:
+                seen += 1
+        valid[i] = False
+        out[i, 0] = np.nan
+        out[i, 1] = np.nan
+        out[i, 2] = np.nan
+        if seen < 2:
+            continue
+        for p in range(4):
+            for q in range(4):
+                M[p, q] = 0.0
+        for c in range(c_count):
+            if not mask[i, c]:
+                continue
+            for axis in range(2):
+                u = xy[i, c, axis]
+                for k in range(3):
+                    a[k] = (u * R[c, 2, k] - R[c, axis, k]) * world_scale
+                a[3] = u * t[c, 2] - t[c, axis]
+                for p in range(4):
+                    for q in range(4):
+                        M[p, q] += a[p] * a[q]
+        _smallest_eigenvector4(M, Xh)
+        finite = True
+        for k in range(3):
+            X[k] = Xh[k] / Xh[3] * world_scale
+            if not math.isfinite(X[k]):
+                finite = False
+        if not finite:
+            continue
+        for _ in range(iterations):
+            for p in range(3):
+                g[p] = 0.0
+                for q in range(3):
+                    H[p, q] = 0.0
+            for c in range(c_count):
+                if not mask[i, c]:
+                    continue
+                px = R[c, 0, 0] * X[0] + R[c, 0, 1] * X[1] + R[c, 0, 2] * X[2] + t[c, 0]
+                py = R[c, 1, 0] * X[0] + R[c, 1, 1] * X[1] + R[c, 1, 2] * X[2] + t[c, 1]
+                z = R[c, 2, 0] * X[0] + R[c, 2, 1] * X[1] + R[c, 2, 2] * X[2] + t[c, 2]
+                if abs(z) < 1e-9:
+                    z = 1e-9
+                x = px / z
+                y = py / z
+                w = f[c]
+                rx = (x - xy[i, c, 0]) * w
+                ry = (y - xy[i, c, 1]) * w
+                wz = w / z
+                for k in range(3):
+                    jx[k] = (R[c, 0, k] - x * R[c, 2, k]) * wz
+                    jy[k] = (R[c, 1, k] - y * R[c, 2, k]) * wz
+                for p in range(3):
+                    g[p] += jx[p] * rx + jy[p] * ry
+                    for q in range(3):
+                        H[p, q] += jx[p] * jx[q] + jy[p] * jy[q]
+            damp = 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])
+            for p in range(3):
+                H[p, p] += damp
+            _solve3(H, g, step)
+            for k in range(3):
+                X[k] -= step[k]
+        valid[i] = True
+        for k in range(3):
+            out[i, k] = X[k]
+
+
 def warm() -> None:
     """Compile (or load from numba's cache) :func:`undistort_rows` and :func:`assign_rows`."""
     xy = np.array([[0.1, -0.2], [0.3, 0.05]])
     dist = np.array([[-0.2, 0.05, 0.001, -0.001, 0.0]] * 2)
     undistort_rows(xy, dist, 50, 1e-15, np.empty((2, 2)))
     assign_rows(np.array([[1.0, 2.0, 0.5], [0.2, 3.0, 1.0]]), np.empty(2, dtype=np.int64))
+    R = np.stack([np.eye(3)] * 2)
+    t = np.array([[0.0, 0.0, 1000.0], [-200.0, 0.0, 1000.0]])
+    xy3 = np.array([[[0.01, 0.02], [-0.19, 0.02]]])
+    triangulate_rows(
+        R, t, np.array([800.0, 800.0]), xy3, np.ones((1, 2), dtype=np.bool_), 3, 1000.0,
+        np.empty((1, 3)), np.empty(1, dtype=np.bool_),
+    )  # fmt: skip

@@ -2,10 +2,15 @@
 
 Vectorised over points: every point has one observation slot per camera and a boolean
 visibility mask, so N points in C cameras are solved as one batched 4 x 4 eigendecomposition.
+Compiled (:func:`~mocap_calib.core.geometry.kernels.triangulate_rows`, point by point, the
+same operations) unless ``MOCAP_CALIB_NUMBA=0`` (:data:`COMPILED`): a calibration
+triangulates ~85,000 points in ~50 calls (gates, frame checks, re-matches), ~8 us a point
+in numpy.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -18,6 +23,10 @@ __all__ = ['undistort_views', 'triangulate', 'triangulate_normalized', 'reprojec
 BoolArray = npt.NDArray[np.bool_]
 
 _WORLD_SCALE_MM = 1000.0
+
+#: :func:`triangulate_normalized` by the compiled kernel unless ``MOCAP_CALIB_NUMBA=0``;
+#: the numpy batch is the reference (the same points to ~1e-12 mm).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 def undistort_views(cameras: Sequence[Camera], uv_px: Array, mask: BoolArray) -> Array:
@@ -47,6 +56,8 @@ def triangulate_normalized(
     refine_iterations: int = 3,
 ) -> tuple[Array, BoolArray]:
     """Triangulate from ideal normalised coordinates (see :func:`triangulate`)."""
+    if COMPILED:
+        return _triangulate_compiled(cameras, xy_n, mask, refine_iterations)
     n, c_count = mask.shape
     Rt = np.stack([np.hstack([c.R_cw, c.t_cw_mm[:, None]]) for c in cameras])  # (C, 3, 4)
     Rt = Rt.copy()
@@ -76,6 +87,31 @@ def triangulate_normalized(
         points[valid] = _gauss_newton(
             cameras, xy_n[valid], mask[valid], points[valid], refine_iterations
         )
+    return points, valid
+
+
+def _triangulate_compiled(
+    cameras: Sequence[Camera], xy_n: Array, mask: BoolArray, iterations: int
+) -> tuple[Array, BoolArray]:
+    """:func:`triangulate_normalized` by :func:`.kernels.triangulate_rows`."""
+    from mocap_calib.core.geometry.kernels import triangulate_rows
+
+    n = mask.shape[0]
+    points = np.empty((n, 3))
+    valid = np.empty(n, dtype=np.bool_)
+    triangulate_rows(
+        np.ascontiguousarray(np.stack([c.R_cw for c in cameras]), dtype=np.float64),
+        np.ascontiguousarray(np.stack([c.t_cw_mm for c in cameras]), dtype=np.float64),
+        np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in cameras], dtype=np.float64),
+        # writable C arrays: a read-only one (a frozen sample's) is another signature,
+        # compiled again at run time
+        np.require(xy_n, dtype=np.float64, requirements=['C', 'W']),
+        np.require(mask, dtype=np.bool_, requirements=['C', 'W']),
+        int(iterations),
+        _WORLD_SCALE_MM,
+        points,
+        valid,
+    )
     return points, valid
 
 
