@@ -253,3 +253,34 @@ def test_a_wrong_wand_length_is_refused_by_the_validation_take(
     gates = json.loads((tmp_path / 'good' / 'errors.json').read_text())['gates']
     takes = {g['name']: g['value'] for g in gates['results'] if g.get('take') == 'val40'}
     assert takes['max_validation_error_ratio'] < 3.0 and takes['max_validation_bias_ratio'] < 1.0
+
+
+def test_a_capture_in_metres_shows_its_figures(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A capture in metres (the same pixels, the lengths told in m): the printed errors
+    were '0.000 m' everywhere (three decimals of a metre), and the world frame said mm."""
+    rng = np.random.default_rng(2026)
+    cams = _cameras()
+    _write_foreign(tmp_path / 'wand.csv', cams, _wand(500, WAND_CM, rng, 0.0), rng)
+    _write_foreign(tmp_path / 'val40.csv', cams, _wand(200, VAL_CM, rng, 1.3), rng)
+    layout = ['--columns', 'frame=Frame,camera=Camera,u=X,v=Y', '--where', 'Status=Raw',
+              '--origin', 'matlab', '--unit', 'm']  # fmt: skip
+    code = main(['calibrate', '--wand', str(tmp_path / 'wand.csv'), *layout,
+                 '--image-size', f'{W}x{H}', '--report', 'none', '--wand-length',
+                 str(WAND_CM / 100), '--validate', f'{tmp_path / "val40.csv"}:{VAL_CM / 100}',
+                 '--out', str(tmp_path / 'cal')])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert re.search(r'world frame: .*origin at its centre\), m$', out, re.M), out
+    mean = re.search(r'wand_length_mm +mean (\S+) m ', out)
+    assert mean is not None and float(mean.group(1)) > 0, out  # 0.0000xx m, not 0.000
+    val = re.search(r'val40 +0\.400 m +(\S+) ', out)
+    assert val is not None and 1e-5 < float(val.group(1)) < 5e-3, out
+    code = main(['validate', '--rig', str(tmp_path / 'cal' / 'calibration.yaml'),
+                 '--observations', str(tmp_path / 'val40.csv'), *layout,
+                 '--wand-length', str(VAL_CM / 100)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    row = re.search(r'^ +val40 +0\.4 +(\S+) ', out, re.M)
+    assert row is not None and float(row.group(1)) > 0, out

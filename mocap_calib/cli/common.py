@@ -70,10 +70,12 @@ def _load_frame(path: Path | None):  # type: ignore[no-untyped-def]
 
 def _print_errors(errors: dict[str, dict[str, object]], unit: str = 'mm') -> None:
     from mocap_calib.core.error_stats import with_length_unit
+    from mocap_calib.core.units import length_decimals
 
     for name, e in with_length_unit(errors, unit).items():
         mean, sd, worst = (float(e[k]) for k in ('mean', 'sd', 'max'))  # type: ignore[arg-type]
-        print(f'  {name:<24} mean {mean:.3f} {e["unit"]}  sd {sd:.3f}  max {worst:.3f}')
+        d = length_decimals(str(e['unit']))
+        print(f'  {name:<24} mean {mean:.{d}f} {e["unit"]}  sd {sd:.{d}f}  max {worst:.{d}f}')
 
 
 REPORT_MODES: tuple[str, ...] = ('background', 'wait', 'none')
@@ -351,10 +353,14 @@ def _print_rig(rig: Any, truth: Any) -> None:
 def _print_validation(results: Sequence[Any], *, unit: str = 'mm') -> None:
     if not results:
         return
+    from mocap_calib.core.units import length_decimals
+
+    d = length_decimals(unit)
     print('  validation (paper Table 3):   mean     SD      min      max    frames')
     for v in results:
+        s = v.stats
         print(
-            f'  {v.name:<8} {v.wand_length_mm:6.1f} {unit:<2}      {v.stats.mean:.3f}  '
-            f'{v.stats.sd:.3f}  {v.stats.min:.3f}  {v.stats.max:.3f}  '
+            f'  {v.name:<8} {v.wand_length_mm:6.{max(1, d - 3)}f} {unit:<2}      {s.mean:.{d}f}  '
+            f'{s.sd:.{d}f}  {s.min:.{d}f}  {s.max:.{d}f}  '
             f'{v.frames - v.rejected_frames}/{v.frames}'
         )

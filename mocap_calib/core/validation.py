@@ -16,6 +16,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import summarize_lengths, wand_length_errors, wand_reprojection_px
 from mocap_calib.core.observations import IntArray, Observations
+from mocap_calib.core.units import length_decimals
 
 __all__ = [
     'REJECT_REASONS',
@@ -296,16 +297,18 @@ def _pct(part: int, whole: int) -> str:
 def format_validation(summary: ValidationSummary, *, unit: str = 'mm') -> str:
     """The validation as text: Table 3 per take and over takes, reprojection per camera,
     rejected frames and why. ``unit``: the capture's length unit, the lengths' label."""
+    d = length_decimals(unit)
+    w = max(7, d + 4)
     lines = [
         f'wand-length error, {unit} (paper Table 3):',
-        f'  {"take":<12} {"wand " + unit:>8} {"mean":>7} {"SD":>7} {"min":>7} {"max":>7}'
-        f' {"frames":>7} {"rejected":>9}',
+        f'  {"take":<12} {"wand " + unit:>8} {"mean":>{w}} {"SD":>{w}} {"min":>{w}}'
+        f' {"max":>{w}} {"frames":>7} {"rejected":>9}',
     ]
 
     def row(label: str, length: str, s: ErrorStats, frames: int, rej: int) -> str:
         return (
-            f'  {label:<12} {length:>8} {s.mean:7.3f} {s.sd:7.3f} {s.min:7.3f} {s.max:7.3f}'
-            f' {frames:7d} {rej:9d}'
+            f'  {label:<12} {length:>8} {s.mean:{w}.{d}f} {s.sd:{w}.{d}f} {s.min:{w}.{d}f}'
+            f' {s.max:{w}.{d}f} {frames:7d} {rej:9d}'
         )
 
     for t in summary.takes:

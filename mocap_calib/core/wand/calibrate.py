@@ -142,7 +142,7 @@ class WandOnlyResult:
             'kind': WORLD_FRAME_CAMERA,
             'camera': self.world_camera,
             'description': f'optical frame of camera {self.world_camera!r} (x right, y down, '
-            'z forward, origin at its centre), mm',
+            f'z forward, origin at its centre), {self.gates.unit}',
         }
 
 
