@@ -198,3 +198,23 @@ def test_compiled_triangulation_equals_the_numpy_batch(
     # and the refined points are the least-squares points: near the truth
     err = np.linalg.norm(results[True, 3][0] - X, axis=1)[results[True, 3][1]]
     assert np.median(err) < 1.0
+
+
+def test_compiled_undistort_views_equal_to_the_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """undistort_views through the compiled Newton iteration: the numpy values bit for bit
+    (each camera's points stop together, as Camera.undistort_to_normalized's batch)."""
+    import importlib
+
+    tri = importlib.import_module('mocap_calib.core.geometry.triangulate')
+    rng = np.random.default_rng(5)
+    cams = list(make_rig('ring8', rng).cameras)
+    cams[1] = cams[1].replace(dist=np.zeros(5))  # a camera without distortion
+    uv = rng.uniform(0, 1200, size=(300, len(cams), 2))
+    mask = rng.random((300, len(cams))) < 0.7
+    mask[:, 2] = False  # a camera that saw nothing
+    out = {}
+    for compiled in (False, True):
+        monkeypatch.setattr(tri, 'COMPILED', compiled)
+        out[compiled] = tri.undistort_views(cams, uv, mask)
+    np.testing.assert_array_equal(out[True], out[False])
+    assert np.all(out[True][~mask] == 0.0)
