@@ -23,7 +23,9 @@ It prints, for the sending window and the drain after it (at most 10 s):
   ``/proc/<pid>/stat``, every thread of it, over the window), per MatchedFrame published
   and per message its callbacks took (its ``/mocap/progress``: a figure that frames lost
   to a starved node do not inflate) and the cores that rate needs, beside the budget:
-  2 cores / rate;
+  2 cores / rate; and its busiest thread's CPU per message taken (the stream intake,
+  ``/proc/<pid>/task``: one thread, so on a loaded machine it is what a node can get of
+  one core that bounds it, not the process total);
 * the load average at the start and the end (the machine is shared: drops at a high
   load are the machine's; CPU per frame is about the same at any load).
 
@@ -73,6 +75,23 @@ def cpu_s(pid: int) -> float:
     """User + system CPU seconds of process ``pid`` so far (all its threads)."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def thread_cpu_s(pid: int) -> dict[int, float]:
+    """User + system CPU seconds of each thread of process ``pid`` so far."""
+    out = {}
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            fields = (task / 'stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / TICKS
+    return out
+
+
+def busiest_s(before: dict[int, float], after: dict[int, float]) -> float:
+    """CPU seconds of the thread that used the most between two :func:`thread_cpu_s`."""
+    return max((v - before.get(k, 0.0) for k, v in after.items()), default=0.0)
 
 
 def rss_mib(pid: int) -> float:
@@ -215,6 +234,7 @@ def main() -> int:
         base = {n: progress.get(n) for n in names}
         load0 = load()
         cpu0 = {n: cpu_s(p.pid) for n, p in procs.items()}
+        threads0 = {n: thread_cpu_s(p.pid) for n, p in procs.items()}
         rss0 = {n: rss_mib(p.pid) for n, p in procs.items()}
         c0, t0, late = time.thread_time(), time.monotonic(), 0.0
         for i in range(n_frames):
@@ -231,6 +251,8 @@ def main() -> int:
             time.sleep(0.05)
         time.sleep(0.5)  # the last progress and status
         cpu = {n: cpu_s(p.pid) - cpu0[n] for n, p in procs.items()}
+        busiest = {n: busiest_s(threads0[n], thread_cpu_s(p.pid)) for n, p in procs.items()}
+        window = time.monotonic() - t0  # sending and drain
         rss = {n: rss_mib(p.pid) for n, p in procs.items()}
         load1 = load()
     finally:
@@ -287,6 +309,9 @@ def main() -> int:
               f'{1e3 * cpu[n] / max(taken(n), 1):.3f} per message taken of {taken(n)}) = '
               f'{per * rate / 1e3:.2f} cores at {rate:g} Hz; RSS {rss0[n]:.0f} -> '
               f'{rss[n]:.0f} MiB')  # fmt: skip
+        busy = 1e3 * busiest[n] / max(taken(n), 1)
+        print(f'    its busiest thread (the stream intake): {busy:.3f} ms per message taken, '
+              f'{busiest[n] / window:.2f} of a core over the window ({window:.1f} s)')  # fmt: skip
     print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '
           f'sender used {1e3 * total / n_frames:.2f} ms')  # fmt: skip
     if matched[0] == n_frames:

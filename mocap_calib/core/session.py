@@ -271,10 +271,12 @@ class CalibrationSession:
         name = self.camera_names[cam_idx]
         if uv_px.ndim != 2 or uv_px.shape[1] != 2:
             raise ObservationError(f'camera {name!r} {where}: pixels of shape {uv_px.shape}')
-        if not np.all(np.isfinite(uv_px)):
-            raise ObservationError(f'camera {name!r} {where}: non-finite centroid')
         w, h = self.image_sizes_px[cam_idx]
         inside = (uv_px >= -0.5) & (uv_px <= np.array([w - 0.5, h - 0.5]))
+        if inside.all():  # the usual case in one pass (a NaN fails both comparisons)
+            return
+        if not np.all(np.isfinite(uv_px)):
+            raise ObservationError(f'camera {name!r} {where}: non-finite centroid')
         if not np.all(inside):
             bad = uv_px[~np.all(inside, axis=1)][0]
             raise ObservationError(
@@ -490,9 +492,11 @@ class CalibrationSession:
         return True
 
     def _store_raw(self, cam_idx: int, frame_index: int, uv_px: Array) -> None:
-        n = uv_px.shape[0]
-        rows = np.column_stack([np.full(n, frame_index), np.full(n, cam_idx), uv_px])
-        self._raw.append(rows.reshape(-1, 4))
+        rows = np.empty((uv_px.shape[0], 4))
+        rows[:, 0] = frame_index
+        rows[:, 1] = cam_idx
+        rows[:, 2:] = uv_px
+        self._raw.append(rows)
 
     def wand_observations(self) -> Observations:
         """The raw blobs of the collected wand frames (rig camera order), frame by frame:

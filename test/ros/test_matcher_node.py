@@ -325,30 +325,47 @@ def test_params_file_is_the_default_config(ros_context: Any) -> None:
 
 
 def test_a_camera_on_another_clock_is_named(
-    harness: Harness, session: SimSession, spin_until: Callable[..., bool]
+    sim_harness: Harness, session: SimSession, spin_until: Callable[..., bool]
 ) -> None:
     """cam3 stamps its frames 50 ms ahead (its computer's clock): they never pair by
-    stamp, and the matcher's status names the camera and the offset."""
+    stamp, and the matcher's status names the camera and the offset. Each frame's four
+    messages are taken at one simulated time, 1 ms after the others' stamp: the arrival
+    delays (what the offset is judged from) are the test's, not the machine's (on the wall
+    clock a loaded node took a burst of frames at once and saw no offset)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
-    h = harness
+    h = sim_harness
     diag: list[Any] = []
     h.peer.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 10)
+    _set_clock(h, spin_until, T0_NS)
     h.publish_rig(session.rig, 'static')
     assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
     for f in range(20):
         stamp = T0_NS + f * PERIOD_NS
+        _set_clock(h, spin_until, stamp + 1_000_000)
         h.publish_frame(session.wand, f, stamp, cams=['cam0', 'cam1', 'cam2'])
         h.publish_frame(session.wand, f, stamp + 50_000_000, cams=['cam3'])
-    assert spin_until(h.ex, lambda: h.node.camera_counters()['cam3'].received == 20, 10.0)
+        assert spin_until(
+            h.ex, lambda f=f: all(c.received == f + 1 for c in h.node.camera_counters().values()),
+            10.0,
+        )  # fmt: skip
     assert 'cam3' in h.node._offsets.warnings()
+    from rosgraph_msgs.msg import Clock
+
+    tick = [T0_NS + 10**9]
 
     def named() -> bool:
-        return any(
+        if any(
             "camera 'cam3': its stamps are +" in st.message and st.level == b'\x01'
             for a in diag
             for st in a.status
-        )
+        ):
+            return True
+        tick[0] += 100_000_000  # the clock goes on: the status timer (1 s) fires
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(tick[0], 10**9)
+        h.clock_pub.publish(msg)
+        return False
 
     assert spin_until(h.ex, named, 5.0)
 
