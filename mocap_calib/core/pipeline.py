@@ -31,7 +31,8 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult, refine
+from mocap_calib.core.refine.in_mm import refine_in_unit
+from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult
 from mocap_calib.core.rematch import (
     MatchRefine,
     RematchConfig,
@@ -248,12 +249,13 @@ def refine_stage(
             :func:`~mocap_calib.core.gates.check_wand_scale`), or the refinement failed.
     """
     scale = check_wand_scale(initial, wand, wand_length_mm, config.gates)
-    result = refine(
+    result = refine_in_unit(
         initial,
         static_samples,
         wand,
         obj,
         wand_length_mm,
+        unit_mm=config.gates.unit_mm,
         method=config.method,
         config=config.refine,
     )
@@ -425,8 +427,8 @@ def wand_stage(
         # few iterations), drifted: good-16 of bench_gates (ring8, 0.25 px) came out at
         # 1.108x its floor where a refinement from the start on the same samples gives
         # 1.040x (the reference BA 1.097x).
-        out = refine(
-            initial, static_samples, w, obj, wand_length_mm,
+        out = refine_in_unit(
+            initial, static_samples, w, obj, wand_length_mm, unit_mm=config.gates.unit_mm,
             method=config.method, config=config.refine, progress=said,
         )  # fmt: skip
         done.append(out)

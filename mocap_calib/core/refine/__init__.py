@@ -8,6 +8,7 @@ from mocap_calib.core.refine import config as _config
 from mocap_calib.core.refine import cost as _cost
 from mocap_calib.core.refine import cost_stats as _cost_stats
 from mocap_calib.core.refine import fixing as _fixing
+from mocap_calib.core.refine import in_mm as _in_mm
 from mocap_calib.core.refine import lm as _lm
 from mocap_calib.core.refine import optimize as _optimize
 from mocap_calib.core.refine import parameters as _parameters
@@ -19,6 +20,7 @@ from mocap_calib.core.refine.config import *  # noqa: F403
 from mocap_calib.core.refine.cost import *  # noqa: F403
 from mocap_calib.core.refine.cost_stats import *  # noqa: F403
 from mocap_calib.core.refine.fixing import *  # noqa: F403
+from mocap_calib.core.refine.in_mm import *  # noqa: F403
 from mocap_calib.core.refine.lm import *  # noqa: F403
 from mocap_calib.core.refine.optimize import *  # noqa: F403
 from mocap_calib.core.refine.parameters import *  # noqa: F403
@@ -35,6 +37,7 @@ __all__ = list(
             *_cost.__all__,
             *_cost_stats.__all__,
             *_fixing.__all__,
+            *_in_mm.__all__,
             *_lm.__all__,
             *_optimize.__all__,
             *_parameters.__all__,

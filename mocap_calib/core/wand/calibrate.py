@@ -38,7 +38,8 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import matcher_for_wand
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
-from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult, refine
+from mocap_calib.core.refine.in_mm import refine_in_unit
+from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult
 from mocap_calib.core.refine.parameters import CameraModel, CostTerms
 from mocap_calib.core.rematch import RematchConfig, static_blob_rows
 from mocap_calib.core.samples import StaticSamples, WandSamples
@@ -159,12 +160,15 @@ def empty_static_samples(names: tuple[str, ...]) -> StaticSamples:
     )
 
 
-def wand_matcher_config(wand_length_mm: float, gate_px: float) -> MatcherConfig:
+def wand_matcher_config(
+    wand_length_mm: float, gate_px: float, *, unit_mm: float = 1.0
+) -> MatcherConfig:
     """Matcher settings for a good rig and a wand of ``wand_length_mm``.
 
     The 3D gates scale with the wand (length tolerance 10 %, duplicate radius 12 %, track
     gate 40 %, growth 4 % per frame: 25, 30, 100 and 10 mm for the paper's 250 mm
-    wand), the pixel gates are ``gate_px``.
+    wand), the pixel gates are ``gate_px``; the minimum depth is 40 % of the wand, at
+    most 100 mm (lengths in the capture's unit, ``unit_mm`` mm long).
     """
     L = float(wand_length_mm)
     return MatcherConfig(
@@ -176,24 +180,32 @@ def wand_matcher_config(wand_length_mm: float, gate_px: float) -> MatcherConfig:
         duplicate_radius_mm=0.12 * L,
         track_gate_mm=0.4 * L,
         track_gate_growth_mm=0.04 * L,
-        min_depth_mm=min(100.0, 0.4 * L),
+        min_depth_mm=min(100.0 / unit_mm, 0.4 * L),
         min_views_birth=2,
     )
 
 
-def _bounds_for(rig: Rig, base: CameraBounds) -> CameraBounds:
-    """The camera box, its translation part at least a quarter of the rig's size."""
-    size = max(float(np.linalg.norm(c.t_cw_mm)) for c in rig.cameras)
-    return replace(base, translation_mm=max(base.translation_mm, 0.25 * size))
+def _bounds_for(rig: Rig, base: CameraBounds, unit_mm: float = 1.0) -> CameraBounds:
+    """The camera box (mm), its translation part at least a quarter of the rig's size
+    (the rig in a unit ``unit_mm`` mm long)."""
+    size_mm = max(float(np.linalg.norm(c.t_cw_mm)) for c in rig.cameras) * unit_mm
+    return replace(base, translation_mm=max(base.translation_mm, 0.25 * size_mm))
 
 
 def refine_on_wand(
-    initial: Rig, wand: WandSamples, wand_length_mm: float, config: RefineConfig
+    initial: Rig,
+    wand: WandSamples,
+    wand_length_mm: float,
+    config: RefineConfig,
+    *,
+    unit_mm: float = 1.0,
 ) -> RefineResult:
     """AIRLS (or ``config``'s method settings) on the wand terms alone from ``initial``.
 
     The terms are eq. 15 and the wand reprojection; the Tikhonov rows toward ``initial``
-    (``config.ridge``) pin the rigid gauge those terms leave free.
+    (``config.ridge``) pin the rigid gauge those terms leave free. ``unit_mm``: the
+    length of the capture's unit (rig, wand), mm: solved in mm
+    (:func:`~mocap_calib.core.refine.in_mm.refine_in_unit`).
     """
     # the Tikhonov scale of a translation is the camera's distance from the origin
     # (ridge_scales): the origin goes to the wand points' centroid, the result back
@@ -207,13 +219,15 @@ def refine_on_wand(
         raise CalibrationError('wand: no wand point is seen by >= 2 cameras')
     centre = np.mean(X[ok], axis=0)
     start = transform_rig(initial, 1.0, np.eye(3), -centre)
-    cfg = replace(config, terms=CostTerms.DYNAMIC, bounds=_bounds_for(start, config.bounds))
-    out = refine(
+    bounds = _bounds_for(start, config.bounds, unit_mm)
+    cfg = replace(config, terms=CostTerms.DYNAMIC, bounds=bounds)
+    out = refine_in_unit(
         start,
         empty_static_samples(initial.names),
         wand,
         THREE_AXIS_FRAME,
         wand_length_mm,
+        unit_mm=unit_mm,
         method='airls',
         config=cfg,
     )
@@ -271,14 +285,17 @@ def calibrate_wand_only(
     t = time.perf_counter()
     first = _even(init.samples, cfg.first_frames)
     say(f'refinement 1: airls on {len(first)} labelled frames')
-    refined = refine_on_wand(init.rig, first, wand_length_mm, cfg.refine)
+    unit_mm = cfg.gates.unit_mm
+    refined = refine_on_wand(init.rig, first, wand_length_mm, cfg.refine, unit_mm=unit_mm)
     wand = first
     timings['refinement_1'] = time.perf_counter() - t
     if cfg.rematch:
         t = time.perf_counter()
         say(f'matching {int(np.unique(obs.frame).size)} frames through the refined rig')
         matched = match_wand_take(
-            refined.rig, obs, wand_matcher_config(wand_length_mm, cfg.epipolar_gate_px)
+            refined.rig,
+            obs,
+            wand_matcher_config(wand_length_mm, cfg.epipolar_gate_px, unit_mm=unit_mm),
         )
         if matched.wand is None:  # pragma: no cover - expected_markers is 2
             raise CalibrationError('wand: the matcher returned no wand samples')
@@ -286,7 +303,7 @@ def calibrate_wand_only(
         timings['matching'] = time.perf_counter() - t
         t = time.perf_counter()
         say(f'refinement 2: airls on {len(wand)} matched frames')
-        refined = refine_on_wand(refined.rig, wand, wand_length_mm, cfg.refine)
+        refined = refine_on_wand(refined.rig, wand, wand_length_mm, cfg.refine, unit_mm=unit_mm)
         timings['refinement_2'] = time.perf_counter() - t
     rig = camera_frame_gauge(refined.rig, 0)
     gates = evaluate_gates(rig, wand, wand_length_mm, cfg.gates)
@@ -391,12 +408,15 @@ def refine_from_rig(
     say(f'refinement: airls on {len(wand)} wand frames, fixed: {spec.describe()}')
     if static is not None:
         samples, obj = static
-        refined = refine(initial, samples, wand, obj, wand_length_mm, method='airls', config=cfg)
+        refined = refine_in_unit(
+            initial, samples, wand, obj, wand_length_mm,
+            unit_mm=gate_cfg.unit_mm, method='airls', config=cfg,
+        )  # fmt: skip
         rig = refined.rig
         world = 'static'
         report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, static=samples, obj=obj)
     else:
-        refined = refine_on_wand(initial, wand, wand_length_mm, cfg)
+        refined = refine_on_wand(initial, wand, wand_length_mm, cfg, unit_mm=gate_cfg.unit_mm)
         pose = set(PARAMETER_GROUPS['pose'])
         pinned = pose <= spec.everywhere or any(
             pose <= {p for c, p in spec.per_camera if c == name} for name in initial.names
