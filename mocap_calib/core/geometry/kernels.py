@@ -214,33 +214,42 @@ def _smallest_eigenvector4(M, v):
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve3(H, g, out):
-    """``out = H^-1 g`` for a (3, 3) ``H`` (Gaussian elimination, partial pivoting)."""
-    a = H.copy()
-    b = g.copy()
+def solve3(M, g, out):
+    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
+    a = np.empty((3, 3))
+    b = np.empty(3)
+    for i in range(3):
+        b[i] = g[i]
+        for j in range(3):
+            a[i, j] = M[i, j]
     for k in range(3):
-        piv = k
+        p = k
+        best = abs(a[k, k])
         for i in range(k + 1, 3):
-            if abs(a[i, k]) > abs(a[piv, k]):
-                piv = i
-        if piv != k:
+            v = abs(a[i, k])
+            if v > best:
+                best = v
+                p = i
+        if p != k:
             for j in range(3):
-                tmp = a[k, j]
-                a[k, j] = a[piv, j]
-                a[piv, j] = tmp
-            tmp = b[k]
-            b[k] = b[piv]
-            b[piv] = tmp
+                t = a[k, j]
+                a[k, j] = a[p, j]
+                a[p, j] = t
+            t = b[k]
+            b[k] = b[p]
+            b[p] = t
+        inv = 1.0 / a[k, k]
         for i in range(k + 1, 3):
-            m = a[i, k] / a[k, k]
-            for j in range(k, 3):
-                a[i, j] -= m * a[k, j]
-            b[i] -= m * b[k]
+            a[i, k] *= inv
+            f = a[i, k]
+            for j in range(k + 1, 3):
+                a[i, j] -= f * a[k, j]
+            b[i] -= f * b[k]
     for i in range(2, -1, -1):
-        acc = b[i]
+        s = b[i]
         for j in range(i + 1, 3):
-            acc -= a[i, j] * out[j]
-        out[i] = acc / a[i, i]
+            s -= a[i, j] * out[j]
+        out[i] = s / a[i, i]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -335,7 +344,7 @@ def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
             damp = 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])
             for p in range(3):
                 H[p, p] += damp
-            _solve3(H, g, step)
+            solve3(H, g, step)
             for k in range(3):
                 X[k] -= step[k]
         valid[i] = True

@@ -27,46 +27,9 @@ import math
 import numba
 import numpy as np
 
+from mocap_calib.core.geometry.kernels import solve3
+
 __all__: list[str] = []
-
-
-@numba.njit(cache=True, nogil=True)
-def _solve3(M, g, out):
-    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
-    a = np.empty((3, 3))
-    b = np.empty(3)
-    for i in range(3):
-        b[i] = g[i]
-        for j in range(3):
-            a[i, j] = M[i, j]
-    for k in range(3):
-        p = k
-        best = abs(a[k, k])
-        for i in range(k + 1, 3):
-            v = abs(a[i, k])
-            if v > best:
-                best = v
-                p = i
-        if p != k:
-            for j in range(3):
-                t = a[k, j]
-                a[k, j] = a[p, j]
-                a[p, j] = t
-            t = b[k]
-            b[k] = b[p]
-            b[p] = t
-        inv = 1.0 / a[k, k]
-        for i in range(k + 1, 3):
-            a[i, k] *= inv
-            f = a[i, k]
-            for j in range(k + 1, 3):
-                a[i, j] -= f * a[k, j]
-            b[i] -= f * b[k]
-    for i in range(2, -1, -1):
-        s = b[i]
-        for j in range(i + 1, 3):
-            s -= a[i, j] * out[j]
-        out[i] = s / a[i, i]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -123,7 +86,7 @@ def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     for i in range(3):
         M[i, i] += ridge
     Xv = np.empty(3)
-    _solve3(M, g, Xv)
+    solve3(M, g, Xv)
     # One Gauss-Newton step on the focal-weighted reprojection error.
     H = np.zeros((3, 3))
     gg = np.zeros(3)
@@ -151,7 +114,7 @@ def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     for i in range(3):
         H[i, i] += ridge
     step = np.empty(3)
-    _solve3(H, gg, step)
+    solve3(H, gg, step)
     for i in range(3):
         Xv[i] = Xv[i] - step[i]
     for c in range(C):
@@ -369,7 +332,7 @@ def dense_candidates(
                     tr = ridge * (M[0, 0] + M[1, 1] + M[2, 2])
                     for m in range(3):
                         M[m, m] += tr
-                    _solve3(M, g, sol)
+                    solve3(M, g, sol)
                     for m in range(3):
                         Xh[h, m] = sol[m]
         # Confirmation in all views: reprojection errors of every gated hypothesis.
