@@ -26,8 +26,6 @@ import numpy.typing as npt
 
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import (
-    _UNDISTORT_MAX_ITER,
-    _UNDISTORT_TOL,
     Array,
     Camera,
     Rig,
@@ -437,13 +435,9 @@ class RigGeometry:
         sel = self.distorted[cam]
         if np.any(sel):
             if COMPILED:
-                from mocap_calib.core.geometry.kernels import undistort_rows
+                from mocap_calib.core.geometry.kernels import undistort_points
 
-                out = np.empty((int(np.count_nonzero(sel)), 2))
-                undistort_rows(
-                    xy[sel], self.dist[cam[sel]], _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, out
-                )
-                xy[sel] = out
+                xy[sel] = undistort_points(xy[sel], self.dist[cam[sel]])
             else:
                 xy[sel] = undistort_normalized(xy[sel], self.dist[cam[sel]])
         return xy

@@ -1,5 +1,5 @@
-"""The matcher's undistortion and assignment compiled (numba): :func:`undistort_rows`,
-:func:`assign_rows`.
+"""The matcher's undistortion and assignment compiled (numba): :func:`undistort_rows`
+(called through :func:`undistort_points`), :func:`assign_rows`.
 
 The same Newton iteration as :func:`~mocap_calib.core.geometry.camera.undistort_normalized`
 with one coefficient row per point, element by element in the same float64 operations
@@ -27,7 +27,23 @@ import math
 import numba
 import numpy as np
 
+from mocap_calib.core.geometry.camera import _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, Array
+
 __all__: list[str] = []
+
+
+def undistort_points(xy_d: Array, dist: Array) -> Array:
+    """:func:`undistort_rows` with the Newton settings of
+    :func:`~mocap_calib.core.geometry.camera.undistort_normalized`: (N, 2) distorted
+    normalised coordinates and (N, 5) or (5,) coefficients -> (N, 2) ideal ones (the
+    inputs as C-contiguous, writable float64: one compiled signature)."""
+    xy = np.require(xy_d, dtype=np.float64, requirements=['C', 'W'])
+    rows = np.require(
+        np.broadcast_to(dist, (xy.shape[0], 5)), dtype=np.float64, requirements=['C', 'W']
+    )
+    out = np.empty_like(xy)
+    undistort_rows(xy, rows, _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, out)
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from mocap_calib.core.geometry.camera import _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, Array, Camera
+from mocap_calib.core.geometry.camera import Array, Camera
 
 __all__ = ['undistort_views', 'triangulate', 'triangulate_normalized', 'reprojection_px']
 
@@ -48,18 +48,10 @@ def undistort_views(cameras: Sequence[Camera], uv_px: Array, mask: BoolArray) ->
         if COMPILED and np.any(cam.dist):
             # Camera.undistort_to_normalized's Newton iteration compiled, one call per
             # camera (each stops on its own points, as the numpy batch): equal to the bit
-            from mocap_calib.core.geometry.kernels import undistort_rows
+            from mocap_calib.core.geometry.kernels import undistort_points
 
             uv = np.asarray(uv_px[rows, c], dtype=np.float64)
-            xy_d = np.require(cam.pixels_to_distorted_normalized(uv), requirements=['C', 'W'])
-            dist = np.require(
-                np.broadcast_to(cam.dist, (xy_d.shape[0], 5)),
-                dtype=np.float64,
-                requirements=['C', 'W'],
-            )
-            out = np.empty_like(xy_d)
-            undistort_rows(xy_d, dist, _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, out)
-            xy[rows, c] = out
+            xy[rows, c] = undistort_points(cam.pixels_to_distorted_normalized(uv), cam.dist)
         else:
             xy[rows, c] = cam.undistort_to_normalized(uv_px[rows, c])
     return xy
