@@ -63,7 +63,7 @@ from mocap_calib.core.refine.parameters import (
 from mocap_calib.core.refine.projection import (
     _static_triangulation,
     frame_geometry_terms,
-    project_points,
+    project_wand,
 )
 
 __all__ = [
@@ -162,14 +162,13 @@ def _evaluate(
             u = d / nd[:, None]
             jl = np.concatenate([-u, u], axis=1)
     if terms & CostTerms.WAND_REPROJECTION:
-        uv, Jc, JX = project_points(
-            cp, problem.w_cam_idx, Xw[problem.w_pt_idx], with_jacobian=with_jacobian
-        )
+        uv, jwc_free, JX = project_wand(
+            cp, problem.w_cam_idx, problem.w_pt_idx, Xw, problem.free,
+            with_jacobian=with_jacobian,
+        )  # fmt: skip
         parts.append((uv - problem.w_uv_px).reshape(-1))
         if with_jacobian:
-            # np.take keeps the (W, 2, n_free) block C-contiguous (a fancy index on the
-            # last axis would lay it out parameter-major: every later product strides)
-            jwc = np.take(Jc, free, axis=2)
+            jwc = jwc_free  # (W, 2, n_free), C-contiguous
             jwp = JX
     if not with_jacobian:
         return parts, None

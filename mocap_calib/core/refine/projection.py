@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from mocap_calib.core.geometry.camera import (
@@ -20,7 +22,18 @@ from mocap_calib.core.refine.parameters import (
     full_camera_params,
 )
 
-__all__ = ['static_points', 'axis_angles', 'project_points', 'frame_geometry_terms']
+__all__ = [
+    'COMPILED',
+    'static_points',
+    'axis_angles',
+    'project_points',
+    'project_wand',
+    'frame_geometry_terms',
+]
+
+#: :func:`project_wand` by the compiled :func:`.kernels.project_rows` unless
+#: ``MOCAP_CALIB_NUMBA=0`` (then :func:`project_points`, the reference).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 _STATIC_GN_MAX_ITER = 30
 _STATIC_GN_TOL_MM = 1e-11
@@ -188,6 +201,62 @@ def project_points(
             if rows.size:
                 JX[rows] = (Jpc[rows].reshape(-1, 3) @ R[c]).reshape(-1, 2, 3)
     return uv, Jc, JX
+
+
+def _f64(a: Array) -> Array:
+    return np.require(a, dtype=np.float64, requirements=['C', 'W'])
+
+
+def _i64(a: IntArray) -> IntArray:
+    return np.require(a, dtype=np.int64, requirements=['C', 'W'])
+
+
+def project_wand(
+    cam_params: Array,
+    cam_idx: IntArray,
+    pt_idx: IntArray,
+    points_w_mm: Array,
+    free: IntArray,
+    *,
+    with_jacobian: bool = True,
+) -> tuple[Array, Array, Array]:
+    """:func:`project_points` of observations ``(cam_idx[o], points_w_mm[pt_idx[o]])``
+    with the Jacobian's free camera columns only (the wand reprojection of the cost).
+
+    Args:
+        cam_params: (C, 16) camera parameters.
+        cam_idx, pt_idx: (N,) camera and point of each observation.
+        points_w_mm: (P, 3) world points, mm.
+        free: (nf,) indices of the free camera parameters.
+        with_jacobian: also return the Jacobians (else empty arrays).
+
+    Returns:
+        uv_px (N, 2), d uv / d free camera params (N, 2, nf) C-contiguous, d uv / d X
+        (N, 2, 3). Compiled (:data:`COMPILED`): one pass per observation, equal to the
+        numpy reference to rounding.
+    """
+    if not COMPILED:
+        uv, Jc, JX = project_points(
+            cam_params, cam_idx, points_w_mm[pt_idx], with_jacobian=with_jacobian
+        )
+        # np.take keeps the (N, 2, nf) block C-contiguous (a fancy index on the last axis
+        # would lay it out parameter-major: every later product strides)
+        return uv, (np.take(Jc, free, axis=2) if with_jacobian else Jc[:, :, :0]), JX
+    from mocap_calib.core.refine.kernels import project_rows
+
+    R, dR = _rotations(cam_params[:, ROTATION])
+    n = cam_idx.shape[0]
+    nf = int(free.shape[0])
+    uv = np.empty((n, 2))
+    jc = np.empty((n if with_jacobian else 0, 2, nf))
+    jx = np.empty((n if with_jacobian else 0, 2, 3))
+    # C-contiguous, writable float64 / int64 inputs: one compiled signature (jc, jx are
+    # empty and never written without the Jacobian)
+    project_rows(
+        _f64(cam_params), _f64(R), _f64(dR), _i64(cam_idx), _i64(pt_idx), _f64(points_w_mm),
+        _i64(free), with_jacobian, uv, jc, jx,
+    )  # fmt: skip
+    return uv, jc, jx
 
 
 def _static_triangulation(

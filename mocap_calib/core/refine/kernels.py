@@ -1,0 +1,149 @@
+"""The wand reprojection of the refinement compiled (numba): :func:`project_rows`.
+
+The same projection through the full camera model (eq. 4-5 and the pose) and the same
+analytic Jacobian as :func:`~mocap_calib.core.refine.projection.project_points`, point by
+point in one pass, writing only the free camera columns: numpy's version makes ~80
+passes over the (W, 2, 16) arrays per linearisation (a paper4 refinement's 7,800 wand
+observations took 10 ms of its 16 ms Jacobian, room16's 31,000 36 ms of 50 ms). Equal to
+the numpy reference to rounding (its products ``R X`` and ``Jpc R`` are BLAS sums in
+another order): ``test/core/test_refine_kernels.py``. Used by
+:func:`~mocap_calib.core.refine.projection.project_wand` unless ``MOCAP_CALIB_NUMBA=0``.
+
+Shapes: ``C`` cameras, ``P`` points, ``N`` observations, ``nf`` free camera parameters.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__: list[str] = []
+
+
+# Long: one point's projection and its 2 x 16 + 2 x 3 Jacobian, written out term by term
+# as project_points computes them (their intermediates shared).
+@numba.njit(cache=True, nogil=True)
+def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx):
+    """Project observation ``o`` of point ``pt_idx[o]`` into camera ``cam_idx[o]``.
+
+    Args:
+        cp: (C, 16) camera parameters (``CAMERA_PARAMS`` order).
+        R: (C, 3, 3) rotations; dR: (C, 3, 3, 3) ``dR/dr_i`` (i first).
+        cam_idx, pt_idx: (N,) int64 camera and point of each observation.
+        points: (P, 3) world points, mm.
+        free: (nf,) int64 indices of the free camera parameters.
+        jacobian: also write ``jc`` and ``jx``.
+        uv: (N, 2) written: pixels.
+        jc: (N, 2, nf) written: d uv / d (free camera parameters).
+        jx: (N, 2, 3) written: d uv / d X.
+    """
+    n = cam_idx.shape[0]
+    nf = free.shape[0]
+    full = np.empty((2, 16))
+    for o in range(n):
+        c = cam_idx[o]
+        p = pt_idx[o]
+        X0 = points[p, 0]
+        X1 = points[p, 1]
+        X2 = points[p, 2]
+        pcx = R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + cp[c, 13]
+        pcy = R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + cp[c, 14]
+        pcz = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + cp[c, 15]
+        fx = cp[c, 0]
+        fy = cp[c, 1]
+        cx = cp[c, 2]
+        cy = cp[c, 3]
+        s = cp[c, 4]
+        k1 = cp[c, 5]
+        k2 = cp[c, 6]
+        p1 = cp[c, 7]
+        p2 = cp[c, 8]
+        k3 = cp[c, 9]
+        x = pcx / pcz
+        y = pcy / pcz
+        xx = x * x
+        yy = y * y
+        xy2 = 2.0 * x * y
+        r2 = xx + yy
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx)
+        yd = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2
+        uv[o, 0] = fx * xd + s * yd + cx
+        uv[o, 1] = fy * yd + cy
+        if not jacobian:
+            continue
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        d00 = radial + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
+        d01 = xy2 * dr + 2.0 * p1 * x + 2.0 * p2 * y
+        d11 = radial + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        a00 = fx * d00 + s * d01
+        a01 = fx * d01 + s * d11
+        a10 = fy * d01
+        a11 = fy * d11
+        iz = 1.0 / pcz
+        j00 = a00 * iz
+        j01 = a01 * iz
+        j02 = -(a00 * x + a01 * y) * iz
+        j10 = a10 * iz
+        j11 = a11 * iz
+        j12 = -(a10 * x + a11 * y) * iz
+        full[0, 0] = xd
+        full[0, 1] = 0.0
+        full[0, 2] = 1.0
+        full[0, 3] = 0.0
+        full[0, 4] = yd
+        full[1, 0] = 0.0
+        full[1, 1] = yd
+        full[1, 2] = 0.0
+        full[1, 3] = 1.0
+        full[1, 4] = 0.0
+        xr2 = x * r2
+        yr2 = y * r2
+        xr4 = xr2 * r2
+        yr4 = yr2 * r2
+        gx0, gx1, gx2, gx3, gx4 = xr2, xr4, xy2, r2 + 2.0 * xx, xr4 * r2
+        gy0, gy1, gy2, gy3, gy4 = yr2, yr4, r2 + 2.0 * yy, xy2, yr4 * r2
+        full[0, 5] = fx * gx0 + s * gy0
+        full[0, 6] = fx * gx1 + s * gy1
+        full[0, 7] = fx * gx2 + s * gy2
+        full[0, 8] = fx * gx3 + s * gy3
+        full[0, 9] = fx * gx4 + s * gy4
+        full[1, 5] = fy * gy0
+        full[1, 6] = fy * gy1
+        full[1, 7] = fy * gy2
+        full[1, 8] = fy * gy3
+        full[1, 9] = fy * gy4
+        for i in range(3):
+            # d pc / d r_i = dR_i X
+            e0 = dR[c, i, 0, 0] * X0 + dR[c, i, 0, 1] * X1 + dR[c, i, 0, 2] * X2
+            e1 = dR[c, i, 1, 0] * X0 + dR[c, i, 1, 1] * X1 + dR[c, i, 1, 2] * X2
+            e2 = dR[c, i, 2, 0] * X0 + dR[c, i, 2, 1] * X1 + dR[c, i, 2, 2] * X2
+            full[0, 10 + i] = j00 * e0 + j01 * e1 + j02 * e2
+            full[1, 10 + i] = j10 * e0 + j11 * e1 + j12 * e2
+        full[0, 13] = j00
+        full[0, 14] = j01
+        full[0, 15] = j02
+        full[1, 13] = j10
+        full[1, 14] = j11
+        full[1, 15] = j12
+        for k in range(nf):
+            jc[o, 0, k] = full[0, free[k]]
+            jc[o, 1, k] = full[1, free[k]]
+        for j in range(3):
+            jx[o, 0, j] = j00 * R[c, 0, j] + j01 * R[c, 1, j] + j02 * R[c, 2, j]
+            jx[o, 1, j] = j10 * R[c, 0, j] + j11 * R[c, 1, j] + j12 * R[c, 2, j]
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) :func:`project_rows` for its one signature."""
+    cp = np.zeros((1, 16))
+    cp[0, 0:4] = (800.0, 800.0, 640.0, 512.0)
+    cp[0, 15] = 1000.0
+    R = np.eye(3).reshape(1, 3, 3).copy()
+    dR = np.zeros((1, 3, 3, 3))
+    one = np.zeros(1, dtype=np.int64)
+    free = np.arange(16, dtype=np.int64)
+    project_rows(
+        cp, R, dR, one, one, np.zeros((1, 3)), free, True,
+        np.empty((1, 2)), np.empty((1, 2, 16)), np.empty((1, 2, 3)),
+    )  # fmt: skip

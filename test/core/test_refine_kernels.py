@@ -1,0 +1,123 @@
+"""The compiled wand reprojection (core.refine.kernels) against the numpy reference.
+
+``projection.COMPILED`` switches :func:`project_wand` between the numba kernel and
+:func:`project_points`; the pixels and both Jacobian blocks must agree to rounding, for
+every free-parameter set, and a refinement through either must give the same rig.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap_calib.core.refine import projection
+from mocap_calib.core.refine.config import RefineConfig
+from mocap_calib.core.refine.cost import jacobian, residuals
+from mocap_calib.core.refine.optimize import refine
+from mocap_calib.core.refine.parameters import (
+    CameraModel,
+    CostTerms,
+    camera_params_from_rig,
+)
+from mocap_calib.core.refine.problem import build_problem
+from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.simulate import (
+    SimConfig,
+    SimSession,
+    dlt_rig,
+    simulate_session,
+    truth_static_samples,
+    truth_wand_samples,
+)
+
+L_MM = 250.03
+
+
+@pytest.fixture(scope='module')
+def session() -> SimSession:
+    cfg = SimConfig(preset='paper4', wand_frames=60, validation_frames=0, noise_px=0.15)
+    return simulate_session(cfg, np.random.default_rng(5))
+
+
+def _both(fn):  # type: ignore[no-untyped-def]
+    before = projection.COMPILED
+    try:
+        projection.COMPILED = True
+        a = fn()
+        projection.COMPILED = False
+        b = fn()
+    finally:
+        projection.COMPILED = before
+    return a, b
+
+
+@pytest.mark.parametrize(
+    'fixed',
+    [frozenset(), frozenset({'skew'}), frozenset({'skew', 'k3', 'p1', 'p2'})],
+    ids=['all-free', 'no-skew', 'radial-only'],
+)
+def test_project_wand_equals_reference(session: SimSession, fixed: frozenset[str]) -> None:
+    rig = session.rig
+    cp = camera_params_from_rig(rig)
+    cp[:, 4] = 1.5  # a skew, so its column is exercised
+    rng = np.random.default_rng(2)
+    n = 500
+    cam = rng.integers(0, len(rig), n)
+    pts = rng.normal(0.0, 300.0, (n // 2, 3)) + np.array([0.0, 0.0, 100.0])
+    pt = rng.integers(0, pts.shape[0], n)
+    free = CameraModel(fixed=fixed).free_index
+    (uv_c, jc_c, jx_c), (uv_r, jc_r, jx_r) = _both(
+        lambda: projection.project_wand(cp, cam, pt, pts, free)
+    )
+    assert jc_c.shape == (n, 2, free.size) and jc_c.flags.c_contiguous
+    np.testing.assert_allclose(uv_c, uv_r, rtol=0, atol=1e-9)
+    scale = np.max(np.abs(jc_r), axis=(0, 1))
+    np.testing.assert_allclose(jc_c / scale, jc_r / scale, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jx_c, jx_r, rtol=1e-12, atol=1e-15)
+    (uv2, jc2, jx2), _ = _both(
+        lambda: projection.project_wand(cp, cam, pt, pts, free, with_jacobian=False)
+    )
+    np.testing.assert_array_equal(uv2, uv_c)
+    assert jc2.shape[0] == 0 and jx2.shape[0] == 0
+
+
+def test_cost_jacobian_equals_reference(session: SimSession) -> None:
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss),
+        ss,
+        truth_wand_samples(session.wand),
+        THREE_AXIS_FRAME,
+        L_MM,
+        terms=CostTerms.COMPREHENSIVE,
+    )
+    (r_c, jac_c), (r_r, jac_r) = _both(lambda: jacobian(x0, problem))
+    np.testing.assert_allclose(r_c, r_r, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(jac_c.wand_reproj_pt, jac_r.wand_reproj_pt, rtol=1e-12, atol=1e-15)
+    scale = np.max(np.abs(jac_r.wand_reproj_cam), axis=(0, 1))
+    np.testing.assert_allclose(
+        jac_c.wand_reproj_cam / scale, jac_r.wand_reproj_cam / scale, rtol=0, atol=1e-12
+    )
+    rr_c, rr_r = _both(lambda: residuals(x0, problem))
+    np.testing.assert_allclose(rr_c, rr_r, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(rr_c, r_c)
+
+
+def test_refinement_equals_reference(session: SimSession) -> None:
+    ss = truth_static_samples(session)
+    args = (
+        dlt_rig(session, ss),
+        ss,
+        truth_wand_samples(session.wand),
+        THREE_AXIS_FRAME,
+        L_MM,
+    )
+    cfg = RefineConfig()
+    out_c, out_r = _both(lambda: refine(*args, method='airls', config=cfg))
+    assert out_c.iterations == out_r.iterations
+    # the same minimum to the solver's tolerance (ftol 1e-6: rounding moves where it
+    # stops): the two rigs project the scene's points to the same pixels
+    pts = session.wand.points_w_mm.reshape(-1, 3)
+    for a, b in zip(out_c.rig.cameras, out_r.rig.cameras, strict=True):
+        np.testing.assert_allclose(a.project(pts), b.project(pts), rtol=0, atol=1e-4)
+        np.testing.assert_allclose(a.center_w_mm, b.center_w_mm, rtol=0, atol=1e-3)
