@@ -89,6 +89,29 @@ def thread_cpu_s(pid: int) -> dict[int, float]:
     return out
 
 
+def thread_names(pid: int) -> dict[int, str]:
+    """The name of each thread of process ``pid`` (``/proc/<pid>/task/<tid>/comm``)."""
+    out = {}
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            out[int(task.name)] = (task / 'comm').read_text().strip()
+        except OSError:  # the thread ended meanwhile
+            continue
+    return out
+
+
+def by_name_s(
+    before: dict[int, float], after: dict[int, float], names: dict[int, str]
+) -> dict[str, float]:
+    """CPU seconds between two :func:`thread_cpu_s` summed per thread name (a DDS
+    receive thread per port, the executor's, the intake), largest first."""
+    out: dict[str, float] = {}
+    for k, v in after.items():
+        name = names.get(k, '?')
+        out[name] = out.get(name, 0.0) + v - before.get(k, 0.0)
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def busiest_s(before: dict[int, float], after: dict[int, float]) -> float:
     """CPU seconds of the thread that used the most between two :func:`thread_cpu_s`."""
     return max((v - before.get(k, 0.0) for k, v in after.items()), default=0.0)
@@ -251,7 +274,10 @@ def main() -> int:
             time.sleep(0.05)
         time.sleep(0.5)  # the last progress and status
         cpu = {n: cpu_s(p.pid) - cpu0[n] for n, p in procs.items()}
-        busiest = {n: busiest_s(threads0[n], thread_cpu_s(p.pid)) for n, p in procs.items()}
+        threads1 = {n: thread_cpu_s(p.pid) for n, p in procs.items()}
+        busiest = {n: busiest_s(threads0[n], threads1[n]) for n, p in procs.items()}
+        named = {n: by_name_s(threads0[n], threads1[n], thread_names(p.pid))
+                 for n, p in procs.items()}  # fmt: skip
         window = time.monotonic() - t0  # sending and drain
         rss = {n: rss_mib(p.pid) for n, p in procs.items()}
         load1 = load()
@@ -312,6 +338,9 @@ def main() -> int:
         busy = 1e3 * busiest[n] / max(taken(n), 1)
         print(f'    its busiest thread (the stream intake): {busy:.3f} ms per message taken, '
               f'{busiest[n] / window:.2f} of a core over the window ({window:.1f} s)')  # fmt: skip
+        print('    per thread name, ms per message taken: ' + ', '.join(
+            f'{name} {1e3 * s / max(taken(n), 1):.3f}' for name, s in named[n].items() if s > 0
+        ))  # fmt: skip
     print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '
           f'sender used {1e3 * total / n_frames:.2f} ms')  # fmt: skip
     if matched[0] == n_frames:

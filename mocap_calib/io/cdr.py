@@ -12,7 +12,10 @@ bytes; this module reads and writes those bytes for the two fixed layouts of
   checks of :func:`~mocap_calib.io.messages.observation_from_msg` (the typed path: both
   give the same observation, ``test/io/test_cdr.py``);
 * :func:`matched_frame_cdr`: a matcher result -> ``MatchedFrame`` bytes, the fields of
-  :func:`mocap_calib.ros.conversions.matched_frame_msg` (which stays the typed writer).
+  :func:`mocap_calib.ros.conversions.matched_frame_msg` (which stays the typed writer);
+* :func:`matched_frame_from_cdr`: ``MatchedFrame`` bytes -> a :class:`MatchedFrameView`,
+  read by the readers of :mod:`mocap_calib.io.messages` as they read the typed message
+  (the calibrator's ``/mocap/matched``: rclpy's message objects cost 0.4 ms a frame).
 
 The encoding is the one ROS 2 Jazzy's middleware uses: a 4-byte encapsulation header
 (``00 01``: plain CDR, little endian) then each field aligned to its own size (8 at most)
@@ -24,6 +27,7 @@ topic. No rclpy here: the layout is ROS-free data.
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -37,6 +41,10 @@ __all__ = [
     'topic_camera',
     'observation_from_cdr',
     'matched_frame_cdr',
+    'MatchedFrameView',
+    'MatchedMarkerView',
+    'matched_frame_from_cdr',
+    'read_matched_frame',
 ]
 
 #: Encapsulation header of plain little-endian CDR.
@@ -264,3 +272,139 @@ def matched_frame_cdr(result: MatchedFrameResult, *, stamp_ns: int, world_frame:
     )
     out.append(1 if st.wand_valid else 0)
     return bytes(out)
+
+
+@dataclass(frozen=True, slots=True)
+class _Stamp:
+    sec: int
+    nanosec: int
+
+
+@dataclass(frozen=True, slots=True)
+class _Header:
+    stamp: _Stamp
+    frame_id: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Point:
+    x: float
+    y: float
+    z: float
+
+
+@dataclass(frozen=True, slots=True)
+class MatchedMarkerView:
+    """One ``MatchedMarker`` read from its bytes: the message's field names and values
+    (sequences as lists), so the readers of :mod:`mocap_calib.io.messages` take it as
+    the typed message."""
+
+    track_id: int
+    camera_indices: list[int]
+    u_px: list[float]
+    v_px: list[float]
+    filled: list[bool]
+    position_mm: _Point
+    position_valid: bool
+    reprojection_rms_px: float
+
+
+@dataclass(frozen=True, slots=True)
+class MatchedFrameView:
+    """One ``MatchedFrame`` read from its bytes (:func:`matched_frame_from_cdr`): the
+    message's fields by their names (``header.stamp.sec``, ``markers[k].u_px``, ...)."""
+
+    header: _Header
+    frame_index: int
+    camera_names: tuple[str, ...]
+    markers: tuple[MatchedMarkerView, ...]
+    blobs_total: int
+    blobs_used: int
+    blobs_dropped_ghost: int
+    blobs_dropped_merged: int
+    blobs_dropped_unmatched: int
+    wand_valid: bool
+
+
+_POINT_RMS = struct.Struct('<dddBxxxxxxxd')  # position_mm, position_valid, (pad), rms
+
+
+def matched_frame_from_cdr(data: bytes, *, topic: str = '') -> MatchedFrameView:
+    """Serialized ``mocap_calib_msgs/MatchedFrame`` -> :class:`MatchedFrameView`.
+
+    One pass of offsets, as :func:`observation_from_cdr` (the calibrator reads 240 of
+    these a second); bytes after the message (rclpy's serialization may leave some) are
+    not read.
+
+    Raises:
+        ObservationError: not little-endian CDR, or truncated (naming ``topic``).
+    """
+    data = bytes(data)
+    where = topic or 'matched'
+    if data[:2] != CDR_LE[:2]:
+        _Reader(data, where)  # raises, naming the encapsulation
+    u32, f64 = _U32.unpack_from, '<f8'
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        n = u32(data, 12)[0]
+        frame_id = data[16 : 15 + n].decode('utf-8', errors='replace') if n else ''
+        pos = 16 + n
+        pos += -(pos - 4) % 8
+        frame_index = _U64.unpack_from(data, pos)[0]
+        pos += 8
+        names = []
+        count, pos = u32(data, pos)[0], pos + 4
+        for _ in range(count):
+            pos += -pos % 4  # offsets count from byte 4: 4-alignment is the same
+            n = u32(data, pos)[0]
+            names.append(data[pos + 4 : pos + 3 + n].decode('utf-8', errors='replace'))
+            pos += 4 + n
+        pos += -pos % 4
+        markers = []
+        count, pos = u32(data, pos)[0], pos + 4
+        for _ in range(count):
+            pos += -pos % 4
+            track_id, n = _SIZE.unpack_from(data, pos)  # track_id, len(camera_indices)
+            pos += 8
+            cams = np.frombuffer(data, '<u2', n, pos).tolist() if n else []
+            pos += 2 * n
+            seqs = []
+            for _seq in range(2):  # u_px, v_px
+                pos += -pos % 4
+                n = u32(data, pos)[0]
+                pos += 4
+                if n:
+                    pos += -(pos - 4) % 8
+                    seqs.append(np.frombuffer(data, f64, n, pos).tolist())
+                    pos += 8 * n
+                else:
+                    seqs.append([])
+            pos += -pos % 4
+            n = u32(data, pos)[0]
+            filled = [b != 0 for b in data[pos + 4 : pos + 4 + n]]
+            pos += 4 + n
+            pos += -(pos - 4) % 8
+            x, y, z, valid, rms = _POINT_RMS.unpack_from(data, pos)
+            pos += _POINT_RMS.size
+            markers.append(MatchedMarkerView(
+                track_id, cams, seqs[0], seqs[1], filled, _Point(x, y, z), valid != 0, rms
+            ))  # fmt: skip
+        pos += -pos % 4
+        counts = _COUNTS.unpack_from(data, pos)
+        wand_valid = data[pos + _COUNTS.size] != 0
+    except (struct.error, ValueError, IndexError):  # an offset beyond the end
+        raise ObservationError(f'{where}: serialized message truncated') from None
+    header = _Header(_Stamp(sec, nsec), frame_id)
+    return MatchedFrameView(header, frame_index, tuple(names), tuple(markers), *counts, wand_valid)
+
+
+def read_matched_frame(msg: Any, *, topic: str = '') -> Any:
+    """A ``MatchedFrame`` as the readers of :mod:`mocap_calib.io.messages` read it: its
+    serialized bytes as a :class:`MatchedFrameView`, a message object as it is.
+
+    Raises:
+        ObservationError: bytes :func:`matched_frame_from_cdr` refuses.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        return matched_frame_from_cdr(msg, topic=topic)
+    return msg

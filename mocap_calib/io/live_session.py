@@ -205,8 +205,14 @@ class LiveCalibration:
                        'again, dropped (a frame counts once in the static capture)')  # fmt: skip
 
     def on_matched(self, msg: Any, now_s: float) -> None:
-        """A ``MatchedFrame`` while the wand is collected (``now_s``: a monotonic clock)."""
+        """A ``MatchedFrame`` (a message object, or its serialized bytes) while the wand
+        is collected (``now_s``: a monotonic clock)."""
         if not self.session.collecting:
+            return
+        try:
+            msg = cdr.read_matched_frame(msg, topic='/mocap/matched')
+        except MocapCalibError as err:
+            self._once('matched', f'dropped matched frame: {err}')
             return
         stamp_ns = messages.stamp_to_ns(msg.header.stamp)
         try:

@@ -1,8 +1,8 @@
 """Calibrator node: drives a :class:`CalibrationSession` from topics and services.
 
 Subscribes ``/mocap/<cam>/markers`` (static capture) and ``/mocap/matched`` (wand; both
-taken by a thread of their own, :mod:`mocap_calib.ros.intake`, the markers as serialized
-bytes, :mod:`mocap_calib.io.cdr`), the
+taken by a thread of their own, :mod:`mocap_calib.ros.intake`, as serialized bytes,
+:mod:`mocap_calib.io.cdr`), the
 take records of a replayed session (``/mocap/session/takes``) and the end of a replay
 (``/mocap/replay/end``: once the matcher's progress says every matched frame of it went
 out and they all came, a wand collection still under way ends with what it has);
@@ -110,13 +110,13 @@ class CalibratorNode(Node):
             String, prog.REPLAY_END_TOPIC,
             serial(self._took(prog.REPLAY_END_TOPIC, self._on_replay_end)), 10,
         )  # fmt: skip
-        # The camera streams (up to 4 x 240 Hz of blobs, as bytes: io/cdr.py) and 240 Hz of
-        # matched frames.
+        # The camera streams (up to 4 x 240 Hz of blobs) and 240 Hz of matched frames, as
+        # bytes (io/cdr.py: rclpy's message objects cost more than what is done with them).
         for t in markers:
             self._streams.append(self._took(t, lambda msg, t=t: self._on_markers(msg, t)))
             self._intake.add(mm.MarkerObservations, t, 100, raw=True)
         self._streams.append(self._took('/mocap/matched', self._on_matched))
-        self._intake.add(mm.MatchedFrame, '/mocap/matched', 100)
+        self._intake.add(mm.MatchedFrame, '/mocap/matched', 100, raw=True)
         self.create_service(StartCalibration, '~/calibrate', serial(self._on_calibrate))
         self.create_service(CancelCalibration, '~/cancel', serial(self._on_cancel))
         self.create_timer(1.0 / cfg.status_rate_hz, serial(self._on_tick))

@@ -112,3 +112,86 @@ def test_serialized_matched_frames_read_back_as_the_typed_writer_writes_them() -
         assert raw == typed, f'frame {f}'
         kinds.update((bool(any(m.filled)), bool(m.position_valid)) for m in typed.markers)
     assert (False, True) in kinds  # measured markers were written
+
+
+def _view_fields(x: Any) -> Any:
+    """A message or a MatchedFrameView as plain values, field by field (message order)."""
+    if isinstance(x, str | bytes | bool | int | float):
+        return x
+    if isinstance(x, list | tuple) or hasattr(x, 'tolist'):
+        return [_view_fields(v) for v in x]
+    fields = getattr(x, 'get_fields_and_field_types', None)
+    names = list(fields()) if fields else list(x.__slots__)
+    return {n: _view_fields(getattr(x, n)) for n in names}
+
+
+def _matched_results() -> list[Any]:
+    """Matcher results of a simulated take (30 frames)."""
+    session = simulate_session(
+        SimConfig(preset='paper4', wand_frames=30, validation_frames=1, static_frames=1),
+        np.random.default_rng(5),
+    )
+    rig, obs = session.rig, session.wand.observations
+    matcher = Matcher(rig, MatcherConfig())
+    return [
+        matcher.push(
+            Observations(
+                obs.camera_names, obs.frame[sel], obs.cam_idx[sel], obs.uv_px[sel], obs.label[sel]
+            ),
+            frame=f,
+        )
+        for f in np.unique(obs.frame).tolist()
+        for sel in [obs.frame == f]
+    ]
+
+
+def _matched_msgs() -> list[Any]:
+    """Typed MatchedFrame messages of a simulated take, and hand-made edge cases: no
+    markers, a marker with empty sequences, a header frame id of odd length."""
+    out = [
+        conv.matched_frame_msg(r, stamp_ns=10**9 * 5 + 77 * r.frame, world_frame='w')
+        for r in _matched_results()
+    ]
+    empty = msgs.MatchedFrame(frame_index=2**41, camera_names=['a', 'bcd'], wand_valid=False)
+    empty.header.frame_id = 'world_xyz'
+    odd = msgs.MatchedFrame(frame_index=3, camera_names=['cam0'], blobs_total=7, wand_valid=True)
+    odd.markers = [
+        msgs.MatchedMarker(track_id=9, reprojection_rms_px=0.25, position_valid=True),
+        msgs.MatchedMarker(
+            track_id=2**31, camera_indices=[0], u_px=[1.5], v_px=[2.5], filled=[True]
+        ),
+    ]
+    odd.markers[0].position_mm.x = -3.0
+    return [*out, empty, odd]
+
+
+def test_serialized_matched_frames_read_as_the_typed_message() -> None:
+    """matched_frame_from_cdr gives the typed message's fields, for rclpy's serialization
+    and ours (matched_frame_cdr), and the readers of io/messages give the same results."""
+    frames = _matched_msgs()
+    assert any(m.wand_valid for m in frames) and any(not m.wand_valid for m in frames)
+    for msg in frames:
+        view = cdr.read_matched_frame(serialize_message(msg), topic='/mocap/matched')
+        assert isinstance(view, cdr.MatchedFrameView)
+        assert _view_fields(view) == _view_fields(msg), msg.frame_index
+        if msg.wand_valid and len([m for m in msg.markers if m.position_valid]) == 2:
+            for a, b in zip(
+                messages.wand_sample_from_matched(view, msg.camera_names),
+                messages.wand_sample_from_matched(msg, msg.camera_names),
+                strict=True,
+            ):
+                np.testing.assert_array_equal(a, b)
+    assert cdr.read_matched_frame(frames[0]) is frames[0]  # a message object as it is
+
+
+def test_every_truncation_of_a_serialized_matched_frame_is_refused() -> None:
+    """Each prefix of our writer's bytes (exactly the message: rclpy's serialization may
+    carry trailing bytes, which are read past) is refused, naming the topic."""
+    result = next(r for r in _matched_results() if r.stats.wand_valid)
+    data = cdr.matched_frame_cdr(result, stamp_ns=1, world_frame='world')
+    assert cdr.matched_frame_from_cdr(data).wand_valid
+    for n in range(2, len(data)):
+        with pytest.raises(ObservationError, match='/mocap/matched: serialized message truncated'):
+            cdr.matched_frame_from_cdr(data[:n], topic='/mocap/matched')
+    with pytest.raises(ObservationError, match='/mocap/matched: .*not little-endian CDR'):
+        cdr.matched_frame_from_cdr(b'\x00\x00' + data[2:], topic='/mocap/matched')
