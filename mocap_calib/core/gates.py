@@ -43,7 +43,7 @@ from mocap_calib.core.metrics import (
     wand_length_errors,
 )
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.stability import camera_motion
+from mocap_calib.core.stability import Refit, camera_motion
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.core.units import LENGTH_UNITS_MM
 
@@ -387,6 +387,7 @@ def evaluate_gates(
     obj: StaticObject | None = None,
     flagged: Mapping[int, str] | None = None,
     frames: int | None = None,
+    refit: Refit | None = None,
 ) -> GateReport:
     """Check a refined rig against the gates on its own calibration wand samples.
 
@@ -405,6 +406,10 @@ def evaluate_gates(
             (outliers; they need not be in ``wand``).
         frames: the wand frames the matching saw (the outlier share's denominator;
             default: those of ``wand`` and ``flagged``).
+        refit: refines the rig again as the calibration did, on given samples: once a
+            camera is found moved, the others' motion test runs on the rig refined without
+            its later samples (:func:`~mocap_calib.core.stability.camera_motion`; None:
+            on ``rig``, which the moved camera's two poses pulled).
     """
     results: list[GateResult] = []
     warnings: list[GateResult] = []
@@ -464,7 +469,7 @@ def evaluate_gates(
     cols, rows = config.coverage_cells
     fine = (cols * _REACH_REFINE, rows * _REACH_REFINE)
     reach, _ = reachable_coverage(rig, inl, fe.points_w_mm[inlier], fine)
-    motion = camera_motion(rig, inl, limit=config.max_camera_motion_d2)
+    motion = camera_motion(rig, inl, limit=config.max_camera_motion_d2, refit=refit)
     coverage = []
     image_coverage = []
     samples = []

@@ -14,21 +14,35 @@ with ``S = s^2 (J^T J)^-1`` each segment's covariance (J the reprojection Jacobi
 the pose, ``s`` the segment's RMS residual per coordinate). Without motion ``d2`` is
 chi-square with 6 degrees of freedom (mean 6); the gate refuses a camera whose largest
 ``d2`` over the split points exceeds its limit.
+
+That holds for a rig that fits every camera's samples. A rig refined on a bumped camera's
+two poses does not: it settles between them, and the other cameras' poses and intrinsics
+take a share of the misfit, a static error that the two segments see differently where
+the wand went to other parts of the volume. Its ``d2`` grows with the sample count as the
+segments' covariances shrink (paper4, a camera bumped 2 mm: the innocent cameras 134-185
+at 1000 wand frames, under 100 at 400). So once a camera is found moved, the rig is
+refined again (``refit``) without that camera's samples from its split frame on, and the
+others are tested on the rig that fits them (10-12 at 1000 frames, as with the true rig).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.samples import BoolArray, WandSamples
 
-__all__ = ['CameraMotion', 'camera_motion']
+__all__ = ['CameraMotion', 'Refit', 'camera_motion', 'without_moved']
+
+Refit = Callable[[WandSamples], Rig]
+"""Refines the rig again on the given samples, as the calibration refined it."""
 
 _SPLITS = (0.25, 0.5, 0.75)
 _MIN_SEGMENT = 30
@@ -130,8 +144,26 @@ def _test_camera(
     return best
 
 
+def without_moved(wand: WandSamples, moved_from: dict[int, int]) -> WandSamples:
+    """``wand`` without the samples of each moved camera from its split frame on.
+
+    Args:
+        wand: the samples (any frame order).
+        moved_from: camera index -> the first frame after its move
+            (:attr:`CameraMotion.frame`).
+
+    Returns:
+        The frames where both markers are still seen by >= 2 cameras.
+    """
+    mask = wand.mask.copy()
+    for c, first in moved_from.items():
+        mask[wand.frame >= first, :, c] = False
+    out = WandSamples(wand.camera_names, wand.frame, wand.uv_px, mask)
+    return out.take(out.valid)
+
+
 def camera_motion(
-    rig: Rig, wand: WandSamples, *, limit: float | None = None
+    rig: Rig, wand: WandSamples, *, limit: float | None = None, refit: Refit | None = None
 ) -> tuple[CameraMotion, ...]:
     """The two-segment pose test of every camera of ``rig`` (module docstring).
 
@@ -143,13 +175,18 @@ def camera_motion(
     moved held out: the camera with the largest ``d2`` above ``limit`` is taken as
     moved, the others are tested again on points triangulated without it, and so on
     until no camera left exceeds ``limit`` (at most all but three are held, so that each
-    camera tested keeps two to triangulate its points).
+    camera tested keeps two to triangulate its points). The rig itself took a share of
+    the move too (module docstring): with ``refit``, each repeat tests the others on the
+    rig refined again without the moved cameras' samples from their split frames on
+    (:func:`without_moved`); a refit that fails (CalibrationError) leaves the last rig.
 
     Args:
         rig: the refined rig.
         wand: the samples it was refined on, in frame order.
         limit: the ``d2`` above which a camera is taken as moved (None: one pass, every
             camera tested on points triangulated by all the others).
+        refit: refines the rig again on given samples (None: the others are tested on
+            ``rig``).
 
     Returns:
         Per camera (rig order) its test; a moved camera's is that of the pass that found
@@ -162,9 +199,10 @@ def camera_motion(
     frames = np.repeat(wand.frame[order], 2)
     held: frozenset[int] = frozenset()
     result: dict[int, CameraMotion] = {}
+    tested = rig
     while True:
         tests = {
-            c: _test_camera(rig, c, uv_all, mask_all, frames, held)
+            c: _test_camera(tested, c, uv_all, mask_all, frames, held)
             for c in range(c_count)
             if c not in held
         }
@@ -175,4 +213,9 @@ def camera_motion(
         if not over:
             break
         held = held | {max(over)[1]}
+        if refit is not None:
+            try:
+                tested = refit(without_moved(wand, {h: result[h].frame for h in held}))
+            except CalibrationError:
+                pass  # the others are tested on the last rig, as without refit
     return tuple(result[c] for c in range(c_count))

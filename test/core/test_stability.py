@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_calib.core.stability import camera_motion
+from mocap_calib.core.errors import CalibrationError
+from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.pipeline import PipelineConfig, refine_stage
+from mocap_calib.core.samples import WandSamples
+from mocap_calib.core.stability import camera_motion, without_moved
 from mocap_calib.lab.scenarios import Scenario, simulate_scenario
-from mocap_calib.lab.simulate import SimConfig, truth_wand_samples
+from mocap_calib.lab.simulate import SimConfig, dlt_rig, truth_static_samples, truth_wand_samples
 
 SIM = SimConfig(
     preset='ring8',
@@ -64,3 +68,64 @@ def test_without_a_bump_the_limit_changes_nothing() -> None:
     w = truth_wand_samples(s.wand)
     w = w.take(w.valid)
     assert camera_motion(s.rig, w, limit=100.0) == camera_motion(s.rig, w)
+
+
+def test_the_others_are_tested_on_a_rig_refitted_without_the_moved_camera() -> None:
+    """A rig refined on a bumped camera's two poses takes a share of the move into the
+    other cameras; their d2 grew with the sample count (bench_gates' bump 2 mm paper4 at
+    1000 wand frames named all four cameras). The gates refine again without the moved
+    camera's later samples, and the others' d2 is that of the chi-square null (#15)."""
+    sim = SimConfig(
+        preset='paper4',
+        noise_px=0.1,
+        dropout=0.03,
+        ghost_rate=0.01,
+        wand_frames=1000,
+        validation_frames=0,
+        validation_lengths_mm=(),
+    )
+    sc = Scenario(sim=sim, fault='bump_mm', amount=2.0, camera=0, frame_in_wand_take=False)
+    s = simulate_scenario(sc, np.random.default_rng(105))
+    ss = truth_static_samples(s)
+    w = truth_wand_samples(s.wand)
+    w = w.take(w.valid)
+    length = float(s.wand.wand_length_mm or 0.0)
+    obj = s.config.static_object
+    _, report = refine_stage(dlt_rig(s, ss), ss, w, obj, length, PipelineConfig())
+    d2 = {r.camera: r.value for r in report.results if r.name == 'max_camera_motion_d2'}
+    failed = {r.camera for r in report.failures if r.name == 'max_camera_motion_d2'}
+    assert failed == {'cam0'} and d2['cam0'] > 1000.0
+    # on the rig refined with cam0: 43-59; refitted without cam0 after its move: 3-4
+    assert max(d2[n] for n in ('cam1', 'cam2', 'cam3')) < 20.0
+
+
+def test_without_moved_drops_the_later_samples_of_the_moved_camera_only() -> None:
+    s = simulate_scenario(Scenario(sim=SIM, frame_in_wand_take=False), np.random.default_rng(44))
+    w = truth_wand_samples(s.wand)
+    w = w.take(w.valid)
+    first = int(w.frame[len(w) // 2])
+    out = without_moved(w, {2: first})
+    assert not out.mask[out.frame >= first, :, 2].any()
+    early = np.isin(w.frame, out.frame[out.frame < first])
+    assert np.array_equal(out.mask[out.frame < first], w.mask[early])
+    later = np.isin(w.frame, out.frame[out.frame >= first])
+    kept = np.delete(np.arange(w.mask.shape[2]), 2)
+    assert np.array_equal(out.mask[out.frame >= first][:, :, kept], w.mask[later][:, :, kept])
+    assert out.valid.all()
+
+
+def test_a_refit_that_fails_leaves_the_rig_it_was_given() -> None:
+    sc = Scenario(sim=SIM, fault='bump_mm', amount=2.0, camera=3, frame_in_wand_take=False)
+    s = simulate_scenario(sc, np.random.default_rng(44))
+    w = truth_wand_samples(s.wand)
+    w = w.take(w.valid)
+    calls: list[int] = []
+
+    def refit(samples: WandSamples) -> Rig:
+        calls.append(len(samples))
+        raise CalibrationError('too few frames')
+
+    assert camera_motion(s.rig, w, limit=100.0, refit=refit) == camera_motion(
+        s.rig, w, limit=100.0
+    )
+    assert calls

@@ -306,7 +306,12 @@ def calibrate_wand_only(
         refined = refine_on_wand(refined.rig, wand, wand_length_mm, cfg.refine, unit_mm=unit_mm)
         timings['refinement_2'] = time.perf_counter() - t
     rig = camera_frame_gauge(refined.rig, 0)
-    gates = evaluate_gates(rig, wand, wand_length_mm, cfg.gates)
+    start = refined.rig
+
+    def refit(w: WandSamples) -> Rig:
+        return refine_on_wand(start, w, wand_length_mm, cfg.refine, unit_mm=unit_mm).rig
+
+    gates = evaluate_gates(rig, wand, wand_length_mm, cfg.gates, refit=refit)
     timings['total'] = time.perf_counter() - t0
     _log.info('wand-only: %s', gates.summary())
     return WandOnlyResult(
@@ -414,7 +419,16 @@ def refine_from_rig(
         )  # fmt: skip
         rig = refined.rig
         world = 'static'
-        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, static=samples, obj=obj)
+
+        def refit(w: WandSamples) -> Rig:
+            return refine_in_unit(
+                initial, samples, w, obj, wand_length_mm,
+                unit_mm=gate_cfg.unit_mm, method='airls', config=cfg,
+            ).rig  # fmt: skip
+
+        report = evaluate_gates(
+            rig, wand, wand_length_mm, gate_cfg, static=samples, obj=obj, refit=refit
+        )
     else:
         refined = refine_on_wand(initial, wand, wand_length_mm, cfg, unit_mm=gate_cfg.unit_mm)
         pose = set(PARAMETER_GROUPS['pose'])
@@ -423,5 +437,9 @@ def refine_from_rig(
         )
         rig = refined.rig if pinned else keep_world_of(refined.rig, initial)
         world = 'fixed' if pinned else 'initial'
-        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg)
+
+        def refit_wand(w: WandSamples) -> Rig:
+            return refine_on_wand(initial, w, wand_length_mm, cfg, unit_mm=gate_cfg.unit_mm).rig
+
+        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, refit=refit_wand)
     return RigRefinement(rig=rig, wand=wand, refined=refined, gates=report, world=world)
