@@ -222,3 +222,47 @@ def test_bad_wand_only_input_is_refused_and_nothing_written(
         out,
     )
     assert '--fix needs --initial' in err
+
+
+def test_wand_only_validation_uses_the_runs_settings(
+    files: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--rematch's still-blob rule, --gates and --rate reach the wand-only start and the
+    validation takes, as they do in calibrate --static --wand (#15: the validation took
+    the defaults)."""
+    import mocap_calib.core.pipeline as pipeline
+    import mocap_calib.core.wand.calibrate as wand_calibrate
+
+    seen: dict[str, object] = {}
+    stage, start = pipeline.validation_stage, wand_calibrate.calibrate_wand_only
+
+    def validation_stage(*args: object, **kw: object) -> object:
+        seen['validation'] = args[2]
+        return stage(*args, **kw)  # type: ignore[arg-type]
+
+    def calibrate_wand_only(*args: object, **kw: object) -> object:
+        seen['start'] = kw['config']
+        return start(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline, 'validation_stage', validation_stage)
+    monkeypatch.setattr(wand_calibrate, 'calibrate_wand_only', calibrate_wand_only)
+    out = tmp_path / 'cal'
+    code = main(
+        [
+            'calibrate', '--wand', str(files / 'wand.csv'), '--wand-length', str(L_MM),
+            '--validate', f'{files / "val390.csv"}:390', '--out', str(out), '--report', 'none',
+            '--rematch', 'static_share=0.5,static_radius_px=2', '--gates', 'length_tol=0.3',
+            '--rate', '100',
+        ]
+    )  # fmt: skip
+    assert code == 0
+    config = seen['validation']
+    assert isinstance(config, pipeline.PipelineConfig)
+    assert (config.rematch.static_share, config.rematch.static_radius_px) == (0.5, 2.0)
+    assert config.match_gates is not None and config.match_gates.length_tol == 0.3
+    assert config.rate_hz == 100.0
+    first = seen['start']
+    assert isinstance(first, wand_calibrate.WandOnlyConfig)
+    assert (first.static_share, first.static_radius_px) == (0.5, 2.0)
+    data = yaml.safe_load((out / 'calibration.yaml').read_text())
+    assert data['validation'][0]['mean_mm'] < 1.0

@@ -117,7 +117,10 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         csv_layout,
         gate_config,
         print_warnings,
+        rate_hz,
         read_csv_takes,
+        relative_gates,
+        rematch_config,
         unit_of,
     )
     from mocap_calib.core.refine.fixing import parse_fix
@@ -147,6 +150,11 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
             print(f'[{time.perf_counter() - t0:6.2f} s] {msg}', file=sys.stderr)
 
     refine_cfg = load_refine_config(args.refine) if args.refine else RefineConfig()
+    # the run's settings (--rematch, --gates, --rate), read before the work: the still-blob
+    # rule of the wand-only start and of the validation takes, the takes' matchers
+    rematch = rematch_config(args)
+    match_gates = relative_gates(args)
+    rate = rate_hz(args)
     inputs: dict[str, Any] = {'wand': str(args.wand) if args.wand else None}
     extra: dict[str, Any] = {}
     rig = None
@@ -203,7 +211,10 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
             say(f'wand-only calibration of {len(names)} cameras {list(names)}')
             result = calibrate_wand_only(
                 wand_obs, sizes, float(wand_length), np.random.default_rng(0),
-                config=WandOnlyConfig(refine=refine_cfg, gates=gate_config(args)),
+                config=WandOnlyConfig(
+                    refine=refine_cfg, gates=gate_config(args),
+                    static_share=rematch.static_share, static_radius_px=rematch.static_radius_px,
+                ),
                 progress=say,
             )  # fmt: skip
             rig, refined, gates = result.rig, result.refined, result.gates
@@ -251,9 +262,13 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         from mocap_calib.core.pipeline import PipelineConfig, validation_stage
 
         # matched and gated as calibrate --static --wand does: the take's matcher in the
-        # capture's unit, its still blobs left out, and its error against the wand's
+        # capture's unit (--gates, --rate), its still blobs left out (--rematch's
+        # static_share, static_radius_px), and its error against the wand's
+        run = PipelineConfig(
+            gates=gate_config(args), rematch=rematch, match_gates=match_gates, rate_hz=rate
+        )
         found, gates = validation_stage(
-            rig, validation, PipelineConfig(gates=gate_config(args)), wand=out_wand,
+            rig, validation, run, wand=out_wand,
             gates=gates, wand_length_mm=None if wand_length is None else float(wand_length),
             progress=say,
         )  # fmt: skip
