@@ -22,7 +22,12 @@ def add_history(sub: Subparsers) -> None:
         metavar=('A', 'B'),
         help="two entries (ids, unique id prefixes, paths, or 'current')",
     )
-    p.add_argument('--tol-mm', type=float, default=1.0, help='centre shift tolerance (1 mm)')
+    p.add_argument(
+        '--tol-mm',
+        type=float,
+        default=1.0,
+        help="centre shift tolerance, mm whatever the calibrations' unit (1 mm)",
+    )
     p.add_argument('--tol-deg', type=float, default=0.1, help='rotation tolerance (0.1 deg)')
     p.add_argument('--check', action='store_true', help='exit 4 when a camera moved')
 
@@ -70,8 +75,13 @@ def run_history(args: argparse.Namespace) -> int:
         return 0
     a = _history_pick(args.dir, args.compare[0])
     b = _history_pick(args.dir, args.compare[1])
-    cmp = compare_rigs(a.rig, b.rig, tol_mm=args.tol_mm, tol_deg=args.tol_deg)
-    print(f'{a.id} -> {b.id}: camera motion (tolerance {args.tol_mm:g} mm, {args.tol_deg:g} deg)')
+    cmp = compare_rigs(
+        a.rig, b.rig, tol_mm=args.tol_mm, tol_deg=args.tol_deg, unit_a=a.unit, unit_b=b.unit
+    )
+    # both rigs in mm whatever their units (cm, m): the shifts and the tolerance are mm
+    units = '' if a.unit == b.unit == 'mm' else f'; rigs in {a.unit} and {b.unit}, shown in mm'
+    print(f'{a.id} -> {b.id}: camera motion (tolerance {args.tol_mm:g} mm, '
+          f'{args.tol_deg:g} deg{units})')  # fmt: skip
     print('camera      centre moved   rotated   | common motion removed |  focal  princ.pt')
     for c in cmp.cameras:
         rel = (f'{c.relative_shift_mm:9.3f} mm {c.relative_rotation_deg:7.4f} deg'

@@ -17,6 +17,11 @@ Two measures per camera:
 
 A camera has *moved* when its relative (else absolute) centre shift or rotation exceeds
 the tolerance.
+
+Each rig is in its calibration's unit (``calibration.yaml``'s ``units``: mm, cm, m, in);
+both are converted to mm first (:data:`~mocap_calib.core.units.LENGTH_UNITS_MM`), so the
+shifts and the tolerance are millimetres whatever the units, and a rig in m compares with
+one in mm.
 """
 
 from __future__ import annotations
@@ -29,8 +34,16 @@ import numpy as np
 
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array, Camera, Rig, rvec_from_rotation
+from mocap_calib.core.units import LENGTH_UNITS_MM
 
-__all__ = ['CameraMotion', 'RigComparison', 'compare_rigs', 'rigid_fit', 'rotation_angle_deg']
+__all__ = [
+    'CameraMotion',
+    'RigComparison',
+    'compare_rigs',
+    'rig_in_mm',
+    'rigid_fit',
+    'rotation_angle_deg',
+]
 
 _AXIS_MM = 1000.0  # length of the axis points used in the alignment
 _MAX_TRIPLES = 2000
@@ -131,6 +144,22 @@ def _relative(a: Camera, b: Camera, R: Array, t: Array) -> tuple[float, float]:
     return float(np.linalg.norm(c_b - a.center_w_mm)), rotation_angle_deg(R_b @ a.R_cw.T)
 
 
+def rig_in_mm(rig: Rig, unit: str, *, what: str = 'rig') -> Rig:
+    """``rig`` (lengths in ``unit``) with its translations in mm.
+
+    Raises:
+        ConfigError: a unit that is not one of :data:`LENGTH_UNITS_MM`, naming ``what``.
+    """
+    unit_mm = LENGTH_UNITS_MM.get(unit)
+    if unit_mm is None:
+        raise ConfigError(
+            f'{what}: unknown length unit {unit!r} (one of {", ".join(LENGTH_UNITS_MM)})'
+        )
+    if unit_mm == 1.0:
+        return rig
+    return Rig(tuple(c.replace(t_cw_mm=np.asarray(c.t_cw_mm) * unit_mm) for c in rig.cameras))
+
+
 def compare_rigs(
     a: Rig,
     b: Rig,
@@ -138,22 +167,31 @@ def compare_rigs(
     tol_mm: float = 1.0,
     tol_deg: float = 0.1,
     rng: np.random.Generator | None = None,
+    unit_a: str = 'mm',
+    unit_b: str = 'mm',
 ) -> RigComparison:
     """Compare calibration B with calibration A camera by camera (matched by name).
 
     Args:
-        a: the earlier (reference) calibration.
-        b: the later one.
-        tol_mm: centre shift beyond which a camera counts as moved, mm.
+        a: the earlier (reference) calibration, lengths in ``unit_a``.
+        b: the later one, lengths in ``unit_b``.
+        tol_mm: centre shift beyond which a camera counts as moved, mm (whatever the
+            rigs' units: they are compared in mm).
         tol_deg: rotation beyond which a camera counts as moved, deg.
         rng: picks the camera triples tried when there are more than 2000 (None: a fixed
             seed, so the result is deterministic).
+        unit_a, unit_b: the rigs' length units (``calibration.yaml``'s ``units``).
+
+    Returns:
+        The comparison, every length in mm.
 
     Raises:
-        ConfigError: tolerances not positive, or no camera in common.
+        ConfigError: tolerances not positive, an unknown unit, or no camera in common.
     """
     if not (tol_mm > 0 and tol_deg > 0):
         raise ConfigError(f'tolerances must be > 0, got {tol_mm} mm and {tol_deg} deg')
+    a = rig_in_mm(a, unit_a, what='calibration A')
+    b = rig_in_mm(b, unit_b, what='calibration B')
     names_b = set(b.names)
     common = [n for n in a.names if n in names_b]
     if not common:

@@ -261,6 +261,7 @@ class HistoryEntry:
     created: str = ''
     inputs: str = ''
     simulated: bool = False
+    unit: str = 'mm'
 
 
 def _camera_names(data: Any) -> list[str]:
@@ -397,6 +398,7 @@ def history_entry(path: Path) -> HistoryEntry:
         created=str(data.get('created', '')),
         inputs=inputs,
         simulated=provenance.get('simulated') is True,
+        unit=str(data.get('units', 'mm')),
     )
 
 

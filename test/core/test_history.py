@@ -20,7 +20,7 @@ import pytest
 
 from mocap_calib.core.errors import ConfigError, InputError
 from mocap_calib.core.geometry.camera import Rig, rotation_from_rvec
-from mocap_calib.core.history import compare_rigs, rigid_fit, rotation_angle_deg
+from mocap_calib.core.history import compare_rigs, rig_in_mm, rigid_fit, rotation_angle_deg
 from mocap_calib.io.atomic import atomic_write_text
 from mocap_calib.io.export import archive_calibration, list_history
 from mocap_calib.io.yamlfiles import write_calibration
@@ -114,10 +114,11 @@ def test_rigid_fit_recovers_a_transform_and_angle() -> None:
     )
 
 
-def _publish(out: Path, rig: Rig, method: str, now_s: float) -> Path:
+def _publish(out: Path, rig: Rig, method: str, now_s: float, unit: str = 'mm') -> Path:
     write_calibration(
         out,
         rig,
+        unit=unit,
         extra={
             'method': method,
             'gates': 'all 14 quality gates passed',
@@ -254,3 +255,40 @@ def test_history_cli_says_when_no_camera_agrees(ring: Rig, tmp_path: Path) -> No
     assert r.returncode == 0, r.stderr
     assert 'fitted on the best 3 cameras (no camera agrees within the tolerances)' in r.stdout
     assert f'moved: {", ".join(ring.names)}' in r.stdout
+
+
+def _in_unit(rig: Rig, unit_mm: float) -> Rig:
+    """The same rig with its lengths in a unit ``unit_mm`` mm long."""
+    return Rig(tuple(c.replace(t_cw_mm=c.t_cw_mm / unit_mm) for c in rig.cameras))
+
+
+@pytest.mark.parametrize(('unit', 'unit_mm'), [('m', 1000.0), ('cm', 10.0), ('in', 25.4)])
+def test_the_tolerance_is_mm_whatever_the_rigs_unit(ring: Rig, unit: str, unit_mm: float) -> None:
+    """A rig in m moved 2 mm is a rig whose translations changed by 0.002: with the
+    tolerance read in the rig's unit nothing moved (#15)."""
+    bumped = _bump(ring, 'cam3', 2.0, 0.0)
+    cmp = compare_rigs(
+        _in_unit(ring, unit_mm), _in_unit(bumped, unit_mm), tol_mm=1.0, unit_a=unit, unit_b=unit
+    )
+    assert cmp.moved == ('cam3',)
+    cam3 = cmp.cameras[ring.index('cam3')]
+    assert cam3.shift_mm == pytest.approx(2.0, abs=1e-6)
+    assert cam3.relative_shift_mm == pytest.approx(2.0, abs=0.1)
+    # a rig in m against the same rig in mm: nothing moved
+    same = compare_rigs(_in_unit(ring, unit_mm), ring, unit_a=unit, unit_b='mm')
+    assert same.moved == () and max(c.shift_mm for c in same.cameras) < 1e-6
+    assert rig_in_mm(ring, 'mm') is ring
+    with pytest.raises(ConfigError, match="calibration B: unknown length unit 'furlong'"):
+        compare_rigs(ring, ring, unit_b='furlong')
+
+
+def test_history_cli_compares_rigs_in_m_in_mm(ring: Rig, tmp_path: Path) -> None:
+    t = 1_760_000_000.0
+    a = _publish(tmp_path, _in_unit(ring, 1000.0), 'airls', t, unit='m')
+    b = _publish(tmp_path, _in_unit(_bump(ring, 'cam3', 2.0, 0.0), 1000.0), 'airls', t + 60, 'm')
+    r = _cli('history', str(tmp_path), '--compare', a.name, b.name, '--check')
+    assert r.returncode == 4, r.stdout + r.stderr
+    assert 'tolerance 1 mm, 0.1 deg; rigs in m and m, shown in mm' in r.stdout
+    line = next(x for x in r.stdout.splitlines() if x.startswith('cam3'))
+    assert '2.000 mm' in line and 'MOVED' in line
+    assert 'moved: cam3' in r.stdout
