@@ -98,6 +98,7 @@ NODE_PARAMETERS: Mapping[str, frozenset[str]] = MappingProxyType(
                 'marker_rate_hz',
                 'max_residual_px',
                 'stale_after_s',
+                'unit',
                 'volume_cell_mm',
                 'wand_length_mm',
                 'wand_length_tol_mm',

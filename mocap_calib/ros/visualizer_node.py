@@ -11,7 +11,9 @@ for a calibration that passed its gates, yellow for the initial one, red for a c
 ERROR), ``camera_names`` (text), ``frame`` (the static object's markers and axes), and
 ``wand`` (the latest matched markers and the wand between them, drawn for 0.5 s after
 the frame came; green within ``wand_length_tol_mm`` of the nominal length, orange
-otherwise), and ``volume`` (the covered volume: one translucent cube of
+otherwise; the tolerance is mm, converted into ``unit``, the rig's length unit, the
+capture's: the nominal length ``wand_length_mm`` or the frame's is in that unit, as the
+calibrator's), and ``volume`` (the covered volume: one translucent cube of
 ``volume_cell_mm`` per cell the triangulated wand markers have visited while the
 calibrator collects the wand, kept until the next calibration starts). At
 ``diagnostics_rate_hz`` it publishes ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``),
@@ -67,6 +69,7 @@ from mocap_calib.core.monitoring import (
 )
 from mocap_calib.core.session import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.core.units import LENGTH_UNITS_MM
 from mocap_calib.io import messages
 from mocap_calib.ros.node_parameters import parameters_elsewhere
 from mocap_calib.ros.params import declare_node_parameter, strict_parameters
@@ -97,10 +100,18 @@ class VisualizerNode(Node):
         self.depth_mm = p('frustum_depth_mm', 300.0, 'Frustum length, mm.', bounds=(1.0, 1e5))
         marker_rate = p('marker_rate_hz', 10.0, 'MarkerArray rate, Hz.', bounds=(0.1, 100.0))
         diag_rate = p('diagnostics_rate_hz', 1.0, 'Diagnostics rate, Hz.', bounds=(0.1, 10.0))
-        self.wand_mm = p('wand_length_mm', 0.0, "Nominal wand length, mm (0 = the frame's).",
-                         bounds=(0.0, 1e4))  # fmt: skip
-        self.wand_tol_mm = p('wand_length_tol_mm', 5.0, 'Wand drawn green within this, mm.',
-                             bounds=(0.0, 1e4))  # fmt: skip
+        unit = p('unit', 'mm', "The rig's length unit, the capture's (the calibrator's "
+                 f"gates.unit): one of {', '.join(LENGTH_UNITS_MM)}.")  # fmt: skip
+        if unit not in LENGTH_UNITS_MM:
+            raise ConfigError(
+                f'visualizer: parameter unit: {unit!r} is not one of {list(LENGTH_UNITS_MM)}'
+            )
+        self.unit = str(unit)
+        self.wand_length = p('wand_length_mm', 0.0, "Nominal wand length, in unit (0 = the "
+                             "frame's).", bounds=(0.0, 1e4))  # fmt: skip
+        wand_tol_mm = p('wand_length_tol_mm', 5.0, 'Wand drawn green within this, mm whatever '
+                        'the unit.', bounds=(0.0, 1e4))  # fmt: skip
+        self.wand_tol = wand_tol_mm / LENGTH_UNITS_MM[self.unit]  # in the rig's unit
         self.volume = VolumeCoverage(p('volume_cell_mm', 100.0, 'Edge of a covered-volume '
                                        'cell, mm.', bounds=(1.0, 1e4)))  # fmt: skip
         self.health_config = HealthConfig(
@@ -120,8 +131,8 @@ class VisualizerNode(Node):
             self.obj = load_static_object(Path(frame_file))
         else:
             self.obj = THREE_AXIS_FRAME
-        if not self.wand_mm:
-            self.wand_mm = self.obj.wand_length_mm or 0.0
+        if not self.wand_length:
+            self.wand_length = self.obj.wand_length_mm or 0.0
         self.cameras = list(cameras)
         self.health = {c: CameraHealth(self.health_config) for c in self.cameras}
         self.rig: Rig | None = None
@@ -267,7 +278,7 @@ class VisualizerNode(Node):
         if frame is not None and self._now_s() - self.matched_s <= _WAND_SHOWN_S:
             pts = np.array([m.position_w_mm for m in frame.markers if m.position_valid])
             pts = pts.reshape(-1, 3)
-            good = frame.stats.wand_valid and wand_within(pts, self.wand_mm, self.wand_tol_mm)
+            good = frame.stats.wand_valid and wand_within(pts, self.wand_length, self.wand_tol)
             color = (0.1, 0.9, 0.2) if good else (1.0, 0.5, 0.0)
             if len(pts):
                 arr.markers.append(marker_msg(stamp, self.world, 'wand', 0, 'SPHERE_LIST', color,

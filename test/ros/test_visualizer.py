@@ -163,3 +163,35 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
         executor.shutdown()
         node.destroy_node()
         peer.destroy_node()
+
+
+@pytest.mark.parametrize(('unit', 'unit_mm'), [('mm', 1.0), ('cm', 10.0), ('m', 1000.0)])
+def test_wand_tolerance_is_mm_in_the_rigs_unit(
+    ros_context: Any, unit: str, unit_mm: float
+) -> None:
+    """``wand_length_tol_mm`` is millimetres whatever the rig's unit: in a capture in m, 5
+    read as the rig's unit was 5 m, and every wand was drawn green (#15)."""
+    from mocap_calib.core.monitoring import wand_within
+
+    node = VisualizerNode(context=ros_context, parameter_overrides=[
+        Parameter('unit', value=unit), Parameter('wand_length_tol_mm', value=5.0)])  # fmt: skip
+    try:
+        assert node.unit == unit and node.wand_tol == pytest.approx(5.0 / unit_mm)
+        assert node.wand_length == pytest.approx(250.03)  # the frame's, its own unit
+        length = 250.03 / unit_mm  # a frame defined in the capture's unit
+        node.wand_length = length
+        wand = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, length]])
+        off = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 6.0 / unit_mm]])  # 6 mm long
+        assert wand_within(wand + off / 2, node.wand_length, node.wand_tol)  # 3 mm
+        assert not wand_within(wand + off, node.wand_length, node.wand_tol)
+    finally:
+        node.destroy_node()
+
+
+def test_an_unknown_unit_is_refused(ros_context: Any) -> None:
+    from mocap_calib.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="parameter unit: 'furlong' is not one of"):
+        VisualizerNode(
+            context=ros_context, parameter_overrides=[Parameter('unit', value='furlong')]
+        )
