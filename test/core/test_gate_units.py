@@ -87,3 +87,39 @@ def test_an_unknown_unit_is_refused() -> None:
     with pytest.raises(ConfigError, match=r"gates.unit must be one of .*'furlong'"):
         GateConfig(unit='furlong')
     assert GateConfig.from_mapping({'unit': 'cm'}).unit_mm == 10.0
+
+
+def test_the_frame_scale_error_is_a_ratio_in_no_unit() -> None:
+    """``max_frame_scale_error`` is |s - 1|, the frame's reconstructed size over its
+    definition: the same figure and limit (1e-4) in mm, cm and m (README, Quality gates
+    in the capture's unit)."""
+    from dataclasses import replace
+
+    from mocap_calib.core.metrics import static_frame_scale
+    from mocap_calib.lab.simulate import truth_static_samples
+
+    sess = simulate_session(
+        SimConfig(preset='paper4', static_frames=10, wand_frames=60, validation_frames=0),
+        np.random.default_rng(5),
+    )
+    static = truth_static_samples(sess)
+    obj = sess.config.static_object
+    # a rig 0.1 % too large: its frame is about 1e-3 over, refused in every unit
+    rig = _scaled(sess.rig, 1.001)
+    wand = truth_wand_samples(sess.wand)
+    figures = []
+    for unit, unit_mm in LENGTH_UNITS_MM.items():
+        s = 1.0 / unit_mm
+        obj_u = replace(obj, markers_w_mm=np.asarray(obj.markers_w_mm) * s)
+        assert static_frame_scale(_scaled(rig, s), static, obj_u) == pytest.approx(
+            static_frame_scale(rig, static, obj), rel=1e-9
+        )
+        cfg = GateConfig(unit=unit)
+        report = evaluate_gates(_scaled(rig, s), wand, WAND * s, cfg, static=static, obj=obj_u)
+        (gate,) = (r for r in report.results if r.name == 'max_frame_scale_error')
+        figures.append((round(gate.value, 8), gate.limit, gate.passed))
+    assert len(set(figures)) == 1
+    value, limit, passed = figures[0]
+    expected = abs(static_frame_scale(rig, static, obj) - 1.0)
+    assert limit == 1e-4 and value == pytest.approx(expected, abs=1e-8) and not passed
+    assert 5e-4 < value < 2e-3
