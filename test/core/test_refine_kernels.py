@@ -121,3 +121,30 @@ def test_refinement_equals_reference(session: SimSession) -> None:
     for a, b in zip(out_c.rig.cameras, out_r.rig.cameras, strict=True):
         np.testing.assert_allclose(a.project(pts), b.project(pts), rtol=0, atol=1e-4)
         np.testing.assert_allclose(a.center_w_mm, b.center_w_mm, rtol=0, atol=1e-3)
+
+
+def test_schur_blocks_equal_reference(session: SimSession) -> None:
+    from mocap_calib.core.refine import lm
+
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
+    )
+    r, jac = jacobian(x0, problem)
+    sw = np.random.default_rng(4).uniform(0.5, 1.5, r.size)  # AIRLS-like row weights
+    ridge = np.full(problem.n_camera_params, 1e-3)
+    rw = np.concatenate([sw * r, np.zeros(problem.n_camera_params)])
+    pattern = lm.SchurPattern.of(problem)
+    before = lm.COMPILED
+    out = {}
+    try:
+        for compiled in (True, False):
+            lm.COMPILED = compiled
+            system = lm.SchurSystem(problem, jac, sw, ridge, rw, pattern)
+            out[compiled] = (system.gradient, system.solve(1e-3))
+    finally:
+        lm.COMPILED = before
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    step_c, step_r = out[True][1], out[False][1]
+    assert step_c is not None and step_r is not None
+    np.testing.assert_allclose(step_c, step_r, rtol=0, atol=1e-9 * float(np.max(np.abs(step_r))))

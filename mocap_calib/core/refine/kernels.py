@@ -134,8 +134,52 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
             jx[o, 1, j] = j10 * R[c, 0, j] + j11 * R[c, 1, j] + j12 * R[c, 2, j]
 
 
+@numba.njit(cache=True, nogil=True)
+def point_normal_blocks(jp, r, pt, V3, g3):
+    """The wand points' Gauss-Newton blocks: ``V3[p] += J_p^T J_p``, ``g3[p] += J_p^T r``
+    over the observations of point ``p`` (in observation order, as ``np.bincount``).
+
+    Args:
+        jp: (N, 2, 3) weighted d uv / d X; r: (N, 2) weighted residuals.
+        pt: (N,) int64 point of each observation.
+        V3: (P, 3, 3), g3: (P, 3) accumulated into (zeroed by the caller).
+    """
+    for o in range(jp.shape[0]):
+        p = pt[o]
+        for i in range(3):
+            a = jp[o, 0, i]
+            b = jp[o, 1, i]
+            g3[p, i] += a * r[o, 0] + b * r[o, 1]
+            for j in range(3):
+                V3[p, i, j] += a * jp[o, 0, j] + b * jp[o, 1, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def frame_camera_blocks(jp, jc, pt, cam, f0, W6):
+    """``W6[f - f0, k, :, c, :] = J_p^T J_c`` of the observation of marker k of frame f in
+    camera c (the point-camera blocks of the Schur complement), every other entry 0.
+
+    Args:
+        jp: (N, 2, 3) weighted d uv / d X; jc: (N, 2, nf) weighted d uv / d camera.
+        pt, cam: (N,) int64 point (``2 f + k``) and camera of each observation.
+        f0: the first frame of ``W6``.
+        W6: (n, 2, 3, C, nf) written whole.
+    """
+    W6[:] = 0.0
+    nf = jc.shape[2]
+    for o in range(jp.shape[0]):
+        f = pt[o] // 2 - f0
+        k = pt[o] % 2
+        c = cam[o]
+        for i in range(3):
+            a = jp[o, 0, i]
+            b = jp[o, 1, i]
+            for j in range(nf):
+                W6[f, k, i, c, j] = a * jc[o, 0, j] + b * jc[o, 1, j]
+
+
 def warm() -> None:
-    """Compile (or load from numba's cache) :func:`project_rows` for its one signature."""
+    """Compile (or load from numba's cache) the kernels for their one signature each."""
     cp = np.zeros((1, 16))
     cp[0, 0:4] = (800.0, 800.0, 640.0, 512.0)
     cp[0, 15] = 1000.0
@@ -147,3 +191,7 @@ def warm() -> None:
         cp, R, dR, one, one, np.zeros((1, 3)), free, True,
         np.empty((1, 2)), np.empty((1, 2, 16)), np.empty((1, 2, 3)),
     )  # fmt: skip
+    jp = np.ones((1, 2, 3))
+    jc = np.ones((1, 2, 16))
+    point_normal_blocks(jp, np.ones((1, 2)), one, np.zeros((2, 3, 3)), np.zeros((2, 3)))
+    frame_camera_blocks(jp, jc, one, one, 0, np.empty((1, 2, 3, 1, 16)))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -51,6 +52,11 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 _CHUNK_FRAMES = 1024
+
+#: The wand points' normal blocks and the chunks' point-camera blocks by the compiled
+#: :mod:`mocap_calib.core.refine.kernels` (one pass over the observations, no (W, 3, 3) /
+#: (W, 3, n) temporaries) unless ``MOCAP_CALIB_NUMBA=0`` (then numpy, the reference).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -167,12 +173,16 @@ class SchurPattern:
         cam_bounds: (C + 1,) where each camera's run starts in ``cam_order``.
         frame_edges: (K + 1,) frame chunk boundaries (``_CHUNK_FRAMES`` frames each).
         obs_edges: (K + 1,) the same boundaries in the frame-sorted observation list.
+        pt_idx, cam_idx: (W,) the problem's ``w_pt_idx`` / ``w_cam_idx`` as writable int64
+            arrays (the compiled kernels' one signature).
     """
 
     cam_order: npt.NDArray[np.intp]
     cam_bounds: npt.NDArray[np.intp]
     frame_edges: npt.NDArray[np.intp]
     obs_edges: npt.NDArray[np.intp]
+    pt_idx: npt.NDArray[np.int64]
+    cam_idx: npt.NDArray[np.int64]
 
     @classmethod
     def of(cls, problem: CostProblem) -> SchurPattern:
@@ -184,7 +194,8 @@ class SchurPattern:
         edges = np.arange(0, f_count + _CHUNK_FRAMES, _CHUNK_FRAMES)
         frame_edges = np.unique(np.minimum(edges, f_count))
         obs_edges = np.searchsorted(problem.w_pt_idx // 2, frame_edges)
-        return cls(order, bounds, frame_edges, obs_edges)
+        pt = np.array(problem.w_pt_idx, dtype=np.int64)
+        return cls(order, bounds, frame_edges, obs_edges, pt, np.array(cam, dtype=np.int64))
 
 
 class SchurSystem:
@@ -270,14 +281,21 @@ class SchurSystem:
         if m_w:
             pt = problem.w_pt_idx
             n_pts = 2 * f_count
-            JtJ = np.matmul(Jp.transpose(0, 2, 1), Jp).reshape(m_w, 9)
-            Jtr = np.einsum('wki,wk->wi', Jp, r_w)
-            V3 = np.empty((n_pts, 9))
-            for k in range(9):
-                V3[:, k] = np.bincount(pt, JtJ[:, k], n_pts)
-            g3 = np.empty((n_pts, 3))
-            for k in range(3):
-                g3[:, k] = np.bincount(pt, Jtr[:, k], n_pts)
+            if COMPILED:
+                from mocap_calib.core.refine.kernels import point_normal_blocks
+
+                V3 = np.zeros((n_pts, 3, 3))
+                g3 = np.zeros((n_pts, 3))
+                point_normal_blocks(Jp, np.ascontiguousarray(r_w), self._pattern.pt_idx, V3, g3)
+            else:
+                JtJ = np.matmul(Jp.transpose(0, 2, 1), Jp).reshape(m_w, 9)
+                Jtr = np.einsum('wki,wk->wi', Jp, r_w)
+                V3 = np.empty((n_pts, 9))
+                for k in range(9):
+                    V3[:, k] = np.bincount(pt, JtJ[:, k], n_pts)
+                g3 = np.empty((n_pts, 3))
+                for k in range(3):
+                    g3[:, k] = np.bincount(pt, Jtr[:, k], n_pts)
             V3r = V3.reshape(f_count, 2, 3, 3)
             V[:, 0:3, 0:3] += V3r[:, 0]
             V[:, 3:6, 3:6] += V3r[:, 1]
@@ -315,6 +333,9 @@ class SchurSystem:
         pt = p.w_pt_idx
         cam = p.w_cam_idx
         Vg = np.einsum('fij,fj->fi', Vinv, a.gp)  # V^-1 g_p, (F, 6)
+        pat = self._pattern
+        if COMPILED:
+            from mocap_calib.core.refine.kernels import frame_camera_blocks
         widths = np.diff(self._frame_edges)
         W6_buf = np.empty((int(widths.max(initial=0)), 2, 3, c_count, nf))
         for ci in range(self._frame_edges.size - 1):
@@ -327,11 +348,16 @@ class SchurSystem:
             # contiguous, so W^T V^-1 W is one BLAS GEMM without strided copies. The
             # per-observation blocks J_p^T J_c (3, n) are formed here, chunk by chunk.
             W6 = W6_buf[:n]
-            W6.fill(0.0)
-            ptc = pt[o0:o1]
-            W6[ptc // 2 - f0, ptc % 2, :, cam[o0:o1], :] = np.matmul(
-                a.Jp[o0:o1].transpose(0, 2, 1), a.Jc[o0:o1]
-            )
+            if COMPILED:
+                frame_camera_blocks(
+                    a.Jp[o0:o1], a.Jc[o0:o1], pat.pt_idx[o0:o1], pat.cam_idx[o0:o1], f0, W6
+                )
+            else:
+                W6.fill(0.0)
+                ptc = pt[o0:o1]
+                W6[ptc // 2 - f0, ptc % 2, :, cam[o0:o1], :] = np.matmul(
+                    a.Jp[o0:o1].transpose(0, 2, 1), a.Jc[o0:o1]
+                )
             Wt = W6.reshape(n, 6, c_count * nf)
             # W V^-1 W^T = (L^T W^T)^T (L^T W^T) with V^-1 = L L^T (numpy takes Y^T Y
             # as one SYRK, symmetric result)
