@@ -86,8 +86,10 @@ class CalibratorNode(Node):
         markers = [f'/mocap/{c}/markers' for c in cams]
         # What the callbacks took, on /mocap/progress: a replay paces itself by it.
         self.progress = prog.ProgressPublisher(
-            self, inputs=[*markers, '/mocap/matched', TAKES_TOPIC, prog.REPLAY_END_TOPIC]
-        )
+            self, inputs=[*markers, '/mocap/matched', TAKES_TOPIC, prog.REPLAY_END_TOPIC],
+            timer=False,  # ticked by the intake thread: an executor timer costs more
+        )  # fmt: skip
+        self._intake.every(prog.PROGRESS_PERIOD_S, self.progress.tick)
         self._stalled = ''  # the stall last shown (logged when it begins and ends)
         self._stall_began: float | None = None  # monotonic time it began
         self._matcher: tuple[float, prog.NodeProgress] | None = None  # (monotonic, progress)

@@ -11,13 +11,20 @@ wait set of only them, and at each wake-up takes every queued message of them in
 rest (the rig, services, timers, the streams' QoS events); the node's callbacks that touch
 what the stream handler touches hold the same lock (:meth:`Intake.serialised`).
 
+The thread also runs the node's frequent periodic work (:meth:`Intake.every`: the
+matcher's timeout poll, the ``/mocap/progress`` tick) between two waits: as executor
+timers, their 60 wake-ups a second cost the idle matcher 4.3 % of a core (each one a
+rebuilt wait set and a task, under the GIL the streams need); the executor keeps only
+what is rare (services, the rig, the 1 Hz status).
+
 A handler that raises is logged (with the message's topic) and the intake goes on: a bad
-message must not stop a live node's streams.
+message must not stop a live node's streams; so does a periodic call that raises.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 import traceback
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -54,6 +61,15 @@ def _never(_msg: Any) -> None:  # the executor never calls it (group _Outside)
     raise AssertionError('an intake subscription was run by the executor')
 
 
+class _Periodic:
+    """A call of :meth:`Intake.every`: its period, the function, when it is due next."""
+
+    __slots__ = ('period_s', 'fn', 'due_s')
+
+    def __init__(self, period_s: float, fn: Callable[[], None], due_s: float) -> None:
+        self.period_s, self.fn, self.due_s = period_s, fn, due_s
+
+
 class Intake:
     """Stream subscriptions of ``node`` served by one thread: ``handle(index, message)``
     for each message of member ``index`` (order of :meth:`add`), under ``lock``.
@@ -77,7 +93,8 @@ class Intake:
         self._guard = GuardCondition(None, self._group, node.context)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.errors = 0  # messages whose handler raised (logged)
+        self._periodic: list[_Periodic] = []
+        self.errors = 0  # messages whose handler (or periodic calls that) raised (logged)
 
     def add(self, msg_type: Any, topic: str, qos: Any, *, raw: bool = False) -> Any:
         """Subscribe member ``len(members)`` to ``topic`` (``raw``: its messages are handed
@@ -113,6 +130,15 @@ class Intake:
                 return fn(*args, **kwargs)
 
         return locked  # type: ignore[return-value]
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` from the intake thread every ``period_s`` seconds (monotonic
+        clock; not faster than the thread wakes, at least every ``period_s``), between
+        two waits and without the lock (``fn`` holds it where it shares the handler's
+        state: :meth:`serialised`). Register before :meth:`start`."""
+        if self._thread is not None:
+            raise RuntimeError('Intake.every after start')
+        self._periodic.append(_Periodic(float(period_s), fn, 0.0))
 
     def take_queued(self) -> int:
         """Handle every message queued now on the members (in turns, at most
@@ -151,6 +177,25 @@ class Intake:
 
         return guarded
 
+    def _wait_ns(self, now_s: float) -> int:
+        """How long the thread may wait: until the next periodic call is due."""
+        due = min((p.due_s for p in self._periodic), default=now_s + WAIT_NS * 1e-9)
+        return max(0, min(WAIT_NS, int((due - now_s) * 1e9)))
+
+    def _run_due(self, now_s: float) -> None:
+        for p in self._periodic:
+            if p.due_s > now_s:
+                continue
+            p.due_s = now_s + p.period_s  # a late call is not made up for
+            try:
+                p.fn()
+            except Exception as err:  # logged; the streams go on
+                self.errors += 1
+                self._node.get_logger().error(
+                    f'periodic call {getattr(p.fn, "__name__", p.fn)!r} failed (internal '
+                    f'error): {err!r}\n' + traceback.format_exc()
+                )
+
     def _run(self) -> None:
         context = self._node.context
         subs = self._drain.members
@@ -161,14 +206,18 @@ class Intake:
                 stack.enter_context(self._guard.handle)
                 stack.enter_context(context.handle)
                 wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, context.handle)
+                start = time.monotonic()
+                for p in self._periodic:
+                    p.due_s = start + p.period_s
                 while not self._stop.is_set() and context.ok():
                     wait_set.clear_entities()
                     for sub in subs:
                         wait_set.add_subscription(sub.handle)
                     wait_set.add_guard_condition(self._guard.handle)
-                    wait_set.wait(WAIT_NS)
+                    wait_set.wait(self._wait_ns(time.monotonic()))
                     if not self._stop.is_set():
                         self.take_queued()
+                        self._run_due(time.monotonic())
         except Exception as err:  # the context went down meanwhile: a stop, else a bug
             if context.ok() and not self._stop.is_set():
                 self._node.get_logger().error(f'stream intake stopped: {err!r}')

@@ -18,8 +18,9 @@ What the node does with the streams between messages (no ROS) is
 :class:`~mocap_calib.io.live_matching.LiveMatching`. The streams are grouped into rig frames by
 :class:`~mocap_calib.core.matching.sync.StreamSynchronizer`
 (parameters ``sync.*``, read-only); incomplete groups are released after
-``sync.timeout_ns``, checked at every message and by a ROS timer every half timeout
-(10 ms to 1 s: the streams stopped). Each group goes through the incremental
+``sync.timeout_ns``, checked at every message and every half timeout (10 ms to 1 s: the
+streams stopped) by the intake thread, which also ticks ``/mocap/progress``. Each group
+goes through the incremental
 :class:`~mocap_calib.core.matching.streaming.Matcher` (parameters = the fields of
 :class:`~mocap_calib.core.matching.config.MatcherConfig`; ``wand_length_mm`` <= 0 = no length
 gate). ``MatchedFrame.frame_index`` counts the rig frames this node released (0 = first),
@@ -63,7 +64,12 @@ from mocap_calib.io import cdr, messages
 from mocap_calib.io.live_matching import LiveMatching, Matched
 from mocap_calib.ros.intake import Intake
 from mocap_calib.ros.matcher_params import MatcherParameters
-from mocap_calib.ros.progress import REPLAY_END_TOPIC, CameraCounters, ProgressPublisher
+from mocap_calib.ros.progress import (
+    PROGRESS_PERIOD_S,
+    REPLAY_END_TOPIC,
+    CameraCounters,
+    ProgressPublisher,
+)
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -123,6 +129,7 @@ class MatcherNode(Node):
             ],
             outputs=['/mocap/matched'],
             cameras=serial(self.camera_counters),
+            timer=False,  # ticked by the intake thread (below)
         )
         self.create_subscription(RigCalibration, '/mocap/rig', serial(self._on_rig), RIG_QOS)
         self.create_subscription(String, REPLAY_END_TOPIC, serial(self._on_replay_end), 10)
@@ -130,7 +137,10 @@ class MatcherNode(Node):
             self._intake.add(MarkerObservations, topic, 100, raw=True)  # bytes: io/cdr.py
         low, high = _POLL_PERIOD_S
         poll_s = min(max(0.5e-9 * self._sync_params.config.timeout_ns, low), high)
-        self.create_timer(poll_s, serial(self._poll))
+        # The frequent periodic work runs on the intake thread, not as executor timers
+        # (each executor wake-up costs more than the work: ros/intake.py).
+        self._intake.every(poll_s, serial(self._poll))
+        self._intake.every(PROGRESS_PERIOD_S, self._progress.tick)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(_STATUS_PERIOD_S, serial(self._publish_status))
         self._intake.start()

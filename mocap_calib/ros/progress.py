@@ -142,6 +142,9 @@ class ProgressPublisher:
         inputs: input topics (listed from the start, with 0).
         outputs: output topics.
         cameras: returns the per-camera counters to publish (called on the timer).
+        timer: publish from a timer of ``node`` every :data:`PROGRESS_PERIOD_S`; False:
+            the node calls :meth:`tick` as often (its stream intake does:
+            :meth:`mocap_calib.ros.intake.Intake.every`).
     """
 
     def __init__(
@@ -151,6 +154,7 @@ class ProgressPublisher:
         inputs: Iterable[str] = (),
         outputs: Iterable[str] = (),
         cameras: Callable[[], Mapping[str, CameraCounters]] | None = None,
+        timer: bool = True,
     ) -> None:
         from mocap_calib_msgs.msg import StreamProgress
 
@@ -164,7 +168,8 @@ class ProgressPublisher:
         self._changed = True
         self._last_wall = 0.0
         self._pub = node.create_publisher(StreamProgress, PROGRESS_TOPIC, progress_qos())
-        node.create_timer(PROGRESS_PERIOD_S, self._tick)
+        if timer:
+            node.create_timer(PROGRESS_PERIOD_S, self.tick)
 
     def took(self, topic: str, n: int = 1) -> None:
         """``n`` messages of ``topic`` were taken by a callback."""
@@ -189,7 +194,8 @@ class ProgressPublisher:
         with self._lock:
             return dict(self._received), dict(self._sent)
 
-    def _tick(self) -> None:
+    def tick(self) -> None:
+        """Publish the counts if they changed (or a heartbeat is due)."""
         now = time.monotonic()
         with self._lock:
             if not self._changed and now - self._last_wall < HEARTBEAT_S:

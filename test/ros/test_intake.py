@@ -59,3 +59,33 @@ def test_streams_are_handled_in_order_off_the_executor_and_a_bad_message_is_logg
         node.destroy_node()
         peer.destroy_node()
     assert not any(t.name == 'intake_test intake' for t in threading.enumerate())
+
+
+def test_periodic_calls_run_on_the_intake_thread_and_one_that_raises_is_logged(
+    ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    """Intake.every: called again and again from the intake thread while no message comes;
+    a call that raises is counted and the calls go on; none may be added once started."""
+    node = rclpy.create_node('intake_every', context=ros_context)
+    calls: list[str] = []
+
+    def tick() -> None:
+        calls.append(threading.current_thread().name)
+        if len(calls) == 2:
+            raise ValueError('a bug in a periodic call')
+
+    intake = Intake(node, lambda k, m: None, threading.Lock())
+    intake.add(String, '/intake_every/s', 10)
+    intake.every(0.01, tick)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    intake.start()
+    try:
+        with pytest.raises(RuntimeError, match='after start'):
+            intake.every(0.01, tick)
+        assert spin_until(ex, lambda: len(calls) >= 5, 10.0), calls
+        assert set(calls) == {'intake_every intake'}
+        assert intake.errors == 1
+    finally:
+        intake.stop()
+        node.destroy_node()
