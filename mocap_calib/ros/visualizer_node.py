@@ -11,11 +11,14 @@ for a calibration that passed its gates, yellow for the initial one, red for a c
 ERROR), ``camera_names`` (text), ``frame`` (the static object's markers and axes), and
 ``wand`` (the latest matched markers and the wand between them, drawn for 0.5 s after
 the frame came; green within ``wand_length_tol_mm`` of the nominal length, orange
-otherwise; the tolerance is mm, converted into ``unit``, the rig's length unit, the
-capture's: the nominal length ``wand_length_mm`` or the frame's is in that unit, as the
-calibrator's), and ``volume`` (the covered volume: one translucent cube of
+otherwise), and ``volume`` (the covered volume: one translucent cube of
 ``volume_cell_mm`` per cell the triangulated wand markers have visited while the
-calibrator collects the wand, kept until the next calibration starts). At
+calibrator collects the wand, kept until the next calibration starts). The rig, the
+matched markers, the frame and the nominal wand length (``wand_length_mm`` or the
+frame's) are in ``unit``, the capture's (the calibrator's ``gates.unit``), as the
+calibrator's ``wand_length_mm`` is; ``wand_length_tol_mm``, ``frustum_depth_mm`` and
+``volume_cell_mm`` are millimetres whatever it is, converted into it, and the markers
+are converted from it to metres. At
 ``diagnostics_rate_hz`` it publishes ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``),
 one status per camera (``mocap_calib: <cam>``, hardware id = camera name):
 
@@ -97,7 +100,8 @@ class VisualizerNode(Node):
         cameras = p('cameras', ['cam0', 'cam1', 'cam2', 'cam3'], 'Cameras whose '
                     '/mocap/<cam>/markers are watched.')  # fmt: skip
         frame_file = p('frame_file', '', "Static object YAML ('' = the paper's frame).")
-        self.depth_mm = p('frustum_depth_mm', 300.0, 'Frustum length, mm.', bounds=(1.0, 1e5))
+        depth_mm = p('frustum_depth_mm', 300.0, 'Frustum length, mm whatever the unit.',
+                     bounds=(1.0, 1e5))  # fmt: skip
         marker_rate = p('marker_rate_hz', 10.0, 'MarkerArray rate, Hz.', bounds=(0.1, 100.0))
         diag_rate = p('diagnostics_rate_hz', 1.0, 'Diagnostics rate, Hz.', bounds=(0.1, 10.0))
         unit = p('unit', 'mm', "The rig's length unit, the capture's (the calibrator's "
@@ -111,9 +115,16 @@ class VisualizerNode(Node):
                              "frame's).", bounds=(0.0, 1e4))  # fmt: skip
         wand_tol_mm = p('wand_length_tol_mm', 5.0, 'Wand drawn green within this, mm whatever '
                         'the unit.', bounds=(0.0, 1e4))  # fmt: skip
-        self.wand_tol = wand_tol_mm / LENGTH_UNITS_MM[self.unit]  # in the rig's unit
-        self.volume = VolumeCoverage(p('volume_cell_mm', 100.0, 'Edge of a covered-volume '
-                                       'cell, mm.', bounds=(1.0, 1e4)))  # fmt: skip
+        # the *_mm parameters are millimetres; the rig, the matched markers and the frame
+        # are in the rig's unit: each length is converted into it, and the markers from it
+        # into RViz's metres
+        self.unit_mm = LENGTH_UNITS_MM[self.unit]
+        self.wand_tol = wand_tol_mm / self.unit_mm
+        self.depth = depth_mm / self.unit_mm
+        cell_mm = p('volume_cell_mm', 100.0, 'Edge of a covered-volume cell, mm whatever the '
+                    'unit.', bounds=(1.0, 1e4))  # fmt: skip
+        self.volume = VolumeCoverage(cell_mm / self.unit_mm)
+        self._marker = partial(marker_msg, unit_mm=self.unit_mm)
         self.health_config = HealthConfig(
             stale_after_s=p('stale_after_s', 2.0, 'No observations for this long: ERROR, s.',
                             bounds=(0.01, 3600.0)),
@@ -221,6 +232,7 @@ class VisualizerNode(Node):
 
     def _publish_markers(self) -> None:
         arr = MarkerArray()
+        mark = self._marker  # marker_msg from the rig's unit
         stamp = self.get_clock().now().to_msg()
         if self.rig is not None:
             levels = self._levels()
@@ -228,15 +240,15 @@ class VisualizerNode(Node):
             for i, cam in enumerate(self.rig.cameras):
                 red = levels.get(cam.name, (OK,))[0] >= ERROR
                 color = (1.0, 0.15, 0.1) if red else base
-                segs = frustum_segments_w_mm(cam, self.depth_mm)
-                arr.markers.append(marker_msg(stamp, self.world, 'frustums', i, 'LINE_LIST', color,
-                                                scale=0.005, segments=segs))  # fmt: skip
-                text = marker_msg(stamp, self.world, 'camera_names', i, 'TEXT_VIEW_FACING', color,
-                                    scale=0.06, points=cam.center_w_mm[None, :])  # fmt: skip
+                segs = frustum_segments_w_mm(cam, self.depth)
+                arr.markers.append(mark(stamp, self.world, 'frustums', i, 'LINE_LIST', color,
+                                        scale=0.005, segments=segs))  # fmt: skip
+                text = mark(stamp, self.world, 'camera_names', i, 'TEXT_VIEW_FACING', color,
+                            scale=0.06, points=cam.center_w_mm[None, :])  # fmt: skip
                 text.text = cam.name
                 arr.markers.append(text)
             arr.markers.append(
-                marker_msg(
+                mark(
                     stamp,
                     self.world,
                     'frame',
@@ -248,7 +260,7 @@ class VisualizerNode(Node):
                 )
             )
             arr.markers.append(
-                marker_msg(
+                mark(
                     stamp,
                     self.world,
                     'frame',
@@ -262,14 +274,14 @@ class VisualizerNode(Node):
         if len(self.volume):
             cube = self.volume.cell_mm
             arr.markers.append(
-                marker_msg(
+                mark(
                     stamp,
                     self.world,
                     'volume',
                     0,
                     'CUBE_LIST',
                     (0.3, 0.7, 1.0),
-                    scale=cube / 1000.0,
+                    scale=cube * self.unit_mm / 1000.0,
                     alpha=0.25,
                     points=self.volume.centers_w_mm(),
                 )
@@ -281,13 +293,13 @@ class VisualizerNode(Node):
             good = frame.stats.wand_valid and wand_within(pts, self.wand_length, self.wand_tol)
             color = (0.1, 0.9, 0.2) if good else (1.0, 0.5, 0.0)
             if len(pts):
-                arr.markers.append(marker_msg(stamp, self.world, 'wand', 0, 'SPHERE_LIST', color,
-                                                scale=0.025, points=pts,
-                                                lifetime_s=_WAND_SHOWN_S))  # fmt: skip
+                arr.markers.append(mark(stamp, self.world, 'wand', 0, 'SPHERE_LIST', color,
+                                        scale=0.025, points=pts,
+                                        lifetime_s=_WAND_SHOWN_S))  # fmt: skip
             if frame.stats.wand_valid and len(pts) >= 2:
-                arr.markers.append(marker_msg(stamp, self.world, 'wand', 1, 'LINE_LIST', color,
-                                                scale=0.006, segments=pts[None, :2],
-                                                lifetime_s=_WAND_SHOWN_S))  # fmt: skip
+                arr.markers.append(mark(stamp, self.world, 'wand', 1, 'LINE_LIST', color,
+                                        scale=0.006, segments=pts[None, :2],
+                                        lifetime_s=_WAND_SHOWN_S))  # fmt: skip
         if arr.markers:
             self.viz_pub.publish(arr)
 

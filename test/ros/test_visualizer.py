@@ -170,7 +170,8 @@ def test_wand_tolerance_is_mm_in_the_rigs_unit(
     ros_context: Any, unit: str, unit_mm: float
 ) -> None:
     """``wand_length_tol_mm`` is millimetres whatever the rig's unit: in a capture in m, 5
-    read as the rig's unit was 5 m, and every wand was drawn green (#15)."""
+    read as the rig's unit was 5 m, and every wand was drawn green (#15); the markers of
+    a rig in m were drawn 1000 times too small."""
     from mocap_calib.core.monitoring import wand_within
 
     node = VisualizerNode(context=ros_context, parameter_overrides=[
@@ -184,6 +185,12 @@ def test_wand_tolerance_is_mm_in_the_rigs_unit(
         off = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 6.0 / unit_mm]])  # 6 mm long
         assert wand_within(wand + off / 2, node.wand_length, node.wand_tol)  # 3 mm
         assert not wand_within(wand + off, node.wand_length, node.wand_tol)
+        # the frustum depth and the volume cell are mm too; RViz gets metres
+        assert node.depth == pytest.approx(300.0 / unit_mm)
+        assert node.volume.cell_mm == pytest.approx(100.0 / unit_mm)
+        m = node._marker(None, 'w', 'wand', 0, 'SPHERE_LIST', (1.0, 1.0, 1.0), scale=0.02,
+                         points=wand)  # fmt: skip
+        assert m.points[1].z == pytest.approx(0.25003)
     finally:
         node.destroy_node()
 
