@@ -7,6 +7,7 @@ without loading the optimiser.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Literal, get_args
@@ -15,14 +16,16 @@ from mocap_calib.core.checks import Span, check_field_types, check_ranges, is_re
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.refine.airls import AIRLSConfig
 from mocap_calib.core.refine.lm import LMConfig
-from mocap_calib.core.refine.parameters import CAMERA_PARAMS, CameraModel, CostTerms
+from mocap_calib.core.refine.parameters import CAMERA_PARAMS, DISTORTION, CameraModel, CostTerms
 
-__all__ = ['METHODS', 'Method', 'CameraBounds', 'RefineConfig']
+__all__ = ['METHODS', 'Method', 'CameraBounds', 'RefineConfig', 'DISTORTION_COEFFICIENTS']
 
 Method = Literal['airls', 'airls-projection', 'lm', 'sba', 'reproj-wand', '3d-wand', 'dlt']
 """A refinement method (the table in the module docstring)."""
 METHODS: tuple[Method, ...] = get_args(Method)
 """Every :data:`Method`, in the order of the module docstring's table."""
+DISTORTION_COEFFICIENTS: tuple[str, ...] = CAMERA_PARAMS[DISTORTION]
+"""The plumb_bob coefficients a distortion prior may name: k1, k2, p1, p2, k3."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -112,6 +115,24 @@ class RefineConfig:
             one camera only (``camera_model.fixed`` holds a parameter for every camera);
             e.g. a camera's pose, which also fixes a wand-only cost's gauge. ``airls`` and
             ``lm`` only (:mod:`mocap_calib.core.refine.fixing` parses ``--fix``).
+        distortion_prior_sd: ``(coefficient, sd)`` pairs: a Gaussian prior on each named
+            plumb_bob coefficient (:data:`DISTORTION_COEFFICIENTS`, dimensionless) of every
+            camera, centred on the initial rig's value (the static stage's DLT rig: 0;
+            a given ``--initial`` rig's own), in ``airls``'s maximum-likelihood step: one
+            row ``(k - k_initial) / sd`` per camera beside the noise-whitened residuals,
+            so the step minimises the negative log-posterior instead of the likelihood of
+            the comprehensive cost (eq. 10-16 and the wand reprojection, each term over
+            its noise). Empty: no prior (the pure maximum likelihood). Default ``k2``
+            0.1: a wand that stays near a camera's image centre (ring8 good-16: within
+            0.16 focal lengths of cam1's) leaves the r^4 term almost unobserved and k2
+            ran to its box bound (-1, truth 0.09), 1.22x the noise floor at 1000 frames
+            against the reference BA's 1.05; with the prior 1.03 (README, Quality gates).
+            Where the samples reach out, the data outweigh it: an image point at
+            normalised radius r tells ``(f r^5 / sigma)^2`` about k2 against the prior's
+            ``1 / sd^2`` = 100; at f 1000 px and 0.1 px noise that is ~600 at r 0.3 (a
+            few such points decide k2) and ~1 at r 0.16 (hundreds leave it near its
+            prior). Not in AIRLS itself (the ridge is its prior) nor in the other
+            methods (``lm``, the reference BA, has none).
     """
 
     terms: CostTerms | None = None
@@ -128,9 +149,11 @@ class RefineConfig:
     polish_handover_tol: float = 1e-4
     max_wand_frames: int = 50_000
     fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
+    distortion_prior_sd: tuple[tuple[str, float], ...] = (('k2', 0.1),)
 
     def __post_init__(self) -> None:
         check_field_types(self, 'refine parameter')
+        self._check_prior()
         object.__setattr__(self, 'fixed_per_camera', frozenset(self.fixed_per_camera))
         bad = sorted(p for _, p in self.fixed_per_camera if p not in CAMERA_PARAMS)
         if bad:
@@ -164,6 +187,28 @@ class RefineConfig:
         if self.terms is not None and not self.terms:
             raise ConfigError('refine.terms: at least one term is needed')
 
+    def _check_prior(self) -> None:
+        names = [k for k, _ in self.distortion_prior_sd]
+        bad = sorted(set(names) - set(DISTORTION_COEFFICIENTS))
+        if bad:
+            raise ConfigError(
+                f'refine.distortion_prior_sd: unknown coefficients {bad}; choose from '
+                f'{list(DISTORTION_COEFFICIENTS)}'
+            )
+        twice = sorted({k for k in names if names.count(k) > 1})
+        if twice:
+            raise ConfigError(f'refine.distortion_prior_sd: {twice} given more than once')
+        for k, sd in self.distortion_prior_sd:
+            if not (math.isfinite(sd) and sd > 0):
+                raise ConfigError(
+                    f'refine.distortion_prior_sd.{k} must be a finite number > 0, got {sd!r}'
+                )
+        object.__setattr__(
+            self,
+            'distortion_prior_sd',
+            tuple((k, float(sd)) for k, sd in sorted(self.distortion_prior_sd)),
+        )
+
     @classmethod
     def from_mapping(cls, data: Mapping[str, object]) -> RefineConfig:
         """From a parsed YAML mapping; unknown keys at any level raise ConfigError.
@@ -173,7 +218,8 @@ class RefineConfig:
         (``max_iterations, tol, weight_tol, balance, inner_max_iterations`` and ``lm``),
         ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
         ``polish``, ``outlier_factor``, ``polish_handover_tol``, ``fixed_per_camera``
-        (``{cam0: [rx, ry, ...]}``).
+        (``{cam0: [rx, ry, ...]}``), ``distortion_prior_sd`` (``{k2: 0.1}``; ``{}`` or
+        null: none).
         """
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - allowed)
@@ -224,6 +270,15 @@ class RefineConfig:
             kwargs['fixed_per_camera'] = frozenset(
                 (str(cam), str(p)) for cam, params in raw.items() for p in params
             )
+        if 'distortion_prior_sd' in data:
+            raw = data['distortion_prior_sd']
+            raw = {} if raw is None else raw
+            if not isinstance(raw, Mapping) or not all(is_real(v) for v in raw.values()):
+                raise ConfigError(
+                    'refine.distortion_prior_sd must map coefficients to standard deviations '
+                    f'(e.g. {{k2: 0.1}}), got {raw!r}'
+                )
+            kwargs['distortion_prior_sd'] = tuple((str(k), float(v)) for k, v in raw.items())
         for key in ('min_wand_frames', 'max_wand_frames'):
             if key in data:
                 v = data[key]

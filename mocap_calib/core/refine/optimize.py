@@ -31,7 +31,11 @@ wand frames, mismatches) are dropped, every other residual is divided by its ter
 noise level (the RMS of the term's kept errors per component) and LM minimises that
 weighted sum of squares from the AIRLS solution (warm-started at AIRLS's last damping
 and Jacobian), without the ridge: the maximum
-likelihood under Gaussian noise of the observations AIRLS accepted. Measured with
+likelihood under Gaussian noise of the observations AIRLS accepted (with
+``RefineConfig.distortion_prior_sd``, by default on k2, a Gaussian prior row per camera
+on the distortion coefficients it names, centred on the initial rig's: the maximum a
+posteriori, which keeps a coefficient the wand leaves unobserved near its prior instead
+of at its box bound). Measured with
 ``bench/bench_optimize.py`` (5 seeds, 1000 wand frames one in 8): the validation error
 drops by 0.1-1 % against AIRLS alone and against ``lm``.
 
@@ -120,6 +124,7 @@ __all__ = [
     'ridge_scales',
     'condition_initial_rig',
     'noise_weights',
+    'distortion_prior',
 ]
 
 _log = logging.getLogger(__name__)
@@ -383,6 +388,16 @@ def _fixed_ridge_and_bounds(
     return rs, lo, hi
 
 
+def distortion_prior(problem: CostProblem, cfg: RefineConfig) -> Array:
+    """(C n_free,) sqrt-weights ``1 / sd`` of ``cfg.distortion_prior_sd``'s rows on the
+    free distortion coefficients of every camera (0 elsewhere and for a coefficient the
+    camera model holds fixed)."""
+    full = np.zeros((problem.n_cameras, len(CAMERA_PARAMS)))
+    for name, sd in cfg.distortion_prior_sd:
+        full[:, CAMERA_PARAMS.index(name)] = 1.0 / sd
+    return np.asarray(full[:, problem.free].reshape(-1))
+
+
 def _run_airls(
     problem: CostProblem, x0: Array, cfg: RefineConfig, progress: _Report | None = None
 ) -> AIRLSResult:
@@ -412,7 +427,13 @@ def _run_airls(
     # lm.initial_damping the step would spend iterations lowering it, a third each), and
     # the Jacobian at out.x from AIRLS's memo
     mu = min(out.damping, cfg.lm.initial_damping)
-    ml = _run_lm(problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo)
+    prior = distortion_prior(problem, cfg)
+    ml = _run_lm(
+        problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo,
+        prior=(prior, x0) if np.any(prior) else None,
+    )  # fmt: skip
+    if np.any(prior):
+        summary += '; prior ' + ', '.join(f'{k} sd {sd:g}' for k, sd in cfg.distortion_prior_sd)
     if progress is not None:
         progress(
             f'maximum-likelihood LM pass: {ml.status} after {ml.iterations} iterations',
@@ -435,15 +456,26 @@ def _run_lm(
     sqrt_w: Array | None = None,
     initial_damping: float | None = None,
     memo: dict[bytes, tuple[Array, Jacobian]] | None = None,
+    prior: tuple[Array, Array] | None = None,
 ) -> LMResult:
     """LM from ``x0`` on the residual rows scaled by ``sqrt_w`` (None: unweighted), with
     the Tikhonov rows of weight ``ridge`` toward ``x0``, starting at ``initial_damping``
     (None: ``cfg.lm``'s) and reusing the Jacobians of ``memo`` (see
-    :func:`_schur_linearizer`)."""
+    :func:`_schur_linearizer`). ``prior``: ``(sqrt_w, centre)``, (C n_free,) sqrt-weights
+    and (n_params,) centre of Gaussian prior rows replacing the ridge's rows where their
+    weight is larger (:func:`distortion_prior`)."""
     ridge_sqrt, lo, hi = _fixed_ridge_and_bounds(
         problem, cfg, np.sqrt(ridge) / ridge_scales(problem), x0
     )
-    _, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
+    x_ref = x0
+    if prior is not None:
+        prior_sqrt, centre = prior
+        nc = problem.n_camera_params
+        use = prior_sqrt > ridge_sqrt
+        ridge_sqrt = np.where(use, prior_sqrt, ridge_sqrt)
+        x_ref = x0.copy()
+        x_ref[:nc] = np.where(use, centre[:nc], x0[:nc])
+    _, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x_ref, memo)
     sw = np.ones(residual(x0).size) if sqrt_w is None else sqrt_w
     lm_cfg = cfg.lm
     if initial_damping is not None:
