@@ -83,7 +83,8 @@ window.addEventListener('load', () => {
 
 @pytest.fixture(scope='module')
 def failed_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real run that fails its coverage gates (a short wave), with validation takes."""
+    """A real run that fails its gates: the validation takes' wand lengths given 2 % long
+    (a wrong length a user could type), which their error and bias gates refuse."""
     cfg = SimConfig(preset='paper4', static_frames=5, wand_frames=150, validation_frames=60)
     s = simulate_session(cfg, np.random.default_rng(SEED))
     sizes = [(c.width_px, c.height_px) for c in s.rig.cameras]
@@ -93,9 +94,15 @@ def failed_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
         THREE_AXIS_FRAME,
         sizes,
         PipelineConfig(method='airls'),
-        validation={t.name: (t.observations, float(t.wand_length_mm or 0)) for t in s.validation},
+        validation={
+            t.name: (t.observations, 1.02 * float(t.wand_length_mm or 0)) for t in s.validation
+        },
     )
-    assert not result.published  # 150 frames cover too little of the images
+    assert not result.published
+    assert {g.name for g in result.gates.results if not g.passed} == {
+        'max_validation_error_ratio',
+        'max_validation_bias_ratio',
+    }
     out = tmp_path_factory.mktemp('cal')
     write_result(out, result, inputs={'simulated': SEED}, frame=THREE_AXIS_FRAME)
     return write_report(out, result)
