@@ -9,11 +9,19 @@ do not matter) and how many frames it has dropped or delivered late.
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-__all__ = ['STALL_S', 'MATCHER_SILENT_S', 'TOGETHER_S', 'CameraHealth', 'stall_message']
+__all__ = [
+    'STALL_S',
+    'MATCHER_SILENT_S',
+    'TOGETHER_S',
+    'CameraHealth',
+    'stall_message',
+    'stall_cause',
+]
 
 #: Seconds without a wand frame before the status calls the collection stalled.
 STALL_S = 5.0
@@ -108,3 +116,12 @@ def stall_message(
         'every camera delivers frames; is the wand in view of two cameras or more, and '
         'does the rig on /mocap/rig fit them?'
     )
+
+
+def stall_cause(text: str) -> str:
+    """The cause a :func:`stall_message` names, without its figures (seconds, clock
+    times, frame counts): two messages of one stall with the same cause give the same
+    string, so a stall is recorded again only when what it names changes (e.g. from
+    ``every camera delivers frames`` to ``camera 'cam2' silent since ...`` once the
+    camera's silence outlasts the stall threshold). '' for ''."""
+    return re.sub(r'\d+(\.\d+)?', '#', text)

@@ -42,7 +42,7 @@ from tf2_msgs.msg import TFMessage
 
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.session import CalibrationSession
-from mocap_calib.core.stall import stall_message
+from mocap_calib.core.stall import stall_cause, stall_message
 from mocap_calib.io.bags import TAKES_TOPIC
 from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
@@ -90,7 +90,7 @@ class CalibratorNode(Node):
             timer=False,  # ticked by the intake thread: an executor timer costs more
         )  # fmt: skip
         self._intake.every(prog.PROGRESS_PERIOD_S, self.progress.tick)
-        self._stalled = ''  # the stall last shown (logged when it begins and ends)
+        self._stalled = ''  # the stall last shown (logged when it begins, its cause changes, ends)
         self._stall_began: float | None = None  # monotonic time it began
         self._matcher: tuple[float, prog.NodeProgress] | None = None  # (monotonic, progress)
         self.live = LiveCalibration(
@@ -244,6 +244,9 @@ class CalibratorNode(Node):
         if msg.stall and not self._stalled:  # a stall begins: logged, and kept
             self._stall_began = now
             self.get_logger().warning(msg.stall)
+            self.live.event(f'stall: {msg.stall}')
+        elif msg.stall and stall_cause(msg.stall) != stall_cause(self._stalled):
+            self.get_logger().warning(msg.stall)  # the same stall, its cause now known
             self.live.event(f'stall: {msg.stall}')
         elif self._stalled and not msg.stall:  # and its end
             lasted = now - (self._stall_began or now)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import calendar
 
-from mocap_calib.core.stall import CameraHealth, stall_message
+from mocap_calib.core.stall import CameraHealth, stall_cause, stall_message
 
 NOW = calendar.timegm((2026, 12, 21, 12, 1, 10, 0, 0, 0))  # 12:01:10 UTC
 
@@ -72,3 +72,19 @@ def test_cameras_silent_together_are_one_cause_their_host() -> None:
     apart = {'cam0': CameraHealth(4.2), 'cam1': CameraHealth(9.0)}
     text = stall_message(waited_s=4, cameras=apart, matcher_age_s=0.5, now_wall_s=NOW, stall_s=1)
     assert "camera 'cam0' silent since" in text and "camera 'cam1' silent since" in text
+
+
+def test_a_stall_s_cause_changes_when_what_it_names_does_not_as_its_seconds_tick() -> None:
+    """The calibrator records a stall when it begins and again when its cause changes
+    (stall_cause): the seconds ticking must not count as a change, a camera found silent
+    must."""
+    busy = {'cam0': CameraHealth(0.01), 'cam1': CameraHealth(0.02)}
+    quiet = {'cam0': CameraHealth(0.01), 'cam1': CameraHealth(6.5)}
+    at = [
+        stall_message(waited_s=w, cameras=c, matcher_age_s=0.1, now_wall_s=NOW + w)
+        for w, c in ((6, busy), (7, busy), (7, quiet), (8, quiet))
+    ]
+    assert at[0] != at[1] and stall_cause(at[0]) == stall_cause(at[1])
+    assert stall_cause(at[1]) != stall_cause(at[2])  # cam1 now named
+    assert "camera 'cam1' silent" in at[2] and stall_cause(at[2]) == stall_cause(at[3])
+    assert stall_cause('') == ''
