@@ -12,7 +12,7 @@ Conventions (ARCHITECTURE.md, "File contracts"):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TypeAlias
+from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +24,8 @@ __all__ = [
     'Camera',
     'Rig',
     'distort_normalized',
+    'plumb_bob',
+    'plumb_bob_jacobian',
     'undistort_normalized',
     'rotation_from_rvec',
     'rvec_from_rotation',
@@ -45,23 +47,59 @@ def _frozen_array(value: npt.ArrayLike, shape: tuple[int, ...], what: str) -> Ar
     return arr
 
 
+def plumb_bob(x: Any, y: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: Any) -> tuple[Any, Any]:
+    """The plumb_bob distortion of ideal normalised ``(x, y)`` (OpenCV; paper eq. 4-5).
+
+    The one place the polynomial is written. Element by element, so the arguments are
+    floats or arrays that broadcast: the numpy paths pass arrays, and the compiled kernels
+    (``geometry/kernels``, ``refine/kernels``) inline this very function
+    (``numba.njit(inline='always')``), so compiled and numpy agree to the last bit.
+    (numba's cache does not see a change here: a kernel whose source file is unchanged
+    keeps its cached code, so after editing this, delete the ``__pycache__/*.nbi``.)
+
+    Returns:
+        ``(xd, yd)``, distorted normalised coordinates of the shape of ``x``.
+    """
+    xx = x * x
+    yy = y * y
+    xy2 = 2.0 * x * y
+    r2 = xx + yy
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx)
+    yd = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2
+    return xd, yd
+
+
+def plumb_bob_jacobian(
+    x: Any, y: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: Any
+) -> tuple[Any, Any, Any]:
+    """d(xd, yd) / d(x, y) of :func:`plumb_bob` (element by element, as it is).
+
+    Returns:
+        ``(d00, d01, d11)``: the symmetric 2 x 2 Jacobian ``[[d00, d01], [d01, d11]]``.
+    """
+    xx = x * x
+    yy = y * y
+    r2 = xx + yy
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+    d00 = radial + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    d01 = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    d11 = radial + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    return d00, d01, d11
+
+
 def distort_normalized(xy: Array, dist: Array) -> Array:
-    """Apply plumb_bob distortion in normalised coordinates (OpenCV model; paper eq. 4-5).
+    """Apply plumb_bob distortion in normalised coordinates (:func:`plumb_bob`).
 
     Args:
         xy: (N, 2) ideal normalised coordinates.
-        dist: (5,) ``[k1, k2, p1, p2, k3]``.
+        dist: (5,) ``[k1, k2, p1, p2, k3]``, or (N, 5) one row per point.
 
     Returns:
         (N, 2) distorted normalised coordinates.
     """
-    k1, k2, p1, p2, k3 = dist
-    x = xy[:, 0]
-    y = xy[:, 1]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    xd, yd = plumb_bob(xy[:, 0], xy[:, 1], *np.asarray(dist).T)
     return np.stack([xd, yd], axis=1)
 
 
@@ -78,23 +116,18 @@ def undistort_normalized(xy_d: Array, dist: Array) -> Array:
     """
     if not np.any(dist):
         return np.array(xy_d, dtype=np.float64)
-    k1, k2, p1, p2, k3 = np.asarray(dist).T
+    coefficients = np.asarray(dist).T
     xy = np.array(xy_d, dtype=np.float64)
     for _ in range(_UNDISTORT_MAX_ITER):
         x = xy[:, 0]
         y = xy[:, 1]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[:, 0]
-        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[:, 1]
-        j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        j21 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
-        det = j11 * j22 - j12 * j21
-        dx = (j22 * fx - j12 * fy) / det
-        dy = (-j21 * fx + j11 * fy) / det
+        xd, yd = plumb_bob(x, y, *coefficients)
+        d00, d01, d11 = plumb_bob_jacobian(x, y, *coefficients)
+        fx = xd - xy_d[:, 0]
+        fy = yd - xy_d[:, 1]
+        det = d00 * d11 - d01 * d01
+        dx = (d11 * fx - d01 * fy) / det
+        dy = (-d01 * fx + d00 * fy) / det
         xy[:, 0] -= dx
         xy[:, 1] -= dy
         if float(np.max(np.abs(dx) + np.abs(dy), initial=0.0)) < _UNDISTORT_TOL:

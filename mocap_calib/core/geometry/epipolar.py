@@ -29,6 +29,7 @@ from mocap_calib.core.geometry.camera import (
     Array,
     Camera,
     Rig,
+    distort_normalized,
     undistort_normalized,
 )
 
@@ -512,20 +513,7 @@ class RigGeometry:
         """
         xy = np.asarray(xy_n, dtype=np.float64)
         if np.any(self.distorted[cam]):
-            d = self.dist[cam]
-            x = xy[:, 0]
-            y = xy[:, 1]
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (d[:, 0] + r2 * (d[:, 1] + r2 * d[:, 4]))
-            p1 = d[:, 2]
-            p2 = d[:, 3]
-            xy = np.stack(
-                [
-                    x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-                    y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-                ],
-                axis=1,
-            )
+            xy = distort_normalized(xy, self.dist[cam])
         K = self.K[cam]
         u = K[:, 0, 0] * xy[:, 0] + K[:, 0, 1] * xy[:, 1] + K[:, 0, 2]
         v = K[:, 1, 1] * xy[:, 1] + K[:, 1, 2]

@@ -27,9 +27,20 @@ import math
 import numba
 import numpy as np
 
-from mocap_calib.core.geometry.camera import _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, Array
+from mocap_calib.core.geometry.camera import (
+    _UNDISTORT_MAX_ITER,
+    _UNDISTORT_TOL,
+    Array,
+    plumb_bob,
+    plumb_bob_jacobian,
+)
 
 __all__: list[str] = []
+
+#: :func:`~mocap_calib.core.geometry.camera.plumb_bob` and its Jacobian inlined into the
+#: kernels: the polynomial the numpy paths evaluate, operation for operation.
+distort = numba.njit(inline='always')(plumb_bob)
+distort_jacobian = numba.njit(inline='always')(plumb_bob_jacobian)
 
 
 def undistort_points(xy_d: Array, dist: Array) -> Array:
@@ -65,25 +76,16 @@ def undistort_rows(xy_d, dist, max_iter, tol, out):
         largest = 0.0
         nan = False
         for i in range(n):
-            k1 = dist[i, 0]
-            k2 = dist[i, 1]
-            p1 = dist[i, 2]
-            p2 = dist[i, 3]
-            k3 = dist[i, 4]
             x = out[i, 0]
             y = out[i, 1]
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-            fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[i, 0]
-            fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[i, 1]
-            j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-            j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-            j21 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-            j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * fx - j12 * fy) / det
-            dy = (-j21 * fx + j11 * fy) / det
+            k1, k2, p1, p2, k3 = dist[i, 0], dist[i, 1], dist[i, 2], dist[i, 3], dist[i, 4]
+            xd, yd = distort(x, y, k1, k2, p1, p2, k3)
+            d00, d01, d11 = distort_jacobian(x, y, k1, k2, p1, p2, k3)
+            fx = xd - xy_d[i, 0]
+            fy = yd - xy_d[i, 1]
+            det = d00 * d11 - d01 * d01
+            dx = (d11 * fx - d01 * fy) / det
+            dy = (-d01 * fx + d00 * fy) / det
             out[i, 0] = x - dx
             out[i, 1] = y - dy
             step = abs(dx) + abs(dy)

@@ -17,11 +17,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from mocap_calib.core.geometry.kernels import distort, distort_jacobian
+
 __all__: list[str] = []
 
 
 # Long: one point's projection and its 2 x 16 + 2 x 3 Jacobian, written out term by term
-# as project_points computes them (their intermediates shared).
+# as project_points computes them (the distortion polynomial is camera.plumb_bob inlined).
 @numba.njit(cache=True, nogil=True)
 def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx):
     """Project observation ``o`` of point ``pt_idx[o]`` into camera ``cam_idx[o]``.
@@ -61,21 +63,12 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
         k3 = cp[c, 9]
         x = pcx / pcz
         y = pcy / pcz
-        xx = x * x
-        yy = y * y
-        xy2 = 2.0 * x * y
-        r2 = xx + yy
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx)
-        yd = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2
+        xd, yd = distort(x, y, k1, k2, p1, p2, k3)
         uv[o, 0] = fx * xd + s * yd + cx
         uv[o, 1] = fy * yd + cy
         if not jacobian:
             continue
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        d00 = radial + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        d01 = xy2 * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        d11 = radial + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        d00, d01, d11 = distort_jacobian(x, y, k1, k2, p1, p2, k3)
         a00 = fx * d00 + s * d01
         a01 = fx * d01 + s * d11
         a10 = fy * d01
@@ -97,6 +90,10 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
         full[1, 2] = 0.0
         full[1, 3] = 1.0
         full[1, 4] = 0.0
+        xx = x * x
+        yy = y * y
+        xy2 = 2.0 * x * y
+        r2 = xx + yy
         xr2 = x * r2
         yr2 = y * r2
         xr4 = xr2 * r2

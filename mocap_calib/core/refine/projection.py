@@ -8,6 +8,8 @@ import numpy as np
 
 from mocap_calib.core.geometry.camera import (
     Array,
+    plumb_bob,
+    plumb_bob_jacobian,
     undistort_normalized,
 )
 from mocap_calib.core.refine.parameters import (
@@ -143,21 +145,11 @@ def project_points(
     x = pc[:, 0] / z
     y = pc[:, 1] / z
     fx, fy, cx, cy, s, k1, k2, p1, p2, k3 = p
-    xx = x * x
-    yy = y * y
-    xy2 = 2.0 * x * y
-    r2 = xx + yy
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx)
-    yd = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2
+    xd, yd = plumb_bob(x, y, k1, k2, p1, p2, k3)
     uv = np.stack([fx * xd + s * yd + cx, fy * yd + cy], axis=1)
     if not with_jacobian:
         return uv, np.zeros((0, 2, _N_CAM)), np.zeros((0, 2, 3))
-    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    # d(xd, yd) / d(x, y)
-    d00 = radial + 2.0 * xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
-    d01 = xy2 * dr + 2.0 * p1 * x + 2.0 * p2 * y
-    d11 = radial + 2.0 * yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    d00, d01, d11 = plumb_bob_jacobian(x, y, k1, k2, p1, p2, k3)  # d(xd, yd) / d(x, y)
     # d(u, v)/d(x, y) = [[fx, s], [0, fy]] @ D
     a00 = fx * d00 + s * d01
     a01 = fx * d01 + s * d11
@@ -180,6 +172,10 @@ def project_points(
     Jc[:, 1, 3] = 1.0
     # distortion coefficients (k1, k2, p1, p2, k3): d(xd, yd)/dk, then through
     # [[fx, s], [0, fy]]
+    xx = x * x
+    yy = y * y
+    xy2 = 2.0 * x * y
+    r2 = xx + yy
     xr2 = x * r2
     yr2 = y * r2
     xr4 = xr2 * r2
