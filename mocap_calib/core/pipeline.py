@@ -31,7 +31,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.refine.in_mm import refine_in_unit
+from mocap_calib.core.refine.in_mm import refine_in_unit, refit_in_unit
 from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult
 from mocap_calib.core.rematch import (
     MatchRefine,
@@ -43,7 +43,6 @@ from mocap_calib.core.rematch import (
     static_blob_rows,
 )
 from mocap_calib.core.samples import StaticSamples, WandSamples
-from mocap_calib.core.stability import Refit
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
 from mocap_calib.core.static_object import StaticObject
 from mocap_calib.core.validation import ValidationResult, validate_take
@@ -262,28 +261,12 @@ def refine_stage(
     )
     report = evaluate_gates(
         result.rig, wand, wand_length_mm, config.gates, static=static_samples, obj=obj,
-        refit=_refit(initial, static_samples, obj, wand_length_mm, config),
+        refit=refit_in_unit(
+            initial, static_samples, obj, wand_length_mm, unit_mm=config.gates.unit_mm,
+            method=config.method, config=config.refine,
+        ),
     )  # fmt: skip
     return result, _with_first(scale, report)
-
-
-def _refit(
-    initial: Rig,
-    static_samples: StaticSamples,
-    obj: StaticObject,
-    wand_length_mm: float,
-    config: PipelineConfig,
-) -> Refit:
-    """The gates' refit (:func:`~mocap_calib.core.stability.camera_motion`): the stage's
-    refinement from ``initial`` on the samples it is given."""
-
-    def refit(w: WandSamples) -> Rig:
-        return refine_in_unit(
-            initial, static_samples, w, obj, wand_length_mm, unit_mm=config.gates.unit_mm,
-            method=config.method, config=config.refine,
-        ).rig  # fmt: skip
-
-    return refit
 
 
 def _with_first(first: GateResult, report: GateReport) -> GateReport:
@@ -478,7 +461,15 @@ def wand_stage(
         obj=obj,
         flagged=mr.flagged,
         frames=mr.frames,
-        refit=_refit(initial, static_samples, obj, wand_length_mm, config),
+        refit=refit_in_unit(
+            initial,
+            static_samples,
+            obj,
+            wand_length_mm,
+            unit_mm=config.gates.unit_mm,
+            method=config.method,
+            config=config.refine,
+        ),
     )
     offsets = frame_offsets_px(
         mr.static_obs,

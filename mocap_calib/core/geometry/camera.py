@@ -54,8 +54,8 @@ def plumb_bob(x: Any, y: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: Any) -> tu
     floats or arrays that broadcast: the numpy paths pass arrays, and the compiled kernels
     (``geometry/kernels``, ``refine/kernels``) inline this very function
     (``numba.njit(inline='always')``), so compiled and numpy agree to the last bit.
-    (numba's cache does not see a change here: a kernel whose source file is unchanged
-    keeps its cached code, so after editing this, delete the ``__pycache__/*.nbi``.)
+    (numba's cache does not see a change here, only in the kernel's own file: ``./run``
+    drops the cached kernels when this file changes.)
 
     Returns:
         ``(xd, yd)``, distorted normalised coordinates of the shape of ``x``.

@@ -26,7 +26,7 @@ from mocap_calib.core.refine.optimize import RefineResult, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
-__all__ = ['refine_in_unit', 'scale_rig', 'scale_term_statistics']
+__all__ = ['refine_in_unit', 'refit_in_unit', 'scale_rig', 'scale_term_statistics']
 
 # the length terms of TermStatistics (the others are px or deg)
 _LENGTH_TERMS = ('three_d_mm', 'distance_mm', 'wand_length_mm', 'static_mm', 'total_mm')
@@ -110,3 +110,26 @@ def refine_in_unit(
         before=scale_term_statistics(out.before, back),
         after=scale_term_statistics(out.after, back),
     )
+
+
+def refit_in_unit(
+    initial_rig: Rig,
+    static_samples: StaticSamples,
+    static_object: StaticObject,
+    wand_length_mm: float,
+    *,
+    unit_mm: float,
+    method: str = 'airls',
+    config: RefineConfig | None = None,
+) -> Callable[[WandSamples], Rig]:
+    """:func:`refine_in_unit` from ``initial_rig`` as a function of the wand samples
+    alone: the gates' refit (:func:`~mocap_calib.core.stability.camera_motion` solves
+    the calibration again without a moved camera's later samples)."""
+
+    def refit(wand_samples: WandSamples) -> Rig:
+        return refine_in_unit(
+            initial_rig, static_samples, wand_samples, static_object, wand_length_mm,
+            unit_mm=unit_mm, method=method, config=config,
+        ).rig  # fmt: skip
+
+    return refit

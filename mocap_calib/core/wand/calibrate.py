@@ -38,7 +38,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import matcher_for_wand
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.fixing import PARAMETER_GROUPS, FixSpec
-from mocap_calib.core.refine.in_mm import refine_in_unit
+from mocap_calib.core.refine.in_mm import refine_in_unit, refit_in_unit
 from mocap_calib.core.refine.optimize import CameraBounds, RefineConfig, RefineResult
 from mocap_calib.core.refine.parameters import CameraModel, CostTerms
 from mocap_calib.core.rematch import RematchConfig, static_blob_rows
@@ -192,6 +192,18 @@ def _bounds_for(rig: Rig, base: CameraBounds, unit_mm: float = 1.0) -> CameraBou
     return replace(base, translation_mm=max(base.translation_mm, 0.25 * size_mm))
 
 
+def _wand_refit(
+    start: Rig, wand_length_mm: float, config: RefineConfig, unit_mm: float
+) -> Callable[[WandSamples], Rig]:
+    """:func:`refine_on_wand` from ``start`` as a function of the wand samples: the gates'
+    refit (:func:`~mocap_calib.core.stability.camera_motion`)."""
+
+    def refit(wand: WandSamples) -> Rig:
+        return refine_on_wand(start, wand, wand_length_mm, config, unit_mm=unit_mm).rig
+
+    return refit
+
+
 def refine_on_wand(
     initial: Rig,
     wand: WandSamples,
@@ -306,11 +318,7 @@ def calibrate_wand_only(
         refined = refine_on_wand(refined.rig, wand, wand_length_mm, cfg.refine, unit_mm=unit_mm)
         timings['refinement_2'] = time.perf_counter() - t
     rig = camera_frame_gauge(refined.rig, 0)
-    start = refined.rig
-
-    def refit(w: WandSamples) -> Rig:
-        return refine_on_wand(start, w, wand_length_mm, cfg.refine, unit_mm=unit_mm).rig
-
+    refit = _wand_refit(refined.rig, wand_length_mm, cfg.refine, unit_mm)
     gates = evaluate_gates(rig, wand, wand_length_mm, cfg.gates, refit=refit)
     timings['total'] = time.perf_counter() - t0
     _log.info('wand-only: %s', gates.summary())
@@ -419,13 +427,10 @@ def refine_from_rig(
         )  # fmt: skip
         rig = refined.rig
         world = 'static'
-
-        def refit(w: WandSamples) -> Rig:
-            return refine_in_unit(
-                initial, samples, w, obj, wand_length_mm,
-                unit_mm=gate_cfg.unit_mm, method='airls', config=cfg,
-            ).rig  # fmt: skip
-
+        refit = refit_in_unit(
+            initial, samples, obj, wand_length_mm,
+            unit_mm=gate_cfg.unit_mm, method='airls', config=cfg,
+        )  # fmt: skip
         report = evaluate_gates(
             rig, wand, wand_length_mm, gate_cfg, static=samples, obj=obj, refit=refit
         )
@@ -437,9 +442,6 @@ def refine_from_rig(
         )
         rig = refined.rig if pinned else keep_world_of(refined.rig, initial)
         world = 'fixed' if pinned else 'initial'
-
-        def refit_wand(w: WandSamples) -> Rig:
-            return refine_on_wand(initial, w, wand_length_mm, cfg, unit_mm=gate_cfg.unit_mm).rig
-
-        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, refit=refit_wand)
+        refit = _wand_refit(initial, wand_length_mm, cfg, gate_cfg.unit_mm)
+        report = evaluate_gates(rig, wand, wand_length_mm, gate_cfg, refit=refit)
     return RigRefinement(rig=rig, wand=wand, refined=refined, gates=report, world=world)
