@@ -11,6 +11,8 @@ __all__ = ['VERBS']
 
 
 def add_live(sub: Subparsers) -> None:
+    from mocap_calib.core.units import LENGTH_UNITS_MM
+
     p = sub.add_parser('live', help='run the calibration nodes as processes (like ros2 launch)')
     p.add_argument(
         '--params',
@@ -48,6 +50,12 @@ def add_live(sub: Subparsers) -> None:
         help='start the detector (default: when the replayed bag has images)',
     )
     p.add_argument('--no-visualizer', action='store_true', help='do not start the visualizer')
+    p.add_argument(
+        '--unit',
+        choices=list(LENGTH_UNITS_MM),
+        help="the capture's length unit: the calibrator's gates.unit and the visualizer's "
+        "unit (default: the files', else mm)",
+    )
     p.add_argument(
         '--stop-timeout',
         type=float,
@@ -118,6 +126,7 @@ def run_live(args: argparse.Namespace) -> int:
         recording=args.recording,
         detector=args.detector,
         visualizer=not args.no_visualizer,
+        unit=args.unit,
         stop_timeout_s=args.stop_timeout,
         timeout_s=args.timeout,
     )

@@ -5,7 +5,9 @@ is built on them. ``static_frames``, ``wand_frames_target``, ``wand_frame_stride
 (:class:`~mocap_calib.core.session.SessionConfig`), ``method``, ``wand_length_mm``
 (:class:`~mocap_calib.core.pipeline.PipelineConfig`), ``gates.*``
 (:class:`~mocap_calib.core.gates.GateConfig`) and ``refine.*``
-(:class:`~mocap_calib.core.refine.optimize.RefineConfig`) are the fields of those
+(:class:`~mocap_calib.core.refine.optimize.RefineConfig`; its ``distortion_prior_sd``
+mapping as one float per coefficient, ``refine.distortion_prior_sd.k2``, negative = no
+prior on it) are the fields of those
 configs through :class:`~mocap_calib.ros.params.ConfigParameters`: their defaults are the
 offline pipeline's, a change is validated by the config and applies from the next
 calibration.
@@ -24,6 +26,7 @@ from rclpy.node import Node
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.gates import GateConfig
 from mocap_calib.core.pipeline import PipelineConfig
+from mocap_calib.core.refine.config import DISTORTION_COEFFICIENTS
 from mocap_calib.core.refine.optimize import RefineConfig
 from mocap_calib.core.rematch import RematchConfig
 from mocap_calib.core.session import MODES, SessionConfig
@@ -171,9 +174,12 @@ class CalibratorParameters:
             # gates.unit: the capture's length unit, the gates.*_mm limits converted into it
             ConfigParameters(node, GateConfig, prefix='gates.', only=[*_GATE_BOUNDS, 'unit'],
                              bounds=_GATE_BOUNDS, on_change=changed, applies=nxt),
+            # refine.distortion_prior_sd.<k1|k2|p1|p2|k3>: the final step's prior, sd per
+            # coefficient (negative = none; the YAML's {k2: 0.1} is k2 0.1, the rest -1)
             ConfigParameters(node, RefineConfig, prefix='refine.', bounds=_REFINE_BOUNDS,
-                             only=['ridge', 'polish', 'outlier_factor'], on_change=changed,
-                             applies=nxt),
+                             only=['ridge', 'polish', 'outlier_factor', 'distortion_prior_sd'],
+                             per_key={'distortion_prior_sd': DISTORTION_COEFFICIENTS},
+                             on_change=changed, applies=nxt),
             # match, refine, re-match (core/rematch.py): read at start-up
             ConfigParameters(node, RematchConfig, prefix='rematch.', bounds=_REMATCH_BOUNDS,
                              read_only=[f.name for f in fields(RematchConfig)]),

@@ -46,6 +46,7 @@ from typing import Any, Literal, TextIO
 
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.states import State
+from mocap_calib.core.units import LENGTH_UNITS_MM
 
 __all__ = [
     'NODES',
@@ -110,6 +111,9 @@ class LiveConfig:
             (live cameras that centroid on board, or a detector per camera computer, need
             none here).
         visualizer: start the visualizer node.
+        unit: the capture's length unit (``mm``, ``cm``, ``m``, ``in``) for the calibrator's
+            ``gates.unit`` and the visualizer's ``unit`` alike (the rig it draws is in
+            the calibrator's unit); None keeps the files' (default mm).
         stop_timeout_s: how long the children get to exit after SIGINT, s.
         kill_timeout_s: how long after SIGTERM before SIGKILL, s.
         timeout_s: stop everything after this long and exit 1 (None: until stopped).
@@ -124,6 +128,7 @@ class LiveConfig:
     recording: bool = False
     detector: bool | None = None
     visualizer: bool = True
+    unit: str | None = None
     stop_timeout_s: float = 10.0
     kill_timeout_s: float = 3.0
     timeout_s: float | None = None
@@ -140,6 +145,8 @@ class LiveConfig:
             raise ConfigError(
                 f"replay_start must be 'trigger' or 'now', got {self.replay_start!r}"
             )
+        if self.unit is not None and self.unit not in LENGTH_UNITS_MM:
+            raise ConfigError(f'unit: {self.unit!r} is not one of {list(LENGTH_UNITS_MM)}')
         if self.replay_rate is not None and not self.replay_rate >= 0.0:
             raise ConfigError(f'replay rate must be >= 0, got {self.replay_rate}')
         for name in ('stop_timeout_s', 'kill_timeout_s'):
@@ -299,7 +306,8 @@ PACED_BY = ('matcher', 'calibrator')
 def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     """What ``live`` sets over every ``--params`` file, as a parameters-file document.
 
-    ``--cameras`` for every node, and :data:`RECORDING_PARAMS` when a bag is replayed (here
+    ``--cameras`` for every node, ``--unit`` for the calibrator (``gates.unit``) and the
+    visualizer (``unit``), and :data:`RECORDING_PARAMS` when a bag is replayed (here
     or, ``recording``, on another host). They
     go to the nodes as one more ``--params-file``, given last: rcl lets a parameters file
     win over a ``-p`` override whatever their order on the command line (measured on
@@ -315,6 +323,10 @@ def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     if config.replay_bag is not None or config.recording:
         for node, params in RECORDING_PARAMS.items():
             doc[node] = {'ros__parameters': dict(params)}
+    if config.unit is not None:
+        for node, params in (('calibrator', {'gates': {'unit': config.unit}}),
+                             ('visualizer', {'unit': config.unit})):  # fmt: skip
+            doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(params)
     return doc
 
 

@@ -19,6 +19,7 @@ from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.relative import RelativeGates
 from mocap_calib.core.matching.sync import SyncConfig
+from mocap_calib.core.refine.config import DISTORTION_COEFFICIENTS
 from mocap_calib.core.rematch import RematchConfig
 
 __all__ = ['NODE_PARAMETERS', 'ROS_PARAMETERS', 'graph_parameters', 'parameters_elsewhere']
@@ -77,6 +78,7 @@ NODE_PARAMETERS: Mapping[str, frozenset[str]] = MappingProxyType(
                 'refine.outlier_factor',
                 'refine.polish',
                 'refine.ridge',
+                *(f'refine.distortion_prior_sd.{k}' for k in DISTORTION_COEFFICIENTS),
                 *(f'gates.{g}' for g in _CALIBRATOR_GATES),
             }
         )

@@ -10,7 +10,10 @@ config accepts the new set of values as a whole, and the node is told the new co
 
 Fields whose default is ``None`` are declared with a sentinel the config's
 ``from_mapping`` maps back to ``None`` (ROS parameters cannot hold ``None``), e.g.
-``saturation_level_dn = -1.0`` or ``wand_length_mm = 0.0``.
+``saturation_level_dn = -1.0`` or ``wand_length_mm = 0.0``. A field that maps names to
+numbers (``RefineConfig.distortion_prior_sd``) is declared as one float parameter per
+name (``per_key``): ``refine.distortion_prior_sd.k2 = 0.1``, a negative value leaving
+the name out of the mapping.
 
 Strict parameters: :func:`strict_parameters`, called once a node has declared
 everything, refuses a ``--params-file`` or ``-p`` key the node does not declare unless
@@ -150,6 +153,11 @@ class ConfigParameters(Generic[C]):
         applies: when an accepted change takes effect, said in the log (rclpy drops the
             reason of a successful ``set_parameters``), e.g. ``'from the next
             calibration'``.
+        per_key: per field whose value is ``(name, number)`` pairs, the names it may
+            hold: one float parameter ``<field>.<name>`` each, its default the field
+            default's number or -1.0; the config gets ``{name: value}`` of those >= 0
+            (a negative value = the name left out; the config checks the rest, so 0
+            is refused naming ``<field>.<name>``).
 
     Raises:
         ConfigError: the declared values (defaults or overrides) do not make a valid config.
@@ -168,6 +176,7 @@ class ConfigParameters(Generic[C]):
         fixed: Mapping[str, Any] | None = None,
         only: Sequence[str] | None = None,
         applies: str = 'at once',
+        per_key: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         self._node = node
         self._applies = applies
@@ -179,9 +188,14 @@ class ConfigParameters(Generic[C]):
         none_values = dict(none_values or {})
         hints = get_type_hints(config_cls)
         docs = field_descriptions(config_cls)
+        per_key = dict(per_key or {})
         self._names: list[str] = []
+        self._keys: dict[str, tuple[str, ...]] = {}
         for f in fields(config_cls):  # type: ignore[arg-type]
             if f.name in self._fixed or (only is not None and f.name not in only):
+                continue
+            if f.name in per_key:
+                self._declare_keys(f.name, dict(f.default), per_key.pop(f.name), docs, applies)
                 continue
             if f.default is None and f.name not in none_values:
                 raise ConfigError(
@@ -205,11 +219,35 @@ class ConfigParameters(Generic[C]):
             self._names.append(f.name)
             if f.name not in read_only:
                 _APPLIED.setdefault(node, {})[prefix + f.name] = applies
-        if bounds:
-            raise ConfigError(f'{config_cls.__name__}: bounds for unknown fields {sorted(bounds)}')
+        if bounds or per_key:
+            raise ConfigError(
+                f'{config_cls.__name__}: bounds or per_key for unknown fields '
+                f'{sorted({*bounds, *per_key})}'
+            )
         self._config = self._build({})
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
+
+    def _declare_keys(
+        self,
+        name: str,
+        default: Mapping[str, float],
+        keys: Sequence[str],
+        docs: Mapping[str, str],
+        applies: str,
+    ) -> None:
+        """One float parameter ``<prefix><name>.<key>`` per key (``per_key``)."""
+        for key in keys:
+            full = f'{self._prefix}{name}.{key}'
+            declare_node_parameter(
+                self._node,
+                full,
+                float(default.get(key, -1.0)),
+                f'{key} of {name} (negative = none): {docs.get(name, "")}',
+                read_only=False,
+            )
+            _APPLIED.setdefault(self._node, {})[full] = applies
+        self._keys[name] = tuple(keys)
 
     @property
     def config(self) -> C:
@@ -217,18 +255,28 @@ class ConfigParameters(Generic[C]):
         return self._config
 
     def _build(self, updates: Mapping[str, Any]) -> C:
-        values = {n: self._node.get_parameter(self._prefix + n).value for n in self._names}
-        values.update(updates)
+        """The config from the declared values, ``updates`` (parameter name -> value) over them."""
+
+        def value(name: str) -> Any:
+            full = self._prefix + name
+            return updates[full] if full in updates else self._node.get_parameter(full).value
+
+        values = {n: value(n) for n in self._names}
+        for name, keys in self._keys.items():
+            given = {k: value(f'{name}.{k}') for k in keys}
+            values[name] = {k: v for k, v in given.items() if not v < 0.0}
         values.update(self._fixed)
         return self._cls.from_mapping(values)  # type: ignore[attr-defined, no-any-return]
 
     def _mine(self, params: Sequence[Parameter]) -> dict[str, Any]:
-        """Field name -> new value, for the parameters of this config."""
+        """Parameter name -> new value, for the parameters of this config."""
         n = len(self._prefix)
+        keyed = {f'{name}.{k}' for name, keys in self._keys.items() for k in keys}
         return {
-            p.name[n:]: p.value
+            p.name: p.value
             for p in params
-            if p.name.startswith(self._prefix) and p.name[n:] in self._names
+            if p.name.startswith(self._prefix)
+            and (p.name[n:] in self._names or p.name[n:] in keyed)
         }
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:

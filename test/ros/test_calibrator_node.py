@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -415,6 +416,48 @@ def test_refine_parameters_reach_the_optimiser(
 
     with pytest.raises(ConfigError, match='refine.outlier_factor must be a number > 1, got 1.0'):
         small_calibrator(ros_context, tmp_path / 'c', {'refine.outlier_factor': 1.0})
+
+
+def test_the_distortion_prior_is_a_parameter_per_coefficient(
+    ros_context: Any, tmp_path: Path, small_calibrator: Any
+) -> None:
+    """refine.distortion_prior_sd.<k1|k2|p1|p2|k3>: the final step's prior (RefineConfig's
+    mapping), sd per coefficient, negative = no prior; default the offline one, {k2: 0.1};
+    a change applies from the next calibration, a bad value is refused naming it."""
+    from rclpy.parameter import Parameter
+
+    from mocap_calib.core.errors import ConfigError
+    from mocap_calib.core.refine.optimize import RefineConfig
+
+    default = small_calibrator(ros_context, tmp_path / 'a')
+    prior = default.session.config.pipeline.refine.distortion_prior_sd
+    assert prior == RefineConfig().distortion_prior_sd == (('k2', 0.1),)
+    assert default.get_parameter('refine.distortion_prior_sd.k1').value == -1.0
+    assert default.get_parameter('refine.distortion_prior_sd.k2').value == 0.1
+    sd = 'refine.distortion_prior_sd.'
+    done = default.set_parameters(
+        [Parameter(sd + 'k1', value=0.2), Parameter(sd + 'k2', value=-1.0)]
+    )
+    assert all(r.successful for r in done)
+    assert default.session.config.pipeline.refine.distortion_prior_sd == (('k1', 0.2),)
+    refused = default.set_parameters([Parameter('refine.distortion_prior_sd.p1', value=0.0)])
+    assert not refused[0].successful
+    assert 'refine.distortion_prior_sd.p1 must be a finite number > 0, got 0.0' in (
+        refused[0].reason
+    )
+    assert default.session.config.pipeline.refine.distortion_prior_sd == (('k1', 0.2),)
+    default.destroy_node()
+    node = small_calibrator(ros_context, tmp_path / 'b', {
+        'refine.distortion_prior_sd.k2': -1.0, 'refine.distortion_prior_sd.p2': 0.01})  # fmt: skip
+    assert node.session.config.pipeline.refine.distortion_prior_sd == (('p2', 0.01),)
+    node.destroy_node()
+    none = small_calibrator(ros_context, tmp_path / 'c', {'refine.distortion_prior_sd.k2': -1.0})
+    assert none.session.config.pipeline.refine.distortion_prior_sd == ()  # no prior at all
+    none.destroy_node()
+    with pytest.raises(ConfigError, match=r'refine.distortion_prior_sd.k3 must be a finite '
+                       r'number > 0, got nan'):  # fmt: skip
+        small_calibrator(ros_context, tmp_path / 'd',
+                         {'refine.distortion_prior_sd.k3': math.nan})  # fmt: skip
 
 
 def test_rematch_parameters_reach_the_pipeline(

@@ -115,6 +115,29 @@ def test_a_recording_replayed_on_another_host_gets_the_recording_params(
     assert overrides(LiveConfig()) == {}  # live cameras: the files' sync parameters
 
 
+def test_live_unit_reaches_the_calibrator_and_the_visualizer(tmp_path: Path) -> None:
+    """``live --unit cm``: the calibrator's gates.unit and the visualizer's unit, in the
+    overrides file every node gets last (so it wins over the --params files), merged with
+    the recording parameters; a unit it does not know is refused before anything starts."""
+    from mocap_calib.cli.app import build_parser
+
+    args = build_parser().parse_args(['live', '--unit', 'cm', '--recording'])
+    config = LiveConfig(unit=args.unit, recording=args.recording)
+    ov = tmp_path / 'ov.yaml'
+    specs = plan(config, ov)
+    assert all(s.argv[-2:] == ('--params-file', str(ov)) for s in specs)
+    write_overrides(ov, config)
+    doc = check_params_file(ov)
+    assert doc['calibrator'] == {'gates': {'unit': 'cm'}}
+    assert doc['visualizer'] == {'unit': 'cm'}
+    assert doc['matcher'] == dict(RECORDING_PARAMS['matcher'])
+    assert 'unit' not in str(overrides(LiveConfig()))
+    with pytest.raises(ConfigError, match=r"unit: 'km' is not one of \['mm', 'cm', 'm', 'in'\]"):
+        LiveConfig(unit='km')
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(['live', '--unit', 'km'])
+
+
 def test_plan_refuses_what_would_fail_later(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match='parameters file .*missing.yaml does not exist'):
         plan(LiveConfig(params_files=(tmp_path / 'missing.yaml',)))
