@@ -19,6 +19,7 @@ from mocap_calib.cli import bags, calibrate, formats, history, lab, live, valida
 from mocap_calib.cli.common import Handler, Verb
 from mocap_calib.cli.progress import clear_lines
 from mocap_calib.core.errors import MocapCalibError
+from mocap_calib.heap import keep_freed_memory
 
 __all__ = ['COMMANDS', 'build_parser', 'main']
 
@@ -74,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit status."""
+    keep_freed_memory()  # freed arrays' pages reused, not faulted in again (mocap_calib.heap)
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(

@@ -43,6 +43,7 @@ from tf2_msgs.msg import TFMessage
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.session import CalibrationSession
 from mocap_calib.core.stall import stall_cause, stall_message
+from mocap_calib.heap import keep_freed_memory
 from mocap_calib.io.bags import TAKES_TOPIC
 from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
@@ -262,6 +263,7 @@ class CalibratorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """``ros2 run mocap_calib calibrator_node`` / ``mocap-calib`` live entry point."""
+    keep_freed_memory()  # the refinement's arrays reuse freed pages (mocap_calib.heap)
     run_node('calibrator_node', CalibratorNode, args, lambda: MultiThreadedExecutor(num_threads=2))
 
 
