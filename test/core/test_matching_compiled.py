@@ -16,7 +16,7 @@ import pytest
 from mocap_calib.core.geometry import epipolar
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
-from mocap_calib.core.matching import assignment
+from mocap_calib.core.matching import assignment, streaming
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.results import MatchResult
 from mocap_calib.core.matching.streaming import Matcher, match_take
@@ -71,12 +71,12 @@ FLOATS = ('uv_px', 'points_w_mm', 'reprojection_rms_px', 'wand_length_mm')
 @pytest.fixture()
 def reference() -> Iterator[None]:
     """Run the test body's matching with the numpy reference, then restore the switch."""
-    before = assignment.COMPILED
-    assignment.COMPILED = False
+    before = assignment.COMPILED, streaming.COMPILED
+    assignment.COMPILED = streaming.COMPILED = False
     try:
         yield
     finally:
-        assignment.COMPILED = before
+        assignment.COMPILED, streaming.COMPILED = before
 
 
 def both(
@@ -84,14 +84,14 @@ def both(
 ) -> tuple[MatchResult, MatchResult]:
     rig = dlt_rig(rig_session) if rig is None else rig
     obs = rig_session.wand.observations
-    before = assignment.COMPILED, epipolar.COMPILED
+    before = assignment.COMPILED, epipolar.COMPILED, streaming.COMPILED
     try:
-        assignment.COMPILED = epipolar.COMPILED = False
+        assignment.COMPILED = epipolar.COMPILED = streaming.COMPILED = False
         ref = match_take(rig, obs, config)
-        assignment.COMPILED = epipolar.COMPILED = True
+        assignment.COMPILED = epipolar.COMPILED = streaming.COMPILED = True
         new = match_take(rig, obs, config)
     finally:
-        assignment.COMPILED, epipolar.COMPILED = before
+        assignment.COMPILED, epipolar.COMPILED, streaming.COMPILED = before
     return ref, new
 
 
@@ -197,7 +197,7 @@ def test_live_compiled_equals_offline_reference(reference: None) -> None:
     rig = dlt_rig(sess)
     obs = sess.wand.observations
     ref = match_take(rig, obs, CONFIG)
-    assignment.COMPILED = True
+    assignment.COMPILED = streaming.COMPILED = True
     matcher = Matcher(rig, CONFIG)
     for i, f in enumerate(ref.frame.tolist()):
         rows = np.flatnonzero(obs.frame == f)
@@ -223,3 +223,61 @@ def test_frame_without_pairs_and_empty_frame() -> None:
     assert out.stats.blobs_dropped_unmatched == 2
     out = matcher.push(Observations.empty(rig.names), frame=1)
     assert out.stats.blobs_total == 0
+
+
+def test_live_finish_compiled_equals_numpy_frame_by_frame() -> None:
+    """Each pushed frame's merged and gap-filled views, reasons and stats: the compiled
+    ``streaming._finish`` equals the numpy one (distorted rig: filled views distorted;
+    a wide merge separation so that merged blobs occur)."""
+    sess = session('paper4', frames=200, ghost_rate=0.5, dropout=0.15, seed=4)
+    config = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM, merge_separation_px=120.0)
+    obs = sess.wand.observations
+    matchers = {flag: Matcher(sess.rig, config) for flag in (False, True)}
+    merged = filled = 0
+    before = streaming.COMPILED
+    try:
+        for f in np.unique(obs.frame).tolist():
+            rows = np.flatnonzero(obs.frame == f)
+            out = {}
+            for flag, matcher in matchers.items():
+                streaming.COMPILED = flag
+                out[flag] = matcher.push(obs.take(rows))
+            ref, new = out[False], out[True]
+            for name in DISCRETE:
+                np.testing.assert_array_equal(getattr(new, name), getattr(ref, name), name)
+            for name in FLOATS:
+                np.testing.assert_allclose(
+                    getattr(new, name), getattr(ref, name), rtol=0, atol=1e-9, err_msg=name
+                )
+            assert new.stats == ref.stats
+            merged += ref.stats.blobs_dropped_merged
+            filled += int(np.count_nonzero(ref.filled))
+    finally:
+        streaming.COMPILED = before
+    assert merged > 0
+    assert filled > 0
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_pushed_frame_rows_equal_numpy(seed: int) -> None:
+    """The compiled sort, undistortion and rank of a pushed frame (``_prepare_pushed``)
+    equal ``assignment._prepare``'s to the bit: ties, NaN, blobs outside the image and
+    beyond ``max_blobs_per_camera``, on a distorted rig."""
+    sess = session('paper4', frames=3)
+    geo = epipolar.RigGeometry.from_rig(sess.rig)
+    config = MatcherConfig(max_blobs_per_camera=5)
+    rng = np.random.default_rng(seed)
+    n = 40
+    cam = rng.integers(0, 4, n)
+    uv = rng.uniform(-30.0, 1300.0, (n, 2)).round(0)  # rounded: ties in u and v
+    uv[rng.random(n) < 0.1, 0] = np.nan
+    uv[rng.random(n) < 0.1, 1] = np.inf
+    uv[5:8] = uv[0]  # identical rows keep their input order
+    cam[5:8] = cam[0]
+    ref = assignment._prepare(geo, config, np.zeros(n, dtype=np.int64), cam, uv, np.zeros(1, int))
+    new = streaming._prepare_pushed(geo, config, cam, uv, 0)
+    for name in ('order', 'fpos', 'cam', 'xy_n', 'uvi', 'ok', 'rank', 'frames', 'start'):
+        np.testing.assert_array_equal(getattr(new, name), getattr(ref, name), err_msg=name)
+    np.testing.assert_array_equal(new.uv_px, ref.uv_px)
+    assert ref.ok.any() and not ref.ok.all()
+    assert (ref.rank >= config.max_blobs_per_camera).any()

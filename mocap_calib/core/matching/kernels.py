@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from mocap_calib.core.geometry.kernels import solve3
+from mocap_calib.core.geometry.kernels import solve3, undistort_rows
 
 __all__: list[str] = []
 
@@ -591,6 +591,223 @@ def dense_finish(
                 out_X[b, k, m] = Xr[b, k, m]
 
 
+@numba.njit(cache=True, nogil=True)
+def finish_frames(
+    R, t, focal, K, dist, distorted, size, fpos, uv_px, xy_n, ok, partner, order, track_id,
+    slot_rows, X, point_measured, point_filled, gate_px, merge_px, min_depth, wand_mm,
+    wand_tol_mm, uv, measured, filled, length, length_ok, wand_valid, counts, row_reason,
+    row_track, row_slot,
+):  # fmt: skip
+    """Step 7 and the per-frame accounting of ``streaming._finish`` for F frames.
+
+    The same values as the numpy reference: the slots' normalised projections (``front``:
+    depth above ``min_depth``), merged views (two live markers within ``merge_px`` in a
+    camera, one blob between them), measured views' pixels, gap-filled views (each
+    camera's distortion and ``K``, inside the image), blob reasons and each blob's track
+    and slot (``order``: input row of each sorted row), wand length and the reason counts.
+
+    Args:
+        fpos (N,), uv_px (N, 2), xy_n (N, 2), ok (N,), partner (N,): the sorted rows.
+        track_id (F, M), slot_rows (F, M, C) (modified: merged views set to -1), X (F, M, 3)
+            mm, point_measured (F, M), point_filled (F, M): the tracker's slots.
+        wand_mm: the wand length, NaN = unknown.
+        uv (F, M, C, 2), measured, filled (F, M, C), length (F,), length_ok, wand_valid
+            (F,), counts (F, 4), row_reason, row_track, row_slot (N,): written.
+    """
+    F, M, C = slot_rows.shape
+    N = fpos.shape[0]
+    xy = np.empty((M, C, 2))
+    front = np.empty((M, C), dtype=np.bool_)
+    merged = np.zeros((M, C), dtype=np.bool_)
+    live = np.empty(M, dtype=np.bool_)
+    reason = np.empty(N, dtype=np.int8)
+    track_s = np.full(N, -1, dtype=np.int64)
+    slot_s = np.full(N, -1, dtype=np.int64)
+    for i in range(N):
+        reason[i] = 1 if ok[i] and partner[i] else 3  # ghost, else unmatched
+    for f in range(F):
+        for m in range(M):
+            live[m] = track_id[f, m] >= 0 and (point_measured[f, m] or point_filled[f, m])
+            for c in range(C):
+                front[m, c] = _project(R, t, X[f, m], c, min_depth, xy[m, c])
+                merged[m, c] = False
+        if M >= 2:
+            for k in range(M):
+                for k2 in range(M):
+                    if k2 == k or not (live[k] and live[k2]):
+                        continue
+                    for c in range(C):
+                        if not (front[k, c] and front[k2, c]):
+                            continue
+                        if slot_rows[f, k, c] < 0 or slot_rows[f, k2, c] >= 0:
+                            continue
+                        sep = math.hypot(xy[k, c, 0] - xy[k2, c, 0], xy[k, c, 1] - xy[k2, c, 1])
+                        if not sep * focal[c] < merge_px:
+                            continue
+                        r = slot_rows[f, k, c]
+                        e = math.hypot(xy_n[r, 0] - xy[k2, c, 0], xy_n[r, 1] - xy[k2, c, 1])
+                        if e * focal[c] < gate_px:
+                            merged[k, c] = True
+        for m in range(M):
+            for c in range(C):
+                if merged[m, c]:
+                    reason[slot_rows[f, m, c]] = 2
+                    slot_rows[f, m, c] = -1
+        for m in range(M):
+            for c in range(C):
+                r = slot_rows[f, m, c]
+                measured[f, m, c] = r >= 0
+                filled[f, m, c] = False
+                uv[f, m, c, 0] = 0.0
+                uv[f, m, c, 1] = 0.0
+                if r >= 0:
+                    uv[f, m, c, 0] = uv_px[r, 0]
+                    uv[f, m, c, 1] = uv_px[r, 1]
+                elif live[m] and front[m, c]:
+                    x = xy[m, c, 0]
+                    y = xy[m, c, 1]
+                    if distorted[c]:
+                        d = dist[c]
+                        r2 = x * x + y * y
+                        radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
+                        xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x)
+                        yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y
+                        x = xd
+                        y = yd
+                    u = K[c, 0, 0] * x + K[c, 0, 1] * y + K[c, 0, 2]
+                    v = K[c, 1, 1] * y + K[c, 1, 2]
+                    if -0.5 <= u <= size[c, 0] - 0.5 and -0.5 <= v <= size[c, 1] - 0.5:
+                        filled[f, m, c] = True
+                        uv[f, m, c, 0] = u
+                        uv[f, m, c, 1] = v
+        for m in range(M):
+            for c in range(C):
+                r = slot_rows[f, m, c]
+                if r >= 0:
+                    reason[r] = 0
+                    track_s[r] = track_id[f, m]
+                    slot_s[r] = m
+        length[f] = 0.0
+        length_ok[f] = True
+        wand_valid[f] = False
+        if M == 2:
+            both = point_measured[f, 0] and point_measured[f, 1]
+            d0 = X[f, 1, 0] - X[f, 0, 0]
+            d1 = X[f, 1, 1] - X[f, 0, 1]
+            d2 = X[f, 1, 2] - X[f, 0, 2]
+            dd = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if both:
+                length[f] = dd
+                if not math.isnan(wand_mm):
+                    length_ok[f] = abs(dd - wand_mm) <= wand_tol_mm
+            wand_valid[f] = both and length_ok[f]
+    for f in range(F):
+        for j in range(4):
+            counts[f, j] = 0
+    for i in range(N):
+        counts[fpos[i], reason[i]] += 1
+        row_reason[order[i]] = reason[i]
+        row_track[order[i]] = track_s[i]
+        row_slot[order[i]] = slot_s[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _before(cam, uv, i, j):
+    """Row ``i`` sorts before row ``j`` by (camera, u, v), NaN last (``numpy.lexsort``)."""
+    if cam[i] != cam[j]:
+        return cam[i] < cam[j]
+    for k in range(2):
+        a = uv[i, k]
+        b = uv[j, k]
+        if a < b or (math.isnan(b) and not math.isnan(a)):
+            return True
+        if b < a or (math.isnan(a) and not math.isnan(b)):
+            return False
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def prepare_frame(
+    cam_in, uv_in, K, dist, distorted, size, max_blobs, max_iter, tol, order, cam, uv, xy,
+    uvi, ok, rank,
+):  # fmt: skip
+    """``assignment._prepare`` of one pushed frame: sort, undistort, rank (n blobs).
+
+    The same values as the numpy reference: rows in a stable (camera, u, v) order; ``ok``
+    inside the image, finite after undistortion (``K^-1``, then the Newton inversion of
+    :func:`~mocap_calib.core.geometry.kernels.undistort_rows` over the same rows at
+    once: its stop test is over the batch) and within ``max_blobs`` of its camera.
+
+    Args:
+        cam_in (n,), uv_in (n, 2): rig camera and centroid (px) of each input row.
+        max_iter, tol: the Newton settings of ``camera.undistort_normalized``.
+        order, cam, rank (n,) int64, uv, xy, uvi (n, 2), ok (n,): written (sorted rows).
+    """
+    n = cam_in.shape[0]
+    for i in range(n):
+        order[i] = i
+    for i in range(1, n):  # stable insertion sort: a frame has a few blobs per camera
+        r = order[i]
+        j = i - 1
+        while j >= 0 and _before(cam_in, uv_in, r, order[j]):
+            order[j + 1] = order[j]
+            j -= 1
+        order[j + 1] = r
+    n_dist = 0
+    for i in range(n):
+        r = order[i]
+        c = cam_in[r]
+        cam[i] = c
+        u = uv_in[r, 0]
+        v = uv_in[r, 1]
+        uv[i, 0] = u
+        uv[i, 1] = v
+        ok[i] = -0.5 <= u <= size[c, 0] - 0.5 and -0.5 <= v <= size[c, 1] - 0.5
+        xy[i, 0] = 0.0
+        xy[i, 1] = 0.0
+        if ok[i]:
+            y = (v - K[c, 1, 2]) / K[c, 1, 1]
+            xy[i, 0] = (u - K[c, 0, 2] - K[c, 0, 1] * y) / K[c, 0, 0]
+            xy[i, 1] = y
+            if distorted[c]:
+                n_dist += 1
+    if n_dist:
+        sel = np.empty(n_dist, dtype=np.int64)
+        xy_d = np.empty((n_dist, 2))
+        coef = np.empty((n_dist, 5))
+        j = 0
+        for i in range(n):
+            if ok[i] and distorted[cam[i]]:
+                sel[j] = i
+                xy_d[j, 0] = xy[i, 0]
+                xy_d[j, 1] = xy[i, 1]
+                coef[j] = dist[cam[i]]
+                j += 1
+        out = np.empty((n_dist, 2))
+        undistort_rows(xy_d, coef, max_iter, tol, out)
+        for j in range(n_dist):
+            xy[sel[j], 0] = out[j, 0]
+            xy[sel[j], 1] = out[j, 1]
+    count = 0
+    for i in range(n):
+        c = cam[i]
+        if ok[i] and not (math.isfinite(xy[i, 0]) and math.isfinite(xy[i, 1])):
+            ok[i] = False
+        if not ok[i]:
+            xy[i, 0] = 0.0
+            xy[i, 1] = 0.0
+        uvi[i, 0] = K[c, 0, 0] * xy[i, 0] + K[c, 0, 1] * xy[i, 1] + K[c, 0, 2]
+        uvi[i, 1] = K[c, 1, 1] * xy[i, 1] + K[c, 1, 2]
+        if i == 0 or c != cam[i - 1]:
+            count = 0
+        rank[i] = -1
+        if ok[i]:
+            rank[i] = count
+            count += 1
+            if rank[i] >= max_blobs:
+                ok[i] = False
+
+
 def warm() -> None:
     """Compile (or load from numba's cache) the kernels: a frame of three cameras.
 
@@ -613,3 +830,12 @@ def warm() -> None:
     X = np.transpose(xy[:, :, :2] / xy[:, :, 2:], (1, 0, 2))[None]  # (1, C, S, 2)
     U = X * 800.0 + np.array([320.0, 240.0])
     _dense_match_compiled(geo, MatcherConfig(), X, U, np.ones((1, 3, 2), dtype=bool))
+    # A pushed frame: the single-frame kernels of streaming (finish_frames, ...).
+    from mocap_calib.core.matching.streaming import Matcher
+    from mocap_calib.core.observations import Observations
+
+    rig = Rig(tuple(cams))
+    uv = U[0].reshape(-1, 2)
+    cam_idx = np.repeat(np.arange(3, dtype=np.int64), 2)
+    obs = Observations(rig.names, np.zeros(6, dtype=np.int64), cam_idx, uv, np.full(6, -1))
+    Matcher(rig, MatcherConfig()).push(obs)

@@ -86,6 +86,7 @@ one pushed frame), then the tracker frame by frame.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,6 +123,12 @@ from mocap_calib.core.samples import WandSamples
 __all__ = ['Matcher', 'match_take']
 
 _log = logging.getLogger(__name__)
+
+#: A frame's merged views, filled views, blob reasons and stats (:func:`_finish`) by the
+#: compiled :func:`~mocap_calib.core.matching.kernels.finish_frames` unless
+#: ``MOCAP_CALIB_NUMBA=0``; the numpy :func:`_finish_numpy` is the reference it is tested
+#: against (``test/core/test_matching_compiled.py``).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -186,7 +193,55 @@ class _Finished:
 def _finish(
     geo: RigGeometry, cfg: MatcherConfig, rows: _Rows, cands: _Cands, slots: _Slots
 ) -> _Finished:
-    """Fill views, blob reasons (input row order), wand length and per-frame stats."""
+    """Fill views, blob reasons (input row order), wand length and per-frame stats.
+
+    A live frame pays ~40 numpy calls on (1, M, C) arrays here (0.4 ms); compiled, one
+    call (:data:`COMPILED`).
+    """
+    if not COMPILED:
+        return _finish_numpy(geo, cfg, rows, cands, slots)
+    from mocap_calib.core.matching.kernels import finish_frames
+
+    F, M, C = slots.rows.shape
+    N = int(rows.fpos.size)
+    srows = slots.rows.copy()
+    uv = np.empty((F, M, C, 2))
+    measured = np.empty((F, M, C), dtype=bool)
+    filled = np.empty((F, M, C), dtype=bool)
+    length = np.empty(F)
+    length_ok = np.empty(F, dtype=bool)
+    wand_valid = np.empty(F, dtype=bool)
+    counts = np.empty((F, len(BLOB_REASONS)), dtype=np.int64)
+    row_reason = np.empty(N, dtype=np.int8)
+    row_track = np.empty(N, dtype=np.int64)
+    row_slot = np.empty(N, dtype=np.int64)
+    wand_mm = np.nan if cfg.wand_length_mm is None else float(cfg.wand_length_mm)
+    finish_frames(
+        geo.R_cw, geo.t_cw_mm, geo.focal_px, geo.K, geo.dist, geo.distorted, geo.size_px,
+        rows.fpos, rows.uv_px, rows.xy_n, rows.ok, cands.partner, rows.order,
+        slots.track_id, srows, slots.X, slots.measured, slots.filled,
+        float(cfg.reprojection_gate_px), float(cfg.merge_separation_px),
+        float(cfg.min_depth_mm), wand_mm, float(cfg.wand_length_tol_mm), uv, measured,
+        filled, length, length_ok, wand_valid, counts, row_reason, row_track, row_slot,
+    )  # fmt: skip
+    stats = FrameStatsTable(
+        frame=rows.frames.copy(),
+        blobs_total=counts.sum(axis=1),
+        blobs_used=counts[:, BLOB_USED],
+        blobs_dropped_ghost=counts[:, BLOB_GHOST],
+        blobs_dropped_merged=counts[:, BLOB_MERGED],
+        blobs_dropped_unmatched=counts[:, BLOB_UNMATCHED],
+        wand_valid=wand_valid,
+    )
+    return _Finished(
+        uv, measured, filled, length, length_ok, stats, row_track, row_slot, row_reason
+    )
+
+
+def _finish_numpy(
+    geo: RigGeometry, cfg: MatcherConfig, rows: _Rows, cands: _Cands, slots: _Slots
+) -> _Finished:
+    """:func:`_finish` in numpy, vectorised over the frames (the reference)."""
     F, M, C = slots.rows.shape
     N = int(rows.fpos.size)
     srows = slots.rows.copy()
@@ -296,6 +351,33 @@ def _merged_views(
                 & near_other
             )
     return merged
+
+
+def _prepare_pushed(
+    geo: RigGeometry, cfg: MatcherConfig, cam: IntArray, uv_px: Array, frame: int
+) -> _Rows:
+    """``assignment._prepare`` of one pushed frame by the compiled
+    :func:`~mocap_calib.core.matching.kernels.prepare_frame` (the same rows)."""
+    from mocap_calib.core.geometry.camera import _UNDISTORT_MAX_ITER, _UNDISTORT_TOL
+    from mocap_calib.core.matching.kernels import prepare_frame
+
+    n = int(cam.size)
+    order = np.empty(n, dtype=np.int64)
+    cam_s = np.empty(n, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int64)
+    uv_s = np.empty((n, 2))
+    xy = np.empty((n, 2))
+    uvi = np.empty((n, 2))
+    ok = np.empty(n, dtype=bool)
+    prepare_frame(
+        np.ascontiguousarray(cam, dtype=np.int64),
+        np.ascontiguousarray(uv_px, dtype=np.float64),
+        geo.K, geo.dist, geo.distorted, geo.size_px, int(cfg.max_blobs_per_camera),
+        _UNDISTORT_MAX_ITER, _UNDISTORT_TOL, order, cam_s, uv_s, xy, uvi, ok, rank,
+    )  # fmt: skip
+    frames = np.array([frame], dtype=np.int64)
+    start = np.array([0, n], dtype=np.int64)
+    return _Rows(order, np.zeros(n, dtype=np.int64), cam_s, uv_s, xy, uvi, ok, rank, frames, start)
 
 
 def _make_tracker(geo: RigGeometry, cfg: MatcherConfig) -> Tracker:
@@ -475,9 +557,17 @@ class Matcher:
         geo = self._geo
         cfg = self._cfg
         cam = cmap[frame_obs.cam_idx] if n else frame_obs.cam_idx
-        rows = _prepare(
-            geo, cfg, frame_obs.frame, cam, frame_obs.uv_px, frames=np.array([f0], dtype=np.int64)
-        )
+        if COMPILED:
+            rows = _prepare_pushed(geo, cfg, cam, frame_obs.uv_px, f0)
+        else:
+            rows = _prepare(
+                geo,
+                cfg,
+                frame_obs.frame,
+                cam,
+                frame_obs.uv_px,
+                frames=np.array([f0], dtype=np.int64),
+            )
         cands = _cross_view(geo, cfg, rows)
         slots = _track(self._tracker, rows, cands, geo.n_cameras)
         fin = _finish(geo, cfg, rows, cands, slots)
