@@ -16,7 +16,7 @@ import pytest
 from mocap_calib.core.geometry import epipolar
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
-from mocap_calib.core.matching import assignment, streaming
+from mocap_calib.core.matching import assignment, streaming, tracking
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.results import MatchResult
 from mocap_calib.core.matching.streaming import Matcher, match_take
@@ -71,12 +71,12 @@ FLOATS = ('uv_px', 'points_w_mm', 'reprojection_rms_px', 'wand_length_mm')
 @pytest.fixture()
 def reference() -> Iterator[None]:
     """Run the test body's matching with the numpy reference, then restore the switch."""
-    before = assignment.COMPILED, streaming.COMPILED
-    assignment.COMPILED = streaming.COMPILED = False
+    before = assignment.COMPILED, streaming.COMPILED, tracking.COMPILED
+    assignment.COMPILED = streaming.COMPILED = tracking.COMPILED = False
     try:
         yield
     finally:
-        assignment.COMPILED, streaming.COMPILED = before
+        assignment.COMPILED, streaming.COMPILED, tracking.COMPILED = before
 
 
 def both(
@@ -84,14 +84,18 @@ def both(
 ) -> tuple[MatchResult, MatchResult]:
     rig = dlt_rig(rig_session) if rig is None else rig
     obs = rig_session.wand.observations
-    before = assignment.COMPILED, epipolar.COMPILED, streaming.COMPILED
+    flags = (assignment, epipolar, streaming, tracking)
+    before = [module.COMPILED for module in flags]
     try:
-        assignment.COMPILED = epipolar.COMPILED = streaming.COMPILED = False
+        for module in flags:
+            module.COMPILED = False
         ref = match_take(rig, obs, config)
-        assignment.COMPILED = epipolar.COMPILED = streaming.COMPILED = True
+        for module in flags:
+            module.COMPILED = True
         new = match_take(rig, obs, config)
     finally:
-        assignment.COMPILED, epipolar.COMPILED, streaming.COMPILED = before
+        for module, flag in zip(flags, before, strict=True):
+            module.COMPILED = flag
     return ref, new
 
 
@@ -197,7 +201,7 @@ def test_live_compiled_equals_offline_reference(reference: None) -> None:
     rig = dlt_rig(sess)
     obs = sess.wand.observations
     ref = match_take(rig, obs, CONFIG)
-    assignment.COMPILED = streaming.COMPILED = True
+    assignment.COMPILED = streaming.COMPILED = tracking.COMPILED = True
     matcher = Matcher(rig, CONFIG)
     for i, f in enumerate(ref.frame.tolist()):
         rows = np.flatnonzero(obs.frame == f)
@@ -225,22 +229,23 @@ def test_frame_without_pairs_and_empty_frame() -> None:
     assert out.stats.blobs_total == 0
 
 
-def test_live_finish_compiled_equals_numpy_frame_by_frame() -> None:
-    """Each pushed frame's merged and gap-filled views, reasons and stats: the compiled
-    ``streaming._finish`` equals the numpy one (distorted rig: filled views distorted;
-    a wide merge separation so that merged blobs occur)."""
+def test_live_push_compiled_equals_numpy_frame_by_frame() -> None:
+    """Each pushed frame's rows, tracks, merged and gap-filled views, reasons and stats:
+    the compiled single-frame path (``streaming._prepare_pushed``, ``_finish``, the
+    tracker's ``track_all``) equals the numpy one (distorted rig: filled views distorted;
+    a wide merge separation so that merged blobs occur; dropout: tracks lost and born)."""
     sess = session('paper4', frames=200, ghost_rate=0.5, dropout=0.15, seed=4)
     config = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM, merge_separation_px=120.0)
     obs = sess.wand.observations
     matchers = {flag: Matcher(sess.rig, config) for flag in (False, True)}
     merged = filled = 0
-    before = streaming.COMPILED
+    before = streaming.COMPILED, tracking.COMPILED
     try:
         for f in np.unique(obs.frame).tolist():
             rows = np.flatnonzero(obs.frame == f)
             out = {}
             for flag, matcher in matchers.items():
-                streaming.COMPILED = flag
+                streaming.COMPILED = tracking.COMPILED = flag
                 out[flag] = matcher.push(obs.take(rows))
             ref, new = out[False], out[True]
             for name in DISCRETE:
@@ -253,7 +258,7 @@ def test_live_finish_compiled_equals_numpy_frame_by_frame() -> None:
             merged += ref.stats.blobs_dropped_merged
             filled += int(np.count_nonzero(ref.filled))
     finally:
-        streaming.COMPILED = before
+        streaming.COMPILED, tracking.COMPILED = before
     assert merged > 0
     assert filled > 0
 

@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from mocap_calib.core.geometry.kernels import solve3, undistort_rows
+from mocap_calib.core.geometry.kernels import assign_rows, distort, solve3, undistort_rows
 
 __all__: list[str] = []
 
@@ -668,12 +668,7 @@ def finish_frames(
                     y = xy[m, c, 1]
                     if distorted[c]:
                         d = dist[c]
-                        r2 = x * x + y * y
-                        radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
-                        xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x)
-                        yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y
-                        x = xd
-                        y = yd
+                        x, y = distort(x, y, d[0], d[1], d[2], d[3], d[4])
                     u = K[c, 0, 0] * x + K[c, 0, 1] * y + K[c, 0, 2]
                     v = K[c, 1, 1] * y + K[c, 1, 2]
                     if -0.5 <= u <= size[c, 0] - 0.5 and -0.5 <= v <= size[c, 1] - 0.5:
@@ -806,6 +801,79 @@ def prepare_frame(
             count += 1
             if rank[i] >= max_blobs:
                 ok[i] = False
+
+
+@numba.njit(cache=True, nogil=True)
+def track_all(
+    frame, last, vel, last_seen, updates, cand_w_mm, cand_ok, gate_mm, growth_mm, max_gap,
+    alpha, beta, sel,
+):  # fmt: skip
+    """``Tracker._step_tracked``: every one of the M live tracks takes a candidate.
+
+    The constant-velocity predictions, the gated Hungarian assignment on the 3D distance
+    over the gate (``assign_gated`` with gate 1, by
+    :func:`~mocap_calib.core.geometry.kernels.assign_rows`) and the alpha-beta update,
+    as the numpy reference. Returns False, with nothing changed, when the frame is not
+    such a frame (a track over ``max_gap``, fewer candidates than tracks, one beyond its
+    gate); else True with ``sel`` (M,) the candidate of each track and the state
+    (``last``, ``vel`` (M, 3) mm, mm/frame; ``last_seen``, ``updates`` (M,)) updated.
+    """
+    M = last.shape[0]
+    gap = np.empty(M, dtype=np.int64)
+    for m in range(M):
+        gap[m] = frame - last_seen[m]
+        if gap[m] - 1 > max_gap:
+            return False
+    n_ok = 0
+    for k in range(cand_ok.shape[0]):
+        if cand_ok[k]:
+            n_ok += 1
+    if n_ok < M:
+        return False
+    ok_idx = np.empty(n_ok, dtype=np.int64)
+    j = 0
+    for k in range(cand_ok.shape[0]):
+        if cand_ok[k]:
+            ok_idx[j] = k
+            j += 1
+    pred = np.empty((M, 3))
+    cost = np.empty((M, n_ok))
+    clipped = np.empty((M, n_ok))
+    for m in range(M):
+        g = float(gap[m])
+        for d in range(3):
+            pred[m, d] = last[m, d] + vel[m, d] * g
+        gate = gate_mm + growth_mm * float(gap[m] - 1)
+        for j in range(n_ok):
+            k = ok_idx[j]
+            d0 = pred[m, 0] - cand_w_mm[k, 0]
+            d1 = pred[m, 1] - cand_w_mm[k, 1]
+            d2 = pred[m, 2] - cand_w_mm[k, 2]
+            cost[m, j] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) / gate
+            clipped[m, j] = cost[m, j] if cost[m, j] < 1.0 else 1.0
+    col4row = np.empty(M, dtype=np.int64)
+    if not assign_rows(clipped, col4row):
+        return False
+    for m in range(M):
+        if not cost[m, col4row[m]] < 1.0:
+            return False
+    for m in range(M):
+        k = ok_idx[col4row[m]]
+        sel[m] = k
+        dt = float(gap[m])
+        first = updates[m] == 0
+        for d in range(3):
+            p = cand_w_mm[k, d]
+            resid = p - pred[m, d]
+            if first:
+                vel[m, d] = (p - last[m, d]) / dt
+                last[m, d] = p
+            else:
+                vel[m, d] = vel[m, d] + beta * resid / dt
+                last[m, d] = pred[m, d] + alpha * resid
+        last_seen[m] = frame
+        updates[m] += 1
+    return True
 
 
 def warm() -> None:

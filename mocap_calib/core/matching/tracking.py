@@ -34,6 +34,7 @@ The state is a few arrays per slot, so memory does not grow with the length of a
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,11 @@ from mocap_calib.core.geometry.epipolar import BoolArray, IntArray, RigGeometry,
 __all__ = ['TrackStep', 'Tracker', 'constant_velocity_predict']
 
 _MIN_DEPTH_MM = 1.0
+
+#: The common tracked frame (:meth:`Tracker._step_tracked`) by the compiled
+#: :func:`~mocap_calib.core.matching.kernels.track_all` unless ``MOCAP_CALIB_NUMBA=0``;
+#: the numpy code is the reference (``test/core/test_matching_compiled.py``).
+COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
 def constant_velocity_predict(
@@ -351,6 +357,8 @@ class Tracker:
         frame is not such a frame, and :meth:`step` takes the general path.
         """
         m = self._m
+        if COMPILED:
+            return self._step_tracked_compiled(frame, cand_w_mm, cand_ok, cand_rows, cand_rms_px)
         gap = frame - self._last_seen
         if int(gap.max()) - 1 > self._max_gap:
             return None
@@ -381,6 +389,38 @@ class Tracker:
             track_id=self._id.copy(),
             rows=cand_rows[sel],
             points_w_mm=points,
+            point_measured=np.ones(m, dtype=bool),
+            point_filled=np.zeros(m, dtype=bool),
+            reprojection_rms_px=cand_rms_px[sel],
+            born=np.zeros(m, dtype=bool),
+        )
+
+    def _step_tracked_compiled(
+        self,
+        frame: int,
+        cand_w_mm: Array,
+        cand_ok: BoolArray,
+        cand_rows: IntArray,
+        cand_rms_px: Array,
+    ) -> TrackStep | None:
+        """:meth:`_step_tracked` by the compiled ``kernels.track_all`` (the same steps)."""
+        from mocap_calib.core.matching.kernels import track_all
+
+        m = self._m
+        sel = np.empty(m, dtype=np.int64)
+        tracked = track_all(
+            int(frame), self._last, self._vel, self._last_seen, self._updates,
+            np.ascontiguousarray(cand_w_mm, dtype=np.float64),
+            np.ascontiguousarray(cand_ok, dtype=np.bool_), self._gate, self._growth,
+            self._max_gap, self._alpha, self._beta, sel,
+        )  # fmt: skip
+        if not tracked:
+            return None
+        self._last_frame = frame
+        return TrackStep(
+            track_id=self._id.copy(),
+            rows=cand_rows[sel],
+            points_w_mm=cand_w_mm[sel],
             point_measured=np.ones(m, dtype=bool),
             point_filled=np.zeros(m, dtype=bool),
             reprojection_rms_px=cand_rms_px[sel],
