@@ -34,6 +34,7 @@ from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.in_mm import refine_in_unit, refit_in_unit
 from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult
 from mocap_calib.core.rematch import (
+    FirstMatching,
     MatchRefine,
     RematchConfig,
     frame_marker_pairs,
@@ -330,6 +331,23 @@ def select_wand_take(
     Raises:
         CalibrationError: no frame is valid.
     """
+    kept, rest, _ = _select_wand_take(
+        rig, obs, config, wand_length_mm=wand_length_mm, take=take, obj=obj
+    )
+    return kept, rest
+
+
+def _select_wand_take(
+    rig: Rig,
+    obs: Observations,
+    config: PipelineConfig,
+    *,
+    wand_length_mm: float,
+    take: str,
+    obj: StaticObject | None,
+) -> tuple[Observations, Observations, FirstMatching]:
+    """:func:`select_wand_take`, and its matching of ``obs`` (:func:`wand_stage` takes it
+    as its first pass's when every blob was kept: a paper4 take's four matchings are three)."""
     matcher = take_matcher(config, config.matcher, wand_length_mm)
     first = match_wand(rig, obs, matcher, take=take)
     keep = first.valid.copy()
@@ -357,7 +375,8 @@ def select_wand_take(
     if frames.size == 0:
         raise CalibrationError(f'{take}: no frame has both markers seen by >= 2 cameras')
     kept = np.isin(obs.frame, frames)
-    return obs.take(kept), obs.take(~kept)
+    selected = obs.take(kept)
+    return selected, obs.take(~kept), FirstMatching(rig, obs, matcher, first)
 
 
 def _prefixed(
@@ -382,6 +401,7 @@ def wand_stage(
     static_this_run: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
     unmatched: Observations | None = None,
+    first_matching: FirstMatching | None = None,
 ) -> WandStage:
     """Match, check the wand's scale, refine, re-match with the refined rig until the
     matches stop changing (:func:`~mocap_calib.core.rematch.match_refine`), then the
@@ -404,6 +424,10 @@ def wand_stage(
     them that >= 3 cameras saw with >= 2 blobs and that gives no wand with the refined
     rig either is an outlier of ``max_outlier_share``
     (:func:`~mocap_calib.core.rematch.lost_frames`).
+
+    ``first_matching``: the frame selection's matching (offline :func:`select_wand_take`), the
+    first pass's when it matched these very blobs with ``initial`` and the same gates
+    (:meth:`~mocap_calib.core.rematch.FirstMatching.answers`), so not matched again.
 
     Raises:
         ConfigError: the observations' cameras differ from the rig's.
@@ -449,6 +473,7 @@ def wand_stage(
         before_first=first,
         unit=config.gates.unit,
         unmatched=unmatched,
+        first=first_matching,
     )
     for line in mr.history:
         _log.info('%s', line)
@@ -649,8 +674,8 @@ def calibrate_offline(
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
         say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
-        selected, unmatched = select_wand_take(
-            rig, wand_obs, config, wand_length_mm=length, obj=obj
+        selected, unmatched, matched = _select_wand_take(
+            rig, wand_obs, config, wand_length_mm=length, take='wand', obj=obj
         )
         timings['matching'] = time.perf_counter() - t
         t = time.perf_counter()
@@ -660,7 +685,7 @@ def calibrate_offline(
         )
         stage = wand_stage(
             rig, static.samples, selected, obj, length, config,
-            progress=solver_progress, unmatched=unmatched,
+            progress=solver_progress, unmatched=unmatched, first_matching=matched,
         )  # fmt: skip
         refined, gates, wand = stage.refined, stage.gates, stage.wand
         matching = stage.rematch.history

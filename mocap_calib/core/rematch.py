@@ -62,6 +62,7 @@ __all__ = [
     'frames_equal',
     'unexplained_views',
     'match_checked',
+    'FirstMatching',
     'UNMATCHED_MIN_CAMERAS',
     'lost_frames',
     'MatchRefine',
@@ -415,6 +416,48 @@ def frames_equal(a: WandSamples, b: WandSamples) -> bool:
     )
 
 
+def _same_blobs(a: Observations, b: Observations) -> bool:
+    """The same blobs in the same order: cameras, frames, pixels, labels and sizes."""
+    if a.camera_names != b.camera_names or len(a) != len(b):
+        return False
+    if a.size_px is None or b.size_px is None:
+        sizes = a.size_px is None and b.size_px is None
+    else:
+        sizes = np.array_equal(a.size_px, b.size_px)
+    return (
+        sizes
+        and np.array_equal(a.frame, b.frame)
+        and np.array_equal(a.cam_idx, b.cam_idx)
+        and np.array_equal(a.uv_px, b.uv_px)
+        and np.array_equal(a.label, b.label)
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FirstMatching:
+    """A matching done before :func:`match_refine` (offline, the frame selection's:
+    :func:`~mocap_calib.core.pipeline.select_wand_take`), handed over so that its first
+    pass need not match the same blobs again.
+
+    Attributes:
+        rig: the rig it matched with.
+        obs: the blobs it matched.
+        matcher: its gates.
+        wand: what :func:`~mocap_calib.core.matching.labelled.match_wand_take` gave, every
+            frame as matched (before any check).
+    """
+
+    rig: Rig
+    obs: Observations
+    matcher: MatcherConfig
+    wand: WandSamples
+
+    def answers(self, rig: Rig, obs: Observations, matcher: MatcherConfig) -> bool:
+        """It is the matching of ``obs`` with ``rig`` (the same object) and ``matcher``:
+        the matching is deterministic, so matching again would give ``wand``."""
+        return rig is self.rig and matcher == self.matcher and _same_blobs(obs, self.obs)
+
+
 def match_checked(
     rig: Rig,
     obs: Observations,
@@ -425,10 +468,12 @@ def match_checked(
     length_gate_mm: float,
     length_z: float | None = None,
     sigma_px: float | None = None,
+    matched: WandSamples | None = None,
 ) -> tuple[WandSamples, FrameCheck, IntArray, WandSamples]:
     """Match ``obs`` with ``rig`` and check every frame (steps 2-3). A take whose blobs
     are labelled by wand end is matched end by end
     (:func:`~mocap_calib.core.matching.labelled.match_wand_take`), every pass.
+    ``matched``: that matching's samples when done already (:class:`FirstMatching`).
 
     Returns:
         The checked samples' valid frames, the check (over every matched frame), the
@@ -436,12 +481,14 @@ def match_checked(
         blobs and gave it none of them (an unexplained view: swapped or misplaced
         blobs), and the samples as matched (before the check).
     """
-    result = match_wand_take(rig, obs, matcher)  # ends by label or blob size when known
-    if result.wand is None:
-        raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
+    if matched is None:
+        result = match_wand_take(rig, obs, matcher)  # ends by label or blob size when known
+        if result.wand is None:
+            raise ConfigError('wand: the matcher must expect 2 markers for a wand take')
+        matched = result.wand
     check = check_frames(
         rig,
-        result.wand,
+        matched,
         wand_length_mm,
         reprojection_gate_px=reprojection_gate_px,
         length_gate_mm=length_gate_mm,
@@ -449,7 +496,7 @@ def match_checked(
         sigma_px=sigma_px,
     )
     unexplained = unexplained_views(rig, obs, check.wand, points_w_mm=check.points_w_mm)
-    return check.wand.take(check.wand.valid), check, unexplained, result.wand
+    return check.wand.take(check.wand.valid), check, unexplained, matched
 
 
 def unexplained_views(
@@ -605,6 +652,7 @@ def match_refine(
     before_first: Callable[[WandSamples], object] | None = None,
     unit: str = 'mm',
     unmatched: Observations | None = None,
+    first: FirstMatching | None = None,
 ) -> MatchRefine[R]:
     """Steps 1-5 of the module docstring on the raw blobs ``obs`` of the wand take.
 
@@ -627,6 +675,10 @@ def match_refine(
             to hold one and still give none with the last refined rig
             (:func:`lost_frames`) are flagged, and every one that ought to hold one
             counts in ``frames``.
+        first: a matching done already (offline, the frame selection's): taken as the
+            first pass's when it is that of the same blobs (static ones left out) with
+            ``initial`` and the first pass's gates (:meth:`FirstMatching.answers`), not
+            matched again; the same samples either way.
 
     Raises:
         CalibrationError: no frame has both markers seen by >= 2 cameras.
@@ -655,6 +707,7 @@ def match_refine(
     history: list[str] = []
     passes = 0
     converged = False
+    reuse = first.wand if first is not None and first.answers(rig, obs, tight) else None
     while True:
         wand, check, unexplained, matched = match_checked(
             rig,
@@ -665,7 +718,9 @@ def match_refine(
             length_gate_mm=len_gate,
             length_z=config.factor if sigma is not None else None,
             sigma_px=sigma,
+            matched=reuse,
         )
+        reuse = None
         flagged: dict[int, str] = {}
         for i in np.flatnonzero(check.rejected):
             flagged[int(check.wand.frame[i])] = (

@@ -221,3 +221,50 @@ def test_the_frame_offset_gates_a_run_with_its_own_static_take_only() -> None:
     warned = [r for r in again.gates.warnings if r.name == FRAME_OFFSET_SINCE]
     assert {r.camera for r in warned} == moved
     assert 'moved since the calibration' in warned[0].describe()
+
+
+def test_the_selections_matching_serves_as_the_first_pass(session, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Offline, the frame selection matched the take with the static rig and the first
+    pass's gates already: when it kept every blob, match_refine takes that matching as
+    its first pass's (one matching less) and comes out the same; a matching of other
+    blobs or another rig is not taken."""
+    from dataclasses import replace
+
+    from mocap_calib.core import pipeline, rematch
+
+    obs = session.wand.observations
+    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
+    static = calibrate_static(session.static.observations, THREE_AXIS_FRAME, sizes)
+    config = PipelineConfig()
+    selected, unmatched, first = pipeline._select_wand_take(
+        static.rig, obs, config, wand_length_mm=L_MM, take='wand', obj=THREE_AXIS_FRAME
+    )
+    assert len(selected) == len(obs) and first.answers(
+        static.rig, selected, pipeline.take_matcher(config, config.matcher, L_MM)
+    )
+    calls: list[int] = []
+    matched = rematch.match_wand_take
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return matched(*args, **kwargs)
+
+    monkeypatch.setattr(rematch, 'match_wand_take', counted)
+    args = (static.rig, static.samples, selected, THREE_AXIS_FRAME, L_MM, config)
+    again = wand_stage(*args, unmatched=unmatched)
+    n_again = len(calls)
+    calls.clear()
+    reused = wand_stage(*args, unmatched=unmatched, first_matching=first)
+    assert len(calls) == n_again - 1
+    assert reused.rematch.history == again.rematch.history
+    assert frames_equal(reused.wand, again.wand)
+    for a, b in zip(reused.refined.rig.cameras, again.refined.rig.cameras, strict=True):
+        assert np.array_equal(a.K, b.K) and np.array_equal(a.dist, b.dist)
+        assert np.array_equal(a.R_cw, b.R_cw) and np.array_equal(a.t_cw_mm, b.t_cw_mm)
+    assert reused.gates.summary() == again.gates.summary()
+    one_less = replace(first, obs=obs.take(np.arange(1, len(obs))))
+    assert not one_less.answers(static.rig, selected, first.matcher)
+    moved = replace(first, obs=replace(obs, uv_px=obs.uv_px + 1e-9))
+    assert not moved.answers(static.rig, selected, first.matcher)
+    assert not first.answers(replace(static.rig), selected, first.matcher)
+    assert not first.answers(static.rig, selected, replace(first.matcher, fallback_gate_px=1.0))
