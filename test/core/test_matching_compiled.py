@@ -229,13 +229,23 @@ def test_frame_without_pairs_and_empty_frame() -> None:
     assert out.stats.blobs_total == 0
 
 
-def test_live_push_compiled_equals_numpy_frame_by_frame() -> None:
+@pytest.mark.parametrize(
+    ('preset', 'ghosts', 'changes'),
+    [
+        ('paper4', 0.5, {'merge_separation_px': 120.0}),
+        ('paper4', 4.0, {'extra_candidates': 4}),  # crowded: the Hungarian step in kernels
+        ('ring8', 1.0, {}),
+    ],
+)
+def test_live_push_compiled_equals_numpy_frame_by_frame(
+    preset: str, ghosts: float, changes: dict[str, float]
+) -> None:
     """Each pushed frame's rows, tracks, merged and gap-filled views, reasons and stats:
     the compiled single-frame path (``streaming._prepare_pushed``, ``_finish``, the
     tracker's ``track_all``) equals the numpy one (distorted rig: filled views distorted;
     a wide merge separation so that merged blobs occur; dropout: tracks lost and born)."""
-    sess = session('paper4', frames=200, ghost_rate=0.5, dropout=0.15, seed=4)
-    config = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM, merge_separation_px=120.0)
+    sess = session(preset, frames=200, ghost_rate=ghosts, dropout=0.15, noise_px=0.3, seed=4)
+    config = MatcherConfig.from_mapping({'wand_length_mm': PAPER_WAND_LENGTH_MM, **changes})
     obs = sess.wand.observations
     matchers = {flag: Matcher(sess.rig, config) for flag in (False, True)}
     merged = filled = 0
@@ -259,7 +269,7 @@ def test_live_push_compiled_equals_numpy_frame_by_frame() -> None:
             filled += int(np.count_nonzero(ref.filled))
     finally:
         streaming.COMPILED, tracking.COMPILED = before
-    assert merged > 0
+    assert merged > 0 or 'merge_separation_px' not in changes
     assert filled > 0
 
 

@@ -876,6 +876,108 @@ def track_all(
     return True
 
 
+@numba.njit(cache=True, nogil=True)
+def cross_view_frame(
+    F, R, t, focal, pa, pb, cam, xy_n, uvi, ok, rank, S, img, epi_gate, gate, min_depth,
+    dup_r2, key_scale, ridge, out_ok, out_X, out_rows, out_rms, partner_rows,
+):  # fmt: skip
+    """``assignment._cross_view`` of one pushed frame of C >= 3 cameras in one call.
+
+    The frame's ``ok`` rows padded to S blobs per camera (slot ``rank``), then
+    :func:`dense_candidates`, the Hungarian step of a camera where two candidates want
+    one blob (``assign_gated`` on the squared errors within twice the gate, by
+    :func:`~mocap_calib.core.geometry.kernels.assign_rows`) and :func:`dense_finish`, as
+    ``_dense_match_compiled``; candidates' views and partner flags mapped back to rows.
+
+    Args:
+        cam, rank (N,), xy_n, uvi (N, 2), ok (N,): the frame's sorted rows.
+        img: (1, P, S, S) the weighted image term of eq. 9.
+        out_ok (1, K), out_X (1, K, 3), out_rows (1, K, C) row per camera (-1: none),
+            out_rms (1, K), partner_rows (N,) (zeroed): written.
+    """
+    C = R.shape[0]
+    N = cam.shape[0]
+    K = out_ok.shape[1]
+    X = np.zeros((1, C, S, 2))
+    U = np.zeros((1, C, S, 2))
+    V = np.zeros((1, C, S), dtype=np.bool_)
+    Rd = np.full((C, S), -1, dtype=np.int64)
+    for i in range(N):
+        if ok[i]:
+            c = cam[i]
+            j = rank[i]
+            X[0, c, j, 0] = xy_n[i, 0]
+            X[0, c, j, 1] = xy_n[i, 1]
+            U[0, c, j, 0] = uvi[i, 0]
+            U[0, c, j, 1] = uvi[i, 1]
+            V[0, c, j] = True
+            Rd[c, j] = i
+    cand_ok = np.empty((1, K), dtype=np.bool_)
+    cand_slot = np.empty((1, K, C), dtype=np.int64)
+    n_rounds = np.empty(1, dtype=np.int64)
+    partner = np.empty((1, C, S), dtype=np.bool_)
+    Xr = np.empty((1, K, 3))
+    vr = np.empty((1, K), dtype=np.bool_)
+    er = np.empty((1, K, C))
+    e2 = np.empty((1, K, C, S))
+    assign = np.empty((1, K, C), dtype=np.int64)
+    conflict = np.empty((1, C), dtype=np.bool_)
+    dense_candidates(
+        F, R, t, focal, pa, pb, X, U, V, img, epi_gate, gate, min_depth, dup_r2, key_scale,
+        ridge, cand_ok, cand_slot, n_rounds, partner, Xr, vr, er, e2, assign, conflict,
+    )  # fmt: skip
+    wide = 2.0 * gate
+    k_b = n_rounds[0]
+    for c in range(C):
+        if not conflict[0, c]:
+            continue
+        for k in range(K):
+            assign[0, k, c] = -1
+        if k_b == 0 or S == 0:
+            continue
+        cost = np.empty((k_b, S))
+        for k in range(k_b):
+            for j in range(S):
+                e = e2[0, k, c, j]
+                cost[k, j] = e if e < wide else math.inf
+        if k_b > S:  # fewer blobs than candidates: each blob gets a candidate
+            m = np.empty((S, k_b))
+            for j in range(S):
+                for k in range(k_b):
+                    m[j, k] = cost[k, j] if cost[k, j] < wide else wide
+            col4row = np.empty(S, dtype=np.int64)
+            assign_rows(m, col4row)
+            for j in range(S):
+                k = col4row[j]
+                if cost[k, j] < wide:
+                    assign[0, k, c] = j
+        else:
+            m = np.empty((k_b, S))
+            for k in range(k_b):
+                for j in range(S):
+                    m[k, j] = cost[k, j] if cost[k, j] < wide else wide
+            col4row = np.empty(k_b, dtype=np.int64)
+            assign_rows(m, col4row)
+            for k in range(k_b):
+                j = col4row[k]
+                if cost[k, j] < wide:
+                    assign[0, k, c] = j
+    dense_finish(
+        R, t, focal, X, gate, min_depth, dup_r2, cand_slot, n_rounds, Xr, vr, er, e2,
+        assign, out_ok, out_X, out_rms,
+    )  # fmt: skip
+    for k in range(K):
+        for c in range(C):
+            a = assign[0, k, c]
+            out_rows[0, k, c] = Rd[c, a] if a >= 0 else -1
+    for i in range(N):
+        partner_rows[i] = False
+    for c in range(C):
+        for j in range(S):
+            if partner[0, c, j]:
+                partner_rows[Rd[c, j]] = True
+
+
 def warm() -> None:
     """Compile (or load from numba's cache) the kernels: a frame of three cameras.
 

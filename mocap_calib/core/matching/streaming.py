@@ -98,6 +98,7 @@ from mocap_calib.core.geometry.epipolar import (
     IntArray,
     RigGeometry,
 )
+from mocap_calib.core.matching import assignment
 from mocap_calib.core.matching.assignment import (
     _camera_map,
     _Cands,
@@ -107,6 +108,8 @@ from mocap_calib.core.matching.assignment import (
     _Rows,
 )
 from mocap_calib.core.matching.config import (
+    _KEY_SCALE,
+    _RIDGE,
     BLOB_GHOST,
     BLOB_MERGED,
     BLOB_REASONS,
@@ -380,6 +383,38 @@ def _prepare_pushed(
     return _Rows(order, np.zeros(n, dtype=np.int64), cam_s, uv_s, xy, uvi, ok, rank, frames, start)
 
 
+def _cross_view_pushed(geo: RigGeometry, cfg: MatcherConfig, rows: _Rows) -> _Cands:
+    """``assignment._cross_view`` of one pushed frame by the compiled
+    :func:`~mocap_calib.core.matching.kernels.cross_view_frame` (the same candidates);
+    frames it does not cover (fewer than three rig cameras, blobs of fewer than two
+    cameras, an image term of eq. 9, ``assignment.COMPILED`` off) take ``_cross_view``."""
+    C = geo.n_cameras
+    ok = rows.ok
+    if C < 3 or not assignment.COMPILED or (cfg.image_weight > 0 and cfg.image_term != 'none'):
+        return _cross_view(geo, cfg, rows)
+    counts = np.bincount(rows.cam[ok], minlength=C)
+    if np.count_nonzero(counts) < 2:
+        return _cross_view(geo, cfg, rows)
+    from mocap_calib.core.matching.kernels import cross_view_frame
+
+    S = int(counts.max())
+    K = cfg.max_candidates
+    N = int(ok.size)
+    out_ok = np.empty((1, K), dtype=bool)
+    out_X = np.empty((1, K, 3))
+    out_rows = np.empty((1, K, C), dtype=np.int64)
+    out_rms = np.empty((1, K))
+    partner = np.empty(N, dtype=bool)
+    cross_view_frame(
+        geo.F, geo.R_cw, geo.t_cw_mm, geo.focal_px, geo.pair_a, geo.pair_b, rows.cam,
+        rows.xy_n, rows.uvi, ok, rows.rank, S, np.zeros((1, int(geo.pair_a.size), S, S)),
+        float(cfg.epipolar_gate_px), float(cfg.reprojection_gate_px),
+        float(cfg.min_depth_mm), float(cfg.duplicate_radius_mm) ** 2, float(_KEY_SCALE),
+        float(_RIDGE), out_ok, out_X, out_rows, out_rms, partner,
+    )  # fmt: skip
+    return _Cands(out_ok, out_X, out_rows, out_rms, partner)
+
+
 def _make_tracker(geo: RigGeometry, cfg: MatcherConfig) -> Tracker:
     return Tracker(
         geo,
@@ -568,7 +603,7 @@ class Matcher:
                 frame_obs.uv_px,
                 frames=np.array([f0], dtype=np.int64),
             )
-        cands = _cross_view(geo, cfg, rows)
+        cands = _cross_view_pushed(geo, cfg, rows) if COMPILED else _cross_view(geo, cfg, rows)
         slots = _track(self._tracker, rows, cands, geo.n_cameras)
         fin = _finish(geo, cfg, rows, cands, slots)
         stats = fin.stats.row(0)
