@@ -18,6 +18,7 @@ from mocap_calib.core.refine.parameters import (
     CameraModel,
     CostTerms,
     camera_params_from_rig,
+    full_camera_params,
 )
 from mocap_calib.core.refine.problem import build_problem
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
@@ -148,3 +149,29 @@ def test_schur_blocks_equal_reference(session: SimSession) -> None:
     step_c, step_r = out[True][1], out[False][1]
     assert step_c is not None and step_r is not None
     np.testing.assert_allclose(step_c, step_r, rtol=0, atol=1e-9 * float(np.max(np.abs(step_r))))
+
+
+def test_static_triangulation_equals_reference(session: SimSession) -> None:
+    """The compiled Gauss-Newton (static_kernels) against the numpy loop: the markers, the
+    derivative and the residuals at the converged markers, from cameras off the DLT's (so
+    it takes several steps) and with one marker left out (it stays NaN)."""
+    import dataclasses
+
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
+    )
+    used = problem.marker_used.copy()
+    used[int(np.flatnonzero(used)[-1])] = False
+    problem = dataclasses.replace(problem, marker_used=used)
+    cp = full_camera_params(x0, problem)
+    cp[:, 13:16] += np.random.default_rng(3).normal(0.0, 2.0, (cp.shape[0], 3))
+    cp[:, 5] += 0.01
+    out_c, out_r = _both(lambda: projection._static_triangulation(cp, problem, with_jacobian=True))
+    X_c, X_r = out_c[0], out_r[0]
+    assert np.array_equal(np.isnan(X_c), ~used[:, None].repeat(3, axis=1))
+    np.testing.assert_array_equal(np.isnan(X_c), np.isnan(X_r))
+    np.testing.assert_allclose(X_c, X_r, rtol=0, atol=1e-9)
+    for a, b in zip(out_c[1:], out_r[1:], strict=True):
+        scale = max(float(np.nanmax(np.abs(b))), 1e-300)
+        np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=1e-9)

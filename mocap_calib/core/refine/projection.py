@@ -33,8 +33,9 @@ __all__ = [
     'frame_geometry_terms',
 ]
 
-#: :func:`project_wand` by the compiled :func:`.kernels.project_rows` unless
-#: ``MOCAP_CALIB_NUMBA=0`` (then :func:`project_points`, the reference).
+#: :func:`project_wand` by the compiled :func:`.kernels.project_rows`, the static markers'
+#: Gauss-Newton by :func:`.static_kernels.static_gn_rows`, unless ``MOCAP_CALIB_NUMBA=0``
+#: (then :func:`project_points` and the numpy loop, the references).
 COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 _STATIC_GN_MAX_ITER = 30
@@ -298,10 +299,16 @@ def _static_triangulation(
         Xh = vecs[:, :, 0] @ Sc
         X[used] = Xh[:, :3] / Xh[:, 3:4]
     # --- Gauss-Newton in pixels (quadratic convergence from the DLT solution)
-    r = np.zeros((cam.size, 2))
-    Jc = np.zeros((cam.size, 2, _N_CAM))
-    JX = np.zeros((cam.size, 2, 3))
-    for _ in range(_STATIC_GN_MAX_ITER):
+    if COMPILED:
+        from mocap_calib.core.refine.static_kernels import static_gn_rows
+
+        X = _f64(X)
+        static_gn_rows(
+            _f64(cp), _f64(R), _i64(cam), _i64(pt), _f64(uv_obs),
+            np.require(used, dtype=np.bool_, requirements=['C']),
+            _STATIC_GN_MAX_ITER, _STATIC_GN_TOL_MM, X,
+        )  # fmt: skip
+    for _ in range(0 if COMPILED else _STATIC_GN_MAX_ITER):
         uv, Jc, JX = project_points(cp, cam, X[pt], rotations=rot)
         r = uv - uv_obs
         H = np.zeros((m, 3, 3))
