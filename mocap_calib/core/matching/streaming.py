@@ -193,6 +193,19 @@ class _Finished:
     row_reason: Int8Array
 
 
+def _frame_stats(frames: IntArray, counts: IntArray, wand_valid: BoolArray) -> FrameStatsTable:
+    """Per-frame stats from ``counts`` (F, len(BLOB_REASONS)), the blobs per reason."""
+    return FrameStatsTable(
+        frame=frames.copy(),
+        blobs_total=counts.sum(axis=1),
+        blobs_used=counts[:, BLOB_USED],
+        blobs_dropped_ghost=counts[:, BLOB_GHOST],
+        blobs_dropped_merged=counts[:, BLOB_MERGED],
+        blobs_dropped_unmatched=counts[:, BLOB_UNMATCHED],
+        wand_valid=wand_valid,
+    )
+
+
 def _finish(
     geo: RigGeometry, cfg: MatcherConfig, rows: _Rows, cands: _Cands, slots: _Slots
 ) -> _Finished:
@@ -227,15 +240,7 @@ def _finish(
         float(cfg.min_depth_mm), wand_mm, float(cfg.wand_length_tol_mm), uv, measured,
         filled, length, length_ok, wand_valid, counts, row_reason, row_track, row_slot,
     )  # fmt: skip
-    stats = FrameStatsTable(
-        frame=rows.frames.copy(),
-        blobs_total=counts.sum(axis=1),
-        blobs_used=counts[:, BLOB_USED],
-        blobs_dropped_ghost=counts[:, BLOB_GHOST],
-        blobs_dropped_merged=counts[:, BLOB_MERGED],
-        blobs_dropped_unmatched=counts[:, BLOB_UNMATCHED],
-        wand_valid=wand_valid,
-    )
+    stats = _frame_stats(rows.frames, counts, wand_valid)
     return _Finished(
         uv, measured, filled, length, length_ok, stats, row_track, row_slot, row_reason
     )
@@ -295,15 +300,7 @@ def _finish_numpy(
 
     nr = len(BLOB_REASONS)
     counts = np.bincount(rows.fpos * nr + reason.astype(np.int64), minlength=F * nr).reshape(F, nr)
-    stats = FrameStatsTable(
-        frame=rows.frames.copy(),
-        blobs_total=counts.sum(axis=1),
-        blobs_used=counts[:, BLOB_USED],
-        blobs_dropped_ghost=counts[:, BLOB_GHOST],
-        blobs_dropped_merged=counts[:, BLOB_MERGED],
-        blobs_dropped_unmatched=counts[:, BLOB_UNMATCHED],
-        wand_valid=wand_valid,
-    )
+    stats = _frame_stats(rows.frames, counts, wand_valid)
     return _Finished(
         uv, measured, filled, length, length_ok, stats, row_track, row_slot, row_reason
     )

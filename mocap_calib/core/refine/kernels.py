@@ -22,6 +22,53 @@ from mocap_calib.core.geometry.kernels import distort, distort_jacobian
 __all__: list[str] = []
 
 
+@numba.njit(inline='always')
+def camera_point(cp, R, c, X0, X1, X2):
+    """Camera ``c``'s view of the world point ``(X0, X1, X2)`` mm (eq. 1, 4-5).
+
+    Args:
+        cp: (C, 16) camera parameters (``CAMERA_PARAMS`` order); R: (C, 3, 3) rotations.
+
+    Returns:
+        ``(x, y, z, xd, yd, u, v)``: normalised, depth (mm), distorted, pixels.
+    """
+    pcx = R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + cp[c, 13]
+    pcy = R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + cp[c, 14]
+    z = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + cp[c, 15]
+    x = pcx / z
+    y = pcy / z
+    xd, yd = distort(x, y, cp[c, 5], cp[c, 6], cp[c, 7], cp[c, 8], cp[c, 9])
+    u = cp[c, 0] * xd + cp[c, 4] * yd + cp[c, 2]
+    v = cp[c, 1] * yd + cp[c, 3]
+    return x, y, z, xd, yd, u, v
+
+
+@numba.njit(inline='always')
+def pixel_jacobian_pc(cp, c, x, y, z):
+    """d(u, v) / d(camera-frame point) of :func:`camera_point` at its ``(x, y, z)``.
+
+    Returns:
+        ``(j00, j01, j02, j10, j11, j12)``: the (2, 3) Jacobian row by row.
+    """
+    fx = cp[c, 0]
+    fy = cp[c, 1]
+    s = cp[c, 4]
+    d00, d01, d11 = distort_jacobian(x, y, cp[c, 5], cp[c, 6], cp[c, 7], cp[c, 8], cp[c, 9])
+    a00 = fx * d00 + s * d01
+    a01 = fx * d01 + s * d11
+    a10 = fy * d01
+    a11 = fy * d11
+    iz = 1.0 / z
+    return (
+        a00 * iz,
+        a01 * iz,
+        -(a00 * x + a01 * y) * iz,
+        a10 * iz,
+        a11 * iz,
+        -(a10 * x + a11 * y) * iz,
+    )
+
+
 # Long: one point's projection and its 2 x 16 + 2 x 3 Jacobian, written out term by term
 # as project_points computes them (the distortion polynomial is camera.plumb_bob inlined).
 @numba.njit(cache=True, nogil=True)
@@ -48,38 +95,15 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
         X0 = points[p, 0]
         X1 = points[p, 1]
         X2 = points[p, 2]
-        pcx = R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + cp[c, 13]
-        pcy = R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + cp[c, 14]
-        pcz = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + cp[c, 15]
-        fx = cp[c, 0]
-        fy = cp[c, 1]
-        cx = cp[c, 2]
-        cy = cp[c, 3]
-        s = cp[c, 4]
-        k1 = cp[c, 5]
-        k2 = cp[c, 6]
-        p1 = cp[c, 7]
-        p2 = cp[c, 8]
-        k3 = cp[c, 9]
-        x = pcx / pcz
-        y = pcy / pcz
-        xd, yd = distort(x, y, k1, k2, p1, p2, k3)
-        uv[o, 0] = fx * xd + s * yd + cx
-        uv[o, 1] = fy * yd + cy
+        x, y, z, xd, yd, u, v = camera_point(cp, R, c, X0, X1, X2)
+        uv[o, 0] = u
+        uv[o, 1] = v
         if not jacobian:
             continue
-        d00, d01, d11 = distort_jacobian(x, y, k1, k2, p1, p2, k3)
-        a00 = fx * d00 + s * d01
-        a01 = fx * d01 + s * d11
-        a10 = fy * d01
-        a11 = fy * d11
-        iz = 1.0 / pcz
-        j00 = a00 * iz
-        j01 = a01 * iz
-        j02 = -(a00 * x + a01 * y) * iz
-        j10 = a10 * iz
-        j11 = a11 * iz
-        j12 = -(a10 * x + a11 * y) * iz
+        fx = cp[c, 0]
+        fy = cp[c, 1]
+        s = cp[c, 4]
+        j00, j01, j02, j10, j11, j12 = pixel_jacobian_pc(cp, c, x, y, z)
         full[0, 0] = xd
         full[0, 1] = 0.0
         full[0, 2] = 1.0

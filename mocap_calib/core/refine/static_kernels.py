@@ -18,13 +18,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mocap_calib.core.geometry.kernels import distort, distort_jacobian, solve3
+from mocap_calib.core.geometry.kernels import solve3
+from mocap_calib.core.refine.kernels import camera_point, pixel_jacobian_pc
 
 __all__: list[str] = []
 
 
-# Long: one Gauss-Newton step is the projection, its point Jacobian (as project_points
-# computes them) and the per-marker normal equations, written out term by term.
+# One Gauss-Newton step: the projection and its point Jacobian (refine/kernels'
+# camera_point and pixel_jacobian_pc, inlined) and the per-marker normal equations.
 @numba.njit(cache=True, nogil=True)
 def static_gn_rows(cp, R, cam_idx, pt_idx, uv_obs, used, max_iter, tol_mm, X):
     """Gauss-Newton on the pixel reprojection error of the static markers, in place.
@@ -51,37 +52,10 @@ def static_gn_rows(cp, R, cam_idx, pt_idx, uv_obs, used, max_iter, tol_mm, X):
             p = pt_idx[o]
             if not used[p]:
                 continue
-            X0 = X[p, 0]
-            X1 = X[p, 1]
-            X2 = X[p, 2]
-            pcx = R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + cp[c, 13]
-            pcy = R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + cp[c, 14]
-            pcz = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + cp[c, 15]
-            fx = cp[c, 0]
-            fy = cp[c, 1]
-            s = cp[c, 4]
-            k1 = cp[c, 5]
-            k2 = cp[c, 6]
-            p1 = cp[c, 7]
-            p2 = cp[c, 8]
-            k3 = cp[c, 9]
-            x = pcx / pcz
-            y = pcy / pcz
-            xd, yd = distort(x, y, k1, k2, p1, p2, k3)
-            r0 = fx * xd + s * yd + cp[c, 2] - uv_obs[o, 0]
-            r1 = fy * yd + cp[c, 3] - uv_obs[o, 1]
-            d00, d01, d11 = distort_jacobian(x, y, k1, k2, p1, p2, k3)
-            a00 = fx * d00 + s * d01
-            a01 = fx * d01 + s * d11
-            a10 = fy * d01
-            a11 = fy * d11
-            iz = 1.0 / pcz
-            j00 = a00 * iz
-            j01 = a01 * iz
-            j02 = -(a00 * x + a01 * y) * iz
-            j10 = a10 * iz
-            j11 = a11 * iz
-            j12 = -(a10 * x + a11 * y) * iz
+            x, y, z, _, _, u_px, v_px = camera_point(cp, R, c, X[p, 0], X[p, 1], X[p, 2])
+            r0 = u_px - uv_obs[o, 0]
+            r1 = v_px - uv_obs[o, 1]
+            j00, j01, j02, j10, j11, j12 = pixel_jacobian_pc(cp, c, x, y, z)
             for k in range(3):  # J_X = Jpc R (2, 3)
                 u = j00 * R[c, 0, k] + j01 * R[c, 1, k] + j02 * R[c, 2, k]
                 v = j10 * R[c, 0, k] + j11 * R[c, 1, k] + j12 * R[c, 2, k]
