@@ -41,10 +41,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_gates as bg  # noqa: E402
 
-from mocap_calib.core.errors import MocapCalibError  # noqa: E402
 from mocap_calib.core.gates import GateConfig  # noqa: E402
 from mocap_calib.core.metrics import static_frame_scale, wand_length_errors  # noqa: E402
-from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline  # noqa: E402
+from mocap_calib.core.pipeline import PipelineConfig  # noqa: E402
 from mocap_calib.core.static_object import StaticObject  # noqa: E402
 from mocap_calib.lab.scenarios import simulate_scenario  # noqa: E402
 from mocap_calib.lab.simulate import SimSession  # noqa: E402
@@ -53,20 +52,7 @@ LIMIT = GateConfig().max_frame_scale_error
 
 
 def run(session: SimSession, obj: StaticObject) -> tuple[object, str]:
-    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
-    val = {t.name: (t.observations, float(t.wand_length_mm or 0.0)) for t in session.validation}
-    try:
-        res = calibrate_offline(
-            session.static.observations,
-            session.wand.observations,
-            obj,
-            sizes,
-            PipelineConfig(),
-            validation=val,
-        )
-    except MocapCalibError as err:
-        return None, str(err)
-    return res, ''
+    return bg.run_offline(session, PipelineConfig(), obj)
 
 
 def failed(res: object) -> list[str]:

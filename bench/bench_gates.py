@@ -66,6 +66,7 @@ from mocap_calib.core.refine.optimize import refine  # noqa: E402
 from mocap_calib.core.samples import WandSamples  # noqa: E402
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State  # noqa: E402
 from mocap_calib.core.static.calibrate import calibrate_static  # noqa: E402
+from mocap_calib.core.static_object import StaticObject  # noqa: E402
 from mocap_calib.lab.scenarios import TRAJECTORIES, Scenario, simulate_scenario  # noqa: E402
 from mocap_calib.lab.simulate import (  # noqa: E402
     SimConfig,
@@ -190,14 +191,19 @@ def failed_gates(result: PipelineResult | None) -> frozenset[tuple[str, str]]:
     return frozenset((r.name, r.camera or '') for r in result.gates.failures if not r.take)
 
 
-def run_offline(session: SimSession, config: PipelineConfig) -> tuple[PipelineResult | None, str]:
+def run_offline(
+    session: SimSession, config: PipelineConfig, obj: StaticObject | None = None
+) -> tuple[PipelineResult | None, str]:
+    """``calibrate_offline`` of the session with its validation takes (``obj``: the static
+    frame as the user defines it, default the session's own): the result, or None and the
+    error that refused it."""
     sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
     val = {t.name: (t.observations, float(t.wand_length_mm or 0.0)) for t in session.validation}
     try:
         res = calibrate_offline(
             session.static.observations,
             session.wand.observations,
-            session.config.static_object,
+            session.config.static_object if obj is None else obj,
             sizes,
             config,
             validation=val,

@@ -384,16 +384,7 @@ class Tracker:
         self._last[:] = np.where(first, points, pred + self._alpha * resid)
         self._last_seen[:] = frame
         self._updates += 1
-        self._last_frame = frame
-        return TrackStep(
-            track_id=self._id.copy(),
-            rows=cand_rows[sel],
-            points_w_mm=points,
-            point_measured=np.ones(m, dtype=bool),
-            point_filled=np.zeros(m, dtype=bool),
-            reprojection_rms_px=cand_rms_px[sel],
-            born=np.zeros(m, dtype=bool),
-        )
+        return self._every_track_measured(frame, sel, cand_w_mm, cand_rows, cand_rms_px)
 
     def _step_tracked_compiled(
         self,
@@ -416,6 +407,19 @@ class Tracker:
         )  # fmt: skip
         if not tracked:
             return None
+        return self._every_track_measured(frame, sel, cand_w_mm, cand_rows, cand_rms_px)
+
+    def _every_track_measured(
+        self,
+        frame: int,
+        sel: IntArray,
+        cand_w_mm: Array,
+        cand_rows: IntArray,
+        cand_rms_px: Array,
+    ) -> TrackStep:
+        """The step of a common frame (:meth:`_step_tracked`): slot ``i`` took candidate
+        ``sel[i]``, every track measured, none filled or born."""
+        m = self._m
         self._last_frame = frame
         return TrackStep(
             track_id=self._id.copy(),
