@@ -123,5 +123,11 @@ def stall_cause(text: str) -> str:
     times, frame counts): two messages of one stall with the same cause give the same
     string, so a stall is recorded again only when what it names changes (e.g. from
     ``every camera delivers frames`` to ``camera 'cam2' silent since ...`` once the
-    camera's silence outlasts the stall threshold). '' for ''."""
-    return re.sub(r'\d+(\.\d+)?', '#', text)
+    camera's silence outlasts the stall threshold). A number that is part of a name
+    (``'cam2'``, ``'ring_3'``, ``'2'``) stays: a stall that moves from one camera to
+    another is a change of cause. '' for ''."""
+    return _FIGURE.sub('#', text)
+
+
+#: a figure of a stall message: seconds, clock fields, counts; not a digit of a name
+_FIGURE = re.compile(r"(?<![\w.'])\d+(?:\.\d+)?(?![\w'])")

@@ -88,3 +88,6 @@ def test_a_stall_s_cause_changes_when_what_it_names_does_not_as_its_seconds_tick
     assert stall_cause(at[1]) != stall_cause(at[2])  # cam1 now named
     assert "camera 'cam1' silent" in at[2] and stall_cause(at[2]) == stall_cause(at[3])
     assert stall_cause('') == ''
+    other = {'cam0': CameraHealth(6.5), 'cam1': CameraHealth(0.02)}
+    moved = stall_message(waited_s=8, cameras=other, matcher_age_s=0.1, now_wall_s=NOW + 8)
+    assert stall_cause(moved) != stall_cause(at[3])  # cam0 silent now, not cam1
