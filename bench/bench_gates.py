@@ -4,7 +4,8 @@
 Usage::
 
     python bench/bench_gates.py [--quick] [--cases PATTERN[,PATTERN...]] [--list]
-                                [--live] [--no-reference] [--cache DIR] [--json out.json]
+                                [--live] [--no-reference] [--no-prior-reference]
+                                [--no-whole-image] [--cache DIR] [--json out.json]
 
 Good sessions (``good-*``): the three rig presets, 0.1-0.3 px centroid noise, 0-5 %
 dropout, 0-2 ghost blobs per 100 camera-frames, five wand trajectories with different
@@ -28,12 +29,25 @@ bundle adjustment (``lm`` from the same DLT rig on the truth-matched samples: wh
 matching without a single error would give). Target: good ones within
 max(1.05, reference) of the floor.
 
+Two more figures per good case, beside the target (they do not change it):
+- **a second reference**, ``lm`` as the reference runs it plus the rows of our refinement's
+  distortion prior (``RefineConfig.distortion_prior_sd``, k2 sd 0.1 by default: a row
+  ``(k2 - k2_start) / sd`` per camera in ``lm``'s unit-weighted cost, with the same
+  ``CameraBounds``): its validation ratio (``ref+prior``);
+- **the whole image** (``--no-whole-image`` leaves it out): the validation takes are waved
+  where the calibration wand was and never reach the image edges, so per camera the true
+  points at the wand's median depth over the whole image (a 33 x 25 grid of pixels,
+  back-projected through the true camera) are projected through the calibrated camera:
+  the RMS px of the worst camera (and of the median camera in ``--json``), for our
+  published rig, the reference's and the prior reference's. The true rig scores 0.
+
 Live is off by default: ``test/core/test_offline_live_verdict.py`` checks the same
 verdict offline and live (a good session, a bumped camera, a moved frame), and the live
-session doubles a case's time. The reference BA's ratio is cached (``--cache``, default
-``~/.cache/mocap_calib/bench_gates``), keyed by the case, its frame counts and a hash of
-the sources it depends on (the refinement, the simulator, the triangulation): a second
-run of a case costs only the pipeline.
+session doubles a case's time. The reference BA's figures are cached (``--cache``, default
+``~/.cache/mocap_calib/bench_gates``: ``reference.json`` the ratio, ``reference_more.json``
+the prior reference and the whole-image figures), keyed by the case, its frame counts and a
+hash of the sources they depend on (the refinement, the simulator, the triangulation): a
+second run of a case costs only the pipeline.
 """
 
 from __future__ import annotations
@@ -62,8 +76,20 @@ from mocap_calib.core.pipeline import (  # noqa: E402
     calibrate_offline,
     match_wand,
 )
-from mocap_calib.core.refine.optimize import refine  # noqa: E402
-from mocap_calib.core.samples import WandSamples  # noqa: E402
+from mocap_calib.core.refine import optimize  # noqa: E402
+from mocap_calib.core.refine.config import CameraBounds, RefineConfig  # noqa: E402
+from mocap_calib.core.refine.optimize import (  # noqa: E402
+    condition_initial_rig,
+    distortion_prior,
+    refine,
+)
+from mocap_calib.core.refine.parameters import (  # noqa: E402
+    CostTerms,
+    full_camera_params,
+    rig_from_params,
+)
+from mocap_calib.core.refine.problem import build_problem  # noqa: E402
+from mocap_calib.core.samples import StaticSamples, WandSamples  # noqa: E402
 from mocap_calib.core.session import CalibrationSession, SessionConfig, State  # noqa: E402
 from mocap_calib.core.static.calibrate import calibrate_static  # noqa: E402
 from mocap_calib.core.static_object import StaticObject  # noqa: E402
@@ -291,30 +317,194 @@ def reference_key(case: Case) -> str:
     return f'{case.name}:{case.seed}:{frames}:{h.hexdigest()[:16]}'
 
 
-def reference_ratio(session: SimSession, floor: list[float]) -> float:
-    """The validation ratio of ``lm`` from the DLT rig on the truth-matched samples."""
+def reference_samples(session: SimSession) -> tuple[Rig, StaticSamples, WandSamples]:
+    """The reference's start and data: the static stage's DLT rig on the truth-labelled
+    static samples, and the truth-matched wand samples (no matching error)."""
     ss = truth_static_samples(session)
     ws = truth_wand(session.wand, len(session.rig))
-    ref = refine(
-        dlt_rig(session, ss),
-        ss,
-        ws.take(ws.valid),
-        session.config.static_object,
-        float(session.wand.wand_length_mm or 0.0),
-        method='lm',
+    return dlt_rig(session, ss), ss, ws.take(ws.valid)
+
+
+def reference_rig(session: SimSession) -> Rig:
+    """``lm`` from the DLT rig on the truth-matched samples: the reference BA."""
+    rig0, ss, ws = reference_samples(session)
+    obj = session.config.static_object
+    length = float(session.wand.wand_length_mm or 0.0)
+    return refine(rig0, ss, ws, obj, length, method='lm').rig
+
+
+def prior_reference_rig(
+    initial: Rig,
+    static: StaticSamples,
+    wand: WandSamples,
+    obj: StaticObject,
+    wand_length_mm: float,
+    config: RefineConfig | None = None,
+) -> Rig:
+    """``refine(method='lm')`` with the rows of ``config.distortion_prior_sd`` added: the
+    same conditioned start, comprehensive cost (eq. 16) with unit weights, ``CameraBounds``
+    box and LM as the reference, plus per camera the prior row ``(k - k_start) / sd`` of
+    each named coefficient that AIRLS's maximum-likelihood step has (centred, as there, on
+    the conditioned start). With ``distortion_prior_sd=()`` it is ``lm`` itself (the
+    test proves it). ``refine`` has no such method, so this drives its LM solver."""
+    cfg = config if config is not None else RefineConfig()
+    start = condition_initial_rig(initial, static, obj, zero_skew='skew' in cfg.camera_model.fixed)
+    problem, x0 = build_problem(
+        start,
+        static,
+        wand,
+        obj,
+        wand_length_mm,
+        terms=CostTerms.COMPREHENSIVE,
+        camera_model=cfg.camera_model,
+        min_wand_frames=cfg.min_wand_frames,
     )
-    return ratio(ref.rig, session, floor)
+    prior = distortion_prior(problem, cfg)
+    out = optimize._run_lm(  # the solver of refine's 'lm', with the prior rows
+        problem, x0, cfg, ridge=0.0, prior=(prior, x0) if np.any(prior) else None
+    )
+    return rig_from_params(full_camera_params(out.x, problem), initial)
+
+
+WHOLE_IMAGE_GRID = (33, 25)
+"""Pixels per image row and column of the whole-image check."""
+
+
+@dataclass(frozen=True, slots=True)
+class WholeImage:
+    """Per camera, how a calibrated camera extrapolates over its whole image: the RMS px
+    between the grid's pixels and where the calibrated camera projects the true points
+    behind them (at the wand's median depth in that camera), over the whole image and
+    within half the image's half-diagonal of its centre."""
+
+    cameras: tuple[str, ...]
+    rms_px: tuple[float, ...]
+    inner_rms_px: tuple[float, ...]
+
+    @property
+    def worst(self) -> int:
+        return int(np.argmax(self.rms_px))
+
+    @property
+    def worst_px(self) -> float:
+        return self.rms_px[self.worst]
+
+    @property
+    def median_px(self) -> float:
+        return float(np.median(self.rms_px))
+
+    def figures(self, prefix: str) -> dict[str, float | str]:
+        """The worst and median camera's RMS and the worst camera's name, for a row."""
+        return {
+            f'{prefix}whole_image_px': self.worst_px,
+            f'{prefix}whole_image_median_px': self.median_px,
+            f'{prefix}whole_image_camera': self.cameras[self.worst],
+        }
+
+
+def whole_image(
+    rig: Rig, truth: Rig, points_w_mm: np.ndarray, grid: tuple[int, int] = WHOLE_IMAGE_GRID
+) -> WholeImage:
+    """Score ``rig`` against the ``truth`` over each whole image: a ``grid`` (columns, rows)
+    of pixels from corner to corner of each true camera's image, back-projected through
+    the true camera (eq. 4-5 inverted) to the median depth of ``points_w_mm`` (N, 3) (the
+    calibration wand's markers) and projected through ``rig``'s camera of the same index
+    (eq. 1, 4-5). The truth itself scores 0."""
+    if len(rig) != len(truth):
+        raise ValueError(f'whole_image: {len(rig)} cameras against {len(truth)} true ones')
+    full: list[float] = []
+    inner: list[float] = []
+    for true, cam in zip(truth.cameras, rig.cameras, strict=True):
+        depth = float(np.median(true.depth_mm(points_w_mm)))
+        u, v = np.meshgrid(
+            np.linspace(0.0, true.width_px - 1.0, grid[0]),
+            np.linspace(0.0, true.height_px - 1.0, grid[1]),
+        )
+        uv = np.stack([u.ravel(), v.ravel()], axis=1)
+        xy = true.undistort_to_normalized(uv)
+        x_cam = np.concatenate([xy * depth, np.full((len(xy), 1), depth)], axis=1)
+        x_w = (x_cam - np.asarray(true.t_cw_mm)) @ np.asarray(true.R_cw)
+        err = np.linalg.norm(cam.project(x_w) - uv, axis=1)
+        centre = np.array([true.width_px, true.height_px]) / 2.0
+        radius = np.linalg.norm(uv - centre, axis=1) / float(np.linalg.norm(centre))
+        full.append(float(np.sqrt(np.mean(err**2))))
+        inner.append(float(np.sqrt(np.mean(err[radius < 0.5] ** 2))))
+    return WholeImage(truth.names, tuple(full), tuple(inner))
+
+
+def session_whole_image(rig: Rig, session: SimSession) -> WholeImage:
+    """:func:`whole_image` of ``rig`` at the depth of the session's calibration wand."""
+    return whole_image(rig, session.rig, session.wand.points_w_mm.reshape(-1, 3))
+
+
+def on_bound(rig: Rig, bounds: CameraBounds | None = None) -> list[str]:
+    """The radial / tangential coefficients within 1e-6 of their box bound, e.g.
+    ``'cam5 k2 -1.000'``."""
+    b = bounds if bounds is not None else CameraBounds()
+    out = []
+    for cam in rig.cameras:
+        for name, value, limit in zip(
+            ('k1', 'k2', 'p1', 'p2'),
+            np.asarray(cam.dist)[:4],
+            (b.radial, b.radial, b.tangential, b.tangential),
+            strict=True,
+        ):
+            if abs(value) >= limit - 1e-6:
+                out.append(f'{cam.name} {name} {value:+.3f}')
+    return out
+
+
+def reference_ratio(session: SimSession, floor: list[float]) -> float:
+    """The validation ratio of ``lm`` from the DLT rig on the truth-matched samples."""
+    return ratio(reference_rig(session), session, floor)
+
+
+def reference_figures(session: SimSession, floor: list[float]) -> dict[str, float | str]:
+    """The reference's ratio, the prior reference's (:func:`prior_reference_rig` with the
+    default ``RefineConfig``'s prior), both over the whole image and the coefficients each
+    leaves on a bound (``prior_`` in front of the prior reference's names)."""
+    rig0, ss, ws = reference_samples(session)
+    obj = session.config.static_object
+    length = float(session.wand.wand_length_mm or 0.0)
+    out: dict[str, float | str] = {}
+    ref = refine(rig0, ss, ws, obj, length, method='lm').rig
+    with_prior = prior_reference_rig(rig0, ss, ws, obj, length)
+    for prefix, rig in (('reference_', ref), ('prior_', with_prior)):
+        out[f'{prefix}ratio'] = ratio(rig, session, floor)
+        out.update(session_whole_image(rig, session).figures(prefix))
+        out[f'{prefix}on_bound'] = ', '.join(on_bound(rig))
+    return out
 
 
 def load_cache(path: Path) -> dict[str, float]:
+    """The reference ratios of ``reference.json``: {} when missing or unreadable."""
+    data = _load_json(path)
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, int | float):
+            out[str(k)] = float(v)
+    return out
+
+
+def load_figures(path: Path) -> dict[str, dict[str, float | str]]:
+    """The reference figures of ``reference_more.json`` (:func:`reference_figures` per
+    key): {} when missing or unreadable, an entry of another shape left out."""
+    out = {}
+    for k, v in _load_json(path).items():
+        if isinstance(v, dict) and all(isinstance(x, int | float | str) for x in v.values()):
+            out[str(k)] = {str(a): b for a, b in v.items()}
+    return out
+
+
+def _load_json(path: Path) -> dict[str, object]:
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
         return {}
-    return {str(k): float(v) for k, v in data.items()} if isinstance(data, dict) else {}
+    return data if isinstance(data, dict) else {}
 
 
-def save_cache(path: Path, cache: dict[str, float]) -> None:
+def save_cache(path: Path, cache: dict[str, float] | dict[str, dict[str, float | str]]) -> None:
     """Atomic: a second bench writing at the same time leaves one whole file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
@@ -333,16 +523,31 @@ def main() -> int:
     ap.add_argument('--no-live', action='store_true', help='offline only (the default)')
     ap.add_argument('--no-reference', action='store_true', help='skip the reference BA')
     ap.add_argument(
+        '--no-prior-reference',
+        action='store_true',
+        help="skip the second reference (lm with our refinement's k2 prior, column ref+prior)",
+    )
+    ap.add_argument(
+        '--no-whole-image',
+        action='store_true',
+        help='skip the whole-image check (worst camera RMS px, true points at the wand depth '
+        'over a 33 x 25 grid of each image, for our rig and the references)',
+    )
+    ap.add_argument(
         '--cache',
         type=Path,
         default=Path.home() / '.cache' / 'mocap_calib' / 'bench_gates',
-        help="the reference BA's cache folder",
+        help="the reference BA's cache folder (reference.json, reference_more.json)",
     )
     ap.add_argument('--json', type=Path, default=None)
     args = ap.parse_args()
     live = args.live and not args.no_live
     cache_file = args.cache / 'reference.json'
     ref_cache = load_cache(cache_file)
+    more_file = args.cache / 'reference_more.json'
+    more_cache = load_figures(more_file)
+    prior_ref = not args.no_prior_reference
+    whole = not args.no_whole_image
     pats = [p.strip() for p in args.cases.split(',') if p.strip()]
     todo = [c for c in cases(args.quick) if any(fnmatch.fnmatch(c.name, p) for p in pats)]
     if args.list:
@@ -362,6 +567,8 @@ def main() -> int:
         floor = validation_error(session.rig, session)
         if res is not None:
             row['ratio'] = ratio(res.rig, session, floor)
+            if whole and case.good:
+                row.update(session_whole_image(res.rig, session).figures(''))
         if live:
             off_wand, off_why = verdict(res, err, validation=False)
             live_pub, live_why, live_named = run_live(session, config)
@@ -371,10 +578,17 @@ def main() -> int:
             row['live_agrees'] = live_pub == off_wand and live_named == failed_gates(res)
         if case.good and not args.no_reference:
             key = reference_key(case)
-            if key not in ref_cache:
+            if (prior_ref or whole) and key not in more_cache:
+                more_cache[key] = reference_figures(session, floor)
+                save_cache(more_file, more_cache)
+                ref_cache[key] = float(more_cache[key]['reference_ratio'])
+                save_cache(cache_file, ref_cache)
+            elif key not in ref_cache:
                 ref_cache[key] = reference_ratio(session, floor)
                 save_cache(cache_file, ref_cache)
             row['reference_ratio'] = ref_cache[key]
+            if prior_ref or whole:
+                row.update(_chosen(more_cache[key], prior=prior_ref, whole=whole))
         row['time_s'] = time.perf_counter() - t0
         rows.append(row)
         mark = 'published' if published else 'refused  '
@@ -386,6 +600,10 @@ def main() -> int:
                 target = max(1.05, float(row['reference_ratio']))  # type: ignore[arg-type]
                 flag = '' if float(row['ratio']) <= target else ' OVER'  # type: ignore[arg-type]
                 line += f' (reference {row["reference_ratio"]:.3f}){flag}'
+            if 'prior_ratio' in row:
+                line += f' ref+prior {row["prior_ratio"]:.3f}'
+            if 'whole_image_px' in row:
+                line += '\n      whole image, worst camera RMS px: ' + _whole_line(row)
         if live:
             line += ' live ' + ('same' if row['live_agrees'] else f'DIFFERS ({row["live_gates"]})')
         line += f'  [{row["time_s"]:.0f} s]'
@@ -408,6 +626,19 @@ def main() -> int:
         print(
             f'good published within max(1.05, reference) of the floor: {len(within)}/{len(good)}'
         )
+    scored = [r for r in good if r['published'] and 'prior_ratio' in r]
+    if scored:
+        beat = sum(1 for r in scored if float(r['ratio']) <= float(r['prior_ratio']))  # type: ignore[arg-type]
+        print(f'good published at or below ref+prior (lm with our k2 prior): {beat}/{len(scored)}')
+    for label, key in (('reference', 'reference_'), ('ref+prior', 'prior_')):
+        both = [r for r in good if 'whole_image_px' in r and f'{key}whole_image_px' in r]
+        if both:
+            better = sum(
+                1
+                for r in both
+                if float(r['whole_image_px']) < float(r[f'{key}whole_image_px'])  # type: ignore[arg-type]
+            )
+            print(f'whole image: ours below {label} (worst camera RMS px): {better}/{len(both)}')
     if live:
         agree = sum(1 for r in rows if r['live_agrees'])
         print(f'live verdict equals offline (without validation gates): {agree}/{len(rows)}')
@@ -415,6 +646,37 @@ def main() -> int:
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def _chosen(
+    figures: dict[str, float | str], *, prior: bool, whole: bool
+) -> dict[str, float | str]:
+    """The cached reference figures the options ask for (the plain ratio is the row's
+    ``reference_ratio`` already)."""
+    out = {}
+    for k, v in figures.items():
+        if k == 'reference_ratio':
+            continue
+        is_whole = 'whole_image' in k
+        if (is_whole and not whole) or (k.startswith('prior_') and not prior):
+            continue
+        out[k] = v
+    return out
+
+
+def _whole_line(row: dict[str, object]) -> str:
+    """``ours 19.5 (cam5), reference 134.8 (cam5), ref+prior 20.1 (cam3)``."""
+    parts = []
+    for label, key in (('ours', ''), ('reference', 'reference_'), ('ref+prior', 'prior_')):
+        if f'{key}whole_image_px' in row:
+            px = float(row[f'{key}whole_image_px'])  # type: ignore[arg-type]
+            parts.append(f'{label} {px:.2f} ({row[f"{key}whole_image_camera"]})')
+    bound = [f'{label} {row[k]}' for label, k in (('reference', 'reference_on_bound'),
+             ('ref+prior', 'prior_on_bound')) if row.get(k)]  # fmt: skip
+    text = ', '.join(parts)
+    if bound:
+        text += '; on a bound: ' + '; '.join(bound)
+    return text
 
 
 if __name__ == '__main__':

@@ -12,10 +12,10 @@ ratio to the floor (bench_gates' figure), the unit-weighted comprehensive cost (
 and how the refined cameras extrapolate: truth points at the wand's median depth over
 each whole image (a 33 x 25 grid of pixels, back-projected through the true camera)
 projected through the refined camera, RMS px of the median camera and of the worst, and
-the worst within half the image's half-diagonal. Then ``lm`` again, started from AIRLS's
-rig (no re-conditioning): the same unit-weighted cost from another start, to tell a
-different optimum of one cost from a different cost. Every figure is a ratio or an error
-of this run; nothing is timed.
+the worst within half the image's half-diagonal (``bench_gates.whole_image``). Then
+``lm`` again, started from AIRLS's rig (no re-conditioning): the same unit-weighted cost
+from another start, to tell a different optimum of one cost from a different cost. Every
+figure is a ratio or an error of this run; nothing is timed.
 """
 
 from __future__ import annotations
@@ -33,58 +33,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_gates as bg  # noqa: E402
 
-from mocap_calib.core.geometry.camera import Rig  # noqa: E402
-from mocap_calib.core.refine.config import CameraBounds, RefineConfig  # noqa: E402
+from mocap_calib.core.refine.config import RefineConfig  # noqa: E402
 from mocap_calib.core.refine.optimize import RefineResult, refine  # noqa: E402
 from mocap_calib.lab.scenarios import simulate_scenario  # noqa: E402
 from mocap_calib.lab.simulate import SimSession, dlt_rig, truth_static_samples  # noqa: E402
 
-_GRID = (33, 25)
-
-
-def extrapolation_px(rig: Rig, session: SimSession) -> tuple[float, float, str, float]:
-    """(median camera RMS, worst camera RMS, its name, worst RMS within half the radius),
-    px: truth points at the wand's median depth over the whole image through ``rig``."""
-    points = session.wand.points_w_mm.reshape(-1, 3)
-    full: list[float] = []
-    inner: list[float] = []
-    for true, cam in zip(session.rig.cameras, rig.cameras, strict=True):
-        depth = float(np.median(true.depth_mm(points)))
-        u, v = np.meshgrid(
-            np.linspace(0.0, true.width_px - 1.0, _GRID[0]),
-            np.linspace(0.0, true.height_px - 1.0, _GRID[1]),
-        )
-        uv = np.stack([u.ravel(), v.ravel()], axis=1)
-        xy = true.undistort_to_normalized(uv)
-        x_cam = np.concatenate([xy * depth, np.full((len(xy), 1), depth)], axis=1)
-        x_w = (x_cam - np.asarray(true.t_cw_mm)) @ np.asarray(true.R_cw)
-        err = np.linalg.norm(cam.project(x_w) - uv, axis=1)
-        centre = np.array([true.width_px, true.height_px]) / 2.0
-        radius = np.linalg.norm(uv - centre, axis=1) / float(np.linalg.norm(centre))
-        full.append(float(np.sqrt(np.mean(err**2))))
-        inner.append(float(np.sqrt(np.mean(err[radius < 0.5] ** 2))))
-    worst = int(np.argmax(full))
-    return float(np.median(full)), full[worst], rig.cameras[worst].name, max(inner)
-
-
-def on_bound(rig: Rig, bounds: CameraBounds) -> list[str]:
-    """The radial / tangential coefficients within 1e-6 of their box bound."""
-    out = []
-    for cam in rig.cameras:
-        for name, value, limit in zip(
-            ('k1', 'k2', 'p1', 'p2'),
-            np.asarray(cam.dist)[:4],
-            (bounds.radial, bounds.radial, bounds.tangential, bounds.tangential),
-            strict=True,
-        ):
-            if abs(value) >= limit - 1e-6:
-                out.append(f'{cam.name} {name} {value:+.3f}')
-    return out
-
 
 def describe(label: str, result: RefineResult, session: SimSession, floor: list[float]) -> str:
-    med, worst, worst_cam, inner = extrapolation_px(result.rig, session)
-    bound = ', '.join(on_bound(result.rig, CameraBounds())) or 'none'
+    w = bg.session_whole_image(result.rig, session)
+    med, worst, worst_cam, inner = w.median_px, w.worst_px, w.cameras[w.worst], max(w.inner_rms_px)
+    bound = ', '.join(bg.on_bound(result.rig)) or 'none'
     return (
         f'  {label:18s} ratio {bg.ratio(result.rig, session, floor):.4f}  '
         f'{unit_cost(result)}on a bound: {bound}\n'
