@@ -602,11 +602,11 @@ def main() -> int:
                 line += f' (reference {row["reference_ratio"]:.3f}){flag}'
             if 'prior_ratio' in row:
                 line += f' ref+prior {row["prior_ratio"]:.3f}'
-            if 'whole_image_px' in row:
-                line += '\n      whole image, worst camera RMS px: ' + _whole_line(row)
         if live:
             line += ' live ' + ('same' if row['live_agrees'] else f'DIFFERS ({row["live_gates"]})')
         line += f'  [{row["time_s"]:.0f} s]'
+        if 'whole_image_px' in row or 'reference_whole_image_px' in row:
+            line += '\n      whole image, worst camera RMS px: ' + _whole_line(row)
         if why:
             line += f'\n      {why}'
         print(line, flush=True)

@@ -7,9 +7,11 @@ simulated sessions stand in for them.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,9 +27,19 @@ from mocap_calib.lab.simulate import (
     truth_wand_samples,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'bench'))
 
-import bench_gates as bg  # noqa: E402
+def _bench_gates() -> Any:
+    """bench/bench_gates.py, loaded from its file (the bench folder is no package)."""
+    path = Path(__file__).resolve().parents[2] / 'bench' / 'bench_gates.py'
+    spec = importlib.util.spec_from_file_location('bench_gates', path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules['bench_gates'] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+bg = _bench_gates()
 
 NO_PRIOR = RefineConfig(distortion_prior_sd=())
 
@@ -148,3 +160,48 @@ def test_chosen_figures_follow_the_options() -> None:
         'prior_ratio',
         'prior_on_bound',
     }
+
+
+def test_main_prints_the_columns_and_reuses_the_cache(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One small good paper4 session through the bench: our rig, the reference and the
+    prior reference each get a ratio and a whole-image figure; a second run reads the
+    reference figures from the cache (computing them again would raise here)."""
+    sim = SimConfig(preset='paper4', wand_frames=300, validation_frames=60)
+    case = bg.Case('good-test', True, bg.Scenario(sim=sim), 11)
+    monkeypatch.setattr(bg, 'cases', lambda quick: [case])
+    out_json = tmp_path / 'rows.json'
+    argv = ['bench_gates.py', '--cache', str(tmp_path / 'cache'), '--json', str(out_json)]
+    monkeypatch.setattr(sys, 'argv', argv)
+    assert bg.main() == 0
+    first = json.loads(out_json.read_text())[0]
+    printed = capsys.readouterr().out
+    assert first['published'], printed
+    assert 'ref+prior' in printed and 'whole image, worst camera RMS px: ours' in printed
+    for key in ('ratio', 'reference_ratio', 'prior_ratio'):
+        assert 0.9 < first[key] < 3.0, key
+    for prefix in ('', 'reference_', 'prior_'):
+        assert 0.0 < first[f'{prefix}whole_image_px'] < 1000.0
+        assert first[f'{prefix}whole_image_camera'] in ('cam0', 'cam1', 'cam2', 'cam3')
+    assert sorted(f.name for f in (tmp_path / 'cache').iterdir()) == [
+        'reference.json',
+        'reference_more.json',
+    ]
+
+    def recomputed(*args: object) -> None:
+        raise AssertionError('the reference was computed again')
+
+    monkeypatch.setattr(bg, 'reference_figures', recomputed)
+    monkeypatch.setattr(bg, 'reference_ratio', recomputed)
+    assert bg.main() == 0
+    again = json.loads(out_json.read_text())[0]
+    assert {k: v for k, v in again.items() if k != 'time_s'} == {
+        k: v for k, v in first.items() if k != 'time_s'
+    }
+    # without the extra columns: the plain reference ratio alone, from its cache
+    monkeypatch.setattr(sys, 'argv', [*argv, '--no-prior-reference', '--no-whole-image'])
+    assert bg.main() == 0
+    plain = json.loads(out_json.read_text())[0]
+    assert plain['reference_ratio'] == first['reference_ratio']
+    assert not any('prior' in k or 'whole_image' in k for k in plain)
