@@ -38,8 +38,8 @@ Two more figures per good case, beside the target (they do not change it):
   where the calibration wand was and never reach the image edges, so per camera the true
   points at the wand's median depth over the whole image (a 33 x 25 grid of pixels,
   back-projected through the true camera) are projected through the calibrated camera:
-  the RMS px of the worst camera (and of the median camera in ``--json``), for our
-  published rig, the reference's and the prior reference's. The true rig scores 0.
+  the RMS px of the worst camera and of the median camera, for our published rig, the
+  reference's and the prior reference's. The true rig scores 0.
 
 Live is off by default: ``test/core/test_offline_live_verdict.py`` checks the same
 verdict offline and live (a good session, a bumped camera, a moved frame), and the live
@@ -606,7 +606,7 @@ def main() -> int:
             line += ' live ' + ('same' if row['live_agrees'] else f'DIFFERS ({row["live_gates"]})')
         line += f'  [{row["time_s"]:.0f} s]'
         if 'whole_image_px' in row or 'reference_whole_image_px' in row:
-            line += '\n      whole image, worst camera RMS px: ' + _whole_line(row)
+            line += '\n      whole image, RMS px of the worst camera: ' + _whole_line(row)
         if why:
             line += f'\n      {why}'
         print(line, flush=True)
@@ -665,12 +665,15 @@ def _chosen(
 
 
 def _whole_line(row: dict[str, object]) -> str:
-    """``ours 19.5 (cam5), reference 134.8 (cam5), ref+prior 20.1 (cam3)``."""
+    """``ours 19.48 (cam3, median camera 5.49), reference 134.80 (cam5, median camera
+    25.87), ...`` and the coefficients each reference leaves on a bound."""
     parts = []
     for label, key in (('ours', ''), ('reference', 'reference_'), ('ref+prior', 'prior_')):
         if f'{key}whole_image_px' in row:
             px = float(row[f'{key}whole_image_px'])  # type: ignore[arg-type]
-            parts.append(f'{label} {px:.2f} ({row[f"{key}whole_image_camera"]})')
+            med = float(row[f'{key}whole_image_median_px'])  # type: ignore[arg-type]
+            cam = row[f'{key}whole_image_camera']
+            parts.append(f'{label} {px:.2f} ({cam}, median camera {med:.2f})')
     bound = [f'{label} {row[k]}' for label, k in (('reference', 'reference_on_bound'),
              ('ref+prior', 'prior_on_bound')) if row.get(k)]  # fmt: skip
     text = ', '.join(parts)

@@ -178,7 +178,8 @@ def test_main_prints_the_columns_and_reuses_the_cache(
     first = json.loads(out_json.read_text())[0]
     printed = capsys.readouterr().out
     assert first['published'], printed
-    assert 'ref+prior' in printed and 'whole image, worst camera RMS px: ours' in printed
+    assert 'ref+prior' in printed and 'whole image, RMS px of the worst camera: ours' in printed
+    assert 'median camera' in printed
     for key in ('ratio', 'reference_ratio', 'prior_ratio'):
         assert 0.9 < first[key] < 3.0, key
     for prefix in ('', 'reference_', 'prior_'):
