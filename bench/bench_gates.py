@@ -368,6 +368,8 @@ def prior_reference_rig(
 
 WHOLE_IMAGE_GRID = (33, 25)
 """Pixels per image row and column of the whole-image check."""
+_ROUND_TRIP_PX = 1e-3
+"""A grid pixel the true camera projects back further than this from itself is unscored."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -375,11 +377,14 @@ class WholeImage:
     """Per camera, how a calibrated camera extrapolates over its whole image: the RMS px
     between the grid's pixels and where the calibrated camera projects the true points
     behind them (at the wand's median depth in that camera), over the whole image and
-    within half the image's half-diagonal of its centre."""
+    within half the image's half-diagonal of its centre; ``kept``: the share of the grid
+    scored, the pixels the true lens maps a ray to (a strong barrel lens folds back
+    before its image corners: no ray reaches them, :func:`whole_image`)."""
 
     cameras: tuple[str, ...]
     rms_px: tuple[float, ...]
     inner_rms_px: tuple[float, ...]
+    kept: tuple[float, ...]
 
     @property
     def worst(self) -> int:
@@ -394,11 +399,13 @@ class WholeImage:
         return float(np.median(self.rms_px))
 
     def figures(self, prefix: str) -> dict[str, float | str]:
-        """The worst and median camera's RMS and the worst camera's name, for a row."""
+        """The worst and median camera's RMS, the worst camera's name and the smallest
+        share of a camera's grid scored, for a row."""
         return {
             f'{prefix}whole_image_px': self.worst_px,
             f'{prefix}whole_image_median_px': self.median_px,
             f'{prefix}whole_image_camera': self.cameras[self.worst],
+            f'{prefix}whole_image_kept': min(self.kept),
         }
 
 
@@ -409,11 +416,15 @@ def whole_image(
     of pixels from corner to corner of each true camera's image, back-projected through
     the true camera (eq. 4-5 inverted) to the median depth of ``points_w_mm`` (N, 3) (the
     calibration wand's markers) and projected through ``rig``'s camera of the same index
-    (eq. 1, 4-5). The truth itself scores 0."""
+    (eq. 1, 4-5). The truth itself scores 0: a pixel the true camera does not project
+    back onto itself within ``_ROUND_TRIP_PX`` (no ray of the true lens reaches it: its
+    distortion polynomial folds back before that radius, and the iterative undistortion
+    returns a point elsewhere) is left out and counted in ``kept``."""
     if len(rig) != len(truth):
         raise ValueError(f'whole_image: {len(rig)} cameras against {len(truth)} true ones')
     full: list[float] = []
     inner: list[float] = []
+    kept: list[float] = []
     for true, cam in zip(truth.cameras, rig.cameras, strict=True):
         depth = float(np.median(true.depth_mm(points_w_mm)))
         u, v = np.meshgrid(
@@ -424,12 +435,14 @@ def whole_image(
         xy = true.undistort_to_normalized(uv)
         x_cam = np.concatenate([xy * depth, np.full((len(xy), 1), depth)], axis=1)
         x_w = (x_cam - np.asarray(true.t_cw_mm)) @ np.asarray(true.R_cw)
-        err = np.linalg.norm(cam.project(x_w) - uv, axis=1)
+        ok = np.linalg.norm(true.project(x_w) - uv, axis=1) < _ROUND_TRIP_PX
+        err = np.linalg.norm(cam.project(x_w[ok]) - uv[ok], axis=1)
         centre = np.array([true.width_px, true.height_px]) / 2.0
-        radius = np.linalg.norm(uv - centre, axis=1) / float(np.linalg.norm(centre))
+        radius = np.linalg.norm(uv[ok] - centre, axis=1) / float(np.linalg.norm(centre))
         full.append(float(np.sqrt(np.mean(err**2))))
         inner.append(float(np.sqrt(np.mean(err[radius < 0.5] ** 2))))
-    return WholeImage(truth.names, tuple(full), tuple(inner))
+        kept.append(float(np.mean(ok)))
+    return WholeImage(truth.names, tuple(full), tuple(inner), tuple(kept))
 
 
 def session_whole_image(rig: Rig, session: SimSession) -> WholeImage:
@@ -677,6 +690,9 @@ def _whole_line(row: dict[str, object]) -> str:
     bound = [f'{label} {row[k]}' for label, k in (('reference', 'reference_on_bound'),
              ('ref+prior', 'prior_on_bound')) if row.get(k)]  # fmt: skip
     text = ', '.join(parts)
+    kept = float(row.get('whole_image_kept', row.get('reference_whole_image_kept', 1.0)))  # type: ignore[arg-type]
+    if kept < 1.0:
+        text += f"; the true lens reaches {100 * kept:.0f} % of a camera's grid at least"
     if bound:
         text += '; on a bound: ' + '; '.join(bound)
     return text

@@ -206,3 +206,17 @@ def test_main_prints_the_columns_and_reuses_the_cache(
     plain = json.loads(out_json.read_text())[0]
     assert plain['reference_ratio'] == first['reference_ratio']
     assert not any('prior' in k or 'whole_image' in k for k in plain)
+
+
+def test_whole_image_leaves_out_the_corners_a_folding_true_lens_never_reaches(session) -> None:  # type: ignore[no-untyped-def]
+    """A strong barrel lens (k1 -2, k2 +1 on cam1): its r(1 + k1 r^2 + k2 r^4) folds back
+    before the image corners, no ray reaches them; they are unscored, not a 10^4 px error
+    of the truth's own."""
+    cams = list(session.rig.cameras)
+    cams[1] = cams[1].replace(dist=np.array([-2.0, 1.0, 0.0, 0.0, 0.0]))
+    truth = Rig(tuple(cams))
+    points = session.wand.points_w_mm.reshape(-1, 3)
+    w = bg.whole_image(truth, truth, points)
+    assert max(w.rms_px) < 1e-6
+    assert w.kept[0] == 1.0 and 0.2 < w.kept[1] < 1.0
+    assert bg.whole_image(truth, truth, points).figures('')['whole_image_kept'] == w.kept[1]
