@@ -54,7 +54,7 @@ def add_live(sub: Subparsers) -> None:
         '--unit',
         choices=list(LENGTH_UNITS_MM),
         help="the capture's length unit: the calibrator's gates.unit and the visualizer's "
-        "unit (default: the files', else mm)",
+        "unit (default: the files'; the visualizer follows the files' gates.unit; else mm)",
     )
     p.add_argument(
         '--stop-timeout',

@@ -113,7 +113,9 @@ class LiveConfig:
         visualizer: start the visualizer node.
         unit: the capture's length unit (``mm``, ``cm``, ``m``, ``in``) for the calibrator's
             ``gates.unit`` and the visualizer's ``unit`` alike (the rig it draws is in
-            the calibrator's unit); None keeps the files' (default mm).
+            the calibrator's unit); None keeps the files': the visualizer then takes the
+            calibrator's ``gates.unit`` from them unless they give it a ``unit`` of its own
+            (default mm).
         stop_timeout_s: how long the children get to exit after SIGINT, s.
         kill_timeout_s: how long after SIGTERM before SIGKILL, s.
         timeout_s: stop everything after this long and exit 1 (None: until stopped).
@@ -307,12 +309,14 @@ def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     """What ``live`` sets over every ``--params`` file, as a parameters-file document.
 
     ``--cameras`` for every node, ``--unit`` for the calibrator (``gates.unit``) and the
-    visualizer (``unit``), and :data:`RECORDING_PARAMS` when a bag is replayed (here
-    or, ``recording``, on another host). They
-    go to the nodes as one more ``--params-file``, given last: rcl lets a parameters file
-    win over a ``-p`` override whatever their order on the command line (measured on
-    Jazzy: ``--params-file config/paper4.yaml -p sync.timeout_ns:=...`` kept the file's
-    50 ms), and among files the last one wins.
+    visualizer (``unit``; without ``--unit``, the visualizer gets the calibrator's
+    ``gates.unit`` from the files when they set it and no ``unit`` of the visualizer's, so
+    it draws the rig in the unit it is in), and :data:`RECORDING_PARAMS` when a bag is
+    replayed (here or, ``recording``, on another host). They go to the nodes as one more
+    ``--params-file``, given last: rcl lets a parameters file win over a ``-p`` override
+    whatever their order on the command line (measured on Jazzy: ``--params-file
+    config/paper4.yaml -p sync.timeout_ns:=...`` kept the file's 50 ms), and among files
+    the last one wins.
 
     Returns:
         Section -> ``{'ros__parameters': ...}``; empty when there is nothing to set.
@@ -323,11 +327,41 @@ def overrides(config: LiveConfig) -> dict[str, dict[str, Any]]:
     if config.replay_bag is not None or config.recording:
         for node, params in RECORDING_PARAMS.items():
             doc[node] = {'ros__parameters': dict(params)}
+    units: list[tuple[str, dict[str, Any]]] = []
     if config.unit is not None:
-        for node, params in (('calibrator', {'gates': {'unit': config.unit}}),
-                             ('visualizer', {'unit': config.unit})):  # fmt: skip
-            doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(params)
+        units = [('calibrator', {'gates': {'unit': config.unit}}),
+                 ('visualizer', {'unit': config.unit})]  # fmt: skip
+    elif (unit := files_value(config.params_files, 'calibrator', 'gates.unit')) is not None:
+        if files_value(config.params_files, 'visualizer', 'unit') is None:
+            units = [('visualizer', {'unit': unit})]  # it draws the calibrator's rig
+    for node, params in units:
+        doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(params)
     return doc
+
+
+def files_value(files: Sequence[Path], node: str, key: str) -> Any | None:
+    """The value the ``--params`` ``files`` give parameter ``key`` (dotted:
+    ``gates.unit``) of ``node``, as rcl would: the last file that sets it wins, and in a
+    file the last section that applies to the node (``/**``, ``calibrator``, ...);
+    None when no file sets it. The files must be readable (:func:`check_params_file`)."""
+    from mocap_calib.io.yamlfiles import load_yaml
+
+    found: Any | None = None
+    for path in files:
+        data = load_yaml(Path(path))
+        if not isinstance(data, Mapping):
+            continue
+        for section, body in data.items():
+            if not _section_matches(str(section), node) or not isinstance(body, Mapping):
+                continue
+            value: Any = body.get('ros__parameters')
+            for part in key.split('.'):
+                value = value.get(part) if isinstance(value, Mapping) else None
+            if value is None and isinstance(body.get('ros__parameters'), Mapping):
+                value = body['ros__parameters'].get(key)  # written flat: 'gates.unit: m'
+            if value is not None:
+                found = value
+    return found
 
 
 def write_overrides(path: Path, config: LiveConfig) -> None:

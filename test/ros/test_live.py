@@ -138,6 +138,32 @@ def test_live_unit_reaches_the_calibrator_and_the_visualizer(tmp_path: Path) -> 
         build_parser().parse_args(['live', '--unit', 'km'])
 
 
+def test_live_without_unit_gives_the_files_gates_unit_to_the_visualizer(tmp_path: Path) -> None:
+    """A parameters file that sets the calibrator's gates.unit (m) and not the visualizer's
+    unit: without ``--unit`` the visualizer drew the rig, which is in m, as mm (1000x too
+    small, the wand always out of tolerance). It now gets the calibrator's unit; a unit the
+    files give the visualizer themselves, or ``--unit``, wins; the last file wins."""
+    m = tmp_path / 'm.yaml'
+    m.write_text('calibrator:\n  ros__parameters:\n    gates:\n      unit: m\n')
+    cm = tmp_path / 'cm.yaml'
+    cm.write_text('/**:\n  ros__parameters:\n    gates.unit: cm\n')
+    own = tmp_path / 'own.yaml'
+    own.write_text('visualizer:\n  ros__parameters:\n    unit: in\n')
+    assert overrides(LiveConfig(params_files=(m,))) == {
+        'visualizer': {'ros__parameters': {'unit': 'm'}}
+    }
+    ov = tmp_path / 'ov.yaml'
+    specs = plan(LiveConfig(params_files=(m,)), ov)
+    assert all(s.argv[-2:] == ('--params-file', str(ov)) for s in specs)
+    assert overrides(LiveConfig(params_files=(m, cm))) == {
+        'visualizer': {'ros__parameters': {'unit': 'cm'}}
+    }  # the last file wins, written flat or nested
+    assert overrides(LiveConfig(params_files=(m, own))) == {}  # its own unit stands
+    assert overrides(LiveConfig(params_files=(m,), unit='in'))['visualizer'] == {
+        'ros__parameters': {'unit': 'in'}
+    }
+
+
 def test_plan_refuses_what_would_fail_later(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match='parameters file .*missing.yaml does not exist'):
         plan(LiveConfig(params_files=(tmp_path / 'missing.yaml',)))
