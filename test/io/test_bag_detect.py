@@ -9,6 +9,7 @@ import pytest
 
 from mocap_calib.core.detection.config import DetectorConfig
 from mocap_calib.core.errors import BagError
+from mocap_calib.core.observations import Observations
 from mocap_calib.io.bag_detect import detect_bag
 from mocap_calib.io.bags.session import read_session_bag
 from mocap_calib.io.messages import camera_of_topic
@@ -16,8 +17,15 @@ from mocap_calib.io.messages import camera_of_topic
 BAG = Path(__file__).resolve().parents[2] / 'bags' / 'paper4_images'
 
 
-def test_detections_match_the_recorded_markers() -> None:
-    obs = detect_bag(BAG, DetectorConfig(mode='fast'))
+@pytest.fixture(scope='module')
+def fast() -> Observations:
+    """The fast mode over every image topic of the bundled bag, detected once: the tests
+    below only read it (each full pass over the bag's images costs seconds)."""
+    return detect_bag(BAG, DetectorConfig(mode='fast'))
+
+
+def test_detections_match_the_recorded_markers(fast: Observations) -> None:
+    obs = fast
     assert obs.camera_names == ('cam0', 'cam1', 'cam2', 'cam3')
     recorded = read_session_bag(BAG, source='markers')
     n_frames = sum(int(np.unique(o.frame).size) for o in recorded.values())
@@ -31,13 +39,16 @@ def test_detections_match_the_recorded_markers() -> None:
         assert np.all(d < 0.5), d
 
 
-def test_tracked_mode_gives_the_fast_mode_blobs() -> None:
-    """Each topic's blobs followed from frame to frame: the same centroids as full scans."""
-    fast = detect_bag(BAG, DetectorConfig(mode='fast'), topics=['/mocap/cam1/image_raw'])
+def test_tracked_mode_gives_the_fast_mode_blobs(fast: Observations) -> None:
+    """Each topic's blobs followed from frame to frame: the same centroids as full scans
+    (cam1's rows of the fast pass over every topic: every camera has an image at every
+    stamp, so cam1's frame numbers are those of a pass over its topic alone)."""
     tracked = detect_bag(BAG, DetectorConfig(mode='tracked'), topics=['/mocap/cam1/image_raw'])
-    assert len(tracked) == len(fast) > 0
-    np.testing.assert_array_equal(tracked.frame, fast.frame)
-    np.testing.assert_allclose(tracked.uv_px, fast.uv_px, atol=0.05)
+    cam1 = fast.cam_idx == fast.camera_names.index('cam1')
+    assert tracked.camera_names == ('cam1',)
+    assert len(tracked) == int(cam1.sum()) > 0
+    np.testing.assert_array_equal(tracked.frame, fast.frame[cam1])
+    np.testing.assert_allclose(tracked.uv_px, fast.uv_px[cam1], atol=0.05)
 
 
 def test_camera_names_and_errors(tmp_path: Path) -> None:
