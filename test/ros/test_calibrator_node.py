@@ -31,6 +31,31 @@ LATCHED = QoSProfile(
 CAMS = ['cam0', 'cam1', 'cam2', 'cam3']
 
 
+@pytest.fixture(autouse=True)
+def _reports_where_read(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A published calibration's report is seconds of plotting (five matplotlib figures,
+    more than the calibration itself): the node draws it only in the tests that read it,
+    those asking for ``drawn_report``. Elsewhere its drawing raises, so the node takes its
+    own path for a report that failed (a warning; the calibration stays published)."""
+    if 'drawn_report' not in request.fixturenames:
+        _no_report(monkeypatch)
+
+
+def _no_report(monkeypatch: pytest.MonkeyPatch) -> None:
+    """From now on the node's report drawing raises (the test reads no further report)."""
+    from mocap_calib.io import live_session
+
+    def not_drawn(*args: object, **kwargs: object) -> Path:
+        raise RuntimeError('report not drawn in this test (it does not read it)')
+
+    monkeypatch.setattr(live_session, 'write_report', not_drawn)
+
+
+@pytest.fixture
+def drawn_report() -> None:
+    """The node draws the report of what it publishes (see ``_reports_where_read``)."""
+
+
 @pytest.fixture
 def setup(ros_context: Any, tmp_path: Path, small_calibrator: Any):  # type: ignore[no-untyped-def]
     node = small_calibrator(ros_context, tmp_path)
@@ -329,7 +354,12 @@ def test_a_restarted_replay_after_resume_counts_no_frame_twice(
 
 
 def test_refine_and_static_only_modes(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any, sim: Any
+    ros_context: Any,
+    tmp_path: Path,
+    matched_msg: Any,
+    small_calibrator: Any,
+    sim: Any,
+    drawn_report: None,
 ) -> None:
     s = sim
     a = small_calibrator(ros_context, tmp_path)
@@ -601,7 +631,12 @@ def _feed_markers(node: CalibratorNode, obs: Any, frames: Any) -> None:
 
 
 def test_wand_only_from_the_node_then_refine_it(
-    ros_context: Any, tmp_path: Path, matched_msg: Any, small_calibrator: Any
+    ros_context: Any,
+    tmp_path: Path,
+    matched_msg: Any,
+    small_calibrator: Any,
+    drawn_report: None,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """Issue 14: parameter ``mode: wand-only``: no static take, no previous calibration,
     the node calibrates from the cameras' blobs alone; a later ``refine`` (no static
@@ -626,6 +661,7 @@ def test_wand_only_from_the_node_then_refine_it(
     assert 'static_samples' not in cal and cal['provenance']['mode'] == 'wand-only'
     _assert_report(tmp_path, 'airls', plots=5)
     assert 'No static object in this calibration' in (tmp_path / 'report.html').read_text()
+    _no_report(monkeypatch)  # the refinement's report is not read below
     first = messages.rig_from_msg(conv.rig_msg(
         a.session.current[0], stamp_ns=0, world_frame='w', calibration_id='', method='',
         gates_passed=True, message='',
