@@ -692,7 +692,7 @@ def _whole_line(row: dict[str, object]) -> str:
     text = ', '.join(parts)
     kept = float(row.get('whole_image_kept', row.get('reference_whole_image_kept', 1.0)))  # type: ignore[arg-type]
     if kept < 1.0:
-        text += f"; the true lens reaches {100 * kept:.0f} % of a camera's grid at least"
+        text += f'; scored: >= {100 * kept:.1f} % of each grid (the true lens reaches no further)'
     if bound:
         text += '; on a bound: ' + '; '.join(bound)
     return text
