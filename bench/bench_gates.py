@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import functools
 import hashlib
 import json
 import os
@@ -304,7 +305,17 @@ _REFERENCE_SOURCES = (
 
 def reference_key(case: Case) -> str:
     """The reference BA cache's key: the case, its frame counts, the seed and a hash of
-    every source the reference ratio depends on."""
+    every source the reference figures depend on (:func:`sources_hash`)."""
+    sim = case.scenario.sim
+    frames = f'{sim.wand_frames}:{sim.validation_frames}'
+    return f'{case.name}:{case.seed}:{frames}:{sources_hash()}'
+
+
+@functools.cache
+def sources_hash() -> str:
+    """The hash of the reference's sources as this process read them: taken once, so a
+    source edited while a bench runs does not file the old code's figures under the new
+    code's key."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for part in _REFERENCE_SOURCES:
@@ -312,9 +323,7 @@ def reference_key(case: Case) -> str:
         for f in sorted(p.rglob('*.py')) if p.is_dir() else [p]:
             h.update(str(f.relative_to(root)).encode())
             h.update(f.read_bytes())
-    sim = case.scenario.sim
-    frames = f'{sim.wand_frames}:{sim.validation_frames}'
-    return f'{case.name}:{case.seed}:{frames}:{h.hexdigest()[:16]}'
+    return h.hexdigest()[:16]
 
 
 def reference_samples(session: SimSession) -> tuple[Rig, StaticSamples, WandSamples]:
@@ -554,6 +563,7 @@ def main() -> int:
     )
     ap.add_argument('--json', type=Path, default=None)
     args = ap.parse_args()
+    sources_hash()  # the cache's key for the code this process runs
     live = args.live and not args.no_live
     cache_file = args.cache / 'reference.json'
     ref_cache = load_cache(cache_file)
