@@ -175,3 +175,47 @@ def test_static_triangulation_equals_reference(session: SimSession) -> None:
     for a, b in zip(out_c[1:], out_r[1:], strict=True):
         scale = max(float(np.nanmax(np.abs(b))), 1e-300)
         np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=1e-9)
+
+
+def test_implicit_derivative_equals_reference(session: SimSession) -> None:
+    """The compiled implicit derivative (static_kernels.implicit_rows) against the numpy
+    differences, with a marker left out (its rows NaN in both), at a distorted rotated rig;
+    and both against re-triangulating with one camera parameter moved (central
+    differences of the converged markers themselves: the derivative is dX/dtheta)."""
+    import dataclasses
+
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
+    )
+    used = problem.marker_used.copy()
+    gone = int(np.flatnonzero(used)[0])
+    used[gone] = False
+    problem = dataclasses.replace(problem, marker_used=used)
+    cp = full_camera_params(x0, problem)
+    cp[:, 5] += 0.02
+    cp[:, 10:13] += np.random.default_rng(4).normal(0.0, 0.01, (cp.shape[0], 3))
+    X = projection._static_triangulation(cp, problem, with_jacobian=False)[0]
+    rot = projection._rotations(cp[:, 10:13])
+    d_c, d_r = _both(lambda: projection._implicit_derivative(cp, problem, X, rot))
+    lost = problem.s_pt_idx == gone
+    assert np.all(np.isnan(d_c[lost])) and np.all(np.isnan(d_r[lost]))
+    assert np.all(np.isfinite(d_c[~lost]))
+    # both are central differences: they agree to their rounding, ~1e-10 of a column's
+    # largest entry, ~1e-6 for k2 and k3 (h = 1e-6 on terms of order r^4, r^6)
+    scale = np.max(np.abs(d_r[~lost]), axis=(0, 1))  # per parameter
+    np.testing.assert_allclose(d_c[~lost] / scale, d_r[~lost] / scale, rtol=0, atol=1e-5)
+    assert float(np.median(np.abs(d_c[~lost] - d_r[~lost]) / scale)) < 1e-9
+    # against the triangulation itself: camera 1's fx, k1, rx and tz moved by +-eps
+    o = int(np.flatnonzero((problem.s_cam_idx == 1) & ~lost)[0])
+    j = int(problem.s_pt_idx[o])
+    for k in (0, 5, 10, 15):
+        eps = 1e-5 * abs(cp[1, k]) if k in (0, 15) else 1e-6
+        moved = []
+        for sign in (1.0, -1.0):
+            cpk = cp.copy()
+            cpk[1, k] += sign * eps
+            moved.append(projection._static_triangulation(cpk, problem, with_jacobian=False)[0])
+        fd = (moved[0][j] - moved[1][j]) / (2 * eps)
+        err = float(np.max(np.abs(d_c[o, :, k] - fd)))
+        assert err < 1e-6 * float(np.max(np.abs(fd))), (k, d_c[o, :, k], fd)

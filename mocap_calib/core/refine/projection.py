@@ -339,28 +339,37 @@ def _implicit_derivative(
     Gauss-Newton drops -- are central differences of ``g``. Each observation's term depends
     only on its own camera and marker, so all 2 x (3 + 16) perturbed copies (every
     marker's coordinate a, every camera's parameter k) go through one batched projection
-    over "virtual" cameras.
+    over "virtual" cameras (compiled: :func:`.static_kernels.implicit_rows`, the same
+    differences observation by observation, unless ``MOCAP_CALIB_NUMBA=0``).
     """
     cam, pt = problem.s_cam_idx, problem.s_pt_idx
     m = X.shape[0]
     c_count = cp.shape[0]
-    Xo = X[pt]
     s_count = cam.size
     scale = np.ones((c_count, _N_CAM))
     scale[:, 0:5] = np.abs(cp[:, 0:1])
     scale[:, TRANSLATION] = np.linalg.norm(cp[:, TRANSLATION], axis=1, keepdims=True)
     h = _FD_REL * scale  # (C, 16)
+    if COMPILED:
+        from mocap_calib.core.refine.static_kernels import implicit_rows
+
+        out = np.empty((s_count, 3, _N_CAM))
+        implicit_rows(
+            _f64(cp), _f64(rot[0]), _i64(cam), _i64(pt), _f64(X), _f64(problem.s_uv_px), h,
+            _FD_X_MM, np.require(problem.marker_used, dtype=np.bool_, requirements=['C']), out,
+        )  # fmt: skip
+        return out
     n_var = 2 * (3 + _N_CAM)
     # virtual camera blocks: 6 for +-X_a (unperturbed cameras), then 32 for +-theta_k
     cps = np.repeat(cp[None], n_var, axis=0)  # (V, C, 16)
-    Xs = np.repeat(Xo[None], n_var, axis=0)  # (V, S, 3)
-    for a in range(3):
-        Xs[2 * a, :, a] += _FD_X_MM
-        Xs[2 * a + 1, :, a] -= _FD_X_MM
     for k in range(_N_CAM):
         v = 6 + 2 * k
         cps[v, :, k] += h[:, k]
         cps[v + 1, :, k] -= h[:, k]
+    Xs = np.repeat(X[pt][None], n_var, axis=0)  # (V, S, 3)
+    for a in range(3):
+        Xs[2 * a, :, a] += _FD_X_MM
+        Xs[2 * a + 1, :, a] -= _FD_X_MM
     cam_v = (np.arange(n_var)[:, None] * c_count + cam[None, :]).reshape(-1)
     uv, _, JX = project_points(cps.reshape(-1, _N_CAM), cam_v, Xs.reshape(-1, 3))
     r = uv - np.tile(problem.s_uv_px, (n_var, 1))
