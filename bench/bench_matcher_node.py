@@ -14,9 +14,13 @@ It prints, for the sending window and the drain after it (at most 10 s):
 
 * the sender: frames sent, its actual rate, the worst lateness against the deadlines and
   its thread CPU per rig frame (whether the bench itself keeps up);
-* the matcher: MatchedFrame published (received here) of the frames sent, the frames its
-  counters say never came (``lost``: its queues overflowed) and its synchroniser counts
-  (both as of its last ``/diagnostics`` status, once a second);
+* the matcher: MatchedFrame published (received here) of the frames sent, the centroid
+  messages its counters say never came (``lost``: gaps in each camera's frame_index) and
+  its synchroniser counts (both as of its last ``/diagnostics`` status, once a second);
+* per camera topic, the messages sent and those each node's callbacks took (its
+  ``/mocap/progress``): a node takes from its DDS reader directly, with no queue of its
+  own, so what is missing was lost in the middleware or the reader's history (depth
+  ``ros/intake.STREAM_DEPTH``; ``--sender-depth`` sets the bench writers');
 * the calibrator: the matched frames and marker messages its callbacks took (its
   ``/mocap/progress``);
 * per node, CPU per rig frame (user + system time of the whole process from
@@ -138,6 +142,11 @@ def main() -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--no-calibrator', action='store_true', help='the matcher alone')
     parser.add_argument(
+        '--sender-depth', type=int, default=100,
+        help="history depth of the bench's camera writers (reliable; the detector node's is "
+        "100, rclpy's default 10)",
+    )  # fmt: skip
+    parser.add_argument(
         '--src', type=Path, default=None,
         help='the nodes import mocap_calib from this tree (a baseline checkout, e.g. '
         '`git worktree add --detach /tmp/base main`); default: this checkout',
@@ -197,7 +206,7 @@ def main() -> int:
         gates_passed=True, message='',
     ))  # fmt: skip
     pubs = [
-        peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 100)
+        peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', args.sender_depth)
         for c in rig.names
     ]
     matched = [0, 0]  # MatchedFrame received, of them wand-valid
@@ -304,21 +313,29 @@ def main() -> int:
           'frame')  # fmt: skip
     lost = diag.get('lost', '0')
     print(f'  matcher: MatchedFrame published {matched[0]} of {n_frames} '
-          f'({100.0 * matched[0] / n_frames:.2f} %), wand valid {matched[1]}; frames lost '
-          f'(queue overflow) {lost}; at its last status (1 Hz): sync complete '
-          f'{diag.get("sync_complete")}, incomplete {diag.get("sync_incomplete")}, late '
-          f'{diag.get("sync_late")}')  # fmt: skip
+          f'({100.0 * matched[0] / n_frames:.2f} %), wand valid {matched[1]}; centroid '
+          f"messages never taken (gaps in the cameras' frame_index) {lost}; at its last "
+          f'status (1 Hz): sync complete {diag.get("sync_complete")}, incomplete '
+          f'{diag.get("sync_incomplete")}, late {diag.get("sync_late")}')  # fmt: skip
+
+    def took_topic(node: str, topic: str) -> int:  # its callbacks took (/mocap/progress)
+        p1, p0 = progress.get(node), base.get(node)
+        if p1 is None:
+            return 0
+        return p1.received.get(topic, 0) - (p0.received.get(topic, 0) if p0 else 0)
+
+    # Where a message was lost: the nodes take from their DDS readers directly (no queue
+    # of their own), so sent - taken is lost in the middleware or the reader's history.
+    print(f'  per camera topic, sent / taken by {" / ".join(names)} (the rest never reached '
+          "the node's callbacks: lost in the middleware or its reader's history): "
+          + ', '.join(f'{c} {n_frames}/' + '/'.join(
+              str(took_topic(n, f'/mocap/{c}/markers')) for n in names) for c in rig.names
+          ))  # fmt: skip
     if 'calibrator' in procs:
-        p1, p0 = progress.get('calibrator'), base.get('calibrator')
-
-        def took(topic: str) -> int:
-            if p1 is None:
-                return 0
-            return p1.received.get(topic, 0) - (p0.received.get(topic, 0) if p0 else 0)
-
-        marks = sum(took(f'/mocap/{c}/markers') for c in rig.names)
-        print(f'  calibrator: took {took("/mocap/matched")} MatchedFrame of {matched[0]} and '
-              f'{marks} of {len(rig) * n_frames} MarkerObservations')  # fmt: skip
+        marks = sum(took_topic('calibrator', f'/mocap/{c}/markers') for c in rig.names)
+        took = took_topic('calibrator', '/mocap/matched')
+        print(f'  calibrator: took {took} MatchedFrame of {matched[0]} and {marks}'
+              f' of {len(rig) * n_frames} MarkerObservations')  # fmt: skip
     budget = 2e3 / rate
     total = sum(cpu.values()) + sender_cpu
 
