@@ -49,7 +49,7 @@ from mocap_calib.io.live_session import LiveCalibration
 from mocap_calib.ros import conversions as conv
 from mocap_calib.ros import progress as prog
 from mocap_calib.ros.calibrator_params import CAMERA_INFO_TOPIC, CalibratorParameters
-from mocap_calib.ros.intake import Intake
+from mocap_calib.ros.intake import STREAM_DEPTH, Intake
 from mocap_calib.ros.spin import run_node
 from mocap_calib.ros.warn_once import WarnOnce
 
@@ -117,9 +117,9 @@ class CalibratorNode(Node):
         # bytes (io/cdr.py: rclpy's message objects cost more than what is done with them).
         for t in markers:
             self._streams.append(self._took(t, lambda msg, t=t: self._on_markers(msg, t)))
-            self._intake.add(mm.MarkerObservations, t, 100, raw=True)
+            self._intake.add(mm.MarkerObservations, t, STREAM_DEPTH, raw=True)
         self._streams.append(self._took('/mocap/matched', self._on_matched))
-        self._intake.add(mm.MatchedFrame, '/mocap/matched', 100, raw=True)
+        self._intake.add(mm.MatchedFrame, '/mocap/matched', STREAM_DEPTH, raw=True)
         self.create_service(StartCalibration, '~/calibrate', serial(self._on_calibrate))
         self.create_service(CancelCalibration, '~/cancel', serial(self._on_cancel))
         self.create_timer(1.0 / cfg.status_rate_hz, serial(self._on_tick))

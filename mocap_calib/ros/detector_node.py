@@ -11,8 +11,8 @@ Per camera ``<cam>`` of the ``cameras`` parameter:
   another size than it announces is detected as it is and logged once; without one
   (cameras that publish no camera_info) the image stands for the sensor;
 * publishes ``/mocap/<cam>/markers``, ``mocap_calib_msgs/MarkerObservations`` (reliable,
-  depth 100, as the matcher and calibrator subscribe), with the image's header stamp and
-  frame id;
+  depth 100; the matcher and calibrator subscribe reliable, depth 1000), with the image's
+  header stamp and frame id;
 * publishes what it took and sent on ``/mocap/progress`` (per image topic, per markers
   topic; :mod:`mocap_calib.ros.progress`): a replay of images is paced by it, so that no
   image waits in a queue it could be lost from, and ends only when every image was taken.

@@ -36,10 +36,20 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from mocap_calib.ros.drain import Drain
 
-__all__ = ['Intake']
+__all__ = ['STREAM_DEPTH', 'Intake']
 
 #: Longest wait between two checks that the context is still up, ns.
 WAIT_NS = 100_000_000
+
+#: History depth (keep last) of the high-rate streams a node takes (the camera centroids,
+#: the matched frames) and of the matched frames' writer: 1000 messages, 4.2 s at 240 Hz,
+#: 8.3 s at 120 Hz. At 100 (0.42 s at 240 Hz) the matcher lost 45-90 % of 4 x 240 Hz of
+#: centroids on a loaded 2-core machine although its intake never stalled that long (its
+#: slowest messages took 30-120 ms): the messages never reached the intake (a trivial
+#: reader of the same streams took all of them; bench/bench_matcher_node.py); at 1000 it
+#: took every one. What it costs is memory only while a reader is behind (the history
+#: grows with what is queued).
+STREAM_DEPTH = 1000
 
 F = TypeVar('F', bound=Callable[..., Any])
 

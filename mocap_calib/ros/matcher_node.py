@@ -3,14 +3,15 @@
 Topics:
 
 * subscribes ``/mocap/<cam>/markers`` (``mocap_calib_msgs/MarkerObservations``, reliable,
-  depth 100) for every camera of the ``cameras`` parameter, taken as serialized bytes
+  depth 1000: :data:`~mocap_calib.ros.intake.STREAM_DEPTH`) for every camera of the
+  ``cameras`` parameter, taken as serialized bytes
   (:mod:`mocap_calib.io.cdr`) by a thread of their own outside the executor
   (:mod:`mocap_calib.ros.intake`; the executor's callbacks hold its lock);
 * subscribes ``/mocap/rig`` (``RigCalibration``, reliable, transient local, depth 1); a
   new rig replaces the matcher's (its tracks restart);
 * subscribes ``/mocap/replay/end`` (``std_msgs/String``): a replay ended, the frames held
   for late cameras go out at once;
-* publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 100; serialized by
+* publishes ``/mocap/matched`` (``MatchedFrame``, reliable, depth 1000; serialized by
   :func:`mocap_calib.io.cdr.matched_frame_cdr`): camera order of
   the rig, positions in mm in the rig's world frame, ``filled`` flags, blob counters.
 
@@ -62,7 +63,7 @@ from mocap_calib.core.matching.relative import matcher_for_rig
 from mocap_calib.core.matching.streaming import Matcher
 from mocap_calib.io import cdr, messages
 from mocap_calib.io.live_matching import LiveMatching, Matched
-from mocap_calib.ros.intake import Intake
+from mocap_calib.ros.intake import STREAM_DEPTH, Intake
 from mocap_calib.ros.matcher_params import MatcherParameters
 from mocap_calib.ros.progress import (
     PROGRESS_PERIOD_S,
@@ -119,7 +120,7 @@ class MatcherNode(Node):
         self._world_frame = ''
         self._rig_text = ''
         _warm_kernels()
-        self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', 100)
+        self._pub = self.create_publisher(MatchedFrame, '/mocap/matched', STREAM_DEPTH)
         self._progress = ProgressPublisher(
             self,
             inputs=[
@@ -134,7 +135,7 @@ class MatcherNode(Node):
         self.create_subscription(RigCalibration, '/mocap/rig', serial(self._on_rig), RIG_QOS)
         self.create_subscription(String, REPLAY_END_TOPIC, serial(self._on_replay_end), 10)
         for topic in self._topics:
-            self._intake.add(MarkerObservations, topic, 100, raw=True)  # bytes: io/cdr.py
+            self._intake.add(MarkerObservations, topic, STREAM_DEPTH, raw=True)  # bytes: io/cdr.py
         low, high = _POLL_PERIOD_S
         poll_s = min(max(0.5e-9 * self._sync_params.config.timeout_ns, low), high)
         # The frequent periodic work runs on the intake thread, not as executor timers

@@ -466,3 +466,41 @@ def test_the_same_live_capture_in_any_unit_gives_identical_matches(
     fixed = match_take(scaled, obs, base).stats.wand_valid
     relative = match_take(scaled, obs, matcher_for_rig(scaled, base)).stats.wand_valid
     assert int(fixed.sum()) < int(relative.sum()) - 10
+
+
+def test_a_burst_deeper_than_100_messages_is_all_taken(
+    harness: Harness, session: SimSession, spin_until: Callable[..., bool]
+) -> None:
+    """300 messages per camera reach the matcher while its intake is held (a machine that
+    did not run it for 1.25 s of 240 Hz): all of them wait in its subscriptions' history
+    (depth :data:`~mocap_calib.ros.intake.STREAM_DEPTH`) and are taken once it runs; at
+    the former depth 100 only the last 100 of each camera were left. Nothing is timed:
+    the writers wait until the matcher's readers acknowledged every message."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from mocap_calib.ros.intake import STREAM_DEPTH
+
+    h, n = harness, 300
+    assert STREAM_DEPTH >= n
+    deep = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {c: h.peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', deep)
+            for c in CAMS}  # fmt: skip
+    assert spin_until(h.ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    obs = session.wand.observations
+    with h.node._intake.lock:  # the intake takes nothing meanwhile
+        for f in range(n):
+            for cam in CAMS:
+                sel = (obs.frame == f % 60) & (obs.cam_idx == obs.camera_names.index(cam))
+                fo = messages.FrameObservation(
+                    cam, f, T0_NS + f * PERIOD_NS, obs.uv_px[sel],
+                    np.full(int(sel.sum()), np.nan), 1280, 1024,
+                )  # fmt: skip
+                pubs[cam].publish(conv.markers_msg(fo))
+        for cam, p in pubs.items():
+            assert p.wait_for_all_acked(Duration(seconds=60)), f'{cam}: not acknowledged'
+    total = len(CAMS) * n
+    assert spin_until(h.ex, lambda: h.node.counts['before_rig'] == total, 30.0), (
+        f'{h.node.counts["before_rig"]} of {total} taken'
+    )
+    assert all(c.received == n for c in h.node.camera_counters().values())
