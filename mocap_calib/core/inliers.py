@@ -33,7 +33,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap_calib.core.geometry.camera import Array, Rig
-from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
+from mocap_calib.core.geometry.triangulate import (
+    reprojection_px,
+    triangulate,
+    triangulate_normalized,
+    undistort_views,
+)
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.samples import BoolArray, WandSamples
@@ -201,13 +206,16 @@ def predicted_length_sd(
     triangulated here).
     """
     f, _, c = wand.mask.shape
+    cameras = rig.cameras
+    # the views undistorted once: a step moves one camera's coordinate, the others' ideal
+    # coordinates are these (they were undistorted again for every camera and marker)
+    xy0 = undistort_views(cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
     if points_w_mm is None:
-        X0, _ = triangulate(
-            rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c)
-        )
+        X0, _ = triangulate_normalized(cameras, xy0, wand.mask.reshape(f * 2, c))
         X0 = X0.reshape(f, 2, 3)
     else:
         X0 = points_w_mm
+    xy0 = xy0.reshape(f, 2, c, 2)
     base = np.linalg.norm(X0[:, 1] - X0[:, 0], axis=1)
     var = np.zeros(f)
     for k in range(2):
@@ -217,11 +225,16 @@ def predicted_length_sd(
                 continue
             # a step moves one marker of the frames the camera saw it in: only that
             # marker is triangulated again (per point, so the same as the whole frame's
-            # triangulation), both coordinates' steps in one call
-            uv = np.concatenate([wand.uv_px[seen, k], wand.uv_px[seen, k]])  # (2S, C, 2)
-            uv[: seen.size, cam, 0] += step_px
-            uv[seen.size :, cam, 1] += step_px
-            X, _ = triangulate(rig.cameras, uv, np.concatenate([wand.mask[seen, k]] * 2))
+            # triangulation), both coordinates' steps in one call, and only the moved
+            # coordinates undistorted
+            uv = np.concatenate([wand.uv_px[seen, k, cam]] * 2)  # (2S, 2)
+            uv[: seen.size, 0] += step_px
+            uv[seen.size :, 1] += step_px
+            xy = np.concatenate([xy0[seen, k], xy0[seen, k]])  # (2S, C, 2)
+            xy[:, cam] = undistort_views(
+                [cameras[cam]], uv[:, None], np.ones((uv.shape[0], 1), dtype=bool)
+            )[:, 0]
+            X, _ = triangulate_normalized(cameras, xy, np.concatenate([wand.mask[seen, k]] * 2))
             other = X0[seen, 1 - k]
             for a in range(2):
                 Xa = X[a * seen.size : (a + 1) * seen.size]

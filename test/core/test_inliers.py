@@ -50,8 +50,9 @@ def test_the_noise_and_the_length_sd_it_predicts_match_the_true_ones(session) ->
 
 
 def test_the_predicted_length_sd_is_the_whole_frames_finite_difference(session) -> None:  # type: ignore[no-untyped-def]
-    """Only the stepped marker is triangulated again: the same SD as stepping the whole
-    frame's triangulation (the definition), with views missing and a frame seen once."""
+    """Only the stepped marker is triangulated again and only its stepped view undistorted
+    again: the same SD as stepping the whole frame's triangulation (the definition), with
+    views missing and a frame seen once."""
     w = _wand(session)
     mask = w.mask.copy()
     mask[::3, 0, 1] = False
