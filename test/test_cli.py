@@ -68,7 +68,7 @@ def test_unknown_method_is_named_before_what_it_needs(sim: Path, tmp_path: Path)
 def test_failed_gates_say_what_to_do_per_camera(sim: Path, tmp_path: Path) -> None:
     # 50 wand frames are too few for every camera (samples, and coverage where it is gated)
     r = _run('calibrate', '--static', str(sim / 'static.csv'), '--wand', str(sim / 'wand.csv'),
-             '--out', str(tmp_path / 'o'))  # fmt: skip
+             '--out', str(tmp_path / 'o'), '--report', 'none')  # fmt: skip
     assert r.returncode == 3, r.stderr
     after = r.stderr.split('what to do:\n', 1)[1].splitlines()
     advice = [line for line in after if line.startswith('  ')]
@@ -119,6 +119,8 @@ def test_static_calibration_command(sim: Path, tmp_path: Path) -> None:
                 str(tmp_path),
                 '--method',
                 'dlt',
+                '--report',
+                'none',
             ]
         )
         == 0

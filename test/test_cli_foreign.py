@@ -92,6 +92,8 @@ def test_a_static_target_calibrates_without_a_wand_length(
             '1280x1024',
             '--out',
             str(out),
+            '--report',
+            'none',
         ]
     )
     text = capsys.readouterr().out
@@ -119,6 +121,8 @@ def test_a_static_target_calibrates_without_a_wand_length(
                 str(dlt),
                 '--static-refine-points',
                 '0',
+                '--report',
+                'none',
             ]
         )
         == 0
@@ -215,7 +219,7 @@ def test_a_foreign_csv_calibrates_like_ours(
 ) -> None:
     for name in ('static', 'wand'):
         _foreign(sim / f'{name}.csv', tmp_path / f'{name}.csv', one_based=True)
-    common = ['--cameras', str(sim / 'cameras.yaml'), '--method', 'lm']
+    common = ['--cameras', str(sim / 'cameras.yaml'), '--method', 'lm', '--report', 'none']
     assert main(
         [
             'calibrate',
@@ -311,6 +315,8 @@ def test_image_sizes_per_camera_and_out_of_image_blobs(
                 str(out),
                 '--method',
                 'dlt',
+                '--report',
+                'none',
             ]
         )
         == 0
@@ -335,6 +341,8 @@ def test_image_sizes_per_camera_and_out_of_image_blobs(
                 str(tmp_path / 'c'),
                 '--cameras',
                 str(cams),
+                '--report',
+                'none',
             ]
         )
         == 0
