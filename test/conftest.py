@@ -13,7 +13,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 import numpy as np
 import pytest
@@ -228,3 +228,30 @@ def static_marker_msgs():  # type: ignore[no-untyped-def]
         return out
 
     return make
+
+
+@pytest.fixture
+def undrawn_reports(monkeypatch: pytest.MonkeyPatch) -> Callable[[], None]:
+    """``undrawn_reports()``: from then on, a calibrator node of this process publishes
+    without drawing the calibration's report (five matplotlib figures: more CPU than the
+    calibration itself). Its drawing raises, so the node takes its own path for a report
+    that failed (a warning; the calibration stays published). For tests that read no
+    report; the node's report is tested in test_calibrator_node (``drawn_report``).
+    """
+
+    def skip() -> None:
+        from mocap_calib.io import live_session
+
+        def not_drawn(*args: object, **kwargs: object) -> NoReturn:
+            raise RuntimeError('report not drawn in this test (it reads no report)')
+
+        monkeypatch.setattr(live_session, 'write_report', not_drawn)
+
+    return skip
+
+
+@pytest.fixture
+def no_node_reports(undrawn_reports: Callable[[], None]) -> None:
+    """``undrawn_reports()`` from the start of the test: a module of node tests that read
+    no report says ``pytestmark = pytest.mark.usefixtures('no_node_reports')``."""
+    undrawn_reports()

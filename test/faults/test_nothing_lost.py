@@ -114,6 +114,7 @@ def ros(ros_context: Any) -> Any:
     return ros_context
 
 
+@pytest.mark.usefixtures('no_node_reports')  # reads no report (conftest)
 def test_previous_calibration_stays_published_until_a_new_one_passes(
     ros: Any,
     sim: SimSession,

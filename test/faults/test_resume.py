@@ -21,6 +21,7 @@ def ros(ros_context: Any) -> Any:
     return ros_context
 
 
+@pytest.mark.usefixtures('no_node_reports')  # reads no report (conftest)
 def test_resume_during_wanding_republishes_the_static_rig_and_finishes(
     ros: Any,
     sim: SimSession,

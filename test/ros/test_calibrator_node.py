@@ -32,23 +32,12 @@ CAMS = ['cam0', 'cam1', 'cam2', 'cam3']
 
 
 @pytest.fixture(autouse=True)
-def _reports_where_read(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+def _reports_where_read(request: pytest.FixtureRequest, undrawn_reports: Any) -> None:
     """A published calibration's report is seconds of plotting (five matplotlib figures,
     more than the calibration itself): the node draws it only in the tests that read it,
-    those asking for ``drawn_report``. Elsewhere its drawing raises, so the node takes its
-    own path for a report that failed (a warning; the calibration stays published)."""
+    those asking for ``drawn_report`` (conftest's ``undrawn_reports`` elsewhere)."""
     if 'drawn_report' not in request.fixturenames:
-        _no_report(monkeypatch)
-
-
-def _no_report(monkeypatch: pytest.MonkeyPatch) -> None:
-    """From now on the node's report drawing raises (the test reads no further report)."""
-    from mocap_calib.io import live_session
-
-    def not_drawn(*args: object, **kwargs: object) -> Path:
-        raise RuntimeError('report not drawn in this test (it does not read it)')
-
-    monkeypatch.setattr(live_session, 'write_report', not_drawn)
+        undrawn_reports()
 
 
 @pytest.fixture
@@ -636,7 +625,7 @@ def test_wand_only_from_the_node_then_refine_it(
     matched_msg: Any,
     small_calibrator: Any,
     drawn_report: None,
-    monkeypatch: pytest.MonkeyPatch,
+    undrawn_reports: Any,
 ) -> None:
     """Issue 14: parameter ``mode: wand-only``: no static take, no previous calibration,
     the node calibrates from the cameras' blobs alone; a later ``refine`` (no static
@@ -661,7 +650,7 @@ def test_wand_only_from_the_node_then_refine_it(
     assert 'static_samples' not in cal and cal['provenance']['mode'] == 'wand-only'
     _assert_report(tmp_path, 'airls', plots=5)
     assert 'No static object in this calibration' in (tmp_path / 'report.html').read_text()
-    _no_report(monkeypatch)  # the refinement's report is not read below
+    undrawn_reports()  # the refinement's report is not read below
     first = messages.rig_from_msg(conv.rig_msg(
         a.session.current[0], stamp_ns=0, world_frame='w', calibration_id='', method='',
         gates_passed=True, message='',
