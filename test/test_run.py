@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / 'run'
@@ -63,3 +66,24 @@ def test_one_blas_thread_by_default_and_the_callers_choice_kept(tmp_path: Path) 
                           capture_output=True, text=True, timeout=240)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "['2', '1', '1']"
+
+
+@pytest.mark.skipif(not Path('/proc/self/task').is_dir(), reason='counts threads in /proc')
+def test_the_package_sets_one_blas_thread_outside_run(tmp_path: Path) -> None:
+    """Outside ./run (a colcon install, ``ros2 launch``, the venv's ``mocap-calib``) the
+    BLAS pool started a thread per core: importing mocap_calib before numpy now sets one
+    thread (OpenBLAS then starts no worker thread), and the caller's own setting stands."""
+    show = ('import os, mocap_calib, numpy; numpy.ones((64, 64)) @ numpy.ones((64, 64)); '
+            "print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'], "
+            "len(os.listdir('/proc/self/task')))")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if not k.endswith('_NUM_THREADS')}
+    env['PYTHONPATH'] = str(ROOT)
+    done = subprocess.run([sys.executable, '-c', show], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ['1', '1', '1']  # one thread in the process
+    env['OPENBLAS_NUM_THREADS'] = '2'
+    done = subprocess.run([sys.executable, '-c', show], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[:2] == ['2', '1']
