@@ -680,11 +680,15 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
     try:
         started = _cli('trigger', '--mode', 'full')  # waits for the calibrator to come up
         assert started.returncode == 0, started.stdout + started.stderr + log_path.read_text()
-        assert spin_until(executor, lambda: len(infos) == 4, 300.0), (
+        # 100 + 30 s x PATIENCE (6): 780 s, inside the test's 900 s timeout, so a chain
+        # that stalls fails here with the nodes' log, not by pytest-timeout without it
+        # (idle 20 s, 30 s under 3 CPU hogs)
+        assert spin_until(executor, lambda: len(infos) == 4, 100.0), (
             sorted(infos), log_path.read_text()[-4000:])  # fmt: skip
         # The calibrator writes its report and history entry after the rig is out: stop
         # it once it says it is done, not while it plots (seconds on a loaded machine).
-        assert spin_until(executor, lambda: 'published' in states[-1:], 120.0), states[-3:]
+        assert spin_until(executor, lambda: 'published' in states[-1:], 30.0), (
+            states[-3:], log_path.read_text()[-4000:])  # fmt: skip
         text = log_path.read_text()
         assert '[detector]' in text and 'holding the wand take' in text
         rig = read_calibration(out_dir / 'calibration.yaml')
