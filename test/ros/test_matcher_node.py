@@ -500,7 +500,8 @@ def test_a_burst_deeper_than_100_messages_is_all_taken(
         for cam, p in pubs.items():
             assert p.wait_for_all_acked(Duration(seconds=60)), f'{cam}: not acknowledged'
     total = len(CAMS) * n
-    assert spin_until(h.ex, lambda: h.node.counts['before_rig'] == total, 30.0), (
-        f'{h.node.counts["before_rig"]} of {total} taken'
+    # .get: the count is absent until the intake has taken the first message
+    assert spin_until(h.ex, lambda: h.node.counts.get('before_rig', 0) == total, 30.0), (
+        f'{h.node.counts.get("before_rig", 0)} of {total} taken'
     )
     assert all(c.received == n for c in h.node.camera_counters().values())
