@@ -177,6 +177,29 @@ def test_static_triangulation_equals_reference(session: SimSession) -> None:
         np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=1e-9)
 
 
+def test_refinement_calls_the_warmed_static_kernels(session: SimSession) -> None:
+    """The static kernels as the refinement calls them (a frozen problem: its marker_used
+    read-only) have the types static_kernels.warm() compiles (./run setup): a read-only
+    bool array is another numba type, and a user's first calibration compiled both
+    kernels again (the first ./run calibrate's optimisation 23 s against 2.5 s after)."""
+    if not projection.COMPILED:
+        pytest.skip('MOCAP_CALIB_NUMBA=0: the numpy path')
+    from mocap_calib.core.refine import static_kernels
+
+    static_kernels.warm()
+    kernels = (static_kernels.static_gn_rows, static_kernels.implicit_rows)
+    warmed = [set(k.signatures) for k in kernels]
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
+    )
+    problem.marker_used.flags.writeable = False  # as a frozen problem holds it
+    cp = full_camera_params(x0, problem)
+    X = projection._static_triangulation(cp, problem, with_jacobian=False)[0]
+    projection._implicit_derivative(cp, problem, X, projection._rotations(cp[:, 10:13]))
+    assert [set(k.signatures) for k in kernels] == warmed
+
+
 def test_implicit_derivative_equals_reference(session: SimSession) -> None:
     """The compiled implicit derivative (static_kernels.implicit_rows) against the numpy
     differences, with a marker left out (its rows NaN in both), at a distorted rotated rig;

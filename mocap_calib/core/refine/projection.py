@@ -208,6 +208,13 @@ def _i64(a: IntArray) -> IntArray:
     return np.require(a, dtype=np.int64, requirements=['C', 'W'])
 
 
+def _bool(a: BoolArray) -> BoolArray:
+    """A writeable C bool array: numba types a read-only array (a frozen problem's
+    ``marker_used``) apart, so it compiled the kernels again on a user's first
+    calibration (15-20 s) instead of loading what ``./run setup`` had compiled."""
+    return np.require(a, dtype=np.bool_, requirements=['C', 'W'])
+
+
 def project_wand(
     cam_params: Array,
     cam_idx: IntArray,
@@ -304,8 +311,7 @@ def _static_triangulation(
 
         X = _f64(X)
         static_gn_rows(
-            _f64(cp), _f64(R), _i64(cam), _i64(pt), _f64(uv_obs),
-            np.require(used, dtype=np.bool_, requirements=['C']),
+            _f64(cp), _f64(R), _i64(cam), _i64(pt), _f64(uv_obs), _bool(used),
             _STATIC_GN_MAX_ITER, _STATIC_GN_TOL_MM, X,
         )  # fmt: skip
     for _ in range(0 if COMPILED else _STATIC_GN_MAX_ITER):
@@ -356,7 +362,7 @@ def _implicit_derivative(
         out = np.empty((s_count, 3, _N_CAM))
         implicit_rows(
             _f64(cp), _f64(rot[0]), _i64(cam), _i64(pt), _f64(X), _f64(problem.s_uv_px), h,
-            _FD_X_MM, np.require(problem.marker_used, dtype=np.bool_, requirements=['C']), out,
+            _FD_X_MM, _bool(problem.marker_used), out,
         )  # fmt: skip
         return out
     n_var = 2 * (3 + _N_CAM)
