@@ -210,12 +210,13 @@ def check_params_file(path: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _flat_keys(params: Mapping[str, Any], prefix: str = '') -> list[str]:
-    """``{'gates': {'min_coverage': 1}}`` -> ``['gates.min_coverage']`` (rcl's nesting)."""
-    out: list[str] = []
+def _flat_params(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """``{'gates': {'min_coverage': 1}}`` -> ``{'gates.min_coverage': 1}`` (rcl's nesting;
+    a key written dotted, ``gates.min_coverage: 1``, stays as it is)."""
+    out: dict[str, Any] = {}
     for k, v in params.items():
         name = f'{prefix}{k}'
-        out += _flat_keys(v, name + '.') if isinstance(v, Mapping) else [name]
+        out.update(_flat_params(v, name + '.') if isinstance(v, Mapping) else {name: v})
     return out
 
 
@@ -226,7 +227,7 @@ def _check_keys(path: Path, section: object, params: Mapping[str, Any], nodes: l
     from mocap_calib.ros.node_parameters import NODE_PARAMETERS, ROS_PARAMETERS
 
     known = frozenset().union(*(NODE_PARAMETERS[n] for n in nodes))
-    for key in _flat_keys(params):
+    for key in _flat_params(params):
         if key in known or key in ROS_PARAMETERS:
             continue
         near = nearest_name(key, known)
@@ -352,13 +353,10 @@ def files_value(files: Sequence[Path], node: str, key: str) -> Any | None:
         if not isinstance(data, Mapping):
             continue
         for section, body in data.items():
-            if not _section_matches(str(section), node) or not isinstance(body, Mapping):
+            params = body.get('ros__parameters') if isinstance(body, Mapping) else None
+            if not isinstance(params, Mapping) or not _section_matches(str(section), node):
                 continue
-            value: Any = body.get('ros__parameters')
-            for part in key.split('.'):
-                value = value.get(part) if isinstance(value, Mapping) else None
-            if value is None and isinstance(body.get('ros__parameters'), Mapping):
-                value = body['ros__parameters'].get(key)  # written flat: 'gates.unit: m'
+            value = _flat_params(params).get(key)
             if value is not None:
                 found = value
     return found
