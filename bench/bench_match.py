@@ -39,16 +39,16 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
-from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection  # noqa: E402
 from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
 from mocap_calib.core.matching.results import MatchResult  # noqa: E402
 from mocap_calib.core.matching.streaming import Matcher, match_take  # noqa: E402
 from mocap_calib.core.observations import Observations  # noqa: E402
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME  # noqa: E402
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM  # noqa: E402
 from mocap_calib.lab.simulate import (  # noqa: E402
     SimConfig,
     SimSession,
     SimTake,
+    dlt_rig,
     simulate_session,
     truth_wand_samples,
 )
@@ -60,27 +60,6 @@ def rss_kib() -> int:
         if line.startswith('VmRSS:'):
             return int(line.split()[1])
     return -1
-
-
-def dlt_rig(session: SimSession) -> Rig:
-    """Each camera by DLT from the static take's mean pixels of the 7 markers."""
-    take = session.static
-    obs = take.observations
-    cams = []
-    for c, cam in enumerate(session.rig.cameras):
-        uv = np.array(
-            [
-                obs.uv_px[(obs.cam_idx == c) & (take.truth_marker == m)].mean(axis=0)
-                for m in range(THREE_AXIS_FRAME.n_markers)
-            ]
-        )
-        P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
-        cams.append(
-            camera_from_projection(
-                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
-            )
-        )
-    return Rig(tuple(cams))
 
 
 def score(res: MatchResult, take: SimTake) -> tuple[float, float, int]:

@@ -44,13 +44,11 @@ def child(preset: str, frames: int, seed: int, ghosts: float, rig_kind: str) -> 
 
     import numpy as np
 
-    from mocap_calib.core.geometry.camera import Rig
-    from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
     from mocap_calib.core.matching.config import MatcherConfig
     from mocap_calib.core.matching.streaming import Matcher
     from mocap_calib.core.observations import Observations
-    from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
-    from mocap_calib.lab.simulate import SimConfig, simulate_session
+    from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM
+    from mocap_calib.lab.simulate import SimConfig, dlt_rig, simulate_session
 
     warm = 200
     n_cams = {'paper4': 4, 'ring8': 8, 'room16': 16}[preset]
@@ -64,23 +62,7 @@ def child(preset: str, frames: int, seed: int, ghosts: float, rig_kind: str) -> 
         validation_lengths_mm=(),
     )
     session = simulate_session(sim, np.random.default_rng(seed))
-    take = session.static
-    obs = take.observations
-    cams = []
-    for c, cam in enumerate(session.rig.cameras):
-        uv = np.array(
-            [
-                obs.uv_px[(obs.cam_idx == c) & (take.truth_marker == m)].mean(axis=0)
-                for m in range(THREE_AXIS_FRAME.n_markers)
-            ]
-        )
-        P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
-        cams.append(
-            camera_from_projection(
-                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
-            )
-        )
-    rig = Rig(tuple(cams)) if rig_kind == 'dlt' else session.rig
+    rig = dlt_rig(session) if rig_kind == 'dlt' else session.rig
     wand = session.wand.observations
     starts = np.searchsorted(wand.frame, np.arange(frames + warm + 1))
     pushes = [

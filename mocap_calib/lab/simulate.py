@@ -566,9 +566,15 @@ def truth_static_samples(session: SimSession) -> StaticSamples:
     )
 
 
-def dlt_rig(session: SimSession, samples: StaticSamples) -> Rig:
+def dlt_rig(session: SimSession, samples: StaticSamples | None = None) -> Rig:
     """The static stage's initial rig from ``samples``: per-camera normalized DLT (eq. 1-3),
-    distortion zero, image sizes of the true cameras."""
+    distortion zero, image sizes of the true cameras.
+
+    ``samples`` default: :func:`truth_static_samples` (each marker's mean truth-labelled
+    pixel per camera), the rig a matcher meets in practice after a correct labelling.
+    """
+    if samples is None:
+        samples = truth_static_samples(session)
     markers = session.config.static_object.markers_w_mm
     cams = []
     for c, cam in enumerate(session.rig.cameras):

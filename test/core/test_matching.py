@@ -16,7 +16,6 @@ from hypothesis import strategies as st
 
 from mocap_calib.core.errors import ConfigError, ObservationError
 from mocap_calib.core.geometry.camera import Array, Rig
-from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
 from mocap_calib.core.matching.config import (
     BLOB_GHOST,
     BLOB_MERGED,
@@ -27,12 +26,13 @@ from mocap_calib.core.matching.config import (
 from mocap_calib.core.matching.results import MatchResult
 from mocap_calib.core.matching.streaming import Matcher, match_take
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM
 from mocap_calib.lab.simulate import (
     MERGED,
     SimConfig,
     SimSession,
     SimTake,
+    dlt_rig,
     observe,
     simulate_session,
     truth_wand_samples,
@@ -40,25 +40,6 @@ from mocap_calib.lab.simulate import (
 
 WAND = PAPER_WAND_LENGTH_MM
 CONFIG = MatcherConfig(wand_length_mm=WAND)
-
-
-def dlt_rig(session: SimSession) -> Rig:
-    """Each camera by DLT from the static take's noisy pixels of the 7 markers (no distortion)."""
-    take = session.static
-    obs = take.observations
-    cams = []
-    for c, cam in enumerate(session.rig.cameras):
-        uv = np.zeros((7, 2))
-        for m in range(7):
-            sel = (obs.cam_idx == c) & (take.truth_marker == m)
-            uv[m] = obs.uv_px[sel].mean(axis=0)
-        P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
-        cams.append(
-            camera_from_projection(
-                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
-            )
-        )
-    return Rig(tuple(cams))
 
 
 def session(

@@ -15,14 +15,13 @@ import pytest
 
 from mocap_calib.core.geometry import epipolar
 from mocap_calib.core.geometry.camera import Rig
-from mocap_calib.core.geometry.dlt import camera_from_projection, dlt_resection
 from mocap_calib.core.matching import assignment, streaming, tracking
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.results import MatchResult
 from mocap_calib.core.matching.streaming import Matcher, match_take
 from mocap_calib.core.observations import Observations
-from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM, THREE_AXIS_FRAME
-from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session
+from mocap_calib.core.static_object import PAPER_WAND_LENGTH_MM
+from mocap_calib.lab.simulate import SimConfig, SimSession, dlt_rig, simulate_session
 
 CONFIG = MatcherConfig(wand_length_mm=PAPER_WAND_LENGTH_MM)
 
@@ -32,26 +31,6 @@ def session(preset: str, *, frames: int, seed: int = 11, **kw: float) -> SimSess
         preset=preset, wand_frames=frames, validation_frames=0, validation_lengths_mm=(), **kw
     )  # type: ignore[arg-type]
     return simulate_session(cfg, np.random.default_rng(seed))
-
-
-def dlt_rig(sess: SimSession) -> Rig:
-    """Each camera by DLT from the static take's mean pixels of the 7 markers."""
-    obs = sess.static.observations
-    cams = []
-    for c, cam in enumerate(sess.rig.cameras):
-        uv = np.array(
-            [
-                obs.uv_px[(obs.cam_idx == c) & (sess.static.truth_marker == m)].mean(axis=0)
-                for m in range(THREE_AXIS_FRAME.n_markers)
-            ]
-        )
-        P = dlt_resection(uv, THREE_AXIS_FRAME.markers_w_mm, camera=cam.name)
-        cams.append(
-            camera_from_projection(
-                P, name=cam.name, width_px=cam.width_px, height_px=cam.height_px
-            )
-        )
-    return Rig(tuple(cams))
 
 
 DISCRETE = (
