@@ -16,7 +16,6 @@ suite's.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import shutil
 import sys
@@ -32,14 +31,9 @@ PATIENCE = float(os.environ.get('MOCAP_TEST_PATIENCE', '6'))
 
 
 def _harness() -> Any:
-    spec = importlib.util.spec_from_file_location(
-        'resume_harness', ROOT / 'test' / 'ros' / 'resume_harness.py'
-    )
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['resume_harness'] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    from mocap_calib.lab.scripts import load_script
+
+    return load_script(ROOT / 'test' / 'ros' / 'resume_harness.py')
 
 
 def _spin_until(ex: Any, pred: Any, timeout_s: float) -> bool:

@@ -230,11 +230,7 @@ def test_the_bundled_image_bag_has_the_drivers_camera_info() -> None:
 
 def test_the_sample_script_imports() -> None:
     """bags/make_samples.py, which makes the bundled bags, still finds what it uses."""
-    import importlib.util
+    from mocap_calib.lab.scripts import load_script
 
-    path = BAG.parent / 'make_samples.py'
-    spec = importlib.util.spec_from_file_location('make_samples', path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script(BAG.parent / 'make_samples.py')
     assert set(module.SAMPLES) == {'paper4_session', 'paper4_images'}

@@ -7,11 +7,9 @@ simulated sessions stand in for them.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,6 +17,7 @@ import pytest
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.refine.optimize import RefineConfig, refine
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
+from mocap_calib.lab.scripts import load_script
 from mocap_calib.lab.simulate import (
     SimConfig,
     dlt_rig,
@@ -27,19 +26,7 @@ from mocap_calib.lab.simulate import (
     truth_wand_samples,
 )
 
-
-def _bench_gates() -> Any:
-    """bench/bench_gates.py, loaded from its file (the bench folder is no package)."""
-    path = Path(__file__).resolve().parents[2] / 'bench' / 'bench_gates.py'
-    spec = importlib.util.spec_from_file_location('bench_gates', path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['bench_gates'] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-bg = _bench_gates()
+bg = load_script(Path(__file__).resolve().parents[2] / 'bench' / 'bench_gates.py')
 
 NO_PRIOR = RefineConfig(distortion_prior_sd=())
 

@@ -9,9 +9,7 @@ run's to the last digit. Every wait is on a status, progress or discovery condit
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,21 +22,11 @@ pytest.importorskip('mocap_calib_msgs.msg')
 
 from rclpy.context import Context  # noqa: E402
 
+from mocap_calib.lab.scripts import load_script  # noqa: E402
 
-def _harness() -> Any:
-    """test/ros/resume_harness.py (shared with the bench; importlib mode puts no test
-    folder on sys.path)."""
-    spec = importlib.util.spec_from_file_location(
-        'resume_harness', Path(__file__).with_name('resume_harness.py')
-    )
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['resume_harness'] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-h = _harness()
+# test/ros/resume_harness.py, shared with the bench (importlib mode puts no test folder
+# on sys.path)
+h = load_script(Path(__file__).with_name('resume_harness.py'))
 
 
 @pytest.mark.timeout(1200)
