@@ -979,7 +979,7 @@ def cross_view_frame(
 
 
 def warm() -> None:
-    """Compile (or load from numba's cache) the kernels: a frame of three cameras.
+    """Compile (or load from numba's cache) the kernels: frames of three cameras.
 
     Called with a :class:`RigGeometry`'s own arrays (read-only ones among them), so the
     compiled signature is the one the matcher uses.
@@ -1000,12 +1000,17 @@ def warm() -> None:
     X = np.transpose(xy[:, :, :2] / xy[:, :, 2:], (1, 0, 2))[None]  # (1, C, S, 2)
     U = X * 800.0 + np.array([320.0, 240.0])
     _dense_match_compiled(geo, MatcherConfig(), X, U, np.ones((1, 3, 2), dtype=bool))
-    # A pushed frame: the single-frame kernels of streaming (finish_frames, ...).
+    # Pushed frames: the single-frame kernels of streaming (finish_frames, ...); from the
+    # second frame on the two tracks are live, so the tracker's common frame (track_all)
+    # runs too, as on every frame of a wand take (without it a user's first calibrate
+    # compiled track_all: its matching stage 2.8 s against 0.45 s on the second run).
     from mocap_calib.core.matching.streaming import Matcher
     from mocap_calib.core.observations import Observations
 
     rig = Rig(tuple(cams))
     uv = U[0].reshape(-1, 2)
     cam_idx = np.repeat(np.arange(3, dtype=np.int64), 2)
-    obs = Observations(rig.names, np.zeros(6, dtype=np.int64), cam_idx, uv, np.full(6, -1))
-    Matcher(rig, MatcherConfig()).push(obs)
+    matcher = Matcher(rig, MatcherConfig())
+    for frame in range(3):
+        frames = np.full(6, frame, dtype=np.int64)
+        matcher.push(Observations(rig.names, frames, cam_idx, uv, np.full(6, -1)))
