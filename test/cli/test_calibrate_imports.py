@@ -1,0 +1,62 @@
+"""``calibrate`` imports only what the calibration needs (issue #18: the whole command).
+
+The report (matplotlib) is drawn by a background process after the calibration is
+published, and a CSV calibration needs no ROS: the command's own process must never load
+matplotlib, rclpy, a bag reader or cv2's GUI, whatever a refactoring imports at module
+level. No timing here: the modules the process holds once ``main`` returned.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mocap_calib.cli import main
+
+#: Top-level packages the calibrate command's process must not import.
+NOT_IMPORTED = ('matplotlib', 'rclpy', 'rosbags', 'rosbag2_py', 'mcap', 'PIL', 'pandas')
+
+_DRIVER = r"""
+import json, sys
+from mocap_calib.cli import main
+status = main(sys.argv[1:])
+print(json.dumps({'status': status, 'modules': sorted({m.split('.')[0] for m in sys.modules})}))
+"""
+
+
+def _wait_gone(pid: int, timeout_s: float = 600.0) -> None:
+    """Wait until the detached report process ``pid`` ended (not our child)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+
+
+def test_calibrate_imports_no_report_or_ros_package(tmp_path: Path) -> None:
+    sim = tmp_path / 'sim'
+    assert main(['simulate', '--out', str(sim), '--seed', '2', '--wand-frames', '60',
+                 '--validation-frames', '20']) == 0  # fmt: skip
+    out = tmp_path / 'out'
+    proc = subprocess.run(
+        [sys.executable, '-c', _DRIVER, 'calibrate', '--static', str(sim / 'static.csv'),
+         '--wand', str(sim / 'wand.csv'), '--validate', f'{sim / "val390.csv"}:390',
+         '--image-size', '1280x1024', '--out', str(out)],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    m = re.search(r'in the background, pid (\d+)', proc.stdout)
+    assert m is not None, proc.stdout
+    _wait_gone(int(m.group(1)))
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got['status'] in (0, 3), proc.stdout
+    assert (out / 'calibration.yaml').exists() or (out / 'candidate' / 'calibration.yaml').exists()
+    loaded = sorted(set(NOT_IMPORTED) & set(got['modules']))
+    assert not loaded, f'calibrate imported {loaded} in its own process'
