@@ -32,13 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap_calib.core.geometry.camera import Array, Rig
-from mocap_calib.core.geometry.triangulate import (
-    reprojection_px,
-    triangulate,
-    triangulate_normalized,
-    undistort_views,
-)
+from mocap_calib.core.geometry.camera import Array, Rig, plumb_bob_jacobian
+from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.samples import BoolArray, WandSamples
@@ -195,51 +190,88 @@ def predicted_length_sd(
     wand: WandSamples,
     sigma_px: float,
     *,
-    step_px: float = 0.01,
     points_w_mm: Array | None = None,
 ) -> Array:
     """(F,) SD of each frame's wand length that centroid noise ``sigma_px`` alone gives.
 
-    First-order propagation through the triangulation (eq. 6): the length's derivative
-    by every observed coordinate, by finite differences of ``step_px``. ``points_w_mm``:
-    (F, 2, 3) the markers of ``wand`` triangulated under ``rig`` already, mm (None =
-    triangulated here).
+    First-order propagation through the triangulation (eq. 6), analytic. A marker ``X``
+    minimises ``sum_c |w_c (pi_c(X) - x_c)|^2`` over its views (``w_c`` the mean focal
+    length, ``x_c`` the ideal normalised view, what :func:`triangulate` solves), so at
+    its solution ``dX/dx_c = H^-1 J_c^T w_c`` with ``J_c`` (2, 3) the weighted
+    projection Jacobian and ``H = sum_c J_c^T J_c`` (the terms of the residuals' size
+    dropped: they are ~sigma / f of these). The length ``L = |X_1 - X_0|`` then moves by
+    ``dL/duv_c = +-w_c (J_c H^-1 u)^T D_c``, ``u`` the unit wand direction and ``D_c`` (2, 2)
+    ``d x_c / d uv_c`` (``K^-1`` through the inverse of the distortion's Jacobian), and
+    ``var L = sigma^2 sum |dL/duv|^2`` over both markers' views. A frame with a marker
+    that does not triangulate has SD 0 (no length to judge).
+
+    Args:
+        rig: the C cameras.
+        wand: (F, 2, C) samples.
+        sigma_px: the centroid noise per coordinate, px.
+        points_w_mm: (F, 2, 3) the markers of ``wand`` triangulated under ``rig``
+            already, mm (None = triangulated here).
     """
     f, _, c = wand.mask.shape
     cameras = rig.cameras
-    # the views undistorted once: a step moves one camera's coordinate, the others' ideal
-    # coordinates are these (they were undistorted again for every camera and marker)
-    xy0 = undistort_views(cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    mask = wand.mask.reshape(f * 2, c)
+    uv = wand.uv_px.reshape(f * 2, c, 2)
     if points_w_mm is None:
-        X0, _ = triangulate_normalized(cameras, xy0, wand.mask.reshape(f * 2, c))
+        X0, _ = triangulate(cameras, uv, mask)
         X0 = X0.reshape(f, 2, 3)
     else:
         X0 = points_w_mm
-    xy0 = xy0.reshape(f, 2, c, 2)
-    base = np.linalg.norm(X0[:, 1] - X0[:, 0], axis=1)
+    d = X0[:, 1] - X0[:, 0]
+    length = np.linalg.norm(d, axis=1)
+    ok = np.isfinite(length) & (length > 0.0)
     var = np.zeros(f)
-    for k in range(2):
-        for cam in range(c):
-            seen = np.flatnonzero(wand.mask[:, k, cam])
-            if not seen.size:
-                continue
-            # a step moves one marker of the frames the camera saw it in: only that
-            # marker is triangulated again (per point, so the same as the whole frame's
-            # triangulation), both coordinates' steps in one call, and only the moved
-            # coordinates undistorted
-            uv = np.concatenate([wand.uv_px[seen, k, cam]] * 2)  # (2S, 2)
-            uv[: seen.size, 0] += step_px
-            uv[seen.size :, 1] += step_px
-            xy = np.concatenate([xy0[seen, k], xy0[seen, k]])  # (2S, C, 2)
-            xy[:, cam] = undistort_views(
-                [cameras[cam]], uv[:, None], np.ones((uv.shape[0], 1), dtype=bool)
-            )[:, 0]
-            X, _ = triangulate_normalized(cameras, xy, np.concatenate([wand.mask[seen, k]] * 2))
-            other = X0[seen, 1 - k]
-            for a in range(2):
-                Xa = X[a * seen.size : (a + 1) * seen.size]
-                d = (np.linalg.norm(Xa - other, axis=1) - base[seen]) / step_px
-                var[seen] += np.where(np.isfinite(d), d**2, 0.0)
+    if not np.any(ok):
+        return var
+    rows = np.flatnonzero(ok)
+    n = rows.size
+    u = d[rows] / length[rows, None]  # (n, 3)
+    X = X0[rows].reshape(n * 2, 3)
+    seen = wand.mask[rows].reshape(n * 2, c)
+    R = np.stack([cam.R_cw for cam in cameras])  # (C, 3, 3)
+    t = np.stack([cam.t_cw_mm for cam in cameras])  # (C, 3)
+    w = np.array([0.5 * (cam.K[0, 0] + cam.K[1, 1]) for cam in cameras])  # (C,)
+    pc = np.einsum('cij,nj->nci', R, X) + t[None]  # (2n, C, 3)
+    z = pc[:, :, 2]
+    z = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    xy = pc[:, :, :2] / z[:, :, None]  # (2n, C, 2)
+    # J[p, c, a] = w_c d(x_a)/dX, zero where camera c did not see point p
+    J = (R[None, :, :2, :] - xy[:, :, :, None] * R[None, :, None, 2, :]) * (
+        (w[None, :] / z) * seen
+    )[:, :, None, None]  # (2n, C, 2, 3)
+    Jf = J.reshape(n * 2, c * 2, 3)
+    H = np.matmul(np.transpose(Jf, (0, 2, 1)), Jf)
+    H += np.eye(3)[None] * 1e-12 * np.trace(H, axis1=1, axis2=2)[:, None, None]
+    sign = np.stack([-u, u], axis=1).reshape(n * 2, 3)  # dL/dX of marker 0, 1
+    g = np.linalg.solve(H, sign[:, :, None])[:, :, 0]  # (2n, 3) H^-1 dL/dX
+    a = np.einsum('pcij,pj->pci', J, g) * w[None, :, None]  # (2n, C, 2) dL/dx_c
+    # d x / d uv: the ideal view by the pixel, (K^-1 then the distortion's inverse)
+    dL = np.zeros((n * 2, c, 2))
+    for ci, cam in enumerate(cameras):
+        m = seen[:, ci]
+        if not np.any(m):
+            continue
+        K = cam.K
+        kinv = np.array(
+            [[1.0 / K[0, 0], -K[0, 1] / (K[0, 0] * K[1, 1])], [0.0, 1.0 / K[1, 1]]]
+        )  # d xd / d uv
+        ai = a[m, ci]  # (S, 2)
+        if np.any(cam.dist):
+            x = xy[m, ci]
+            d00, d01, d11 = plumb_bob_jacobian(x[:, 0], x[:, 1], *cam.dist)
+            det = d00 * d11 - d01 * d01
+            # a^T Jd^-1 with the symmetric Jd
+            ai = np.stack(
+                [(ai[:, 0] * d11 - ai[:, 1] * d01) / det, (ai[:, 1] * d00 - ai[:, 0] * d01) / det],
+                axis=1,
+            )
+        dL[m, ci] = ai @ kinv
+    per_point = np.sum(dL**2, axis=(1, 2)).reshape(n, 2)
+    var[rows] = np.where(np.isfinite(per_point), per_point, 0.0).sum(axis=1)
     return np.asarray(sigma_px * np.sqrt(var))
 
 

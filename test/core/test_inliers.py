@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.inliers import (
     frame_errors,
@@ -49,10 +50,36 @@ def test_the_noise_and_the_length_sd_it_predicts_match_the_true_ones(session) ->
     assert np.std(predicted_length_sd(session.rig, w, 0.4) / sd) == pytest.approx(0.0, abs=1e-6)
 
 
+def _finite_difference_sd(rig, w: WandSamples, sigma_px: float, step_px: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The definition: every observed coordinate stepped, the whole frame triangulated
+    again, the length's central difference; ``sigma`` times the root sum of squares."""
+    mask = w.mask
+    f, _, c = mask.shape
+
+    def lengths(uv: np.ndarray) -> np.ndarray:
+        X, _ = triangulate(rig.cameras, uv.reshape(f * 2, c, 2), mask.reshape(f * 2, c))
+        X = X.reshape(f, 2, 3)
+        return np.asarray(np.linalg.norm(X[:, 1] - X[:, 0], axis=1))
+
+    var = np.zeros(f)
+    for k in range(2):
+        for cam in range(c):
+            for a in range(2):
+                up = w.uv_px.copy()
+                down = w.uv_px.copy()
+                up[mask[:, k, cam], k, cam, a] += step_px
+                down[mask[:, k, cam], k, cam, a] -= step_px
+                d = (lengths(up) - lengths(down)) / (2.0 * step_px)
+                var += np.where(mask[:, k, cam] & np.isfinite(d), d**2, 0.0)
+    return np.asarray(sigma_px * np.sqrt(var))
+
+
 def test_the_predicted_length_sd_is_the_whole_frames_finite_difference(session) -> None:  # type: ignore[no-untyped-def]
-    """Only the stepped marker is triangulated again and only its stepped view undistorted
-    again: the same SD as stepping the whole frame's triangulation (the definition), with
-    views missing and a frame seen once."""
+    """The analytic propagation (the triangulation's Jacobian, the distortion's, K^-1)
+    gives the SD of stepping every view of the whole frame's triangulation (the
+    definition), with views missing, a frame seen once (SD 0) and, on a second rig, the
+    cameras' K skewed: to 5e-4 of the SD (what the analytic form leaves out is the
+    residuals' second-order term, ~sigma / f = 2e-4 here: 1.3e-4 measured)."""
     w = _wand(session)
     mask = w.mask.copy()
     mask[::3, 0, 1] = False
@@ -60,26 +87,25 @@ def test_the_predicted_length_sd_is_the_whole_frames_finite_difference(session) 
     mask[4, 1, :] = False
     mask[4, 1, 2] = True  # one view: no length
     w = WandSamples(w.camera_names, w.frame, w.uv_px, mask)
-    f, _, c = mask.shape
+    f = mask.shape[0]
+    assert any(np.any(cam.dist) for cam in session.rig.cameras)
 
-    def lengths(uv: np.ndarray) -> np.ndarray:
-        X, _ = triangulate(session.rig.cameras, uv.reshape(f * 2, c, 2), mask.reshape(f * 2, c))
-        X = X.reshape(f, 2, 3)
-        return np.asarray(np.linalg.norm(X[:, 1] - X[:, 0], axis=1))
+    def skew(K: np.ndarray) -> np.ndarray:
+        out = np.array(K, dtype=np.float64)
+        out[0, 1] = 2.5
+        out[1, 1] *= 1.01
+        return out
 
-    base = lengths(w.uv_px)
-    var = np.zeros(f)
-    for k in range(2):
-        for cam in range(c):
-            for a in range(2):
-                uv = w.uv_px.copy()
-                uv[mask[:, k, cam], k, cam, a] += 0.01
-                d = (lengths(uv) - base) / 0.01
-                var += np.where(mask[:, k, cam] & np.isfinite(d), d**2, 0.0)
-    want = 0.2 * np.sqrt(var)
-    got = predicted_length_sd(session.rig, w, 0.2)
-    assert got[4] == 0.0 and np.all(want[np.arange(f) != 4] > 0.0)
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=0.0)
+    skewed = Rig(tuple(cam.replace(K=skew(cam.K)) for cam in session.rig.cameras))
+    for rig in (session.rig, skewed):
+        want = _finite_difference_sd(rig, w, 0.2, 0.01)
+        got = predicted_length_sd(rig, w, 0.2)
+        assert got[4] == 0.0 and np.all(want[np.arange(f) != 4] > 0.0)
+        np.testing.assert_allclose(got, want, rtol=5e-4, atol=0.0)
+        # the points triangulated already give the same SD
+        X, _ = triangulate(rig.cameras, w.uv_px.reshape(f * 2, -1, 2), mask.reshape(f * 2, -1))
+        again = predicted_length_sd(rig, w, 0.2, points_w_mm=X.reshape(f, 2, 3))
+        np.testing.assert_array_equal(again, got)
 
 
 def test_an_outlier_frame_is_left_out_and_listed_first(session) -> None:  # type: ignore[no-untyped-def]
