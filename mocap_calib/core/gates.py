@@ -30,6 +30,7 @@ from mocap_calib.core.errors import CalibrationError, ConfigError
 from mocap_calib.core.geometry.camera import Array, Rig
 from mocap_calib.core.geometry.triangulate import reprojection_px
 from mocap_calib.core.inliers import (
+    FrameErrors,
     OutlierFrame,
     frame_errors,
     noise_sigma_px,
@@ -388,6 +389,7 @@ def evaluate_gates(
     flagged: Mapping[int, str] | None = None,
     frames: int | None = None,
     refit: Refit | None = None,
+    errors: FrameErrors | None = None,
 ) -> GateReport:
     """Check a refined rig against the gates on its own calibration wand samples.
 
@@ -410,12 +412,19 @@ def evaluate_gates(
             camera is found moved, the others' motion test runs on the rig refined without
             its later samples (:func:`~mocap_calib.core.stability.camera_motion`; None:
             on ``rig``, which the moved camera's two poses pulled).
+        errors: ``frame_errors(rig, wand, wand_length_mm)`` computed already (the
+            match-refine loop's, :attr:`~mocap_calib.core.rematch.MatchRefine.errors`);
+            None = computed here.
     """
     results: list[GateResult] = []
     warnings: list[GateResult] = []
-    fe = frame_errors(rig, wand, wand_length_mm)
+    fe = errors if errors is not None else frame_errors(rig, wand, wand_length_mm)
     sigma = noise_sigma_px(fe, wand.mask)
-    sd_pred = predicted_length_sd(rig, wand, sigma) if math.isfinite(sigma) else None
+    sd_pred = (
+        predicted_length_sd(rig, wand, sigma, points_w_mm=fe.points_w_mm)
+        if math.isfinite(sigma)
+        else None
+    )
     inlier, outliers = outlier_frames(
         fe,
         wand.frame,

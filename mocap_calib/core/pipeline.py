@@ -486,6 +486,7 @@ def wand_stage(
         obj=obj,
         flagged=mr.flagged,
         frames=mr.frames,
+        errors=mr.errors,
         refit=refit_in_unit(
             initial,
             static_samples,

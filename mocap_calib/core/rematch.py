@@ -626,6 +626,9 @@ class MatchRefine(Generic[R]):
         history: per matching, a one-line summary.
         static_rows: blobs left out as static.
         static_obs: those blobs.
+        errors: :func:`~mocap_calib.core.inliers.frame_errors` of ``wand`` under the
+            refined rig (what the loop computed for its gates; the quality gates read
+            the same, :func:`~mocap_calib.core.gates.evaluate_gates` ``errors``).
     """
 
     refined: R
@@ -637,6 +640,7 @@ class MatchRefine(Generic[R]):
     history: tuple[str, ...]
     static_rows: int
     static_obs: Observations
+    errors: FrameErrors
 
 
 # Long: the match-refine-rematch loop (module docstring) with its stopping rules in one place.
@@ -766,6 +770,7 @@ def match_refine(
         last_flagged = flagged
         rig = rig_of(result)
         errors = frame_errors(rig, wand, wand_length_mm)
+        last_errors = errors
         tight, rep_gate = tight_matcher(matcher, rig, wand, config, errors=errors)
         if tight.expected_markers == 2:
             # the refined rig measures the wand within a fraction of a mm: tracks start at
@@ -803,6 +808,7 @@ def match_refine(
         history=tuple(history),
         static_rows=int(np.count_nonzero(static)),
         static_obs=still,
+        errors=last_errors,
     )
 
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from mocap_calib.core.errors import ConfigError
+from mocap_calib.core.gates import GateConfig, evaluate_gates
 from mocap_calib.core.geometry.triangulate import triangulate
+from mocap_calib.core.inliers import frame_errors
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.pipeline import FRAME_OFFSET_SINCE, PipelineConfig, wand_stage
@@ -182,6 +184,14 @@ def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # 
         lambda r: r.rig,
     )
     assert once.passes == 1
+    # the loop's frame errors are those of its last samples under its last rig, whichever
+    # way it stopped, and the gates given them report what they compute themselves
+    for mr in (out, once):
+        again = frame_errors(mr.refined.rig, mr.wand, L_MM)
+        for name in ('length_mm', 'reprojection_px', 'points_w_mm'):
+            np.testing.assert_array_equal(getattr(mr.errors, name), getattr(again, name))
+        shared = evaluate_gates(mr.refined.rig, mr.wand, L_MM, GateConfig(), errors=mr.errors)
+        assert shared == evaluate_gates(mr.refined.rig, mr.wand, L_MM, GateConfig())
 
 
 @pytest.mark.parametrize(
