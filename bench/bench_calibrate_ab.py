@@ -1,0 +1,140 @@
+#!/usr/bin/env python3
+"""A/B CPU of the whole calibration in one warm process: this checkout against another tree.
+
+Usage::
+
+    git archive main | tar -x -C /tmp/base          # any earlier version as the baseline
+    python bench/bench_calibrate_ab.py --baseline-src /tmp/base [--presets paper4,ring8,room16]
+                                       [--frames 1000] [--runs 3] [--repeats 2] [--seed 1]
+
+What ``calibrate --static --wand`` prints as its calibration time, without the process
+around it: :func:`mocap_calib.core.pipeline.calibrate_offline` (static labelling + DLT,
+the frame selection, matching, ``airls`` refinements and re-matches, the quality gates)
+on the session ``bench/profile_calibrate.py`` simulates (0.15 px noise, 3 % dropout, 1 %
+ghosts, distortion; room16 at 2048x1536). Per preset one child process per run and
+variant (``new`` = this checkout, ``baseline`` = ``--baseline-src`` first on
+``sys.path``), alternating ``new, baseline, new, ...`` so both see the same load; each
+child calibrates once to warm up (numba's cache, imports) and ``--repeats`` times timed,
+and reports the smallest CPU time (``time.process_time``: robust to a shared machine),
+the stage times of that run and the calibrated rig. Printed: every run with the load
+average, the medians and the ratio baseline / new, and the largest difference between
+the two trees' calibrations (K in px, distortion, camera centres in mm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(preset: str, frames: int, seed: int, repeats: int) -> None:
+    """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
+    import time
+
+    import numpy as np
+
+    from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
+    from mocap_calib.core.static_object import THREE_AXIS_FRAME
+    from mocap_calib.lab.simulate import SimConfig, simulate_session
+
+    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0)
+    session = simulate_session(cfg, np.random.default_rng(seed))
+    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
+    args = (
+        session.static.observations,
+        session.wand.observations,
+        THREE_AXIS_FRAME,
+        sizes,
+        PipelineConfig(method='airls'),
+    )
+    calibrate_offline(*args)  # warm-up
+    best = float('inf')
+    timings: dict[str, float] = {}
+    result = None
+    for _ in range(repeats):
+        t0 = time.process_time()
+        result = calibrate_offline(*args)
+        cpu = time.process_time() - t0
+        if cpu < best:
+            best, timings = cpu, dict(result.timings_s)
+    assert result is not None and result.refined is not None
+    cams = result.refined.rig.cameras
+    print(
+        json.dumps(
+            {
+                'cpu_s': best,
+                'timings_s': timings,
+                'K': [c.K.tolist() for c in cams],
+                'dist': [c.dist.tolist() for c in cams],
+                'centre_mm': [c.center_w_mm.tolist() for c in cams],
+            }
+        )
+    )
+
+
+def run_child(src: Path, preset: str, frames: int, seed: int, repeats: int) -> dict[str, object]:
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join([str(src), *filter(None, [env.get('PYTHONPATH')])])
+    cmd = [sys.executable, str(Path(__file__).resolve()), '--child', preset]
+    cmd += ['--frames', str(frames), '--seed', str(seed), '--repeats', str(repeats)]
+    out = subprocess.run(cmd, env=env, cwd=src, check=True, capture_output=True, text=True)
+    data: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--baseline-src', type=Path, required=False)
+    ap.add_argument('--presets', default='paper4,ring8,room16')
+    ap.add_argument('--frames', type=int, default=1000)
+    ap.add_argument('--runs', type=int, default=3)
+    ap.add_argument('--repeats', type=int, default=2)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--child', default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.child is not None:
+        child(a.child, a.frames, a.seed, a.repeats)
+        return
+    if a.baseline_src is None:
+        ap.error('--baseline-src DIR is required')
+    import numpy as np
+
+    variants = {'new': ROOT, 'baseline': a.baseline_src.resolve()}
+    for preset in a.presets.split(','):
+        print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
+        cpu: dict[str, list[float]] = {'new': [], 'baseline': []}
+        last: dict[str, dict[str, object]] = {}
+        for r in range(a.runs):
+            for name, src in variants.items():
+                d = run_child(src, preset, a.frames, a.seed, a.repeats)
+                last[name] = d
+                cpu[name].append(float(d['cpu_s']))  # type: ignore[arg-type]
+                stages = ', '.join(f'{k} {v:.3f}' for k, v in d['timings_s'].items())  # type: ignore[attr-defined]
+                load = ', '.join(f'{v:.1f}' for v in os.getloadavg())
+                print(
+                    f'   run {r + 1} {name:8s} cpu {d["cpu_s"]:.3f} s  (wall stages: {stages})'
+                    f'  load {load}',
+                    flush=True,
+                )
+        mn, mb = statistics.median(cpu['new']), statistics.median(cpu['baseline'])
+        print(f'   median CPU: new {mn:.3f} s, baseline {mb:.3f} s, ratio {mb / mn:.2f}x')
+        diff = {
+            k: float(np.max(np.abs(np.asarray(last['new'][k]) - np.asarray(last['baseline'][k]))))
+            for k in ('K', 'dist', 'centre_mm')
+        }
+        print(
+            f'   calibrations new - baseline: K {diff["K"]:.2e} px, distortion '
+            f'{diff["dist"]:.2e}, centre {diff["centre_mm"]:.2e} mm',
+            flush=True,
+        )
+
+
+if __name__ == '__main__':
+    main()
