@@ -763,10 +763,19 @@ def _camera_names(data: Any) -> list[str]:
     return [str(c.get('name')) for c in cams or [] if isinstance(c, dict) and c.get('name')]
 
 
+#: libyaml's parser when PyYAML was built with it (the same safe constructor: the same
+#: values as ``yaml.safe_load``, ~10x less CPU on a calibration.yaml); PyYAML's otherwise.
+_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
 def _load_yaml(path: Path) -> Any:
-    """``yaml.safe_load`` of a file, InputError naming it."""
+    """``yaml.safe_load`` of a file (by :data:`_LOADER`), InputError naming it."""
     try:
-        return yaml.safe_load(path.read_text(encoding='utf-8'))
+        loader = _LOADER(path.read_text(encoding='utf-8'))
+        try:
+            return loader.get_single_data()  # what yaml.safe_load does, by this parser
+        finally:
+            loader.dispose()
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         raise InputError(f'{path}: not a readable YAML file: {err}') from err
 

@@ -227,8 +227,14 @@ def camera_from_camera_info(data: Any, *, source: str, pose_from: Camera) -> Cam
         raise ConfigError(f'{source}: not a camera_info file: {err}') from err
 
 
+#: libyaml's emitter when PyYAML was built with it: the same representer (Python's
+#: SafeRepresenter) and the same text as ``yaml.safe_dump``, 4x less CPU
+#: (``test_yamlfiles_dumper``); PyYAML's own emitter otherwise.
+_DUMPER: Any = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+
+
 def _dump(data: Any) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
+    return yaml.dump(data, Dumper=_DUMPER, sort_keys=False, default_flow_style=None, width=120)
 
 
 def write_calibration(

@@ -159,3 +159,44 @@ def test_calibration_says_its_unit(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r'the rig is in cm \(its units\), the capture in mm'):
         check_calibration_unit(path, 'mm')
     assert calibration_unit(write_calibration(tmp_path / 'mm', rig)) == 'mm'
+
+
+def test_libyaml_writes_the_text_of_pyyamls_own_emitter(tmp_path: Path) -> None:
+    """calibration.yaml and the camera_info files are dumped by libyaml's emitter when
+    PyYAML has it (4x less CPU): the same text as ``yaml.safe_dump``, so the files do not
+    depend on how PyYAML was built. Awkward values included: non-ASCII and YAML-special
+    names, a path longer than the 120-character width, tiny, huge and integral floats."""
+    from mocap_calib.io import yamlfiles
+
+    if not hasattr(yaml, 'CSafeDumper'):
+        pytest.skip('PyYAML without libyaml: yaml.SafeDumper is the only emitter')
+    assert yamlfiles._DUMPER is yaml.CSafeDumper
+    rig = make_rig('room16', np.random.default_rng(4), skew=True)
+    extra = {
+        'method': 'airls',
+        'inputs': {'wand': '/data/' + 'sessions/' * 20 + 'wand: take #1.csv', 'static': None},
+        'notes': ['café', 'a: b', "it's", '', 'yes', '0123', '1e3', '- x', '{x}'],
+        'numbers': [1e-300, 1.7976931348623157e308, 2.0, -0.0, 123456789012345678, True],
+    }
+    write_calibration(tmp_path, rig, extra=extra)
+    mapping = {**rig_to_mapping(rig), **extra}
+    safe = yaml.safe_dump(mapping, sort_keys=False, default_flow_style=None, width=120)
+    assert yamlfiles._dump(mapping) == safe
+    for cam in rig.cameras:
+        text = (tmp_path / f'{cam.name}.yaml').read_text(encoding='utf-8')
+        data = yaml.safe_load(text)
+        assert text == yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
+
+
+def test_store_reads_its_calibration_as_safe_load_does(tmp_path: Path) -> None:
+    """The store parses calibration.yaml with libyaml's parser when PyYAML has it: the
+    same values as ``yaml.safe_load``, and a broken file still an InputError naming it."""
+    from mocap_calib.io import store
+
+    rig = make_rig('ring8', np.random.default_rng(6))
+    path = write_calibration(tmp_path, rig, extra={'method': 'test', 'note': 'café'})
+    assert store._load_yaml(path) == yaml.safe_load(path.read_text(encoding='utf-8'))
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('cameras: [\n', encoding='utf-8')
+    with pytest.raises(InputError, match='bad.yaml: not a readable YAML file'):
+        store._load_yaml(bad)
