@@ -30,6 +30,10 @@ It prints, for the sending window and the drain after it (at most 10 s):
   2 cores / rate; and its busiest thread's CPU per message taken (the stream intake,
   ``/proc/<pid>/task``: one thread, so on a loaded machine it is what a node can get of
   one core that bounds it, not the process total);
+* per segment of the sending window (``--segment-s``, 5 s), each node's CPU per message
+  taken, process and busiest thread: whether it grows with the run's length;
+* with ``--visualizer``, the visualizer node too (``mocap-calib live`` starts it): its
+  CPU, and the frames per camera its ``/diagnostics`` counted (it has no progress);
 * the load average at the start and the end (the machine is shared: drops at a high
   load are the machine's; CPU per frame is about the same at any load).
 
@@ -41,6 +45,7 @@ take again with new stamps.
     ./run python bench/bench_matcher_node.py --rate-hz 240 --seconds 5
     ./run python bench/bench_matcher_node.py --seconds 1800   # 30 min: memory stays flat
     ./run python bench/bench_matcher_node.py --rate-hz 240 --src /tmp/base  # the baseline
+    ./run python bench/bench_matcher_node.py --rate-hz 240 --seconds 30 --visualizer
 """
 
 from __future__ import annotations
@@ -142,6 +147,11 @@ def main() -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--no-calibrator', action='store_true', help='the matcher alone')
     parser.add_argument(
+        '--visualizer', action='store_true',
+        help='start the visualizer node too (as `mocap-calib live` does): its CPU and the '
+        'frames its /diagnostics counted per camera',
+    )  # fmt: skip
+    parser.add_argument(
         '--sender-depth', type=int, default=100,
         help="history depth of the bench's camera writers (reliable; the detector node's is "
         "100, rclpy's default 10)",
@@ -154,6 +164,11 @@ def main() -> int:
     parser.add_argument(
         '--take-frames', type=int, default=12_000,
         help='frames simulated; a longer run replays them again',
+    )  # fmt: skip
+    parser.add_argument(
+        '--segment-s', type=float, default=5.0,
+        help="each node's CPU per message taken is also printed per segment of the sending "
+        'window this long (does it grow with the run?)',
     )  # fmt: skip
     args = parser.parse_args()
     n_frames = int(args.seconds * args.rate_hz)
@@ -188,6 +203,7 @@ def main() -> int:
         env['PYTHONPATH'] = os.pathsep.join([str(args.src.resolve()), env.get('PYTHONPATH', '')])
     cams = '[' + ','.join(rig.names) + ']'
     names = ['matcher'] + ([] if args.no_calibrator else ['calibrator'])
+    names += ['visualizer'] if args.visualizer else []
     procs: dict[str, subprocess.Popen[bytes]] = {}
     for name in names:
         extra = ['-p', f'rate_hz:={float(args.rate_hz)!r}'] if name == 'matcher' else []
@@ -212,6 +228,7 @@ def main() -> int:
     matched = [0, 0]  # MatchedFrame received, of them wand-valid
     progress: dict[str, prog.NodeProgress] = {}
     diag: dict[str, str] = {}
+    viz_frames: dict[str, int] = {}  # per camera, the frames the visualizer counted
 
     def on_matched(msg: msgs.MatchedFrame) -> None:
         matched[0] += 1
@@ -221,6 +238,10 @@ def main() -> int:
         for st in msg.status:
             if st.hardware_id == 'matcher':
                 diag.update({kv.key: kv.value for kv in st.values})
+            elif st.name == f'mocap_calib: {st.hardware_id}':  # the visualizer's, per camera
+                for kv in st.values:
+                    if kv.key == 'frames':
+                        viz_frames[st.hardware_id] = int(kv.value)
 
     peer.create_subscription(msgs.MatchedFrame, '/mocap/matched', on_matched, 1000)
     peer.create_subscription(
@@ -237,11 +258,20 @@ def main() -> int:
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.05)
 
+    def sample() -> tuple[float, dict[str, tuple[float, dict[int, float], int]]]:
+        # (monotonic time, per node: process CPU s, its threads' CPU s, messages taken)
+        out = {}
+        for n, p in procs.items():
+            pr = progress.get(n)
+            took = sum(pr.received.values()) if pr else sum(viz_frames.values())
+            out[n] = (cpu_s(p.pid), thread_cpu_s(p.pid), took)
+        return time.monotonic(), out
+
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     try:
         deadline = time.monotonic() + 120.0
-        need = len(names)  # every camera topic has the matcher (and the calibrator) on it
+        need = len(names)  # every camera topic has each node on it
 
         def wait(what: str, cond: object) -> None:
             while not cond():  # type: ignore[operator]
@@ -264,12 +294,17 @@ def main() -> int:
                 raise SystemExit(f'bench: calibrator refused the start: {fut.result().message}')
         time.sleep(1.0)  # the discovery settles
         base = {n: progress.get(n) for n in names}
+        viz0 = dict(viz_frames)
         load0 = load()
         cpu0 = {n: cpu_s(p.pid) for n, p in procs.items()}
         threads0 = {n: thread_cpu_s(p.pid) for n, p in procs.items()}
         rss0 = {n: rss_mib(p.pid) for n, p in procs.items()}
         c0, t0, late = time.thread_time(), time.monotonic(), 0.0
+        segments = [sample()]  # (monotonic, per node: (process CPU, busiest thread, taken))
+        seg_frames = max(1, int(args.segment_s * args.rate_hz))
         for i in range(n_frames):
+            if i and i % seg_frames == 0:
+                segments.append(sample())
             delay = t0 + i / args.rate_hz - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -278,6 +313,7 @@ def main() -> int:
             for p, m in zip(pubs, built[i] if built is not None else frame_msgs(i), strict=True):
                 p.publish(m)
         elapsed, sender_cpu = time.monotonic() - t0, time.thread_time() - c0
+        segments.append(sample())
         end = time.monotonic() + 10.0
         while matched[0] < n_frames and time.monotonic() < end:
             time.sleep(0.05)
@@ -336,11 +372,17 @@ def main() -> int:
         took = took_topic('calibrator', '/mocap/matched')
         print(f'  calibrator: took {took} MatchedFrame of {matched[0]} and {marks}'
               f' of {len(rig) * n_frames} MarkerObservations')  # fmt: skip
+    if 'visualizer' in procs:
+        print('  visualizer: frames its /diagnostics counted (1 Hz, the last), per camera, of '
+              f'{n_frames} sent: ' + ', '.join(
+                  f'{c} {viz_frames.get(c, 0) - viz0.get(c, 0)}' for c in rig.names))  # fmt: skip
     budget = 2e3 / rate
     total = sum(cpu.values()) + sender_cpu
 
     def taken(node: str) -> int:  # messages its callbacks took in the window (/mocap/progress)
         p1, p0 = progress.get(node), base.get(node)
+        if node == 'visualizer':  # no progress: the markers its diagnostics counted
+            return sum(viz_frames.values()) - sum(viz0.values())
         if p1 is None:
             return 0
         return sum(v - (p0.received.get(k, 0) if p0 else 0) for k, v in p1.received.items())
@@ -358,6 +400,17 @@ def main() -> int:
         print('    per thread name, ms per message taken: ' + ', '.join(
             f'{name} {1e3 * s / max(taken(n), 1):.3f}' for name, s in named[n].items() if s > 0
         ))  # fmt: skip
+    print(f'  per segment of ~{args.segment_s:g} s of sending (the progress counts lag up to '
+          f'{prog.PROGRESS_PERIOD_S * 1e3:.0f} ms), CPU per message taken, process (busiest '
+          'thread):')  # fmt: skip
+    for (ta, a), (tb, b) in zip(segments[:-1], segments[1:], strict=True):
+        parts = []
+        for n in procs:
+            msgs_n = max(b[n][2] - a[n][2], 1)
+            busy = busiest_s(a[n][1], b[n][1])
+            parts.append(f'{n} {1e3 * (b[n][0] - a[n][0]) / msgs_n:.3f} ({1e3 * busy / msgs_n:.3f}'
+                         f') of {b[n][2] - a[n][2]}')  # fmt: skip
+        print(f'    {ta - t0:5.1f}-{tb - t0:5.1f} s: ' + ', '.join(parts))
     print(f'  CPU budget: 2 cores / {rate:g} Hz = {budget:.2f} ms per rig frame; nodes + '
           f'sender used {1e3 * total / n_frames:.2f} ms')  # fmt: skip
     if matched[0] == n_frames:
