@@ -100,25 +100,42 @@ def object_segments_w_mm(obj: StaticObject) -> Array:
 def camera_residuals_px(rig: Rig, frame: MatchedFrameLike) -> dict[int, list[float]]:
     """Reprojection distance of every measured blob of a matched frame, px, per rig camera.
 
-    Only markers with a triangulated position count; gap-filled samples are skipped;
-    cameras are mapped by name (a camera the rig lacks is ignored).
+    Only markers with a triangulated position count; gap-filled samples and points
+    behind the camera are skipped; cameras are mapped by name (a camera the rig lacks is
+    ignored). Each camera projects its markers in one call (eq. 1 with distortion, as
+    :meth:`~mocap_calib.core.geometry.camera.Camera.project`): the visualizer does this
+    for every matched frame, 240 a second.
+
+    Returns:
+        rig camera index -> the distances of its blobs, in marker order.
     """
     index = {name: i for i, name in enumerate(rig.names)}
-    out: dict[int, list[float]] = {}
+    points: list[Array] = []  # (3,) world mm of the valid markers
+    seen: dict[int, tuple[list[int], list[Array]]] = {}  # camera -> (marker, (2,) blob px)
     for m in frame.markers:
         if not m.position_valid:
             continue
+        k = len(points)
+        points.append(np.asarray(m.position_w_mm, dtype=np.float64))
         for j, ci in enumerate(m.camera_indices):
             if m.filled[j]:
                 continue
             c = index.get(frame.camera_names[int(ci)])
-            if c is None:
-                continue
-            cam = rig.cameras[c]
-            if cam.depth_mm(m.position_w_mm[None, :])[0] <= 0:
-                continue
-            err = float(np.linalg.norm(cam.project(m.position_w_mm[None, :])[0] - m.uv_px[j]))
-            out.setdefault(c, []).append(err)
+            if c is not None:
+                ks, uvs = seen.setdefault(c, ([], []))
+                ks.append(k)
+                uvs.append(m.uv_px[j])
+    out: dict[int, list[float]] = {}
+    if not seen:
+        return out
+    all_w_mm = np.stack(points)  # (M, 3)
+    for c, (ks, uvs) in seen.items():
+        cam = rig.cameras[c]
+        X = all_w_mm[ks]  # (n, 3), one row per blob
+        front = cam.depth_mm(X) > 0
+        if front.any():
+            d = cam.project(X[front]) - np.asarray(uvs, dtype=np.float64).reshape(-1, 2)[front]
+            out[c] = [float(e) for e in np.hypot(d[:, 0], d[:, 1])]
     return out
 
 

@@ -32,6 +32,12 @@ one status per camera (``mocap_calib: <cam>``, hardware id = camera name):
   exceeds ``max_residual_px`` (ERROR beyond three times that): a camera bumped since
   its calibration shows here first.
 
+The camera streams and the matched frames (5 x 240 Hz with 4 cameras) are taken as
+serialized bytes (:mod:`mocap_calib.io.cdr`) by a thread of their own outside the
+executor (:mod:`mocap_calib.ros.intake`, as the matcher and the calibrator take them; the
+executor's callbacks hold its lock): through the executor, with rclpy's message objects,
+each cost about a millisecond of CPU, more than the node's share of two cores at 240 Hz.
+
 The geometry (frustum corners, residuals, covered volume) and the health bookkeeping are
 in :mod:`mocap_calib.core.monitoring`; the node only converts and publishes.
 """
@@ -39,6 +45,7 @@ in :mod:`mocap_calib.core.monitoring`; the node only converts and publishes.
 from __future__ import annotations
 
 import math
+import threading
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -73,7 +80,8 @@ from mocap_calib.core.monitoring import (
 from mocap_calib.core.session import State
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.core.units import LENGTH_UNITS_MM
-from mocap_calib.io import messages
+from mocap_calib.io import cdr, messages
+from mocap_calib.ros.intake import STREAM_DEPTH, Intake
 from mocap_calib.ros.node_parameters import parameters_elsewhere
 from mocap_calib.ros.params import declare_node_parameter, strict_parameters
 from mocap_calib.ros.rviz_markers import marker_msg
@@ -155,15 +163,25 @@ class VisualizerNode(Node):
         self._once = WarnOnce(self)
         self.viz_pub = self.create_publisher(MarkerArray, '/mocap/markers_viz', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(RigCalibration, '/mocap/rig', self._on_rig, RIG_QOS)
+        # The streams are taken by a thread of their own (intake), as bytes; the executor's
+        # callbacks, which read and reset what they write, hold its lock (serial).
+        streams = [partial(self._on_markers, cam) for cam in self.cameras] + [self._on_matched]
+        self._intake = Intake(self, lambda k, msg: streams[k](msg), threading.Lock())
+        serial = self._intake.serialised
+        self.create_subscription(RigCalibration, '/mocap/rig', serial(self._on_rig), RIG_QOS)
         self.create_subscription(CalibrationStatus, '/mocap/calibration/status',
-                                 self._on_status, 10)  # fmt: skip
-        self.create_subscription(MatchedFrame, '/mocap/matched', self._on_matched, 100)
+                                 serial(self._on_status), 10)  # fmt: skip
         for cam in self.cameras:
-            self.create_subscription(MarkerObservations, f'/mocap/{cam}/markers',
-                                     partial(self._on_markers, cam), 100)  # fmt: skip
-        self.create_timer(1.0 / marker_rate, self._publish_markers)
-        self.create_timer(1.0 / diag_rate, self._publish_diagnostics)
+            self._intake.add(MarkerObservations, f'/mocap/{cam}/markers', STREAM_DEPTH, raw=True)
+        self._intake.add(MatchedFrame, '/mocap/matched', STREAM_DEPTH, raw=True)
+        self.create_timer(1.0 / marker_rate, serial(self._publish_markers))
+        self.create_timer(1.0 / diag_rate, serial(self._publish_diagnostics))
+        self._intake.start()
+
+    def destroy_node(self) -> None:
+        """Stop the stream intake, then destroy the node."""
+        self._intake.stop()
+        super().destroy_node()
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -192,11 +210,18 @@ class VisualizerNode(Node):
         self.state = state
 
     def _on_markers(self, cam: str, msg: Any) -> None:
-        self.health[cam].observe(self._now_s(), len(msg.u_px))
+        topic = f'/mocap/{cam}/markers'
+        try:  # serialized (the intake's) or a message object: io/cdr.read_observation
+            n_blobs = len(cdr.read_observation(msg, topic=topic).uv_px)
+        except MocapCalibError as err:  # it came: the stream is alive, its blobs unusable
+            self._once(f'markers {cam}', f'observation refused: {err}')
+            n_blobs = 0
+        self.health[cam].observe(self._now_s(), n_blobs)
 
     def _on_matched(self, msg: Any) -> None:
         try:
-            frame = messages.matched_frame_from_msg(msg, topic='/mocap/matched')
+            view = cdr.read_matched_frame(msg, topic='/mocap/matched')
+            frame = messages.matched_frame_from_msg(view, topic='/mocap/matched')
         except MocapCalibError as err:
             self._once('matched', f'matched frame refused: {err}')
             return

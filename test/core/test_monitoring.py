@@ -83,6 +83,33 @@ def test_residuals_per_camera_skip_filled_invalid_and_unknown(rig: Rig) -> None:
     assert sorted(camera_residuals_px(rig, renamed)) == [1, 3]
 
 
+def test_residuals_equal_each_blob_projected_alone(rig: Rig) -> None:
+    """One projection per camera gives each blob's distance as projecting it alone does
+    (marker order kept), a point behind a camera skipped."""
+    rng = np.random.default_rng(5)
+    cams = tuple(range(len(rig)))
+    behind = rig.cameras[2].center_w_mm - 500.0 * rig.cameras[2].R_cw[2]  # behind camera 2
+    markers = []
+    for X in [*rng.uniform([-500, -500, 0], [500, 500, 800], (5, 3)), behind]:
+        uv = np.array([cam.project(X[None, :])[0] for cam in rig.cameras])
+        uv += rng.normal(0.0, 1.5, uv.shape)
+        filled = tuple(bool(f) for f in rng.random(len(rig)) < 0.2)
+        markers.append(_Marker(True, X, cams, uv, filled))
+    res = camera_residuals_px(rig, _Frame(rig.names, tuple(markers)))
+    want: dict[int, list[float]] = {}
+    for m in markers:
+        for j, c in enumerate(m.camera_indices):
+            cam = rig.cameras[c]
+            if m.filled[j] or cam.depth_mm(m.position_w_mm[None, :])[0] <= 0:
+                continue
+            err = float(np.linalg.norm(cam.project(m.position_w_mm[None, :])[0] - m.uv_px[j]))
+            want.setdefault(c, []).append(err)
+    assert sorted(res) == sorted(want)
+    for c, errs in want.items():
+        np.testing.assert_allclose(res[c], errs, rtol=1e-12, atol=1e-9)
+    assert len(res.get(2, [])) == sum(1 for m in markers[:-1] if not m.filled[2])
+
+
 def test_health_levels() -> None:
     cfg = HealthConfig(stale_after_s=2.0, max_residual_px=1.0, window_frames=10)
     h = CameraHealth(cfg)

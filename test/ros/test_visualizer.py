@@ -100,10 +100,11 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
                 next_feed[0] = time.monotonic() + 0.05
                 status_pub.publish(status)
                 matched_pub.publish(matched)
-                for pub in marker_pubs.values():
-                    obs = msgs.MarkerObservations()
-                    obs.u_px, obs.v_px = [1.0, 2.0], [3.0, 4.0]
-                    pub.publish(obs)
+                for cam, pub in marker_pubs.items():
+                    pub.publish(conv.markers_msg(messages.FrameObservation(
+                        cam, 0, 1, np.array([[1.0, 3.0], [2.0, 4.0]]), np.full(2, np.nan),
+                        1280, 1024,
+                    )))  # fmt: skip
             last = got['diag'][-1] if got['diag'] else None
             levels = {s.hardware_id: s for s in last.status} if last else {}
             return (node.state == State.COLLECTING_WAND and bool(got['viz'])
@@ -122,9 +123,11 @@ def test_node_publishes_markers_and_diagnostics(ros_context: Any, spin_until: An
         assert diag['cam3'].message == 'no observations yet'
         assert diag['cam0'].name == 'mocap_calib: cam0'
         assert spin_until(executor, lambda: any(
-            {m.ns for m in a.markers} >= {'frustums', 'camera_names', 'frame', 'wand'}
+            {m.ns for m in a.markers} >= {'frustums', 'camera_names', 'frame', 'wand', 'volume'}
             for a in got['viz']), 5.0)  # fmt: skip
-        arr = next(a for a in got['viz'] if any(m.ns == 'wand' for m in a.markers))
+        # (the matched frames come on the intake's thread, the status on the executor's: the
+        # first frames may come before the node knows the wand is collected)
+        arr = next(a for a in got['viz'] if {m.ns for m in a.markers} >= {'wand', 'volume'})
         frustums = [m for m in arr.markers if m.ns == 'frustums']
         assert len(frustums) == 4 and all(len(m.points) == 16 for m in frustums)
         assert frustums[0].header.frame_id == 'mocap_world'
@@ -202,3 +205,40 @@ def test_an_unknown_unit_is_refused(ros_context: Any) -> None:
         VisualizerNode(
             context=ros_context, parameter_overrides=[Parameter('unit', value='furlong')]
         )
+
+
+def test_streams_are_taken_as_bytes_outside_the_executor(ros_context: Any, spin_until: Any,
+                                                         rig: Rig) -> None:  # fmt: skip
+    """At 4 cameras x 240 Hz the executor's typed callbacks cost more than the node's share
+    of two cores: the markers and matched frames go to the intake thread as bytes
+    (ros/intake.py), and a refused observation still shows its camera alive."""
+    node = VisualizerNode(context=ros_context)
+    peer = rclpy.create_node('viz_peer_bytes', context=ros_context)
+    pubs = {c: peer.create_publisher(msgs.MarkerObservations, f'/mocap/{c}/markers', 10)
+            for c in rig.names[:2]}  # fmt: skip
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    try:
+        streams = [s for s in node.subscriptions if s.topic_name.endswith(('/markers', 'matched'))]
+        assert sorted(s.topic_name for s in streams) == sorted(
+            [f'/mocap/{c}/markers' for c in node.cameras] + ['/mocap/matched']
+        )
+        assert all(s.raw and not s.callback_group.can_execute(s) for s in streams)
+        good = conv.markers_msg(messages.FrameObservation(
+            'cam0', 0, 1, np.array([[1.0, 3.0], [2.0, 4.0]]), np.full(2, np.nan), 1280, 1024,
+        ))  # fmt: skip
+        bad = msgs.MarkerObservations()  # no camera, no image size: refused
+        bad.u_px, bad.v_px = [1.0], [2.0, 3.0]
+
+        def sent() -> bool:
+            pubs['cam0'].publish(good)
+            pubs['cam1'].publish(bad)
+            return node.health['cam0'].frames >= 3 and node.health['cam1'].frames >= 3
+
+        assert spin_until(executor, sent, 10.0)
+        assert node.health['cam2'].frames == 0
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
