@@ -48,9 +48,9 @@ from mocap_calib.core.refine.optimize import Method, RefineResult
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.session_collect import (
     Rows,
+    RunningCoverage,
     UnmatchedFrames,
     WandOnlyFrames,
-    camera_coverage,
     is_frame_pair,
     optimise_wand_terms,
     raw_wand_observations,
@@ -126,6 +126,7 @@ class CalibrationSession:
         self._wand_stamps: set[int] = set()  # stamps of the wand frames kept
         self.repeated_wand_frames = 0  # frames dropped as taken already (by stamp)
         self._raw = Rows(4)  # frame, cam, u, v of the kept frames
+        self._coverage = RunningCoverage()  # the status's cell counts of them
         self._raw_seen: set[tuple[int, int]] = set()
         self._raw_pending: dict[int, list[tuple[int, Array]]] = {}
         self._unmatched = UnmatchedFrames(self.config.wand_frame_stride)
@@ -795,6 +796,18 @@ class CalibrationSession:
 
     # -- status --------------------------------------------------------------------
 
+    def _raw_since(self, k: int) -> list[Array]:
+        """Per camera, the (N_c, 2) px of the raw blob rows ``k:`` kept so far."""
+        raw = self._raw.rows[k:]
+        return [raw[raw[:, 1] == i, 2:4] for i in range(len(self.camera_names))]
+
+    def _wand_since(self, k: int) -> list[Array]:
+        """Per camera, the (N_c, 2) px measured in the wand frames ``k:`` kept so far."""
+        c = len(self.camera_names)
+        uv = self._wand_uv.rows[k:].reshape(-1, 2, c, 2)
+        mask = self._wand_mask.rows[k:].reshape(-1, 2, c) > 0.5
+        return [uv[:, :, i][mask[:, :, i]] for i in range(c)]
+
     def snapshot(self) -> StatusSnapshot:
         """Per-camera counts, coverage and progress for the status topic."""
         c = len(self.camera_names)
@@ -802,14 +815,16 @@ class CalibrationSession:
         f = self._collected
         gates = self._pipeline.gates
         cols, rows = gates.coverage_cells
-        uv_by_camera = [np.zeros((0, 2))] * c
+        # the samples added since the last status only (RunningCoverage)
         if f and self.mode == 'wand-only':  # the raw blobs of the kept frames
-            raw = self._raw.rows
-            uv_by_camera = [raw[raw[:, 1] == i, 2:4] for i in range(c)]
+            source, n_rows, since = self._raw, len(self._raw), self._raw_since
         elif f:
-            w = self.wand_samples()
-            uv_by_camera = [w.uv_px[:, :, i][w.mask[:, :, i]] for i in range(c)]
-        counts, coverage, grids = camera_coverage(uv_by_camera, self.image_sizes_px, (cols, rows))
+            source, n_rows, since = self._wand_uv, len(self._wand_uv), self._wand_since
+        else:
+            source, n_rows, since = None, 0, self._raw_since
+        counts, coverage, grids = self._coverage.update(
+            source, n_rows, since, self.image_sizes_px, (cols, rows)
+        )
         if self.state == State.CAPTURING_STATIC:
             progress = min(1.0, min(static_counts) / self.config.static_frames) if c else 0.0
         elif self.state == State.COLLECTING_WAND:

@@ -3,6 +3,7 @@
 - :class:`Rows`: append-only float64 rows in one growing array, the session's compact
   store of static pixels, matched wand frames and raw blobs (amortised O(1) appends; no
   per-message objects).
+- :class:`RunningCoverage`: the status's per-camera cell counts, each sample counted once;
 - :class:`WandOnlyFrames`: the ``wand-only`` mode's own grouping of the cameras' raw
   blobs into rig frames (there is no rig yet, so no matcher): by stamp, else by frame
   index, keeping a released frame when >= 2 cameras saw exactly two blobs (a frame the
@@ -25,7 +26,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -54,6 +55,7 @@ __all__ = [
     'wand_off_frame',
     'Rows',
     'UnmatchedFrames',
+    'RunningCoverage',
     'WandOnlyFrames',
     'WandTermsResult',
     'camera_coverage',
@@ -146,6 +148,64 @@ def camera_coverage(
         grids[i] = coverage_grid(uv, w, h, cells)
     counts = tuple(int(uv.shape[0]) for uv in uv_by_camera)
     return counts, tuple(float(np.mean(g > 0)) for g in grids), grids
+
+
+class RunningCoverage:
+    """:func:`camera_coverage` of samples that only grow, counting each sample once: the
+    status a session gives twice a second must not scan every sample collected so far
+    (at 4 x 240 Hz of raw blobs, 17 ms a status after 150 s, under the node's lock).
+
+    :meth:`update` adds the samples after the last call's; another source (a new
+    collection), other cells or fewer samples than before start the counts again.
+    """
+
+    def __init__(self) -> None:
+        self._source: object = None
+        self._cells: tuple[int, int] = (0, 0)
+        self._sizes: tuple[tuple[int, int], ...] = ()
+        self._n = 0
+        self._counts = np.zeros(0, dtype=np.int64)
+        self._grids = np.zeros((0, 0, 0), dtype=np.int64)
+        self.samples_counted = 0  # sample rows read so far, over every update
+
+    def update(
+        self,
+        source: object,
+        n_rows: int,
+        rows_since: Callable[[int], list[Array]],
+        image_sizes_px: tuple[tuple[int, int], ...],
+        cells: tuple[int, int],
+    ) -> tuple[tuple[int, ...], tuple[float, ...], IntArray]:
+        """The coverage of ``source``'s first ``n_rows`` rows, as :func:`camera_coverage`
+        gives it for all of them.
+
+        Args:
+            source: the growing store (compared by identity).
+            n_rows: its rows now.
+            rows_since: ``rows_since(k)`` -> per camera the (N_c, 2) px points of its rows
+                ``k:n_rows``.
+            image_sizes_px: (width, height) per camera.
+            cells: (cols, rows) of the grid.
+        """
+        sizes = tuple(image_sizes_px)
+        if (
+            source is not self._source
+            or cells != self._cells
+            or sizes != self._sizes
+            or n_rows < self._n
+        ):
+            self._source, self._cells, self._sizes, self._n = source, cells, sizes, 0
+            self._counts = np.zeros(len(sizes), dtype=np.int64)
+            self._grids = np.zeros((len(sizes), cells[1], cells[0]), dtype=np.int64)
+        if n_rows > self._n:
+            counts, _, grids = camera_coverage(rows_since(self._n), sizes, cells)
+            self._counts += np.asarray(counts, dtype=np.int64)
+            self._grids += grids
+            self.samples_counted += n_rows - self._n
+            self._n = n_rows
+        grids = self._grids.copy()
+        coverage = tuple(float(np.mean(g > 0)) for g in grids)
+        return tuple(int(n) for n in self._counts), coverage, grids
 
 
 class WandOnlyFrames:
