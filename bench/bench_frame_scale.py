@@ -5,6 +5,7 @@ Usage::
 
     python bench/bench_frame_scale.py [--cases PATTERN[,PATTERN...]] [--full]
                                       [--tolerance-mm SD[,SD...]] [--frame-scale E[,E...]]
+                                      [--refine-tolerance-mm T[,T...]]
 
 ``max_frame_scale_error`` (:mod:`mocap_calib.core.gates`) is |s - 1|, s the static
 frame's size as the refined rig triangulates the static samples over its definition
@@ -23,12 +24,17 @@ With ``--tolerance-mm`` the pipeline is told a frame whose markers are off the p
 ones by that SD per coordinate (a frame's manufacturing tolerance; two draws each) and
 with ``--frame-scale`` one scaled by 1 + E (markers only, the wand right): the gate's
 value, the verdict and the validation ratio to the floor (as bench_gates').
+
+``--refine-tolerance-mm`` (default ``0``): the tolerance the refinement is told the frame
+was built to (``RefineConfig.frame_tolerance_mm``); with several, every run of a case is
+repeated for each, one after the other (A/B in the same run of the machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import fnmatch
+import os
 import sys
 import time
 from dataclasses import replace
@@ -51,8 +57,10 @@ from mocap_calib.lab.simulate import SimSession  # noqa: E402
 LIMIT = GateConfig().max_frame_scale_error
 
 
-def run(session: SimSession, obj: StaticObject) -> tuple[object, str]:
-    return bg.run_offline(session, PipelineConfig(), obj)
+def run(session: SimSession, obj: StaticObject, tol_mm: float) -> tuple[object, str]:
+    cfg = PipelineConfig()
+    cfg = replace(cfg, refine=replace(cfg.refine, frame_tolerance_mm=tol_mm))
+    return bg.run_offline(session, cfg, obj)
 
 
 def failed(res: object) -> list[str]:
@@ -66,19 +74,24 @@ def main() -> int:
     ap.add_argument('--full', action='store_true', help="bench_gates' full frame counts")
     ap.add_argument('--tolerance-mm', default='', help='frame marker SDs per coordinate, mm')
     ap.add_argument('--frame-scale', default='', help='frame scale errors, e.g. 2e-4')
+    ap.add_argument(
+        '--refine-tolerance-mm', default='0', help="the refinement's frame_tolerance_mm(s)"
+    )
     args = ap.parse_args()
     pats = [p.strip() for p in args.cases.split(',') if p.strip()]
     todo = [c for c in bg.cases(not args.full) if any(fnmatch.fnmatch(c.name, p) for p in pats)]
     tols = [float(v) for v in args.tolerance_mm.split(',') if v.strip()]
     scales = [float(v) for v in args.frame_scale.split(',') if v.strip()]
-    print(f'max_frame_scale_error limit {LIMIT:.1e}')
-    for case in todo:
+    refine_tols = [float(v) for v in args.refine_tolerance_mm.split(',') if v.strip()]
+    print(f'max_frame_scale_error limit {LIMIT:.1e}; load average {os.getloadavg()}')
+    for case, rt in ((c, t) for c in todo for t in refine_tols):
         t0 = time.perf_counter()
         session = simulate_scenario(case.scenario, np.random.default_rng(case.seed))
         obj = session.config.static_object
-        res, err = run(session, obj)
+        res, err = run(session, obj, rt)
+        name = f'{case.name} [refine tol {rt:g}]'
         if res is None:
-            print(f'{case.name:44s} error: {err}')
+            print(f'{name:56s} error: {err}')
             continue
         ps = res.static.samples  # type: ignore[attr-defined]
         s_true = static_frame_scale(session.rig, ps, obj) - 1.0
@@ -95,14 +108,15 @@ def main() -> int:
         ]
         length = float(obj.wand_length_mm or 0.0)
         e, _ = wand_length_errors(res.rig, res.wand, length)  # type: ignore[attr-defined]
+        floor = bg.validation_error(session.rig, session)
         print(
-            f'{case.name:44s} true {s_true:+.2e} (noise sd {np.std(draws):.1e})  gate '
+            f'{name:56s} true {s_true:+.2e} (noise sd {np.std(draws):.1e})  gate '
             f'{s_gate:+.2e} ({abs(s_gate) / LIMIT:.3f} of the limit)  wand '
             f'{float(np.mean(e)) / length:+.2e}  published {res.published}  '  # type: ignore[attr-defined]
+            f'ratio {bg.ratio(res.rig, session, floor):.3f}  '  # type: ignore[attr-defined]
             f'{failed(res)}  [{time.perf_counter() - t0:.0f} s]',
             flush=True,
         )
-        floor = bg.validation_error(session.rig, session)
         variants = [('tolerance', t, d) for t in tols for d in range(2)]
         variants += [('scale', s, 0) for s in scales]
         for kind, amount, draw in variants:
@@ -112,7 +126,7 @@ def main() -> int:
                 told = m + np.random.default_rng(100 + draw).normal(0, amount, m.shape)
             else:
                 told = m * (1.0 + amount)
-            res, err = run(session, replace(obj, markers_w_mm=told))
+            res, err = run(session, replace(obj, markers_w_mm=told), rt)
             if res is None:
                 print(f'    {kind} {amount:g} draw {draw}: error: {err}')
                 continue

@@ -6,6 +6,7 @@ Usage::
     python bench/bench_gates.py [--quick] [--cases PATTERN[,PATTERN...]] [--list]
                                 [--live] [--no-reference] [--no-prior-reference]
                                 [--no-whole-image] [--cache DIR] [--json out.json]
+                                [--frame-tolerance-mm T]
 
 Good sessions (``good-*``): the three rig presets, 0.1-0.3 px centroid noise, 0-5 %
 dropout, 0-2 ghost blobs per 100 camera-frames, five wand trajectories with different
@@ -60,7 +61,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -562,6 +563,12 @@ def main() -> int:
         help="the reference BA's cache folder (reference.json, reference_more.json)",
     )
     ap.add_argument('--json', type=Path, default=None)
+    ap.add_argument(
+        '--frame-tolerance-mm',
+        type=float,
+        default=None,
+        help="the refinement's RefineConfig.frame_tolerance_mm (default: the config's)",
+    )
     args = ap.parse_args()
     sources_hash()  # the cache's key for the code this process runs
     live = args.live and not args.no_live
@@ -578,6 +585,11 @@ def main() -> int:
             print(c.name)
         return 0
     config = PipelineConfig()
+    if args.frame_tolerance_mm is not None:
+        config = replace(
+            config, refine=replace(config.refine, frame_tolerance_mm=args.frame_tolerance_mm)
+        )
+    print(f'load average {os.getloadavg()}', flush=True)
     rows = []
     t_all = time.perf_counter()
     for case in todo:

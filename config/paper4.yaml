@@ -51,6 +51,8 @@ calibrator:
       ridge: 1.0                  # Tikhonov weight toward the initial (static) rig
       distortion_prior_sd:        # that step's Gaussian prior per coefficient, sd
         k2: 0.1                   #   (negative = none; k1, p1, p2, k3 too)
+      frame_tolerance_mm: 0.0     # the static frame's build tolerance, SD per coordinate (mm):
+                                  #   that step weighs eq. 10-13 by noise + this (0 = exact)
     rematch:                      # match, refine, re-match (README, Quality gates; read-only)
       max_passes: 3               # refinements at most (1 = match once, as the paper does)
       first_gate_px: 0.0          # the first matching's pixel gates (0 = the matcher's, 20 px)

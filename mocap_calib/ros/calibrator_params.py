@@ -60,7 +60,9 @@ _GATE_BOUNDS = {  # the gates a live calibration is judged by (no validation tak
     'max_outlier_share': (0.0, 1.0), 'max_camera_motion_d2': (1e-3, 1e9),
     'max_frame_offset_px': (1e-3, 1e4),
 }  # fmt: skip
-_REFINE_BOUNDS = {'ridge': (0.0, 1e6), 'outlier_factor': (1.0, 1e3)}
+_REFINE_BOUNDS = {
+    'ridge': (0.0, 1e6), 'outlier_factor': (1.0, 1e3), 'frame_tolerance_mm': (0.0, 10.0),
+}  # fmt: skip
 _REMATCH_BOUNDS = {
     'max_passes': (1, 20), 'factor': (1e-3, 1e3), 'min_reprojection_gate_px': (1e-3, 1e3),
     'min_length_gate_mm': (1e-6, 1e6), 'first_length_gate': (1e-6, 1.0),
@@ -177,7 +179,8 @@ class CalibratorParameters:
             # refine.distortion_prior_sd.<k1|k2|p1|p2|k3>: the final step's prior, sd per
             # coefficient (negative = none; the YAML's {k2: 0.1} is k2 0.1, the rest -1)
             ConfigParameters(node, RefineConfig, prefix='refine.', bounds=_REFINE_BOUNDS,
-                             only=['ridge', 'polish', 'outlier_factor', 'distortion_prior_sd'],
+                             only=['ridge', 'polish', 'outlier_factor', 'distortion_prior_sd',
+                                   'frame_tolerance_mm'],
                              per_key={'distortion_prior_sd': DISTORTION_COEFFICIENTS},
                              on_change=changed, applies=nxt),
             # match, refine, re-match (core/rematch.py): read at start-up

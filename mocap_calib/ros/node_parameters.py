@@ -75,6 +75,7 @@ NODE_PARAMETERS: Mapping[str, frozenset[str]] = MappingProxyType(
                 'wand_frames_target',
                 'wand_length_mm',
                 'world_frame',
+                'refine.frame_tolerance_mm',
                 'refine.outlier_factor',
                 'refine.polish',
                 'refine.ridge',

@@ -88,7 +88,9 @@ def test_refine_mapping_refuses_a_non_integer_iteration_count(section: str, valu
         RefineConfig.from_mapping(data)
 
 
-@pytest.mark.parametrize('key', ['ridge', 'outlier_factor', 'polish_handover_tol'])
+@pytest.mark.parametrize(
+    'key', ['ridge', 'outlier_factor', 'polish_handover_tol', 'frame_tolerance_mm']
+)
 def test_refine_numbers_refuse_true(key: str) -> None:
     with pytest.raises(ConfigError, match=f'refine.{key} must be a number'):
         RefineConfig.from_mapping({key: True})

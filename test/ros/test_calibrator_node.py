@@ -426,9 +426,12 @@ def test_refine_parameters_reach_the_optimiser(
     default = small_calibrator(ros_context, tmp_path / 'a')
     assert default.session.config.pipeline.refine.polish is True
     node = small_calibrator(ros_context, tmp_path / 'b', {
-        'refine.polish': False, 'refine.outlier_factor': 4.0, 'refine.ridge': 0.5})  # fmt: skip
+        'refine.polish': False, 'refine.outlier_factor': 4.0, 'refine.ridge': 0.5,
+        'refine.frame_tolerance_mm': 0.05})  # fmt: skip
     refine = node.session.config.pipeline.refine
     assert (refine.polish, refine.outlier_factor, refine.ridge) == (False, 4.0, 0.5)
+    assert refine.frame_tolerance_mm == 0.05
+    assert default.session.config.pipeline.refine.frame_tolerance_mm == 0.0
     default.destroy_node()
     node.destroy_node()
     from mocap_calib.core.errors import ConfigError

@@ -133,6 +133,15 @@ class RefineConfig:
             few such points decide k2) and ~1 at r 0.16 (hundreds leave it near its
             prior). Not in AIRLS itself (the ridge is its prior) nor in the other
             methods (``lm``, the reference BA, has none).
+        frame_tolerance_mm: the static frame's markers are where its definition says to
+            within this SD per coordinate (mm; a frame's build or survey tolerance): in
+            ``airls``'s maximum-likelihood step the static 3D-coordinate, distance and
+            angle errors (eq. 10-13) are whitened by ``sqrt(sigma^2 + var_i)`` instead of
+            their noise ``sigma`` alone, ``var_i`` the first-order variance a marker error
+            of this SD gives error i: ``tol^2`` per coordinate of eq. 10, ``2 tol^2`` per
+            distance of eq. 11, ``tol^2 sum_m |d theta_i / d X_m|^2`` per angle of eq. 13
+            (in deg^2). 0 (the default): the frame is exact, weighted by its noise only.
+            The static reprojection (eq. 14) and the wand terms do not depend on it.
     """
 
     terms: CostTerms | None = None
@@ -150,6 +159,7 @@ class RefineConfig:
     max_wand_frames: int = 50_000
     fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
     distortion_prior_sd: tuple[tuple[str, float], ...] = (('k2', 0.1),)
+    frame_tolerance_mm: float = 0.0
 
     def __post_init__(self) -> None:
         check_field_types(self, 'refine parameter')
@@ -162,7 +172,9 @@ class RefineConfig:
                 f'{list(CAMERA_PARAMS)}'
             )
         check_ranges(
-            self, {'ridge': Span(low=0)}, 'refine.{name} must be finite and {span}, got {value}'
+            self,
+            {'ridge': Span(low=0), 'frame_tolerance_mm': Span(low=0)},
+            'refine.{name} must be finite and {span}, got {value}',
         )
         check_ranges(
             self,
@@ -219,7 +231,7 @@ class RefineConfig:
         ``lm``, ``projection_bound``, ``min_wand_frames``, ``condition_start``,
         ``polish``, ``outlier_factor``, ``polish_handover_tol``, ``fixed_per_camera``
         (``{cam0: [rx, ry, ...]}``), ``distortion_prior_sd`` (``{k2: 0.1}``; ``{}`` or
-        null: none).
+        null: none), ``frame_tolerance_mm`` (mm per coordinate, >= 0).
         """
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - allowed)
@@ -247,7 +259,13 @@ class RefineConfig:
                     raise ConfigError(f'refine.airls.lm must be a mapping, got {inner!r}')
                 sec['lm'] = _from_section(LMConfig, inner, 'refine.airls.lm')
             kwargs['airls'] = _from_section(AIRLSConfig, sec, 'refine.airls')
-        for key in ('ridge', 'projection_bound', 'outlier_factor', 'polish_handover_tol'):
+        for key in (
+            'ridge',
+            'projection_bound',
+            'outlier_factor',
+            'polish_handover_tol',
+            'frame_tolerance_mm',
+        ):
             if key in data:
                 if not is_real(data[key]):
                     raise ConfigError(f'refine.{key} must be a number, got {data[key]!r}')

@@ -109,7 +109,7 @@ from mocap_calib.core.refine.parameters import (
     rig_from_params,
 )
 from mocap_calib.core.refine.problem import build_problem
-from mocap_calib.core.refine.projection import static_points
+from mocap_calib.core.refine.projection import axis_angles, static_points
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
@@ -124,6 +124,7 @@ __all__ = [
     'ridge_scales',
     'condition_initial_rig',
     'noise_weights',
+    'frame_tolerance_variance',
     'distortion_prior',
 ]
 
@@ -314,18 +315,56 @@ def _schur_linearizer(
     return ridge_res, linearize, residual
 
 
-def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> tuple[Array, str]:
+def frame_tolerance_variance(problem: CostProblem, tolerance_mm: float) -> dict[CostTerms, Array]:
+    """The variance per component a frame built to ``tolerance_mm`` adds to each static
+    geometric error (``RefineConfig.frame_tolerance_mm``), to first order at the definition.
+
+    With every marker off its definition by independent N(0, tol^2) per coordinate:
+    eq. 10's 3D error ``tol^2`` per coordinate; eq. 11's distance error ``2 tol^2`` (the
+    difference of two markers along their unit vector); eq. 12-13's angle error
+    ``tol^2 sum_m |d theta / d X_m|^2`` over the (up to four) markers of its two axis
+    vectors, a marker shared by both (the frame's origin) counted once with both its
+    gradients summed, in deg^2.
+
+    Returns:
+        term -> (n_errors,) variance per component (mm^2 or deg^2), for the selected
+        THREE_D, DISTANCE and ANGLE terms.
+    """
+    t2 = float(tolerance_mm) ** 2
+    out: dict[CostTerms, Array] = {}
+    terms = problem.terms
+    if terms & CostTerms.THREE_D:
+        out[CostTerms.THREE_D] = np.full(int(np.count_nonzero(problem.marker_used)), t2)
+    if terms & CostTerms.DISTANCE:
+        out[CostTerms.DISTANCE] = np.full(problem.pair_idx.shape[0], 2.0 * t2)
+    if terms & CostTerms.ANGLE:
+        q = problem.angle_idx
+        _, gA, gB = axis_angles(problem.markers_true_w_mm, q)
+        g = np.zeros((q.shape[0], problem.markers_true_w_mm.shape[0], 3))  # (A, M, 3)
+        rows = np.arange(q.shape[0])
+        for col, grad in ((0, -gA), (1, gA), (2, -gB), (3, gB)):
+            np.add.at(g, (rows, q[:, col]), grad)
+        out[CostTerms.ANGLE] = t2 * np.rad2deg(1.0) ** 2 * np.einsum('amk,amk->a', g, g)
+    return out
+
+
+def noise_weights(
+    problem: CostProblem, r: Array, *, outlier_factor: float, frame_tolerance_mm: float = 0.0
+) -> tuple[Array, str]:
     """Row weights of the maximum-likelihood step (module docstring) at residual ``r``.
 
     Per cost term (eq. 10-15 and the wand reprojection), with ``e`` its error norms
     (:func:`mocap_calib.core.refine.airls.errors_from_residual`, k components each): an error
     ``e > outlier_factor * median(e)`` gets weight 0, the others ``1 / sigma`` with
-    ``sigma = sqrt(mean(e_kept^2) / k)``, the term's noise per component.
+    ``sigma = sqrt(mean(e_kept^2) / k)``, the term's noise per component. With
+    ``frame_tolerance_mm`` > 0 the static 3D, distance and angle errors (eq. 10-13) get
+    ``1 / sqrt(sigma^2 + var_i)`` instead, ``var_i`` of :func:`frame_tolerance_variance`.
 
     Args:
         problem: the cost problem.
         r: (M,) unweighted residual of :func:`mocap_calib.core.refine.cost.residuals`.
         outlier_factor: > 1.
+        frame_tolerance_mm: >= 0, the frame markers' SD about their definition.
 
     Returns:
         (M,) sqrt-weights per residual component, and a summary naming every term's
@@ -336,17 +375,24 @@ def noise_weights(problem: CostProblem, r: Array, *, outlier_factor: float) -> t
     w = np.zeros(e.size)
     parts: list[str] = []
     offset = 0
+    extra = frame_tolerance_variance(problem, frame_tolerance_mm) if frame_tolerance_mm else {}
     for term, (sl, k) in term_layout(problem).items():
         n = (sl.stop - sl.start) // k
         et = e[offset : offset + n]
         kept = et <= outlier_factor * float(np.median(et))
         # noiseless data (a test, a golden case) has sigma 0: any common sigma will do
         sigma = max(float(np.sqrt(np.mean(et[kept] ** 2) / k)) if np.any(kept) else 0.0, 1e-9)
-        w[offset : offset + n] = kept / sigma
+        if term in extra:
+            w[offset : offset + n] = kept / np.sqrt(sigma**2 + extra[term])
+        else:
+            w[offset : offset + n] = kept / sigma
         n_out = n - int(np.count_nonzero(kept))
         parts.append(f'{str(term.name).lower()} {sigma:.3g} ({n_out} out)')
         offset += n
-    return w[comp], 'sigma ' + ', '.join(parts)
+    summary = 'sigma ' + ', '.join(parts)
+    if extra:
+        summary += f'; frame tolerance {frame_tolerance_mm:g} mm'
+    return w[comp], summary
 
 
 _HARD_RIDGE_SQRT = 1e4
@@ -422,7 +468,12 @@ def _run_airls(
     )  # fmt: skip
     if not cfg.polish:
         return out
-    sw, summary = noise_weights(problem, residual(out.x), outlier_factor=cfg.outlier_factor)
+    sw, summary = noise_weights(
+        problem,
+        residual(out.x),
+        outlier_factor=cfg.outlier_factor,
+        frame_tolerance_mm=cfg.frame_tolerance_mm,
+    )
     # warm start: the damping where AIRLS ended (the start is near the ML optimum; from
     # lm.initial_damping the step would spend iterations lowering it, a third each), and
     # the Jacobian at out.x from AIRLS's memo
