@@ -12,6 +12,7 @@ import csv
 import io
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +111,10 @@ def read_observations(
     try:
         with fh:
             _refuse_far_too_large(fh, path, limits)
+            fast = _read_plain(fh, path, camera_names, image_sizes_px, layout, limits, progress)
+            if fast is not None:
+                return fast
+            fh.seek(0)
             return _read(fh, path, camera_names, image_sizes_px, layout, limits, progress)
     except UnicodeDecodeError as err:
         raise ObservationError(f'{path}: not a UTF-8 text file') from err
@@ -158,6 +163,127 @@ class _Columns:
         self.chunks.append(ints)
         self.uv.append(uv)
         return ints, uv
+
+
+#: The largest file :func:`_read_plain` tries (bytes): read whole, below one chunk of rows.
+_PLAIN_MAX_BYTES = 4 << 20
+_INT = r'[0-9]{1,18}'
+_FLOAT = r'[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]{1,3})?'
+#: Lines of plain decimals (one pass of the regex engine over a joined column).
+_PLAIN_INTS = re.compile(rf'(?:{_INT}\n)*{_INT}', re.ASCII)
+_PLAIN_FLOATS = re.compile(rf'(?:{_FLOAT}\n)*{_FLOAT}', re.ASCII)
+
+
+# Long: the same table as _read from a plain file, every condition that _read could refuse or
+# read otherwise sending the file to _read instead.
+def _read_plain(
+    fh: io.TextIOBase,
+    path: Path,
+    camera_names: Sequence[str] | None,
+    image_sizes_px: Sequence[tuple[int, int]] | None,
+    layout: CsvLayout | None,
+    limits: CsvLimits,
+    progress: Callable[[str, int, int], None] | None,
+) -> Observations | None:
+    """:func:`_read`'s table, column by column, for a plain file; None: read it by :func:`_read`.
+
+    Plain: at most :data:`_PLAIN_MAX_BYTES` and fewer rows than one chunk, no quote, CR or
+    NUL (so a CSV record is a line split at its commas), no blank row, every row with the
+    header's fields, no ``--where`` filter or ``size`` column, every frame and label a
+    plain decimal (``[0-9]{1,18}``) or an empty label, every pixel a plain finite decimal
+    inside the image, every camera a known name (``camera_names``) or a non-numeric one.
+    The per-row Python of :func:`_read` (~10 us a row) is then a few vectorised passes;
+    anything else, including every file :func:`_read` refuses, goes to :func:`_read`,
+    which names the line. The duplicate and per-frame checks are :func:`_read`'s own, on
+    the same arrays with the same line numbers.
+    """
+    total_bytes = os.fstat(fh.fileno()).st_size
+    lay = layout or CsvLayout()
+    if total_bytes > _PLAIN_MAX_BYTES or lay.where:
+        return None
+    text = fh.read()
+    if '"' in text or '\r' in text or '\x00' in text:
+        return None
+    lines = text.split('\n')
+    if lines and lines[-1] == '':
+        lines.pop()
+    if len(lines) < 2 or len(lines) - 1 >= min(_CHUNK_ROWS, limits.max_blobs + 1):
+        return None
+    header = [h.strip() for h in lines[0].split(',')]
+    index = {name: header.index(name) for name in header}
+    need = [lay.header_name(c) for c in _REQUIRED]
+    has_label = 'label' in lay.columns or lay.header_name('label') in index
+    if any(c not in index for c in need) or lay.header_name('size') in index:
+        return None
+    if 'label' in lay.columns and lay.header_name('label') not in index:
+        return None
+    width = len(header)
+    rows = [ln.split(',') for ln in lines[1:]]
+    if any(len(r) != width for r in rows):
+        return None
+    cells = list(zip(*rows, strict=True))
+
+    def column(ours: str) -> tuple[str, ...]:
+        return cells[index[lay.header_name(ours)]]
+
+    frames, cams_text, us, vs = (column(c) for c in _REQUIRED)
+    if not _PLAIN_INTS.fullmatch('\n'.join(frames)):
+        return None
+    if not _PLAIN_FLOATS.fullmatch('\n'.join((*us, *vs))):
+        return None
+    labels = np.full(len(rows), UNLABELLED, dtype=np.int64)
+    if has_label:
+        lab = [x.strip() for x in column('label')]
+        if not _PLAIN_INTS.fullmatch('\n'.join(x for x in lab if x) or '0'):
+            return None
+        labels = np.array([int(x) if x else UNLABELLED for x in lab], dtype=np.int64)
+    cams = [c.strip() for c in cams_text]
+    if camera_names is not None:
+        names = list(camera_names)
+        lookup = {n: i for i, n in reversed(list(enumerate(names)))}
+        if any(c not in lookup for c in set(cams)):
+            return None
+    else:
+        names = list(dict.fromkeys(cams))
+        if any(not c or c.isdecimal() for c in names):
+            return None
+        lookup = {n: i for i, n in enumerate(names)}
+    if len(names) > limits.max_cameras:
+        return None
+    offset = lay.offset_px
+    uv = np.empty((len(rows), 2), dtype=np.float64)
+    uv[:, 0] = [float(x) for x in us]
+    uv[:, 1] = [float(x) for x in vs]
+    if not np.all(np.isfinite(uv)):
+        return None
+    uv -= offset
+    cam_idx = np.array([lookup[c] for c in cams], dtype=np.int64)
+    if np.any(uv < -0.5):
+        return None
+    if image_sizes_px is not None:
+        if len(image_sizes_px) < len(names):
+            return None
+        wh = np.array([image_sizes_px[i] for i in range(len(names))], dtype=np.float64)
+        if np.any(uv > wh[cam_idx] - 0.5):
+            return None
+    ints = np.empty((len(rows), 4), dtype=np.int64)
+    ints[:, 0] = np.arange(2, len(rows) + 2)
+    ints[:, 1] = [int(f) for f in frames]
+    ints[:, 2] = cam_idx
+    ints[:, 3] = labels
+    _check_duplicates(path, ints, uv)
+    _check_frames(path, ints, names, limits, final=True)
+    if progress is not None:
+        progress(f'{path}: 0 blobs read', 0, total_bytes)
+        progress(f'{path}: {len(ints)} blobs read', total_bytes, total_bytes)
+    return Observations(
+        tuple(names),
+        np.ascontiguousarray(ints[:, 1]),
+        np.ascontiguousarray(ints[:, 2]),
+        uv,
+        np.ascontiguousarray(ints[:, 3]),
+        None,
+    )
 
 
 # Long: one streaming pass over the CSV rows with per-line error messages (line numbers); the state
