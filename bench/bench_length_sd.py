@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""The gates' predicted length SD, this checkout against another tree: CPU, SDs, gate figures.
+
+Usage::
+
+    git archive main | tar -x -C /tmp/base          # any earlier version as the baseline
+    python bench/bench_length_sd.py --baseline-src /tmp/base [--presets paper4,ring8,room16]
+                                    [--frames 1000] [--runs 2] [--seed 1]
+
+Per preset and run one child process per variant (``new`` = this checkout, ``baseline``
+= ``--baseline-src`` first on ``sys.path``), alternating: each calibrates the session
+``bench/profile_calibrate.py`` simulates (:func:`~mocap_calib.core.pipeline.calibrate_offline`,
+``airls``), then on its refined rig and matched samples times
+:func:`~mocap_calib.core.inliers.predicted_length_sd` (the noise sigma of the gates; the
+smallest CPU time of 5 calls) and evaluates the quality gates. Printed: the CPU per call
+with the load average, the medians and the ratio baseline / new, the largest relative
+difference of the two trees' SDs, and every gate figure that differs between them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(preset: str, frames: int, seed: int) -> None:
+    """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
+    import time
+
+    import numpy as np
+
+    from mocap_calib.core.gates import evaluate_gates
+    from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
+    from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
+    from mocap_calib.core.static_object import THREE_AXIS_FRAME
+    from mocap_calib.lab.simulate import SimConfig, simulate_session
+
+    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0)
+    session = simulate_session(cfg, np.random.default_rng(seed))
+    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
+    config = PipelineConfig(method='airls')
+    res = calibrate_offline(
+        session.static.observations, session.wand.observations, THREE_AXIS_FRAME, sizes, config
+    )
+    assert res.wand is not None and res.refined is not None
+    rig, wand = res.refined.rig, res.wand
+    length = config.resolved_wand_length(THREE_AXIS_FRAME)
+    fe = frame_errors(rig, wand, length)
+    sigma = noise_sigma_px(fe, wand.mask)
+    sd = predicted_length_sd(rig, wand, sigma)
+    best = float('inf')
+    for _ in range(5):
+        t0 = time.process_time()
+        predicted_length_sd(rig, wand, sigma)
+        best = min(best, time.process_time() - t0)
+    report = evaluate_gates(rig, wand, length, config.gates)
+    gates = {f'{g.name} {g.camera}'.strip(): g.value for g in report.results}
+    print(json.dumps({'cpu_s': best, 'sd_mm': sd.tolist(), 'gates': gates}))
+
+
+def run_child(src: Path, preset: str, frames: int, seed: int) -> dict[str, object]:
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join([str(src), *filter(None, [env.get('PYTHONPATH')])])
+    cmd = [sys.executable, str(Path(__file__).resolve()), '--child', preset]
+    cmd += ['--frames', str(frames), '--seed', str(seed)]
+    out = subprocess.run(cmd, env=env, cwd=src, check=True, capture_output=True, text=True)
+    data: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--baseline-src', type=Path, required=False)
+    ap.add_argument('--presets', default='paper4,ring8,room16')
+    ap.add_argument('--frames', type=int, default=1000)
+    ap.add_argument('--runs', type=int, default=2)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--child', default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.child is not None:
+        child(a.child, a.frames, a.seed)
+        return
+    if a.baseline_src is None:
+        ap.error('--baseline-src DIR is required')
+    import numpy as np
+
+    variants = {'new': ROOT, 'baseline': a.baseline_src.resolve()}
+    for preset in a.presets.split(','):
+        print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
+        cpu: dict[str, list[float]] = {'new': [], 'baseline': []}
+        last: dict[str, dict[str, object]] = {}
+        for r in range(a.runs):
+            for name, src in variants.items():
+                d = run_child(src, preset, a.frames, a.seed)
+                last[name] = d
+                cpu[name].append(float(d['cpu_s']))  # type: ignore[arg-type]
+                load = ', '.join(f'{v:.1f}' for v in os.getloadavg())
+                print(
+                    f'   run {r + 1} {name:8s} {1e3 * cpu[name][-1]:.1f} ms per call  load {load}'
+                )
+        mn, mb = statistics.median(cpu['new']), statistics.median(cpu['baseline'])
+        print(
+            f'   median: new {1e3 * mn:.1f} ms, baseline {1e3 * mb:.1f} ms, ratio {mb / mn:.2f}x'
+        )
+        sn = np.asarray(last['new']['sd_mm'])
+        sb = np.asarray(last['baseline']['sd_mm'])
+        ok = sb > 0
+        rel = np.abs(sn[ok] / sb[ok] - 1.0) if np.any(ok) else np.zeros(1)
+        print(
+            f'   SD new / baseline - 1: max {rel.max():.2e}, median {np.median(rel):.2e}; '
+            f'zero SDs {int(np.sum(sn == 0))} / {int(np.sum(sb == 0))} of {sn.size}'
+        )
+        gn = last['new']['gates']
+        gb = last['baseline']['gates']
+        assert isinstance(gn, dict) and isinstance(gb, dict)
+        moved = [f'{k} {gn[k]:.7g} against {gb[k]:.7g}' for k in gn if gn[k] != gb.get(k)]
+        print(f'   gate figures that differ: {"; ".join(moved) if moved else "none"}', flush=True)
+
+
+if __name__ == '__main__':
+    main()
