@@ -8,8 +8,16 @@ the matching and the node fell behind. An :class:`Intake` owns the stream subscr
 (in a callback group the executor never runs: they are not in its wait set), waits on a
 wait set of only them, and at each wake-up takes every queued message of them in turns
 (:class:`~mocap_calib.ros.drain.Drain`) under the node's lock. The executor keeps the
-rest (the rig, services, timers, the streams' QoS events); the node's callbacks that touch
-what the stream handler touches hold the same lock (:meth:`Intake.serialised`).
+rest (the rig, services, timers); the node's callbacks that touch what the stream handler
+touches hold the same lock (:meth:`Intake.serialised`).
+
+The streams' QoS events (an incompatible publisher, ...; their default warnings) are
+waited on by the intake thread too, not the executor: Fast DDS wakes a wait set holding a
+subscription's event at every message of that subscription, and with them in its wait
+set the matcher's executor woke for each of the 960 messages a second of 4 x 240 Hz (its
+wait set rebuilt each time, nothing to run): 0.21-0.22 ms of CPU per message on the
+executor's thread, as much as the matching's intake thread used, against 0.013 without
+them (the matcher in-process, 2400 rig frames). The intake wakes for each message anyway.
 
 The thread also runs the node's frequent periodic work (:meth:`Intake.every`: the
 matcher's timeout poll, the ``/mocap/progress`` tick) between two waits: as executor
@@ -104,18 +112,21 @@ class Intake:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._periodic: list[_Periodic] = []
+        self._events: list[Any] = []  # the members' QoS event handlers (waited on here)
         self.errors = 0  # messages whose handler (or periodic calls that) raised (logged)
 
     def add(self, msg_type: Any, topic: str, qos: Any, *, raw: bool = False) -> Any:
         """Subscribe member ``len(members)`` to ``topic`` (``raw``: its messages are handed
         over as their serialized bytes); returns the subscription. Its QoS events (an
-        incompatible publisher, ...) stay with the executor, as any other's."""
+        incompatible publisher, ...: the default warnings, as for any subscription) are
+        handled by the intake thread, outside the executor (module docstring). Add the
+        members before :meth:`start`."""
+        if self._thread is not None:
+            raise RuntimeError('Intake.add after start')
         sub = self._node.create_subscription(
             msg_type, topic, _never, qos, callback_group=self._group, raw=raw
         )
-        for handler in sub.event_handlers:  # the default warnings, as for any subscription
-            handler.callback_group = self._node.default_callback_group
-            self._node.default_callback_group.add_entity(handler)
+        self._events.extend(sub.event_handlers)  # in the group the executor never runs
         self._drain.add(sub)
         self._topics.append(topic)
         return sub
@@ -192,6 +203,21 @@ class Intake:
         due = min((p.due_s for p in self._periodic), default=now_s + WAIT_NS * 1e-9)
         return max(0, min(WAIT_NS, int((due - now_s) * 1e9)))
 
+    def _run_events(self, wait_set: Any) -> None:
+        for handler in self._events:
+            if not handler.is_ready(wait_set):
+                continue
+            try:
+                data = handler.take_data()
+                if data:
+                    handler.callback(data)
+            except Exception as err:  # logged; the streams go on
+                self.errors += 1
+                self._node.get_logger().error(
+                    f'QoS event of a stream not handled (internal error): {err!r}\n'
+                    + traceback.format_exc()
+                )
+
     def _run_due(self, now_s: float) -> None:
         for p in self._periodic:
             if p.due_s > now_s:
@@ -213,9 +239,12 @@ class Intake:
             with ExitStack() as stack:  # the handles stay valid while the thread waits
                 for sub in subs:
                     stack.enter_context(sub.handle)
+                for handler in self._events:
+                    stack.enter_context(handler)
                 stack.enter_context(self._guard.handle)
                 stack.enter_context(context.handle)
-                wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, context.handle)
+                n_events = len(self._events)
+                wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, n_events, context.handle)
                 start = time.monotonic()
                 for p in self._periodic:
                     p.due_s = start + p.period_s
@@ -224,8 +253,11 @@ class Intake:
                     for sub in subs:
                         wait_set.add_subscription(sub.handle)
                     wait_set.add_guard_condition(self._guard.handle)
+                    for handler in self._events:
+                        handler.add_to_wait_set(wait_set)
                     wait_set.wait(self._wait_ns(time.monotonic()))
                     if not self._stop.is_set():
+                        self._run_events(wait_set)
                         self.take_queued()
                         self._run_due(time.monotonic())
         except Exception as err:  # the context went down meanwhile: a stop, else a bug

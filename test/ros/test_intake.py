@@ -89,3 +89,46 @@ def test_periodic_calls_run_on_the_intake_thread_and_one_that_raises_is_logged(
     finally:
         intake.stop()
         node.destroy_node()
+
+
+def test_a_streams_qos_events_are_handled_by_the_intake_not_the_executor(
+    ros_context: Any, spin_until: Callable[..., bool]
+) -> None:
+    """Fast DDS wakes a wait set holding a subscription's event at each of its messages:
+    in the executor's, 0.2 ms of CPU per message for nothing. The events are the intake's:
+    never run by the executor, and an incompatible publisher still reaches the handler
+    (the default warning), on the intake thread; none may be added once started."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    node = rclpy.create_node('intake_events', context=ros_context)
+    peer = rclpy.create_node('intake_events_peer', context=ros_context)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    intake = Intake(node, lambda k, m: None, threading.Lock())
+    sub = intake.add(String, '/intake_events/s', reliable)
+    handlers = list(sub.event_handlers)
+    assert handlers and not any(h.callback_group.can_execute(h) for h in handlers)
+    assert not any(node.default_callback_group.has_entity(h) for h in handlers)
+    seen: list[str] = []
+    for h in handlers:
+        default = h.callback
+
+        def recorded(event: Any, default: Any = default) -> None:
+            seen.append(threading.current_thread().name)
+            default(event)
+
+        h.callback = recorded
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer)
+    intake.start()
+    try:
+        with pytest.raises(RuntimeError, match='after start'):
+            intake.add(String, '/intake_events/t', 10)
+        best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        peer.create_publisher(String, '/intake_events/s', best_effort)  # incompatible
+        assert spin_until(ex, lambda: bool(seen), 10.0)
+        assert set(seen) == {'intake_events intake'}
+    finally:
+        intake.stop()
+        node.destroy_node()
+        peer.destroy_node()
