@@ -202,6 +202,8 @@ def main() -> int:
     if args.src is not None:
         env['PYTHONPATH'] = os.pathsep.join([str(args.src.resolve()), env.get('PYTHONPATH', '')])
     cams = '[' + ','.join(rig.names) + ']'
+    # the parameters of the nodes' own tree (a baseline's nodes refuse a newer file's keys)
+    params = (args.src or ROOT).resolve() / 'config/paper4.yaml'
     names = ['matcher'] + ([] if args.no_calibrator else ['calibrator'])
     names += ['visualizer'] if args.visualizer else []
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -210,7 +212,7 @@ def main() -> int:
         with (tmp / f'{name}.log').open('wb') as log:
             procs[name] = subprocess.Popen(
                 [sys.executable, '-m', 'mocap_calib.ros.live', 'node', name, '--ros-args',
-                 '--params-file', str(ROOT / 'config/paper4.yaml'), '-p', f'cameras:={cams}',
+                 '--params-file', str(params), '-p', f'cameras:={cams}',
                  *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=tmp,
             )  # fmt: skip
 
