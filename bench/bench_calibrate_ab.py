@@ -27,9 +27,9 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
+
+from _offline import offline_args, run_json_child
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,22 +38,9 @@ def child(preset: str, frames: int, seed: int, repeats: int) -> None:
     """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
     import time
 
-    import numpy as np
+    from mocap_calib.core.pipeline import calibrate_offline
 
-    from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
-    from mocap_calib.core.static_object import THREE_AXIS_FRAME
-    from mocap_calib.lab.simulate import SimConfig, simulate_session
-
-    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0)
-    session = simulate_session(cfg, np.random.default_rng(seed))
-    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
-    args = (
-        session.static.observations,
-        session.wand.observations,
-        THREE_AXIS_FRAME,
-        sizes,
-        PipelineConfig(method='airls'),
-    )
+    args = offline_args(preset, frames, seed)
     calibrate_offline(*args)  # warm-up
     best = float('inf')
     timings: dict[str, float] = {}
@@ -80,13 +67,8 @@ def child(preset: str, frames: int, seed: int, repeats: int) -> None:
 
 
 def run_child(src: Path, preset: str, frames: int, seed: int, repeats: int) -> dict[str, object]:
-    env = dict(os.environ)
-    env['PYTHONPATH'] = os.pathsep.join([str(src), *filter(None, [env.get('PYTHONPATH')])])
-    cmd = [sys.executable, str(Path(__file__).resolve()), '--child', preset]
-    cmd += ['--frames', str(frames), '--seed', str(seed), '--repeats', str(repeats)]
-    out = subprocess.run(cmd, env=env, cwd=src, check=True, capture_output=True, text=True)
-    data: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
-    return data
+    args = [preset, '--frames', str(frames), '--seed', str(seed), '--repeats', str(repeats)]
+    return run_json_child(__file__, src, args)
 
 
 def main() -> None:

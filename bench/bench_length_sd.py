@@ -23,9 +23,9 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
+
+from _offline import offline_args, run_json_child
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,21 +34,14 @@ def child(preset: str, frames: int, seed: int) -> None:
     """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
     import time
 
-    import numpy as np
-
     from mocap_calib.core.gates import evaluate_gates
     from mocap_calib.core.inliers import frame_errors, noise_sigma_px, predicted_length_sd
-    from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
+    from mocap_calib.core.pipeline import calibrate_offline
     from mocap_calib.core.static_object import THREE_AXIS_FRAME
-    from mocap_calib.lab.simulate import SimConfig, simulate_session
 
-    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0)
-    session = simulate_session(cfg, np.random.default_rng(seed))
-    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
-    config = PipelineConfig(method='airls')
-    res = calibrate_offline(
-        session.static.observations, session.wand.observations, THREE_AXIS_FRAME, sizes, config
-    )
+    args = offline_args(preset, frames, seed)
+    config = args[-1]
+    res = calibrate_offline(*args)
     assert res.wand is not None and res.refined is not None
     rig, wand = res.refined.rig, res.wand
     length = config.resolved_wand_length(THREE_AXIS_FRAME)
@@ -66,13 +59,7 @@ def child(preset: str, frames: int, seed: int) -> None:
 
 
 def run_child(src: Path, preset: str, frames: int, seed: int) -> dict[str, object]:
-    env = dict(os.environ)
-    env['PYTHONPATH'] = os.pathsep.join([str(src), *filter(None, [env.get('PYTHONPATH')])])
-    cmd = [sys.executable, str(Path(__file__).resolve()), '--child', preset]
-    cmd += ['--frames', str(frames), '--seed', str(seed)]
-    out = subprocess.run(cmd, env=env, cwd=src, check=True, capture_output=True, text=True)
-    data: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
-    return data
+    return run_json_child(__file__, src, [preset, '--frames', str(frames), '--seed', str(seed)])
 
 
 def main() -> None:

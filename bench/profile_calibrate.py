@@ -33,13 +33,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline  # noqa: E402
-from mocap_calib.core.static_object import THREE_AXIS_FRAME  # noqa: E402
-from mocap_calib.lab.simulate import SimConfig, simulate_session  # noqa: E402
+from _offline import offline_args  # noqa: E402
+
+from mocap_calib.core.pipeline import calibrate_offline  # noqa: E402
 
 
 def _calls(stats: pstats.Stats, suffix: str, name: str) -> int:
@@ -51,16 +49,7 @@ def _calls(stats: pstats.Stats, suffix: str, name: str) -> int:
 def profile_preset(
     preset: str, frames: int, seed: int, top: int, sort: str, out: Path | None
 ) -> None:
-    cfg = SimConfig(preset=preset, wand_frames=frames, validation_frames=0)
-    session = simulate_session(cfg, np.random.default_rng(seed))
-    sizes = [(c.width_px, c.height_px) for c in session.rig.cameras]
-    args = (
-        session.static.observations,
-        session.wand.observations,
-        THREE_AXIS_FRAME,
-        sizes,
-        PipelineConfig(method='airls'),
-    )
+    args = offline_args(preset, frames, seed)
     calibrate_offline(*args)  # warm-up: imports, caches
     prof = cProfile.Profile()
     t0 = time.perf_counter()
@@ -74,7 +63,7 @@ def profile_preset(
     jac = _calls(stats, os.path.join('refine', 'cost.py'), 'jacobian')
     solves = _calls(stats, os.path.join('refine', 'lm.py'), 'solve')
     refined = result.refined
-    print(f'== {preset}: {len(session.rig)} cameras x {frames} wand frames, load {load}')
+    print(f'== {preset}: {len(args[3])} cameras x {frames} wand frames, load {load}')
     print(f'   wall {wall:.3f} s under cProfile; stages: {stages}')
     if refined is not None:
         print(
