@@ -139,7 +139,10 @@ def _csv_progress(tmp_path, monkeypatch, tty: bool) -> str:
             f'{f},cam{c},{f % 90 + 1.5},{c + 2.5}\n' for f in range(400) for c in range(2)
         )  # fmt: skip
     )
+    # a large file in small: a report every 100 rows, and too large for the column reader
+    # (which takes a small plain file in one pass, with nothing to report between)
     monkeypatch.setattr(csvfiles, '_PROGRESS_ROWS', 100)
+    monkeypatch.setattr(csvfiles, '_PLAIN_MAX_BYTES', 0)
     stream = io.StringIO()
     clock = _Clock()
 
