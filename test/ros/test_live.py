@@ -624,7 +624,7 @@ def test_live_replay_trigger_status_and_clean_shutdown(
         children = _pids(log_path)
         assert len(children) == 4  # calibrator, matcher, visualizer, replay
         live.send_signal(signal.SIGINT)  # what Ctrl-C does
-        assert live.wait(timeout=30) == 0, log_path.read_text()[-3000:]
+        assert live.wait(timeout=30) == 0, log_path.read_text()[-8000:]  # a hung exit: stacks
         text = log_path.read_text()
         assert 'stopping (got SIGINT)' in text and 'all processes stopped' in text
         assert all(_gone(p) for p in children), [p for p in children if not _gone(p)]
@@ -705,7 +705,7 @@ def test_images_through_detector_matcher_calibrator_to_camera_info(
         children = _pids(log_path)
         assert len(children) == 4  # calibrator, matcher, detector, replay
         live.send_signal(signal.SIGINT)
-        assert live.wait(timeout=30) == 0, log_path.read_text()[-3000:]
+        assert live.wait(timeout=30) == 0, log_path.read_text()[-8000:]  # a hung exit: stacks
         assert all(_gone(p) for p in children)
     finally:
         executor.shutdown()
