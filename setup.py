@@ -49,7 +49,7 @@ setup(
     python_requires='>=3.11',
     entry_points={
         'console_scripts': [
-            'mocap-calib = mocap_calib.cli:main',
+            'mocap-calib = mocap_calib.cli:run',
             'calibrator_node = mocap_calib.ros.calibrator_node:main',
             'detector_node = mocap_calib.ros.detector_node:main',
             'matcher_node = mocap_calib.ros.matcher_node:main',

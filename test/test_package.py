@@ -390,10 +390,10 @@ def test_interface_package_lists_every_definition() -> None:
 
 def test_console_script_entry_point() -> None:
     setup_py = (ROOT / 'setup.py').read_text(encoding='utf-8')
-    assert "'mocap-calib = mocap_calib.cli:main'" in setup_py
+    assert "'mocap-calib = mocap_calib.cli:run'" in setup_py
     from mocap_calib import cli
 
-    assert callable(cli.main)
+    assert callable(cli.run)
 
 
 def test_fast_dds_profile_loads_without_errors() -> None:

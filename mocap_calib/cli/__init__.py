@@ -7,6 +7,6 @@ import time
 #: When the command started importing (``-v`` prints the imports as a stage).
 IMPORT_START_S = time.perf_counter()
 
-from mocap_calib.cli.app import main  # noqa: E402
+from mocap_calib.cli.app import main, run  # noqa: E402
 
-__all__ = ['IMPORT_START_S', 'main']
+__all__ = ['IMPORT_START_S', 'main', 'run']

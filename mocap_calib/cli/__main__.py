@@ -1,5 +1,5 @@
 """``python -m mocap_calib.cli``: the ``mocap-calib`` command."""
 
-from mocap_calib.cli.app import main
+from mocap_calib.cli.app import run
 
-raise SystemExit(main())
+run()

@@ -10,9 +10,13 @@ module per group of commands (``calibrate``, ``live``, ``bags``, ``formats``, ``
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
+import os
 import sys
+import threading
 from collections.abc import Sequence
+from typing import NoReturn
 
 from mocap_calib import __version__
 from mocap_calib.cli import bags, calibrate, formats, history, lab, live, validate
@@ -21,7 +25,7 @@ from mocap_calib.cli.progress import clear_lines
 from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.heap import keep_freed_memory
 
-__all__ = ['COMMANDS', 'build_parser', 'main']
+__all__ = ['COMMANDS', 'build_parser', 'end_process', 'main', 'run']
 
 ORDER: tuple[str, ...] = (
     'simulate',
@@ -105,3 +109,42 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+
+
+def run(argv: Sequence[str] | None = None) -> NoReturn:
+    """The process's entry point (``mocap-calib``, ``python -m mocap_calib.cli``).
+
+    :func:`main`, then :func:`end_process` with its status. An exception or a
+    ``SystemExit`` out of :func:`main` (``--help``, a usage error, ``-v``'s traceback)
+    ends the process as usual. In-process callers (the tests) call :func:`main`.
+    """
+    end_process(main(argv))
+
+
+def end_process(status: int) -> NoReturn:
+    """End this process with exit ``status``, without the interpreter's teardown when safe.
+
+    Python's teardown (every module cleared, each object freed, a last garbage
+    collection) cost a ``calibrate --static --wand`` process ~0.3 s of CPU once numba's
+    kernels were loaded (numba's typing and target registries, ~120,000 objects), about
+    15 % of the paper4 command, and it releases nothing the operating system does not.
+    So, when no other non-daemon thread is alive and rclpy was not imported (its nodes'
+    and DDS participants' resources are released by their destructors), the standard
+    streams are flushed, the ``atexit`` handlers run (logging's shutdown flushes and
+    closes its files) and the process ends by ``os._exit``. Otherwise, or when a flush
+    fails (a closed pipe), the usual ``SystemExit``: the teardown as before.
+    """
+    others = [t for t in threading.enumerate() if t is not threading.main_thread()]
+    if 'rclpy' in sys.modules or any(not t.daemon for t in others):
+        raise SystemExit(status)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed pipe or stream: the usual exit reports it
+        raise SystemExit(status) from None
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(status)
