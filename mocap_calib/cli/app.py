@@ -22,6 +22,7 @@ from mocap_calib import __version__
 from mocap_calib.cli import bags, calibrate, formats, history, lab, live, validate
 from mocap_calib.cli.common import Handler, Verb
 from mocap_calib.cli.progress import clear_lines
+from mocap_calib.cli.startup import pause, start_up_done
 from mocap_calib.core.errors import MocapCalibError
 from mocap_calib.heap import keep_freed_memory
 
@@ -82,6 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()  # freed arrays' pages reused, not faulted in again (mocap_calib.heap)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command != 'calibrate':
+        start_up_done()  # calibrate ends its start-up in the pipeline (cli.startup)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format='%(levelname)s %(name)s: %(message)s',
@@ -109,15 +112,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    finally:
+        start_up_done()  # whichever way the command ended
 
 
 def run(argv: Sequence[str] | None = None) -> NoReturn:
     """The process's entry point (``mocap-calib``, ``python -m mocap_calib.cli``).
 
-    :func:`main`, then :func:`end_process` with its status. An exception or a
-    ``SystemExit`` out of :func:`main` (``--help``, a usage error, ``-v``'s traceback)
-    ends the process as usual. In-process callers (the tests) call :func:`main`.
+    :func:`main` with the garbage collector paused for the command's start-up
+    (:mod:`mocap_calib.cli.startup`), then :func:`end_process` with its status. An
+    exception or a ``SystemExit`` out of :func:`main` (``--help``, a usage error, ``-v``'s
+    traceback) ends the process as usual. In-process callers (the tests) call :func:`main`.
     """
+    pause()
     end_process(main(argv))
 
 

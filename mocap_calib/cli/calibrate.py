@@ -203,8 +203,11 @@ def _check_method(method: str, *, have_wand: bool) -> None:
 def run_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.cli import IMPORT_START_S
     from mocap_calib.cli.inputs import read_csv_takes, resolve_sizes
+    from mocap_calib.cli.startup import start_up_done
     from mocap_calib.cli.wand import run_wand_calibrate, wants_wand_path
 
+    if wants_wand_path(args) or args.bag is not None:
+        start_up_done()  # the CSV path's pipeline ends the start-up (cli.startup)
     if wants_wand_path(args):
         return run_wand_calibrate(args)
     if args.fix:

@@ -180,18 +180,30 @@ def _run_pipeline(
         rematch=rematch_config(args),
     )
     from mocap_calib.cli.progress import Progress, SolverProgress
+    from mocap_calib.cli.startup import start_up_done
 
     progress = Progress(prefix=f'{getattr(args, "command", None) or "calibrate"}: ')
-    result = calibrate_offline(
-        static_obs,
-        wand_obs,
-        obj,
-        sizes,
-        config,
-        validation=validation,
-        progress=progress.step,
-        solver_progress=SolverProgress(progress),
-    )
+    stages: list[str] = []
+
+    def step(text: str) -> None:
+        if stages:  # the static frame's stage is over: its kernels loaded (cli.startup)
+            start_up_done()
+        stages.append(text)
+        progress.step(text)
+
+    try:
+        result = calibrate_offline(
+            static_obs,
+            wand_obs,
+            obj,
+            sizes,
+            config,
+            validation=validation,
+            progress=step,
+            solver_progress=SolverProgress(progress),
+        )
+    finally:
+        start_up_done()
     progress.finish()
     mode = getattr(args, 'report', 'wait')
     # a static-only calibration needs no wand length (the report shows none then)
