@@ -124,9 +124,13 @@ def test_refinement_equals_reference(session: SimSession) -> None:
         np.testing.assert_allclose(a.center_w_mm, b.center_w_mm, rtol=0, atol=1e-3)
 
 
-def test_schur_blocks_equal_reference(session: SimSession) -> None:
+@pytest.mark.parametrize('chunk', [1024, 16], ids=['one-chunk', 'chunks-of-16'])
+def test_schur_blocks_equal_reference(
+    session: SimSession, chunk: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from mocap_calib.core.refine import lm
 
+    monkeypatch.setattr(lm, '_CHUNK_FRAMES', chunk)
     ss = truth_static_samples(session)
     problem, x0 = build_problem(
         dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
@@ -136,6 +140,7 @@ def test_schur_blocks_equal_reference(session: SimSession) -> None:
     ridge = np.full(problem.n_camera_params, 1e-3)
     rw = np.concatenate([sw * r, np.zeros(problem.n_camera_params)])
     pattern = lm.SchurPattern.of(problem)
+    assert pattern.frame_edges.size - 1 == -(-problem.n_frames // chunk)
     before = lm.COMPILED
     out = {}
     try:
@@ -149,6 +154,38 @@ def test_schur_blocks_equal_reference(session: SimSession) -> None:
     step_c, step_r = out[True][1], out[False][1]
     assert step_c is not None and step_r is not None
     np.testing.assert_allclose(step_c, step_r, rtol=0, atol=1e-9 * float(np.max(np.abs(step_r))))
+
+
+def test_schur_step_refuses_a_non_finite_point_block(session: SimSession) -> None:
+    """A point block that is not positive definite (here NaN) gives no step (the LM loop
+    then raises the damping) in the compiled path as in the reference."""
+    from mocap_calib.core.refine import lm
+    from mocap_calib.core.refine.cost import Jacobian
+
+    ss = truth_static_samples(session)
+    problem, x0 = build_problem(
+        dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
+    )
+    r, jac = jacobian(x0, problem)
+    jp = jac.wand_reproj_pt.copy()
+    jp[np.flatnonzero(problem.w_pt_idx // 2 == 7)] = np.nan
+    bad = Jacobian(
+        static=jac.static,
+        wand_length=jac.wand_length,
+        wand_reproj_cam=jac.wand_reproj_cam,
+        wand_reproj_pt=jp,
+    )
+    sw = np.ones(r.size)
+    ridge = np.full(problem.n_camera_params, 1e-3)
+    rw = np.concatenate([r, np.zeros(problem.n_camera_params)])
+    before = lm.COMPILED
+    try:
+        for compiled in (True, False):
+            lm.COMPILED = compiled
+            assert lm.SchurSystem(problem, bad, sw, ridge, rw).solve(1e-3) is None
+            assert lm.SchurSystem(problem, jac, sw, ridge, rw).solve(1e-3) is not None
+    finally:
+        lm.COMPILED = before
 
 
 def test_static_triangulation_equals_reference(session: SimSession) -> None:

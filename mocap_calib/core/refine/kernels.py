@@ -176,27 +176,116 @@ def point_normal_blocks(jp, r, pt, V3, g3):
 
 
 @numba.njit(cache=True, nogil=True)
-def frame_camera_blocks(jp, jc, pt, cam, f0, W6):
-    """``W6[f - f0, k, :, c, :] = J_p^T J_c`` of the observation of marker k of frame f in
-    camera c (the point-camera blocks of the Schur complement), every other entry 0.
+def point_cholesky(V, DV, mu, gp, L, z):
+    """The damped point blocks' Cholesky factors: ``L[f] L[f]^T = V[f] + mu diag(DV[f])``
+    (L lower triangular) and ``z[f] = L[f]^-1 gp[f]``.
 
     Args:
+        V: (F, 6, 6) point blocks; DV: (F, 6) Marquardt's diagonal; mu: the damping;
+            gp: (F, 6) the points' gradient.
+        L: (F, 6, 6), z: (F, 6) written (L's upper triangle is not).
+
+    Returns:
+        False when a damped block is not positive definite (or not finite).
+    """
+    for f in range(V.shape[0]):
+        for i in range(6):
+            for j in range(i + 1):
+                s = V[f, i, j]
+                if i == j:
+                    s += mu * DV[f, i]
+                for k in range(j):
+                    s -= L[f, i, k] * L[f, j, k]
+                if i == j:
+                    if not s > 0.0:
+                        return False
+                    L[f, i, i] = np.sqrt(s)
+                else:
+                    L[f, i, j] = s / L[f, j, j]
+        for i in range(6):
+            s = gp[f, i]
+            for k in range(i):
+                s -= L[f, i, k] * z[f, k]
+            z[f, i] = s / L[f, i, i]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def reduced_blocks(L, jp, jc, pt, cam, f0, Y):
+    """``Y[f - f0] = L[f]^-1 W_f^T``: the point-camera blocks of frame f whitened by its
+    damped point block (``W_f V_f^-1 W_f^T = Y_f^T Y_f``, the Schur complement's update).
+
+    Args:
+        L: (F, 6, 6) :func:`point_cholesky` factors (lower triangles).
         jp: (N, 2, 3) weighted d uv / d X; jc: (N, 2, nf) weighted d uv / d camera.
         pt, cam: (N,) int64 point (``2 f + k``) and camera of each observation.
-        f0: the first frame of ``W6``.
-        W6: (n, 2, 3, C, nf) written whole.
+        f0: the first frame of ``Y``.
+        Y: (n, 6, C, nf) written whole: rows (marker, xyz), columns (camera, param).
     """
-    W6[:] = 0.0
+    Y[:] = 0.0
     nf = jc.shape[2]
+    h = np.empty((6, 2))
     for o in range(jp.shape[0]):
-        f = pt[o] // 2 - f0
-        k = pt[o] % 2
+        p = pt[o]
+        f = p // 2
+        k = p % 2
         c = cam[o]
-        for i in range(3):
-            a = jp[o, 0, i]
-            b = jp[o, 1, i]
+        b0 = 3 * k
+        # h = L^-1 G, G (6, 2) = J_p^T in rows 3k..3k+2 (forward substitution; the rows
+        # above 3k are zero)
+        for i in range(b0, 6):
+            for r in range(2):
+                s = jp[o, r, i - b0] if i < b0 + 3 else 0.0
+                for m in range(b0, i):
+                    s -= L[f, i, m] * h[m, r]
+                h[i, r] = s / L[f, i, i]
+        fy = f - f0
+        for i in range(b0, 6):
+            h0 = h[i, 0]
+            h1 = h[i, 1]
             for j in range(nf):
-                W6[f, k, i, c, j] = a * jc[o, 0, j] + b * jc[o, 1, j]
+                Y[fy, i, c, j] += h0 * jc[o, 0, j] + h1 * jc[o, 1, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def point_steps(L, gp, jp, jc, pt, cam, dc, dp):
+    """The points' back-substitution ``dp_f = -V_f^-1 (gp_f + W_f^T dc)``.
+
+    Args:
+        L: (F, 6, 6) :func:`point_cholesky` factors; gp: (F, 6) the points' gradient.
+        jp: (N, 2, 3), jc: (N, 2, nf) weighted blocks; pt, cam: (N,) int64.
+        dc: (C, nf) the cameras' step.
+        dp: (F, 6) written.
+    """
+    F = gp.shape[0]
+    nf = jc.shape[2]
+    t = np.zeros((F, 6))
+    for o in range(jp.shape[0]):
+        p = pt[o]
+        c = cam[o]
+        a0 = 0.0
+        a1 = 0.0
+        for j in range(nf):
+            a0 += jc[o, 0, j] * dc[c, j]
+            a1 += jc[o, 1, j] * dc[c, j]
+        b0 = 3 * (p % 2)
+        f = p // 2
+        for i in range(3):
+            t[f, b0 + i] += jp[o, 0, i] * a0 + jp[o, 1, i] * a1
+    y = np.empty(6)
+    for f in range(F):
+        for i in range(6):
+            s = gp[f, i] + t[f, i]
+            for k in range(i):
+                s -= L[f, i, k] * y[k]
+            y[i] = s / L[f, i, i]
+        for i in range(5, -1, -1):
+            s = y[i]
+            for k in range(i + 1, 6):
+                s -= L[f, k, i] * dp[f, k]
+            dp[f, i] = s / L[f, i, i]
+        for i in range(6):
+            dp[f, i] = -dp[f, i]
 
 
 def warm() -> None:
@@ -215,4 +304,9 @@ def warm() -> None:
     jp = np.ones((1, 2, 3))
     jc = np.ones((1, 2, 16))
     point_normal_blocks(jp, np.ones((1, 2)), one, np.zeros((2, 3, 3)), np.zeros((2, 3)))
-    frame_camera_blocks(jp, jc, one, one, 0, np.empty((1, 2, 3, 1, 16)))
+    V = np.eye(6).reshape(1, 6, 6).copy()
+    L = np.zeros((1, 6, 6))
+    z = np.empty((1, 6))
+    point_cholesky(V, np.ones((1, 6)), 1e-3, np.ones((1, 6)), L, z)
+    reduced_blocks(L, jp, jc, one, one, 0, np.empty((1, 6, 1, 16)))
+    point_steps(L, np.ones((1, 6)), jp, jc, one, one, np.ones((1, 16)), np.empty((1, 6)))

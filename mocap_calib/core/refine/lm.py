@@ -53,9 +53,11 @@ __all__ = [
 _log = logging.getLogger(__name__)
 _CHUNK_FRAMES = 1024
 
-#: The wand points' normal blocks and the chunks' point-camera blocks by the compiled
-#: :mod:`mocap_calib.core.refine.kernels` (one pass over the observations, no (W, 3, 3) /
-#: (W, 3, n) temporaries) unless ``MOCAP_CALIB_NUMBA=0`` (then numpy, the reference).
+#: The wand points' normal blocks, the damped point blocks' Cholesky factors, the chunks'
+#: whitened point-camera blocks ``L^-1 W^T`` and the points' back-substitution by the
+#: compiled :mod:`mocap_calib.core.refine.kernels` (one pass over the observations each,
+#: no (W, 3, 3) / (W, 3, n) temporaries, no V^-1) unless ``MOCAP_CALIB_NUMBA=0`` (then
+#: numpy, the reference).
 COMPILED: bool = os.environ.get('MOCAP_CALIB_NUMBA', '1') != '0'
 
 
@@ -316,11 +318,14 @@ class SchurSystem:
     def solve(self, mu: float) -> Array | None:
         """LM step for damping ``mu`` by the Schur complement on the cameras."""
         a = self._assemble()
-        p = self._p
-        nc, nf, c_count = self._nc, p.n_free, p.n_cameras
+        nc = self._nc
         S = a.U.copy()
         S[np.diag_indices(nc)] += mu * a.DU
         rhs = -a.gc
+        if COMPILED:
+            return self._solve_compiled(a, mu, S, rhs)
+        p = self._p
+        nf, c_count = p.n_free, p.n_cameras
         Vd = a.V.copy()
         f_count = Vd.shape[0]
         idx6 = np.arange(6)
@@ -333,9 +338,6 @@ class SchurSystem:
         pt = p.w_pt_idx
         cam = p.w_cam_idx
         Vg = np.einsum('fij,fj->fi', Vinv, a.gp)  # V^-1 g_p, (F, 6)
-        pat = self._pattern
-        if COMPILED:
-            from mocap_calib.core.refine.kernels import frame_camera_blocks
         widths = np.diff(self._frame_edges)
         W6_buf = np.empty((int(widths.max(initial=0)), 2, 3, c_count, nf))
         for ci in range(self._frame_edges.size - 1):
@@ -348,16 +350,11 @@ class SchurSystem:
             # contiguous, so W^T V^-1 W is one BLAS GEMM without strided copies. The
             # per-observation blocks J_p^T J_c (3, n) are formed here, chunk by chunk.
             W6 = W6_buf[:n]
-            if COMPILED:
-                frame_camera_blocks(
-                    a.Jp[o0:o1], a.Jc[o0:o1], pat.pt_idx[o0:o1], pat.cam_idx[o0:o1], f0, W6
-                )
-            else:
-                W6.fill(0.0)
-                ptc = pt[o0:o1]
-                W6[ptc // 2 - f0, ptc % 2, :, cam[o0:o1], :] = np.matmul(
-                    a.Jp[o0:o1].transpose(0, 2, 1), a.Jc[o0:o1]
-                )
+            W6.fill(0.0)
+            ptc = pt[o0:o1]
+            W6[ptc // 2 - f0, ptc % 2, :, cam[o0:o1], :] = np.matmul(
+                a.Jp[o0:o1].transpose(0, 2, 1), a.Jc[o0:o1]
+            )
             Wt = W6.reshape(n, 6, c_count * nf)
             # W V^-1 W^T = (L^T W^T)^T (L^T W^T) with V^-1 = L L^T (numpy takes Y^T Y
             # as one SYRK, symmetric result)
@@ -365,13 +362,8 @@ class SchurSystem:
             Y = np.matmul(Lt, Wt).reshape(6 * n, c_count * nf)
             S -= Y.T @ Y
             rhs += Wt.reshape(6 * n, -1).T @ Vg[f0:f1].reshape(-1)
-        try:
-            dc = scipy.linalg.cho_solve(
-                scipy.linalg.cho_factor(S, check_finite=False), rhs, check_finite=False
-            )
-        except (np.linalg.LinAlgError, ValueError):
-            return None
-        if not np.all(np.isfinite(dc)):
+        dc = _cho_solve(S, rhs)
+        if dc is None:
             return None
         # back-substitution: dp_f = -V_f^-1 (g_f + W_f^T dc)
         t = np.zeros((f_count, 6))
@@ -387,10 +379,60 @@ class SchurSystem:
         dp = -np.einsum('fij,fj->fi', Vinv, a.gp + t)
         return np.concatenate([dc, dp.reshape(-1)])
 
+    def _solve_compiled(self, a: _Assembled, mu: float, S: Array, rhs: Array) -> Array | None:
+        """:meth:`solve` by the compiled kernels, given the damped camera block ``S`` and
+        ``rhs = -g_c``: each damped point block factored once, ``V_f = L_f L_f^T``, the
+        chunk's ``Y = L^-1 W^T`` (n, 6, C n) formed in one pass over its observations
+        (no V^-1, no (n, 2, 3, C, n) copy of W), ``S -= Y^T Y`` (one SYRK) and
+        ``rhs += Y^T L^-1 g_p``; the points' back-substitution in one more pass."""
+        from mocap_calib.core.refine.kernels import point_cholesky, point_steps, reduced_blocks
+
+        p = self._p
+        nf, c_count = p.n_free, p.n_cameras
+        f_count = a.V.shape[0]
+        L = np.empty((f_count, 6, 6))
+        z = np.empty((f_count, 6))
+        if not point_cholesky(a.V, a.DV, float(mu), a.gp, L, z):
+            return None
+        pat = self._pattern
+        widths = np.diff(self._frame_edges)
+        Y_buf = np.empty((int(widths.max(initial=0)), 6, c_count, nf))
+        for ci in range(self._frame_edges.size - 1):
+            f0, f1 = int(self._frame_edges[ci]), int(self._frame_edges[ci + 1])
+            o0, o1 = int(self._obs_edges[ci]), int(self._obs_edges[ci + 1])
+            if o1 <= o0:
+                continue
+            n = f1 - f0
+            Y4 = Y_buf[:n]
+            reduced_blocks(
+                L, a.Jp[o0:o1], a.Jc[o0:o1], pat.pt_idx[o0:o1], pat.cam_idx[o0:o1], f0, Y4
+            )
+            Y = Y4.reshape(6 * n, c_count * nf)
+            S -= Y.T @ Y  # numpy takes Y^T Y as one SYRK (symmetric result)
+            rhs += Y.T @ z[f0:f1].reshape(-1)
+        dc = _cho_solve(S, rhs)
+        if dc is None:
+            return None
+        dp = np.empty((f_count, 6))
+        point_steps(L, a.gp, a.Jp, a.Jc, pat.pt_idx, pat.cam_idx, dc.reshape(c_count, nf), dp)
+        return np.concatenate([dc, dp.reshape(-1)])
+
     def jv(self, v: Array) -> Array:
         """Weighted ``J v`` including the Tikhonov rows (no assembly needed)."""
         data = self._sqrt_w * jmul(self._jac, v, self._p)
         return np.concatenate([data, self._ridge_sqrt * v[: self._nc]])
+
+
+def _cho_solve(S: Array, rhs: Array) -> Array | None:
+    """``S^-1 rhs`` by Cholesky; None if ``S`` is not positive definite or the step not
+    finite."""
+    try:
+        dc = scipy.linalg.cho_solve(
+            scipy.linalg.cho_factor(S, check_finite=False), rhs, check_finite=False
+        )
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return dc if np.all(np.isfinite(dc)) else None
 
 
 class DenseSystem:
