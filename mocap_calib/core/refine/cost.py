@@ -53,6 +53,7 @@ from mocap_calib.core.geometry.camera import (
     Array,
 )
 from mocap_calib.core.refine.parameters import (
+    ROTATION,
     TERM_ORDER,
     BoolArray,
     CostProblem,
@@ -61,6 +62,7 @@ from mocap_calib.core.refine.parameters import (
     full_camera_params,
 )
 from mocap_calib.core.refine.projection import (
+    _rotations,
     _static_triangulation,
     frame_geometry_terms,
     project_wand,
@@ -137,8 +139,12 @@ def _evaluate(
     c_count = problem.n_cameras
     free = problem.free
     static_rows: list[Array] = []
+    # the cameras' rotations and their derivatives, once for both projections
+    rot = _rotations(cp[:, ROTATION])
     if problem.has_static:
-        X, dX, rs, Jcs, JXs = _static_triangulation(cp, problem, with_jacobian=with_jacobian)
+        X, dX, rs, Jcs, JXs = _static_triangulation(
+            cp, problem, with_jacobian=with_jacobian, rotations=rot
+        )
         used = problem.marker_used
         dXf = dX[:, :, :, free].reshape(X.shape[0], 3, c_count * problem.n_free)
         frame_geometry_terms(X, dXf, used, problem, parts, static_rows, with_jacobian)
@@ -164,7 +170,7 @@ def _evaluate(
     if terms & CostTerms.WAND_REPROJECTION:
         uv, jwc_free, JX = project_wand(
             cp, problem.w_cam_idx, problem.w_pt_idx, Xw, problem.free,
-            with_jacobian=with_jacobian,
+            with_jacobian=with_jacobian, rotations=rot,
         )  # fmt: skip
         parts.append((uv - problem.w_uv_px).reshape(-1))
         if with_jacobian:

@@ -223,6 +223,7 @@ def project_wand(
     free: IntArray,
     *,
     with_jacobian: bool = True,
+    rotations: tuple[Array, Array] | None = None,
 ) -> tuple[Array, Array, Array]:
     """:func:`project_points` of observations ``(cam_idx[o], points_w_mm[pt_idx[o]])``
     with the Jacobian's free camera columns only (the wand reprojection of the cost).
@@ -233,6 +234,7 @@ def project_wand(
         points_w_mm: (P, 3) world points, mm.
         free: (nf,) indices of the free camera parameters.
         with_jacobian: also return the Jacobians (else empty arrays).
+        rotations: ``_rotations(cam_params[:, ROTATION])`` when the caller has them.
 
     Returns:
         uv_px (N, 2), d uv / d free camera params (N, 2, nf) C-contiguous, d uv / d X
@@ -241,14 +243,15 @@ def project_wand(
     """
     if not COMPILED:
         uv, Jc, JX = project_points(
-            cam_params, cam_idx, points_w_mm[pt_idx], with_jacobian=with_jacobian
-        )
+            cam_params, cam_idx, points_w_mm[pt_idx], with_jacobian=with_jacobian,
+            rotations=rotations,
+        )  # fmt: skip
         # np.take keeps the (N, 2, nf) block C-contiguous (a fancy index on the last axis
         # would lay it out parameter-major: every later product strides)
         return uv, (np.take(Jc, free, axis=2) if with_jacobian else Jc[:, :, :0]), JX
     from mocap_calib.core.refine.kernels import project_rows
 
-    R, dR = _rotations(cam_params[:, ROTATION])
+    R, dR = _rotations(cam_params[:, ROTATION]) if rotations is None else rotations
     n = cam_idx.shape[0]
     nf = int(free.shape[0])
     uv = np.empty((n, 2))
@@ -264,12 +267,18 @@ def project_wand(
 
 
 def _static_triangulation(
-    cp: Array, problem: CostProblem, *, with_jacobian: bool
+    cp: Array,
+    problem: CostProblem,
+    *,
+    with_jacobian: bool,
+    rotations: tuple[Array, Array] | None = None,
 ) -> tuple[Array, Array, Array, Array, Array]:
     """ML triangulation of the static markers and its implicit derivative.
 
     Linear DLT on undistorted normalised coordinates (eq. 6), then Gauss-Newton on the
     pixel reprojection error through the full model until the step is < 1e-11 mm.
+
+    ``rotations``: ``_rotations(cp[:, ROTATION])`` when the caller has them.
 
     Returns:
         X (M, 3) (NaN for unused markers); dX/dtheta (M, 3, C, 16) (zeros if not asked);
@@ -279,18 +288,14 @@ def _static_triangulation(
     m = problem.markers_true_w_mm.shape[0]
     c_count = problem.n_cameras
     cam, pt, uv_obs = problem.s_cam_idx, problem.s_pt_idx, problem.s_uv_px
-    # --- linear initial solution in normalised coordinates
-    rot = _rotations(cp[:, ROTATION])
+    # --- linear initial solution in normalised coordinates (every camera's observations
+    # undistorted in one pass, each by its camera's coefficients)
+    rot = _rotations(cp[:, ROTATION]) if rotations is None else rotations
     R = rot[0]
-    xy = np.zeros((cam.size, 2))
-    for c in range(c_count):
-        rows = cam == c
-        if not np.any(rows):
-            continue
-        p = cp[c]
-        yn = (uv_obs[rows, 1] - p[3]) / p[1]
-        xn = (uv_obs[rows, 0] - p[2] - p[4] * yn) / p[0]
-        xy[rows] = undistort_normalized(np.stack([xn, yn], axis=1), p[5:10])
+    p = cp[cam]  # (S, 16)
+    yn = (uv_obs[:, 1] - p[:, 3]) / p[:, 1]
+    xn = (uv_obs[:, 0] - p[:, 2] - p[:, 4] * yn) / p[:, 0]
+    xy = undistort_normalized(np.stack([xn, yn], axis=1), p[:, 5:10])
     Rt = np.concatenate([R, cp[:, TRANSLATION, None]], axis=2)[cam]  # (S, 3, 4)
     rows_u = xy[:, 0:1] * Rt[:, 2] - Rt[:, 0]
     rows_v = xy[:, 1:2] * Rt[:, 2] - Rt[:, 1]
