@@ -54,6 +54,21 @@ def test_fundamental_annihilates_correspondences(rig: Rig) -> None:
             np.testing.assert_allclose(F[b, a], F[a, b].T)
 
 
+@pytest.mark.parametrize('preset', ['paper4', 'ring8', 'room16'])
+def test_fundamental_matrices_equal_each_pair_to_the_bit(preset: str) -> None:
+    """The batched determinants and centres give every pair's F of the single-pair
+    function exactly (the matcher's gates see the same numbers)."""
+    cams = make_rig(preset, np.random.default_rng(2), skew=True).cameras
+    F = fundamental_matrices(cams)
+    for a in range(len(cams)):
+        assert not F[a, a].any()
+        for b in range(a + 1, len(cams)):
+            G = fundamental_from_projections(cams[a].projection, cams[b].projection)
+            np.testing.assert_array_equal(F[a, b], G)
+            np.testing.assert_array_equal(F[b, a], G.T)
+    assert not fundamental_matrices(cams[:1]).any()
+
+
 def test_fundamental_matches_essential_construction(rig: Rig) -> None:
     c1, c2 = rig.cameras[0], rig.cameras[3]
     R = c2.R_cw @ c1.R_cw.T

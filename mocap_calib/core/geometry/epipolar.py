@@ -98,7 +98,10 @@ def fundamental_matrices(cameras: Sequence[Camera]) -> Array:
     """Fundamental matrix of every ordered camera pair, in ideal pixels (paper eq. 7).
 
     Built from each camera's linear projection ``K [R | t]``, i.e. for undistorted
-    observations; apply it to :meth:`Camera.undistort_pixels` of the blobs.
+    observations; apply it to :meth:`Camera.undistort_pixels` of the blobs. Equal to the
+    bit to :func:`fundamental_from_projections` of each pair: the same 4x4 determinants
+    (one batched ``np.linalg.det`` over every pair's nine, the same LU of each) and
+    camera centres (one batched SVD, each camera's once instead of once per pair).
 
     Args:
         cameras: C cameras.
@@ -108,19 +111,43 @@ def fundamental_matrices(cameras: Sequence[Camera]) -> Array:
         ``F[a, a] = 0``.
     """
     c_count = len(cameras)
-    P = [c.projection for c in cameras]
     out = np.zeros((c_count, c_count, 3, 3))
-    for a in range(c_count):
-        for b in range(a + 1, c_count):
-            try:
-                F = fundamental_from_projections(P[a], P[b])
-            except ConfigError as err:
-                raise ConfigError(
-                    f'cameras {cameras[a].name!r} and {cameras[b].name!r}: {err}'
-                ) from err
-            out[a, b] = F
-            out[b, a] = F.T
+    if c_count < 2:
+        return out
+    P = np.array([c.projection for c in cameras], dtype=np.float64)  # (C, 3, 4)
+    pa, pb = np.triu_indices(c_count, 1)  # pairs (a < b) in the order a, then b
+    rest = P[:, _OTHER_ROWS]  # (C, 3 (row left out), 2, 4)
+    n = pa.size
+    M = np.concatenate(
+        [
+            np.broadcast_to(rest[pa][:, :, None], (n, 3, 3, 2, 4)),
+            np.broadcast_to(rest[pb][:, None, :], (n, 3, 3, 2, 4)),
+        ],
+        axis=3,
+    )  # (n, 3 (i), 3 (j), 4, 4): [P_a without row i; P_b without row j]
+    F_all = np.swapaxes(_COFACTOR_SIGN * np.linalg.det(M), 1, 2)  # F[j, i]
+    h_all = np.linalg.svd(P)[2][:, -1]  # (C, 4) the cameras' homogeneous centres
+    centres = [
+        h[:3] / h[3] if abs(h[3]) > 1e-12 * np.linalg.norm(h) else h[:3] * 1e12 for h in h_all
+    ]
+    for k, (a, b) in enumerate(zip(pa.tolist(), pb.tolist(), strict=True)):
+        gap = float(np.linalg.norm(centres[a] - centres[b]))
+        if not gap > 1e-9 * (1.0 + float(np.linalg.norm(centres[a]))):
+            raise ConfigError(
+                f'cameras {cameras[a].name!r} and {cameras[b].name!r}: fundamental matrix '
+                'is zero: the two cameras share their centre'
+            )
+        F = F_all[k] / float(np.linalg.norm(F_all[k]))
+        out[a, b] = F
+        out[b, a] = F.T
     return out
+
+
+_OTHER_ROWS = np.array([[1, 2], [0, 2], [0, 1]])
+"""Row ``i`` of this table: the rows of a (3, 4) projection without row ``i``."""
+
+_COFACTOR_SIGN = np.array([[1.0, -1.0, 1.0], [-1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
+"""``(-1)^(i + j)``."""
 
 
 def _homogeneous(uv: Array) -> Array:
