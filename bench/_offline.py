@@ -4,18 +4,24 @@
 the session ``bench/profile_calibrate.py`` simulates (0.15 px noise, 3 % dropout, 1 %
 ghosts, distortion; room16 at 2048x1536); ``run_json_child`` runs a benchmark's
 ``--child`` mode with another source tree first on ``sys.path`` (an A/B baseline) and
-returns the JSON line it printed last. mocap_calib is imported inside the functions, so
-the tree the child chose is the one used.
+returns the JSON line it printed last; ``ab_arguments`` and ``ab_runs`` are the A/B
+benchmarks' common command line and their alternating runs. mocap_calib is imported
+inside the functions, so the tree the child chose is the one used.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+#: One run's result as its child printed it (JSON), ``cpu_s`` among its keys.
+Run = dict[str, Any]
 
 
 def offline_args(preset: str, frames: int, seed: int) -> tuple[Any, ...]:
@@ -48,3 +54,38 @@ def run_json_child(script: str, src: Path, args: list[str]) -> dict[str, Any]:
     out = subprocess.run(cmd, env=env, cwd=src, check=True, capture_output=True, text=True)
     data: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
     return data
+
+
+def ab_arguments(doc: str, *, runs: int) -> argparse.ArgumentParser:
+    """The A/B benchmarks' command line: ``--baseline-src DIR --presets --frames --runs
+    --seed`` (and the hidden ``--child PRESET``); add your own, then parse."""
+    ap = argparse.ArgumentParser(description=doc.split('\n')[0])
+    ap.add_argument('--baseline-src', type=Path, required=False)
+    ap.add_argument('--presets', default='paper4,ring8,room16')
+    ap.add_argument('--frames', type=int, default=1000)
+    ap.add_argument('--runs', type=int, default=runs)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--child', default=None, help=argparse.SUPPRESS)
+    return ap
+
+
+def ab_runs(
+    a: argparse.Namespace,
+    run_one: Callable[[Path, str], Run],
+    show: Callable[[int, str, Run, str], None],
+) -> Iterator[tuple[str, dict[str, list[Run]]]]:
+    """Per preset of ``a.presets``: ``a.runs`` runs of ``run_one(src, preset)`` by this
+    tree (``new``) and by ``a.baseline_src`` (``baseline``), alternating, each shown by
+    ``show(run index, variant, result, load average text)``; yields ``(preset, {variant:
+    results})``."""
+    root = Path(__file__).resolve().parents[1]
+    variants = {'new': root, 'baseline': a.baseline_src.resolve()}
+    for preset in a.presets.split(','):
+        print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
+        results: dict[str, list[Run]] = {name: [] for name in variants}
+        for r in range(a.runs):
+            for name, src in variants.items():
+                d = run_one(src, preset)
+                results[name].append(d)
+                show(r, name, d, ', '.join(f'{v:.1f}' for v in os.getloadavg()))
+        yield preset, results

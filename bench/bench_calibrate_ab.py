@@ -23,15 +23,11 @@ the two trees' calibrations (K in px, distortion, camera centres in mm).
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import statistics
 from pathlib import Path
 
-from _offline import offline_args, run_json_child
-
-ROOT = Path(__file__).resolve().parents[1]
+from _offline import Run, ab_arguments, ab_runs, offline_args, run_json_child
 
 
 def child(preset: str, frames: int, seed: int, repeats: int) -> None:
@@ -72,14 +68,8 @@ def run_child(src: Path, preset: str, frames: int, seed: int, repeats: int) -> d
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--baseline-src', type=Path, required=False)
-    ap.add_argument('--presets', default='paper4,ring8,room16')
-    ap.add_argument('--frames', type=int, default=1000)
-    ap.add_argument('--runs', type=int, default=3)
+    ap = ab_arguments(__doc__, runs=3)
     ap.add_argument('--repeats', type=int, default=2)
-    ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--child', default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
         child(a.child, a.frames, a.seed, a.repeats)
@@ -88,27 +78,25 @@ def main() -> None:
         ap.error('--baseline-src DIR is required')
     import numpy as np
 
-    variants = {'new': ROOT, 'baseline': a.baseline_src.resolve()}
-    for preset in a.presets.split(','):
-        print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
-        cpu: dict[str, list[float]] = {'new': [], 'baseline': []}
-        last: dict[str, dict[str, object]] = {}
-        for r in range(a.runs):
-            for name, src in variants.items():
-                d = run_child(src, preset, a.frames, a.seed, a.repeats)
-                last[name] = d
-                cpu[name].append(float(d['cpu_s']))  # type: ignore[arg-type]
-                stages = ', '.join(f'{k} {v:.3f}' for k, v in d['timings_s'].items())  # type: ignore[attr-defined]
-                load = ', '.join(f'{v:.1f}' for v in os.getloadavg())
-                print(
-                    f'   run {r + 1} {name:8s} cpu {d["cpu_s"]:.3f} s  (wall stages: {stages})'
-                    f'  load {load}',
-                    flush=True,
-                )
-        mn, mb = statistics.median(cpu['new']), statistics.median(cpu['baseline'])
+    def show(r: int, name: str, d: Run, load: str) -> None:
+        stages = ', '.join(f'{k} {v:.3f}' for k, v in d['timings_s'].items())
+        print(
+            f'   run {r + 1} {name:8s} cpu {d["cpu_s"]:.3f} s  (wall stages: {stages})'
+            f'  load {load}',
+            flush=True,
+        )
+
+    def run_one(src: Path, preset: str) -> Run:
+        return run_child(src, preset, a.frames, a.seed, a.repeats)
+
+    for _preset, runs in ab_runs(a, run_one, show):
+        mn, mb = (
+            statistics.median(float(d['cpu_s']) for d in runs[k]) for k in ('new', 'baseline')
+        )
         print(f'   median CPU: new {mn:.3f} s, baseline {mb:.3f} s, ratio {mb / mn:.2f}x')
+        new, base = runs['new'][-1], runs['baseline'][-1]
         diff = {
-            k: float(np.max(np.abs(np.asarray(last['new'][k]) - np.asarray(last['baseline'][k]))))
+            k: float(np.max(np.abs(np.asarray(new[k]) - np.asarray(base[k]))))
             for k in ('K', 'dist', 'centre_mm')
         }
         print(

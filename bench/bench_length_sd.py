@@ -19,15 +19,11 @@ difference of the two trees' SDs, and every gate figure that differs between the
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import statistics
 from pathlib import Path
 
-from _offline import offline_args, run_json_child
-
-ROOT = Path(__file__).resolve().parents[1]
+from _offline import Run, ab_arguments, ab_runs, offline_args, run_json_child
 
 
 def child(preset: str, frames: int, seed: int) -> None:
@@ -63,13 +59,7 @@ def run_child(src: Path, preset: str, frames: int, seed: int) -> dict[str, objec
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--baseline-src', type=Path, required=False)
-    ap.add_argument('--presets', default='paper4,ring8,room16')
-    ap.add_argument('--frames', type=int, default=1000)
-    ap.add_argument('--runs', type=int, default=2)
-    ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--child', default=None, help=argparse.SUPPRESS)
+    ap = ab_arguments(__doc__, runs=2)
     a = ap.parse_args()
     if a.child is not None:
         child(a.child, a.frames, a.seed)
@@ -78,34 +68,29 @@ def main() -> None:
         ap.error('--baseline-src DIR is required')
     import numpy as np
 
-    variants = {'new': ROOT, 'baseline': a.baseline_src.resolve()}
-    for preset in a.presets.split(','):
-        print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
-        cpu: dict[str, list[float]] = {'new': [], 'baseline': []}
-        last: dict[str, dict[str, object]] = {}
-        for r in range(a.runs):
-            for name, src in variants.items():
-                d = run_child(src, preset, a.frames, a.seed)
-                last[name] = d
-                cpu[name].append(float(d['cpu_s']))  # type: ignore[arg-type]
-                load = ', '.join(f'{v:.1f}' for v in os.getloadavg())
-                print(
-                    f'   run {r + 1} {name:8s} {1e3 * cpu[name][-1]:.1f} ms per call  load {load}'
-                )
-        mn, mb = statistics.median(cpu['new']), statistics.median(cpu['baseline'])
+    def show(r: int, name: str, d: Run, load: str) -> None:
+        print(f'   run {r + 1} {name:8s} {1e3 * d["cpu_s"]:.1f} ms per call  load {load}')
+
+    def run_one(src: Path, preset: str) -> Run:
+        return run_child(src, preset, a.frames, a.seed)
+
+    for _preset, runs in ab_runs(a, run_one, show):
+        mn, mb = (
+            statistics.median(float(d['cpu_s']) for d in runs[k]) for k in ('new', 'baseline')
+        )
         print(
             f'   median: new {1e3 * mn:.1f} ms, baseline {1e3 * mb:.1f} ms, ratio {mb / mn:.2f}x'
         )
-        sn = np.asarray(last['new']['sd_mm'])
-        sb = np.asarray(last['baseline']['sd_mm'])
+        sn = np.asarray(runs['new'][-1]['sd_mm'])
+        sb = np.asarray(runs['baseline'][-1]['sd_mm'])
         ok = sb > 0
         rel = np.abs(sn[ok] / sb[ok] - 1.0) if np.any(ok) else np.zeros(1)
         print(
             f'   SD new / baseline - 1: max {rel.max():.2e}, median {np.median(rel):.2e}; '
             f'zero SDs {int(np.sum(sn == 0))} / {int(np.sum(sb == 0))} of {sn.size}'
         )
-        gn = last['new']['gates']
-        gb = last['baseline']['gates']
+        gn = runs['new'][-1]['gates']
+        gb = runs['baseline'][-1]['gates']
         assert isinstance(gn, dict) and isinstance(gb, dict)
         moved = [f'{k} {gn[k]:.7g} against {gb[k]:.7g}' for k in gn if gn[k] != gb.get(k)]
         print(f'   gate figures that differ: {"; ".join(moved) if moved else "none"}', flush=True)
