@@ -25,7 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -240,6 +240,7 @@ class SchurSystem:
         # frame chunk boundaries in the (frame-sorted) observation list
         self._frame_edges = self._pattern.frame_edges
         self._obs_edges = self._pattern.obs_edges
+        self._widest_chunk = int(np.diff(self._frame_edges).max(initial=0))  # frames
 
     def _assemble(self) -> _Assembled:
         if self._built is not None:
@@ -338,13 +339,8 @@ class SchurSystem:
         pt = p.w_pt_idx
         cam = p.w_cam_idx
         Vg = np.einsum('fij,fj->fi', Vinv, a.gp)  # V^-1 g_p, (F, 6)
-        widths = np.diff(self._frame_edges)
-        W6_buf = np.empty((int(widths.max(initial=0)), 2, 3, c_count, nf))
-        for ci in range(self._frame_edges.size - 1):
-            f0, f1 = int(self._frame_edges[ci]), int(self._frame_edges[ci + 1])
-            o0, o1 = int(self._obs_edges[ci]), int(self._obs_edges[ci + 1])
-            if o1 <= o0:
-                continue
+        W6_buf = np.empty((self._widest_chunk, 2, 3, c_count, nf))
+        for f0, f1, o0, o1 in self._chunks():
             n = f1 - f0
             # W^T of the chunk, rows (frame, marker, xyz), columns (camera, param):
             # contiguous, so W^T V^-1 W is one BLAS GEMM without strided copies. The
@@ -379,6 +375,14 @@ class SchurSystem:
         dp = -np.einsum('fij,fj->fi', Vinv, a.gp + t)
         return np.concatenate([dc, dp.reshape(-1)])
 
+    def _chunks(self) -> Iterator[tuple[int, int, int, int]]:
+        """The frame chunks of the Schur step that have observations: ``(f0, f1, o0,
+        o1)``, frames ``f0:f1`` and their observations ``o0:o1`` (the pattern's order)."""
+        fe, oe = self._frame_edges, self._obs_edges
+        for ci in range(fe.size - 1):
+            if oe[ci + 1] > oe[ci]:
+                yield int(fe[ci]), int(fe[ci + 1]), int(oe[ci]), int(oe[ci + 1])
+
     def _solve_compiled(self, a: _Assembled, mu: float, S: Array, rhs: Array) -> Array | None:
         """:meth:`solve` by the compiled kernels, given the damped camera block ``S`` and
         ``rhs = -g_c``: each damped point block factored once, ``V_f = L_f L_f^T``, the
@@ -395,13 +399,8 @@ class SchurSystem:
         if not point_cholesky(a.V, a.DV, float(mu), a.gp, L, z):
             return None
         pat = self._pattern
-        widths = np.diff(self._frame_edges)
-        Y_buf = np.empty((int(widths.max(initial=0)), 6, c_count, nf))
-        for ci in range(self._frame_edges.size - 1):
-            f0, f1 = int(self._frame_edges[ci]), int(self._frame_edges[ci + 1])
-            o0, o1 = int(self._obs_edges[ci]), int(self._obs_edges[ci + 1])
-            if o1 <= o0:
-                continue
+        Y_buf = np.empty((self._widest_chunk, 6, c_count, nf))
+        for f0, f1, o0, o1 in self._chunks():
             n = f1 - f0
             Y4 = Y_buf[:n]
             reduced_blocks(
