@@ -78,36 +78,27 @@ def fundamental_from_projections(P1: Array, P2: Array) -> Array:
     Raises:
         ConfigError: the two projections share their centre (F is zero).
     """
-    F = np.empty((3, 3))
-    for i in range(3):
-        a = np.delete(P1, i, axis=0)
-        for j in range(3):
-            b = np.delete(P2, j, axis=0)
-            F[j, i] = (-1.0) ** (i + j) * np.linalg.det(np.vstack([a, b]))
-    centres = []
-    for P in (P1, P2):
-        h = np.linalg.svd(P)[2][-1]
-        centres.append(h[:3] / h[3] if abs(h[3]) > 1e-12 * np.linalg.norm(h) else h[:3] * 1e12)
-    gap = float(np.linalg.norm(centres[0] - centres[1]))
-    if not gap > 1e-9 * (1.0 + float(np.linalg.norm(centres[0]))):
+    P = np.array([P1, P2], dtype=np.float64)
+    F, shared = _pair_matrices(P, np.array([0]), np.array([1]))
+    if shared[0]:
         raise ConfigError('fundamental matrix is zero: the two cameras share their centre')
-    return F / float(np.linalg.norm(F))
+    pair: Array = F[0]
+    return pair
 
 
 def fundamental_matrices(cameras: Sequence[Camera]) -> Array:
     """Fundamental matrix of every ordered camera pair, in ideal pixels (paper eq. 7).
 
     Built from each camera's linear projection ``K [R | t]``, i.e. for undistorted
-    observations; apply it to :meth:`Camera.undistort_pixels` of the blobs. Equal to the
-    bit to :func:`fundamental_from_projections` of each pair: the same 4x4 determinants
-    (one batched ``np.linalg.det`` over every pair's nine, the same LU of each) and
-    camera centres (one batched SVD, each camera's once instead of once per pair).
+    observations; apply it to :meth:`Camera.undistort_pixels` of the blobs. Each pair's
+    is :func:`fundamental_from_projections`'s, all pairs in one batch
+    (:func:`_pair_matrices`).
 
     Args:
         cameras: C cameras.
 
     Returns:
-        (C, C, 3, 3) ``F[a, b]`` with ``x_b^T F[a, b] x_a = 0``; ``F[b, a] = F[a, b]^T``;
+        (C, C, 3, 3) ``F[a, b]`` mapping a point in camera a to its epipolar line in b;
         ``F[a, a] = 0``.
     """
     c_count = len(cameras)
@@ -116,6 +107,33 @@ def fundamental_matrices(cameras: Sequence[Camera]) -> Array:
         return out
     P = np.array([c.projection for c in cameras], dtype=np.float64)  # (C, 3, 4)
     pa, pb = np.triu_indices(c_count, 1)  # pairs (a < b) in the order a, then b
+    F, shared = _pair_matrices(P, pa, pb)
+    if shared.any():
+        k = int(np.argmax(shared))
+        raise ConfigError(
+            f'cameras {cameras[pa[k]].name!r} and {cameras[pb[k]].name!r}: fundamental '
+            'matrix is zero: the two cameras share their centre'
+        )
+    out[pa, pb] = F
+    out[pb, pa] = np.swapaxes(F, 1, 2)
+    return out
+
+
+def _pair_matrices(P: Array, pa: IntArray, pb: IntArray) -> tuple[Array, BoolArray]:
+    """The unit-norm fundamental matrices of the projection pairs ``(P[pa[k]], P[pb[k]])``
+    (:func:`fundamental_from_projections`) and which pairs share their centre.
+
+    One batched ``np.linalg.det`` over every pair's nine 4x4 determinants (the same LU of
+    each as one at a time) and one batched SVD for the cameras' centres (each camera's
+    once, not once per pair).
+
+    Args:
+        P: (C, 3, 4) projections.
+        pa, pb: (n,) camera indices of the pairs' first and second camera.
+
+    Returns:
+        (n, 3, 3) F (a shared-centre pair's is not scaled: it is zero), (n,) shared.
+    """
     rest = P[:, _OTHER_ROWS]  # (C, 3 (row left out), 2, 4)
     n = pa.size
     M = np.concatenate(
@@ -130,17 +148,13 @@ def fundamental_matrices(cameras: Sequence[Camera]) -> Array:
     centres = [
         h[:3] / h[3] if abs(h[3]) > 1e-12 * np.linalg.norm(h) else h[:3] * 1e12 for h in h_all
     ]
+    shared = np.zeros(n, dtype=bool)
     for k, (a, b) in enumerate(zip(pa.tolist(), pb.tolist(), strict=True)):
         gap = float(np.linalg.norm(centres[a] - centres[b]))
-        if not gap > 1e-9 * (1.0 + float(np.linalg.norm(centres[a]))):
-            raise ConfigError(
-                f'cameras {cameras[a].name!r} and {cameras[b].name!r}: fundamental matrix '
-                'is zero: the two cameras share their centre'
-            )
-        F = F_all[k] / float(np.linalg.norm(F_all[k]))
-        out[a, b] = F
-        out[b, a] = F.T
-    return out
+        shared[k] = not gap > 1e-9 * (1.0 + float(np.linalg.norm(centres[a])))
+        if not shared[k]:
+            F_all[k] /= float(np.linalg.norm(F_all[k]))
+    return F_all, shared
 
 
 _OTHER_ROWS = np.array([[1, 2], [0, 2], [0, 1]])
