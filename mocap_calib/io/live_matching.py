@@ -30,7 +30,12 @@ from mocap_calib.core.matching.sync import (
 )
 from mocap_calib.io import cdr
 
-__all__ = ['CameraCounts', 'LiveMatching', 'Matched']
+__all__ = ['LIVE_COUNTS', 'CameraCounts', 'LiveMatching', 'Matched']
+
+#: What :attr:`LiveMatching.counts` counts, each from 0: observations dropped before the
+#: rig, frames lost (gaps in a camera's ``frame_index``), malformed observations, released
+#: frames the matcher refused, frames published and, of those, frames with a valid wand.
+LIVE_COUNTS = ('before_rig', 'lost', 'malformed', 'match_errors', 'published', 'wand_valid')
 
 #: Share of the released rig frames a camera must be missing from before its stamp offset
 #: is called a clock (frames that do not pair), not an arrival delay.
@@ -69,7 +74,7 @@ class LiveMatching:
         self.matcher: Matcher | None = None
         self.sync: StreamSynchronizer[Any] | None = None
         self.frame = 0  # rig frames released so far (the next one's frame_index)
-        self.counts: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter(dict.fromkeys(LIVE_COUNTS, 0))
         self._dropped: Counter[str] = Counter()  # per camera
         self._last_ns: dict[str, int] = {}  # per camera, node time of its last frame
         self._last_index: dict[str, int] = {}  # per camera, frame_index of its last frame

@@ -61,6 +61,7 @@ from mocap_calib.core.matching import assignment
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.relative import matcher_for_rig
 from mocap_calib.core.matching.streaming import Matcher
+from mocap_calib.core.matching.sync import SyncCounters
 from mocap_calib.io import cdr, messages
 from mocap_calib.io.live_matching import LiveMatching, Matched
 from mocap_calib.ros.intake import STREAM_DEPTH, Intake
@@ -183,7 +184,7 @@ class MatcherNode(Node):
     @property
     def counts(self) -> dict[str, int]:
         """Observations before the rig, malformed ones, frames published, synchroniser counts."""
-        sync = self._live.sync.counters.as_dict() if self._live.sync else {}
+        sync = (self._live.sync.counters if self._live.sync else SyncCounters()).as_dict()
         return {**self._live.counts, **{f'sync_{k}': v for k, v in sync.items()}}
 
     def camera_counters(self) -> dict[str, CameraCounters]:

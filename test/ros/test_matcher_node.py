@@ -18,7 +18,9 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 
 from mocap_calib.core.geometry.camera import Rig  # noqa: E402
 from mocap_calib.core.matching.config import MatcherConfig  # noqa: E402
+from mocap_calib.core.matching.sync import SyncCounters  # noqa: E402
 from mocap_calib.io import messages  # noqa: E402
+from mocap_calib.io.live_matching import LIVE_COUNTS  # noqa: E402
 from mocap_calib.lab.simulate import SimConfig, SimSession, simulate_session  # noqa: E402
 from mocap_calib.ros import conversions as conv  # noqa: E402
 from mocap_calib.ros.matcher_node import RIG_QOS, MatcherNode  # noqa: E402
@@ -187,7 +189,12 @@ def test_waits_for_rig_then_matches_the_take(
     st = diag[-1].status[0]
     assert (st.name, st.hardware_id, st.level) == ('mocap_calib: matcher', 'matcher', b'\x01')
     assert st.message.startswith('waiting for a rig on /mocap/rig')
-    assert {kv.key: kv.value for kv in st.values}['before_rig'] == '12'
+    values = {kv.key: kv.value for kv in st.values}
+    assert values['before_rig'] == '12'
+    # every counter from the start, 0 until it counts: a dashboard sees fixed keys
+    sync_keys = {f'sync_{k}' for k in SyncCounters().as_dict()}
+    assert set(values) == set(LIVE_COUNTS) | sync_keys
+    assert all(values[k] == '0' for k in sync_keys | {'published', 'malformed', 'lost'})
 
     h.publish_rig(session.rig, 'static')
     assert spin_until(h.ex, lambda: not h.node.waiting_for_rig, 5.0)
