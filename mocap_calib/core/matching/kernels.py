@@ -15,6 +15,11 @@ both in one process and compares every output).
 Why: a live frame (4 cameras, a few blobs each) is a batch of one, where the numpy path
 pays the fixed cost of ~400 array operations (~1.5 ms); compiled it costs a few tens of
 microseconds. Compiled once per machine into numba's cache (``./run setup`` warms it).
+Every kernel uses numba's ``numpy`` error model: a float division is the machine's,
+without the test for a zero divisor that the ``python`` model does before each one to
+raise ZeroDivisionError (none of these divisors can be zero: depths are replaced by 1
+behind a camera, norms bounded below, counts by ``max(n, 1)``, gates positive), so the
+same results, and room16's cross-view step (:func:`dense_candidates`) 1.35x faster.
 
 Shapes: ``C`` cameras, ``P = C (C - 1) / 2`` pairs, ``S`` blob slots per camera, ``K``
 candidates (``max_candidates``), ``B`` frames.
@@ -32,7 +37,7 @@ from mocap_calib.core.geometry.kernels import assign_rows, distort, solve3, undi
 __all__: list[str] = []
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _project(R, t, X, c, min_depth, xy):
     """Normalised projection of ``X`` (3,) into camera ``c`` into ``xy`` (2,); in front?"""
     px = X[0] * R[c, 0, 0] + X[1] * R[c, 0, 1] + X[2] * R[c, 0, 2] + t[c, 0]
@@ -45,7 +50,7 @@ def _project(R, t, X, c, min_depth, xy):
     return front
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     """One candidate from its views (``RigGeometry.triangulate``, one Gauss-Newton step).
 
@@ -141,7 +146,7 @@ def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     return valid
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _sum(a, n):
     """``a[:n].sum()`` in numpy's order (pairwise blocks of 8 from 8 elements on, as
     ``np.add.reduce`` of a contiguous axis up to 128 elements; sequential beyond)."""
@@ -171,7 +176,7 @@ def _sum(a, n):
     return res
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _support(e, h, gate, arg, sup, nsup, cost, buf):
     """Nearest blob per camera of hypothesis ``h``, supporting cameras, count, mean error
     (``buf`` (C,) scratch)."""
@@ -198,7 +203,7 @@ def _support(e, h, gate, arg, sup, nsup, cost, buf):
 
 
 # Long: steps 2-5 of one frame up to the per-camera Hungarian step, as in _dense_match.
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def dense_candidates(
     F,
     R,
@@ -461,7 +466,7 @@ def dense_candidates(
 
 
 # Long: the rest of step 5 for one frame, as in _dense_match after the Hungarian step.
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def dense_finish(
     R,
     t,
@@ -591,7 +596,7 @@ def dense_finish(
                 out_X[b, k, m] = Xr[b, k, m]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def finish_frames(
     R, t, focal, K, dist, distorted, size, fpos, uv_px, xy_n, ok, partner, order, track_id,
     slot_rows, X, point_measured, point_filled, gate_px, merge_px, min_depth, wand_mm,
@@ -706,7 +711,7 @@ def finish_frames(
         row_slot[order[i]] = slot_s[i]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _before(cam, uv, i, j):
     """Row ``i`` sorts before row ``j`` by (camera, u, v), NaN last (``numpy.lexsort``)."""
     if cam[i] != cam[j]:
@@ -721,7 +726,7 @@ def _before(cam, uv, i, j):
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def prepare_frame(
     cam_in, uv_in, K, dist, distorted, size, max_blobs, max_iter, tol, order, cam, uv, xy,
     uvi, ok, rank,
@@ -803,7 +808,7 @@ def prepare_frame(
                 ok[i] = False
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def track_all(
     frame, last, vel, last_seen, updates, cand_w_mm, cand_ok, gate_mm, growth_mm, max_gap,
     alpha, beta, sel,
@@ -876,7 +881,42 @@ def track_all(
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model='numpy')
+def track_run(
+    frames, start, after, last, vel, last_seen, updates, cand_w_mm, cand_ok, gate_mm,
+    growth_mm, max_gap, alpha, beta, sel,
+):  # fmt: skip
+    """:func:`track_all` on frames ``start, start + 1, ...`` of a take while each is such
+    a frame: ``Tracker.step`` of each, in one call (a wand take's frames are nearly all
+    common frames; stepped one by one from Python each cost ~10 us around the kernel).
+
+    Args:
+        frames: (F,) frame numbers; ``after``: the tracker's last frame (a frame must be
+            larger than the one before it, else the run stops).
+        cand_w_mm: (F, K, 3), ``cand_ok`` (F, K): every frame's candidates.
+        sel: (F, M) written from row ``start`` on: the candidate of each track.
+
+    Returns:
+        The first frame index of the run that is not a common frame (F when none): the
+        state is that after the frames before it, as :func:`track_all` leaves it.
+    """
+    prev = after
+    i = start
+    while i < frames.shape[0]:
+        f = frames[i]
+        if f <= prev:
+            break
+        if not track_all(
+            f, last, vel, last_seen, updates, cand_w_mm[i], cand_ok[i], gate_mm, growth_mm,
+            max_gap, alpha, beta, sel[i],
+        ):  # fmt: skip
+            break
+        prev = f
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def cross_view_frame(
     F, R, t, focal, pa, pb, cam, xy_n, uvi, ok, rank, S, img, epi_gate, gate, min_depth,
     dup_r2, key_scale, ridge, out_ok, out_X, out_rows, out_rms, partner_rows,

@@ -158,7 +158,21 @@ def _track(tracker: Tracker, rows: _Rows, cands: _Cands, c_count: int) -> _Slots
     free = rows.ok
     start = rows.start.tolist()
     frames = rows.frames.tolist()
-    for i in range(F):
+    i = 0
+    while i < F:
+        # the common frames from i on in one call (the tracker's compiled run), their
+        # slots gathered at once: what step returns for each (Tracker.run_tracked)
+        end, sel = tracker.run_tracked(rows.frames, i, cands.X, cands.ok)
+        if end > i:
+            fr = np.arange(i, end)[:, None]
+            track_id[i:end] = tracker.track_ids
+            srows[i:end] = cands.rows[fr, sel[i:end]]
+            X[i:end] = cands.X[fr, sel[i:end]]
+            pm[i:end] = True
+            rms[i:end] = cands.rms[fr, sel[i:end]]
+            i = end
+            if i == F:
+                break
         s0, s1 = start[i], start[i + 1]
         cr = cands.rows[i]
         step = tracker.step(
@@ -177,6 +191,7 @@ def _track(tracker: Tracker, rows: _Rows, cands: _Cands, c_count: int) -> _Slots
         pm[i] = step.point_measured
         pf[i] = step.point_filled
         rms[i] = step.reprojection_rms_px
+        i += 1
     return _Slots(track_id, srows, X, pm, pf, rms)
 
 

@@ -190,6 +190,11 @@ class Tracker:
         """The last frame stepped, or None."""
         return self._last_frame
 
+    @property
+    def track_ids(self) -> IntArray:
+        """(M,) each slot's track id (-1: no track), a copy."""
+        return np.where(self._active, self._id, -1)
+
     def reset(self) -> None:
         """End every track (ids keep counting up)."""
         self._active[:] = False
@@ -408,6 +413,46 @@ class Tracker:
         if not tracked:
             return None
         return self._every_track_measured(frame, sel, cand_w_mm, cand_rows, cand_rms_px)
+
+    def run_tracked(
+        self, frames: IntArray, start: int, cand_w_mm: Array, cand_ok: BoolArray
+    ) -> tuple[int, IntArray]:
+        """:meth:`step` of frames ``start, start + 1, ...`` of a take in one compiled call
+        while each is a common frame (:meth:`_step_tracked`), the tracker left as those
+        steps leave it (:func:`~mocap_calib.core.matching.kernels.track_run`).
+
+        Each such step's :class:`TrackStep` follows from the candidate ``sel`` of each
+        slot: the slots' track ids (unchanged by it), ``cand_rows[sel]``,
+        ``cand_w_mm[sel]`` measured, ``cand_rms_px[sel]``, none filled or born.
+
+        Args:
+            frames: (F,) the take's frame numbers (increasing).
+            start: the first frame index to step.
+            cand_w_mm: (F, K, 3) every frame's candidates, mm; ``cand_ok`` (F, K).
+
+        Returns:
+            ``(end, sel)``: frames ``start .. end - 1`` were stepped (none when ``end ==
+            start``: the frame at ``start`` needs :meth:`step`, or the tracker is not
+            compiled, has no last frame or a slot without a track); ``sel`` (F, M) holds
+            their candidates in those rows.
+        """
+        sel = np.zeros((frames.shape[0], self._m), dtype=np.int64)
+        if not COMPILED or self._last_frame is None or not self._active.all():
+            return start, sel
+        from mocap_calib.core.matching.kernels import track_run
+
+        end = int(
+            track_run(
+                np.ascontiguousarray(frames, dtype=np.int64), int(start),
+                int(self._last_frame), self._last, self._vel, self._last_seen,
+                self._updates, np.ascontiguousarray(cand_w_mm, dtype=np.float64),
+                np.ascontiguousarray(cand_ok, dtype=np.bool_), self._gate, self._growth,
+                self._max_gap, self._alpha, self._beta, sel,
+            )
+        )  # fmt: skip
+        if end > start:
+            self._last_frame = int(frames[end - 1])
+        return end, sel
 
     def _every_track_measured(
         self,
