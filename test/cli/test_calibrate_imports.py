@@ -21,11 +21,18 @@ from mocap_calib.cli import main
 #: Top-level packages the calibrate command's process must not import.
 NOT_IMPORTED = ('matplotlib', 'rclpy', 'rosbags', 'rosbag2_py', 'mcap', 'PIL', 'pandas')
 
+#: scipy's subpackages the command does not need (its solver is its own; scipy.linalg is
+#: imported by numba's start-up anyway): ~8 ms of CPU for scipy.sparse, ~0.2 s for
+#: scipy.optimize, whatever a module imports at its top.
+NOT_IMPORTED_SUBPACKAGES = ('scipy.sparse', 'scipy.optimize', 'scipy.spatial', 'scipy.stats')
+
 _DRIVER = r"""
 import json, sys
 from mocap_calib.cli import main
 status = main(sys.argv[1:])
-print(json.dumps({'status': status, 'modules': sorted({m.split('.')[0] for m in sys.modules})}))
+print(json.dumps({'status': status, 'modules': sorted({m.split('.')[0] for m in sys.modules}),
+                  'scipy': sorted({'.'.join(m.split('.')[:2]) for m in sys.modules
+                                   if m.startswith('scipy.')})}))
 """
 
 
@@ -59,4 +66,6 @@ def test_calibrate_imports_no_report_or_ros_package(tmp_path: Path) -> None:
     assert got['status'] in (0, 3), proc.stdout
     assert (out / 'calibration.yaml').exists() or (out / 'candidate' / 'calibration.yaml').exists()
     loaded = sorted(set(NOT_IMPORTED) & set(got['modules']))
+    assert not loaded, f'calibrate imported {loaded} in its own process'
+    loaded = sorted(set(NOT_IMPORTED_SUBPACKAGES) & set(got['scipy']))
     assert not loaded, f'calibrate imported {loaded} in its own process'

@@ -44,9 +44,9 @@ vectorised Jacobian (:func:`jacobian`), checked against finite differences in th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse
 
 from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.camera import (
@@ -67,6 +67,9 @@ from mocap_calib.core.refine.projection import (
     frame_geometry_terms,
     project_wand,
 )
+
+if TYPE_CHECKING:  # imported by the two functions that build one (the solver needs none)
+    import scipy.sparse
 
 __all__ = [
     'Jacobian',
@@ -304,6 +307,8 @@ def _sparse_pattern(problem: CostProblem) -> tuple[IntArray, IntArray, int]:
 
 def jac_sparsity(problem: CostProblem) -> scipy.sparse.csr_matrix:
     """(M, n_params) 0/1 sparsity of the Jacobian, from the same index arrays."""
+    import scipy.sparse
+
     rows, cols, m = _sparse_pattern(problem)
     data = np.ones(rows.size, dtype=np.int8)
     return scipy.sparse.csr_matrix((data, (rows, cols)), shape=(m, problem.n_params))
@@ -311,6 +316,8 @@ def jac_sparsity(problem: CostProblem) -> scipy.sparse.csr_matrix:
 
 def jacobian_matrix(x: Array, problem: CostProblem) -> scipy.sparse.csr_matrix:
     """The Jacobian of :func:`residuals` as a sparse (M, n_params) matrix."""
+    import scipy.sparse
+
     _, jac = jacobian(x, problem)
     rows, cols, m = _sparse_pattern(problem)
     vals: list[Array] = []
