@@ -141,16 +141,25 @@ def test_schur_blocks_equal_reference(
     rw = np.concatenate([sw * r, np.zeros(problem.n_camera_params)])
     pattern = lm.SchurPattern.of(problem)
     assert pattern.frame_edges.size - 1 == -(-problem.n_frames // chunk)
+    v = np.random.default_rng(6).normal(size=problem.n_params)  # a step for J v
     before = lm.COMPILED
     out = {}
     try:
         for compiled in (True, False):
             lm.COMPILED = compiled
             system = lm.SchurSystem(problem, jac, sw, ridge, rw, pattern)
-            out[compiled] = (system.gradient, system.solve(1e-3))
+            out[compiled] = (system.gradient, system.solve(1e-3), system.jv(v))
     finally:
         lm.COMPILED = before
-    np.testing.assert_array_equal(out[True][0], out[False][0])
+    # the points' gradient summed in the same order (equal to the bit), the cameras' in
+    # observation order against numpy's GEMM per camera (rounding)
+    nc = problem.n_camera_params
+    g_c, g_r = out[True][0], out[False][0]
+    np.testing.assert_array_equal(g_c[nc:], g_r[nc:])
+    np.testing.assert_allclose(g_c[:nc], g_r[:nc], rtol=0, atol=1e-13 * float(np.max(np.abs(g_r))))
+    jv_c, jv_r = out[True][2], out[False][2]
+    assert jv_c.shape == jv_r.shape == rw.shape
+    np.testing.assert_allclose(jv_c, jv_r, rtol=0, atol=1e-12 * float(np.max(np.abs(jv_r))))
     step_c, step_r = out[True][1], out[False][1]
     assert step_c is not None and step_r is not None
     np.testing.assert_allclose(step_c, step_r, rtol=0, atol=1e-9 * float(np.max(np.abs(step_r))))
@@ -279,3 +288,22 @@ def test_implicit_derivative_equals_reference(session: SimSession) -> None:
         fd = (moved[0][j] - moved[1][j]) / (2 * eps)
         err = float(np.max(np.abs(d_c[o, :, k] - fd)))
         assert err < 1e-6 * float(np.max(np.abs(fd))), (k, d_c[o, :, k], fd)
+
+
+def test_rotations_equal_reference() -> None:
+    """The compiled rotations and their derivatives (static_kernels.rotation_rows) against
+    the numpy Rodrigues formula, for general, near-pi, tiny and zero rotation vectors (the
+    last two on the ``[e_i]x`` branch), and the derivative against central differences."""
+    rng = np.random.default_rng(7)
+    rvecs = np.concatenate(
+        [rng.normal(0.0, 0.8, (6, 3)), [[0.0, 3.1, 0.05], [1e-12, 0.0, 0.0], [0.0, 0.0, 0.0]]]
+    )
+    (R_c, dR_c), (R_r, dR_r) = _both(lambda: projection._rotations(rvecs))
+    np.testing.assert_allclose(R_c, R_r, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dR_c, dR_r, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(dR_c[-1, 0], [[0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    h = 1e-6
+    for i, e in enumerate(np.eye(3)):
+        plus = projection._rotations(rvecs[:6] + h * e)[0]
+        minus = projection._rotations(rvecs[:6] - h * e)[0]
+        np.testing.assert_allclose(dR_c[:6, i], (plus - minus) / (2 * h), rtol=0, atol=1e-8)

@@ -156,23 +156,72 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
 
 
 @numba.njit(cache=True, nogil=True)
-def point_normal_blocks(jp, r, pt, V3, g3):
-    """The wand points' Gauss-Newton blocks: ``V3[p] += J_p^T J_p``, ``g3[p] += J_p^T r``
-    over the observations of point ``p`` (in observation order, as ``np.bincount``).
+def wand_normal_blocks(jc, jp, sw, r, pt, cam, Jc, Jp, U, gc, V3, g3):
+    """The wand observations' share of the normal equations in one pass: each block
+    weighted (``Jc = sw * jc``, ``Jp = sw * jp`` row by row, as numpy's broadcast
+    product), the cameras' ``U[c] += Jc^T Jc``, ``gc[c] += Jc^T r`` and the points'
+    ``V3[p] += Jp^T Jp``, ``g3[p] += Jp^T r``, summed in observation order.
 
     Args:
-        jp: (N, 2, 3) weighted d uv / d X; r: (N, 2) weighted residuals.
-        pt: (N,) int64 point of each observation.
-        V3: (P, 3, 3), g3: (P, 3) accumulated into (zeroed by the caller).
+        jc: (N, 2, nf), jp: (N, 2, 3) unweighted d uv / d camera, d uv / d X.
+        sw: (N, 2) square-root row weights; r: (N, 2) weighted residuals.
+        pt, cam: (N,) int64 point and camera of each observation.
+        Jc: (N, 2, nf), Jp: (N, 2, 3) written (the weighted blocks).
+        U: (C, nf, nf), gc: (C, nf), V3: (P, 3, 3), g3: (P, 3) accumulated into (zeroed
+            by the caller).
     """
-    for o in range(jp.shape[0]):
+    nf = jc.shape[2]
+    for o in range(jc.shape[0]):
+        c = cam[o]
         p = pt[o]
+        s0 = sw[o, 0]
+        s1 = sw[o, 1]
+        r0 = r[o, 0]
+        r1 = r[o, 1]
+        for j in range(nf):
+            Jc[o, 0, j] = jc[o, 0, j] * s0
+            Jc[o, 1, j] = jc[o, 1, j] * s1
+        for i in range(nf):
+            a = Jc[o, 0, i]
+            b = Jc[o, 1, i]
+            gc[c, i] += a * r0 + b * r1
+            for j in range(nf):
+                U[c, i, j] += a * Jc[o, 0, j] + b * Jc[o, 1, j]
+        for j in range(3):
+            Jp[o, 0, j] = jp[o, 0, j] * s0
+            Jp[o, 1, j] = jp[o, 1, j] * s1
         for i in range(3):
-            a = jp[o, 0, i]
-            b = jp[o, 1, i]
-            g3[p, i] += a * r[o, 0] + b * r[o, 1]
+            a = Jp[o, 0, i]
+            b = Jp[o, 1, i]
+            g3[p, i] += a * r0 + b * r1
             for j in range(3):
-                V3[p, i, j] += a * jp[o, 0, j] + b * jp[o, 1, j]
+                V3[p, i, j] += a * Jp[o, 0, j] + b * Jp[o, 1, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def wand_jv(jc, jp, sw, cam, pt, vc, vp, out):
+    """The wand reprojection rows of the weighted ``J v``: ``out[o] = sw[o] * (jc[o]
+    vc[cam[o]] + jp[o] vp[pt[o]])``.
+
+    Args:
+        jc: (N, 2, nf), jp: (N, 2, 3) unweighted blocks; sw: (N, 2) square-root weights.
+        cam, pt: (N,) int64; vc: (C, nf) the cameras' and vp: (P, 3) the points' part of v.
+        out: (N, 2) written.
+    """
+    nf = jc.shape[2]
+    for o in range(jc.shape[0]):
+        c = cam[o]
+        p = pt[o]
+        a0 = 0.0
+        a1 = 0.0
+        for j in range(nf):
+            a0 += jc[o, 0, j] * vc[c, j]
+            a1 += jc[o, 1, j] * vc[c, j]
+        for j in range(3):
+            a0 += jp[o, 0, j] * vp[p, j]
+            a1 += jp[o, 1, j] * vp[p, j]
+        out[o, 0] = sw[o, 0] * a0
+        out[o, 1] = sw[o, 1] * a1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -303,7 +352,12 @@ def warm() -> None:
     )  # fmt: skip
     jp = np.ones((1, 2, 3))
     jc = np.ones((1, 2, 16))
-    point_normal_blocks(jp, np.ones((1, 2)), one, np.zeros((2, 3, 3)), np.zeros((2, 3)))
+    w = np.ones((1, 2))
+    wand_normal_blocks(
+        jc, jp, w, w, one, one, np.empty((1, 2, 16)), np.empty((1, 2, 3)),
+        np.zeros((1, 16, 16)), np.zeros((1, 16)), np.zeros((2, 3, 3)), np.zeros((2, 3)),
+    )  # fmt: skip
+    wand_jv(jc, jp, w, one, one, np.ones((1, 16)), np.ones((1, 3)), np.empty((1, 2)))
     V = np.eye(6).reshape(1, 6, 6).copy()
     L = np.zeros((1, 6, 6))
     z = np.empty((1, 6))

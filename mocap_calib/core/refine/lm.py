@@ -257,48 +257,44 @@ class SchurSystem:
         o_r = o_w + 2 * m_w
         sw_w = sqrt_w[o_w:o_r].reshape(m_w, 2, 1)
         r_w = r_weighted[o_w:o_r].reshape(m_w, 2)
-        # --- camera block U and gradient g_c: static rows (dense), Tikhonov, then one
-        # GEMM per camera over its wand observations
+        # --- camera block U and gradient g_c: static rows (dense), Tikhonov, then the
+        # wand observations (with the point blocks)
         Js = jac.static * sqrt_w[:m_s, None]
         U = Js.T @ Js if m_s else np.zeros((nc, nc))
         g_c = Js.T @ r_weighted[:m_s] if m_s else np.zeros(nc)
         g_c += self._ridge_sqrt * r_weighted[o_r:]
         U[np.diag_indices(nc)] += self._ridge_sqrt**2
-        Jc = jac.wand_reproj_cam * sw_w
-        Jp = jac.wand_reproj_pt * sw_w
-        if m_w:
-            order, bounds = self._pattern.cam_order, self._pattern.cam_bounds
-            for c in range(c_count):
-                sel = order[bounds[c] : bounds[c + 1]]
-                A = Jc[sel].reshape(-1, nf)
-                blk = slice(c * nf, (c + 1) * nf)
-                U[blk, blk] += A.T @ A
-                g_c[blk] += A.T @ r_w[sel].reshape(-1)
-        # --- point blocks V (F, 6, 6) and gradient g_p (F, 6)
         V = np.zeros((f_count, 6, 6))
         g_p = np.zeros((f_count, 6))
         if m_l:
             Jl = jac.wand_length * sqrt_w[o_l:o_w, None]
             V += Jl[:, :, None] * Jl[:, None, :]
             g_p += Jl * r_weighted[o_l:o_w, None]
-        if m_w:
+        n_pts = 2 * f_count
+        if COMPILED:
+            Jc, Jp, V3, g3 = self._wand_blocks_compiled(U, g_c, o_w, o_r)
+        else:
+            # --- camera block U and gradient g_c: one GEMM per camera over its wand
+            # observations; point blocks V (F, 6, 6) and gradient g_p (F, 6)
+            Jc = jac.wand_reproj_cam * sw_w
+            Jp = jac.wand_reproj_pt * sw_w
+            order, bounds = self._pattern.cam_order, self._pattern.cam_bounds
+            for c in range(c_count if m_w else 0):
+                sel = order[bounds[c] : bounds[c + 1]]
+                A = Jc[sel].reshape(-1, nf)
+                blk = slice(c * nf, (c + 1) * nf)
+                U[blk, blk] += A.T @ A
+                g_c[blk] += A.T @ r_w[sel].reshape(-1)
             pt = problem.w_pt_idx
-            n_pts = 2 * f_count
-            if COMPILED:
-                from mocap_calib.core.refine.kernels import point_normal_blocks
-
-                V3 = np.zeros((n_pts, 3, 3))
-                g3 = np.zeros((n_pts, 3))
-                point_normal_blocks(Jp, np.ascontiguousarray(r_w), self._pattern.pt_idx, V3, g3)
-            else:
-                JtJ = np.matmul(Jp.transpose(0, 2, 1), Jp).reshape(m_w, 9)
-                Jtr = np.einsum('wki,wk->wi', Jp, r_w)
-                V3 = np.empty((n_pts, 9))
-                for k in range(9):
-                    V3[:, k] = np.bincount(pt, JtJ[:, k], n_pts)
-                g3 = np.empty((n_pts, 3))
-                for k in range(3):
-                    g3[:, k] = np.bincount(pt, Jtr[:, k], n_pts)
+            JtJ = np.matmul(Jp.transpose(0, 2, 1), Jp).reshape(m_w, 9)
+            Jtr = np.einsum('wki,wk->wi', Jp, r_w)
+            V3 = np.empty((n_pts, 9))
+            for k in range(9):
+                V3[:, k] = np.bincount(pt, JtJ[:, k], n_pts)
+            g3 = np.empty((n_pts, 3))
+            for k in range(3):
+                g3[:, k] = np.bincount(pt, Jtr[:, k], n_pts)
+        if m_w:
             V3r = V3.reshape(f_count, 2, 3, 3)
             V[:, 0:3, 0:3] += V3r[:, 0]
             V[:, 3:6, 3:6] += V3r[:, 1]
@@ -309,6 +305,36 @@ class SchurSystem:
         DV = np.maximum(dv, 1e-12 * max(float(np.max(dv, initial=0)), 1e-30))
         self._built = _Assembled(U=U, gc=g_c, V=V, gp=g_p, DU=DU, DV=DV, Jc=Jc, Jp=Jp)
         return self._built
+
+    def _wand_blocks_compiled(
+        self, U: Array, g_c: Array, o_w: int, o_r: int
+    ) -> tuple[Array, Array, Array, Array]:
+        """The wand observations' blocks by one compiled pass
+        (:func:`~mocap_calib.core.refine.kernels.wand_normal_blocks`): ``U``'s camera
+        diagonal blocks and ``g_c`` accumulated in place; returns the weighted ``Jc`` (W, 2,
+        nf), ``Jp`` (W, 2, 3) and the points' ``V3`` (2 F, 3, 3), ``g3`` (2 F, 3)."""
+        from mocap_calib.core.refine.kernels import wand_normal_blocks
+
+        p, jac, pat = self._p, self._jac, self._pattern
+        c_count, nf, m_w = p.n_cameras, p.n_free, jac.wand_reproj_cam.shape[0]
+        n_pts = 2 * p.n_frames
+        Jc = np.empty((m_w, 2, nf))
+        Jp = np.empty((m_w, 2, 3))
+        Uc = np.zeros((c_count, nf, nf))
+        gc = np.zeros((c_count, nf))
+        V3 = np.zeros((n_pts, 3, 3))
+        g3 = np.zeros((n_pts, 3))
+        wand_normal_blocks(
+            _f64(jac.wand_reproj_cam), _f64(jac.wand_reproj_pt),
+            _f64(self._sqrt_w[o_w:o_r].reshape(m_w, 2)),
+            _f64(self._r[o_w:o_r].reshape(m_w, 2)), pat.pt_idx, pat.cam_idx,
+            Jc, Jp, Uc, gc, V3, g3,
+        )  # fmt: skip
+        for c in range(c_count):
+            blk = slice(c * nf, (c + 1) * nf)
+            U[blk, blk] += Uc[c]
+        g_c += gc.reshape(-1)
+        return Jc, Jp, V3, g3
 
     @property
     def gradient(self) -> Array:
@@ -417,9 +443,40 @@ class SchurSystem:
         return np.concatenate([dc, dp.reshape(-1)])
 
     def jv(self, v: Array) -> Array:
-        """Weighted ``J v`` including the Tikhonov rows (no assembly needed)."""
-        data = self._sqrt_w * jmul(self._jac, v, self._p)
-        return np.concatenate([data, self._ridge_sqrt * v[: self._nc]])
+        """Weighted ``J v`` including the Tikhonov rows (no assembly needed; the wand
+        reprojection rows compiled unless ``MOCAP_CALIB_NUMBA=0``)."""
+        p, jac = self._p, self._jac
+        m_w = jac.wand_reproj_cam.shape[0]
+        if not (COMPILED and m_w):
+            data = self._sqrt_w * jmul(jac, v, p)
+            return np.concatenate([data, self._ridge_sqrt * v[: self._nc]])
+        from mocap_calib.core.refine.kernels import wand_jv
+
+        nc = self._nc
+        m_s, m_l = jac.static.shape[0], jac.wand_length.shape[0]
+        o_w = m_s + m_l
+        out = np.empty(o_w + 2 * m_w + nc)
+        vc, vp = v[:nc], v[nc:].reshape(-1, 3)
+        if m_s:
+            out[:m_s] = self._sqrt_w[:m_s] * (jac.static @ vc)
+        if m_l:
+            out[m_s:o_w] = self._sqrt_w[m_s:o_w] * np.einsum(
+                'fk,fk->f', jac.wand_length, vp.reshape(-1, 6)
+            )
+        wand_jv(
+            _f64(jac.wand_reproj_cam), _f64(jac.wand_reproj_pt),
+            _f64(self._sqrt_w[o_w : o_w + 2 * m_w].reshape(m_w, 2)), self._pattern.cam_idx,
+            self._pattern.pt_idx, _f64(vc.reshape(p.n_cameras, p.n_free)), _f64(vp),
+            out[o_w : o_w + 2 * m_w].reshape(m_w, 2),
+        )  # fmt: skip
+        out[o_w + 2 * m_w :] = self._ridge_sqrt * vc
+        return out
+
+
+def _f64(a: Array) -> Array:
+    """``a`` as a C-contiguous writable float64 array (the compiled kernels' one
+    signature; no copy when it is one already)."""
+    return np.require(a, dtype=np.float64, requirements=['C', 'W'])
 
 
 def _cho_solve(S: Array, rhs: Array) -> Array | None:

@@ -65,9 +65,18 @@ def _rotations(rvecs: Array) -> tuple[Array, Array]:
     """Rodrigues rotations (C, 3, 3) and derivatives ``dR/dr_i`` (C, 3 (i), 3, 3).
 
     Gallego & Yezzi (2015), eq. 9: ``dR/dr_i = (r_i [r]x + [r x (I - R) e_i]x) R / |r|^2``;
-    at ``r = 0`` it is ``[e_i]x``. Vectorised over cameras.
+    at ``r = 0`` it is ``[e_i]x``. Vectorised over cameras; compiled
+    (:func:`.static_kernels.rotation_rows`: a few cameras' ~20 numpy calls were most of
+    its time) unless ``MOCAP_CALIB_NUMBA=0``.
     """
     n = rvecs.shape[0]
+    if COMPILED:
+        from mocap_calib.core.refine.static_kernels import rotation_rows
+
+        R_c = np.empty((n, 3, 3))
+        dR_c = np.empty((n, 3, 3, 3))
+        rotation_rows(_f64(rvecs), R_c, dR_c)
+        return R_c, dR_c
     theta = np.linalg.norm(rvecs, axis=1)
     small = theta < 1e-10
     safe = np.where(small, 1.0, theta)

@@ -113,6 +113,60 @@ def rodrigues(r0, r1, r2, out):
             out[i, j] = (1.0 if i == j else 0.0) + s * kk[i][j] + c * sq
 
 
+@numba.njit(cache=True, nogil=True)
+def rotation_rows(rvecs, R, dR):
+    """Every camera's rotation and its derivative, as ``projection._rotations`` computes
+    them with numpy: ``R[c]`` by :func:`rodrigues`, ``dR[c, i] = dR / dr_i = (r_i [r]x +
+    [r x (I - R) e_i]x) R / |r|^2`` (Gallego & Yezzi 2015, eq. 9), ``[e_i]x`` at ``r = 0``.
+
+    Args:
+        rvecs: (C, 3) rotation vectors (rad).
+        R: (C, 3, 3), dR: (C, 3, 3, 3) written.
+    """
+    M = np.empty((3, 3))
+    for c in range(rvecs.shape[0]):
+        r0 = rvecs[c, 0]
+        r1 = rvecs[c, 1]
+        r2 = rvecs[c, 2]
+        rodrigues(r0, r1, r2, R[c])
+        t2 = r0 * r0 + r1 * r1 + r2 * r2
+        small = np.sqrt(t2) < 1e-10
+        t2 = 1.0 if small else t2
+        r = (r0, r1, r2)
+        for i in range(3):
+            if small:  # [e_i]x
+                for a in range(3):
+                    for b in range(3):
+                        dR[c, i, a, b] = 0.0
+                j, k = (i + 1) % 3, (i + 2) % 3
+                dR[c, i, k, j] = 1.0
+                dR[c, i, j, k] = -1.0
+                continue
+            # v = r x ((I - R) e_i), the column i of I - R
+            w0 = (1.0 if i == 0 else 0.0) - R[c, 0, i]
+            w1 = (1.0 if i == 1 else 0.0) - R[c, 1, i]
+            w2 = (1.0 if i == 2 else 0.0) - R[c, 2, i]
+            v0 = r1 * w2 - r2 * w1
+            v1 = r2 * w0 - r0 * w2
+            v2 = r0 * w1 - r1 * w0
+            ri = r[i]
+            # M = r_i [r]x + [v]x
+            M[0, 0] = 0.0
+            M[0, 1] = ri * -r2 + -v2
+            M[0, 2] = ri * r1 + v1
+            M[1, 0] = ri * r2 + v2
+            M[1, 1] = 0.0
+            M[1, 2] = ri * -r0 + -v0
+            M[2, 0] = ri * -r1 + -v1
+            M[2, 1] = ri * r0 + v0
+            M[2, 2] = 0.0
+            for a in range(3):
+                for b in range(3):
+                    dR[c, i, a, b] = (
+                        M[a, 0] * R[c, 0, b] + M[a, 1] * R[c, 1, b] + M[a, 2] * R[c, 2, b]
+                    ) / t2
+
+
 # Long: per observation 38 perturbed projections, their normal-equation gradients and the
 # central differences, written out as _implicit_derivative's numpy computes them.
 @numba.njit(cache=True, nogil=True)
@@ -201,7 +255,8 @@ def implicit_rows(cp, R, cam_idx, pt_idx, X, uv_obs, h, fd_x_mm, used, out):
 
 
 def warm() -> None:
-    """Compile (or load from numba's cache) :func:`static_gn_rows` and :func:`implicit_rows`."""
+    """Compile (or load from numba's cache) :func:`static_gn_rows`, :func:`rotation_rows` and
+    :func:`implicit_rows`."""
     cp = np.zeros((2, 16))
     cp[:, 0:4] = (800.0, 800.0, 640.0, 512.0)
     cp[:, 15] = 1000.0
@@ -211,6 +266,7 @@ def warm() -> None:
     pt = np.zeros(2, dtype=np.int64)
     uv = np.array([[640.0, 512.0], [480.0, 512.0]])
     static_gn_rows(cp, R, cam, pt, uv, np.ones(1, dtype=np.bool_), 3, 1e-11, np.ones((1, 3)))
+    rotation_rows(np.zeros((1, 3)), np.empty((1, 3, 3)), np.empty((1, 3, 3, 3)))
     implicit_rows(
         cp, R, cam, pt, np.ones((1, 3)), uv, np.full((2, 16), 1e-6), 1e-3,
         np.ones(1, dtype=np.bool_), np.empty((2, 3, 16)),
