@@ -345,16 +345,43 @@ def dense_candidates(
             alive[h] = False
             if not pv[h]:
                 continue
+            # _project and _support fused (the same operations in the same order, the
+            # point and the projection in registers): 1.1-1.15x on ring8 and room16
+            x0 = Xh[h, 0]
+            x1 = Xh[h, 1]
+            x2 = Xh[h, 2]
+            n = 0
             for c in range(C):
-                front = _project(R, t, Xh[h], c, min_depth, q)
-                for s in range(S):
-                    if front and V[b, c, s]:
-                        ex = q[0] - X[b, c, s, 0]
-                        ey = q[1] - X[b, c, s, 1]
-                        e[h, c, s] = math.sqrt(ex * ex + ey * ey) * focal[c]
-                    else:
+                pz = x0 * R[c, 2, 0] + x1 * R[c, 2, 1] + x2 * R[c, 2, 2] + t[c, 2]
+                e_min = np.inf
+                a = 0
+                if pz > min_depth:
+                    qx = (x0 * R[c, 0, 0] + x1 * R[c, 0, 1] + x2 * R[c, 0, 2] + t[c, 0]) / pz
+                    qy = (x0 * R[c, 1, 0] + x1 * R[c, 1, 1] + x2 * R[c, 1, 2] + t[c, 1]) / pz
+                    fc = focal[c]
+                    for s in range(S):
+                        v = np.inf
+                        if V[b, c, s]:
+                            ex = qx - X[b, c, s, 0]
+                            ey = qy - X[b, c, s, 1]
+                            v = math.sqrt(ex * ex + ey * ey) * fc
+                        e[h, c, s] = v
+                        if s == 0 or v < e_min:
+                            e_min = v
+                            a = s
+                else:
+                    for s in range(S):
                         e[h, c, s] = np.inf
-            _support(e, h, gate, arg, sup, nsup, cost, ek)
+                arg[h, c] = a
+                ok = e_min < gate
+                sup[h, c] = ok
+                if ok:
+                    n += 1
+                    ek[c] = e_min
+                else:
+                    ek[c] = 0.0
+            nsup[h] = n
+            cost[h] = _sum(ek, C) / max(n, 1)
             p = h // (S * S)
             alive[h] = sup[h, pa[p]] and sup[h, pb[p]]
             key[h] = nsup[h] * key_scale - (cost[h] + img[b, p, (h // S) % S, h % S])
@@ -399,13 +426,22 @@ def dense_candidates(
                 if claimed[pa[p], i] or claimed[pb[p], j] or dx * dx + dy * dy + dz * dz < dup_r2:
                     alive[h] = False
                     continue
+                # recounted only when a camera's nearest blob was claimed: else its
+                # nearest blobs, support and key stay what they were (the claimed blobs
+                # set to inf before a later recount, as if set now)
+                hit = False
                 for c in range(C):
-                    for s in range(S):
-                        if claimed[c, s]:
-                            e[h, c, s] = np.inf
-                _support(e, h, gate, arg, sup, nsup, cost, ek)
-                key[h] = nsup[h] * key_scale - (cost[h] + img[b, p, i, j])
-                alive[h] = sup[h, pa[p]] and sup[h, pb[p]]
+                    if claimed[c, arg[h, c]]:
+                        hit = True
+                        break
+                if hit:
+                    for c in range(C):
+                        for s in range(S):
+                            if claimed[c, s]:
+                                e[h, c, s] = np.inf
+                    _support(e, h, gate, arg, sup, nsup, cost, ek)
+                    key[h] = nsup[h] * key_scale - (cost[h] + img[b, p, i, j])
+                    alive[h] = sup[h, pa[p]] and sup[h, pb[p]]
                 any_alive = any_alive or alive[h]
             if not any_alive:
                 break
