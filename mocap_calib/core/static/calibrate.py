@@ -137,38 +137,59 @@ def _cluster_static_blobs(
     frames = np.unique(rows.frame)
     if frames.size == 0:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0), 0
-    sums: list[Array] = []
+    # each frame's rows in their order (a stable sort by frame), the sums and squares in
+    # Python floats: the same operations as numpy's on two-element rows, ~3x faster
+    order = np.argsort(rows.frame, kind='stable')
+    uv_sorted = rows.uv_px[order]
+    bounds = np.searchsorted(rows.frame[order], frames).tolist() + [order.size]
+    radius = config.cluster_radius_px
+    sums: list[list[float]] = []
     sq: list[float] = []
     counts: list[int] = []
-    first: list[Array] = []
-    for f in frames:
-        uv = rows.uv_px[rows.frame == f]
+    first: list[tuple[float, float]] = []
+    for f_i in range(frames.size):
+        uv = uv_sorted[bounds[f_i] : bounds[f_i + 1]]
         if sums:
-            means = np.array([s / n for s, n in zip(sums, counts, strict=True)])
+            means = np.array(sums) / np.array(counts, dtype=np.float64)[:, None]
             d = np.linalg.norm(uv[:, None] - means[None], axis=2)
+            nearest = np.argmin(d, axis=1).tolist()
+            d_min = d.min(axis=1)
+            ranked = np.argsort(d_min).tolist()
+            d_near = d_min.tolist()
         else:
-            d = np.zeros((uv.shape[0], 0))
+            nearest = [-1] * uv.shape[0]
+            ranked = np.argsort(np.zeros(uv.shape[0])).tolist()
+            d_near = [0.0] * uv.shape[0]
+        points = uv.tolist()
         taken: set[int] = set()
-        for i in np.argsort(d.min(axis=1) if d.shape[1] else np.zeros(uv.shape[0])):
-            j = int(np.argmin(d[i])) if d.shape[1] else -1
-            if j >= 0 and d[i, j] <= config.cluster_radius_px and j not in taken:
+        for i in ranked:
+            u, v = points[i]
+            j = nearest[i]
+            if j >= 0 and d_near[i] <= radius and j not in taken:
                 taken.add(j)
-                sums[j] = sums[j] + uv[i]
+                sums[j][0] += u
+                sums[j][1] += v
                 counts[j] += 1
-                sq[j] += float(np.sum((uv[i] - first[j]) ** 2))
+                du = u - first[j][0]
+                dv = v - first[j][1]
+                sq[j] += du * du + dv * dv
             else:
-                sums.append(uv[i].copy())
+                sums.append([u, v])
                 counts.append(1)
-                first.append(uv[i].copy())
+                first.append((u, v))
                 sq.append(0.0)
     n_frames = int(frames.size)
     keep = [k for k, n in enumerate(counts) if n >= config.min_presence * n_frames]
-    means = np.array([sums[k] / counts[k] for k in keep]).reshape(-1, 2)
+    means = np.array([np.array(sums[k]) / counts[k] for k in keep]).reshape(-1, 2)
     # Spread about the mean from the second moment about the first sample.
     spread = np.array(
         [
             np.sqrt(
-                max(sq[k] / counts[k] - float(np.sum((sums[k] / counts[k] - first[k]) ** 2)), 0.0)
+                max(
+                    sq[k] / counts[k]
+                    - float(np.sum((np.array(sums[k]) / counts[k] - np.array(first[k])) ** 2)),
+                    0.0,
+                )
             )
             for k in keep
         ]
