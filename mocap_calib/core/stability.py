@@ -35,7 +35,7 @@ import numpy as np
 
 from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.camera import Array, Rig, rvec_from_rotation
-from mocap_calib.core.geometry.triangulate import triangulate
+from mocap_calib.core.geometry.triangulate import triangulate_normalized, undistort_views
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.samples import BoolArray, WandSamples
 
@@ -94,12 +94,15 @@ def _test_camera(
     rig: Rig,
     c: int,
     uv_all: Array,
+    xy_all: Array,
     mask_all: BoolArray,
     frames: IntArray,
     held: frozenset[int],
 ) -> CameraMotion:
     """The two-segment pose test of camera ``c``, its points triangulated by the other
-    cameras except ``held`` (those found moved)."""
+    cameras except ``held`` (those found moved); ``xy_all`` (2F, C, 2): ``uv_all``
+    undistorted by ``rig`` (:func:`~mocap_calib.core.geometry.triangulate.undistort_views`
+    of every view, once for all the cameras' tests)."""
     cam = rig.cameras[c]
     held_names = tuple(rig.cameras[h].name for h in sorted(held))
     nan = CameraMotion(cam.name, float('nan'), -1, float('nan'), float('nan'), held_names)
@@ -110,7 +113,13 @@ def _test_camera(
     rows = np.flatnonzero(mask_all[:, c] & (others.sum(axis=1) >= 2))
     if rows.size < 2 * _MIN_SEGMENT:
         return nan
-    X, ok = triangulate(rig.cameras, uv_all[rows], others[rows])
+    views = others[rows]
+    # what triangulate would undistort of these rows (0 elsewhere), from one undistortion
+    # of every row: the batch's Newton steps go on until every point's is below the
+    # tolerance, and a point converged before moves no more (the coordinates and the
+    # tests of paper4, ring8 and room16, a camera bumped or not, equal to the bit)
+    xy = np.where(views[:, :, None], xy_all[rows], 0.0)
+    X, ok = triangulate_normalized(rig.cameras, xy, views)
     rows, X = rows[ok], X[ok]
     uv = uv_all[rows, c]
     K = np.array(cam.K)
@@ -201,8 +210,9 @@ def camera_motion(
     result: dict[int, CameraMotion] = {}
     tested = rig
     while True:
+        xy_all = undistort_views(tested.cameras, uv_all, mask_all)
         tests = {
-            c: _test_camera(tested, c, uv_all, mask_all, frames, held)
+            c: _test_camera(tested, c, uv_all, xy_all, mask_all, frames, held)
             for c in range(c_count)
             if c not in held
         }
