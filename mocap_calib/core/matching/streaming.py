@@ -158,11 +158,12 @@ def _track(tracker: Tracker, rows: _Rows, cands: _Cands, c_count: int) -> _Slots
     free = rows.ok
     start = rows.start.tolist()
     frames = rows.frames.tolist()
+    sel = np.zeros((F, M), dtype=np.int64)
     i = 0
     while i < F:
         # the common frames from i on in one call (the tracker's compiled run), their
         # slots gathered at once: what step returns for each (Tracker.run_tracked)
-        end, sel = tracker.run_tracked(rows.frames, i, cands.X, cands.ok)
+        end = tracker.run_tracked(rows.frames, i, cands.X, cands.ok, sel)
         if end > i:
             fr = np.arange(i, end)[:, None]
             track_id[i:end] = tracker.track_ids

@@ -415,8 +415,8 @@ class Tracker:
         return self._every_track_measured(frame, sel, cand_w_mm, cand_rows, cand_rms_px)
 
     def run_tracked(
-        self, frames: IntArray, start: int, cand_w_mm: Array, cand_ok: BoolArray
-    ) -> tuple[int, IntArray]:
+        self, frames: IntArray, start: int, cand_w_mm: Array, cand_ok: BoolArray, sel: IntArray
+    ) -> int:
         """:meth:`step` of frames ``start, start + 1, ...`` of a take in one compiled call
         while each is a common frame (:meth:`_step_tracked`), the tracker left as those
         steps leave it (:func:`~mocap_calib.core.matching.kernels.track_run`).
@@ -429,16 +429,17 @@ class Tracker:
             frames: (F,) the take's frame numbers (increasing).
             start: the first frame index to step.
             cand_w_mm: (F, K, 3) every frame's candidates, mm; ``cand_ok`` (F, K).
+            sel: (F, M) int64, C-contiguous: rows ``start .. end - 1`` written, the
+                candidate of each slot (one array for a whole take: allocated per call it
+                made a take whose frames are rarely common quadratic).
 
         Returns:
-            ``(end, sel)``: frames ``start .. end - 1`` were stepped (none when ``end ==
-            start``: the frame at ``start`` needs :meth:`step`, or the tracker is not
-            compiled, has no last frame or a slot without a track); ``sel`` (F, M) holds
-            their candidates in those rows.
+            ``end``: frames ``start .. end - 1`` were stepped (none when ``end == start``:
+            the frame at ``start`` needs :meth:`step`, or the tracker is not compiled, has
+            no last frame or a slot without a track).
         """
-        sel = np.zeros((frames.shape[0], self._m), dtype=np.int64)
         if not COMPILED or self._last_frame is None or not self._active.all():
-            return start, sel
+            return start
         from mocap_calib.core.matching.kernels import track_run
 
         end = int(
@@ -452,7 +453,7 @@ class Tracker:
         )  # fmt: skip
         if end > start:
             self._last_frame = int(frames[end - 1])
-        return end, sel
+        return end
 
     def _every_track_measured(
         self,
