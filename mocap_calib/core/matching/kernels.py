@@ -177,6 +177,18 @@ def _sum(a, n):
 
 
 @numba.njit(cache=True, nogil=True, error_model='numpy')
+def _nearest(h, c, a, m, gate, arg, sup, buf):
+    """Camera ``c``'s nearest blob ``a``, at error ``m``, for hypothesis ``h``: kept in
+    ``arg``; it supports ``h`` when ``m < gate`` (``sup``, and ``buf[c] = m``, else 0).
+    1 if it supports, else 0."""
+    arg[h, c] = a
+    ok = m < gate
+    sup[h, c] = ok
+    buf[c] = m if ok else 0.0
+    return 1 if ok else 0
+
+
+@numba.njit(cache=True, nogil=True, error_model='numpy')
 def _support(e, h, gate, arg, sup, nsup, cost, buf):
     """Nearest blob per camera of hypothesis ``h``, supporting cameras, count, mean error
     (``buf`` (C,) scratch)."""
@@ -190,14 +202,7 @@ def _support(e, h, gate, arg, sup, nsup, cost, buf):
             if e[h, c, s] < m:
                 m = e[h, c, s]
                 a = s
-        arg[h, c] = a
-        ok = m < gate
-        sup[h, c] = ok
-        if ok:
-            n += 1
-            buf[c] = m
-        else:
-            buf[c] = 0.0
+        n += _nearest(h, c, a, m, gate, arg, sup, buf)
     nsup[h] = n
     cost[h] = _sum(buf, C) / max(n, 1)
 
@@ -372,14 +377,7 @@ def dense_candidates(
                 else:
                     for s in range(S):
                         e[h, c, s] = np.inf
-                arg[h, c] = a
-                ok = e_min < gate
-                sup[h, c] = ok
-                if ok:
-                    n += 1
-                    ek[c] = e_min
-                else:
-                    ek[c] = 0.0
+                n += _nearest(h, c, a, e_min, gate, arg, sup, ek)
             nsup[h] = n
             cost[h] = _sum(ek, C) / max(n, 1)
             p = h // (S * S)

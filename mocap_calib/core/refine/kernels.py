@@ -69,6 +69,22 @@ def pixel_jacobian_pc(cp, c, x, y, z):
     )
 
 
+@numba.njit(inline='always')
+def _camera_rows(jc, o, v):
+    """Observation ``o``'s two camera rows times its camera's part of a vector:
+    ``(jc[o, 0] . v, jc[o, 1] . v)``, summed in parameter order.
+
+    Args:
+        jc: (N, 2, nf) camera blocks; v: (nf,) the camera's part.
+    """
+    a0 = 0.0
+    a1 = 0.0
+    for j in range(jc.shape[2]):
+        a0 += jc[o, 0, j] * v[j]
+        a1 += jc[o, 1, j] * v[j]
+    return a0, a1
+
+
 # Long: one point's projection and its 2 x 16 + 2 x 3 Jacobian, written out term by term
 # as project_points computes them (the distortion polynomial is camera.plumb_bob inlined).
 @numba.njit(cache=True, nogil=True)
@@ -208,15 +224,9 @@ def wand_jv(jc, jp, sw, cam, pt, vc, vp, out):
         cam, pt: (N,) int64; vc: (C, nf) the cameras' and vp: (P, 3) the points' part of v.
         out: (N, 2) written.
     """
-    nf = jc.shape[2]
     for o in range(jc.shape[0]):
-        c = cam[o]
         p = pt[o]
-        a0 = 0.0
-        a1 = 0.0
-        for j in range(nf):
-            a0 += jc[o, 0, j] * vc[c, j]
-            a1 += jc[o, 1, j] * vc[c, j]
+        a0, a1 = _camera_rows(jc, o, vc[cam[o]])
         for j in range(3):
             a0 += jp[o, 0, j] * vp[p, j]
             a1 += jp[o, 1, j] * vp[p, j]
@@ -307,16 +317,10 @@ def point_steps(L, gp, jp, jc, pt, cam, dc, dp):
         dp: (F, 6) written.
     """
     F = gp.shape[0]
-    nf = jc.shape[2]
     t = np.zeros((F, 6))
     for o in range(jp.shape[0]):
         p = pt[o]
-        c = cam[o]
-        a0 = 0.0
-        a1 = 0.0
-        for j in range(nf):
-            a0 += jc[o, 0, j] * dc[c, j]
-            a1 += jc[o, 1, j] * dc[c, j]
+        a0, a1 = _camera_rows(jc, o, dc[cam[o]])
         b0 = 3 * (p % 2)
         f = p // 2
         for i in range(3):
