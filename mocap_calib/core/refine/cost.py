@@ -255,8 +255,12 @@ def _row_blocks(problem: CostProblem) -> tuple[int, int, int]:
     return n_static, n_len, n_rep
 
 
-def jmul(jac: Jacobian, v: Array, problem: CostProblem) -> Array:
-    """``J @ v`` for a block-structured Jacobian, (n_params,) -> (M,)."""
+def jmul(
+    jac: Jacobian, v: Array, problem: CostProblem, *, wand_reprojection: bool = True
+) -> Array:
+    """``J @ v`` for a block-structured Jacobian, (n_params,) -> (M,); without
+    ``wand_reprojection`` only its rows before the wand reprojection rows (the static
+    and wand-length rows, for a caller that computes those itself)."""
     nc = problem.n_camera_params
     vc = v[:nc]
     vp = v[nc:].reshape(-1, 3)
@@ -265,7 +269,7 @@ def jmul(jac: Jacobian, v: Array, problem: CostProblem) -> Array:
         out.append(jac.static @ vc)
     if jac.wand_length.shape[0]:
         out.append(np.einsum('fk,fk->f', jac.wand_length, vp.reshape(-1, 6)))
-    if jac.wand_reproj_cam.shape[0]:
+    if wand_reprojection and jac.wand_reproj_cam.shape[0]:
         vcc = vc.reshape(problem.n_cameras, problem.n_free)
         jv = np.einsum('nki,ni->nk', jac.wand_reproj_cam, vcc[problem.w_cam_idx])
         jv += np.einsum('nki,ni->nk', jac.wand_reproj_pt, vp[problem.w_pt_idx])

@@ -38,6 +38,7 @@ from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
 from mocap_calib.core.refine.cost import Jacobian, jmul
 from mocap_calib.core.refine.parameters import CostProblem
+from mocap_calib.core.refine.projection import _f64
 
 __all__ = [
     'LMConfig',
@@ -453,16 +454,10 @@ class SchurSystem:
         from mocap_calib.core.refine.kernels import wand_jv
 
         nc = self._nc
-        m_s, m_l = jac.static.shape[0], jac.wand_length.shape[0]
-        o_w = m_s + m_l
+        o_w = jac.static.shape[0] + jac.wand_length.shape[0]
         out = np.empty(o_w + 2 * m_w + nc)
         vc, vp = v[:nc], v[nc:].reshape(-1, 3)
-        if m_s:
-            out[:m_s] = self._sqrt_w[:m_s] * (jac.static @ vc)
-        if m_l:
-            out[m_s:o_w] = self._sqrt_w[m_s:o_w] * np.einsum(
-                'fk,fk->f', jac.wand_length, vp.reshape(-1, 6)
-            )
+        out[:o_w] = self._sqrt_w[:o_w] * jmul(jac, v, p, wand_reprojection=False)
         wand_jv(
             _f64(jac.wand_reproj_cam), _f64(jac.wand_reproj_pt),
             _f64(self._sqrt_w[o_w : o_w + 2 * m_w].reshape(m_w, 2)), self._pattern.cam_idx,
@@ -471,12 +466,6 @@ class SchurSystem:
         )  # fmt: skip
         out[o_w + 2 * m_w :] = self._ridge_sqrt * vc
         return out
-
-
-def _f64(a: Array) -> Array:
-    """``a`` as a C-contiguous writable float64 array (the compiled kernels' one
-    signature; no copy when it is one already)."""
-    return np.require(a, dtype=np.float64, requirements=['C', 'W'])
 
 
 def _cho_solve(S: Array, rhs: Array) -> Array | None:
