@@ -184,14 +184,8 @@ def _cluster_static_blobs(
     # Spread about the mean from the second moment about the first sample.
     spread = np.array(
         [
-            np.sqrt(
-                max(
-                    sq[k] / counts[k]
-                    - float(np.sum((np.array(sums[k]) / counts[k] - np.array(first[k])) ** 2)),
-                    0.0,
-                )
-            )
-            for k in keep
+            np.sqrt(max(sq[k] / counts[k] - float(np.sum((mean - np.array(first[k])) ** 2)), 0.0))
+            for k, mean in zip(keep, means, strict=True)
         ]
     )
     presence = np.array([counts[k] / n_frames for k in keep], dtype=np.float64)
