@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from mocap_calib.core.refine.projection import axis_angles
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
-__all__ = ['TermStatistics', 'static_error_values', 'term_statistics']
+__all__ = ['BeforeAfter', 'TermStatistics', 'static_error_values', 'term_statistics']
 
 
 # ---------------------------------------------------------------------------------------
@@ -151,3 +152,66 @@ def term_statistics(
         static_mm=error_stats('static_mm', 'mm', static_pool),
         total_mm=error_stats('total_mm', 'mm', np.concatenate([static_pool, length])),
     )
+
+
+class BeforeAfter:
+    """A refinement's :func:`term_statistics` of the initial and of the refined rig,
+    computed when first read, then kept.
+
+    A calibration's re-matching (:func:`~mocap_calib.core.rematch.match_refine`) refines
+    two or three times and keeps only the last refinement: the statistics of the others
+    (each re-triangulates the frame and the wand twice, ~11 ms on paper4) were computed
+    and thrown away. The values are those computed at once would be (a pure function of
+    the rigs and samples, which are not changed); two threads reading the first time
+    may both compute them, equal.
+    """
+
+    __slots__ = ('_compute', '_value')
+
+    def __init__(self, compute: Callable[[], tuple[TermStatistics, TermStatistics]]) -> None:
+        """``compute()``: (before, after)."""
+        self._compute = compute
+        self._value: tuple[TermStatistics, TermStatistics] | None = None
+
+    @classmethod
+    def of(
+        cls,
+        initial_rig: Rig,
+        refined_rig: Rig,
+        static_samples: StaticSamples,
+        wand_samples: WandSamples,
+        static_object: StaticObject,
+        wand_length_mm: float,
+    ) -> BeforeAfter:
+        """:func:`term_statistics` of ``initial_rig`` and ``refined_rig``, when read."""
+
+        def compute() -> tuple[TermStatistics, TermStatistics]:
+            return (
+                term_statistics(
+                    initial_rig, static_samples, wand_samples, static_object, wand_length_mm
+                ),
+                term_statistics(
+                    refined_rig, static_samples, wand_samples, static_object, wand_length_mm
+                ),
+            )
+
+        return cls(compute)
+
+    def mapped(self, fn: Callable[[TermStatistics], TermStatistics]) -> BeforeAfter:
+        """``fn`` of both statistics (e.g. a change of length unit), when read."""
+        return BeforeAfter(lambda: (fn(self.before), fn(self.after)))
+
+    @property
+    def before(self) -> TermStatistics:
+        """The initial rig's statistics."""
+        return self._get()[0]
+
+    @property
+    def after(self) -> TermStatistics:
+        """The refined rig's statistics."""
+        return self._get()[1]
+
+    def _get(self) -> tuple[TermStatistics, TermStatistics]:
+        if self._value is None:
+            self._value = self._compute()
+        return self._value

@@ -107,8 +107,7 @@ def refine_in_unit(
     return replace(
         out,
         rig=scale_rig(out.rig, back),
-        before=scale_term_statistics(out.before, back),
-        after=scale_term_statistics(out.after, back),
+        statistics=out.statistics.mapped(lambda stats: scale_term_statistics(stats, back)),
     )
 
 

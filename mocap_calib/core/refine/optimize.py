@@ -89,7 +89,7 @@ from mocap_calib.core.refine.airls_projection import (
 )
 from mocap_calib.core.refine.config import METHODS, CameraBounds, Method, RefineConfig
 from mocap_calib.core.refine.cost import Jacobian, error_groups, jacobian, residuals, term_layout
-from mocap_calib.core.refine.cost_stats import TermStatistics, term_statistics
+from mocap_calib.core.refine.cost_stats import BeforeAfter, TermStatistics
 from mocap_calib.core.refine.lm import (
     LMIteration,
     LMResult,
@@ -250,8 +250,7 @@ class RefineResult:
     Attributes:
         method: the method run.
         rig: the refined rig (same names and order as the initial one).
-        before, after: per-term statistics of the initial and refined rig on the
-            calibration data (re-triangulated with each rig).
+        statistics: :attr:`before` and :attr:`after`, computed when first read.
         history: AIRLS iterations (reweighting methods) or LM iterations.
         status, message: why the optimiser stopped (``converged``/``ftol``/... ).
         iterations: AIRLS reweightings or LM iterations.
@@ -262,8 +261,7 @@ class RefineResult:
 
     method: str
     rig: Rig
-    before: TermStatistics
-    after: TermStatistics
+    statistics: BeforeAfter
     history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
     status: str
     message: str
@@ -271,6 +269,17 @@ class RefineResult:
     time_s: float
     x: Array
     cost: float
+
+    @property
+    def before(self) -> TermStatistics:
+        """Per-term statistics of the initial rig on the calibration data (re-triangulated
+        with it)."""
+        return self.statistics.before
+
+    @property
+    def after(self) -> TermStatistics:
+        """The same of the refined rig."""
+        return self.statistics.after
 
 
 def _schur_linearizer(
@@ -753,26 +762,27 @@ def refine(
     )
     history, iters = solved.history, solved.iterations
     elapsed = time.perf_counter() - t0
-    before = term_statistics(
-        initial_rig, static_samples, wand_samples, static_object, wand_length_mm
+    # computed when read: a re-matching's earlier refinements are never read
+    statistics = BeforeAfter.of(
+        initial_rig, rig, static_samples, wand_samples, static_object, wand_length_mm
     )
-    after = term_statistics(rig, static_samples, wand_samples, static_object, wand_length_mm)
-    _log.info(
-        'refine %s: %s (%s) in %.3f s; wand length %.4f -> %.4f mm, static %.4f -> %.4f mm',
-        method,
-        status,
-        message,
-        elapsed,
-        before.wand_length_mm.mean,
-        after.wand_length_mm.mean,
-        before.static_mm.mean,
-        after.static_mm.mean,
-    )
+    if _log.isEnabledFor(logging.INFO):
+        before, after = statistics.before, statistics.after
+        _log.info(
+            'refine %s: %s (%s) in %.3f s; wand length %.4f -> %.4f mm, static %.4f -> %.4f mm',
+            method,
+            status,
+            message,
+            elapsed,
+            before.wand_length_mm.mean,
+            after.wand_length_mm.mean,
+            before.static_mm.mean,
+            after.static_mm.mean,
+        )
     return RefineResult(
         method=method,
         rig=rig,
-        before=before,
-        after=after,
+        statistics=statistics,
         history=history,
         status=status,
         message=message,
