@@ -46,13 +46,13 @@ from mocap_calib.core.advice import Advice, format_number, gate_advice
 from mocap_calib.core.error_stats import with_length_unit
 from mocap_calib.core.errors import InputError
 from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.geometry.frames import WORLD_FRAME_CAMERA
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.metrics import wand_length_errors, wand_reprojection_px
 from mocap_calib.core.pipeline import PipelineResult
 from mocap_calib.core.samples import WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.core.validation import ValidationResult
-from mocap_calib.core.wand.calibrate import WORLD_FRAME_CAMERA
 from mocap_calib.io.atomic import atomic_write_bytes, atomic_write_text
 from mocap_calib.io.report_figures import figure as _figure
 from mocap_calib.io.report_figures import plot_residual_maps, plot_rig

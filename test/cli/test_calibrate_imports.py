@@ -2,8 +2,9 @@
 
 The report (matplotlib) is drawn by a background process after the calibration is
 published, and a CSV calibration needs no ROS: the command's own process must never load
-matplotlib, rclpy, a bag reader or cv2's GUI, whatever a refactoring imports at module
-level. No timing here: the modules the process holds once ``main`` returned.
+matplotlib, rclpy, a bag reader or cv2's GUI, nor the wand-only calibration, whatever a
+refactoring imports at module level. No timing here: the modules the process holds once
+``main`` returned.
 """
 
 from __future__ import annotations
@@ -26,13 +27,19 @@ NOT_IMPORTED = ('matplotlib', 'rclpy', 'rosbags', 'rosbag2_py', 'mcap', 'PIL', '
 #: scipy.optimize, whatever a module imports at its top.
 NOT_IMPORTED_SUBPACKAGES = ('scipy.sparse', 'scipy.optimize', 'scipy.spatial', 'scipy.stats')
 
+#: Our packages the static frame and wand command does not need: the wand-only calibration
+#: (its four modules, ~6 ms of a cold process; the report reads its world-frame kind from
+#: core.geometry.frames).
+NOT_IMPORTED_OURS = ('mocap_calib.core.wand',)
+
 _DRIVER = r"""
 import json, sys
 from mocap_calib.cli import main
 status = main(sys.argv[1:])
 print(json.dumps({'status': status, 'modules': sorted({m.split('.')[0] for m in sys.modules}),
                   'scipy': sorted({'.'.join(m.split('.')[:2]) for m in sys.modules
-                                   if m.startswith('scipy.')})}))
+                                   if m.startswith('scipy.')}),
+                  'ours': sorted(m for m in sys.modules if m.startswith('mocap_calib.'))}))
 """
 
 
@@ -68,4 +75,8 @@ def test_calibrate_imports_no_report_or_ros_package(tmp_path: Path) -> None:
     loaded = sorted(set(NOT_IMPORTED) & set(got['modules']))
     assert not loaded, f'calibrate imported {loaded} in its own process'
     loaded = sorted(set(NOT_IMPORTED_SUBPACKAGES) & set(got['scipy']))
+    assert not loaded, f'calibrate imported {loaded} in its own process'
+    loaded = sorted(
+        {p for p in NOT_IMPORTED_OURS for m in got['ours'] if m == p or m.startswith(p + '.')}
+    )
     assert not loaded, f'calibrate imported {loaded} in its own process'

@@ -13,9 +13,21 @@ import numpy as np
 
 from mocap_calib.core.geometry.camera import Array
 
-__all__ = ['OPTICAL_SUFFIX', 'R_BODY_OPTICAL', 'body_frame_id', 'optical_frame_id']
+__all__ = [
+    'OPTICAL_SUFFIX',
+    'R_BODY_OPTICAL',
+    'WORLD_FRAME_CAMERA',
+    'body_frame_id',
+    'optical_frame_id',
+]
 
 OPTICAL_SUFFIX = '_optical_frame'
+
+WORLD_FRAME_CAMERA = 'camera'
+"""``world_frame`` kind of a wand-only rig (``calibration.yaml``): a camera's optical
+frame (x right, y down, z forward, origin at its centre; mm). Here, not with the wand-only
+calibration (:mod:`mocap_calib.core.wand.calibrate`, which exports it too), so a reader of
+the kind (the report) does not import that package."""
 
 R_BODY_OPTICAL: Array = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """(3, 3) optical -> body rotation: its columns are the optical x (right), y (down) and

@@ -32,6 +32,7 @@ from mocap_calib.core.checks import check_field_types
 from mocap_calib.core.errors import CalibrationError, ConfigError, ObservationError
 from mocap_calib.core.gates import GateConfig, GateReport, evaluate_gates
 from mocap_calib.core.geometry.camera import Rig
+from mocap_calib.core.geometry.frames import WORLD_FRAME_CAMERA
 from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
@@ -62,10 +63,6 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 _REMATCH = RematchConfig()
-
-WORLD_FRAME_CAMERA = 'camera'
-"""``world_frame`` kind of a wand-only rig: a camera's optical frame (x right, y down,
-z forward, origin at its centre; mm)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
