@@ -422,7 +422,8 @@ def _image_term(cfg: MatcherConfig, geo: RigGeometry, U: Array, V: BoolArray) ->
         Ua = Ua - cen[:, pa, None, :]
         Ub = Ub - cen[:, pb, None, :]
     diff = Ua[..., :, None, :] - Ub[..., None, :, :]
-    return np.asarray(cfg.image_weight * np.hypot(diff[..., 0], diff[..., 1]))
+    # C order (hypot of strided views need not be), the one layout the kernels take
+    return np.ascontiguousarray(cfg.image_weight * np.hypot(diff[..., 0], diff[..., 1]))
 
 
 def _dense_match_compiled(

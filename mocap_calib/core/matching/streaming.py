@@ -604,7 +604,8 @@ class Matcher:
                 self._maps[names] = cmap
         geo = self._geo
         cfg = self._cfg
-        cam = cmap[frame_obs.cam_idx] if n else frame_obs.cam_idx
+        # an empty frame's rows writable like any frame's: one signature of the kernels
+        cam = cmap[frame_obs.cam_idx] if n else np.empty(0, dtype=np.int64)
         if COMPILED:
             rows = _prepare_pushed(geo, cfg, cam, frame_obs.uv_px, f0)
         else:
