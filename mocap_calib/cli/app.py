@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from mocap_calib import __version__
-from mocap_calib.cli import bags, calibrate, formats, history, lab, live, validate
+from mocap_calib.cli import bags, calibrate, formats, history, kernels, lab, live, validate
 from mocap_calib.cli.common import Handler, Verb
 from mocap_calib.cli.progress import clear_lines
 from mocap_calib.cli.startup import pause, start_up_done
@@ -47,6 +47,7 @@ ORDER: tuple[str, ...] = (
     'validate',
     'experiments',
     'report',
+    'kernels',
 )
 """The commands in the order ``mocap-calib --help`` lists them."""
 
@@ -58,6 +59,7 @@ _VERBS: dict[str, Verb] = {
     **formats.VERBS,
     **history.VERBS,
     **validate.VERBS,
+    **kernels.VERBS,
 }
 
 COMMANDS: dict[str, Handler] = {name: _VERBS[name][1] for name in ORDER}

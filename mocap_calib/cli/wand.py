@@ -112,7 +112,6 @@ def _write(
 # linear story of one verb.
 def run_wand_calibrate(args: argparse.Namespace) -> int:
     """The wand-only and ``--initial`` paths of ``mocap-calib calibrate`` (module doc)."""
-    from mocap_calib import __version__
     from mocap_calib.cli.inputs import (
         csv_layout,
         gate_config,
@@ -126,6 +125,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
     from mocap_calib.core.refine.fixing import parse_fix
     from mocap_calib.core.refine.optimize import RefineConfig
     from mocap_calib.io.csvfiles import read_observations
+    from mocap_calib.io.results import provenance
     from mocap_calib.io.yamlfiles import (
         check_calibration_unit,
         load_refine_config,
@@ -278,7 +278,7 @@ def run_wand_calibrate(args: argparse.Namespace) -> int:
         'method': method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
         'gates_passed': published,
-        'provenance': {'version': __version__, 'frame': obj.name, **inputs},
+        'provenance': provenance(obj.name, inputs),
         'validation': [v.as_dict() for v in scores],
     })  # fmt: skip
     summary: dict[str, Any] = {'method': method}

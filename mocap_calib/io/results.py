@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mocap_calib import __version__
+from mocap_calib.core import compiled
 from mocap_calib.core.error_stats import with_length_unit
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.gates import GateReport
@@ -130,6 +131,18 @@ class Published:
     report_error: str = ''
 
 
+def provenance(frame_name: str, inputs: Mapping[str, Any]) -> dict[str, Any]:
+    """``calibration.yaml``'s ``provenance``: the version, the static frame's name, the
+    compiled kernels' path in this process (:func:`~mocap_calib.core.compiled.status`:
+    ahead of time, the JIT with the reason, or ``numpy``) and ``inputs``."""
+    return {
+        'version': __version__,
+        'frame': frame_name,
+        'kernels': compiled.status().as_dict(),
+        **dict(inputs),
+    }
+
+
 def result_extra(
     result: PipelineResult, *, inputs: Mapping[str, Any], frame: StaticObject
 ) -> dict[str, Any]:
@@ -142,7 +155,7 @@ def result_extra(
         'method': result.method,
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
         'gates_passed': result.published,
-        'provenance': {'version': __version__, 'frame': frame.name, **dict(inputs)},
+        'provenance': provenance(frame.name, inputs),
         'static_samples': {
             'uv_px': np.round(samples.uv_px, 6).tolist(),
             'mask': samples.mask.tolist(),

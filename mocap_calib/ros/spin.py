@@ -14,6 +14,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import uninstall_signal_handlers
 
+from mocap_calib.core import compiled
 from mocap_calib.core.errors import MocapCalibError
 
 __all__ = ['EXIT_DUMP_S', 'STOP_WAIT_S', 'run_node', 'spin_until_shutdown']
@@ -48,6 +49,7 @@ def run_node(
     Raises:
         SystemExit: 1 when the node refused its parameters (printed, no traceback).
     """
+    compiled.prefer_jit(f"{name}: a node, where the JIT's kernels release the GIL")
     rclpy.init(args=args)
     try:
         node = make()

@@ -230,11 +230,19 @@ def test_refinement_calls_the_warmed_static_kernels(session: SimSession) -> None
     kernels again (the first ./run calibrate's optimisation 23 s against 2.5 s after)."""
     if not projection.COMPILED:
         pytest.skip('MOCAP_CALIB_NUMBA=0: the numpy path')
+    from mocap_calib.core import compiled
     from mocap_calib.core.refine import static_kernels
 
     static_kernels.warm()
     kernels = (static_kernels.static_gn_rows, static_kernels.implicit_rows)
-    warmed = [set(k.signatures) for k in kernels]
+
+    def compiles() -> object:
+        """The JIT's signatures, or the calls the extension's entries did not fit."""
+        if compiled.status().path == 'aot':
+            return set(compiled.status().fallbacks)
+        return [set(k.signatures) for k in kernels]
+
+    warmed = compiles()
     ss = truth_static_samples(session)
     problem, x0 = build_problem(
         dlt_rig(session, ss), ss, truth_wand_samples(session.wand), THREE_AXIS_FRAME, L_MM
@@ -243,7 +251,7 @@ def test_refinement_calls_the_warmed_static_kernels(session: SimSession) -> None
     cp = full_camera_params(x0, problem)
     X = projection._static_triangulation(cp, problem, with_jacobian=False)[0]
     projection._implicit_derivative(cp, problem, X, projection._rotations(cp[:, 10:13]))
-    assert [set(k.signatures) for k in kernels] == warmed
+    assert compiles() == warmed
 
 
 def test_implicit_derivative_equals_reference(session: SimSession) -> None:

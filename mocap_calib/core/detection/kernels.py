@@ -22,12 +22,13 @@ aspect, ``18`` circularity, ``19`` the first filter failed (:data:`REASONS`).
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Final
 
-import numba
 import numpy as np
 
+from mocap_calib.core import compiled
 from mocap_calib.core.detection.config import _BORDER_FRACTION, _MIN_NOISE_DN, _WINDOW_MARGIN_PX
 
 __all__: list[str] = []
@@ -49,7 +50,7 @@ REASONS: Final = (
 )
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _lower_median(values, n):
     """The ((n - 1) // 2)-th smallest of ``values[:n]`` (quickselect; reorders them)."""
     kth = (n - 1) // 2
@@ -79,7 +80,7 @@ def _lower_median(values, n):
     return values[kth]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _lower_median_counted(values, n, counts):
     """:func:`_lower_median` of float32 ``values[:n]`` that are integers 0-255 (mono8 grey
     levels and their distances), by counting: the same value, a few times faster on a
@@ -99,12 +100,12 @@ def _lower_median_counted(values, n, counts):
     return np.float32(level)
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _hidden(mask, y, x, height, width):
     return mask[min(max(y, 0), height - 1), min(max(x, 0), width - 1)] != 0
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _disc_run(first_x, n, cx, dy, reach2):
     """``(lo, hi)``: the run of ``x = first_x + lo .. first_x + hi`` (of ``n``) inside the
     window, ``dy * dy + dx * dx <= reach2`` in float32 with ``dx = float32(x - cx)``
@@ -127,7 +128,7 @@ def _disc_run(first_x, n, cx, dy, reach2):
     return lo, hi
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _in_disc(x, cx, dy, reach2):
     dx = np.float32(x - cx)
     return dy * dy + dx * dx <= reach2
@@ -135,7 +136,7 @@ def _in_disc(x, cx, dy, reach2):
 
 # Long: one numba-compiled pass over every ROI, kept whole like the numpy stage it
 # mirrors (core/detection/measure.py, the reference).
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def measure_rois(
     gray, mask, has_mask, centre, radius, half, saturation_dn, weight_k, border_m, limits, out
 ):
@@ -411,7 +412,7 @@ def measure_rois(
         out[i, 19] = code
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def background_stats(gray, row_step, col_step, bins):
     """Median and one-sigma-below quantile of ``gray[::row_step, ::col_step]`` (DN).
 
@@ -454,7 +455,7 @@ def background_stats(gray, row_step, col_step, bins):
     return float(bins - 1), float(max(low, 0))
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _row_max(row, start, stop):
     """Largest of ``row[start:stop]`` (``stop > start``).
 
@@ -470,7 +471,7 @@ def _row_max(row, start, stop):
     return top
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _root(parent, a):
     """Root of ``a`` in the union-find forest ``parent`` (path halving)."""
     while parent[a] != a:
@@ -479,14 +480,14 @@ def _root(parent, a):
     return a
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _grown(values, size):
     bigger = np.empty(size, values.dtype)
     bigger[: values.size] = values
     return bigger
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def strided_boxes(gray, step, level, max_foreground):
     """8-connected components of the samples ``gray[::step, ::step] > level``.
 
@@ -596,7 +597,7 @@ def strided_boxes(gray, step, level, max_foreground):
     return n_fg, boxes[:n]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def fast_frame(
     gray,
     step,
@@ -665,7 +666,7 @@ def fast_frame(
     return 0, centre, radius, out
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _packed_rows(out):
     """:func:`pack`, and ``order (N,)``: the row of ``out`` of each detection."""
     k = out.shape[0]
@@ -694,7 +695,7 @@ def _packed_rows(out):
     return uv, size, intensity, saturated, order, counts
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def pack(out):
     """The kept candidates of ``out (K, N_OUT)`` as detections, sorted by ``v`` then ``u``.
 
@@ -708,7 +709,7 @@ def pack(out):
     return uv, size, intensity, saturated, counts
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def foreground_outside(gray, step, level, centre, reach, mask, has_mask):
     """Whether a sample of the ``step`` grid above ``level`` lies outside every window.
 
@@ -755,7 +756,7 @@ def foreground_outside(gray, step, level, centre, reach, mask, has_mask):
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def track_frame(
     gray,
     mask,
@@ -852,7 +853,7 @@ def step_params(
     return params
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def track_step(gray, mask, has_mask, track, level, params):
     """One tracked frame from the last state to the next (:func:`track_frame`, packed).
 
@@ -928,7 +929,7 @@ def track_step(gray, mask, has_mask, track, level, params):
     return 0, values, flags
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def scan_track(uv, size, previous, rim, track_shift):
     """The ``track (N, T_COLS)`` after a full scan (``tracked._scan_track``, the reference).
 
@@ -981,9 +982,10 @@ def warm() -> None:
     ``./run setup`` calls it, so no test or node compiles on its first frame; the
     detector node calls it before it subscribes.
     """
-    for dtype in (np.uint8, np.uint16):
+    for dtype, frozen in itertools.product((np.uint8, np.uint16), (False, True)):
         gray = np.full((32, 32), 20, dtype=dtype)
         gray[12:18, 12:18] = 200
+        gray.setflags(write=not frozen)  # an image decoded from a message or a bag
         mask = np.zeros((32, 32), dtype=np.uint8)
         centre = np.array([[14.5, 14.5]])
         radius = np.array([5.0])
@@ -999,6 +1001,7 @@ def warm() -> None:
         track = np.array([[14.5, 14.5, 0.0, 0.0, 5.0, 1.5]])
         track.setflags(write=False)  # a state's arrays are read-only
         track_step(gray, mask, True, track, 45.0, params)
+        foreground_outside(gray, 4, 45.0, centre, radius, mask, False)  # tracked.py's check
         found = np.array([[14.0, 15.0]])
         found.setflags(write=False)  # as a Detections' arrays
         scan_track(found, found[0], track, 2.0, 1.5)

@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from mocap_calib.core import compiled
 from mocap_calib.core.geometry.camera import (
     _UNDISTORT_MAX_ITER,
     _UNDISTORT_TOL,
@@ -39,8 +39,8 @@ __all__: list[str] = []
 
 #: :func:`~mocap_calib.core.geometry.camera.plumb_bob` and its Jacobian inlined into the
 #: kernels: the polynomial the numpy paths evaluate, operation for operation.
-distort = numba.njit(inline='always')(plumb_bob)
-distort_jacobian = numba.njit(inline='always')(plumb_bob_jacobian)
+distort = compiled.njit(inline='always')(plumb_bob)
+distort_jacobian = compiled.njit(inline='always')(plumb_bob_jacobian)
 
 
 def undistort_points(xy_d: Array, dist: Array) -> Array:
@@ -57,7 +57,7 @@ def undistort_points(xy_d: Array, dist: Array) -> Array:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def undistort_rows(xy_d, dist, max_iter, tol, out):
     """Invert the plumb_bob distortion of N points by Newton iteration into ``out``.
 
@@ -97,7 +97,7 @@ def undistort_rows(xy_d, dist, max_iter, tol, out):
             break
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def assign_rows(cost, col4row):
     """Minimum-cost assignment of every row of ``cost`` to a distinct column.
 
@@ -180,7 +180,7 @@ def assign_rows(cost, col4row):
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def _smallest_eigenvector4(M, v):
     """The unit eigenvector of the symmetric (4, 4) ``M`` (overwritten) with the smallest
     eigenvalue, into ``v`` (4,): cyclic Jacobi rotations until the off-diagonal is zero to
@@ -231,7 +231,7 @@ def _smallest_eigenvector4(M, v):
         v[k] = V[k, best]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def solve3(M, g, out):
     """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
     a = np.empty((3, 3))
@@ -270,7 +270,7 @@ def solve3(M, g, out):
         out[i] = s / a[i, i]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
     """Triangulate N points from ideal normalised views, point by point (paper eq. 6).
 

@@ -29,15 +29,15 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from mocap_calib.core import compiled
 from mocap_calib.core.geometry.kernels import assign_rows, distort, solve3, undistort_rows
 
 __all__: list[str] = []
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _project(R, t, X, c, min_depth, xy):
     """Normalised projection of ``X`` (3,) into camera ``c`` into ``xy`` (2,); in front?"""
     px = X[0] * R[c, 0, 0] + X[1] * R[c, 0, 1] + X[2] * R[c, 0, 2] + t[c, 0]
@@ -50,7 +50,7 @@ def _project(R, t, X, c, min_depth, xy):
     return front
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     """One candidate from its views (``RigGeometry.triangulate``, one Gauss-Newton step).
 
@@ -146,7 +146,7 @@ def _triangulate(R, t, focal, xy, have, min_depth, X, err):
     return valid
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _sum(a, n):
     """``a[:n].sum()`` in numpy's order (pairwise blocks of 8 from 8 elements on, as
     ``np.add.reduce`` of a contiguous axis up to 128 elements; sequential beyond)."""
@@ -176,7 +176,7 @@ def _sum(a, n):
     return res
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _nearest(h, c, a, m, gate, arg, sup, buf):
     """Camera ``c``'s nearest blob ``a``, at error ``m``, for hypothesis ``h``: kept in
     ``arg``; it supports ``h`` when ``m < gate`` (``sup``, and ``buf[c] = m``, else 0).
@@ -188,7 +188,7 @@ def _nearest(h, c, a, m, gate, arg, sup, buf):
     return 1 if ok else 0
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _support(e, h, gate, arg, sup, nsup, cost, buf):
     """Nearest blob per camera of hypothesis ``h``, supporting cameras, count, mean error
     (``buf`` (C,) scratch)."""
@@ -208,7 +208,7 @@ def _support(e, h, gate, arg, sup, nsup, cost, buf):
 
 
 # Long: steps 2-5 of one frame up to the per-camera Hungarian step, as in _dense_match.
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def dense_candidates(
     F,
     R,
@@ -500,7 +500,7 @@ def dense_candidates(
 
 
 # Long: the rest of step 5 for one frame, as in _dense_match after the Hungarian step.
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def dense_finish(
     R,
     t,
@@ -630,7 +630,7 @@ def dense_finish(
                 out_X[b, k, m] = Xr[b, k, m]
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def finish_frames(
     R, t, focal, K, dist, distorted, size, fpos, uv_px, xy_n, ok, partner, order, track_id,
     slot_rows, X, point_measured, point_filled, gate_px, merge_px, min_depth, wand_mm,
@@ -745,7 +745,7 @@ def finish_frames(
         row_slot[order[i]] = slot_s[i]
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def _before(cam, uv, i, j):
     """Row ``i`` sorts before row ``j`` by (camera, u, v), NaN last (``numpy.lexsort``)."""
     if cam[i] != cam[j]:
@@ -760,7 +760,7 @@ def _before(cam, uv, i, j):
     return False
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def prepare_frame(
     cam_in, uv_in, K, dist, distorted, size, max_blobs, max_iter, tol, order, cam, uv, xy,
     uvi, ok, rank,
@@ -842,7 +842,7 @@ def prepare_frame(
                 ok[i] = False
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def track_all(
     frame, last, vel, last_seen, updates, cand_w_mm, cand_ok, gate_mm, growth_mm, max_gap,
     alpha, beta, sel,
@@ -915,7 +915,7 @@ def track_all(
     return True
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def track_run(
     frames, start, after, last, vel, last_seen, updates, cand_w_mm, cand_ok, gate_mm,
     growth_mm, max_gap, alpha, beta, sel,
@@ -950,7 +950,7 @@ def track_run(
     return i
 
 
-@numba.njit(cache=True, nogil=True, error_model='numpy')
+@compiled.njit(cache=True, nogil=True, error_model='numpy')
 def cross_view_frame(
     F, R, t, focal, pa, pb, cam, xy_n, uvi, ok, rank, S, img, epi_gate, gate, min_depth,
     dup_r2, key_scale, ridge, out_ok, out_X, out_rows, out_rms, partner_rows,
@@ -1084,7 +1084,17 @@ def warm() -> None:
     rig = Rig(tuple(cams))
     uv = U[0].reshape(-1, 2)
     cam_idx = np.repeat(np.arange(3, dtype=np.int64), 2)
-    matcher = Matcher(rig, MatcherConfig())
-    for frame in range(3):
-        frames = np.full(6, frame, dtype=np.int64)
-        matcher.push(Observations(rig.names, frames, cam_idx, uv, np.full(6, -1)))
+    for frozen in (False, True):  # a live message's arrays are read-only
+        cam_idx.setflags(write=not frozen)
+        uv.setflags(write=not frozen)
+        matcher = Matcher(rig, MatcherConfig())
+        for frame in range(3):
+            frames = np.full(6, frame, dtype=np.int64)
+            matcher.push(Observations(rig.names, frames, cam_idx, uv, np.full(6, -1)))
+    # The tracker's general step (tracking: live tracks outside a run of common frames).
+    seen, updates, sel = np.zeros(2, np.int64), np.ones(2, np.int64), np.empty(2, np.int64)
+    cand = np.array([[0.5, 0.0, 0.0], [10.0, 20.0, 30.0]])
+    track_all(
+        1, np.zeros((2, 3)), np.zeros((2, 3)), seen, updates, cand, np.ones(2, dtype=bool),
+        5.0, 1.0, 3, 0.5, 0.1, sel,
+    )  # fmt: skip

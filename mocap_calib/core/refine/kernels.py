@@ -14,15 +14,15 @@ Shapes: ``C`` cameras, ``P`` points, ``N`` observations, ``nf`` free camera para
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from mocap_calib.core import compiled
 from mocap_calib.core.geometry.kernels import distort, distort_jacobian
 
 __all__: list[str] = []
 
 
-@numba.njit(inline='always')
+@compiled.njit(inline='always')
 def camera_point(cp, R, c, X0, X1, X2):
     """Camera ``c``'s view of the world point ``(X0, X1, X2)`` mm (eq. 1, 4-5).
 
@@ -43,7 +43,7 @@ def camera_point(cp, R, c, X0, X1, X2):
     return x, y, z, xd, yd, u, v
 
 
-@numba.njit(inline='always')
+@compiled.njit(inline='always')
 def pixel_jacobian_pc(cp, c, x, y, z):
     """d(u, v) / d(camera-frame point) of :func:`camera_point` at its ``(x, y, z)``.
 
@@ -69,7 +69,7 @@ def pixel_jacobian_pc(cp, c, x, y, z):
     )
 
 
-@numba.njit(inline='always')
+@compiled.njit(inline='always')
 def _camera_rows(jc, o, v):
     """Observation ``o``'s two camera rows times its camera's part of a vector:
     ``(jc[o, 0] . v, jc[o, 1] . v)``, summed in parameter order.
@@ -87,7 +87,7 @@ def _camera_rows(jc, o, v):
 
 # Long: one point's projection and its 2 x 16 + 2 x 3 Jacobian, written out term by term
 # as project_points computes them (the distortion polynomial is camera.plumb_bob inlined).
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx):
     """Project observation ``o`` of point ``pt_idx[o]`` into camera ``cam_idx[o]``.
 
@@ -171,7 +171,7 @@ def project_rows(cp, R, dR, cam_idx, pt_idx, points, free, jacobian, uv, jc, jx)
             jx[o, 1, j] = j10 * R[c, 0, j] + j11 * R[c, 1, j] + j12 * R[c, 2, j]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def wand_normal_blocks(jc, jp, sw, r, pt, cam, Jc, Jp, U, gc, V3, g3):
     """The wand observations' share of the normal equations in one pass: each block
     weighted (``Jc = sw * jc``, ``Jp = sw * jp`` row by row, as numpy's broadcast
@@ -214,7 +214,7 @@ def wand_normal_blocks(jc, jp, sw, r, pt, cam, Jc, Jp, U, gc, V3, g3):
                 V3[p, i, j] += a * Jp[o, 0, j] + b * Jp[o, 1, j]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def wand_jv(jc, jp, sw, cam, pt, vc, vp, out):
     """The wand reprojection rows of the weighted ``J v``: ``out[o] = sw[o] * (jc[o]
     vc[cam[o]] + jp[o] vp[pt[o]])``.
@@ -234,7 +234,7 @@ def wand_jv(jc, jp, sw, cam, pt, vc, vp, out):
         out[o, 1] = sw[o, 1] * a1
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def point_cholesky(V, DV, mu, gp, L, z):
     """The damped point blocks' Cholesky factors: ``L[f] L[f]^T = V[f] + mu diag(DV[f])``
     (L lower triangular) and ``z[f] = L[f]^-1 gp[f]``.
@@ -269,7 +269,7 @@ def point_cholesky(V, DV, mu, gp, L, z):
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def reduced_blocks(L, jp, jc, pt, cam, f0, Y):
     """``Y[f - f0] = L[f]^-1 W_f^T``: the point-camera blocks of frame f whitened by its
     damped point block (``W_f V_f^-1 W_f^T = Y_f^T Y_f``, the Schur complement's update).
@@ -306,7 +306,7 @@ def reduced_blocks(L, jp, jc, pt, cam, f0, Y):
                 Y[fy, i, c, j] += h0 * jc[o, 0, j] + h1 * jc[o, 1, j]
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def point_steps(L, gp, jp, jc, pt, cam, dc, dp):
     """The points' back-substitution ``dp_f = -V_f^-1 (gp_f + W_f^T dc)``.
 

@@ -22,9 +22,9 @@ Shapes: ``C`` cameras, ``M`` markers, ``S`` static observations.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from mocap_calib.core import compiled
 from mocap_calib.core.geometry.kernels import solve3
 from mocap_calib.core.refine.kernels import camera_point, pixel_jacobian_pc
 
@@ -33,7 +33,7 @@ __all__: list[str] = []
 
 # One Gauss-Newton step: the projection and its point Jacobian (refine/kernels'
 # camera_point and pixel_jacobian_pc, inlined) and the per-marker normal equations.
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def static_gn_rows(cp, R, cam_idx, pt_idx, uv_obs, used, max_iter, tol_mm, X):
     """Gauss-Newton on the pixel reprojection error of the static markers, in place.
 
@@ -85,7 +85,7 @@ def static_gn_rows(cp, R, cam_idx, pt_idx, uv_obs, used, max_iter, tol_mm, X):
             break
 
 
-@numba.njit(inline='always')
+@compiled.njit(inline='always')
 def rodrigues(r0, r1, r2, out):
     """``out`` (3, 3) = the rotation of the vector ``r`` as ``projection._rotations``'s."""
     theta = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
@@ -113,7 +113,7 @@ def rodrigues(r0, r1, r2, out):
             out[i, j] = (1.0 if i == j else 0.0) + s * kk[i][j] + c * sq
 
 
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def rotation_rows(rvecs, R, dR):
     """Every camera's rotation and its derivative, as ``projection._rotations`` computes
     them with numpy: ``R[c]`` by :func:`rodrigues`, ``dR[c, i] = dR / dr_i = (r_i [r]x +
@@ -169,7 +169,7 @@ def rotation_rows(rvecs, R, dR):
 
 # Long: per observation 38 perturbed projections, their normal-equation gradients and the
 # central differences, written out as _implicit_derivative's numpy computes them.
-@numba.njit(cache=True, nogil=True)
+@compiled.njit(cache=True, nogil=True)
 def implicit_rows(cp, R, cam_idx, pt_idx, X, uv_obs, h, fd_x_mm, used, out):
     """Central-difference implicit derivative ``dX_j / dtheta_c`` (eq. 6 at its optimum).
 
