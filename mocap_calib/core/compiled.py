@@ -37,6 +37,7 @@ import os
 import re
 import sys
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,9 +70,10 @@ _FORMAT: Final = 2  # 2: an entry takes its arguments as one tuple
 
 @dataclass(frozen=True)
 class KernelStatus:
-    """Which path this process's kernels take: ``path`` ``'aot'`` or ``'jit'``;
-    ``reason`` why not ahead of time (empty when it is); ``fallbacks`` the kernels a call
-    sent to the JIT although the extension was loaded (``module.name(types)``)."""
+    """Which path this process's kernels take: ``path`` ``'aot'``, ``'jit'`` or
+    ``'numpy'`` (no kernel called); ``reason`` why not ahead of time (empty when it is);
+    ``fallbacks`` the calls sent to the JIT although the extension was loaded
+    (``module.name(argument types)``)."""
 
     path: str
     reason: str
@@ -151,6 +153,7 @@ class _State:
 
 
 _STATE: _State | None = None
+_JIT_LOCK = threading.Lock()
 #: Why this process's kernel calls go to the JIT although the extension is loaded
 #: (:func:`prefer_jit`); '' when they do not.
 _PREFER_JIT = ''
@@ -204,12 +207,11 @@ class Kernel:
         self._dispatcher: Any = None
 
     def __call__(self, *args: Any) -> Any:
-        if not _PREFER_JIT:
-            for entry, fits in self.entries:
-                if fits(args):
-                    return entry(args)
-        else:
+        if _PREFER_JIT:
             return self.dispatcher()(*args)
+        for entry, fits in self.entries:
+            if fits(args):
+                return entry(args)
         if os.environ.get('MOCAP_CALIB_AOT') == 'strict':
             raise ConfigError(
                 f'kernel {self.name}: no ahead-of-time entry for ({_describe(args)}) '
@@ -222,7 +224,8 @@ class Kernel:
     def dispatcher(self) -> Any:
         """The numba dispatcher of this kernel (numba imported and the JIT used)."""
         if self._dispatcher is None:
-            _jit_all()
+            with _JIT_LOCK:  # a node's threads may both get here first
+                _jit_all()
         return self._dispatcher
 
     def __repr__(self) -> str:
