@@ -110,26 +110,5 @@ class WandSamples:
         return np.asarray(np.all(self.mask.sum(axis=2) >= 2, axis=1))
 
     def take(self, rows: BoolArray | IntArray) -> WandSamples:
-        """The selected frames.
-
-        ``rows``: an (F,) mask or a 1-D array of frame indices. The rows of checked samples
-        are checked already (finite where seen, 0 elsewhere): they are copied, not checked
-        again (a calibration takes rows 16 times, each check copying every array once
-        more); any other index goes through the constructor's checks.
-        """
-        index = np.asarray(rows)
-        if index.ndim != 1 or not (index.dtype == np.bool_ or index.dtype.kind in 'iu'):
-            return WandSamples(
-                self.camera_names, self.frame[rows], self.uv_px[rows], self.mask[rows]
-            )
-        out = object.__new__(WandSamples)
-        # an array index copies (a new, writable array): frozen as the constructor does
-        for name, value in (
-            ('frame', self.frame[index]),
-            ('uv_px', self.uv_px[index]),
-            ('mask', self.mask[index]),
-        ):
-            value.setflags(write=False)
-            object.__setattr__(out, name, value)
-        object.__setattr__(out, 'camera_names', self.camera_names)
-        return out
+        """The selected frames."""
+        return WandSamples(self.camera_names, self.frame[rows], self.uv_px[rows], self.mask[rows])
