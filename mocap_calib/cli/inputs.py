@@ -240,8 +240,7 @@ def read_csv_takes(
     """Read observation CSVs of one rig (cameras named by the first file) with their sizes.
 
     Returns:
-        (one Observations per path, (width, height) per camera). With the sizes given, the
-        first file is read once (its table checked against them), the others with them.
+        (one Observations per path, (width, height) per camera).
 
     Raises:
         ObservationError: from the reader (file, line, camera, frame), e.g. a blob outside
@@ -266,32 +265,9 @@ def read_csv_takes(
         if all(s == 'inferred' for s in sizes.source):
             return loose, list(sizes.sizes_px)  # inferred sizes hold every blob
     takes = [
-        first
-        if i == 0 and _same_when_named(first) and _inside(first, sizes.sizes_px)
-        else read_observations(
+        read_observations(
             p, camera_names=names, image_sizes_px=sizes.sizes_px, layout=layout, **limits
         )
-        for i, p in enumerate(paths)
+        for p in paths
     ]
     return takes, list(sizes.sizes_px)
-
-
-def _same_when_named(obs: Any) -> bool:
-    """Whether reading ``obs``'s file again with its own camera names gives the same table.
-
-    A file's integer camera index ``k`` is read as ``cam<k>`` without names and as the
-    ``k``-th name with them: the same camera when every ``cam<k>`` name is the ``k``-th.
-    """
-    return all(
-        not (n.startswith('cam') and n[3:].isdecimal()) or n == f'cam{i}'
-        for i, n in enumerate(obs.camera_names)
-    )
-
-
-def _inside(obs: Any, sizes_px: Sequence[tuple[int, int]]) -> bool:
-    """Whether every blob of ``obs`` is inside its camera's image (what reading its file
-    with the sizes checks; blobs left of or above the image are refused by any read)."""
-    import numpy as np
-
-    wh = np.asarray(sizes_px, dtype=np.float64).reshape(-1, 2)[obs.cam_idx]
-    return bool(np.all(obs.uv_px <= wh - 0.5))
