@@ -478,10 +478,11 @@ def _previous_extension(out_dir: Path) -> str | None:
 
 
 def _main(argv: list[str]) -> int:
-    """``python -m mocap_calib.core.compiled check|build [DIR]``: check exits 0 when the
-    extension in DIR (default :data:`AOT_DIR`) is current, 1 with the reason otherwise."""
-    if not argv or argv[0] not in ('check', 'build'):
-        print('usage: python -m mocap_calib.core.compiled check|build [DIR]', file=sys.stderr)
+    """``python -m mocap_calib.core.compiled check`` exits 0 when the extension in
+    :data:`AOT_DIR` (``MOCAP_CALIB_AOT_DIR``) is current, 1 with the reason otherwise;
+    ``build [DIR]`` builds it into DIR (default :data:`AOT_DIR`)."""
+    if not argv or argv[0] not in ('check', 'build') or (argv[0] == 'check' and argv[1:]):
+        print('usage: python -m mocap_calib.core.compiled check | build [DIR]', file=sys.stderr)
         return 2
     if argv[0] == 'check':
         s = status()
