@@ -41,14 +41,23 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import FunctionType
+from types import FunctionType, ModuleType
 from typing import Any, Final, cast
 
 import numpy as np
 
 from mocap_calib.core.errors import ConfigError
 
-__all__ = ['AOT_DIR', 'KERNEL_MODULES', 'KernelStatus', 'build', 'njit', 'prefer_jit', 'status']
+__all__ = [
+    'AOT_DIR',
+    'KERNEL_MODULES',
+    'KernelStatus',
+    'build',
+    'njit',
+    'prefer_jit',
+    'status',
+    'warm_all',
+]
 
 #: The kernel modules, in the order ``./run setup`` warms them (each has a ``warm()``
 #: that calls every kernel a command calls, with the types it calls them with).
@@ -348,6 +357,17 @@ def _load() -> tuple[_Entries | None, str]:
 
 
 # --------------------------------------------------------------------------- building
+def warm_all() -> list[ModuleType]:
+    """Import every kernel module (:data:`KERNEL_MODULES`, in order) and call its
+    ``warm()``: on the JIT path that compiles (or loads from numba's cache) every kernel
+    with the types the product calls it with (``./run setup``: ``python -m
+    mocap_calib.core.compiled warm``). Returns the modules."""
+    modules = [importlib.import_module(name) for name in KERNEL_MODULES]
+    for module in modules:
+        module.warm()
+    return modules
+
+
 def _imported_sources(module_names: tuple[str, ...]) -> list[str]:
     """The kernel modules' files and those of every ``mocap_calib`` module they import
     names from at module level, and so on (constants and inlined functions are compiled
@@ -422,9 +442,8 @@ def build(out_dir: Path = AOT_DIR) -> dict[str, Any]:
     cc = pycc.CC(_EXTENSION)
     cc.target_cpu = 'host'
     cc.verbose = False
-    for module_name in KERNEL_MODULES:
-        module = importlib.import_module(module_name)
-        module.warm()
+    for module in warm_all():
+        module_name = module.__name__
         for attr, obj in vars(module).items():
             if not isinstance(obj, numba.core.dispatcher.Dispatcher):
                 continue
@@ -480,10 +499,18 @@ def _previous_extension(out_dir: Path) -> str | None:
 def _main(argv: list[str]) -> int:
     """``python -m mocap_calib.core.compiled check`` exits 0 when the extension in
     :data:`AOT_DIR` (``MOCAP_CALIB_AOT_DIR``) is current, 1 with the reason otherwise;
-    ``build [DIR]`` builds it into DIR (default :data:`AOT_DIR`)."""
-    if not argv or argv[0] not in ('check', 'build') or (argv[0] == 'check' and argv[1:]):
-        print('usage: python -m mocap_calib.core.compiled check | build [DIR]', file=sys.stderr)
+    ``warm`` runs :func:`warm_all`; ``build [DIR]`` builds it into DIR (default
+    :data:`AOT_DIR`)."""
+    command = argv[0] if argv else ''
+    if command not in ('check', 'warm', 'build') or (command != 'build' and argv[1:]):
+        print(
+            'usage: python -m mocap_calib.core.compiled check | warm | build [DIR]',
+            file=sys.stderr,
+        )
         return 2
+    if command == 'warm':
+        warm_all()
+        return 0
     if argv[0] == 'check':
         s = status()
         print(s.path if s.path == 'aot' else f'{s.path}: {s.reason}')

@@ -11,26 +11,17 @@ validation take).
 
 from __future__ import annotations
 
-import importlib
 from types import ModuleType
 
 import numpy as np
 import pytest
 
+from mocap_calib.core import compiled
 from mocap_calib.core.pipeline import PipelineConfig, calibrate_offline
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
 from mocap_calib.lab.simulate import SimConfig, simulate_session
 
 numba = pytest.importorskip('numba')
-
-#: The modules whose ``warm()`` ``./run setup`` calls (step_kernels), in its order.
-WARMED = (
-    'mocap_calib.core.detection.kernels',
-    'mocap_calib.core.matching.kernels',
-    'mocap_calib.core.geometry.kernels',
-    'mocap_calib.core.refine.kernels',
-    'mocap_calib.core.refine.static_kernels',
-)
 
 
 def _signatures(modules: list[ModuleType]) -> dict[str, set[object]]:
@@ -50,18 +41,13 @@ class _Compiles:
     command). The two are the same question: was the run's every call warmed."""
 
     def __init__(self) -> None:
-        from mocap_calib.core import compiled
-
-        self._status = compiled.status
         self.aot = compiled.status().path == 'aot'
-        self.modules = [importlib.import_module(name) for name in WARMED]
-        for m in self.modules:
-            m.warm()
+        self.modules = compiled.warm_all()  # what ./run setup runs
         self.before = self._now()
 
     def _now(self) -> dict[str, set[object]]:
         if self.aot:
-            return {'fallbacks': set(self._status().fallbacks)}
+            return {'fallbacks': set(compiled.status().fallbacks)}
         return _signatures(self.modules)
 
     def added(self) -> dict[str, set[object]]:
