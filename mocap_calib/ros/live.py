@@ -8,8 +8,11 @@ detector when images are used), all given the same ``ros__parameters`` file(s) w
 
 Stopping is the launch system's: SIGINT to every child, SIGTERM to those still running
 after ``stop_timeout_s``, SIGKILL after ``kill_timeout_s`` more; a second Ctrl-C escalates at
-once. It happens on Ctrl-C / SIGTERM / SIGHUP of the supervisor and as soon as any child
-fails (a node that exits at all, a replay that exits non-zero). Each child runs in its own
+once. Before SIGKILL a child still running is asked where it is stuck
+(:data:`~mocap_calib.ros.stacks.STACKS_SIGNAL`: every thread's stack, copied into the
+log, up to ``STACKS_WAIT_S``; a process that registered no handler for it ends by it).
+It happens on Ctrl-C / SIGTERM / SIGHUP of the supervisor and as soon as any child fails
+(a node that exits at all, a replay that exits non-zero). Each child runs in its own
 process group (so a terminal's Ctrl-C reaches the supervisor only, which then stops the
 children in order) and, on Linux, gets SIGTERM from the kernel should the supervisor die
 without stopping it (``PR_SET_PDEATHSIG``): no process is left behind.
@@ -47,6 +50,7 @@ from typing import Any, Literal, TextIO
 from mocap_calib.core.errors import ConfigError, MocapCalibError
 from mocap_calib.core.states import State
 from mocap_calib.core.units import LENGTH_UNITS_MM
+from mocap_calib.ros.stacks import STACKS_HEADER, STACKS_SIGNAL, dump_stacks_on_signal
 
 __all__ = [
     'NODES',
@@ -73,6 +77,16 @@ _MODULE = 'mocap_calib.ros.live'
 _IMAGE_TOPICS = '/mocap/*/image_raw'
 _MARKER_TOPICS = '/mocap/*/markers'
 _TAKES_TOPIC = '/mocap/session/takes'
+
+#: How long a child still running after SIGTERM has to write its stacks before SIGKILL
+#: (it writes them from its signal handler: milliseconds, unless starved), s.
+STACKS_WAIT_S = 5.0
+
+#: The stacks are taken as whole once their writer has been silent this long, s.
+STACKS_QUIET_S = 0.5
+
+#: After SIGKILL, how long the supervisor copies what the children left in their pipes, s.
+DRAIN_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -461,6 +475,8 @@ class _Child:
     proc: subprocess.Popen[bytes]
     partial: bytes = b''
     returncode: int | None = None
+    stacks: bool = False  # it wrote a thread's stack (STACKS_HEADER)
+    heard_s: float = 0.0  # when it last wrote a line (time.monotonic)
 
 
 class Supervisor:
@@ -558,6 +574,8 @@ class Supervisor:
 
     def _emit(self, child: _Child, line: bytes) -> None:
         text = line.decode('utf-8', errors='replace').rstrip('\r')
+        child.stacks = child.stacks or STACKS_HEADER in text
+        child.heard_s = time.monotonic()
         self._write(f'[{child.spec.name}] {text}')
 
     def _reap(self) -> None:
@@ -654,10 +672,46 @@ class Supervisor:
         self._signal_all(signal.SIGTERM)
         if self._wait_all(sel, self.kill_timeout_s, self._signals):
             return
+        self._ask_stacks(sel)
+        if not self._alive():
+            return
         self._say('SIGKILL to ' + ', '.join(c.spec.name for c in self._alive()))
         self._signal_all(signal.SIGKILL)
         for child in self._alive():
             child.returncode = child.proc.wait()
+        self._drain(sel)
+
+    def _ask_stacks(self, sel: selectors.BaseSelector) -> None:
+        """Every child still running writes its threads' stacks (:mod:`~mocap_calib.ros.
+        stacks`): wait until each has written them (a stack header, then STACKS_QUIET_S
+        of silence) or exited, up to STACKS_WAIT_S or a new Ctrl-C."""
+        stuck = self._alive()
+        self._say(f'{STACKS_SIGNAL.name} to ' + ', '.join(c.spec.name for c in stuck)
+                  + ": where each is stuck (every thread's stack)")  # fmt: skip
+        for child in stuck:
+            child.stacks = False
+        self._signal_all(STACKS_SIGNAL)
+        deadline, level = time.monotonic() + STACKS_WAIT_S, self._signals
+
+        def writing(c: _Child) -> bool:
+            return not c.stacks or time.monotonic() - c.heard_s < STACKS_QUIET_S
+
+        while any(c.returncode is None and writing(c) for c in stuck):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or self._signals > level:
+                return
+            self._pump(sel, min(0.1, remaining))
+            self._reap()
+
+    def _drain(self, sel: selectors.BaseSelector) -> None:
+        """Copy what the killed children left in their pipes (the rest of their stacks),
+        until every pipe is closed or DRAIN_S passed (a grandchild may hold one open)."""
+        deadline = time.monotonic() + DRAIN_S
+        while any(isinstance(k.data, _Child) for k in sel.get_map().values()):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self._pump(sel, min(0.1, remaining))
 
 
 def run_live(config: LiveConfig, *, out: TextIO | None = None) -> int:
@@ -736,6 +790,7 @@ def replay_main(
     p.add_argument('--paced-by', nargs='*', default=[])
     p.add_argument('--paced-timeout', type=float, help='s (default 60: ReplayConfig)')
     args = p.parse_args(list(argv))
+    dump_stacks_on_signal()
 
     import threading
 

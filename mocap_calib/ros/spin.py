@@ -16,6 +16,7 @@ from rclpy.signals import uninstall_signal_handlers
 
 from mocap_calib.core import compiled
 from mocap_calib.core.errors import MocapCalibError
+from mocap_calib.ros.stacks import dump_stacks_on_signal
 
 __all__ = ['EXIT_DUMP_S', 'STOP_WAIT_S', 'run_node', 'spin_until_shutdown']
 
@@ -38,7 +39,9 @@ def run_node(
     """A node process: init, construct, spin; a bad parameter exits 1 with one line; a
     stop (Ctrl-C, SIGTERM) is :func:`spin_until_shutdown`'s, then rclpy's signal handlers
     are removed and, should the exit hang, every thread's stack is written to stderr
-    after :data:`EXIT_DUMP_S`.
+    after :data:`EXIT_DUMP_S`; a stop that hangs before that (in the spin's shutdown)
+    writes them on :data:`~mocap_calib.ros.stacks.STACKS_SIGNAL` (the supervisor of
+    ``mocap-calib live`` sends it before SIGKILL).
 
     Args:
         name: the executable's name in the message (``calibrator_node``).
@@ -49,6 +52,7 @@ def run_node(
     Raises:
         SystemExit: 1 when the node refused its parameters (printed, no traceback).
     """
+    dump_stacks_on_signal()
     compiled.prefer_jit(f"{name}: a node, where the JIT's kernels release the GIL")
     rclpy.init(args=args)
     try:

@@ -418,7 +418,7 @@ def test_status_once_without_a_calibrator_says_so() -> None:
     )
 
 
-def test_stubborn_children_get_sigterm_then_sigkill(tmp_path: Path) -> None:
+def test_stubborn_children_get_sigterm_then_the_stacks_signal(tmp_path: Path) -> None:
     ready = tmp_path / 'ready'
     stubborn = (
         'import signal, time, pathlib\n'
@@ -437,9 +437,47 @@ def test_stubborn_children_get_sigterm_then_sigkill(tmp_path: Path) -> None:
         out=out,
     )  # type: ignore[arg-type]
     assert sup.run() == 1
-    assert 'SIGTERM to stubborn' in out.text and 'SIGKILL to stubborn' in out.text
-    assert sup.children[0].returncode == -signal.SIGKILL
+    assert 'SIGTERM to stubborn' in out.text and 'SIGUSR1 to stubborn' in out.text
+    # it registered no stack dump (not a node of ours): SIGUSR1's default action ended it
+    assert sup.children[0].returncode == -signal.SIGUSR1 and 'SIGKILL' not in out.text
     assert _gone(sup.children[0].proc.pid)
+
+
+def test_a_child_that_does_not_stop_says_where_before_sigkill(tmp_path: Path) -> None:
+    """A node stuck after SIGINT and SIGTERM writes every thread's stack on the
+    supervisor's SIGUSR1, which the log keeps, and is killed after that; the wait is for
+    the stacks to come, not a fixed time."""
+    ready = tmp_path / 'ready'
+    stuck = (
+        'import signal, threading, time, pathlib\n'
+        'from mocap_calib.ros.stacks import dump_stacks_on_signal\n'
+        'dump_stacks_on_signal()\n'
+        'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+        'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
+        'def held_in_shutdown():\n'
+        '    threading.Event().wait()\n'
+        'threading.Thread(target=held_in_shutdown, daemon=True).start()\n'
+        f'pathlib.Path({str(ready)!r}).touch()\n'
+        'time.sleep(120)\n'
+    )
+    waits = (f'import os, time\nwhile not os.path.exists({str(ready)!r}):\n'
+             '    time.sleep(0.01)\nraise SystemExit(2)\n')  # fmt: skip
+    out = _Lines()
+    sup = Supervisor(
+        [ProcessSpec('stuck', (PY, '-c', stuck)), ProcessSpec('failer', (PY, '-c', waits))],
+        stop_timeout_s=0.5,
+        kill_timeout_s=0.5,
+        out=out,
+        env={**os.environ, 'PYTHONPATH': str(ROOT)},
+    )  # type: ignore[arg-type]
+    assert sup.run() == 1
+    text = out.text
+    assert text.index('SIGTERM to stuck') < text.index('SIGUSR1 to stuck: where each is stuck')
+    assert text.index('SIGUSR1 to stuck') < text.index('SIGKILL to stuck')
+    stacks = [line for line in text.splitlines() if line.startswith('[stuck] ')]
+    assert any('(most recent call first):' in line for line in stacks), text
+    assert any('in held_in_shutdown' in line for line in stacks), text  # the other thread
+    assert sup.children[0].returncode == -signal.SIGKILL
 
 
 def test_a_child_that_may_finish_does_not_stop_the_set(tmp_path: Path) -> None:
