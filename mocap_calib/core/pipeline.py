@@ -450,14 +450,17 @@ def wand_stage(
     def fit(w: WandSamples) -> RefineResult:
         said = None if progress is None else _prefixed(progress, f'refinement {len(done) + 1}: ')
 
-        # Every refinement starts from the static stage's rig: the result is a function of
-        # its samples alone. A later pass started from the last refined rig, as it was (a
-        # few iterations), drifted: good-16 of bench_gates (ring8, 0.25 px) came out at
-        # 1.108x its floor where a refinement from the start on the same samples gives
-        # 1.040x (the reference BA 1.097x).
+        # Every refinement is of the static stage's rig: its ridge, bounds and prior are
+        # centred there, so the result is a function of its samples. A later pass started
+        # from the last refined rig as its initial rig drifted (the cost centred on it):
+        # good-16 of bench_gates (ring8, 0.25 px) came out at 1.108x its floor where a
+        # refinement from the start on the same samples gives 1.040x (the reference BA
+        # 1.097x). A later pass's AIRLS starts warm where the last one's reweighting ended
+        # (its samples differ in a few views): same cost, fewer reweightings.
         out = refine_in_unit(
             initial, static_samples, w, obj, wand_length_mm, unit_mm=config.gates.unit_mm,
             method=config.method, config=config.refine, progress=said,
+            warm_start=done[-1].warm if done else None,
         )  # fmt: skip
         done.append(out)
         return out

@@ -18,8 +18,8 @@ refined rig and tight gates, the same take matches as with the true rig. So the 
    length gate of a few % of the wand; later passes gates from the refined rig's
    residuals: ``factor`` times their median reprojection error, and ``factor`` times
    the SD the centroid noise predicts for each frame's length;
-4. refine (``refine_fn``: the pipeline starts the first refinement from the static
-   stage's rig and each later one from the last refined rig);
+4. refine (``refine_fn``: the pipeline refines the static stage's rig each time, a later
+   pass's AIRLS started warm where the last one's reweighting ended);
 5. back to 2 with the refined rig and gates tightened to its residuals, until the
    samples stop changing or ``max_passes`` refinements have run.
 

@@ -16,7 +16,7 @@ from mocap_calib.core.refine.airls import AIRLSConfig, airls_weights, balancing_
 from mocap_calib.core.refine.cost import jacobian, jacobian_matrix, residuals
 from mocap_calib.core.refine.lm import SchurSystem
 from mocap_calib.core.refine.optimize import METHODS, RefineConfig, noise_weights, refine
-from mocap_calib.core.refine.parameters import CostTerms, camera_params_from_rig
+from mocap_calib.core.refine.parameters import CameraModel, CostTerms, camera_params_from_rig
 from mocap_calib.core.refine.problem import build_problem
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
@@ -287,6 +287,47 @@ def test_polish_false_is_the_airls_loop_as_it_converged(
     # both at the noise floor of this small take, within a few per cent of each other
     v_plain, v_ml = _validation_mm(plain.rig, session), _validation_mm(ml.rig, session)
     assert v_ml < 1.05 * v_plain
+
+
+def test_warm_start_lands_nearer_the_converged_airls_in_fewer_reweightings(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """A later pass of match-refine-rematch: the samples differ in a few views and frames
+    from the last refinement's. Started warm where that one's AIRLS ended, AIRLS needs
+    fewer reweightings and lands nearer the optimum of its own cost (AIRLS run to the
+    paper's tol 1e-6) than a cold start stopped at the handover tol (measured on this take:
+    7 -> 4 reweightings; camera centres 0.0075 mm from it warm, 0.106 mm cold)."""
+    session, ss, ws, rig0 = data
+    first = refine(rig0, ss, ws.take(np.arange(len(ws)) >= 10), FRAME, L_MM)
+    assert first.warm is not None and first.warm.frame.size == len(ws) - 10
+    mask = np.array(ws.mask)
+    rng = np.random.default_rng(3)
+    for f in rng.choice(len(ws), 15, replace=False):
+        k = int(rng.integers(2))
+        cams = np.flatnonzero(mask[f, k])
+        if cams.size > 2:
+            mask[f, k, rng.choice(cams)] = False
+    later = WandSamples(ws.camera_names, ws.frame, ws.uv_px, mask)
+    cold = refine(rig0, ss, later, FRAME, L_MM)
+    warm = refine(rig0, ss, later, FRAME, L_MM, warm_start=first.warm)
+    tight = refine(rig0, ss, later, FRAME, L_MM, config=RefineConfig(polish_handover_tol=1e-6))
+    assert warm.iterations < cold.iterations < tight.iterations
+
+    def centres_mm(a: Rig, b: Rig) -> float:
+        return max(
+            float(np.linalg.norm(p.center_w_mm - q.center_w_mm))
+            for p, q in zip(a.cameras, b.cameras, strict=True)
+        )
+
+    assert centres_mm(warm.rig, tight.rig) < 0.5 * centres_mm(cold.rig, tight.rig)
+    assert abs(_validation_mm(warm.rig, session) / _validation_mm(cold.rig, session) - 1) < 0.01
+    # another camera model's state is no start: the cold refinement, bit for bit
+    other = refine(
+        rig0, ss, later, FRAME, L_MM,
+        config=RefineConfig(camera_model=CameraModel(fixed=frozenset({'skew', 'k3', 'p1'}))),
+    )  # fmt: skip
+    assert np.array_equal(refine(rig0, ss, later, FRAME, L_MM, warm_start=other.warm).x, cold.x)
+    assert refine(rig0, ss, later, FRAME, L_MM, method='lm').warm is None
 
 
 def test_weights_and_balancing_factor() -> None:

@@ -189,6 +189,7 @@ def airls(
     upper: Array | None = None,
     config: AIRLSConfig | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    warm_damping: float | None = None,
 ) -> AIRLSResult:
     """Run AIRLS (eq. 17-21) from ``x0``.
 
@@ -204,6 +205,12 @@ def airls(
         progress: ``progress(text, k, max_iterations)`` before the first reweighting
             iteration (``k`` 0) and after each iteration ``k`` (its total error, balancing
             factor and LM pass); at the end ``progress(text, n, n)``.
+        warm_damping: ``x0`` is where AIRLS ended on a nearly equal problem (the last
+            pass of match-refine-rematch: a few frames' views differ) and this the LM
+            damping its last solve ended at: the first reweighting uses the weights of
+            ``x0``'s errors (eq. 20-21) and the capped inner solve from that damping, as
+            every later reweighting does. None: the paper's start (equal weights, the
+            first solve to ``lm.ftol``).
 
     Returns:
         The result; ``history`` has one entry per reweighting iteration.
@@ -213,7 +220,7 @@ def airls(
     x = np.array(x0, dtype=np.float64)
     e = errors_from_residual(residual(x), comp_to_error, n_err)
     total = float(e.sum())
-    w = np.ones(n_err)
+    w = np.ones(n_err) if warm_damping is None else airls_weights(e, cfg.weight_tol)
     history: list[AIRLSIteration] = []
     status, message = 'max_iterations', f'reached {cfg.max_iterations} reweighting iterations'
     cost = math.nan
@@ -223,6 +230,9 @@ def airls(
         inner = dataclasses.replace(cfg.lm, max_iterations=cap)
     lm_cfg = cfg.lm
     mu = cfg.lm.initial_damping
+    if warm_damping is not None:
+        mu = warm_damping
+        lm_cfg = dataclasses.replace(inner, initial_damping=min(mu, cfg.lm.initial_damping))
     if progress is not None:
         progress(f'AIRLS: total error {total:.6g} before reweighting', 0, cfg.max_iterations)
     for k in range(1, cfg.max_iterations + 1):

@@ -22,7 +22,7 @@ from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.refine.config import RefineConfig
 from mocap_calib.core.refine.cost_stats import TermStatistics
-from mocap_calib.core.refine.optimize import RefineResult, refine
+from mocap_calib.core.refine.optimize import RefineResult, WarmStart, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import StaticObject
 
@@ -65,6 +65,7 @@ def refine_in_unit(
     method: str = 'airls',
     config: RefineConfig | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    warm_start: WarmStart | None = None,
 ) -> RefineResult:
     """:func:`~mocap_calib.core.refine.optimize.refine` of a capture whose lengths are
     in a unit ``unit_mm`` mm long, solved in mm (module docstring).
@@ -75,6 +76,8 @@ def refine_in_unit(
         static_samples, wand_samples: pixels, as they are.
         unit_mm: the length of the capture's unit, mm (``GateConfig.unit_mm``: 10 in cm).
         method, config, progress: as ``refine``; ``config``'s lengths are mm.
+        warm_start: as ``refine``: the :attr:`RefineResult.warm` of an earlier call with
+            the same unit (its ``x`` is of the mm problem).
 
     Returns:
         ``refine``'s result with the rig and the length statistics in the capture's
@@ -88,7 +91,7 @@ def refine_in_unit(
     if unit_mm == 1.0:
         return refine(
             initial_rig, static_samples, wand_samples, static_object, wand_length_mm,
-            method=method, config=config, progress=progress,
+            method=method, config=config, progress=progress, warm_start=warm_start,
         )  # fmt: skip
     obj_mm = replace(
         static_object,
@@ -102,6 +105,7 @@ def refine_in_unit(
     out = refine(
         scale_rig(initial_rig, unit_mm), static_samples, wand_samples, obj_mm,
         wand_length_mm * unit_mm, method=method, config=config, progress=progress,
+        warm_start=warm_start,
     )  # fmt: skip
     back = 1.0 / unit_mm
     return replace(

@@ -76,6 +76,7 @@ from mocap_calib.core.geometry.camera import (
     rotation_from_rvec,
     rvec_from_rotation,
 )
+from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.refine.airls import (
     AIRLSIteration,
     AIRLSResult,
@@ -105,6 +106,7 @@ from mocap_calib.core.refine.parameters import (
     TRANSLATION,
     CostProblem,
     CostTerms,
+    IntArray,
     full_camera_params,
     rig_from_params,
 )
@@ -119,6 +121,7 @@ __all__ = [
     'CameraBounds',
     'RefineConfig',
     'RefineResult',
+    'WarmStart',
     'refine',
     'camera_bounds',
     'ridge_scales',
@@ -244,6 +247,26 @@ def condition_initial_rig(
 
 
 @dataclass(frozen=True, slots=True)
+class WarmStart:
+    """Where an ``airls`` refinement's reweighting ended (before the maximum-likelihood
+    step): the next refinement of nearly the same samples (the next pass of
+    match-refine-rematch) starts there (:func:`refine` ``warm_start``).
+
+    Attributes:
+        frame: (F,) the wand frames of its problem (those valid), take numbering.
+        x: (C n_free + 6 F,) AIRLS's last parameter vector: the free camera parameters,
+            then each frame's two wand points (mm).
+        free: (n_free,) indices of the free camera parameters (in ``CAMERA_PARAMS``).
+        damping: the LM damping where its last inner solve ended.
+    """
+
+    frame: IntArray
+    x: Array
+    free: IntArray
+    damping: float
+
+
+@dataclass(frozen=True, slots=True)
 class RefineResult:
     """Outcome of :func:`refine`.
 
@@ -257,6 +280,8 @@ class RefineResult:
         time_s: wall time of the refinement proper (problem set-up + optimisation,
             without the before/after statistics).
         x: final parameter vector; cost: its weighted least-squares cost.
+        warm: ``airls``: where its reweighting ended, to start a following refinement
+            of nearly the same samples there (None for the other methods).
     """
 
     method: str
@@ -269,6 +294,7 @@ class RefineResult:
     time_s: float
     x: Array
     cost: float
+    warm: WarmStart | None = None
 
     @property
     def before(self) -> TermStatistics:
@@ -454,10 +480,19 @@ def distortion_prior(problem: CostProblem, cfg: RefineConfig) -> Array:
 
 
 def _run_airls(
-    problem: CostProblem, x0: Array, cfg: RefineConfig, progress: _Report | None = None
-) -> AIRLSResult:
-    """AIRLS from ``x0``, then (``cfg.polish``) the maximum-likelihood LM step; the
-    result's x, cost and message are the last solve's, status and history AIRLS's."""
+    problem: CostProblem,
+    x0: Array,
+    cfg: RefineConfig,
+    progress: _Report | None = None,
+    start: tuple[Array, float] | None = None,
+) -> tuple[AIRLSResult, AIRLSResult]:
+    """AIRLS, then (``cfg.polish``) the maximum-likelihood LM step; the first result's
+    x, cost and message are the last solve's, status and history AIRLS's; the second is
+    AIRLS's own (where its reweighting ended).
+
+    The ridge, the bounds and the distortion prior are centred on ``x0``; AIRLS starts
+    from ``x0`` or, with ``start`` ``(x, damping)``, from ``x`` warm
+    (:func:`~mocap_calib.core.refine.airls.airls` ``warm_damping``)."""
     ridge_sqrt, lo, hi = _fixed_ridge_and_bounds(
         problem, cfg, np.sqrt(cfg.ridge) / ridge_scales(problem), x0
     )
@@ -471,12 +506,13 @@ def _run_airls(
     memo: dict[bytes, tuple[Array, Jacobian]] = {}
     ridge_res, linearize, residual = _schur_linearizer(problem, ridge_sqrt, x0, memo)
     comp, dyn = error_groups(problem)
+    x_start, warm_damping = (x0, None) if start is None else start
     out = airls(
-        x0, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi, config=airls_cfg,
-        progress=progress,
+        x_start, residual, linearize, ridge_res, comp, dyn, lower=lo, upper=hi,
+        config=airls_cfg, progress=progress, warm_damping=warm_damping,
     )  # fmt: skip
     if not cfg.polish:
-        return out
+        return out, out
     sw, summary = noise_weights(
         problem,
         residual(out.x),
@@ -504,7 +540,7 @@ def _run_airls(
         f'{out.message}; maximum-likelihood step: {ml.status} after '
         f'{ml.iterations} LM iterations, {summary}'
     )
-    return replace(out, x=ml.x, cost=ml.cost, message=message)
+    return replace(out, x=ml.x, cost=ml.cost, message=message), out
 
 
 def _run_lm(
@@ -594,9 +630,14 @@ class _Solved:
     message: str
     history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
     iterations: int
+    warm: AIRLSResult | None = None
 
 
-_Solver = Callable[[CostProblem, Array, 'RefineConfig', Rig, '_Report | None'], _Solved]
+_Start = tuple[Array, float]
+"""``(x, damping)``: a warm start of AIRLS (:func:`_run_airls` ``start``)."""
+_Solver = Callable[
+    [CostProblem, Array, 'RefineConfig', Rig, '_Report | None', '_Start | None'], _Solved
+]
 _Report = Callable[[str, int, int], None]
 """``progress(text, done, total)``: a pass of the solver, ``done`` of at most ``total``."""
 
@@ -617,6 +658,7 @@ def _solve_dlt(
     cfg: RefineConfig,
     initial: Rig,
     progress: _Report | None = None,
+    start: _Start | None = None,
 ) -> _Solved:
     """No refinement: the static stage's rig as it is."""
     return _Solved(initial, x0, math.nan, 'initial', 'no refinement', (), 0)
@@ -628,6 +670,7 @@ def _solve_projections(
     cfg: RefineConfig,
     initial: Rig,
     progress: _Report | None = None,
+    start: _Start | None = None,
 ) -> _Solved:
     """AIRLS over the flattened projection matrices (:mod:`.airls_projection`)."""
     out = refine_projections(
@@ -651,10 +694,12 @@ def _camera_solver(
         cfg: RefineConfig,
         initial: Rig,
         progress: _Report | None = None,
+        start: _Start | None = None,
     ) -> _Solved:
         out: AIRLSResult | LMResult
+        warm: AIRLSResult | None = None
         if airls:
-            out = _run_airls(problem, x0, cfg, progress)
+            out, warm = _run_airls(problem, x0, cfg, progress, start)
         else:
             out = _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
             if progress is not None:
@@ -663,7 +708,9 @@ def _camera_solver(
         if gauge:
             cp = _align_gauge(cp, problem, out.x, scale_from_wand=gauge == 'frame+wand')
         rig = rig_from_params(cp, initial)
-        return _Solved(rig, out.x, out.cost, out.status, out.message, out.history, out.iterations)
+        return _Solved(
+            rig, out.x, out.cost, out.status, out.message, out.history, out.iterations, warm
+        )
 
     return solve
 
@@ -687,6 +734,35 @@ _METHODS: dict[Method, _MethodSpec] = {
 _NO_SKEW = np.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
 
 
+def _warm_vector(
+    problem: CostProblem, x0: Array, wand: WandSamples, warm: WarmStart, start_rig: Rig
+) -> Array | None:
+    """(n_params,) AIRLS's start from ``warm``: its cameras, its wand points for the
+    frames it had, the others' triangulated by its cameras (those that cannot be keep
+    ``x0``'s); None when ``warm`` is of another camera model or camera count.
+
+    ``wand``: the valid wand samples of ``problem`` (its frames, in its order).
+    """
+    nc = problem.n_camera_params
+    if not np.array_equal(warm.free, problem.free) or warm.x.size != nc + 6 * warm.frame.size:
+        return None
+    x = x0.copy()
+    x[:nc] = warm.x[:nc]
+    pts = x[nc:].reshape(-1, 2, 3)
+    _, new_i, old_i = np.intersect1d(problem.frame, warm.frame, return_indices=True)
+    pts[new_i] = warm.x[nc:].reshape(-1, 2, 3)[old_i]
+    rest = np.setdiff1d(np.arange(problem.n_frames), new_i)
+    if rest.size:
+        rig = rig_from_params(full_camera_params(x, problem), start_rig)
+        c = len(rig.cameras)
+        X, ok = triangulate(
+            rig.cameras, wand.uv_px[rest].reshape(-1, c, 2), wand.mask[rest].reshape(-1, c)
+        )
+        both = ok.reshape(-1, 2).all(axis=1)
+        pts[rest[both]] = X.reshape(-1, 2, 3)[both]
+    return x
+
+
 def refine(
     initial_rig: Rig,
     static_samples: StaticSamples,
@@ -697,6 +773,7 @@ def refine(
     method: str = 'airls',
     config: RefineConfig | None = None,
     progress: _Report | None = None,
+    warm_start: WarmStart | None = None,
 ) -> RefineResult:
     """Refine an initial rig on the static frame and the wand (paper section 2.3.2).
 
@@ -711,6 +788,13 @@ def refine(
         progress: ``progress(text, done, total)`` per pass of the solver: each AIRLS
             reweighting iteration (eq. 17-21, ``done`` of ``max_iterations``), the
             maximum-likelihood polish, an LM solve.
+        warm_start: ``airls`` only: a refinement of nearly the same samples done already
+            (:attr:`RefineResult.warm`, the last pass of match-refine-rematch): AIRLS
+            starts where that one's reweighting ended, with the weights of its errors
+            there (its wand points for the frames it had, the others triangulated by its
+            cameras). The cost is the same (ridge, bounds and prior centred on the
+            conditioned ``initial_rig``); only the reweightings that would walk from the
+            initial rig to there again are left out.
 
     Returns:
         The refined rig with before/after statistics, history, status and timing.
@@ -752,7 +836,13 @@ def refine(
         camera_model=cfg.camera_model,
         min_wand_frames=cfg.min_wand_frames,
     )
-    solved = spec.solve(problem, x0, cfg, initial_rig, progress)
+    start: _Start | None = None
+    if warm_start is not None and method == 'airls':
+        xw = _warm_vector(
+            problem, x0, wand_samples.take(wand_samples.valid), warm_start, start_rig
+        )
+        start = None if xw is None else (xw, warm_start.damping)
+    solved = spec.solve(problem, x0, cfg, initial_rig, progress, start)
     rig, x, cost_v, status, message = (
         solved.rig,
         solved.x,
@@ -790,4 +880,9 @@ def refine(
         time_s=elapsed,
         x=x,
         cost=cost_v,
+        warm=(
+            None
+            if solved.warm is None
+            else WarmStart(problem.frame, solved.warm.x, problem.free, solved.warm.damping)
+        ),
     )
