@@ -278,3 +278,34 @@ def test_the_selections_matching_serves_as_the_first_pass(session, monkeypatch) 
     assert not moved.answers(static.rig, selected, first.matcher)
     assert not first.answers(replace(static.rig), selected, first.matcher)
     assert not first.answers(static.rig, selected, replace(first.matcher, fallback_gate_px=1.0))
+
+
+def test_a_later_pass_starts_warm_where_the_last_one_ended(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """wand_stage refines the static stage's rig in every pass (the same cost); a later
+    pass's AIRLS starts where the last one's reweighting ended, so it needs fewer
+    reweightings than the first (paper4, 300 frames, 3 % dropout, 1 % ghosts: 9 then 2)."""
+    from mocap_calib.core import pipeline
+
+    cfg = SimConfig(preset='paper4', wand_frames=300, validation_frames=0)
+    sim = simulate_session(cfg, np.random.default_rng(1))
+    sizes = [(c.width_px, c.height_px) for c in sim.rig.cameras]
+    static = calibrate_static(sim.static.observations, THREE_AXIS_FRAME, sizes)
+    seen: list[tuple[object, object]] = []
+    real = pipeline.refine_in_unit
+
+    def spy(*args, warm_start=None, **kwargs):  # type: ignore[no-untyped-def]
+        out = real(*args, warm_start=warm_start, **kwargs)
+        seen.append((warm_start, out))
+        return out
+
+    monkeypatch.setattr(pipeline, 'refine_in_unit', spy)
+    stage = wand_stage(
+        static.rig, static.samples, sim.wand.observations, THREE_AXIS_FRAME, L_MM,
+        PipelineConfig(),
+    )  # fmt: skip
+    assert stage.rematch.passes >= 2 and len(seen) == stage.rematch.passes
+    assert seen[0][0] is None
+    first = seen[0][1]
+    for (_, prev), (warm, out) in zip(seen[:-1], seen[1:], strict=True):
+        assert warm is prev.warm and warm is not None  # type: ignore[attr-defined]
+        assert out.iterations < first.iterations  # type: ignore[attr-defined]
