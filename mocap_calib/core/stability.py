@@ -5,8 +5,8 @@ fitted by one pose: the refinement settles between the two, and the error it lea
 small against the wand's (0.7 px at 3 m for 2 mm) but systematic. For every camera and
 split point (a quarter, half and three quarters of its samples, in frame order), the
 wand markers it saw are triangulated by the *other* cameras of the refined rig, its pose
-is solved on each segment separately with its intrinsics held (PnP, iterative, from the
-refined pose), and the two poses are compared by their Mahalanobis distance
+is solved on each segment separately with its intrinsics held, and the two poses are
+compared by their Mahalanobis distance
 
     d2 = (p1 - p2)^T (S1 + S2)^-1 (p1 - p2),   p = (rvec, t) (6,)
 
@@ -14,6 +14,17 @@ with ``S = s^2 (J^T J)^-1`` each segment's covariance (J the reprojection Jacobi
 the pose, ``s`` the segment's RMS residual per coordinate). Without motion ``d2`` is
 chi-square with 6 degrees of freedom (mean 6); the gate refuses a camera whose largest
 ``d2`` over the split points exceeds its limit.
+
+A segment's pose is one Gauss-Newton step from the refined pose: the segments' poses
+differ from it by far less than the linearisation's reach (a 2 mm bump moves the image
+by ~0.7 px), so the camera's points are projected once at the refined pose with J, and
+each segment's normal equations (``J^T J``, ``J^T r``, ``r^T r`` summed over its rows,
+the sums between split points shared by the three splits) give p, s (``|r - J dp|`` at
+the step) and S. Against the iterative PnP from the refined pose on each segment
+(cv2.solvePnP, 6 per camera, which it replaced), on the true rig of 1000-frame sessions
+(paper4, the camera's whole move in the second segment): d2 within 4e-4 relative
+without motion, 2e-3 for a 2 mm bump, 3e-3 for 0.1 degree, 2 % for 20 mm or 1 degree
+(d2 in the 10^5), every split frame the same.
 
 That holds for a rig that fits every camera's samples. A rig refined on a bumped camera's
 two poses does not: it settles between them, and the other cameras' poses and intrinsics
@@ -69,25 +80,28 @@ class CameraMotion:
     held: tuple[str, ...] = ()
 
 
-def _pose(
-    X: Array, uv: Array, K: Array, dist: Array, rvec0: Array, tvec0: Array
-) -> tuple[Array, Array] | None:
-    """PnP from the given pose; (p (6,), covariance (6, 6)) or None."""
-    ok, rvec, tvec = cv2.solvePnP(
-        X, uv, K, dist, rvec0.copy(), tvec0.copy(), True, cv2.SOLVEPNP_ITERATIVE
-    )
-    if not ok:
-        return None
-    proj, jac = cv2.projectPoints(X, rvec, tvec, K, dist)
-    r = (proj.reshape(-1, 2) - uv).ravel()
-    J = jac[:, :6]
-    dof = max(r.size - 6, 1)
-    s2 = float(r @ r) / dof
+def _pose(A: Array, g: Array, rss: float, rows: int, p0: Array) -> tuple[Array, Array] | None:
+    """One segment's pose by one Gauss-Newton step from the refined pose ``p0`` (6,).
+
+    Args:
+        A: (6, 6) ``J^T J`` over the segment's rows, J the reprojection Jacobian at ``p0``
+            (px per rad of rvec and per mm of ``t_cw_mm``).
+        g: (6,) ``J^T r``, r the residuals ``uv - project(p0)`` (px).
+        rss: ``r^T r`` (px^2).
+        rows: the segment's points (2 residuals each).
+        p0: (6,) ``(rvec, t_cw_mm)`` of the refined rig.
+
+    Returns:
+        (p (6,), covariance (6, 6)) or None (``J^T J`` singular).
+    """
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        A_inv = np.asarray(np.linalg.inv(A), dtype=np.float64)
     except np.linalg.LinAlgError:
         return None
-    return np.concatenate([rvec.ravel(), tvec.ravel()]), cov
+    dp = A_inv @ g
+    # |r - J dp|^2 at the solution of the normal equations
+    s2 = max(rss - float(g @ dp), 0.0) / max(2 * rows - 6, 1)
+    return p0 + dp, s2 * A_inv
 
 
 def _test_camera(
@@ -124,15 +138,31 @@ def _test_camera(
     uv = uv_all[rows, c]
     K = np.array(cam.K)
     dist = np.array(cam.dist)
-    rvec0 = rvec_from_rotation(cam.R_cw).reshape(3, 1)
-    tvec0 = np.array(cam.t_cw_mm).reshape(3, 1)
+    rvec0 = rvec_from_rotation(cam.R_cw)
+    tvec0 = np.array(cam.t_cw_mm)
+    p0 = np.concatenate([rvec0, tvec0])
+    splits = [int(round(q * rows.size)) for q in _SPLITS]
+    splits = [k for k in splits if k >= _MIN_SEGMENT and rows.size - k >= _MIN_SEGMENT]
+    if not splits:
+        return nan
+    # one projection of every row at the refined pose; the normal equations of each
+    # segment are sums over the rows between the splits (px, px^2)
+    proj, jac = cv2.projectPoints(X, rvec0.reshape(3, 1), tvec0.reshape(3, 1), K, dist)
+    J = jac[:, :6]
+    r = (uv - proj.reshape(-1, 2)).ravel()
+    edges = [0, *splits, rows.size]
+    pairs = zip(edges[:-1], edges[1:], strict=True)
+    parts = [(J[2 * i : 2 * j], r[2 * i : 2 * j]) for i, j in pairs]
+    JtJ = np.array([Jp.T @ Jp for Jp, _ in parts])  # (P, 6, 6), P = len(splits) + 1
+    Jtr = np.array([Jp.T @ rp for Jp, rp in parts])  # (P, 6)
+    rtr = np.array([rp @ rp for _, rp in parts])  # (P,)
+    # segment 1 of split n: parts 0..n (head[n]); segment 2: parts n+1.. (tail[n + 1])
+    head = [np.cumsum(x, axis=0) for x in (JtJ, Jtr, rtr)]
+    tail = [np.cumsum(x[::-1], axis=0)[::-1] for x in (JtJ, Jtr, rtr)]
     best = nan
-    for q in _SPLITS:
-        k = int(round(q * rows.size))
-        if k < _MIN_SEGMENT or rows.size - k < _MIN_SEGMENT:
-            continue
-        a = _pose(X[:k], uv[:k], K, dist, rvec0, tvec0)
-        b = _pose(X[k:], uv[k:], K, dist, rvec0, tvec0)
+    for n, k in enumerate(splits):
+        a = _pose(head[0][n], head[1][n], float(head[2][n]), k, p0)
+        b = _pose(tail[0][n + 1], tail[1][n + 1], float(tail[2][n + 1]), rows.size - k, p0)
         if a is None or b is None:
             continue
         d = a[0] - b[0]
@@ -179,7 +209,7 @@ def camera_motion(
     A moved camera spoils the points the others are tested on: with its one refined pose
     it triangulates the wand off by a share of its move, one way before the bump and the
     other way after, so the cameras that share its points see their own two segments
-    differ too (simulated 2 mm bumps: the moved camera's d2 625-1332, innocent cameras
+    differ too (simulated 2 mm bumps: the moved camera's d2 625-1334, innocent cameras
     120-270). With ``limit``, the test is therefore repeated with the cameras found
     moved held out: the camera with the largest ``d2`` above ``limit`` is taken as
     moved, the others are tested again on points triangulated without it, and so on

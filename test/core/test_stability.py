@@ -129,3 +129,46 @@ def test_a_refit_that_fails_leaves_the_rig_it_was_given() -> None:
         s.rig, w, limit=100.0
     )
     assert calls
+
+
+@pytest.mark.parametrize(
+    ('turn_rad', 'shift_mm', 'within'),
+    [(0.0, 0.0, 1e-2), (0.0, 2.0, 1e-2), (np.radians(0.1), 0.0, 1e-2), (0.0, 20.0, 1.0)],
+)
+def test_the_gauss_newton_step_gives_the_pose_pnp_gives(
+    turn_rad: float, shift_mm: float, within: float
+) -> None:
+    """A segment's pose by one Gauss-Newton step from the refined pose (``_pose``) is the
+    pose the iterative PnP from there finds, to a small part of its own uncertainty: its
+    Mahalanobis distance under ``within`` (a 2 mm or 0.1 degree bump; 20 mm: under one
+    sigma, the linearisation's error grows with the move)."""
+    import cv2
+
+    from mocap_calib.core.stability import _pose
+
+    rng = np.random.default_rng(3)
+    K = np.array([[1100.0, 0.0, 640.0], [0.0, 1100.0, 512.0], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.1, 0.05, 0.0005, -0.0003, 0.0])
+    p0 = np.array([0.1, -0.2, 0.05, 50.0, -30.0, 3000.0])  # (rvec, t_cw_mm)
+    X = rng.uniform([-800.0, -600.0, -500.0], [800.0, 600.0, 500.0], size=(400, 3))
+    moved = p0 + np.array([turn_rad, 0.0, 0.0, shift_mm, 0.0, 0.0])
+    uv, _ = cv2.projectPoints(X, moved[:3], moved[3:], K, dist)
+    uv = uv.reshape(-1, 2) + rng.normal(0.0, 0.15, size=(len(X), 2))
+    proj, jac = cv2.projectPoints(X, p0[:3], p0[3:], K, dist)
+    J = np.asarray(jac[:, :6], dtype=np.float64)
+    r = (uv - proj.reshape(-1, 2)).ravel()
+    out = _pose(J.T @ J, J.T @ r, float(r @ r), len(X), p0)
+    assert out is not None
+    p, S = out
+    ok, rvec, tvec = cv2.solvePnP(
+        X, uv, K, dist, p0[:3].reshape(3, 1).copy(), p0[3:].reshape(3, 1).copy(), True,
+        cv2.SOLVEPNP_ITERATIVE,
+    )  # fmt: skip
+    assert ok
+    d = p - np.concatenate([rvec.ravel(), tvec.ravel()])
+    assert float(d @ np.linalg.solve(S, d)) < within
+    # and the move it found, against the move made: a stand-out
+    e = moved - p
+    if shift_mm > 0 or turn_rad > 0:
+        assert float((moved - p0) @ np.linalg.solve(S, moved - p0)) > 100.0
+    assert float(e @ np.linalg.solve(S, e)) < 30.0
