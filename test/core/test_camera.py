@@ -193,11 +193,67 @@ def test_compiled_triangulation_equals_the_numpy_batch(
         got, got_valid = results[True, iterations]
         np.testing.assert_array_equal(got_valid, want_valid)
         assert not got_valid[:6].any() and np.isnan(got[:6]).all()
-        tol = 1e-9 if iterations else 1e-6  # the linear solution alone: eigenvector rounding
+        tol = 1e-9 if iterations else 1e-6  # the linear solution alone: its 3 x 3 solve's rounding
         np.testing.assert_allclose(got[got_valid], want[want_valid], rtol=0, atol=tol)
     # and the refined points are the least-squares points: near the truth
     err = np.linalg.norm(results[True, 3][0] - X, axis=1)[results[True, 3][1]]
     assert np.median(err) < 1.0
+
+
+def _null_vector_points(cams: list, xy: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(N, 3) eq. 6's homogeneous DLT (the smallest eigenvector of A^T A, as triangulate
+    started before the inhomogeneous DLT) polished by the same 3 Gauss-Newton steps."""
+    import importlib
+
+    tri = importlib.import_module('mocap_calib.core.geometry.triangulate')
+    n, c_count = mask.shape
+    Rt = np.stack([np.hstack([c.R_cw * 1000.0, c.t_cw_mm[:, None]]) for c in cams])
+    A = np.zeros((n, 2 * c_count, 4))
+    A[:, 0::2] = (xy[:, :, 0:1] * Rt[None, :, 2] - Rt[None, :, 0]) * mask[:, :, None]
+    A[:, 1::2] = (xy[:, :, 1:2] * Rt[None, :, 2] - Rt[None, :, 1]) * mask[:, :, None]
+    Xh = np.linalg.eigh(np.matmul(np.transpose(A, (0, 2, 1)), A))[1][:, :, 0]
+    X = Xh[:, :3] / Xh[:, 3:4] * 1000.0
+    out: np.ndarray = tri._gauss_newton(cams, xy, mask, X, 3)
+    return out
+
+
+@pytest.mark.parametrize('compiled', [False, True])
+def test_the_inhomogeneous_start_polishes_to_the_null_vectors_point(
+    compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The inhomogeneous DLT start and eq. 6's null vector give the same points after the
+    Gauss-Newton steps: a room's points where they are in the images, and two cameras
+    100 mm apart seeing points 3 and 10 m away, 10 mm apart at 3 m (nearly parallel
+    rays: there 3 steps leave ~1e-8 mm from either start)."""
+    import importlib
+
+    tri = importlib.import_module('mocap_calib.core.geometry.triangulate')
+    monkeypatch.setattr(tri, 'COMPILED', compiled)
+    rng = np.random.default_rng(11)
+    cams = list(make_rig('paper4', rng).cameras)
+    centre = -cams[0].R_cw.T @ cams[0].t_cw_mm
+    room = np.column_stack([rng.uniform(-1500, 1500, (600, 2)), rng.uniform(0, 2000, 600)])
+    cases = [(cams, room, 1e-9, 0.0)]  # (rig, points, atol mm, rtol)
+    for baseline_mm, distance_mm, atol_mm, rtol in (
+        (100.0, 3e3, 1e-9, 0.0),
+        (100.0, 1e4, 1e-9, 0.0),
+        (10.0, 3e3, 0.0, 1e-10),
+    ):
+        other = cams[0].replace(t_cw_mm=cams[0].t_cw_mm + np.array([baseline_mm, 0.0, 0.0]))
+        ahead = centre + distance_mm * cams[0].R_cw[2]
+        ahead = ahead + rng.normal(0.0, 0.05 * distance_mm, (300, 3))
+        cases.append(([cams[0], other], ahead, atol_mm, rtol))
+    for rig, X, atol_mm, rtol in cases:
+        uv = np.stack([c.project(X) for c in rig], axis=1)
+        uv += rng.normal(0.0, 0.15, uv.shape)
+        size = np.array([[c.width_px, c.height_px] for c in rig])
+        mask = np.all((uv >= 0) & (uv < size[None]), axis=2)
+        xy = tri.undistort_views(rig, uv, mask)
+        got, valid = tri.triangulate_normalized(rig, xy, mask)
+        rows = mask.sum(axis=1) >= 2
+        assert rows.sum() > 250 and np.array_equal(valid, rows)
+        want = _null_vector_points(rig, xy[rows], mask[rows])
+        np.testing.assert_allclose(got[rows], want, rtol=rtol, atol=atol_mm)
 
 
 def test_compiled_undistort_views_equal_to_the_bit(monkeypatch: pytest.MonkeyPatch) -> None:

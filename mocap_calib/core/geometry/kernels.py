@@ -181,61 +181,10 @@ def assign_rows(cost, col4row):
 
 
 @compiled.njit(cache=True, nogil=True)
-def _smallest_eigenvector4(M, v):
-    """The unit eigenvector of the symmetric (4, 4) ``M`` (overwritten) with the smallest
-    eigenvalue, into ``v`` (4,): cyclic Jacobi rotations until the off-diagonal is zero to
-    rounding (Golub & Van Loan, *Matrix Computations*, 8.5)."""
-    V = np.eye(4)
-    for _ in range(60):
-        off = 0.0
-        scale = 0.0
-        for p in range(4):
-            scale += M[p, p] * M[p, p]
-            for q in range(p + 1, 4):
-                off += M[p, q] * M[p, q]
-        if off <= 1e-32 * scale:
-            break
-        for p in range(3):
-            for q in range(p + 1, 4):
-                apq = M[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (M[q, q] - M[p, p]) / (2.0 * apq)
-                tan = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    tan = -tan
-                cos = 1.0 / math.sqrt(tan * tan + 1.0)
-                sin = tan * cos
-                for k in range(4):  # M <- M J (columns p, q)
-                    mkp = M[k, p]
-                    mkq = M[k, q]
-                    M[k, p] = cos * mkp - sin * mkq
-                    M[k, q] = sin * mkp + cos * mkq
-                for k in range(4):  # M <- J^T M (rows p, q)
-                    mpk = M[p, k]
-                    mqk = M[q, k]
-                    M[p, k] = cos * mpk - sin * mqk
-                    M[q, k] = sin * mpk + cos * mqk
-                M[p, q] = 0.0
-                M[q, p] = 0.0
-                for k in range(4):
-                    vkp = V[k, p]
-                    vkq = V[k, q]
-                    V[k, p] = cos * vkp - sin * vkq
-                    V[k, q] = sin * vkp + cos * vkq
-    best = 0
-    for p in range(1, 4):
-        if M[p, p] < M[best, best]:
-            best = p
-    for k in range(4):
-        v[k] = V[k, best]
-
-
-@compiled.njit(cache=True, nogil=True)
-def solve3(M, g, out):
-    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
-    a = np.empty((3, 3))
-    b = np.empty(3)
+def solve3_in(M, g, out, a, b):
+    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept),
+    in the caller's work buffers ``a`` (3, 3) and ``b`` (3,) (overwritten): no allocation
+    per call in a loop over points."""
     for i in range(3):
         b[i] = g[i]
         for j in range(3):
@@ -271,14 +220,27 @@ def solve3(M, g, out):
 
 
 @compiled.njit(cache=True, nogil=True)
+def solve3(M, g, out):
+    """``out = M^-1 g`` for a (3, 3) ``M`` (LU with partial pivoting; ``M``, ``g`` kept)."""
+    solve3_in(M, g, out, np.empty((3, 3)), np.empty(3))
+
+
+@compiled.njit(cache=True, nogil=True)
 def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
     """Triangulate N points from ideal normalised views, point by point (paper eq. 6).
 
     What :func:`~mocap_calib.core.geometry.triangulate.triangulate_normalized` computes
-    batched in numpy: the null vector of the (2 C, 4) DLT system (the smallest
-    eigenvector of its ``A^T A``, world coordinates scaled by ``world_scale``), then
-    ``iterations`` Gauss-Newton steps on the focal-weighted normalised reprojection error
-    (``H + 1e-12 tr(H) I``); the same points to rounding (~1e-12 mm).
+    batched in numpy. The start is the inhomogeneous DLT: eq. 6's (2 C, 4) system ``A``
+    with the point's last homogeneous coordinate fixed to 1, i.e. the minimiser of
+    ``|A [X; 1]|^2``, ``X = -M[:3, :3]^-1 M[:3, 3]`` from ``M = A^T A`` (world coordinates
+    scaled by ``world_scale``; one 3 x 3 LU, :func:`solve3_in`). It is not eq. 6's null
+    vector (the smallest eigenvector of ``M``, 4 x 4 Jacobi: 1.1 of 1.5 us a point), but
+    both minimise an algebraic error near the reprojection error's minimum, and the
+    ``iterations`` Gauss-Newton steps on the focal-weighted normalised
+    reprojection error (``H + 1e-12 tr(H) I``) then reach the same point to rounding
+    (README, issue 18). A singular ``M[:3, :3]`` (a NaN view, rays parallel to rounding)
+    gives a non-finite start and is not valid, as the null vector's ``Xh[3] = 0`` did;
+    nearly parallel rays give a far, finite start, as before.
 
     Args:
         R: (C, 3, 3) world-to-camera rotations; t: (C, 3) translations, mm; f: (C,) mean
@@ -292,8 +254,10 @@ def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
     n = xy.shape[0]
     c_count = R.shape[0]
     M = np.empty((4, 4))
-    Xh = np.empty(4)
     a = np.empty(4)
+    lu = np.empty((3, 3))
+    lu_b = np.empty(3)
+    rhs = np.empty(3)
     X = np.empty(3)
     H = np.empty((3, 3))
     g = np.empty(3)
@@ -325,10 +289,12 @@ def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
                 for p in range(4):
                     for q in range(4):
                         M[p, q] += a[p] * a[q]
-        _smallest_eigenvector4(M, Xh)
+        for k in range(3):
+            rhs[k] = -M[k, 3]
+        solve3_in(M, rhs, X, lu, lu_b)  # M[:3, :3] of the 4 x 4 M
         finite = True
         for k in range(3):
-            X[k] = Xh[k] / Xh[3] * world_scale
+            X[k] *= world_scale
             if not math.isfinite(X[k]):
                 finite = False
         if not finite:
@@ -362,7 +328,7 @@ def triangulate_rows(R, t, f, xy, mask, iterations, world_scale, out, valid):
             damp = 1e-12 * (H[0, 0] + H[1, 1] + H[2, 2])
             for p in range(3):
                 H[p, p] += damp
-            solve3(H, g, step)
+            solve3_in(H, g, step, lu, lu_b)
             for k in range(3):
                 X[k] -= step[k]
         valid[i] = True

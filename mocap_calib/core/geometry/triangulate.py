@@ -1,7 +1,8 @@
 """Multi-view triangulation: linear DLT on undistorted points (paper eq. 6) + Gauss-Newton.
 
 Vectorised over points: every point has one observation slot per camera and a boolean
-visibility mask, so N points in C cameras are solved as one batched 4 x 4 eigendecomposition.
+visibility mask, so N points in C cameras start from one batched 3 x 3 solve (the
+inhomogeneous DLT of eq. 6's system, :func:`triangulate_normalized`).
 Compiled (:func:`~mocap_calib.core.geometry.kernels.triangulate_rows`, point by point, the
 same operations) unless ``MOCAP_CALIB_NUMBA=0`` (:data:`COMPILED`): a calibration
 triangulates ~85,000 points in ~50 calls (gates, frame checks, re-matches), ~8 us a point
@@ -80,14 +81,14 @@ def triangulate_normalized(
     points = np.full((n, 3), np.nan)
     if not np.any(valid):
         return points, valid
-    # the null vector of A (eq. 6): the eigenvector of A^T A (4 x 4) with the smallest
-    # eigenvalue, the same solution as A's SVD (A is scaled: _WORLD_SCALE_MM), batched
-    # 2-3x faster; the Gauss-Newton steps below polish it
+    # the inhomogeneous DLT (eq. 6's A with the last homogeneous coordinate 1): the
+    # minimiser of |A [X; 1]|^2, X = -M[:3, :3]^-1 M[:3, 3] from M = A^T A (4 x 4, A scaled:
+    # _WORLD_SCALE_MM), by Cramer's rule batched (a singular M[:3, :3] gives a non-finite X:
+    # not valid); the Gauss-Newton steps below polish it to the same point as from eq. 6's
+    # null vector (kernels.triangulate_rows says why it is the start)
     Av = A[valid]
-    _, vecs = np.linalg.eigh(np.matmul(np.transpose(Av, (0, 2, 1)), Av))
-    Xh = vecs[:, :, 0]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        X = Xh[:, :3] / Xh[:, 3:4] * _WORLD_SCALE_MM
+    M = np.matmul(np.transpose(Av, (0, 2, 1)), Av)
+    X = _solve3_cramer(M[:, :3, :3], -M[:, :3, 3]) * _WORLD_SCALE_MM
     good = np.all(np.isfinite(X), axis=1)
     idx = np.flatnonzero(valid)
     valid[idx[~good]] = False
@@ -97,6 +98,19 @@ def triangulate_normalized(
             cameras, xy_n[valid], mask[valid], points[valid], refine_iterations
         )
     return points, valid
+
+
+def _solve3_cramer(M: Array, b: Array) -> Array:
+    """(N, 3) ``M^-1 b`` for (N, 3, 3) ``M`` and (N, 3) ``b`` by Cramer's rule (never
+    raises: a singular ``M`` gives inf / NaN rows)."""
+    c0 = np.cross(M[:, :, 1], M[:, :, 2])  # the adjugate's rows
+    c1 = np.cross(M[:, :, 2], M[:, :, 0])
+    c2 = np.cross(M[:, :, 0], M[:, :, 1])
+    det = np.einsum('ni,ni->n', M[:, :, 0], c0)
+    adj_b = np.stack([np.einsum('ni,ni->n', c, b) for c in (c0, c1, c2)], axis=1)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        X: Array = adj_b / det[:, None]
+    return X
 
 
 def _triangulate_compiled(
