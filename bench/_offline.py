@@ -69,6 +69,20 @@ def ab_arguments(doc: str, *, runs: int) -> argparse.ArgumentParser:
     return ap
 
 
+def ab_parse(
+    ap: argparse.ArgumentParser, child: Callable[[argparse.Namespace], None]
+) -> argparse.Namespace | None:
+    """Parse ``ap`` (:func:`ab_arguments` and your own): in a child process (``--child``)
+    run ``child(args)`` and return None; else the arguments, ``--baseline-src`` required."""
+    a = ap.parse_args()
+    if a.child is not None:
+        child(a)
+        return None
+    if a.baseline_src is None:
+        ap.error('--baseline-src DIR is required')
+    return a
+
+
 def ab_runs(
     a: argparse.Namespace,
     run_one: Callable[[Path, str], Run],

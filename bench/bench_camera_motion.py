@@ -25,7 +25,7 @@ import json
 import statistics
 from pathlib import Path
 
-from _offline import Run, ab_arguments, ab_runs, offline_args, run_json_child
+from _offline import Run, ab_arguments, ab_parse, ab_runs, offline_args, run_json_child
 
 
 def child(preset: str, frames: int, seed: int, repeats: int) -> None:
@@ -52,12 +52,9 @@ def child(preset: str, frames: int, seed: int, repeats: int) -> None:
 def main() -> None:
     ap = ab_arguments(__doc__, runs=3)
     ap.add_argument('--repeats', type=int, default=5)
-    a = ap.parse_args()
-    if a.child is not None:
-        child(a.child, a.frames, a.seed, a.repeats)
+    a = ab_parse(ap, lambda c: child(c.child, c.frames, c.seed, c.repeats))
+    if a is None:
         return
-    if a.baseline_src is None:
-        ap.error('--baseline-src DIR is required')
     import numpy as np
 
     def show(r: int, name: str, d: Run, load: str) -> None:

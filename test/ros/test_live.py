@@ -418,10 +418,15 @@ def test_status_once_without_a_calibrator_says_so() -> None:
     )
 
 
-def test_stubborn_children_get_sigterm_then_the_stacks_signal(tmp_path: Path) -> None:
+def _stop_one_that_ignores_sigint_and_sigterm(
+    tmp_path: Path, name: str, prelude: str = ''
+) -> tuple[Supervisor, str]:
+    """Supervise a child that ignores SIGINT and SIGTERM (after ``prelude``) beside one that
+    fails once it is up; returns the supervisor after its run (exit 1) and its output."""
     ready = tmp_path / 'ready'
     stubborn = (
         'import signal, time, pathlib\n'
+        f'{prelude}'
         'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
         'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
         f'pathlib.Path({str(ready)!r}).touch()\n'
@@ -431,15 +436,21 @@ def test_stubborn_children_get_sigterm_then_the_stacks_signal(tmp_path: Path) ->
              '    time.sleep(0.01)\nraise SystemExit(2)\n')  # fmt: skip
     out = _Lines()
     sup = Supervisor(
-        [ProcessSpec('stubborn', (PY, '-c', stubborn)), ProcessSpec('failer', (PY, '-c', waits))],
+        [ProcessSpec(name, (PY, '-c', stubborn)), ProcessSpec('failer', (PY, '-c', waits))],
         stop_timeout_s=0.5,
         kill_timeout_s=0.5,
         out=out,
+        env={**os.environ, 'PYTHONPATH': str(ROOT)},
     )  # type: ignore[arg-type]
     assert sup.run() == 1
-    assert 'SIGTERM to stubborn' in out.text and 'SIGUSR1 to stubborn' in out.text
+    assert f'SIGTERM to {name}' in out.text and f'SIGUSR1 to {name}' in out.text
+    return sup, out.text
+
+
+def test_stubborn_children_get_sigterm_then_the_stacks_signal(tmp_path: Path) -> None:
+    sup, text = _stop_one_that_ignores_sigint_and_sigterm(tmp_path, 'stubborn')
     # it registered no stack dump (not a node of ours): SIGUSR1's default action ended it
-    assert sup.children[0].returncode == -signal.SIGUSR1 and 'SIGKILL' not in out.text
+    assert sup.children[0].returncode == -signal.SIGUSR1 and 'SIGKILL' not in text
     assert _gone(sup.children[0].proc.pid)
 
 
@@ -447,37 +458,22 @@ def test_a_child_that_does_not_stop_says_where_before_sigkill(tmp_path: Path) ->
     """A node stuck after SIGINT and SIGTERM writes every thread's stack on the
     supervisor's SIGUSR1, which the log keeps, and is killed after that; the wait is for
     the stacks to come, not a fixed time."""
-    ready = tmp_path / 'ready'
-    stuck = (
-        'import signal, threading, time, pathlib\n'
+    prelude = (
+        'import threading\n'
         'from mocap_calib.ros.stacks import dump_stacks_on_signal\n'
         'dump_stacks_on_signal()\n'
-        'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
-        'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
         'def held_in_shutdown():\n'
         '    threading.Event().wait()\n'
         'threading.Thread(target=held_in_shutdown, daemon=True).start()\n'
-        f'pathlib.Path({str(ready)!r}).touch()\n'
-        'time.sleep(120)\n'
     )
-    waits = (f'import os, time\nwhile not os.path.exists({str(ready)!r}):\n'
-             '    time.sleep(0.01)\nraise SystemExit(2)\n')  # fmt: skip
-    out = _Lines()
-    sup = Supervisor(
-        [ProcessSpec('stuck', (PY, '-c', stuck)), ProcessSpec('failer', (PY, '-c', waits))],
-        stop_timeout_s=0.5,
-        kill_timeout_s=0.5,
-        out=out,
-        env={**os.environ, 'PYTHONPATH': str(ROOT)},
-    )  # type: ignore[arg-type]
-    assert sup.run() == 1
-    text = out.text
+    sup, text = _stop_one_that_ignores_sigint_and_sigterm(tmp_path, 'stuck', prelude)
     assert text.index('SIGTERM to stuck') < text.index('SIGUSR1 to stuck: where each is stuck')
     assert text.index('SIGUSR1 to stuck') < text.index('SIGKILL to stuck')
     stacks = [line for line in text.splitlines() if line.startswith('[stuck] ')]
     assert any('(most recent call first):' in line for line in stacks), text
     assert any('in held_in_shutdown' in line for line in stacks), text  # the other thread
     assert sup.children[0].returncode == -signal.SIGKILL
+    assert _gone(sup.children[0].proc.pid)
 
 
 def test_a_child_that_may_finish_does_not_stop_the_set(tmp_path: Path) -> None:
