@@ -4,9 +4,9 @@
 the session ``bench/profile_calibrate.py`` simulates (0.15 px noise, 3 % dropout, 1 %
 ghosts, distortion; room16 at 2048x1536); ``run_json_child`` runs a benchmark's
 ``--child`` mode with another source tree first on ``sys.path`` (an A/B baseline) and
-returns the JSON line it printed last; ``ab_arguments`` and ``ab_runs`` are the A/B
-benchmarks' common command line and their alternating runs. mocap_calib is imported
-inside the functions, so the tree the child chose is the one used.
+returns the JSON line it printed last; ``ab_arguments``, ``ab_parse``, ``ab_alternate``
+and ``ab_runs`` are the A/B benchmarks' common command line and their alternating runs.
+mocap_calib is imported inside the functions, so the tree the child chose is the one used.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def ab_parse(
     """Parse ``ap`` (:func:`ab_arguments` and your own): in a child process (``--child``)
     run ``child(args)`` and return None; else the arguments, ``--baseline-src`` required."""
     a = ap.parse_args()
-    if a.child is not None:
+    if a.child:  # a preset name (ab_arguments) or a store_true flag
         child(a)
         return None
     if a.baseline_src is None:
@@ -83,23 +83,32 @@ def ab_parse(
     return a
 
 
+def ab_alternate(
+    a: argparse.Namespace,
+    run_one: Callable[[Path], Run],
+    show: Callable[[int, str, Run, str], None],
+) -> dict[str, list[Run]]:
+    """``a.runs`` runs of ``run_one(src)`` by this tree (``new``) and by
+    ``a.baseline_src`` (``baseline``), alternating, each shown by ``show(run index,
+    variant, result, load average text)``; returns ``{variant: results}``."""
+    root = Path(__file__).resolve().parents[1]
+    variants = {'new': root, 'baseline': a.baseline_src.resolve()}
+    results: dict[str, list[Run]] = {name: [] for name in variants}
+    for r in range(a.runs):
+        for name, src in variants.items():
+            d = run_one(src)
+            results[name].append(d)
+            show(r, name, d, ', '.join(f'{v:.1f}' for v in os.getloadavg()))
+    return results
+
+
 def ab_runs(
     a: argparse.Namespace,
     run_one: Callable[[Path, str], Run],
     show: Callable[[int, str, Run, str], None],
 ) -> Iterator[tuple[str, dict[str, list[Run]]]]:
-    """Per preset of ``a.presets``: ``a.runs`` runs of ``run_one(src, preset)`` by this
-    tree (``new``) and by ``a.baseline_src`` (``baseline``), alternating, each shown by
-    ``show(run index, variant, result, load average text)``; yields ``(preset, {variant:
-    results})``."""
-    root = Path(__file__).resolve().parents[1]
-    variants = {'new': root, 'baseline': a.baseline_src.resolve()}
+    """Per preset of ``a.presets``: :func:`ab_alternate` of ``run_one(src, preset)``;
+    yields ``(preset, {variant: results})``."""
     for preset in a.presets.split(','):
         print(f'== {preset}: {a.frames} wand frames, seed {a.seed}', flush=True)
-        results: dict[str, list[Run]] = {name: [] for name in variants}
-        for r in range(a.runs):
-            for name, src in variants.items():
-                d = run_one(src, preset)
-                results[name].append(d)
-                show(r, name, d, ', '.join(f'{v:.1f}' for v in os.getloadavg()))
-        yield preset, results
+        yield preset, ab_alternate(a, lambda src, p=preset: run_one(src, p), show)

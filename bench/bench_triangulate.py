@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _offline import run_json_child  # noqa: E402
+from _offline import Run, ab_alternate, ab_parse, run_json_child  # noqa: E402
 
 
 def _problem(cameras: int, points: int, seed: int) -> tuple[object, ...]:
@@ -91,32 +90,25 @@ def main() -> None:
     ap.add_argument('--repeats', type=int, default=20)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
-    a = ap.parse_args()
-    if a.child:
-        child(a.cameras, a.points, a.seed, a.repeats)
+    a = ab_parse(ap, lambda c: child(c.cameras, c.points, c.seed, c.repeats))
+    if a is None:
         return
-    if a.baseline_src is None:
-        ap.error('--baseline-src DIR is required')
     import numpy as np
 
     args = ['--cameras', str(a.cameras), '--points', str(a.points), '--seed', str(a.seed)]
     args += ['--repeats', str(a.repeats)]
-    root = Path(__file__).resolve().parents[1]
-    variants = {'new': root, 'baseline': a.baseline_src.resolve()}
-    runs: dict[str, list[dict[str, object]]] = {k: [] for k in variants}
+
+    def show(r: int, name: str, d: Run, load: str) -> None:
+        print(
+            f'   run {r + 1} {name:8s} ({d["path"]}) linear start {d["ns_0"]:.0f} ns, '
+            f'with 3 Gauss-Newton steps {d["ns_3"]:.0f} ns a point  load {load}',
+            flush=True,
+        )
+
     print(f'== {a.cameras} cameras, {a.points} points, seed {a.seed}', flush=True)
-    for r in range(a.runs):
-        for name, src in variants.items():
-            d = run_json_child(__file__, src, args)
-            runs[name].append(d)
-            load = ', '.join(f'{v:.1f}' for v in os.getloadavg())
-            print(
-                f'   run {r + 1} {name:8s} ({d["path"]}) linear start {d["ns_0"]:.0f} ns, '
-                f'with 3 Gauss-Newton steps {d["ns_3"]:.0f} ns a point  load {load}',
-                flush=True,
-            )
+    runs = ab_alternate(a, lambda src: run_json_child(__file__, src, args), show)
     for key, what in (('ns_0', 'linear start'), ('ns_3', 'with 3 Gauss-Newton steps')):
-        mn, mb = (statistics.median(float(d[key]) for d in runs[k]) for k in variants)
+        mn, mb = (statistics.median(float(d[key]) for d in runs[k]) for k in ('new', 'baseline'))
         print(f'   median {what}: new {mn:.0f} ns, baseline {mb:.0f} ns, ratio {mb / mn:.2f}x')
     new = np.asarray(runs['new'][-1]['points'], dtype=float)
     base = np.asarray(runs['baseline'][-1]['points'], dtype=float)
