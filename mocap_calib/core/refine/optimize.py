@@ -741,7 +741,7 @@ def _warm_vector(
     frames it had, the others' triangulated by its cameras (those that cannot be keep
     ``x0``'s); None when ``warm`` is of another camera model or camera count.
 
-    ``wand``: the valid wand samples of ``problem`` (its frames, in its order).
+    ``wand``: the samples ``problem`` was built of (its frames: those valid, in order).
     """
     nc = problem.n_camera_params
     if not np.array_equal(warm.free, problem.free) or warm.x.size != nc + 6 * warm.frame.size:
@@ -755,8 +755,9 @@ def _warm_vector(
     if rest.size:
         rig = rig_from_params(full_camera_params(x, problem), start_rig)
         c = len(rig.cameras)
+        rows = np.flatnonzero(wand.valid)[rest]  # the problem's frames among the samples'
         X, ok = triangulate(
-            rig.cameras, wand.uv_px[rest].reshape(-1, c, 2), wand.mask[rest].reshape(-1, c)
+            rig.cameras, wand.uv_px[rows].reshape(-1, c, 2), wand.mask[rows].reshape(-1, c)
         )
         both = ok.reshape(-1, 2).all(axis=1)
         pts[rest[both]] = X.reshape(-1, 2, 3)[both]
@@ -838,9 +839,7 @@ def refine(
     )
     start: _Start | None = None
     if warm_start is not None and method == 'airls':
-        xw = _warm_vector(
-            problem, x0, wand_samples.take(wand_samples.valid), warm_start, start_rig
-        )
+        xw = _warm_vector(problem, x0, wand_samples, warm_start, start_rig)
         start = None if xw is None else (xw, warm_start.damping)
     solved = spec.solve(problem, x0, cfg, initial_rig, progress, start)
     rig, x, cost_v, status, message = (
