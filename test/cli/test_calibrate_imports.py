@@ -22,9 +22,11 @@ from mocap_calib.cli import main
 #: Top-level packages the calibrate command's process must not import.
 NOT_IMPORTED = ('matplotlib', 'rclpy', 'rosbags', 'rosbag2_py', 'mcap', 'PIL', 'pandas')
 
-#: scipy's subpackages the command does not need (its solver is its own; scipy.linalg is
-#: imported by numba's start-up anyway): ~8 ms of CPU for scipy.sparse, ~0.2 s for
-#: scipy.optimize, whatever a module imports at its top.
+#: scipy's subpackages the command does not need (its solver is its own): ~8 ms of CPU for
+#: scipy.sparse, ~0.2 s for scipy.optimize, whatever a module imports at its top. With the
+#: ahead-of-time kernels (numba not imported) no scipy module at all: the DLT's RQ and the
+#: LM's Cholesky are numpy's (scipy.linalg cost ~0.2 s, with numpy.f2py and numpy.testing
+#: through scipy._lib); numba's JIT imports scipy.linalg itself.
 NOT_IMPORTED_SUBPACKAGES = ('scipy.sparse', 'scipy.optimize', 'scipy.spatial', 'scipy.stats')
 
 #: Our packages the static frame and wand command does not need: the wand-only calibration
@@ -36,7 +38,9 @@ _DRIVER = r"""
 import json, sys
 from mocap_calib.cli import main
 status = main(sys.argv[1:])
-print(json.dumps({'status': status, 'modules': sorted({m.split('.')[0] for m in sys.modules}),
+from mocap_calib.core import compiled
+print(json.dumps({'status': status, 'kernels': compiled.status().path,
+                  'modules': sorted({m.split('.')[0] for m in sys.modules}),
                   'scipy': sorted({'.'.join(m.split('.')[:2]) for m in sys.modules
                                    if m.startswith('scipy.')}),
                   'ours': sorted(m for m in sys.modules if m.startswith('mocap_calib.'))}))
@@ -76,6 +80,9 @@ def test_calibrate_imports_no_report_or_ros_package(tmp_path: Path) -> None:
     assert not loaded, f'calibrate imported {loaded} in its own process'
     loaded = sorted(set(NOT_IMPORTED_SUBPACKAGES) & set(got['scipy']))
     assert not loaded, f'calibrate imported {loaded} in its own process'
+    if got['kernels'] == 'aot':
+        loaded = sorted({'numba', 'scipy'} & set(got['modules']))
+        assert not loaded, f'calibrate imported {loaded} in its own process: {got["scipy"]}'
     loaded = sorted(
         {p for p in NOT_IMPORTED_OURS for m in got['ours'] if m == p or m.startswith(p + '.')}
     )

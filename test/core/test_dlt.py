@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.dlt import (
@@ -11,9 +12,10 @@ from mocap_calib.core.geometry.dlt import (
     decompose_projection,
     dlt_resection,
     estimate_distortion,
+    rq_decomposition,
 )
 from mocap_calib.core.static_object import THREE_AXIS_FRAME
-from mocap_calib.lab.simulate import make_rig
+from mocap_calib.lab.simulate import SimConfig, make_rig, simulate_session, truth_static_samples
 
 
 def test_dlt_recovers_noiseless_camera() -> None:
@@ -25,6 +27,47 @@ def test_dlt_recovers_noiseless_camera() -> None:
         assert np.max(np.abs(K - cam.K) / np.abs(cam.K).max()) < 1e-6
         assert np.max(np.abs(R - cam.R_cw)) < 1e-6
         assert np.max(np.abs(t - cam.t_cw_mm) / np.linalg.norm(cam.t_cw_mm)) < 1e-6
+
+
+def test_rq_equals_scipy_to_rounding() -> None:
+    """numpy's flipped QR gives LAPACK gerqf's R and Q (scipy.linalg.rq), signs included."""
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 4, 6):
+        for _ in range(50):
+            M = rng.standard_normal((n, n)) * 10.0 ** rng.uniform(-3, 4)
+            R, Q = rq_decomposition(M)
+            R_ref, Q_ref = scipy.linalg.rq(M)
+            assert np.array_equal(R, np.triu(R))
+            np.testing.assert_allclose(R, R_ref, rtol=0, atol=1e-13 * np.abs(M).max())
+            np.testing.assert_allclose(Q, Q_ref, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(R @ Q, M, rtol=0, atol=1e-13 * np.abs(M).max())
+
+
+def _scipy_decomposition(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """decompose_projection as it was, with scipy.linalg.rq: the reference."""
+    Pm = -P if np.linalg.det(P[:, :3]) < 0 else P
+    K, R = scipy.linalg.rq(Pm[:, :3])
+    D = np.diag(np.sign(np.diag(K)))
+    K, R = K @ D, D @ R
+    scale = K[2, 2]
+    return K / scale, R, np.linalg.solve(K / scale, Pm[:, 3] / scale)
+
+
+@pytest.mark.parametrize('preset', ['paper4', 'ring8', 'room16'])
+def test_decomposition_of_the_presets_dlts_equals_scipy_rq(preset: str) -> None:
+    session = simulate_session(
+        SimConfig(preset=preset, wand_frames=10, validation_frames=0), np.random.default_rng(1)
+    )
+    samples = truth_static_samples(session)
+    X = session.config.static_object.markers_w_mm
+    for c, cam in enumerate(session.rig.cameras):
+        P = dlt_resection(samples.uv_px[c], X, camera=cam.name)
+        for sign in (1.0, -1.0):
+            got = decompose_projection(sign * P)
+            ref = _scipy_decomposition(sign * P)
+            np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-12 * np.abs(ref[0]).max())
+            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-13)
+            np.testing.assert_allclose(got[2], ref[2], rtol=0, atol=1e-12 * np.abs(ref[2]).max())
 
 
 @pytest.mark.parametrize('sign', [1.0, -1.0])

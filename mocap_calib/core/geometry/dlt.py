@@ -7,7 +7,6 @@ sections 4.4.4 (normalisation), 7.1 (DLT resection) and 6.2.4 (decomposition of 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from mocap_calib.core.errors import CalibrationError
 from mocap_calib.core.geometry.camera import Array, Camera
@@ -18,6 +17,7 @@ __all__ = [
     'dlt_resection',
     'dlt_residual_px',
     'decompose_projection',
+    'rq_decomposition',
     'estimate_distortion',
     'camera_from_projection',
 ]
@@ -105,6 +105,26 @@ def dlt_residual_px(P: Array, uv_px: Array, points_w_mm: Array) -> Array:
     return np.asarray(np.linalg.norm(uv - uv_px, axis=1))
 
 
+def rq_decomposition(M: Array) -> tuple[Array, Array]:
+    """RQ decomposition ``M = R Q`` of a square matrix by numpy's QR (Householder, LAPACK).
+
+    With ``J`` the exchange matrix (ones on the anti-diagonal), ``(J M J)^T = Q' R'`` is a
+    QR, and ``M = (J R'^T J)(J Q'^T J)``: ``J R'^T J`` upper triangular, ``J Q'^T J``
+    orthogonal. The flipped QR's first Householder reflector pivots on ``M[-1, -1]``,
+    as LAPACK's ``gerqf`` (``scipy.linalg.rq``) does, so the two agree to rounding,
+    signs included; numpy's QR spares the command importing ``scipy.linalg`` (~0.2 s).
+
+    Args:
+        M: (n, n) matrix.
+
+    Returns:
+        R (n, n) upper triangular, Q (n, n) orthogonal, ``R @ Q == M`` to rounding.
+    """
+    Mf = np.asarray(M, dtype=np.float64)[::-1, ::-1]
+    Qf, Rf = np.linalg.qr(Mf.T)
+    return np.ascontiguousarray(Rf.T[::-1, ::-1]), np.ascontiguousarray(Qf.T[::-1, ::-1])
+
+
 def decompose_projection(P: Array) -> tuple[Array, Array, Array]:
     """Split P into K, R, t by RQ decomposition (paper eq. 3; H&Z 6.2.4).
 
@@ -121,7 +141,7 @@ def decompose_projection(P: Array) -> tuple[Array, Array, Array]:
     if np.linalg.det(M) < 0:
         Pm = -P
         M = Pm[:, :3]
-    K, R = scipy.linalg.rq(M)
+    K, R = rq_decomposition(M)
     D = np.diag(np.sign(np.diag(K)))
     K = K @ D
     R = D @ R

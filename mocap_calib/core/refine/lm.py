@@ -31,7 +31,6 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
 from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import ConfigError
@@ -470,14 +469,70 @@ class SchurSystem:
 
 def _cho_solve(S: Array, rhs: Array) -> Array | None:
     """``S^-1 rhs`` by Cholesky; None if ``S`` is not positive definite or the step not
-    finite."""
+    finite.
+
+    ``S = U^T U`` by numpy's LAPACK ``potrf`` on the upper triangle
+    (``np.linalg.cholesky(upper=True)``: LinAlgError if ``S`` is not positive definite),
+    the factor ``scipy.linalg.cho_factor`` gives, to the bit; then ``U^T y = rhs`` and
+    ``U x = y`` by blocks of :data:`_TRIANGULAR_BLOCK` rows (:func:`_triangular_solve`),
+    ``scipy.linalg.cho_solve``'s result to rounding (its ``potrs`` sums in another
+    order), without importing ``scipy.linalg`` (~0.2 s of a command's start-up).
+
+    Args:
+        S: (n, n) symmetric matrix (its upper triangle is read).
+        rhs: (n,) right-hand side.
+
+    Returns:
+        (n,) solution, or None.
+    """
     try:
-        dc = scipy.linalg.cho_solve(
-            scipy.linalg.cho_factor(S, check_finite=False), rhs, check_finite=False
-        )
-    except (np.linalg.LinAlgError, ValueError):
+        U = np.asarray(np.linalg.cholesky(S, upper=True), dtype=np.float64)
+        x = _triangular_solve(U, _triangular_solve(U, rhs, transposed=True), transposed=False)
+    except np.linalg.LinAlgError:
         return None
-    return dc if np.all(np.isfinite(dc)) else None
+    return x if np.all(np.isfinite(x)) else None
+
+
+#: Rows per block of :func:`_triangular_solve` (a numpy call each: larger blocks cost
+#: O(b^3) in the diagonal solves, smaller ones more calls; 32 is the faster of 16-64 on
+#: the Schur systems of 4-16 cameras, n = 56-224).
+_TRIANGULAR_BLOCK = 32
+
+
+def _triangular_solve(U: Array, b: Array, *, transposed: bool) -> Array:
+    """``U^-1 b`` (back substitution) or, ``transposed``, ``U^-T b`` (forward
+    substitution), ``U`` upper triangular with a non-zero diagonal, by blocks of rows.
+
+    numpy has no triangular solve: each diagonal block goes to ``np.linalg.solve`` as an
+    upper triangular matrix (``U_kk``, or ``J U_kk^T J`` with ``J`` the exchange matrix,
+    which reverses rows and columns), whose LU with partial pivoting takes no row swap
+    (every entry below the diagonal is 0) and whose factor is the block itself,
+    unrounded, so the solve is a back substitution on the block; the off-diagonal blocks
+    are subtracted by GEMV.
+
+    Args:
+        U: (n, n) upper triangular matrix, zeros below the diagonal (as
+            ``np.linalg.cholesky(upper=True)`` gives it).
+        b: (n,) right-hand side.
+        transposed: solve with ``U^T`` instead of ``U``.
+
+    Returns:
+        (n,) solution.
+    """
+    n = b.shape[0]
+    bs = _TRIANGULAR_BLOCK
+    x = np.array(b, dtype=np.float64)
+    if transposed:
+        for k0 in range(0, n, bs):
+            k1 = min(n, k0 + bs)
+            r = x[k0:k1] - U[:k0, k0:k1].T @ x[:k0]
+            x[k0:k1] = np.linalg.solve(U[k0:k1, k0:k1].T[::-1, ::-1], r[::-1])[::-1]
+        return x
+    for k1 in range(n, 0, -bs):
+        k0 = max(0, k1 - bs)
+        r = x[k0:k1] - U[k0:k1, k1:] @ x[k1:]
+        x[k0:k1] = np.linalg.solve(U[k0:k1, k0:k1], r)
+    return x
 
 
 class DenseSystem:
@@ -499,13 +554,7 @@ class DenseSystem:
         """LM step for damping ``mu``."""
         H = self._H.copy()
         H[np.diag_indices(H.shape[0])] += mu * self._D
-        try:
-            dx = scipy.linalg.cho_solve(
-                scipy.linalg.cho_factor(H, check_finite=False), -self._g, check_finite=False
-            )
-        except (np.linalg.LinAlgError, ValueError):
-            return None
-        return dx if np.all(np.isfinite(dx)) else None
+        return _cho_solve(H, -self._g)
 
     def jv(self, v: Array) -> Array:
         """``J v``."""
