@@ -180,6 +180,10 @@ def write_report_data(out_dir: Path, data: ReportData) -> Path:
     Keys: ``wand_frame`` (F,), ``wand_uv_px`` (F, 2, C, 2), ``wand_mask`` (F, 2, C),
     ``wand_length_mm`` (), and per validation take i ``val<i>_errors_mm`` (V,) with
     ``val<i>_length_mm`` (); take names in ``val_names`` (a unicode array).
+
+    Stored, not deflated (``np.savez``): the pixels are noisy float64, which zlib shrank by
+    ~18 % for ~5 ms of the command's CPU per 4 cameras x 1000 frames
+    (``bench/bench_report_data.py``); ``np.load`` reads either.
     """
     arrays: dict[str, Any] = {}
     if data.wand is not None:
@@ -194,7 +198,7 @@ def write_report_data(out_dir: Path, data: ReportData) -> Path:
         arrays[f'val{i}_errors_mm'] = t.errors_mm
         arrays[f'val{i}_length_mm'] = np.float64(t.wand_length_mm)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez(buf, **arrays)
     path = Path(out_dir) / REPORT_DATA
     atomic_write_bytes(path, buf.getvalue(), keep_previous=False)
     return path
