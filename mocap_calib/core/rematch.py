@@ -255,9 +255,14 @@ def static_blob_rows(obs: Observations, *, share: float, radius_px: float) -> Bo
             continue
         cell = np.floor(obs.uv_px[rows] / radius_px).astype(np.int64)
         key = cell[:, 0] * 1_000_003 + cell[:, 1]
-        # frames per cell (a cell counts once per frame)
-        pair = np.unique(np.column_stack([key, obs.frame[rows]]), axis=0)
-        cells, counts = np.unique(pair[:, 0], return_counts=True)
+        # frames per cell (a cell counts once per frame): the distinct (cell, frame) pairs
+        # of the rows sorted by both (np.unique(axis=0) of the pairs, 14x slower)
+        frame = obs.frame[rows]
+        order = np.lexsort((frame, key))
+        key_s, frame_s = key[order], frame[order]
+        new_pair = np.ones(rows.size, dtype=bool)
+        new_pair[1:] = (key_s[1:] != key_s[:-1]) | (frame_s[1:] != frame_s[:-1])
+        cells, counts = np.unique(key_s[new_pair], return_counts=True)
         lookup = dict(zip(cells.tolist(), counts.tolist(), strict=True))
         hot: set[int] = set()
         for k in cells[counts >= need / 9.0].tolist():

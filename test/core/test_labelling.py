@@ -110,3 +110,46 @@ def test_labelling_config_validation() -> None:
         LabelingConfig(min_margin=0.5)
     with pytest.raises(ConfigError, match='max_rms_px'):
         LabelingConfig(max_rms_px=0)
+
+
+def test_collinear_prefilter_rejects_only_what_the_subset_test_rejects() -> None:
+    """``_maybe_collinear`` (every subset at once) drops a subset only when the test of
+    one subset at a time would: ends closer than 1e-9 px or a blob off their line by more
+    than the tolerance; whatever it keeps is decided subset by subset."""
+    from itertools import combinations
+
+    from mocap_calib.core.static.labelling import _maybe_collinear
+
+    cfg = LabelingConfig()
+    rng = np.random.default_rng(5)
+    kept = dropped = 0
+    for trial in range(300):
+        uv = rng.uniform(0, 1000, (7, 2))
+        start, direction = rng.uniform(0, 1000, 2), rng.normal(size=2)
+        noise = (0.01, 0.5, 3.0)[trial % 3]
+        uv[:4] = start + direction * rng.uniform(0, 300, (4, 1)) + rng.normal(0, noise, (4, 2))
+        if trial % 10 == 0:
+            uv[5] = uv[4]  # a pair of blobs on one pixel
+        for size in (3, 4):
+            subsets = list(combinations(range(7), size))
+            maybe = _maybe_collinear(uv, subsets, cfg)
+            for subset, m in zip(subsets, maybe.tolist(), strict=True):
+                pts = uv[list(subset)]
+                d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+                i, j = np.unravel_index(int(np.argmax(d)), d.shape)
+                length = float(d[i, j])
+                if length < 1e-9:
+                    assert not m
+                    continue
+                unit = (pts[j] - pts[i]) / length
+                rel = pts - pts[i]
+                across = np.abs(rel[:, 0] * unit[1] - rel[:, 1] * unit[0])
+                tol = max(cfg.collinear_min_px, cfg.collinear_tol * length)
+                assert m == (not np.any(across > tol))
+                kept += m
+                dropped += not m
+    assert kept > 100 and dropped > 1000  # both outcomes exercised
+    nan = uv.copy()
+    nan[0] = np.nan
+    assert _maybe_collinear(nan, [(0, 1, 2)], cfg)[0]  # NaN pixels: decided one by one
+    assert _maybe_collinear(uv, [], cfg).shape == (0,)

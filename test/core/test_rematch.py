@@ -68,6 +68,23 @@ def test_static_blobs_are_found_and_moving_ones_kept(session) -> None:  # type: 
     assert not np.any(static_blob_rows(both, share=0.0, radius_px=1.0))
 
 
+def test_a_static_blob_counts_once_per_frame() -> None:
+    """A cell's share is of the frames it holds a blob in: two blobs of one frame in it
+    count once (25 of 100 frames with two blobs each is 25 %, not 50 %)."""
+    frames = np.repeat(np.arange(25), 2)
+    uv = np.tile([[400.2, 300.2], [400.6, 300.5]], (25, 1))
+    moving = np.arange(25, 100)
+    obs = Observations(
+        ('c0',),
+        np.concatenate([frames, moving]),
+        np.zeros(50 + moving.size, dtype=np.int64),
+        np.vstack([uv, np.column_stack([moving * 7.0, moving * 5.0])]),
+        np.full(50 + moving.size, -1, dtype=np.int64),
+    )
+    assert np.all(static_blob_rows(obs, share=0.25, radius_px=1.0)[:50])
+    assert not np.any(static_blob_rows(obs, share=0.3, radius_px=1.0))
+
+
 def test_a_frame_with_two_cameras_swapped_is_lost_and_a_whole_one_is_not(session) -> None:  # type: ignore[no-untyped-def]
     obs = session.wand.observations
     wand = truth_wand_samples(session.wand)

@@ -213,8 +213,9 @@ def reprojection_px(
     """(N, C) reprojection distance, px, of each visible observation (NaN elsewhere)."""
     n, c_count = mask.shape
     err = np.full((n, c_count), np.nan)
+    finite = np.all(np.isfinite(points_w_mm), axis=1)
     for c, cam in enumerate(cameras):
-        rows = mask[:, c] & np.all(np.isfinite(points_w_mm), axis=1)
+        rows = mask[:, c] & finite
         if np.any(rows):
             err[rows, c] = np.linalg.norm(cam.project(points_w_mm[rows]) - uv_px[rows, c], axis=1)
     return err

@@ -132,10 +132,17 @@ def batched_dlt_rms(uv_px: Array, points_w_mm: Array) -> tuple[Array, Array]:
 
 
 def _collinear_ordered(uv: Array, size: int, config: LabelingConfig) -> list[tuple[int, ...]]:
-    """Ordered blob tuples of ``size`` that are collinear, ends first, in both directions."""
+    """Ordered blob tuples of ``size`` that are collinear, ends first, in both directions.
+
+    Every subset's ends and distances across their line are computed at once, by the
+    same elementwise operations as one subset at a time (:func:`_maybe_collinear`); only
+    the subsets that may be within the tolerance are taken one by one.
+    """
     out: list[tuple[int, ...]] = []
     n = uv.shape[0]
-    for subset in combinations(range(n), size):
+    subsets = list(combinations(range(n), size))
+    for s in np.flatnonzero(_maybe_collinear(uv, subsets, config)).tolist():
+        subset = subsets[s]
         pts = uv[list(subset)]
         # The ends are the farthest pair; the others must lie between them on the line.
         dists = np.linalg.norm(pts[:, None] - pts[None], axis=2)
@@ -158,6 +165,36 @@ def _collinear_ordered(uv: Array, size: int, config: LabelingConfig) -> list[tup
         out.append(ordered)
         out.append(ordered[::-1])
     return out
+
+
+def _maybe_collinear(
+    uv: Array, subsets: list[tuple[int, ...]], config: LabelingConfig
+) -> npt.NDArray[np.bool_]:
+    """(S,) False for the blob subsets that :func:`_collinear_ordered`'s test rejects for
+    certain (ends closer than 1e-9 px, or a blob off their line by more than the
+    tolerance), True for the rest (NaN pixels included: they are taken one by one).
+
+    Args:
+        uv: (N, 2) blob pixels.
+        subsets: S index tuples of one size k.
+    """
+    if not subsets:
+        return np.zeros(0, dtype=bool)
+    pts = uv[np.array(subsets, dtype=np.int64)]  # (S, k, 2)
+    s_count, k = pts.shape[:2]
+    # the ends: the farthest pair (the first maximum of the k x k distances, row major)
+    dists = np.linalg.norm(pts[:, :, None] - pts[:, None], axis=3)  # (S, k, k)
+    i, j = np.divmod(np.argmax(dists.reshape(s_count, k * k), axis=1), k)
+    s = np.arange(s_count)
+    a, b = pts[s, i], pts[s, j]  # (S, 2)
+    length = dists[s, i, j]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        direction = (b - a) / length[:, None]
+    rel = pts - a[:, None]
+    across = np.abs(rel[:, :, 0] * direction[:, None, 1] - rel[:, :, 1] * direction[:, None, 0])
+    tol = np.maximum(config.collinear_min_px, config.collinear_tol * length)
+    off = np.any(across > tol[:, None], axis=1)
+    return np.asarray(~((length < 1e-9) | off), dtype=bool)
 
 
 def _hypotheses(uv: Array, obj: StaticObject, config: LabelingConfig) -> IntArray:
