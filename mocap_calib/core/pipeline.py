@@ -42,6 +42,7 @@ from mocap_calib.core.rematch import (
     match_frame_off_frame,
     match_refine,
     static_blob_rows,
+    wand_points,
 )
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static
@@ -351,9 +352,13 @@ def _select_wand_take(
     matcher = take_matcher(config, config.matcher, wand_length_mm)
     first = match_wand(rig, obs, matcher, take=take)
     keep = first.valid.copy()
+    points = None
     if obj is not None:
         radius = config.rematch.frame_pair_radius * wand_length_mm
-        pairs = keep & frame_marker_pairs(rig, first, obj.markers_w_mm, radius_mm=radius)
+        points = wand_points(rig, first)  # the first pass's check takes them too
+        pairs = keep & frame_marker_pairs(
+            rig, first, obj.markers_w_mm, radius_mm=radius, points_w_mm=points
+        )
         if np.any(pairs):
             order = np.argsort(obs.frame, kind='stable')
             fo = obs.frame[order]
@@ -376,7 +381,7 @@ def _select_wand_take(
         raise CalibrationError(f'{take}: no frame has both markers seen by >= 2 cameras')
     kept = np.isin(obs.frame, frames)
     selected = obs.take(kept)
-    return selected, obs.take(~kept), FirstMatching(rig, obs, matcher, first)
+    return selected, obs.take(~kept), FirstMatching(rig, obs, matcher, first, points)
 
 
 def _prefixed(

@@ -69,6 +69,7 @@ __all__ = [
     'match_refine',
     'frame_offsets_px',
     'frame_marker_pairs',
+    'wand_points',
     'match_frame_off_frame',
 ]
 
@@ -169,7 +170,12 @@ class RematchConfig:
 
 
 def frame_marker_pairs(
-    rig: Rig, wand: WandSamples, markers_w_mm: Array, *, radius_mm: float
+    rig: Rig,
+    wand: WandSamples,
+    markers_w_mm: Array,
+    *,
+    radius_mm: float,
+    points_w_mm: Array | None = None,
 ) -> BoolArray:
     """(F,) matched wands that are two markers of the static frame lying in view.
 
@@ -179,17 +185,25 @@ def frame_marker_pairs(
     passes every length gate. Each marker is triangulated from all its views with
     ``rig``; a frame whose two markers both lie within ``radius_mm`` of a frame marker is
     such a pair (a waved wand has its two ends on two of the frame's markers at once
-    never, in practice).
+    never, in practice). ``points_w_mm``: (F, 2, 3) those triangulations done already
+    (:func:`wand_points`; None = triangulated here).
     """
-    f, _, c = wand.mask.shape
+    f = wand.mask.shape[0]
     out = np.zeros(f, dtype=bool)
     if f == 0:
         return out
-    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
-    X = X.reshape(f, 2, 3)
+    X = wand_points(rig, wand) if points_w_mm is None else points_w_mm
     d = np.linalg.norm(X[:, :, None, :] - np.asarray(markers_w_mm)[None, None], axis=3)
-    near = d.min(axis=2) <= radius_mm
-    return np.asarray(ok.reshape(f, 2).all(axis=1) & near.all(axis=1), dtype=bool)
+    near = d.min(axis=2) <= radius_mm  # False where NaN: not triangulated
+    return np.asarray(near.all(axis=1), dtype=bool)
+
+
+def wand_points(rig: Rig, wand: WandSamples) -> Array:
+    """(F, 2, 3) the markers of ``wand`` triangulated under ``rig`` from all their views,
+    mm (NaN where not: fewer than two views)."""
+    f, _, c = wand.mask.shape
+    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    return np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
 
 
 def match_frame_off_frame(
@@ -311,6 +325,7 @@ def check_frames(
     length_gate_mm: float,
     length_z: float | None = None,
     sigma_px: float | None = None,
+    known: tuple[WandSamples, Array] | None = None,
 ) -> FrameCheck:
     """Consistency of every frame across all its cameras (module docstring, step 3).
 
@@ -325,10 +340,17 @@ def check_frames(
             (:func:`~mocap_calib.core.inliers.predicted_length_sd`: a frame seen by two
             close cameras measures the wand ten times less precisely than one seen by
             eight).
+        known: samples and their (F', 2, 3) markers triangulated under ``rig`` from all
+            their views already, mm (NaN where not): a marker of ``wand`` with the same
+            views (:func:`_same_views`) takes its point from there, not triangulated
+            again (triangulate is per point: the same point); the samples the loop
+            refined on and their :func:`~mocap_calib.core.inliers.frame_errors`, or the
+            first matching's and :attr:`FirstMatching.points_w_mm`.
     """
     f, _, c = wand.mask.shape
     uv = wand.uv_px.reshape(f * 2, c, 2)
     mask = wand.mask.reshape(f * 2, c).copy()
+    known_row = _same_views(wand, known[0]) if known is not None else None
     seen = mask.any(axis=1)
     dropped = np.zeros(f * 2, dtype=np.int64)
     active = seen & (mask.sum(axis=1) >= 2)
@@ -337,11 +359,14 @@ def check_frames(
     # when none of its views is dropped, or with < 2 views (a marker still in it after
     # C passes would have lost C views)
     X_all = np.full((f * 2, 3), np.nan)
-    for _ in range(c):
+    for it in range(c):
         rows = np.flatnonzero(active)
         if rows.size == 0:
             break
-        X, ok = triangulate(rig.cameras, uv[rows], mask[rows])
+        if it == 0 and known is not None and known_row is not None:
+            X, ok = _triangulate_known(rig, uv, mask, rows, known_row[rows], known[1])
+        else:
+            X, ok = triangulate(rig.cameras, uv[rows], mask[rows])
         X_all[rows] = X
         err = reprojection_px(rig.cameras, X, uv[rows], mask[rows] & ok[:, None])
         err = np.where(np.isfinite(err), err, -1.0)
@@ -375,6 +400,43 @@ def check_frames(
     points[rejected] = np.nan
     out = WandSamples(wand.camera_names, wand.frame, wand.uv_px, per_frame)
     return FrameCheck(out, dropped.reshape(f, 2).sum(axis=1), rejected, points)
+
+
+def _same_views(wand: WandSamples, known: WandSamples) -> IntArray:
+    """(F * 2,) per marker row of ``wand`` (frame-major, marker-minor): the row of
+    ``known`` (same order) of the same frame and marker with the same views (the same
+    mask and the same pixels where it is set), -1 where none (or ``known``'s frames are
+    not increasing)."""
+    f, _, c = wand.mask.shape
+    out = np.full(f * 2, -1, dtype=np.int64)
+    kf = known.frame
+    if f == 0 or kf.size == 0 or known.mask.shape[2] != c or np.any(np.diff(kf) <= 0):
+        return out
+    pos = np.minimum(np.searchsorted(kf, wand.frame), kf.size - 1)
+    hit = np.flatnonzero(kf[pos] == wand.frame)
+    k = pos[hit]
+    wm = wand.mask[hit]  # (n, 2, C)
+    same = np.all(known.mask[k] == wm, axis=2) & np.all(
+        ~wm[..., None] | (known.uv_px[k] == wand.uv_px[hit]), axis=(2, 3)
+    )  # (n, 2)
+    out.reshape(f, 2)[hit] = np.where(same, k[:, None] * 2 + np.arange(2)[None], -1)
+    return out
+
+
+def _triangulate_known(
+    rig: Rig, uv: Array, mask: BoolArray, rows: IntArray, known_row: IntArray, known_w_mm: Array
+) -> tuple[Array, BoolArray]:
+    """:func:`triangulate` of the marker rows ``rows`` of ``uv`` (N, C, 2) / ``mask``
+    (N, C): those with a finite known point (``known_row`` >= 0, a row of
+    ``known_w_mm`` (F', 2, 3)) take it, the others are triangulated."""
+    pts = known_w_mm.reshape(-1, 3)
+    X = np.full((rows.size, 3), np.nan)
+    X[known_row >= 0] = pts[known_row[known_row >= 0]]
+    ok = np.all(np.isfinite(X), axis=1)
+    new = np.flatnonzero(~ok)
+    if new.size:
+        X[new], ok[new] = triangulate(rig.cameras, uv[rows[new]], mask[rows[new]])
+    return X, ok
 
 
 def tight_matcher(
@@ -450,12 +512,16 @@ class FirstMatching:
         matcher: its gates.
         wand: what :func:`~mocap_calib.core.matching.labelled.match_wand_take` gave, every
             frame as matched (before any check).
+        points_w_mm: (F, 2, 3) its markers triangulated under ``rig`` from all their
+            views (:func:`wand_points`, the frame-marker test's), mm; None = not done.
+            The first pass's consistency check takes them (``check_frames`` ``known``).
     """
 
     rig: Rig
     obs: Observations
     matcher: MatcherConfig
     wand: WandSamples
+    points_w_mm: Array | None = None
 
     def answers(self, rig: Rig, obs: Observations, matcher: MatcherConfig) -> bool:
         """It is the matching of ``obs`` with ``rig`` (the same object) and ``matcher``:
@@ -474,11 +540,14 @@ def match_checked(
     length_z: float | None = None,
     sigma_px: float | None = None,
     matched: WandSamples | None = None,
+    known: tuple[WandSamples, Array] | None = None,
 ) -> tuple[WandSamples, FrameCheck, IntArray, WandSamples]:
     """Match ``obs`` with ``rig`` and check every frame (steps 2-3). A take whose blobs
     are labelled by wand end is matched end by end
     (:func:`~mocap_calib.core.matching.labelled.match_wand_take`), every pass.
     ``matched``: that matching's samples when done already (:class:`FirstMatching`).
+    ``known``: samples triangulated under ``rig`` already and their points
+    (:func:`check_frames`).
 
     Returns:
         The checked samples' valid frames, the check (over every matched frame), the
@@ -499,6 +568,7 @@ def match_checked(
         length_gate_mm=length_gate_mm,
         length_z=length_z,
         sigma_px=sigma_px,
+        known=known,
     )
     unexplained = unexplained_views(rig, obs, check.wand, points_w_mm=check.points_w_mm)
     return check.wand.take(check.wand.valid), check, unexplained, matched
@@ -717,6 +787,11 @@ def match_refine(
     passes = 0
     converged = False
     reuse = first.wand if first is not None and first.answers(rig, obs, tight) else None
+    # markers triangulated under ``rig`` already (the first matching's, then those of
+    # each refinement's samples under its rig): check_frames takes their points
+    known = None
+    if reuse is not None and first is not None and first.points_w_mm is not None:
+        known = (reuse, first.points_w_mm)
     while True:
         wand, check, unexplained, matched = match_checked(
             rig,
@@ -728,6 +803,7 @@ def match_refine(
             length_z=config.factor if sigma is not None else None,
             sigma_px=sigma,
             matched=reuse,
+            known=known,
         )
         reuse = None
         flagged: dict[int, str] = {}
@@ -775,6 +851,7 @@ def match_refine(
         last_flagged = flagged
         rig = rig_of(result)
         errors = frame_errors(rig, wand, wand_length_mm)
+        known = (wand, errors.points_w_mm)
         last_errors = errors
         tight, rep_gate = tight_matcher(matcher, rig, wand, config, errors=errors)
         if tight.expected_markers == 2:

@@ -161,6 +161,54 @@ def test_the_checks_points_are_its_kept_views_triangulation(session) -> None:  #
     )
 
 
+def test_the_check_takes_known_points_of_the_same_views_only(session, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """check_frames(known=(samples, points)): a marker with the same frame, mask and
+    pixels as one of ``samples`` takes its point, every other marker is triangulated
+    (another pixel, another view, the markers swapped, a frame not there); the check
+    comes out equal to the bit to the one that triangulates everything."""
+    from mocap_calib.core import rematch
+    from mocap_calib.core.rematch import wand_points
+
+    wand = truth_wand_samples(session.wand)
+    wand = wand.take(np.flatnonzero(wand.mask.all(axis=(1, 2)))[:40])
+    uv = wand.uv_px.copy()
+    uv[3, 0, 1] += 15.0  # a view dropped
+    uv[7, 1, 0] += 40.0
+    bad = type(wand)(wand.camera_names, wand.frame, uv, wand.mask)
+    # the known samples: frame 2 missing, frame 5's markers swapped, frame 9 one view
+    # less, frame 11 one pixel moved (of a view the check keeps)
+    k_uv = uv.copy()
+    k_uv[5] = uv[5, ::-1]
+    k_uv[11, 1, 2] += 1e-6
+    k_mask = wand.mask.copy()
+    k_mask[9, 0, 3] = False
+    keep = np.arange(len(wand)) != 2
+    known = type(wand)(wand.camera_names, wand.frame[keep], k_uv[keep], k_mask[keep])
+    points = wand_points(session.rig, known)
+    kw = {'reprojection_gate_px': 3.0, 'length_gate_mm': 50.0, 'length_z': 4.0, 'sigma_px': 0.15}
+    rows: list[int] = []
+    tri = rematch.triangulate
+
+    def counted(cameras, uv_px, mask):  # type: ignore[no-untyped-def]
+        rows.append(len(mask))
+        return tri(cameras, uv_px, mask)
+
+    monkeypatch.setattr(rematch, 'triangulate', counted)
+    want = check_frames(session.rig, bad, L_MM, **kw)
+    n_want = rows[0]
+    rows.clear()
+    got = check_frames(session.rig, bad, L_MM, known=(known, points), **kw)
+    assert rows[0] == 2 + 2 + 1 + 1  # frames 2 and 5, marker 0 of frame 9, 1 of frame 11
+    assert n_want == 2 * len(wand)
+    for name in ('dropped_views', 'rejected', 'points_w_mm'):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+    assert frames_equal(got.wand, want.wand) and got.dropped_views[3] == 1
+    wrong = points.copy()
+    wrong[0, 0] += 1.0  # frame 0's marker 0 taken as given
+    moved = check_frames(session.rig, bad, L_MM, known=(known, wrong), **kw)
+    np.testing.assert_array_equal(moved.points_w_mm[0, 0], want.points_w_mm[0, 0] + 1.0)
+
+
 def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # type: ignore[no-untyped-def]
     ss = truth_static_samples(session)
     rig0 = dlt_rig(session, ss)
