@@ -587,3 +587,27 @@ def test_a_frame_without_blobs_while_tracks_are_live(sess4: SimSession, rig4: Ri
     empty_cam0 = Observations.empty(rig4.names)
     assert not matcher.push(empty_cam0, frame=22).stats.wand_valid
     assert matcher.push(obs.take(obs.frame == 23), frame=23).stats.wand_valid
+
+
+def test_the_canonical_order_is_lexsorts() -> None:
+    """_prepare's row order (two stable sorts, lexsort itself on a tie of u or a NaN u)
+    is ``np.lexsort((v, u, cam, frame))``: ties of u within a frame and camera, equal
+    rows, NaN and infinite pixels, negative and huge frame numbers."""
+    from mocap_calib.core.matching.assignment import _canonical_order
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n = int(rng.integers(0, 300))
+        frame = np.sort(rng.integers(-5, 40, n)) if trial % 2 else rng.integers(0, 40, n)
+        cam = rng.integers(0, 4, n).astype(np.int64)
+        uv = rng.uniform(0, 1000, (n, 2))
+        if n > 10 and trial % 3 == 0:
+            uv[rng.integers(0, n, 5), 0] = uv[0, 0]  # ties of u
+        if n > 10 and trial % 5 == 0:
+            uv[rng.integers(0, n, 3)] = [np.nan, 1.0]
+        if n > 10 and trial % 7 == 0:
+            uv[rng.integers(0, n, 3), 0] = np.inf
+        if n > 10 and trial % 11 == 0:
+            frame = frame + 2**61
+        order = _canonical_order(frame, cam, uv, 4)
+        np.testing.assert_array_equal(order, np.lexsort((uv[:, 1], uv[:, 0], cam, frame)))

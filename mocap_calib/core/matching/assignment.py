@@ -84,6 +84,29 @@ def _camera_map(rig_names: tuple[str, ...], obs_names: tuple[str, ...]) -> IntAr
     return out
 
 
+def _canonical_order(frame: IntArray, cam: IntArray, uv_px: Array, c_count: int) -> IntArray:
+    """(N,) ``np.lexsort((v, u, cam, frame))``: the rows by frame, camera, u, v, ties in
+    their order.
+
+    (frame, camera) is one integer key (``frame * C + cam``, 0 <= cam < C) and v decides
+    only between equal u of one frame and camera, so two stable sorts (u, then the key)
+    give the same order as lexsort's four; when such a tie (or a NaN u) exists, lexsort
+    itself sorts.
+    """
+    n = int(frame.size)
+    limit = np.iinfo(np.int64).max // (2 * max(c_count, 1))
+    if n < 2 or int(np.max(np.abs(frame))) >= limit:
+        return np.lexsort((uv_px[:, 1], uv_px[:, 0], cam, frame)).astype(np.int64)
+    key = frame.astype(np.int64) * c_count + cam
+    by_u = np.argsort(uv_px[:, 0], kind='stable')
+    order = by_u[np.argsort(key[by_u], kind='stable')].astype(np.int64)
+    key_s = key[order]
+    u_s = uv_px[order, 0]
+    if np.isnan(u_s).any() or np.any((key_s[1:] == key_s[:-1]) & (u_s[1:] == u_s[:-1])):
+        return np.lexsort((uv_px[:, 1], uv_px[:, 0], cam, frame)).astype(np.int64)
+    return order
+
+
 def _prepare(
     geo: RigGeometry,
     cfg: MatcherConfig,
@@ -109,7 +132,7 @@ def _prepare(
         fpos = np.zeros(n, dtype=np.int64)
         start = np.array([0, n], dtype=np.int64)
     else:
-        order = np.lexsort((uv_px[:, 1], uv_px[:, 0], cam, frame)).astype(np.int64)
+        order = _canonical_order(frame, cam, uv_px, c_count)
         frame_s = frame[order]
         if frames is None:
             frames_u, fpos = np.unique(frame_s, return_inverse=True)
