@@ -16,8 +16,11 @@ variant (``new`` = this checkout, ``baseline`` = ``--baseline-src`` first on
 ``sys.path``), alternating ``new, baseline, new, ...`` so both see the same load; each
 child calibrates once to warm up (numba's cache, imports) and ``--repeats`` times timed,
 and reports the smallest CPU time (``time.process_time``: robust to a shared machine),
-the stage times of that run and the calibrated rig. Printed: every run with the load
-average, the medians and the ratio baseline / new, and the largest difference between
+the stage times of that run, the CPU of that run's refinements
+(:func:`mocap_calib.core.refine.in_mm.refine_in_unit` as the pipeline calls it: the
+solver) and the calibrated rig. Printed: every run with the load
+average, the medians and the ratio baseline / new, the same for the CPU outside the
+solver (matching, checks, frame selection, static stage, gates), and the largest difference between
 the two trees' calibrations (K in px, distortion, camera centres in mm).
 """
 
@@ -34,25 +37,40 @@ def child(preset: str, frames: int, seed: int, repeats: int) -> None:
     """Run in a child process (``sys.path[0]`` chooses the tree): print one JSON line."""
     import time
 
+    from mocap_calib.core import pipeline
     from mocap_calib.core.pipeline import calibrate_offline
 
+    solver = [0.0]
+    refine_in_unit = pipeline.refine_in_unit
+
+    def timed(*args: object, **kwargs: object) -> object:
+        t = time.process_time()
+        try:
+            return refine_in_unit(*args, **kwargs)
+        finally:
+            solver[0] += time.process_time() - t
+
+    pipeline.refine_in_unit = timed
     args = offline_args(preset, frames, seed)
     calibrate_offline(*args)  # warm-up
     best = float('inf')
+    best_solver = float('nan')
     timings: dict[str, float] = {}
     result = None
     for _ in range(repeats):
+        solver[0] = 0.0
         t0 = time.process_time()
         result = calibrate_offline(*args)
         cpu = time.process_time() - t0
         if cpu < best:
-            best, timings = cpu, dict(result.timings_s)
+            best, timings, best_solver = cpu, dict(result.timings_s), solver[0]
     assert result is not None and result.refined is not None
     cams = result.refined.rig.cameras
     print(
         json.dumps(
             {
                 'cpu_s': best,
+                'solver_cpu_s': best_solver,
                 'timings_s': timings,
                 'K': [c.K.tolist() for c in cams],
                 'dist': [c.dist.tolist() for c in cams],
@@ -78,7 +96,8 @@ def main() -> None:
     def show(r: int, name: str, d: Run, load: str) -> None:
         stages = ', '.join(f'{k} {v:.3f}' for k, v in d['timings_s'].items())
         print(
-            f'   run {r + 1} {name:8s} cpu {d["cpu_s"]:.3f} s  (wall stages: {stages})'
+            f'   run {r + 1} {name:8s} cpu {d["cpu_s"]:.3f} s, outside the solver '
+            f'{d["cpu_s"] - d["solver_cpu_s"]:.3f} s  (wall stages: {stages})'
             f'  load {load}',
             flush=True,
         )
@@ -91,6 +110,14 @@ def main() -> None:
             statistics.median(float(d['cpu_s']) for d in runs[k]) for k in ('new', 'baseline')
         )
         print(f'   median CPU: new {mn:.3f} s, baseline {mb:.3f} s, ratio {mb / mn:.2f}x')
+        on, ob = (
+            statistics.median(float(d['cpu_s']) - float(d['solver_cpu_s']) for d in runs[k])
+            for k in ('new', 'baseline')
+        )
+        print(
+            f'   median CPU outside the solver: new {on:.3f} s, baseline {ob:.3f} s, '
+            f'ratio {ob / on:.2f}x'
+        )
         new, base = runs['new'][-1], runs['baseline'][-1]
         diff = {
             k: float(np.max(np.abs(np.asarray(new[k]) - np.asarray(base[k]))))
