@@ -43,7 +43,11 @@ def test_undistort_matches_opencv_iterative(rig: Rig) -> None:
     for cam in rig.cameras:
         uv = cam.project(X)
         ours = cam.undistort_to_normalized(uv)
-        ref = cv2.undistortPoints(uv[:, None], cam.K, cam.dist, None, None, criteria=crit)[:, 0]
+        if hasattr(cv2, 'undistortPointsIter'):  # OpenCV 4 (an apt Jazzy's python3-opencv)
+            ref = cv2.undistortPointsIter(uv[:, None], cam.K, cam.dist, None, None, crit)[:, 0]
+        else:  # OpenCV 5: undistortPoints takes the criteria itself
+            ref = cv2.undistortPoints(uv[:, None], cam.K, cam.dist, None, None, criteria=crit)
+            ref = ref[:, 0]
         # Compare in pixels of the ideal camera.
         assert np.max(np.abs(ours - ref)) * cam.K[0, 0] < 1e-9
         pc = cam.to_camera_frame(X)

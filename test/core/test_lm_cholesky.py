@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+import mocap_calib.core.refine.lm as lm
 from mocap_calib.core.refine.lm import (
     _TRIANGULAR_BLOCK,
     DenseSystem,
     _cho_solve,
     _triangular_solve,
+    _upper_cholesky,
 )
 
 
@@ -25,7 +27,7 @@ def _spd(rng: np.random.Generator, n: int, decades: float) -> np.ndarray:
                                _TRIANGULAR_BLOCK + 1, 56, 112, 224])  # fmt: skip
 def test_triangular_solves_equal_scipys(n: int) -> None:
     rng = np.random.default_rng(n)
-    U = np.linalg.cholesky(_spd(rng, n, 3.0), upper=True)
+    U = _upper_cholesky(_spd(rng, n, 3.0))
     b = rng.standard_normal(n)
     for transposed in (False, True):
         got = _triangular_solve(U, b, transposed=transposed)
@@ -35,7 +37,7 @@ def test_triangular_solves_equal_scipys(n: int) -> None:
 
 def test_triangular_solve_leaves_its_arguments() -> None:
     rng = np.random.default_rng(2)
-    U = np.linalg.cholesky(_spd(rng, 70, 2.0), upper=True)
+    U = _upper_cholesky(_spd(rng, 70, 2.0))
     b = rng.standard_normal(70)
     U0, b0 = U.copy(), b.copy()
     _triangular_solve(U, b, transposed=False)
@@ -87,3 +89,28 @@ def test_dense_system_step_equals_scipys() -> None:
         np.testing.assert_allclose(step, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
     # a negative damping that makes H + mu D indefinite: the rejected step
     assert system.solve(-2.0) is None
+
+
+@pytest.mark.parametrize('n', [3, 56, 224])
+def test_the_numpy_1_factor_reads_the_same_triangle(
+    n: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """numpy < 2 (no ``cholesky(upper=True)``: a colcon install on Ubuntu 24.04's 1.26)
+    factors ``S^T``'s lower triangle: the upper triangle of ``S`` is what is read, and the
+    factor is numpy 2's to rounding."""
+    rng = np.random.default_rng(30 + n)
+    S = _spd(rng, n, 3.0)
+    lopsided = np.triu(S) + np.tril(rng.standard_normal((n, n)), -1)  # lower triangle junk
+    U2 = _upper_cholesky(lopsided) if lm._CHOLESKY_UPPER else None
+    monkeypatch.setattr(lm, '_CHOLESKY_UPPER', False)
+    U1 = _upper_cholesky(lopsided)
+    assert np.array_equal(U1, np.triu(U1))
+    np.testing.assert_allclose(U1.T @ U1, S, rtol=0, atol=1e-12 * np.abs(S).max())
+    if U2 is not None:
+        np.testing.assert_allclose(U1, U2, rtol=0, atol=1e-12 * np.abs(U2).max())
+    rhs = rng.standard_normal(n)
+    got = _cho_solve(lopsided, rhs)
+    assert got is not None
+    np.testing.assert_allclose(
+        S @ got, rhs, rtol=0, atol=1e-9 * np.abs(S).max() * np.abs(got).max()
+    )

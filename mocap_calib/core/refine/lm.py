@@ -472,8 +472,8 @@ def _cho_solve(S: Array, rhs: Array) -> Array | None:
     finite.
 
     ``S = U^T U`` by numpy's LAPACK ``potrf`` on the upper triangle
-    (``np.linalg.cholesky(upper=True)``: LinAlgError if ``S`` is not positive definite),
-    the factor ``scipy.linalg.cho_factor`` gives, to the bit; then ``U^T y = rhs`` and
+    (:func:`_upper_cholesky`: LinAlgError if ``S`` is not positive definite), the factor
+    ``scipy.linalg.cho_factor`` gives, to the bit with numpy >= 2; then ``U^T y = rhs`` and
     ``U x = y`` by blocks of :data:`_TRIANGULAR_BLOCK` rows (:func:`_triangular_solve`),
     ``scipy.linalg.cho_solve``'s result to rounding (its ``potrs`` sums in another
     order), without importing ``scipy.linalg`` (~0.2 s of a command's start-up).
@@ -486,11 +486,29 @@ def _cho_solve(S: Array, rhs: Array) -> Array | None:
         (n,) solution, or None.
     """
     try:
-        U = np.asarray(np.linalg.cholesky(S, upper=True), dtype=np.float64)
+        U = _upper_cholesky(S)
         x = _triangular_solve(U, _triangular_solve(U, rhs, transposed=True), transposed=False)
     except np.linalg.LinAlgError:
         return None
     return x if np.all(np.isfinite(x)) else None
+
+
+#: numpy >= 2.0 factors the upper triangle itself (``cholesky(upper=True)``); 1.26 (Ubuntu
+#: 24.04's python3-numpy, a colcon install on an apt Jazzy) has no ``upper``.
+_CHOLESKY_UPPER = np.lib.NumpyVersion(np.__version__) >= '2.0.0'
+
+
+def _upper_cholesky(S: Array) -> Array:
+    """(n, n) upper triangular ``U`` with ``S = U^T U``, from ``S``'s upper triangle:
+    ``np.linalg.cholesky(S, upper=True)``, or with numpy < 2 the lower factor of ``S^T``
+    transposed (the same triangle read, equal to rounding).
+
+    Raises:
+        np.linalg.LinAlgError: ``S`` is not positive definite.
+    """
+    if _CHOLESKY_UPPER:
+        return np.asarray(np.linalg.cholesky(S, upper=True), dtype=np.float64)
+    return np.asarray(np.linalg.cholesky(np.transpose(S)), dtype=np.float64).T
 
 
 #: Rows per block of :func:`_triangular_solve` (a numpy call each: larger blocks cost
