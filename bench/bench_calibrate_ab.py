@@ -17,9 +17,10 @@ variant (``new`` = this checkout, ``baseline`` = ``--baseline-src`` first on
 child calibrates once to warm up (numba's cache, imports) and ``--repeats`` times timed,
 and reports the smallest CPU time (``time.process_time``: robust to a shared machine),
 the stage times of that run, the CPU of that run's refinements
-(:func:`mocap_calib.core.refine.in_mm.refine_in_unit` as the pipeline calls it: the
-solver) and the calibrated rig. Printed: every run with the load
-average, the medians and the ratio baseline / new, the same for the CPU outside the
+(:func:`mocap_calib.core.refine.in_mm.refine_in_unit` as the pipeline calls it, and
+:func:`~mocap_calib.core.refine.optimize.finish_refine`, the maximum-likelihood step it
+runs after a pass's AIRLS alone: the solver) and the calibrated rig. Printed: every run
+with the load average, the medians and the ratio baseline / new, the same for the CPU outside the
 solver (matching, checks, frame selection, static stage, gates), and the largest difference between
 the two trees' calibrations (K in px, distortion, camera centres in mm).
 """
@@ -29,6 +30,7 @@ from __future__ import annotations
 import json
 import statistics
 from pathlib import Path
+from typing import Any
 
 from _offline import Run, ab_arguments, ab_parse, ab_runs, offline_args, run_json_child
 
@@ -41,16 +43,20 @@ def child(preset: str, frames: int, seed: int, repeats: int) -> None:
     from mocap_calib.core.pipeline import calibrate_offline
 
     solver = [0.0]
-    refine_in_unit = pipeline.refine_in_unit
 
-    def timed(*args: object, **kwargs: object) -> object:
-        t = time.process_time()
-        try:
-            return refine_in_unit(*args, **kwargs)
-        finally:
-            solver[0] += time.process_time() - t
+    def timing(fn: Any) -> Any:
+        def timed(*args: object, **kwargs: object) -> object:
+            t = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                solver[0] += time.process_time() - t
 
-    pipeline.refine_in_unit = timed
+        return timed
+
+    pipeline.refine_in_unit = timing(pipeline.refine_in_unit)
+    if hasattr(pipeline, 'finish_refine'):  # the maximum-likelihood step run after a draft
+        pipeline.finish_refine = timing(pipeline.finish_refine)
     args = offline_args(preset, frames, seed)
     calibrate_offline(*args)  # warm-up
     best = float('inf')

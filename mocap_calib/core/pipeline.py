@@ -32,7 +32,13 @@ from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.refine.in_mm import refine_in_unit, refit_in_unit
-from mocap_calib.core.refine.optimize import METHODS, Method, RefineConfig, RefineResult
+from mocap_calib.core.refine.optimize import (
+    METHODS,
+    Method,
+    RefineConfig,
+    RefineResult,
+    finish_refine,
+)
 from mocap_calib.core.rematch import (
     FirstMatching,
     MatchRefine,
@@ -452,7 +458,7 @@ def wand_stage(
 
     done: list[RefineResult] = []
 
-    def fit(w: WandSamples) -> RefineResult:
+    def fit(w: WandSamples, ml_step: bool = True) -> RefineResult:
         said = None if progress is None else _prefixed(progress, f'refinement {len(done) + 1}: ')
 
         # Every refinement is of the static stage's rig: its ridge, bounds and prior are
@@ -461,11 +467,13 @@ def wand_stage(
         # good-16 of bench_gates (ring8, 0.25 px) came out at 1.108x its floor where a
         # refinement from the start on the same samples gives 1.040x (the reference BA
         # 1.097x). A later pass's AIRLS starts warm where the last one's reweighting ended
-        # (its samples differ in a few views): same cost, fewer reweightings.
+        # (its samples differ in a few views): same cost, fewer reweightings. A pass whose
+        # rig only re-matches the take leaves out the maximum-likelihood step (draft);
+        # the pass whose samples stand is finished from its AIRLS state.
         out = refine_in_unit(
             initial, static_samples, w, obj, wand_length_mm, unit_mm=config.gates.unit_mm,
             method=config.method, config=config.refine, progress=said,
-            warm_start=done[-1].warm if done else None,
+            warm_start=done[-1].warm if done else None, ml_step=ml_step,
         )  # fmt: skip
         done.append(out)
         return out
@@ -482,6 +490,8 @@ def wand_stage(
         unit=config.gates.unit,
         unmatched=unmatched,
         first=first_matching,
+        draft_fn=lambda w: fit(w, ml_step=False),
+        finish_fn=finish_refine,
     )
     for line in mr.history:
         _log.info('%s', line)

@@ -23,6 +23,13 @@ refined rig and tight gates, the same take matches as with the true rig. So the 
 5. back to 2 with the refined rig and gates tightened to its residuals, until the
    samples stop changing or ``max_passes`` refinements have run.
 
+Only the last refinement's result is kept; the others' rigs re-match the take. With
+``draft_fn`` / ``finish_fn`` (the pipeline: AIRLS alone, then its maximum-likelihood
+step) a pass that may not be the last refines only that far, and the pass whose samples
+stand (the next matching gives the same, or keeps too few) is finished from there: the
+calibration is that of ``refine_fn`` on those samples, bit for bit, without the ML steps
+whose rigs only re-matched (paper4 seed 1: 1 of 2, ~30 ms).
+
 Live and offline run this one function on the same raw blobs of the same frames, so they
 give the same result (``test/ros/test_offline_equals_live.py``).
 """
@@ -732,6 +739,8 @@ def match_refine(
     unit: str = 'mm',
     unmatched: Observations | None = None,
     first: FirstMatching | None = None,
+    draft_fn: Callable[[WandSamples], R] | None = None,
+    finish_fn: Callable[[R], R] | None = None,
 ) -> MatchRefine[R]:
     """Steps 1-5 of the module docstring on the raw blobs ``obs`` of the wand take.
 
@@ -758,10 +767,20 @@ def match_refine(
             first pass's when it is that of the same blobs (static ones left out) with
             ``initial`` and the first pass's gates (:meth:`FirstMatching.answers`), not
             matched again; the same samples either way.
+        draft_fn, finish_fn: both or neither: ``draft_fn`` refines on samples as far
+            as a re-matching needs, ``finish_fn`` completes its result into
+            ``refine_fn``'s (``finish_fn(draft_fn(w))`` is ``refine_fn(w)``). A pass
+            before the ``max_passes``-th runs ``draft_fn``; the one whose samples stand
+            is finished (module docstring); the ``max_passes``-th runs ``refine_fn``.
+            Its re-matching used the draft's rig and gates; the returned ``errors`` and
+            the lost frames' matching are of the finished rig.
 
     Raises:
+        ConfigError: only one of ``draft_fn`` and ``finish_fn`` given.
         CalibrationError: no frame has both markers seen by >= 2 cameras.
     """
+    if (draft_fn is None) != (finish_fn is None):
+        raise ConfigError('match_refine: give both draft_fn and finish_fn, or neither')
     if config.first_gate_px > 0:
         g = float(config.first_gate_px)
         matcher = replace(matcher, epipolar_gate_px=g, reprojection_gate_px=g, fallback_gate_px=g)
@@ -786,6 +805,7 @@ def match_refine(
     history: list[str] = []
     passes = 0
     converged = False
+    drafted = False
     reuse = first.wand if first is not None and first.answers(rig, obs, tight) else None
     # markers triangulated under ``rig`` already (the first matching's, then those of
     # each refinement's samples under its rig): check_frames takes their points
@@ -845,23 +865,25 @@ def match_refine(
             break
         if result is not None and passes >= config.max_passes:
             break
-        result = refine_fn(wand)
+        drafted = draft_fn is not None and passes + 1 < config.max_passes
+        result = draft_fn(wand) if draft_fn is not None and drafted else refine_fn(wand)
         passes += 1
         prev = wand
         last_flagged = flagged
-        rig = rig_of(result)
-        errors = frame_errors(rig, wand, wand_length_mm)
-        known = (wand, errors.points_w_mm)
-        last_errors = errors
-        tight, rep_gate = tight_matcher(matcher, rig, wand, config, errors=errors)
-        if tight.expected_markers == 2:
-            # the refined rig measures the wand within a fraction of a mm: tracks start at
-            # its length (pass 1 leaves it out, the wand's scale is checked on its matches)
-            tight = replace(tight, wand_length_mm=float(wand_length_mm))
+        rig, last_errors, tight, rep_gate, sigma = _refined_gates(
+            matcher, config, rig_of(result), wand, wand_length_mm
+        )
+        known = (wand, last_errors.points_w_mm)
         len_gate = config.min_length_gate_mm / LENGTH_UNITS_MM[unit]
-        sigma = noise_sigma_px(errors, wand.mask)
     if result is None or prev is None:  # pragma: no cover - the loop refines at least once
         raise CalibrationError('wand: nothing was refined')
+    if drafted and finish_fn is not None:
+        # the samples of the drafted pass stand: its refinement is finished, the errors
+        # and the lost frames' gates are the finished rig's
+        result = finish_fn(result)
+        rig, last_errors, tight, rep_gate, sigma = _refined_gates(
+            matcher, config, rig_of(result), prev, wand_length_mm
+        )
     if not converged:
         flagged = last_flagged
     ought, lost = lost_frames(
@@ -892,6 +914,25 @@ def match_refine(
         static_obs=still,
         errors=last_errors,
     )
+
+
+def _refined_gates(
+    matcher: MatcherConfig,
+    config: RematchConfig,
+    rig: Rig,
+    wand: WandSamples,
+    wand_length_mm: float,
+) -> tuple[Rig, FrameErrors, MatcherConfig, float, float]:
+    """``rig`` refined on ``wand``: its frame errors, the tight matcher and reprojection
+    gate of the next matching (:func:`tight_matcher`) and the noise SD of those errors,
+    px (:func:`~mocap_calib.core.inliers.noise_sigma_px`)."""
+    errors = frame_errors(rig, wand, wand_length_mm)
+    tight, rep_gate = tight_matcher(matcher, rig, wand, config, errors=errors)
+    if tight.expected_markers == 2:
+        # the refined rig measures the wand within a fraction of a mm: tracks start at
+        # its length (pass 1 leaves it out, the wand's scale is checked on its matches)
+        tight = replace(tight, wand_length_mm=float(wand_length_mm))
+    return rig, errors, tight, rep_gate, noise_sigma_px(errors, wand.mask)
 
 
 def frame_offsets_px(

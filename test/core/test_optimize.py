@@ -15,7 +15,14 @@ from mocap_calib.core.geometry.triangulate import triangulate
 from mocap_calib.core.refine.airls import AIRLSConfig, airls_weights, balancing_factor
 from mocap_calib.core.refine.cost import jacobian, jacobian_matrix, residuals
 from mocap_calib.core.refine.lm import SchurSystem
-from mocap_calib.core.refine.optimize import METHODS, RefineConfig, noise_weights, refine
+from mocap_calib.core.refine.optimize import (
+    METHODS,
+    RefineConfig,
+    RefineResult,
+    finish_refine,
+    noise_weights,
+    refine,
+)
 from mocap_calib.core.refine.parameters import CameraModel, CostTerms, camera_params_from_rig
 from mocap_calib.core.refine.problem import build_problem
 from mocap_calib.core.samples import StaticSamples, WandSamples
@@ -328,6 +335,62 @@ def test_warm_start_lands_nearer_the_converged_airls_in_fewer_reweightings(
     )  # fmt: skip
     assert np.array_equal(refine(rig0, ss, later, FRAME, L_MM, warm_start=other.warm).x, cold.x)
     assert refine(rig0, ss, later, FRAME, L_MM, method='lm').warm is None
+
+
+def _assert_same_result(a: RefineResult, b: RefineResult) -> None:
+    """Every field of two refinements equal bit for bit (the rigs' cameras, x, cost,
+    history, messages, the warm start); the times aside."""
+    for p, q in zip(a.rig.cameras, b.rig.cameras, strict=True):
+        for name in ('K', 'dist', 'R_cw', 't_cw_mm'):
+            np.testing.assert_array_equal(getattr(p, name), getattr(q, name))
+    np.testing.assert_array_equal(a.x, b.x)
+    assert (a.cost, a.status, a.iterations) == (b.cost, b.status, b.iterations)
+    assert a.message == b.message
+    assert a.history == b.history
+    assert (a.warm is None) == (b.warm is None)
+    if a.warm is not None and b.warm is not None:
+        np.testing.assert_array_equal(a.warm.x, b.warm.x)
+        np.testing.assert_array_equal(a.warm.frame, b.warm.frame)
+        assert a.warm.damping == b.warm.damping
+    assert a.after == b.after
+
+
+def test_the_ml_step_left_out_and_run_later_is_the_refinement_bit_for_bit(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """``ml_step=False`` stops ``airls`` after AIRLS (its rig, its warm start, the step's
+    rig different); ``finish_refine`` of that is ``refine`` with the step, bit for bit,
+    cold and warm-started; without a step to run (``lm``, ``polish: false``) the flag
+    changes nothing."""
+    session, ss, ws, rig0 = data
+    sub = ws.take(np.arange(150))
+    full = refine(rig0, ss, sub, FRAME, L_MM)
+    draft = refine(rig0, ss, sub, FRAME, L_MM, ml_step=False)
+    assert draft.ml_step is not None and full.ml_step is None
+    assert draft.history == full.history and draft.status == full.status
+    assert 'maximum-likelihood step not run yet' in draft.message
+    assert 'maximum-likelihood step:' not in draft.message
+    assert not np.array_equal(draft.x, full.x)
+    assert draft.warm is not None and full.warm is not None
+    np.testing.assert_array_equal(draft.warm.x, full.warm.x)
+    done = finish_refine(draft)
+    assert done.ml_step is None and done.time_s >= draft.time_s
+    _assert_same_result(done, full)
+    assert finish_refine(done) is done
+    # a later pass started warm from the draft's AIRLS state
+    later = ws.take(np.arange(10, 160))
+    warm_full = refine(rig0, ss, later, FRAME, L_MM, warm_start=draft.warm)
+    warm_draft = refine(rig0, ss, later, FRAME, L_MM, warm_start=draft.warm, ml_step=False)
+    _assert_same_result(finish_refine(warm_draft), warm_full)
+    # AIRLS alone as the paper's (polish off) and plain LM have no step to leave out
+    plain = RefineConfig(polish=False)
+    _assert_same_result(
+        refine(rig0, ss, sub, FRAME, L_MM, config=plain, ml_step=False),
+        refine(rig0, ss, sub, FRAME, L_MM, config=plain),
+    )
+    lm = refine(rig0, ss, sub, FRAME, L_MM, method='lm', ml_step=False)
+    assert lm.ml_step is None
+    _assert_same_result(lm, refine(rig0, ss, sub, FRAME, L_MM, method='lm'))
 
 
 def test_weights_and_balancing_factor() -> None:

@@ -13,7 +13,7 @@ from mocap_calib.core.gates import GateConfig, GateReport
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.pipeline import PipelineConfig, PipelineResult, calibrate_offline
 from mocap_calib.core.refine.in_mm import refine_in_unit, scale_rig
-from mocap_calib.core.refine.optimize import RefineResult, refine
+from mocap_calib.core.refine.optimize import RefineResult, finish_refine, refine
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static_object import THREE_AXIS_FRAME, StaticObject
 from mocap_calib.core.wand import WandOnlyConfig, calibrate_wand_only
@@ -83,6 +83,30 @@ def test_the_refinement_of_a_capture_in_m_is_the_mm_one_scaled(
         for a, b in zip(mm.rig.cameras, raw.rig.cameras, strict=True)
     )
     assert apart > 1e-2  # mm
+
+
+def test_the_ml_step_left_out_is_run_later_in_the_capture_unit(
+    data: tuple[SimSession, StaticSamples, WandSamples, Rig],
+) -> None:
+    """``refine_in_unit(..., ml_step=False)`` of a capture in m: the draft's rig in m, and
+    its step's result the refinement with the step, in m, bit for bit."""
+    _, ss, ws, rig0 = data
+    args = (scale_rig(rig0, M), ss, ws, _in_m(THREE_AXIS_FRAME), L_MM * M)
+    full = refine_in_unit(*args, unit_mm=1000.0)
+    draft = refine_in_unit(*args, unit_mm=1000.0, ml_step=False)
+    assert draft.ml_step is not None and full.ml_step is None
+    done = finish_refine(draft)
+    for a, b in zip(done.rig.cameras, full.rig.cameras, strict=True):
+        np.testing.assert_array_equal(a.t_cw_mm, b.t_cw_mm)
+        np.testing.assert_array_equal(a.K, b.K)
+    assert done.after == full.after and done.message == full.message
+    # the draft is AIRLS's rig, in m too (its translations 8.7 mm from the step's on this
+    # take; in mm they would be ~2000 apart)
+    apart = max(
+        float(np.max(np.abs(a.t_cw_mm - b.t_cw_mm)))
+        for a, b in zip(draft.rig.cameras, full.rig.cameras, strict=True)
+    )
+    assert 0 < apart < 0.05  # m
 
 
 def test_a_unit_that_is_no_length_is_refused(

@@ -12,7 +12,7 @@ from mocap_calib.core.inliers import frame_errors
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.observations import Observations
 from mocap_calib.core.pipeline import FRAME_OFFSET_SINCE, PipelineConfig, wand_stage
-from mocap_calib.core.refine.optimize import refine
+from mocap_calib.core.refine.optimize import finish_refine, refine
 from mocap_calib.core.rematch import (
     RematchConfig,
     check_frames,
@@ -257,6 +257,59 @@ def test_match_refine_stops_when_the_matches_stop_changing(session) -> None:  # 
             np.testing.assert_array_equal(getattr(mr.errors, name), getattr(again, name))
         shared = evaluate_gates(mr.refined.rig, mr.wand, L_MM, GateConfig(), errors=mr.errors)
         assert shared == evaluate_gates(mr.refined.rig, mr.wand, L_MM, GateConfig())
+
+
+def test_match_refine_finishes_only_the_refinement_whose_samples_stand(session) -> None:  # type: ignore[no-untyped-def]
+    """With ``draft_fn`` / ``finish_fn`` (AIRLS alone, then its maximum-likelihood step) a
+    pass that may not be the last is drafted and the one whose samples stand finished:
+    the result is ``refine_fn`` of the kept samples bit for bit, its errors the finished
+    rig's; the ``max_passes``-th pass is refined whole (one pass: as without a draft)."""
+    ss = truth_static_samples(session)
+    rig0 = dlt_rig(session, ss)
+    calls: list[str] = []
+
+    def fit(w):  # type: ignore[no-untyped-def]
+        calls.append('refine')
+        return refine(rig0, ss, w, THREE_AXIS_FRAME, L_MM)
+
+    def draft(w):  # type: ignore[no-untyped-def]
+        calls.append('draft')
+        return refine(rig0, ss, w, THREE_AXIS_FRAME, L_MM, ml_step=False)
+
+    def finish(r):  # type: ignore[no-untyped-def]
+        calls.append('finish')
+        return finish_refine(r)
+
+    def run(config, **kw):  # type: ignore[no-untyped-def]
+        calls.clear()
+        return match_refine(
+            rig0, session.wand.observations, L_MM, MatcherConfig(), config, fit,
+            lambda r: r.rig, **kw,
+        )  # fmt: skip
+
+    both = {'draft_fn': draft, 'finish_fn': finish}
+    out = run(RematchConfig(), **both)
+    assert out.converged and out.passes < 3
+    assert calls == ['draft'] * out.passes + ['finish']
+    again = refine(rig0, ss, out.wand, THREE_AXIS_FRAME, L_MM)
+    np.testing.assert_array_equal(out.refined.x, again.x)
+    assert out.refined.message == again.message and out.refined.ml_step is None
+    errors = frame_errors(out.refined.rig, out.wand, L_MM)
+    for name in ('length_mm', 'reprojection_px', 'points_w_mm'):
+        np.testing.assert_array_equal(getattr(out.errors, name), getattr(errors, name))
+    # the samples are those of the loop that refines whole on this clean take
+    whole = run(RematchConfig())
+    assert frames_equal(whole.wand, out.wand) and whole.passes == out.passes
+    np.testing.assert_array_equal(whole.refined.x, out.refined.x)
+    assert calls == ['refine'] * whole.passes
+    # the last pass max_passes allows is refined whole, never drafted
+    once = run(RematchConfig(max_passes=1), **both)
+    assert calls == ['refine'] and once.passes == 1
+    plain = run(RematchConfig(max_passes=1))
+    np.testing.assert_array_equal(once.refined.x, plain.refined.x)
+    assert once.history == plain.history and once.flagged == plain.flagged
+    with pytest.raises(ConfigError, match='draft_fn and finish_fn'):
+        run(RematchConfig(), draft_fn=draft)
 
 
 @pytest.mark.parametrize(

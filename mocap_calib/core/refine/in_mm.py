@@ -66,6 +66,7 @@ def refine_in_unit(
     config: RefineConfig | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     warm_start: WarmStart | None = None,
+    ml_step: bool = True,
 ) -> RefineResult:
     """:func:`~mocap_calib.core.refine.optimize.refine` of a capture whose lengths are
     in a unit ``unit_mm`` mm long, solved in mm (module docstring).
@@ -78,6 +79,8 @@ def refine_in_unit(
         method, config, progress: as ``refine``; ``config``'s lengths are mm.
         warm_start: as ``refine``: the :attr:`RefineResult.warm` of an earlier call with
             the same unit (its ``x`` is of the mm problem).
+        ml_step: as ``refine``: False leaves ``airls``'s maximum-likelihood step to the
+            result's ``ml_step()`` (whose result is in the capture's unit as well).
 
     Returns:
         ``refine``'s result with the rig and the length statistics in the capture's
@@ -92,6 +95,7 @@ def refine_in_unit(
         return refine(
             initial_rig, static_samples, wand_samples, static_object, wand_length_mm,
             method=method, config=config, progress=progress, warm_start=warm_start,
+            ml_step=ml_step,
         )  # fmt: skip
     obj_mm = replace(
         static_object,
@@ -105,13 +109,20 @@ def refine_in_unit(
     out = refine(
         scale_rig(initial_rig, unit_mm), static_samples, wand_samples, obj_mm,
         wand_length_mm * unit_mm, method=method, config=config, progress=progress,
-        warm_start=warm_start,
+        warm_start=warm_start, ml_step=ml_step,
     )  # fmt: skip
-    back = 1.0 / unit_mm
+    return _in_unit(out, 1.0 / unit_mm)
+
+
+def _in_unit(out: RefineResult, back: float) -> RefineResult:
+    """``out`` of the mm problem with its rig and length statistics times ``back`` (and
+    so its pending maximum-likelihood step's result)."""
+    step = out.ml_step
     return replace(
         out,
         rig=scale_rig(out.rig, back),
         statistics=out.statistics.mapped(lambda stats: scale_term_statistics(stats, back)),
+        ml_step=None if step is None else lambda: _in_unit(step(), back),
     )
 
 

@@ -123,6 +123,7 @@ __all__ = [
     'RefineResult',
     'WarmStart',
     'refine',
+    'finish_refine',
     'camera_bounds',
     'ridge_scales',
     'condition_initial_rig',
@@ -282,6 +283,10 @@ class RefineResult:
         x: final parameter vector; cost: its weighted least-squares cost.
         warm: ``airls``: where its reweighting ended, to start a following refinement
             of nearly the same samples there (None for the other methods).
+        ml_step: :func:`refine` ``ml_step=False`` of ``airls`` with ``polish``: this is
+            AIRLS's result alone, and ``ml_step()`` runs the maximum-likelihood step
+            from its state and returns what ``refine`` with ``ml_step=True`` returns,
+            bit for bit (:func:`finish_refine`); None otherwise.
     """
 
     method: str
@@ -295,6 +300,7 @@ class RefineResult:
     x: Array
     cost: float
     warm: WarmStart | None = None
+    ml_step: Callable[[], RefineResult] | None = None
 
     @property
     def before(self) -> TermStatistics:
@@ -485,10 +491,13 @@ def _run_airls(
     cfg: RefineConfig,
     progress: _Report | None = None,
     start: tuple[Array, float] | None = None,
-) -> tuple[AIRLSResult, AIRLSResult]:
-    """AIRLS, then (``cfg.polish``) the maximum-likelihood LM step; the first result's
-    x, cost and message are the last solve's, status and history AIRLS's; the second is
-    AIRLS's own (where its reweighting ended).
+) -> tuple[AIRLSResult, Callable[[], AIRLSResult] | None]:
+    """AIRLS, and (``cfg.polish``) the maximum-likelihood LM step from where it ended.
+
+    Returns:
+        AIRLS's own result (where its reweighting ended), and with ``cfg.polish`` the
+        step: a call that runs it from that result and returns it with the last
+        solve's x, cost and message (status and history AIRLS's); None without.
 
     The ridge, the bounds and the distortion prior are centred on ``x0``; AIRLS starts
     from ``x0`` or, with ``start`` ``(x, damping)``, from ``x`` warm
@@ -512,35 +521,41 @@ def _run_airls(
         config=airls_cfg, progress=progress, warm_damping=warm_damping,
     )  # fmt: skip
     if not cfg.polish:
-        return out, out
-    sw, summary = noise_weights(
-        problem,
-        residual(out.x),
-        outlier_factor=cfg.outlier_factor,
-        frame_tolerance_mm=cfg.frame_tolerance_mm,
-    )
-    # warm start: the damping where AIRLS ended (the start is near the ML optimum; from
-    # lm.initial_damping the step would spend iterations lowering it, a third each), and
-    # the Jacobian at out.x from AIRLS's memo
-    mu = min(out.damping, cfg.lm.initial_damping)
-    prior = distortion_prior(problem, cfg)
-    ml = _run_lm(
-        problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo,
-        prior=(prior, x0) if np.any(prior) else None,
-    )  # fmt: skip
-    if np.any(prior):
-        summary += '; prior ' + ', '.join(f'{k} sd {sd:g}' for k, sd in cfg.distortion_prior_sd)
-    if progress is not None:
-        progress(
-            f'maximum-likelihood LM pass: {ml.status} after {ml.iterations} iterations',
-            out.iterations,
-            out.iterations,
+        return out, None
+
+    def ml_step() -> AIRLSResult:
+        sw, summary = noise_weights(
+            problem,
+            residual(out.x),
+            outlier_factor=cfg.outlier_factor,
+            frame_tolerance_mm=cfg.frame_tolerance_mm,
         )
-    message = (
-        f'{out.message}; maximum-likelihood step: {ml.status} after '
-        f'{ml.iterations} LM iterations, {summary}'
-    )
-    return replace(out, x=ml.x, cost=ml.cost, message=message), out
+        # warm start: the damping where AIRLS ended (the start is near the ML optimum;
+        # from lm.initial_damping the step would spend iterations lowering it, a third
+        # each), and the Jacobian at out.x from AIRLS's memo
+        mu = min(out.damping, cfg.lm.initial_damping)
+        prior = distortion_prior(problem, cfg)
+        ml = _run_lm(
+            problem, out.x, cfg, ridge=0.0, sqrt_w=sw, initial_damping=mu, memo=memo,
+            prior=(prior, x0) if np.any(prior) else None,
+        )  # fmt: skip
+        if np.any(prior):
+            summary += '; prior ' + ', '.join(
+                f'{k} sd {sd:g}' for k, sd in cfg.distortion_prior_sd
+            )
+        if progress is not None:
+            progress(
+                f'maximum-likelihood LM pass: {ml.status} after {ml.iterations} iterations',
+                out.iterations,
+                out.iterations,
+            )
+        message = (
+            f'{out.message}; maximum-likelihood step: {ml.status} after '
+            f'{ml.iterations} LM iterations, {summary}'
+        )
+        return replace(out, x=ml.x, cost=ml.cost, message=message)
+
+    return out, ml_step
 
 
 def _run_lm(
@@ -631,6 +646,9 @@ class _Solved:
     history: tuple[AIRLSIteration, ...] | tuple[LMIteration, ...]
     iterations: int
     warm: AIRLSResult | None = None
+    ml_step: Callable[[], _Solved] | None = None
+    """``airls`` with ``polish``: this is AIRLS's result, the call the one after the
+    maximum-likelihood step from it (:func:`_run_airls`)."""
 
 
 _Start = tuple[Array, float]
@@ -696,21 +714,25 @@ def _camera_solver(
         progress: _Report | None = None,
         start: _Start | None = None,
     ) -> _Solved:
-        out: AIRLSResult | LMResult
-        warm: AIRLSResult | None = None
-        if airls:
-            out, warm = _run_airls(problem, x0, cfg, progress, start)
-        else:
-            out = _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
+        def solved(out: AIRLSResult | LMResult, warm: AIRLSResult | None) -> _Solved:
+            cp = full_camera_params(out.x, problem)
+            if gauge:
+                cp = _align_gauge(cp, problem, out.x, scale_from_wand=gauge == 'frame+wand')
+            rig = rig_from_params(cp, initial)
+            return _Solved(
+                rig, out.x, out.cost, out.status, out.message, out.history, out.iterations, warm
+            )
+
+        if not airls:
+            lm_out = _run_lm(problem, x0, cfg, ridge=cfg.ridge if ridge else 0.0)
             if progress is not None:
-                progress(f'LM pass: {out.status} after {out.iterations} iterations', 1, 1)
-        cp = full_camera_params(out.x, problem)
-        if gauge:
-            cp = _align_gauge(cp, problem, out.x, scale_from_wand=gauge == 'frame+wand')
-        rig = rig_from_params(cp, initial)
-        return _Solved(
-            rig, out.x, out.cost, out.status, out.message, out.history, out.iterations, warm
-        )
+                progress(f'LM pass: {lm_out.status} after {lm_out.iterations} iterations', 1, 1)
+            return solved(lm_out, None)
+        warm, ml_step = _run_airls(problem, x0, cfg, progress, start)
+        if ml_step is None:
+            return solved(warm, warm)
+        step = ml_step
+        return replace(solved(warm, warm), ml_step=lambda: solved(step(), warm))
 
     return solve
 
@@ -775,6 +797,7 @@ def refine(
     config: RefineConfig | None = None,
     progress: _Report | None = None,
     warm_start: WarmStart | None = None,
+    ml_step: bool = True,
 ) -> RefineResult:
     """Refine an initial rig on the static frame and the wand (paper section 2.3.2).
 
@@ -796,6 +819,11 @@ def refine(
             cameras). The cost is the same (ridge, bounds and prior centred on the
             conditioned ``initial_rig``); only the reweightings that would walk from the
             initial rig to there again are left out.
+        ml_step: False: ``airls`` (with ``config.polish``) stops after AIRLS, its
+            result's :attr:`RefineResult.ml_step` runs the maximum-likelihood step
+            later (the same calls: the result is that of ``ml_step=True``, bit for bit);
+            a refinement whose rig only re-matches the samples leaves it out. No effect
+            on the other methods.
 
     Returns:
         The refined rig with before/after statistics, history, status and timing.
@@ -842,46 +870,67 @@ def refine(
         xw = _warm_vector(problem, x0, wand_samples, warm_start, start_rig)
         start = None if xw is None else (xw, warm_start.damping)
     solved = spec.solve(problem, x0, cfg, initial_rig, progress, start)
-    rig, x, cost_v, status, message = (
-        solved.rig,
-        solved.x,
-        solved.cost,
-        solved.status,
-        solved.message,
-    )
-    history, iters = solved.history, solved.iterations
+    if ml_step and solved.ml_step is not None:
+        solved = solved.ml_step()
     elapsed = time.perf_counter() - t0
-    # computed when read: a re-matching's earlier refinements are never read
-    statistics = BeforeAfter.of(
-        initial_rig, rig, static_samples, wand_samples, static_object, wand_length_mm
-    )
-    if _log.isEnabledFor(logging.INFO):
-        before, after = statistics.before, statistics.after
-        _log.info(
-            'refine %s: %s (%s) in %.3f s; wand length %.4f -> %.4f mm, static %.4f -> %.4f mm',
-            method,
-            status,
-            message,
-            elapsed,
-            before.wand_length_mm.mean,
-            after.wand_length_mm.mean,
-            before.static_mm.mean,
-            after.static_mm.mean,
+
+    def result(solved: _Solved, elapsed: float) -> RefineResult:
+        # the statistics are computed when read: a re-matching's earlier refinements are
+        # never read
+        step = solved.ml_step
+        pending = step is not None
+        statistics = BeforeAfter.of(
+            initial_rig, solved.rig, static_samples, wand_samples, static_object, wand_length_mm
         )
-    return RefineResult(
-        method=method,
-        rig=rig,
-        statistics=statistics,
-        history=history,
-        status=status,
-        message=message,
-        iterations=iters,
-        time_s=elapsed,
-        x=x,
-        cost=cost_v,
-        warm=(
-            None
-            if solved.warm is None
-            else WarmStart(problem.frame, solved.warm.x, problem.free, solved.warm.damping)
-        ),
-    )
+        message = solved.message + ('; maximum-likelihood step not run yet' if pending else '')
+        if _log.isEnabledFor(logging.INFO):
+            before, after = statistics.before, statistics.after
+            _log.info(
+                'refine %s: %s (%s) in %.3f s; wand length %.4f -> %.4f mm, static %.4f -> '
+                '%.4f mm',
+                method,
+                solved.status,
+                message,
+                elapsed,
+                before.wand_length_mm.mean,
+                after.wand_length_mm.mean,
+                before.static_mm.mean,
+                after.static_mm.mean,
+            )
+        later: Callable[[], RefineResult] | None = None
+        if step is not None:
+            run = step
+
+            def finish() -> RefineResult:
+                t1 = time.perf_counter()
+                done = run()
+                return result(done, elapsed + time.perf_counter() - t1)
+
+            later = finish
+        return RefineResult(
+            method=method,
+            rig=solved.rig,
+            statistics=statistics,
+            history=solved.history,
+            status=solved.status,
+            message=message,
+            iterations=solved.iterations,
+            time_s=elapsed,
+            x=solved.x,
+            cost=solved.cost,
+            warm=(
+                None
+                if solved.warm is None
+                else WarmStart(problem.frame, solved.warm.x, problem.free, solved.warm.damping)
+            ),
+            ml_step=later,
+        )
+
+    return result(solved, elapsed)
+
+
+def finish_refine(result: RefineResult) -> RefineResult:
+    """``result`` with its maximum-likelihood step run when :func:`refine` left it out
+    (``ml_step=False``): the result of ``refine`` with ``ml_step=True`` on the same
+    arguments, bit for bit; ``result`` itself when it has none to run."""
+    return result if result.ml_step is None else result.ml_step()
