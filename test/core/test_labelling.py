@@ -153,3 +153,24 @@ def test_collinear_prefilter_rejects_only_what_the_subset_test_rejects() -> None
     nan[0] = np.nan
     assert _maybe_collinear(nan, [(0, 1, 2)], cfg)[0]  # NaN pixels: decided one by one
     assert _maybe_collinear(uv, [], cfg).shape == (0,)
+
+
+def test_collinear_search_in_batches_finds_what_one_batch_finds(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The collinear search takes the blob subsets ``_SUBSET_BATCH`` at a time (its arrays
+    bounded whatever the blob count): batches of 7 subsets, so that batch edges fall
+    inside every run of candidates, give the same tuples in the same order as one batch
+    of all, on points with collinear triples and quadruples among random ones."""
+    import mocap_calib.core.static.labelling as lab
+
+    rng = np.random.default_rng(7)
+    line = np.array([100.0, 200.0]) + np.outer(np.linspace(0, 1, 5), [400.0, 150.0])
+    uv = np.concatenate([line, rng.uniform(0, 1280, (9, 2))])
+    cfg = LabelingConfig()
+    for size in (3, 4):
+        monkeypatch.setattr(lab, '_SUBSET_BATCH', 10**6)
+        whole = lab._collinear_ordered(uv, size, cfg)
+        monkeypatch.setattr(lab, '_SUBSET_BATCH', 7)
+        assert lab._collinear_ordered(uv, size, cfg) == whole
+        assert len(whole) >= 2 * (10 if size == 3 else 5)  # the line's own subsets, both ways

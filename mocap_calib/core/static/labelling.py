@@ -17,7 +17,7 @@ Here every labelling the object's geometry allows is hypothesised and verified:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations, permutations
+from itertools import combinations, islice, permutations
 
 import numpy as np
 import numpy.typing as npt
@@ -134,13 +134,29 @@ def batched_dlt_rms(uv_px: Array, points_w_mm: Array) -> tuple[Array, Array]:
 def _collinear_ordered(uv: Array, size: int, config: LabelingConfig) -> list[tuple[int, ...]]:
     """Ordered blob tuples of ``size`` that are collinear, ends first, in both directions.
 
-    Every subset's ends and distances across their line are computed at once, by the
-    same elementwise operations as one subset at a time (:func:`_maybe_collinear`); only
-    the subsets that may be within the tolerance are taken one by one.
+    The subsets' ends and distances across their line are computed
+    :data:`_SUBSET_BATCH` subsets at a time, by the same elementwise operations as one
+    subset at a time (:func:`_maybe_collinear`); only the subsets that may be within the
+    tolerance are taken one by one.
     """
     out: list[tuple[int, ...]] = []
     n = uv.shape[0]
-    subsets = list(combinations(range(n), size))
+    every = combinations(range(n), size)
+    while subsets := list(islice(every, _SUBSET_BATCH)):
+        out.extend(_collinear_of(uv, subsets, config))
+    return out
+
+
+#: Blob subsets per batch of the collinear test: bounds its arrays (~100 bytes a subset
+#: per blob of it) whatever the blob count (60 blobs, 4-marker axes: 487,635 subsets).
+_SUBSET_BATCH = 20_000
+
+
+def _collinear_of(
+    uv: Array, subsets: list[tuple[int, ...]], config: LabelingConfig
+) -> list[tuple[int, ...]]:
+    """:func:`_collinear_ordered` on the index tuples ``subsets`` of one size."""
+    out: list[tuple[int, ...]] = []
     for s in np.flatnonzero(_maybe_collinear(uv, subsets, config)).tolist():
         subset = subsets[s]
         pts = uv[list(subset)]
