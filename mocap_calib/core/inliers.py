@@ -42,6 +42,7 @@ __all__ = [
     'OutlierFrame',
     'FrameErrors',
     'frame_errors',
+    'wand_points',
     'outlier_frames',
     'noise_sigma_px',
     'predicted_length_sd',
@@ -85,14 +86,23 @@ class FrameErrors:
     points_w_mm: Array
 
 
+def wand_points(rig: Rig, wand: WandSamples) -> Array:
+    """(F, 2, 3) the markers of ``wand`` triangulated under ``rig`` from all their views,
+    mm (NaN where not: fewer than two views)."""
+    f, _, c = wand.mask.shape
+    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
+    return np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
+
+
 def frame_errors(rig: Rig, wand: WandSamples, wand_length_mm: float) -> FrameErrors:
     """Length and reprojection errors of every frame of ``wand`` under ``rig``."""
     f, _, c = wand.mask.shape
-    uv = wand.uv_px.reshape(f * 2, c, 2)
-    mask = wand.mask.reshape(f * 2, c)
-    X, ok = triangulate(rig.cameras, uv, mask)
-    rep = reprojection_px(rig.cameras, X, uv, mask & ok[:, None]).reshape(f, 2, c)
-    X = np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
+    X = wand_points(rig, wand)
+    # reprojection_px scores the finite points only: those triangulated
+    rep = reprojection_px(
+        rig.cameras, X.reshape(f * 2, 3), wand.uv_px.reshape(f * 2, c, 2),
+        wand.mask.reshape(f * 2, c),
+    ).reshape(f, 2, c)  # fmt: skip
     length = np.linalg.norm(X[:, 1] - X[:, 0], axis=1) - wand_length_mm
     return FrameErrors(length, rep, X)
 

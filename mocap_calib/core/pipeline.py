@@ -26,6 +26,7 @@ from mocap_calib.core.gates import (
     evaluate_validation,
 )
 from mocap_calib.core.geometry.camera import Array, Rig
+from mocap_calib.core.inliers import wand_points
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
@@ -48,7 +49,6 @@ from mocap_calib.core.rematch import (
     match_frame_off_frame,
     match_refine,
     static_blob_rows,
-    wand_points,
 )
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.static.calibrate import StaticCalibration, StaticConfig, calibrate_static

@@ -52,6 +52,7 @@ from mocap_calib.core.inliers import (
     frame_errors,
     noise_sigma_px,
     predicted_length_sd,
+    wand_points,
 )
 from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
@@ -76,7 +77,6 @@ __all__ = [
     'match_refine',
     'frame_offsets_px',
     'frame_marker_pairs',
-    'wand_points',
     'match_frame_off_frame',
 ]
 
@@ -203,14 +203,6 @@ def frame_marker_pairs(
     d = np.linalg.norm(X[:, :, None, :] - np.asarray(markers_w_mm)[None, None], axis=3)
     near = d.min(axis=2) <= radius_mm  # False where NaN: not triangulated
     return np.asarray(near.all(axis=1), dtype=bool)
-
-
-def wand_points(rig: Rig, wand: WandSamples) -> Array:
-    """(F, 2, 3) the markers of ``wand`` triangulated under ``rig`` from all their views,
-    mm (NaN where not: fewer than two views)."""
-    f, _, c = wand.mask.shape
-    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
-    return np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
 
 
 def match_frame_off_frame(
@@ -600,15 +592,8 @@ def unexplained_views(
     np.add.at(counts, (pos[inside], obs.cam_idx[inside]), 1)
     used: BoolArray = np.asarray(wand.mask.any(axis=1), dtype=bool)
     valid = np.asarray(wand.valid, dtype=bool)
-    if points_w_mm is None:
-        X, ok = triangulate(
-            rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c)
-        )
-        X = X.reshape(f, 2, 3)
-        both = np.asarray(ok.reshape(f, 2).all(axis=1), dtype=bool) & valid
-    else:
-        X = points_w_mm
-        both = np.isfinite(X).all(axis=(1, 2)) & valid
+    X = wand_points(rig, wand) if points_w_mm is None else points_w_mm
+    both = np.isfinite(X).all(axis=(1, 2)) & valid
     for cam_i, cam in enumerate(rig.cameras):
         rows = np.flatnonzero(both & (counts[:, cam_i] >= 2) & ~used[:, cam_i])
         if rows.size == 0:

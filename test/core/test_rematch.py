@@ -167,7 +167,7 @@ def test_the_check_takes_known_points_of_the_same_views_only(session, monkeypatc
     (another pixel, another view, the markers swapped, a frame not there); the check
     comes out equal to the bit to the one that triangulates everything."""
     from mocap_calib.core import rematch
-    from mocap_calib.core.rematch import wand_points
+    from mocap_calib.core.inliers import wand_points
 
     wand = truth_wand_samples(session.wand)
     wand = wand.take(np.flatnonzero(wand.mask.all(axis=(1, 2)))[:40])
