@@ -8,7 +8,7 @@ Usage::
 Per preset (a simulated rig, skew and distortion) the texts ``calibrate`` writes
 (``calibration.yaml`` and one camera_info file per camera, by
 :func:`mocap_calib.io.yamlfiles._dump`) and the store's one parse of ``calibration.yaml``
-(:func:`mocap_calib.io.store._load_yaml`'s loader) are made ``--runs`` times, alternating
+(:func:`mocap_calib.io.yamlfiles.load_yaml`'s loader) are made ``--runs`` times, alternating
 with the same by PyYAML's pure-Python ``yaml.safe_dump`` / ``yaml.safe_load`` (the code
 before libyaml was used). Printed: the load average, the median CPU of each side, the
 ratio, and whether the texts and the parsed values are the same (they must be).
@@ -28,7 +28,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mocap_calib.io import store, yamlfiles  # noqa: E402
+from mocap_calib.io import yamlfiles  # noqa: E402
 from mocap_calib.io.yamlfiles import camera_info_mapping, rig_to_mapping  # noqa: E402
 from mocap_calib.lab.simulate import make_rig  # noqa: E402
 
@@ -37,22 +37,17 @@ def _pyyaml_dump(data: object) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
 
 
-def _fast_load(text: str) -> object:
-    loader = store._LOADER(text)
-    try:
-        return loader.get_single_data()
-    finally:
-        loader.dispose()
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--presets', default='paper4,ring8,room16')
     ap.add_argument('--runs', type=int, default=7)
     args = ap.parse_args()
     print(f'libyaml: {yaml.__with_libyaml__}; dumper {yamlfiles._DUMPER.__name__}, '
-          f'loader {store._LOADER.__name__}; load {os.getloadavg()[0]:.1f}')  # fmt: skip
-    sides = {'new': (yamlfiles._dump, _fast_load), 'baseline': (_pyyaml_dump, yaml.safe_load)}
+          f'loader {yamlfiles._LOADER.__name__}; load {os.getloadavg()[0]:.1f}')  # fmt: skip
+    sides = {
+        'new': (yamlfiles._dump, yamlfiles._safe_load),
+        'baseline': (_pyyaml_dump, yaml.safe_load),
+    }
     for preset in args.presets.split(','):
         rig = make_rig(preset, np.random.default_rng(0), skew=True)
         docs = [rig_to_mapping(rig), *(camera_info_mapping(c) for c in rig.cameras)]

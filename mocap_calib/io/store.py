@@ -57,8 +57,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from mocap_calib.core.errors import ConfigError, InputError, MocapCalibError
 from mocap_calib.core.geometry.camera import Rig
 from mocap_calib.core.samples import StaticSamples
@@ -69,7 +67,7 @@ from mocap_calib.io.atomic import (
     replace_link,
     temporary_name,
 )
-from mocap_calib.io.yamlfiles import read_calibration, read_static_samples
+from mocap_calib.io.yamlfiles import load_yaml, read_calibration, read_static_samples
 
 __all__ = [
     'LOCK_WAIT_S',
@@ -423,7 +421,7 @@ class CalibrationStore:
             samples, note = read_static_samples(path, rig.names), ''
         except MocapCalibError as err:
             samples, note = None, str(err)
-        meta = _load_yaml(path)
+        meta = load_yaml(path)
         world = meta.get('world_frame') if isinstance(meta, dict) else None
         unit = str(meta.get('units', 'mm')) if isinstance(meta, dict) else 'mm'
         return CurrentCalibration(
@@ -482,7 +480,7 @@ class CalibrationStore:
             raise InputError(
                 f'{self.root}: a generation without calibration.yaml is not published'
             )
-        cams = _camera_names(_load_yaml(cal))
+        cams = _camera_names(load_yaml(cal))
         check_camera_names(cams, self.root)
         return cams
 
@@ -670,7 +668,7 @@ class CalibrationStore:
         made) and the regular files give way to links (identical ones replaced, others
         moved aside). Nothing is deleted."""
         cal = self.root / 'calibration.yaml'
-        data = _load_yaml(cal)
+        data = load_yaml(cal)
         cams = _camera_names(data)
         check_camera_names(cams, self.root)
         digest = _sha256(cal)
@@ -763,27 +761,10 @@ def _camera_names(data: Any) -> list[str]:
     return [str(c.get('name')) for c in cams or [] if isinstance(c, dict) and c.get('name')]
 
 
-#: libyaml's parser when PyYAML was built with it (the same safe constructor: the same
-#: values as ``yaml.safe_load``, ~10x less CPU on a calibration.yaml); PyYAML's otherwise.
-_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
-
-
-def _load_yaml(path: Path) -> Any:
-    """``yaml.safe_load`` of a file (by :data:`_LOADER`), InputError naming it."""
-    try:
-        loader = _LOADER(path.read_text(encoding='utf-8'))
-        try:
-            return loader.get_single_data()  # what yaml.safe_load does, by this parser
-        finally:
-            loader.dispose()
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise InputError(f'{path}: not a readable YAML file: {err}') from err
-
-
 def _is_camera_info(path: Path) -> bool:
     """A camera_info YAML (``camera_name`` and ``camera_matrix`` at the top)."""
     try:
-        data = _load_yaml(path)
+        data = load_yaml(path)
     except InputError:
         return False
     return isinstance(data, dict) and 'camera_name' in data and 'camera_matrix' in data

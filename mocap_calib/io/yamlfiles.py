@@ -40,8 +40,23 @@ __all__ = [
 RIG_FORMAT = 'mocap_calib/rig/1'
 
 
+#: libyaml's parser when PyYAML was built with it (the same safe constructor: the same
+#: values as ``yaml.safe_load``, ~10x less CPU on a calibration.yaml); PyYAML's otherwise.
+_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def _safe_load(text: str) -> Any:
+    """What ``yaml.safe_load(text)`` does, by :data:`_LOADER`."""
+    loader = _LOADER(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
 def load_yaml(path: Path) -> Any:
-    """``yaml.safe_load`` of a file; InputError naming the file (and line) on failure."""
+    """``yaml.safe_load`` of a file (by :data:`_LOADER`); InputError naming the file (and
+    line) on failure."""
     path = Path(path)
     try:
         text = path.read_text(encoding='utf-8')
@@ -50,7 +65,7 @@ def load_yaml(path: Path) -> Any:
     except UnicodeDecodeError as err:
         raise InputError(f'{path}: not a UTF-8 text file (byte {err.start})') from err
     try:
-        return yaml.safe_load(text)
+        return _safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, 'problem_mark', None)
         where = f':{mark.line + 1}' if mark is not None else ''

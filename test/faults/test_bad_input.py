@@ -221,7 +221,7 @@ def test_yaml_syntax_encoding_and_depth(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r'c.yaml: not a UTF-8 text file'):
         read_calibration(p)
     p.write_text('[' * 5000 + ']' * 5000)
-    with pytest.raises(InputError, match=r'c.yaml: not valid YAML'):
+    with pytest.raises(InputError, match=r'c.yaml(:\d+)?: not valid YAML'):
         read_calibration(p)
 
 

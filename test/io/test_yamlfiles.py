@@ -16,6 +16,7 @@ from mocap_calib.io.yamlfiles import (
     calibration_unit,
     check_calibration_unit,
     load_static_object,
+    load_yaml,
     read_calibration,
     rig_to_mapping,
     write_calibration,
@@ -188,15 +189,17 @@ def test_libyaml_writes_the_text_of_pyyamls_own_emitter(tmp_path: Path) -> None:
         assert text == yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
 
 
-def test_store_reads_its_calibration_as_safe_load_does(tmp_path: Path) -> None:
-    """The store parses calibration.yaml with libyaml's parser when PyYAML has it: the
-    same values as ``yaml.safe_load``, and a broken file still an InputError naming it."""
+def test_yaml_files_read_as_safe_load_does(tmp_path: Path) -> None:
+    """Every YAML file (the store's calibration.yaml too) is parsed with libyaml's parser
+    when PyYAML has it: the same values as ``yaml.safe_load``, and a broken file still an
+    InputError naming it and its line."""
     from mocap_calib.io import store
 
+    assert store.load_yaml is load_yaml
     rig = make_rig('ring8', np.random.default_rng(6))
     path = write_calibration(tmp_path, rig, extra={'method': 'test', 'note': 'café'})
-    assert store._load_yaml(path) == yaml.safe_load(path.read_text(encoding='utf-8'))
+    assert load_yaml(path) == yaml.safe_load(path.read_text(encoding='utf-8'))
     bad = tmp_path / 'bad.yaml'
     bad.write_text('cameras: [\n', encoding='utf-8')
-    with pytest.raises(InputError, match='bad.yaml: not a readable YAML file'):
-        store._load_yaml(bad)
+    with pytest.raises(InputError, match=r'bad.yaml:\d+: not valid YAML'):
+        load_yaml(bad)
