@@ -166,7 +166,7 @@ def test_product_does_not_import_lab() -> None:
 
 CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
-    ('checks', 'compiled', 'error_stats', 'states', 'units'),
+    ('checks', 'compiled', 'error_stats', 'order_stats', 'states', 'units'),
     ('geometry',),
     ('observations', 'static_object'),
     ('samples', 'image_size'),

@@ -43,6 +43,7 @@ from mocap_calib.core.metrics import (
     static_frame_scale,
     wand_length_errors,
 )
+from mocap_calib.core.order_stats import median, percentile
 from mocap_calib.core.samples import StaticSamples, WandSamples
 from mocap_calib.core.stability import Refit, camera_motion
 from mocap_calib.core.static_object import StaticObject
@@ -357,7 +358,7 @@ def check_wand_scale(
     err, _ = wand_length_errors(rig, wand, wand_length_mm)
     if err.size == 0:
         raise CalibrationError('wand: no frame has both markers triangulated by the initial rig')
-    measured = wand_length_mm + float(np.median(err))
+    measured = wand_length_mm + median(err)
     rel = abs(measured - wand_length_mm) / wand_length_mm
     limit = config.max_wand_scale_error
     if not rel <= limit:
@@ -439,7 +440,7 @@ def evaluate_gates(
     ok = np.isfinite(err)
     err = err[ok]
     sd = float(np.std(err)) if err.size else float('inf')
-    worst = float(np.percentile(np.abs(err), config.max_percentile)) if err.size else float('inf')
+    worst = percentile(np.abs(err), config.max_percentile) if err.size else float('inf')
     bias = float(abs(np.mean(err))) if err.size else float('inf')
     if sd_pred is not None and err.size:
         pred = sd_pred[inlier][ok]

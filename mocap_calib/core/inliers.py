@@ -36,6 +36,7 @@ from mocap_calib.core.geometry.camera import Array, Rig, plumb_bob_jacobian
 from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.observations import IntArray
+from mocap_calib.core.order_stats import median
 from mocap_calib.core.samples import BoolArray, WandSamples
 
 __all__ = [
@@ -142,12 +143,10 @@ def outlier_frames(
     )
     finite_le = le[np.isfinite(le)]
     finite_rep = rep[np.isfinite(rep)]
-    lim_len_all = np.full(
-        le.shape, factor * float(np.median(finite_le)) if finite_le.size else np.inf
-    )
+    lim_len_all = np.full(le.shape, factor * median(finite_le) if finite_le.size else np.inf)
     if length_sd_mm is not None:
         lim_len_all = np.where(np.isfinite(length_sd_mm), factor * length_sd_mm, lim_len_all)
-    lim_rep = factor * float(np.median(finite_rep)) if finite_rep.size else np.inf
+    lim_rep = factor * median(finite_rep) if finite_rep.size else np.inf
     bad_len = np.isfinite(le) & (le > lim_len_all)
     bad_rep = np.isfinite(worst_rep) & (worst_rep > lim_rep)
     out: dict[int, OutlierFrame] = {}

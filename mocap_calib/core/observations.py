@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from mocap_calib.core.errors import ObservationError
 from mocap_calib.core.geometry.camera import Array
+from mocap_calib.core.order_stats import unique
 
 __all__ = ['Observations', 'IntArray', 'UNLABELLED']
 
@@ -128,7 +129,7 @@ class Observations:
     @property
     def frames(self) -> IntArray:
         """Sorted unique frame numbers."""
-        return np.unique(self.frame)
+        return unique(self.frame)
 
     @property
     def has_labels(self) -> bool:

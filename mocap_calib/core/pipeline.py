@@ -32,6 +32,7 @@ from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.relative import RelativeGates, matcher_for_wand
 from mocap_calib.core.metrics import wand_length_errors
 from mocap_calib.core.observations import Observations
+from mocap_calib.core.order_stats import unique
 from mocap_calib.core.refine.in_mm import refine_in_unit, refit_in_unit
 from mocap_calib.core.refine.optimize import (
     METHODS,
@@ -568,7 +569,7 @@ def limit_frames(obs: Observations, max_frames: int) -> tuple[Observations, Gate
     Deterministic: the same take gives the same frames. Returns ``(obs, None)`` when the
     take fits.
     """
-    frames = np.unique(obs.frame)
+    frames = unique(obs.frame)
     if frames.size <= max_frames:
         return obs, None
     step = -(-frames.size // max_frames)
@@ -692,14 +693,14 @@ def calibrate_offline(
             )
         length = config.resolved_wand_length(obj)
         t = time.perf_counter()
-        say(f'wand: matching {int(np.unique(wand_obs.frame).size)} frames')
+        say(f'wand: matching {int(unique(wand_obs.frame).size)} frames')
         selected, unmatched, matched = _select_wand_take(
             rig, wand_obs, config, wand_length_mm=length, take='wand', obj=obj
         )
         timings['matching'] = time.perf_counter() - t
         t = time.perf_counter()
         say(
-            f'refinement: {config.method} on {int(np.unique(selected.frame).size)} wand frames, '
+            f'refinement: {config.method} on {int(unique(selected.frame).size)} wand frames, '
             f're-matched with each refined rig (at most {config.rematch.max_passes} passes)'
         )
         stage = wand_stage(

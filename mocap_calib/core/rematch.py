@@ -58,6 +58,7 @@ from mocap_calib.core.matching.config import MatcherConfig
 from mocap_calib.core.matching.labelled import match_wand_take
 from mocap_calib.core.matching.streaming import match_take
 from mocap_calib.core.observations import IntArray, Observations
+from mocap_calib.core.order_stats import median, unique
 from mocap_calib.core.samples import BoolArray, WandSamples
 from mocap_calib.core.units import LENGTH_UNITS_MM
 
@@ -257,7 +258,7 @@ def static_blob_rows(obs: Observations, *, share: float, radius_px: float) -> Bo
     Pixels are binned at ``radius_px``; a bin and its 8 neighbours that together hold
     blobs in ``share`` of the frames are static (so a blob on a bin edge counts).
     """
-    n_frames = int(np.unique(obs.frame).size)
+    n_frames = int(unique(obs.frame).size)
     out = np.zeros(len(obs), dtype=bool)
     if share <= 0 or n_frames < 10:
         return out
@@ -460,7 +461,7 @@ def tight_matcher(
     e = err[np.isfinite(err)]
     if e.size == 0:
         raise CalibrationError('wand: no observation reprojects; nothing to re-match with')
-    gate = max(config.factor * float(np.median(e)), config.min_reprojection_gate_px)
+    gate = max(config.factor * median(e), config.min_reprojection_gate_px)
     gate = min(gate, base.epipolar_gate_px, base.reprojection_gate_px)
     tight = replace(
         base,
@@ -964,5 +965,5 @@ def frame_offsets_px(
             near = np.linalg.norm(uv - uv[i], axis=1) <= 1.5
             offsets.append(float(np.linalg.norm(uv[near].mean(axis=0) - p)))
         if len(offsets) >= min_markers:
-            out[c] = float(np.median(offsets))
+            out[c] = median(offsets)
     return out

@@ -18,6 +18,7 @@ from mocap_calib.core.geometry.epipolar import (
     assign_gated,
 )
 from mocap_calib.core.matching.config import _BATCH_ELEMENTS, _KEY_SCALE, _RIDGE, MatcherConfig
+from mocap_calib.core.order_stats import unique
 
 __all__ = []
 
@@ -553,7 +554,7 @@ def _batches(
     two = np.count_nonzero(counts, axis=1) >= 2
     P = int(geo.pair_a.size)
     lens_all = np.diff(rows.start)
-    for s in np.unique(s_f[two]).tolist():
+    for s in unique(s_f[two]).tolist():
         fr = np.flatnonzero(two & (s_f == s))
         chunk = max(1, _BATCH_ELEMENTS // (P * s * s * C * s))
         for i0 in range(0, fr.size, chunk):

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from mocap_calib.core.checks import Span, check_field_types, check_ranges
 from mocap_calib.core.errors import ConfigError
 from mocap_calib.core.geometry.camera import Array
+from mocap_calib.core.order_stats import unique
 from mocap_calib.core.refine.cost import Jacobian, jmul
 from mocap_calib.core.refine.parameters import CostProblem
 from mocap_calib.core.refine.projection import _f64
@@ -194,7 +195,7 @@ class SchurPattern:
         bounds = np.searchsorted(cam[order], np.arange(problem.n_cameras + 1))
         f_count = problem.n_frames
         edges = np.arange(0, f_count + _CHUNK_FRAMES, _CHUNK_FRAMES)
-        frame_edges = np.unique(np.minimum(edges, f_count))
+        frame_edges = unique(np.minimum(edges, f_count))
         obs_edges = np.searchsorted(problem.w_pt_idx // 2, frame_edges)
         pt = np.array(problem.w_pt_idx, dtype=np.int64)
         return cls(order, bounds, frame_edges, obs_edges, pt, np.array(cam, dtype=np.int64))

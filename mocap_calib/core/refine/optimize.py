@@ -77,6 +77,7 @@ from mocap_calib.core.geometry.camera import (
     rvec_from_rotation,
 )
 from mocap_calib.core.geometry.triangulate import triangulate
+from mocap_calib.core.order_stats import median, setdiff
 from mocap_calib.core.refine.airls import (
     AIRLSIteration,
     AIRLSResult,
@@ -420,7 +421,7 @@ def noise_weights(
     for term, (sl, k) in term_layout(problem).items():
         n = (sl.stop - sl.start) // k
         et = e[offset : offset + n]
-        kept = et <= outlier_factor * float(np.median(et))
+        kept = et <= outlier_factor * median(et)
         # noiseless data (a test, a golden case) has sigma 0: any common sigma will do
         sigma = max(float(np.sqrt(np.mean(et[kept] ** 2) / k)) if np.any(kept) else 0.0, 1e-9)
         if term in extra:
@@ -773,7 +774,7 @@ def _warm_vector(
     pts = x[nc:].reshape(-1, 2, 3)
     _, new_i, old_i = np.intersect1d(problem.frame, warm.frame, return_indices=True)
     pts[new_i] = warm.x[nc:].reshape(-1, 2, 3)[old_i]
-    rest = np.setdiff1d(np.arange(problem.n_frames), new_i)
+    rest = setdiff(problem.n_frames, new_i)
     if rest.size:
         rig = rig_from_params(full_camera_params(x, problem), start_rig)
         c = len(rig.cameras)

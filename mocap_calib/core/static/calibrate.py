@@ -25,6 +25,7 @@ from mocap_calib.core.geometry.camera import Array, Camera, Rig
 from mocap_calib.core.geometry.dlt import estimate_distortion
 from mocap_calib.core.metrics import static_errors
 from mocap_calib.core.observations import Observations
+from mocap_calib.core.order_stats import unique
 from mocap_calib.core.samples import BoolArray, StaticSamples
 from mocap_calib.core.static.labelling import Labeling, LabelingConfig, label_static_blobs
 from mocap_calib.core.static.resection import (
@@ -134,7 +135,7 @@ def _cluster_static_blobs(
 ) -> tuple[Array, Array, Array, int]:
     """:func:`average_static_blobs` plus each kept cluster's presence (fraction of frames)."""
     rows = obs.for_camera(c)
-    frames = np.unique(rows.frame)
+    frames = unique(rows.frame)
     if frames.size == 0:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0), 0
     # each frame's rows in their order (a stable sort by frame), the sums and squares in
@@ -203,7 +204,7 @@ def _labelled_means(obs: Observations, c: int, m: int) -> tuple[Array, BoolArray
             uv[j] = sel.mean(axis=0)
             spread[j] = float(np.sqrt(np.mean(np.sum((sel - uv[j]) ** 2, axis=1))))
             mask[j] = True
-    return uv, mask, spread, int(np.unique(rows.frame).size)
+    return uv, mask, spread, int(unique(rows.frame).size)
 
 
 # Long: per camera: label, resect, distortion, check, in order with a message naming the camera at
