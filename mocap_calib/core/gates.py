@@ -336,7 +336,12 @@ class GateReport:
 
 
 def check_wand_scale(
-    rig: Rig, wand: WandSamples, wand_length_mm: float, config: GateConfig
+    rig: Rig,
+    wand: WandSamples,
+    wand_length_mm: float,
+    config: GateConfig,
+    *,
+    points_w_mm: Array | None = None,
 ) -> GateResult:
     """Is the given wand length consistent with the scale of ``rig`` (before refinement)?
 
@@ -349,13 +354,22 @@ def check_wand_scale(
     to the wand; the static frame's size in the refined rig tells them
     (``max_frame_scale_error`` in :func:`evaluate_gates`).
 
+    ``points_w_mm``: (F, 2, 3) the markers of ``wand`` triangulated under ``rig`` already
+    (:func:`~mocap_calib.core.inliers.wand_points`, the frame selection's): when every one
+    is finite (every marker triangulated) the lengths are theirs, the same as
+    :func:`~mocap_calib.core.metrics.wand_length_errors` gives (triangulate is per
+    point); else, or None, triangulated here.
+
     Returns:
         The passed ``max_wand_scale_error`` gate (value = relative difference).
 
     Raises:
         CalibrationError: the wand length does not fit; the message gives both lengths.
     """
-    err, _ = wand_length_errors(rig, wand, wand_length_mm)
+    if points_w_mm is not None and np.all(np.isfinite(points_w_mm)):
+        err = np.linalg.norm(points_w_mm[:, 0] - points_w_mm[:, 1], axis=1) - wand_length_mm
+    else:
+        err, _ = wand_length_errors(rig, wand, wand_length_mm)
     if err.size == 0:
         raise CalibrationError('wand: no frame has both markers triangulated by the initial rig')
     measured = wand_length_mm + median(err)

@@ -455,7 +455,10 @@ def wand_stage(
     scale: list[GateResult] = []
 
     def first(w: WandSamples) -> None:
-        scale.append(check_wand_scale(initial, w, wand_length_mm, config.gates))
+        points = _first_points(first_matching, initial, w)
+        scale.append(
+            check_wand_scale(initial, w, wand_length_mm, config.gates, points_w_mm=points)
+        )
 
     done: list[RefineResult] = []
 
@@ -543,6 +546,22 @@ def wand_stage(
     if subsampled is not None:
         report = replace(report, warnings=(*report.warnings, subsampled))
     return WandStage(mr.refined, report, mr.wand, mr)
+
+
+def _first_points(first: FirstMatching | None, rig: Rig, wand: WandSamples) -> Array | None:
+    """(F, 2, 3) the markers of ``wand`` (the first pass's valid samples) as the frame
+    selection triangulated them under ``rig`` (:attr:`FirstMatching.points_w_mm`), when
+    ``wand`` is that matching's valid frames, pixel for pixel; else None."""
+    if first is None or first.points_w_mm is None or first.rig is not rig:
+        return None
+    rows = np.flatnonzero(first.wand.valid)
+    same = (
+        rows.size == len(wand)
+        and np.array_equal(first.wand.frame[rows], wand.frame)
+        and np.array_equal(first.wand.mask[rows], wand.mask)
+        and np.array_equal(first.wand.uv_px[rows], wand.uv_px)
+    )
+    return first.points_w_mm[rows] if same else None
 
 
 def camera_alone_moved(offsets: tuple[GateResult, ...]) -> tuple[GateResult, ...]:

@@ -139,3 +139,22 @@ def test_coverage_counts_only_the_cells_the_volume_reaches(session) -> None:  # 
     half = WandSamples(w.camera_names, w.frame, w.uv_px, mask)
     cov, _ = reachable_coverage(session.rig, half, fe.points_w_mm, (8, 8))
     assert 0.3 < cov[0] < 0.8 and cov[1] == full[1]
+
+
+def test_the_wand_scale_check_reads_given_points_as_its_own(session) -> None:  # type: ignore[no-untyped-def]
+    """check_wand_scale on the frame selection's wand_points: the same gate to the bit;
+    a point that did not triangulate sends it back to its own triangulation."""
+    from mocap_calib.core.gates import GateConfig, check_wand_scale
+    from mocap_calib.core.inliers import wand_points
+
+    w = _wand(session)
+    rig = session.rig
+    own = check_wand_scale(rig, w, L_MM, GateConfig())
+    points = wand_points(rig, w)
+    given = check_wand_scale(rig, w, L_MM, GateConfig(), points_w_mm=points)
+    assert given == own and np.float64(given.value).tobytes() == np.float64(own.value).tobytes()
+    wrong = points.copy()
+    wrong[:, 1] = points[:, 0] + 1.01 * (points[:, 1] - points[:, 0])  # read: 1 % longer
+    assert check_wand_scale(rig, w, L_MM, GateConfig(), points_w_mm=wrong).value != own.value
+    wrong[0, 0] = np.nan  # one not triangulated: its own triangulation, not these points
+    assert check_wand_scale(rig, w, L_MM, GateConfig(), points_w_mm=wrong) == own
