@@ -493,7 +493,13 @@ def evaluate_gates(
     cols, rows = config.coverage_cells
     fine = (cols * _REACH_REFINE, rows * _REACH_REFINE)
     reach, _ = reachable_coverage(rig, inl, fe.points_w_mm[inlier], fine)
-    motion = camera_motion(rig, inl, limit=config.max_camera_motion_d2, refit=refit)
+    motion = camera_motion(
+        rig,
+        inl,
+        limit=config.max_camera_motion_d2,
+        refit=refit,
+        views_xy=None if fe.views_xy is None else fe.views_xy[inlier],
+    )
     coverage = []
     image_coverage = []
     samples = []

@@ -33,7 +33,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap_calib.core.geometry.camera import Array, Rig, plumb_bob_jacobian
-from mocap_calib.core.geometry.triangulate import reprojection_px, triangulate
+from mocap_calib.core.geometry.triangulate import (
+    reprojection_px,
+    triangulate,
+    triangulate_normalized,
+    undistort_views,
+)
 from mocap_calib.core.metrics import coverage_grid
 from mocap_calib.core.observations import IntArray
 from mocap_calib.core.order_stats import median
@@ -80,11 +85,17 @@ class FrameErrors:
         length_mm: (F,) signed length error, NaN where a marker does not triangulate.
         reprojection_px: (F, 2, C) reprojection error, NaN where not observed.
         points_w_mm: (F, 2, 3) triangulated markers (NaN where not).
+        views_xy: (F, 2, C, 2) the views undistorted by the rig, ideal normalised
+            coordinates, 0 where not seen
+            (:func:`~mocap_calib.core.geometry.triangulate.undistort_views`, what the
+            triangulation started from; the gates' camera-motion test takes them); None
+            when not kept.
     """
 
     length_mm: Array
     reprojection_px: Array
     points_w_mm: Array
+    views_xy: Array | None = None
 
 
 def wand_points(rig: Rig, wand: WandSamples) -> Array:
@@ -96,16 +107,20 @@ def wand_points(rig: Rig, wand: WandSamples) -> Array:
 
 
 def frame_errors(rig: Rig, wand: WandSamples, wand_length_mm: float) -> FrameErrors:
-    """Length and reprojection errors of every frame of ``wand`` under ``rig``."""
+    """Length and reprojection errors of every frame of ``wand`` under ``rig`` (and the
+    undistorted views they were triangulated from)."""
     f, _, c = wand.mask.shape
-    X = wand_points(rig, wand)
+    mask = wand.mask.reshape(f * 2, c)
+    xy = undistort_views(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), mask)
+    X, ok = triangulate_normalized(rig.cameras, xy, mask)  # triangulate's two steps
+    X = np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)  # wand_points
     # reprojection_px scores the finite points only: those triangulated
     rep = reprojection_px(
         rig.cameras, X.reshape(f * 2, 3), wand.uv_px.reshape(f * 2, c, 2),
         wand.mask.reshape(f * 2, c),
     ).reshape(f, 2, c)  # fmt: skip
     length = np.linalg.norm(X[:, 1] - X[:, 0], axis=1) - wand_length_mm
-    return FrameErrors(length, rep, X)
+    return FrameErrors(length, rep, X, xy.reshape(f, 2, c, 2))
 
 
 def outlier_frames(

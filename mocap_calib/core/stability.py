@@ -202,7 +202,12 @@ def without_moved(wand: WandSamples, moved_from: dict[int, int]) -> WandSamples:
 
 
 def camera_motion(
-    rig: Rig, wand: WandSamples, *, limit: float | None = None, refit: Refit | None = None
+    rig: Rig,
+    wand: WandSamples,
+    *,
+    limit: float | None = None,
+    refit: Refit | None = None,
+    views_xy: Array | None = None,
 ) -> tuple[CameraMotion, ...]:
     """The two-segment pose test of every camera of ``rig`` (module docstring).
 
@@ -226,6 +231,9 @@ def camera_motion(
             camera tested on points triangulated by all the others).
         refit: refines the rig again on given samples (None: the others are tested on
             ``rig``).
+        views_xy: (F, 2, C, 2) the views of ``wand`` undistorted by ``rig`` already
+            (:attr:`~mocap_calib.core.inliers.FrameErrors.views_xy`, 0 where not seen;
+            undistortion is per view), for the test on ``rig``; None = undistorted here.
 
     Returns:
         Per camera (rig order) its test; a moved camera's is that of the pass that found
@@ -240,7 +248,10 @@ def camera_motion(
     result: dict[int, CameraMotion] = {}
     tested = rig
     while True:
-        xy_all = undistort_views(tested.cameras, uv_all, mask_all)
+        if tested is rig and views_xy is not None:
+            xy_all = np.asarray(views_xy)[order].reshape(f * 2, c_count, 2)
+        else:
+            xy_all = undistort_views(tested.cameras, uv_all, mask_all)
         tests = {
             c: _test_camera(tested, c, uv_all, xy_all, mask_all, frames, held)
             for c in range(c_count)

@@ -172,3 +172,20 @@ def test_the_gauss_newton_step_gives_the_pose_pnp_gives(
     if shift_mm > 0 or turn_rad > 0:
         assert float((moved - p0) @ np.linalg.solve(S, moved - p0)) > 100.0
     assert float(e @ np.linalg.solve(S, e)) < 30.0
+
+
+def test_the_views_undistorted_already_give_the_same_tests() -> None:
+    """views_xy (FrameErrors.views_xy of the same rig and samples, here out of frame
+    order) stands for the test's own undistortion: the same tests to the bit; other
+    views are read."""
+    from mocap_calib.core.inliers import frame_errors
+
+    sc = Scenario(sim=SIM, fault='bump_mm', amount=2.0, camera=3, frame_in_wand_take=False)
+    s = simulate_scenario(sc, np.random.default_rng(44))
+    w = truth_wand_samples(s.wand)
+    w = w.take(np.flatnonzero(w.valid)[::-1])  # camera_motion sorts by frame
+    xy = frame_errors(s.rig, w, 0.0).views_xy
+    assert xy is not None
+    own = camera_motion(s.rig, w, limit=100.0)
+    assert camera_motion(s.rig, w, limit=100.0, views_xy=xy) == own
+    assert camera_motion(s.rig, w, limit=100.0, views_xy=xy * 1.001) != own
