@@ -303,7 +303,7 @@ def test_warm_start_lands_nearer_the_converged_airls_in_fewer_reweightings(
     from the last refinement's. Started warm where that one's AIRLS ended, AIRLS needs
     fewer reweightings and lands nearer the optimum of its own cost (AIRLS run to the
     paper's tol 1e-6) than a cold start stopped at the handover tol (measured on this take:
-    7 -> 4 reweightings; camera centres 0.0075 mm from it warm, 0.106 mm cold)."""
+    6 -> 3 reweightings; camera centres 0.024 mm from it warm, 0.22 mm cold)."""
     session, ss, ws, rig0 = data
     first = refine(rig0, ss, ws.take(np.arange(len(ws)) >= 10), FRAME, L_MM)
     assert first.warm is not None and first.warm.frame.size == len(ws) - 10

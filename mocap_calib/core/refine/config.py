@@ -105,7 +105,9 @@ class RefineConfig:
             at most this fraction (instead of ``airls.tol``): by then the weights have
             settled, and the maximum-likelihood step re-solves from there (measured with
             ``bench/bench_optimize.py``: the validation errors equal to 1e-4 relative,
-            about half the reweightings).
+            about half the reweightings). 3e-4 rather than 1e-4: one reweighting fewer on
+            every rig (paper4 seed 1: 6 instead of 7, the seventh moved the total error
+            by 4e-5) with the validation errors of seeds 1-5 equal to four digits.
         max_wand_frames: the wand frames a refinement may use at most: its memory grows
             linearly with them (issue 16: a 520 k-frame take grew AIRLS to 5.9 GB, ~11 kB
             a frame). The pipeline subsamples a larger take evenly (every k-th frame, the
@@ -155,7 +157,7 @@ class RefineConfig:
     condition_start: bool = True
     polish: bool = True
     outlier_factor: float = 6.0
-    polish_handover_tol: float = 1e-4
+    polish_handover_tol: float = 3e-4
     max_wand_frames: int = 50_000
     fixed_per_camera: frozenset[tuple[str, str]] = frozenset()
     distortion_prior_sd: tuple[tuple[str, float], ...] = (('k2', 0.1),)

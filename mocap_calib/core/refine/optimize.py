@@ -24,7 +24,7 @@ Final maximum-likelihood step of ``airls`` (``RefineConfig.polish``, on by defau
 comprehensive cost adds errors in px, mm and degrees with unit weights, and AIRLS's
 weights ``1 / (|e| + tol)`` make it a sum of error norms (an L1 cost, robust but, for
 Gaussian centroid noise, less efficient than least squares). Once AIRLS's weights have
-settled (the total error changes by at most ``polish_handover_tol``, 1e-4, instead of the
+settled (the total error changes by at most ``polish_handover_tol``, 3e-4, instead of the
 paper's 1e-6: the reweightings after that move the validation errors by < 1e-4
 relative), the errors it leaves far out (``> outlier_factor`` times their term's median: corrupted
 wand frames, mismatches) are dropped, every other residual is divided by its term's
