@@ -78,6 +78,8 @@ print(json.dumps({'before': before, 'after': 'numpy.ma' in sys.modules,
 
 def test_calibration_leaves_numpy_ma_unimported() -> None:
     """A cold process's calibration imports no numpy.ma (12-18 ms of the printed time)."""
+    if np.lib.NumpyVersion(np.__version__) < '2.0.0':
+        pytest.skip('numpy 1.x imports numpy.ma itself')
     proc = subprocess.run(
         [sys.executable, '-c', _WINDOW], capture_output=True, text=True, timeout=600, check=True
     )
