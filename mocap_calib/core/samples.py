@@ -110,18 +110,5 @@ class WandSamples:
         return np.asarray(np.all(self.mask.sum(axis=2) >= 2, axis=1))
 
     def take(self, rows: BoolArray | IntArray) -> WandSamples:
-        """The selected frames: (F,) bool or (F',) indices. Rows of checked samples (pixels
-        finite where seen, 0 elsewhere, read-only) are not checked and copied again (a
-        calibration takes ~7 subsets of 1000 frames)."""
-        sel = np.asarray(rows)
-        if sel.ndim != 1 or sel.dtype.kind not in 'biu':
-            return WandSamples(
-                self.camera_names, self.frame[rows], self.uv_px[rows], self.mask[rows]
-            )
-        out = object.__new__(WandSamples)
-        object.__setattr__(out, 'camera_names', self.camera_names)
-        for name in ('frame', 'uv_px', 'mask'):
-            part = getattr(self, name)[sel]  # a 1-D index array: a copy
-            part.setflags(write=False)
-            object.__setattr__(out, name, part)
-        return out
+        """The selected frames."""
+        return WandSamples(self.camera_names, self.frame[rows], self.uv_px[rows], self.mask[rows])

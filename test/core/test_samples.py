@@ -1,4 +1,4 @@
-"""WandSamples: the checked constructor, and take() of checked samples without a second check."""
+"""WandSamples.take: the checked constructor's samples (copies, read-only); others refused."""
 
 from __future__ import annotations
 
