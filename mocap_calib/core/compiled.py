@@ -283,7 +283,8 @@ def _cpu_key() -> str:
     """A digest of this CPU's model and instruction-set flags (``/proc/cpuinfo``), or ''
     where there is none (the extension is then never loaded: it is built for one CPU)."""
     try:
-        text = Path('/proc/cpuinfo').read_text(encoding='ascii', errors='replace')
+        # utf-8, not ascii: a codec already loaded (ascii's import fell in the calibration)
+        text = Path('/proc/cpuinfo').read_text(encoding='utf-8', errors='replace')
     except OSError:
         return ''
     keep = []
