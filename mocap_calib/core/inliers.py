@@ -101,26 +101,32 @@ class FrameErrors:
 def wand_points(rig: Rig, wand: WandSamples) -> Array:
     """(F, 2, 3) the markers of ``wand`` triangulated under ``rig`` from all their views,
     mm (NaN where not: fewer than two views)."""
+    return _views_and_points(rig, wand)[1]
+
+
+def _views_and_points(rig: Rig, wand: WandSamples) -> tuple[Array, Array]:
+    """(F, 2, C, 2) the views of ``wand`` undistorted by ``rig`` (0 where not seen) and
+    the (F, 2, 3) markers triangulated from them, mm (NaN where not): ``triangulate``'s
+    two steps, the views kept."""
     f, _, c = wand.mask.shape
-    X, ok = triangulate(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), wand.mask.reshape(f * 2, c))
-    return np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
+    mask = wand.mask.reshape(f * 2, c)
+    xy = undistort_views(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), mask)
+    X, ok = triangulate_normalized(rig.cameras, xy, mask)
+    return xy.reshape(f, 2, c, 2), np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)
 
 
 def frame_errors(rig: Rig, wand: WandSamples, wand_length_mm: float) -> FrameErrors:
     """Length and reprojection errors of every frame of ``wand`` under ``rig`` (and the
     undistorted views they were triangulated from)."""
     f, _, c = wand.mask.shape
-    mask = wand.mask.reshape(f * 2, c)
-    xy = undistort_views(rig.cameras, wand.uv_px.reshape(f * 2, c, 2), mask)
-    X, ok = triangulate_normalized(rig.cameras, xy, mask)  # triangulate's two steps
-    X = np.where(ok[:, None], X, np.nan).reshape(f, 2, 3)  # wand_points
+    xy, X = _views_and_points(rig, wand)
     # reprojection_px scores the finite points only: those triangulated
     rep = reprojection_px(
         rig.cameras, X.reshape(f * 2, 3), wand.uv_px.reshape(f * 2, c, 2),
         wand.mask.reshape(f * 2, c),
     ).reshape(f, 2, c)  # fmt: skip
     length = np.linalg.norm(X[:, 1] - X[:, 0], axis=1) - wand_length_mm
-    return FrameErrors(length, rep, X, xy.reshape(f, 2, c, 2))
+    return FrameErrors(length, rep, X, xy)
 
 
 def outlier_frames(
