@@ -355,10 +355,10 @@ def check_wand_scale(
     (``max_frame_scale_error`` in :func:`evaluate_gates`).
 
     ``points_w_mm``: (F, 2, 3) the markers of ``wand`` triangulated under ``rig`` already
-    (:func:`~mocap_calib.core.inliers.wand_points`, the frame selection's): when every one
-    is finite (every marker triangulated) the lengths are theirs, the same as
-    :func:`~mocap_calib.core.metrics.wand_length_errors` gives (triangulate is per
-    point); else, or None, triangulated here.
+    (:func:`~mocap_calib.core.inliers.wand_points`, the frame selection's): read when
+    every one is finite (every marker triangulated: the lengths
+    :func:`~mocap_calib.core.metrics.wand_length_errors` would triangulate); else, or
+    None, triangulated there.
 
     Returns:
         The passed ``max_wand_scale_error`` gate (value = relative difference).
@@ -366,10 +366,8 @@ def check_wand_scale(
     Raises:
         CalibrationError: the wand length does not fit; the message gives both lengths.
     """
-    if points_w_mm is not None and np.all(np.isfinite(points_w_mm)):
-        err = np.linalg.norm(points_w_mm[:, 0] - points_w_mm[:, 1], axis=1) - wand_length_mm
-    else:
-        err, _ = wand_length_errors(rig, wand, wand_length_mm)
+    given = points_w_mm if points_w_mm is not None and np.all(np.isfinite(points_w_mm)) else None
+    err, _ = wand_length_errors(rig, wand, wand_length_mm, points_w_mm=given)
     if err.size == 0:
         raise CalibrationError('wand: no frame has both markers triangulated by the initial rig')
     measured = wand_length_mm + median(err)

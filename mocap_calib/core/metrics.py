@@ -101,21 +101,29 @@ def static_errors(rig: Rig, samples: StaticSamples, obj: StaticObject) -> dict[s
 
 
 def wand_length_errors(
-    rig: Rig, samples: WandSamples, wand_length_mm: float
+    rig: Rig, samples: WandSamples, wand_length_mm: float, *, points_w_mm: Array | None = None
 ) -> tuple[Array, IntArray]:
     """Signed wand-length error per valid frame (eq. 15 without the absolute value).
+
+    ``points_w_mm``: (F, 2, 3) the markers of ``samples`` triangulated under ``rig``
+    already, NaN where not (:func:`~mocap_calib.core.inliers.wand_points`); None =
+    triangulated here.
 
     Returns:
         errors_mm (V,) = |X1 - X2| - L for the V frames where both markers triangulate,
         and the frame numbers (V,) they belong to.
     """
-    f = len(samples)
-    c = len(rig)
-    uv = samples.uv_px.reshape(f * 2, c, 2)
-    mask = samples.mask.reshape(f * 2, c)
-    X, valid = triangulate(rig.cameras, uv, mask)
-    X = X.reshape(f, 2, 3)
-    ok = valid.reshape(f, 2).all(axis=1)
+    if points_w_mm is None:
+        f = len(samples)
+        c = len(rig)
+        uv = samples.uv_px.reshape(f * 2, c, 2)
+        mask = samples.mask.reshape(f * 2, c)
+        X, valid = triangulate(rig.cameras, uv, mask)
+        X = X.reshape(f, 2, 3)
+        ok = valid.reshape(f, 2).all(axis=1)
+    else:
+        X = points_w_mm
+        ok = np.isfinite(X).all(axis=(1, 2))
     lengths = np.linalg.norm(X[ok, 0] - X[ok, 1], axis=1)
     return lengths - wand_length_mm, samples.frame[ok]
 
